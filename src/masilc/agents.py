@@ -1,0 +1,202 @@
+"""Linear discrete time-varying SISO agents (eq. 2.1).
+
+Array convention (used across masilc)
+-------------------------------------
+* ``A`` is stacked over time as ``(N, n, n)`` with ``A[t]`` the matrix at
+  ``t = 0..N-1``; ``b`` as ``(N, n)`` for ``t = 0..N-1``.
+* ``c`` is stacked as ``(N, n)`` with ``c[i]`` the row vector at time
+  ``t = i + 1`` (outputs live on ``t = 1..N``).
+* Signals of one agent are ``(N,)``: ``u[t]`` for ``t = 0..N-1`` and
+  ``y[i] = y(i + 1)``; signals of M agents are ``(M, N)``; batches of trials
+  add a leading axis ``(B, M, N)``.
+* The lifted matrix ``G`` of eq. 3.1 is ``(N, N)`` lower triangular with
+  ``G[i, s] = c(i+1) Φ(i+1, s+1) b(s)`` and diagonal ``c(t+1) b(t)`` (the IOCPs).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from scipy.signal import cont2discrete
+
+from ._validation import as_float_array, check_shape, positive_int
+from .errors import MasilcError
+
+__all__ = ["LTVAgent"]
+
+MatrixSpec = "np.ndarray | Callable[[int], np.ndarray]"
+
+
+class _TimeSpec:
+    """One of A, b, c given as a constant, a time stack or a callable of t."""
+
+    def __init__(self, value, name: str, kind: str):
+        self.name = name
+        self.kind = kind  # "matrix" (n x n), "column" (n,), "row" (n,)
+        if callable(value):
+            self.fn, self.const, self.stack = value, None, None
+            return
+        self.fn = None
+        arr = as_float_array(value, name)
+        if kind == "matrix":
+            if arr.ndim == 2:
+                self.const, self.stack = check_shape(arr, (arr.shape[0], arr.shape[0]), name), None
+            elif arr.ndim == 3:
+                self.const, self.stack = None, check_shape(arr, (None, arr.shape[1], arr.shape[1]), name)
+            else:
+                raise MasilcError(f"{name}: expected (n, n) or stacked (N, n, n), got shape {arr.shape}")
+        else:
+            vec_shape = (arr.size, 1) if kind == "column" else (1, arr.size)
+            if arr.ndim == 1 or (arr.ndim == 2 and arr.shape == vec_shape):
+                self.const, self.stack = arr.reshape(-1), None
+            elif arr.ndim == 2:
+                self.const, self.stack = None, arr
+            else:
+                raise MasilcError(f"{name}: expected (n,) or stacked (N, n), got shape {arr.shape}")
+
+    @property
+    def size(self) -> int | None:
+        if self.const is not None:
+            return self.const.shape[0]
+        if self.stack is not None:
+            return self.stack.shape[-1]
+        return None
+
+    def materialize(self, times: np.ndarray, n: int) -> np.ndarray:
+        """Stack the values at ``times``; shape ``(len(times), n, n)`` or ``(len(times), n)``."""
+        horizon = len(times)
+        elem = (n, n) if self.kind == "matrix" else (n,)
+        if self.const is not None:
+            check_shape(self.const, elem, self.name)
+            return np.broadcast_to(self.const, (horizon, *elem)).copy()
+        if self.stack is not None:
+            if self.stack.shape[0] != horizon:
+                raise MasilcError(
+                    f"{self.name}: stacked over {self.stack.shape[0]} time steps but the horizon is N = {horizon}"
+                )
+            return check_shape(self.stack, (horizon, *elem), self.name).copy()
+        out = np.empty((horizon, *elem))
+        for i, t in enumerate(times):
+            val = np.asarray(as_float_array(self.fn(int(t)), f"{self.name}({t})"))
+            if self.kind != "matrix":
+                val = val.reshape(-1) if val.ndim == 2 and 1 in val.shape else val
+            out[i] = check_shape(val, elem, f"{self.name}({t})")
+        return out
+
+
+class LTVAgent:
+    """A linear discrete time-varying SISO agent, eq. 2.1.
+
+    ``x(t+1) = A(t) x(t) + b(t) u(t)`` for ``t = 0..N-1`` and
+    ``y(t) = c(t) x(t)`` for ``t = 1..N``, from the same initial state ``x0``
+    in every trial (Assumption 3).
+
+    Parameters
+    ----------
+    A : array_like or callable
+        ``(n, n)`` constant, ``(N, n, n)`` stacked for ``t = 0..N-1``, or a
+        callable ``A(t) -> (n, n)``.
+    b : array_like or callable
+        ``(n,)`` constant, ``(N, n)`` stacked for ``t = 0..N-1``, or ``b(t)``.
+    c : array_like or callable
+        ``(n,)`` constant, ``(N, n)`` stacked with row ``i`` at ``t = i + 1``,
+        or ``c(t)`` called for ``t = 1..N``.
+    x0 : array_like, optional
+        ``(n,)`` initial state, zeros by default.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> agent = LTVAgent(A=[[0.5]], b=[1.0], c=lambda t: [2.0 + t])
+    >>> G = agent.lifted(3)
+    >>> np.diag(G)          # the IOCPs c(t+1) b(t)
+    array([3., 4., 5.])
+    """
+
+    def __init__(self, A, b, c, x0=None):
+        self._A = _TimeSpec(A, "A", "matrix")
+        self._b = _TimeSpec(b, "b", "column")
+        self._c = _TimeSpec(c, "c", "row")
+        sizes = {s.name: s.size for s in (self._A, self._b, self._c) if s.size is not None}
+        if not sizes:
+            probe = as_float_array(self._A.fn(0), "A(0)", ndim=2)
+            sizes = {"A": probe.shape[0]}
+        if len(set(sizes.values())) != 1:
+            raise MasilcError(f"inconsistent state sizes: {', '.join(f'{k} gives n = {v}' for k, v in sizes.items())}")
+        self._n = next(iter(sizes.values()))
+        if x0 is None:
+            self._x0 = np.zeros(self._n)
+        else:
+            self._x0 = check_shape(as_float_array(x0, "x0").reshape(-1), (self._n,), "x0")
+
+    @classmethod
+    def from_continuous(cls, A, B, C, dt: float, x0=None, method: str = "zoh") -> "LTVAgent":
+        """Discretise a continuous LTI agent ``dx/dt = A x + B u, y = C x``.
+
+        Zero-order hold by default, as in Example 3 (eq. 5.9 -> eq. 5.10).
+
+        Parameters
+        ----------
+        A, B, C : array_like
+            ``(n, n)``, ``(n,)`` or ``(n, 1)``, ``(n,)`` or ``(1, n)``.
+        dt : float
+            Sample time ``Ts`` > 0.
+        method : str
+            Any method of :func:`scipy.signal.cont2discrete` ("zoh", "foh", "bilinear", ...).
+        """
+        A = as_float_array(A, "A", ndim=2)
+        n = A.shape[0]
+        check_shape(A, (n, n), "A")
+        B = check_shape(as_float_array(B, "B").reshape(-1), (n,), "B")
+        C = check_shape(as_float_array(C, "C").reshape(-1), (n,), "C")
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
+            raise MasilcError(f"dt: sample time must be a finite number > 0, got {dt!r}")
+        try:
+            Ad, Bd, Cd, _, _ = cont2discrete((A, B[:, None], C[None, :], np.zeros((1, 1))), float(dt), method=method)
+        except ValueError as exc:
+            raise MasilcError(f"method: {exc}") from None
+        return cls(Ad, Bd.reshape(-1), Cd.reshape(-1), x0=x0)
+
+    @property
+    def state_size(self) -> int:
+        """The state dimension n."""
+        return self._n
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The initial state ``(n,)`` (a copy)."""
+        return self._x0.copy()
+
+    def matrices(self, horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``A (N, n, n)``, ``b (N, n)`` and ``c (N, n)`` stacked over the horizon."""
+        N = positive_int(horizon, "horizon N")
+        A = self._A.materialize(np.arange(N), self._n)
+        b = self._b.materialize(np.arange(N), self._n)
+        c = self._c.materialize(np.arange(1, N + 1), self._n)
+        return A, b, c
+
+    def lifted(self, horizon: int) -> np.ndarray:
+        """The lifted matrix ``G`` of eq. 3.1, ``(N, N)`` lower triangular.
+
+        Built by propagating each input column forward in time; only for
+        analysis, the simulator never builds it.
+        """
+        A, b, c = self.matrices(horizon)
+        N = A.shape[0]
+        G = np.zeros((N, N))
+        X = np.zeros((self._n, N))  # column s: Φ(t, s+1) b(s) for the current t
+        for t in range(N):
+            X[:, t] = b[t]
+            G[t, : t + 1] = c[t] @ X[:, : t + 1]
+            if t + 1 < N:
+                X[:, : t + 1] = A[t + 1] @ X[:, : t + 1]
+        return G
+
+    def iocp(self, horizon: int) -> np.ndarray:
+        """The true IOCPs ``c(t+1) b(t)``, ``t = 0..N-1`` (for checking only)."""
+        _, b, c = self.matrices(horizon)
+        return np.einsum("ti,ti->t", c, b)
+
+    def __repr__(self) -> str:
+        return f"LTVAgent(n={self._n})"

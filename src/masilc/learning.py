@@ -1,0 +1,150 @@
+"""The distributed ILC law with the reciprocal IOCP as learning gain.
+
+Consensus error (eq. 3.12), for agent j at time t+1::
+
+    ξ_j(t+1) = Σ_i a_{j,i} (y_i(t+1) − y_j(t+1)) + s_j (y_d(t+1) − y_j(t+1))
+
+and the update (eqs. 3.14 and 4.16)::
+
+    u_{j,k+1}(t) = u_{j,k}(t) + ξ_{j,k}(t+1) / ĝ_j(t),    t = 0..N-1.
+
+Signals use masilc's convention: ``u[j, t]`` at t = 0..N-1 and
+``y[j, i] = y_j(i+1)``, so ξ[j, t] (= ξ_j(t+1)) and ĝ[j, t] line up
+index by index.
+
+Two paths give the same numbers: :func:`agent_consensus_error` and
+:func:`agent_update` need only one agent's own data and its neighbours'
+outputs (what a hardware loop on one agent has); :func:`consensus_error`
+and :meth:`ReciprocalIOCPLaw.step` do all agents at once, ξ = −L y + S(y_d − y)
+= P e (eq. 3.18).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validation import as_float_array, check_shape
+from .errors import MasilcError
+from .identification import IdentificationResult
+from .topology import Topology
+
+__all__ = ["consensus_error", "agent_consensus_error", "agent_update", "ReciprocalIOCPLaw", "LawState"]
+
+
+def consensus_error(outputs: np.ndarray, reference: np.ndarray, topology: Topology) -> np.ndarray:
+    """ξ for all agents, eq. 3.12 in the form ξ = P e (eq. 3.18).
+
+    Parameters
+    ----------
+    outputs : ndarray, shape (M, N)
+    reference : ndarray, shape (N,)
+        y_d(t), t = 1..N.
+    topology : Topology
+
+    Returns
+    -------
+    ndarray, shape (M, N)
+    """
+    y = np.asarray(outputs, dtype=float)
+    s = topology.pinning[:, None]
+    return -(topology.laplacian_sparse @ y) + s * (np.asarray(reference)[None, :] - y)
+
+
+def agent_consensus_error(own_output, neighbour_outputs, neighbour_weights, pinning: float, reference) -> np.ndarray:
+    """ξ_j for one agent, eq. 3.12, from its own and its neighbours' outputs.
+
+    Parameters
+    ----------
+    own_output : array_like, shape (N,)
+        y_j.
+    neighbour_outputs : array_like, shape (k, N)
+        y_i of the k agents that agent j receives from.
+    neighbour_weights : array_like, shape (k,)
+        a_{j,i} >= 0.
+    pinning : float
+        s_j (0 if agent j does not see the leader).
+    reference : array_like, shape (N,)
+        y_d; only used when ``pinning`` > 0.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    y = np.asarray(own_output, dtype=float)
+    Yn = np.asarray(neighbour_outputs, dtype=float).reshape(-1, y.shape[0])
+    w = np.asarray(neighbour_weights, dtype=float).reshape(-1)
+    if w.shape[0] != Yn.shape[0]:
+        raise MasilcError(f"neighbour_weights: expected {Yn.shape[0]} weights, got {w.shape[0]}")
+    xi = w @ (Yn - y[None, :])
+    if pinning:
+        xi = xi + pinning * (np.asarray(reference, dtype=float) - y)
+    return xi
+
+
+def agent_update(u, xi, iocp) -> np.ndarray:
+    """One agent's update, eq. 3.14: ``u + ξ / ĝ`` (element by element over t)."""
+    return np.asarray(u, dtype=float) + np.asarray(xi, dtype=float) / np.asarray(iocp, dtype=float)
+
+
+@dataclass(frozen=True)
+class LawState:
+    """What a law precomputes in :meth:`ReciprocalIOCPLaw.init`.
+
+    Attributes
+    ----------
+    gains : ndarray, shape (M, N)
+        The learning gains 1/ĝ_j(t) (the H(t) of eq. 3.19).
+    reference : ndarray, shape (N,)
+    topology : Topology
+    """
+
+    gains: np.ndarray
+    reference: np.ndarray
+    topology: Topology
+
+
+@dataclass(frozen=True)
+class ReciprocalIOCPLaw:
+    """The paper's law, eqs. 3.14 (noise-free) and 4.16 (with noise).
+
+    The learning gain is the reciprocal of the identified IOCP; the law has
+    no tuning parameters.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from masilc import Topology, ReciprocalIOCPLaw
+    >>> topo = Topology([[0.0]], [1.0])
+    >>> law = ReciprocalIOCPLaw()
+    >>> state = law.init(np.array([[2.0, 2.0]]), np.array([1.0, 1.0]), topo)
+    >>> u_next, xi = law.step(state, np.zeros((1, 2)), np.zeros((1, 2)))
+    >>> u_next
+    array([[0.5, 0.5]])
+    """
+
+    name = "reciprocal-iocp"
+
+    def init(self, iocp, reference, topology: Topology) -> LawState:
+        """Precompute the gains from identified IOCPs ``(M, N)`` (or an IdentificationResult)."""
+        if isinstance(iocp, IdentificationResult):
+            iocp = iocp.iocp
+        g = as_float_array(iocp, "iocp", ndim=2)
+        M, N = g.shape
+        if M != topology.n_agents:
+            raise MasilcError(f"iocp: {M} agents but the topology has {topology.n_agents}")
+        if np.any(g == 0):
+            j, t = np.argwhere(g == 0)[0]
+            raise MasilcError(f"iocp: zero IOCP for agent {j + 1} at t = {t}; its reciprocal gain is undefined")
+        ref = check_shape(as_float_array(reference, "reference", ndim=1), (N,), "reference")
+        return LawState(gains=1.0 / g, reference=ref, topology=topology)
+
+    def step(self, state: LawState, inputs: np.ndarray, outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """All agents at once: returns ``(u_{k+1}, ξ_k)``, both ``(M, N)``."""
+        xi = consensus_error(outputs, state.reference, state.topology)
+        return inputs + state.gains * xi, xi
+
+    def learning_gains(self, state: LawState) -> np.ndarray:
+        """The diagonal learning gains ``(M, N)`` used by :mod:`masilc.analysis`."""
+        return state.gains
