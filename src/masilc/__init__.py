@@ -7,7 +7,7 @@ then learn with the reciprocal IOCP as gain (eqs. 3.14 and 4.16).
 """
 
 from .agents import LTVAgent
-from .analysis import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm
+from .analysis import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
 from .errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
 from .history import History
 from .identification import IdentificationPlan, IdentificationResult, estimate_iocp, identify, plan_identification
@@ -24,7 +24,7 @@ __all__ = [
     "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History",
     "identify", "plan_identification", "estimate_iocp", "IdentificationPlan", "IdentificationResult",
     "ReciprocalIOCPLaw", "consensus_error", "agent_consensus_error", "agent_update",
-    "ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm",
+    "ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors",
     "NoiseModel", "NoNoise", "GaussianNoise", "UniformNoise", "TruncatedGaussianNoise", "make_noise",
     "Plant", "NoiseFreePlant", "TrialFunctionPlant", "run_trials",
     "MasilcError", "AssumptionError", "IdentificationError", "ConvergenceWarning",

@@ -32,7 +32,7 @@ from ._validation import as_float_array, check_shape
 from .errors import ConvergenceWarning
 from .topology import Topology
 
-__all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm"]
+__all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors"]
 
 #: Up to this many rows (M·N), T is built densely for its 2-norm.
 DENSE_MAP_LIMIT = 4000
@@ -94,6 +94,34 @@ def monotonic_norm(lifted, gains, P) -> float:
 
     op = LinearOperator((M * N, M * N), matvec=matvec, rmatvec=rmatvec, dtype=float)
     return float(svds(op, k=1, return_singular_vectors=False, random_state=0)[0])
+
+
+def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarray:
+    """Predicted noise-free errors e_k = T^k e_0 for k = 0..K, ``(K+1, M, N)``.
+
+    Iterates the error recursion of eq. 3.21 directly (no plant trials), so
+    a user can see from identified data how learning will go before
+    spending trials on it.
+
+    Parameters
+    ----------
+    lifted : ndarray, shape (M, N, N)
+    gains : ndarray, shape (M, N)
+    P : ndarray, shape (M, M)
+    initial_error : ndarray, shape (M, N)
+        e_0 = y_d − y_0, e.g. from the identification's base trial.
+    iterations : int
+        K.
+    """
+    G, h, P = _checked(lifted, gains, P)
+    e = check_shape(as_float_array(initial_error, "initial_error", ndim=2), h.shape, "initial_error")
+    out = np.empty((int(iterations) + 1, *h.shape))
+    out[0] = e
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(1, out.shape[0]):
+            e = e - np.einsum("jts,js->jt", G, h * (P @ e))
+            out[k] = e
+    return out
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,8 @@ from typing import Callable
 
 import numpy as np
 
+from .errors import MasilcError
+
 __all__ = ["FormulaError", "Formula", "evaluate", "evaluate_entry"]
 
 MAX_LENGTH = 1000
@@ -55,7 +57,7 @@ _NODE_NAMES = {
 _Node = Callable[[np.ndarray], np.ndarray]
 
 
-class FormulaError(ValueError):
+class FormulaError(MasilcError):
     """A formula is malformed, uses something not allowed, or is not finite."""
 
 

@@ -1,0 +1,170 @@
+"""The ``masilc`` command line: it parses arguments and calls the library.
+
+Exit status: 0 on success, 2 on a bad file, a bad argument or a problem
+found while running (one line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+from . import __version__
+from .errors import AssumptionError, ConvergenceWarning, MasilcError
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's own errors exit 2 with one line too
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="masilc", description="Distributed data-driven ILC of multi-agent systems "
+                                           "with unknown input-output coupled parameters.")
+    p.add_argument("--version", action="version", version=f"masilc {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    r = sub.add_parser("run", help="identify the IOCPs and learn, from a scenario file",
+                       description="Run identification, then learning, and write summary.json, "
+                                   "history.npz and PNG figures into DIR.")
+    r.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file (or the name of a built-in one)")
+    r.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    r.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
+    r.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+
+    c = sub.add_parser("check", help="validate a scenario file and print its convergence figures",
+                       description="Validate SCENARIO; print M, N, rho, the spectral radius and whether "
+                                   "Assumption 1 and the paper's condition hold. Exit 0 if valid, 2 if not.")
+    c.add_argument("scenario", metavar="SCENARIO")
+
+    rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
+                        description="Run the paper's three examples from the shipped scenarios and write "
+                                    "Figures 2-10 and report.md into DIR.")
+    rp.add_argument("--out", required=True, metavar="DIR")
+    return p
+
+
+def _scenario_path(arg: str) -> Path:
+    from .scenario import builtin_scenario_path, builtin_scenarios
+
+    path = Path(arg)
+    if not path.exists() and arg in builtin_scenarios():
+        return builtin_scenario_path(arg)
+    return path
+
+
+def _progress(total: int, desc: str):
+    """A tqdm bar on a terminal, nothing otherwise; returns (callback, close)."""
+    if not sys.stderr.isatty():
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=desc, unit="it", file=sys.stderr, leave=False)
+
+    def callback(k, emax):
+        bar.set_postfix(error=f"{float(emax.max()):.3g}")
+        bar.update(1)
+
+    return callback, bar.close
+
+
+def _cmd_run(args) -> int:
+    from .results import write_run_outputs
+    from .runner import run
+    from .scenario import load_scenario
+
+    scenario = load_scenario(_scenario_path(args.scenario))
+    K = scenario.iterations if args.iterations is None else args.iterations
+    if K < 0:
+        raise MasilcError(f"--iterations: must be >= 0, got {K}")
+    if args.seed is not None and args.seed < 0:
+        raise MasilcError(f"--seed: must be >= 0, got {args.seed}")
+    seed = scenario.seed if args.seed is None else args.seed
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise MasilcError(f"--out: {out} exists and is not a directory")
+    callback, close = _progress(K + 1, scenario.name)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        try:
+            history = run(scenario.plant(seed), scenario.problem(), delta=scenario.delta, repeats=scenario.repeats,
+                          iterations=K, tolerance=scenario.tolerance, callback=callback,
+                          metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
+        finally:
+            close()
+    for w in caught:
+        print(f"masilc: warning: {w.message}", file=sys.stderr)
+    summary = write_run_outputs(history, out, name=scenario.name)
+    final = max(summary["final_error_max"])
+    print(f"{scenario.name}: M = {summary['agents']}, N = {summary['horizon']}, K = {summary['iterations']}, "
+          f"{summary['identification_trials']} identification + {summary['learning_trials']} learning trials; "
+          f"final max |e| = {final:.4g}; results in {out}")
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from .scenario import load_scenario
+
+    scenario = load_scenario(_scenario_path(args.scenario), check_reachable=False)
+    topo = scenario.topology
+    missing = topo.unreachable()
+    rho, srad = topo.rho, topo.spectral_radius
+    print(f"scenario: {scenario.name} ({scenario.source})")
+    print(f"agents M = {scenario.n_agents}, horizon N = {scenario.horizon}, iterations K = {scenario.iterations}")
+    print(f"rho = ||I - P||_2 = {rho:.4f}")
+    print(f"spectral radius of I - P = {srad:.4f}")
+    if missing:
+        print("Assumption 1 (leader reaches every agent): violated, unreachable agent(s) "
+              + ", ".join(str(j + 1) for j in missing))
+    else:
+        print("Assumption 1 (leader reaches every agent): holds")
+    print(f"paper's condition rho < 1: {'holds' if rho < 1 else 'fails'}")
+    print(f"asymptotic condition spectral radius < 1 (exact IOCPs): {'holds' if srad < 1 else 'fails'}")
+    if missing:
+        raise AssumptionError("Assumption 1 violated: the leader cannot reach agent(s) "
+                              + ", ".join(str(j + 1) for j in missing))
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise MasilcError(f"--out: {out} exists and is not a directory")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)  # the report states them
+        report = reproduce(out, progress=sys.stderr.isatty())
+    print(f"reproduced Examples 1-3: {len(report['figures'])} figures and report.md in {out}")
+    for claim in report["claims"]:
+        print(f"  [{claim['verdict']}] {claim['claim']}: {claim['measured']}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``masilc``; returns the exit status."""
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce}[args.command]
+    try:
+        return handler(args)
+    except MasilcError as exc:
+        print(f"masilc: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"masilc: error: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("masilc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

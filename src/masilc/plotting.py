@@ -1,0 +1,105 @@
+"""All of masilc's figures (matplotlib, no pyplot state; PNG files written atomically)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ._io import atomic_write
+from .history import History
+
+__all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_identified_iocp", "save_figure"]
+
+
+def save_figure(fig: Figure, path) -> Path:
+    """Save ``fig`` as PNG at ``path`` atomically."""
+    return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=120, bbox_inches="tight"))
+
+
+def _agent_label(j: int) -> str:
+    return f"Agent {j + 1}"
+
+
+def plot_tracking_error(history: History, path, *, title: str = "Tracking error of each agent",
+                        log: bool = True) -> Path:
+    """max_t |e_{j,k}(t)| against iteration k for each agent (Figures 2, 6, 9).
+
+    Measured errors are solid; noise-free errors, when the plant gives them, dashed.
+    """
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    k = np.arange(history.iterations + 1)
+    true = history.true_error_max
+    for j in range(history.inputs.shape[1]):
+        line, = ax.plot(k, history.error_max[:, j], label=_agent_label(j))
+        if true is not None and not np.array_equal(true, history.error_max):
+            ax.plot(k, true[:, j], "--", color=line.get_color(), alpha=0.7)
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("iteration k")
+    ax.set_ylabel(r"$\max_t |e_{j,k}(t)|$")
+    ax.set_title(title + (" (dashed: noise-free)" if true is not None and not np.array_equal(true, history.error_max) else ""))
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    return save_figure(fig, path)
+
+
+def plot_outputs(history: History, iterations: Sequence[int], path, *, title: str = "Outputs of the agents") -> Path:
+    """Measured outputs of every agent against y_d at the given iterations (Figures 3, 7, 10)."""
+    iterations = [k for k in iterations if k <= history.iterations] or [history.iterations]
+    fig = Figure(figsize=(6.4 * len(iterations), 4.0))
+    axes = np.atleast_1d(fig.subplots(1, len(iterations)))
+    t = np.arange(1, history.reference.shape[0] + 1)
+    for n, (ax, k) in enumerate(zip(axes, iterations)):
+        ax.plot(t, history.reference, "k-", lw=2, label="leader $y_d$")
+        for j in range(history.outputs.shape[1]):
+            ax.plot(t, history.outputs[k, j], "--", label=_agent_label(j))
+        prefix = f"({chr(ord('a') + n)}) " if len(iterations) > 1 else ""
+        ax.set_title(f"{prefix}{title}, iteration {k}")
+        ax.set_xlabel("t")
+        ax.set_ylabel("y")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize="small")
+    return save_figure(fig, path)
+
+
+def plot_iocp_curves(curves: Mapping[str, np.ndarray], path, *, title: str, ylabel: str,
+                     log: bool = False, references: Mapping[str, np.ndarray] | None = None) -> Path:
+    """One line per labelled curve over t = 0..N-1 (Figures 4, 5, 8); optional dotted reference lines."""
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    for label, values in curves.items():
+        line, = ax.plot(np.arange(len(values)), values, marker=".", label=label)
+        if references and label in references:
+            ax.plot(np.arange(len(values)), references[label], ":", color=line.get_color())
+    if log:
+        ax.set_yscale("log")
+    ax.set_xlabel("t")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    return save_figure(fig, path)
+
+
+def plot_identified_iocp(history: History, path) -> Path:
+    """The identified IOCPs ĝ_j(t) of every agent, with ±2 standard errors when Q > 1."""
+    ident = history.identification
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    t = np.arange(ident.iocp.shape[1])
+    se = ident.standard_error
+    for j in range(ident.iocp.shape[0]):
+        line, = ax.plot(t, ident.iocp[j], marker=".", label=_agent_label(j))
+        if se is not None:
+            ax.fill_between(t, ident.iocp[j] - 2 * se[j], ident.iocp[j] + 2 * se[j],
+                            color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("t")
+    ax.set_ylabel(r"$\hat g_j(t)$")
+    ax.set_title(f"Identified IOCPs (Q = {ident.repeats}, {ident.trials} trials)")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    return save_figure(fig, path)

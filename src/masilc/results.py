@@ -1,0 +1,81 @@
+"""Result files of a run: ``summary.json``, ``history.npz`` and PNG figures.
+
+Every file is written atomically (to a temporary file, then renamed), so a
+reader never finds a half-written ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ._io import atomic_write
+from .errors import MasilcError
+from .history import History
+from .plotting import plot_identified_iocp, plot_outputs, plot_tracking_error
+
+__all__ = ["summarize", "write_json", "write_run_outputs"]
+
+
+def _rows(arr) -> list | None:
+    return None if arr is None else np.asarray(arr, dtype=float).tolist()
+
+
+def summarize(history: History, *, name: str) -> dict:
+    """The facts of a run as plain JSON-able data (the ``summary.json`` of ``masilc run``)."""
+    ident = history.identification
+    M, N = ident.iocp.shape
+    summary = {
+        "name": name,
+        "agents": M,
+        "horizon": N,
+        "iterations": history.iterations,
+        "iterations_requested": history.metadata.get("iterations_requested", history.iterations),
+    }
+    if history.analysis is not None:
+        summary.update(history.analysis.to_dict())
+    summary.update({
+        "identification_trials": ident.trials,
+        "learning_trials": history.learning_trials,
+        "delta": _rows(ident.delta[0]) if np.all(ident.delta == ident.delta[0]) else _rows(ident.delta),
+        "repeats": ident.repeats,
+        "iocp": _rows(ident.iocp),
+    })
+    if ident.variance is not None:
+        summary["iocp_variance"] = _rows(ident.variance)
+    summary["error_max"] = _rows(history.error_max)
+    if history.true_error_max is not None:
+        summary["true_error_max"] = _rows(history.true_error_max)
+    summary["final_error_max"] = _rows(history.error_max[-1])
+    summary["metadata"] = history.metadata
+    return summary
+
+
+def write_json(data: dict, path) -> Path:
+    """Write strict JSON (no NaN/inf) atomically."""
+    try:
+        text = json.dumps(data, indent=2, allow_nan=False)
+    except ValueError as exc:
+        raise MasilcError(f"{path}: result holds a non-finite number ({exc})") from None
+    return atomic_write(path, lambda fh: fh.write(text + "\n"), binary=False)
+
+
+def write_run_outputs(history: History, out_dir, *, name: str, output_iterations=(5, None)) -> dict:
+    """Write summary.json, history.npz and figures into ``out_dir``; return the summary.
+
+    ``output_iterations`` lists the iterations whose outputs are plotted
+    (``None`` = the last one).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarize(history, name=name)
+    history.save(out / "history.npz")
+    plot_tracking_error(history, out / "tracking_error.png", title=f"{name}: tracking error")
+    ks = sorted({history.iterations if k is None else min(k, history.iterations) for k in output_iterations})
+    plot_outputs(history, ks, out / "outputs.png", title=name)
+    plot_identified_iocp(history, out / "iocp.png")
+    summary["files"] = ["summary.json", "history.npz", "tracking_error.png", "outputs.png", "iocp.png"]
+    write_json(summary, out / "summary.json")
+    return summary

@@ -1,0 +1,373 @@
+"""Scenario files: a whole ILC task as TOML (read with :mod:`tomllib`).
+
+Every field is validated; an error names the file, the field and what was
+expected, and unknown keys are refused.  Formula strings (numbers, ``t``,
+``pi``, ``e``, ``+ - * / **`` and a few functions) go through the safe
+evaluator of :mod:`masilc.formula`, never :func:`eval`.
+
+Layout (see the README for a full example)::
+
+    name, horizon, iterations, [tolerance], [description]
+    [reference]        expr = "..." | values = [...]             (t = 1..N)
+    [topology]         laplacian = [[...]] | adjacency = [[...]];  pinning = [...]
+    [[agents]]         A, b, c (entries: numbers or formulas in t), x0, u0, count
+                       | continuous = {A, B, C, dt, method}
+    [noise]            kind, std, bound, seed
+    [identification]   delta, repeats
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .agents import LTVAgent
+from .errors import AssumptionError, MasilcError
+from .formula import FormulaError, evaluate_entry
+from .noise import NoiseModel, make_noise
+from .runner import ILCProblem
+from .simulator import MultiAgentSystem
+from .topology import Topology
+
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "builtin_scenarios", "builtin_scenario_path"]
+
+_TOP = {"name", "description", "horizon", "iterations", "tolerance", "reference", "topology", "agents",
+        "noise", "identification"}
+_REFERENCE = {"expr", "values"}
+_TOPOLOGY = {"laplacian", "adjacency", "pinning"}
+_AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous"}
+_CONTINUOUS = {"A", "B", "C", "dt", "method"}
+_NOISE = {"kind", "std", "bound", "seed"}
+_IDENT = {"delta", "repeats"}
+
+
+class ScenarioError(MasilcError):
+    """A scenario file is malformed; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: agents, graph, task, noise and identification settings.
+
+    Attributes
+    ----------
+    name : str
+    horizon : int
+        N.
+    iterations : int
+        K.
+    reference : ndarray, shape (N,)
+    topology : Topology
+    agents : tuple of LTVAgent
+    u0 : ndarray, shape (M, N)
+    noise : NoiseModel
+    seed : int or None
+        Seed of the measurement noise.
+    delta : ndarray, shape (N,)
+    repeats : int
+        Q.
+    tolerance : float or None
+    source : str
+        Where the scenario came from.
+    """
+
+    name: str
+    horizon: int
+    iterations: int
+    reference: np.ndarray
+    topology: Topology
+    agents: tuple
+    u0: np.ndarray
+    noise: NoiseModel
+    seed: int | None
+    delta: np.ndarray
+    repeats: int
+    tolerance: float | None
+    source: str
+    description: str = ""
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.agents)
+
+    def plant(self, seed: int | None = None) -> MultiAgentSystem:
+        """The simulated plant; ``seed`` overrides the file's noise seed."""
+        return MultiAgentSystem(self.agents, self.horizon, noise=self.noise,
+                                rng=self.seed if seed is None else seed)
+
+    def problem(self) -> ILCProblem:
+        return ILCProblem(self.reference, self.topology, self.u0)
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenario files shipped with masilc."""
+    return sorted(p.name[:-5] for p in resources.files("masilc").joinpath("scenarios").iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def builtin_scenario_path(name: str) -> Path:
+    """Path of a shipped scenario, e.g. ``"example1"``."""
+    if name not in builtin_scenarios():
+        raise ScenarioError(f"no built-in scenario {name!r}; available: {', '.join(builtin_scenarios())}")
+    return Path(str(resources.files("masilc").joinpath("scenarios", f"{name}.toml")))
+
+
+def load_scenario(path, *, check_reachable: bool = True) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Raises
+    ------
+    ScenarioError
+        For an unreadable file, bad TOML or any invalid field.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{path}: is a directory, expected a TOML file") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
+    return parse_scenario(data, source=str(path), check_reachable=check_reachable)
+
+
+class _Fields:
+    """Validation helpers that prefix every message with the file and field."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def error(self, field: str, message: str) -> ScenarioError:
+        return ScenarioError(f"{self.source}: {field}: {message}")
+
+    def table(self, value, field: str, allowed: set[str]) -> dict:
+        if not isinstance(value, dict):
+            raise self.error(field, f"expected a table, got {_kind(value)}")
+        unknown = sorted(set(value) - allowed)
+        if unknown:
+            raise self.error(f"{field}.{unknown[0]}" if field else unknown[0],
+                             f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        return value
+
+    def integer(self, value, field: str, minimum: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.error(field, f"expected an integer, got {_kind(value)}")
+        if value < minimum:
+            raise self.error(field, f"must be >= {minimum}, got {value}")
+        return value
+
+    def number(self, value, field: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(field, f"expected a number, got {_kind(value)}")
+        value = float(value)
+        if not np.isfinite(value):
+            raise self.error(field, f"must be finite, got {value}")
+        if positive and value <= 0:
+            raise self.error(field, f"must be > 0, got {value}")
+        if nonnegative and value < 0:
+            raise self.error(field, f"must be >= 0, got {value}")
+        return value
+
+    def numbers(self, value, field: str, length: int | None = None) -> np.ndarray:
+        if not isinstance(value, list):
+            raise self.error(field, f"expected a list of numbers, got {_kind(value)}")
+        out = np.array([self.number(v, f"{field}[{i}]") for i, v in enumerate(value)], dtype=float)
+        if length is not None and out.shape[0] != length:
+            raise self.error(field, f"expected {length} numbers, got {out.shape[0]}")
+        return out
+
+    def matrix(self, value, field: str, rows: int | None = None, cols: int | None = None) -> list[list]:
+        if not isinstance(value, list) or not value or not all(isinstance(r, list) for r in value):
+            raise self.error(field, f"expected a matrix (a list of rows), got {_kind(value)}")
+        width = len(value[0])
+        for i, r in enumerate(value):
+            if len(r) != width:
+                raise self.error(f"{field}[{i}]", f"expected {width} entries like row 0, got {len(r)}")
+        if rows is not None and len(value) != rows:
+            raise self.error(field, f"expected {rows} rows, got {len(value)}")
+        if cols is not None and width != cols:
+            raise self.error(field, f"expected {cols} columns, got {width}")
+        return value
+
+    def entries(self, value, field: str, times: np.ndarray) -> np.ndarray:
+        """A vector or matrix of numbers/formulas evaluated at ``times``: shape (len(times), *shape)."""
+        shape = _shape(value)
+        arr = np.empty((len(times), *shape))
+        for idx in np.ndindex(*shape):
+            entry = value
+            for i in idx:
+                entry = entry[i]
+            where = f"{field}" + "".join(f"[{i}]" for i in idx)
+            try:
+                arr[(slice(None), *idx)] = evaluate_entry(entry, times, where=where)
+            except FormulaError as exc:
+                raise ScenarioError(f"{self.source}: {exc}") from None
+        return arr
+
+
+def _shape(value) -> tuple[int, ...]:
+    if isinstance(value, list) and value and isinstance(value[0], list):
+        return (len(value), len(value[0]))
+    return (len(value),)
+
+
+def _kind(value) -> str:
+    return {dict: "a table", list: "a list", str: "a string", bool: "a boolean"}.get(type(value), type(value).__name__)
+
+
+def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: bool = True) -> Scenario:
+    """Validate a scenario given as a dict (as :mod:`tomllib` returns it)."""
+    f = _Fields(source)
+    f.table(data, "", _TOP)
+    for key in ("name", "horizon", "iterations", "reference", "topology", "agents"):
+        if key not in data:
+            raise f.error(key, "required key is missing")
+    name = data["name"]
+    if not isinstance(name, str) or not name.strip():
+        raise f.error("name", f"expected a non-empty string, got {_kind(name)}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise f.error("description", f"expected a string, got {_kind(description)}")
+    N = f.integer(data["horizon"], "horizon", 1)
+    K = f.integer(data["iterations"], "iterations", 0)
+    tolerance = None if "tolerance" not in data else f.number(data["tolerance"], "tolerance", nonnegative=True)
+
+    reference = _reference(f, data["reference"], N)
+    agents, u0 = _agents(f, data["agents"], N)
+    M = len(agents)
+    topology = _topology(f, data["topology"], M, check_reachable)
+    noise, seed = _noise(f, data.get("noise", {}))
+    delta, repeats = _identification(f, data.get("identification", {}), N)
+    return Scenario(name=name, horizon=N, iterations=K, reference=reference, topology=topology,
+                    agents=tuple(agents), u0=u0, noise=noise, seed=seed, delta=delta, repeats=repeats,
+                    tolerance=tolerance, source=source, description=description)
+
+
+def _reference(f: _Fields, value, N: int) -> np.ndarray:
+    ref = f.table(value, "reference", _REFERENCE)
+    if ("expr" in ref) == ("values" in ref):
+        raise f.error("reference", "give exactly one of expr or values")
+    if "values" in ref:
+        return f.numbers(ref["values"], "reference.values", N)
+    if not isinstance(ref["expr"], str):
+        raise f.error("reference.expr", f"expected a formula string, got {_kind(ref['expr'])}")
+    return f.entries([ref["expr"]], "reference.expr", np.arange(1, N + 1))[:, 0]
+
+
+def _agents(f: _Fields, value, N: int):
+    if not isinstance(value, list) or not value:
+        raise f.error("agents", "expected one or more [[agents]] tables")
+    agents, u0_rows = [], []
+    for g, spec in enumerate(value):
+        where = f"agents[{g}]"
+        spec = f.table(spec, where, _AGENT)
+        count = f.integer(spec.get("count", 1), f"{where}.count", 1)
+        if "continuous" in spec:
+            extra = sorted({"A", "b", "c"} & set(spec))
+            if extra:
+                raise f.error(f"{where}.{extra[0]}", "give either A, b, c or continuous, not both")
+            agent = _continuous(f, spec["continuous"], f"{where}.continuous", spec.get("x0"))
+        else:
+            for key in ("A", "b", "c"):
+                if key not in spec:
+                    raise f.error(f"{where}.{key}", "required key is missing (or give continuous)")
+            A_raw = f.matrix(spec["A"], f"{where}.A")
+            n = len(A_raw)
+            f.matrix(spec["A"], f"{where}.A", n, n)
+            for key in ("b", "c"):
+                if not isinstance(spec[key], list) or len(spec[key]) != n or any(isinstance(v, list) for v in spec[key]):
+                    raise f.error(f"{where}.{key}", f"expected a list of {n} numbers or formulas (n = {n} from A)")
+            A = f.entries(A_raw, f"{where}.A", np.arange(N))
+            b = f.entries(spec["b"], f"{where}.b", np.arange(N))
+            c = f.entries(spec["c"], f"{where}.c", np.arange(1, N + 1))
+            x0 = None if "x0" not in spec else f.numbers(spec["x0"], f"{where}.x0", n)
+            agent = LTVAgent(A, b, c, x0=x0)
+        u0 = spec.get("u0", 0.0)
+        if isinstance(u0, list):
+            u0 = f.numbers(u0, f"{where}.u0", N)
+        else:
+            u0 = np.full(N, f.number(u0, f"{where}.u0"))
+        agents += [agent] * count
+        u0_rows += [u0] * count
+    return agents, np.stack(u0_rows)
+
+
+def _continuous(f: _Fields, value, where: str, x0):
+    spec = f.table(value, where, _CONTINUOUS)
+    for key in ("A", "B", "C", "dt"):
+        if key not in spec:
+            raise f.error(f"{where}.{key}", "required key is missing")
+    A_raw = f.matrix(spec["A"], f"{where}.A")
+    n = len(A_raw)
+    f.matrix(spec["A"], f"{where}.A", n, n)
+    probe = np.array([0.0, 1.0])
+    mats = {}
+    for key, raw in (("A", A_raw), ("B", spec["B"]), ("C", spec["C"])):
+        if key != "A" and (not isinstance(raw, list) or len(raw) != n or any(isinstance(v, list) for v in raw)):
+            raise f.error(f"{where}.{key}", f"expected a list of {n} numbers or formulas (n = {n} from A)")
+        vals = f.entries(raw, f"{where}.{key}", probe)
+        if not np.array_equal(vals[0], vals[1]):
+            raise f.error(f"{where}.{key}", "a continuous-time LTI matrix is constant: its formulas must not depend on t")
+        mats[key] = vals[0]
+    dt = f.number(spec["dt"], f"{where}.dt", positive=True)
+    method = spec.get("method", "zoh")
+    allowed = ("zoh", "foh", "bilinear", "euler", "backward_diff", "impulse")
+    if method not in allowed:
+        raise f.error(f"{where}.method", f"expected one of {', '.join(allowed)}, got {method!r}")
+    x0 = None if x0 is None else f.numbers(x0, where.replace(".continuous", ".x0"), n)
+    return LTVAgent.from_continuous(mats["A"], mats["B"], mats["C"], dt, x0=x0, method=method)
+
+
+def _topology(f: _Fields, value, M: int, check_reachable: bool) -> Topology:
+    topo = f.table(value, "topology", _TOPOLOGY)
+    if ("laplacian" in topo) == ("adjacency" in topo):
+        raise f.error("topology", "give exactly one of laplacian or adjacency")
+    if "pinning" not in topo:
+        raise f.error("topology.pinning", "required key is missing")
+    key = "laplacian" if "laplacian" in topo else "adjacency"
+    rows = f.matrix(topo[key], f"topology.{key}", M, M)
+    mat = np.stack([f.numbers(r, f"topology.{key}[{i}]") for i, r in enumerate(rows)])
+    pinning = f.numbers(topo["pinning"], "topology.pinning", M)
+    try:
+        if key == "laplacian":
+            return Topology(mat, pinning, check_reachable=check_reachable)
+        return Topology.from_adjacency(mat, pinning, check_reachable=check_reachable)
+    except AssumptionError as exc:
+        raise ScenarioError(f"{f.source}: topology: {exc}") from None
+    except MasilcError as exc:
+        raise f.error("topology", str(exc)) from None
+
+
+def _noise(f: _Fields, value) -> tuple[NoiseModel, int | None]:
+    spec = f.table(value, "noise", _NOISE)
+    kind = spec.get("kind", "none")
+    if not isinstance(kind, str):
+        raise f.error("noise.kind", f"expected a string, got {_kind(kind)}")
+    std = None if "std" not in spec else f.number(spec["std"], "noise.std", nonnegative=True)
+    bound = None if "bound" not in spec else f.number(spec["bound"], "noise.bound", positive=True)
+    seed = None if "seed" not in spec else f.integer(spec["seed"], "noise.seed", 0)
+    try:
+        return make_noise(kind, std=std, bound=bound), seed
+    except MasilcError as exc:
+        raise f.error("noise", str(exc)) from None
+
+
+def _identification(f: _Fields, value, N: int) -> tuple[np.ndarray, int]:
+    spec = f.table(value, "identification", _IDENT)
+    delta = spec.get("delta", 1.0)
+    if isinstance(delta, list):
+        delta = f.numbers(delta, "identification.delta", N)
+        if np.any(delta <= 0):
+            raise f.error("identification.delta", f"every value must be > 0, got {delta[delta <= 0][0]}")
+    else:
+        delta = np.full(N, f.number(delta, "identification.delta", positive=True))
+    repeats = f.integer(spec.get("repeats", 1), "identification.repeats", 1)
+    return delta, repeats
