@@ -31,7 +31,7 @@ MatrixSpec = "np.ndarray | Callable[[int], np.ndarray]"
 class _TimeSpec:
     """One of A, b, c given as a constant, a time stack or a callable of t."""
 
-    def __init__(self, value, name: str, kind: str):
+    def __init__(self, value, name: str, kind: str, n: int | None = None):
         self.name = name
         self.kind = kind  # "matrix" (n x n), "column" (n,), "row" (n,)
         if callable(value):
@@ -46,14 +46,19 @@ class _TimeSpec:
                 self.const, self.stack = None, check_shape(arr, (None, arr.shape[1], arr.shape[1]), name)
             else:
                 raise MasilcError(f"{name}: expected (n, n) or stacked (N, n, n), got shape {arr.shape}")
-        else:
-            vec_shape = (arr.size, 1) if kind == "column" else (1, arr.size)
-            if arr.ndim == 1 or (arr.ndim == 2 and arr.shape == vec_shape):
+            return
+        if arr.ndim == 1:
+            self.const, self.stack = arr, None
+        elif arr.ndim == 2:
+            # (n, 1) for b or (1, n) for c is a constant vector; otherwise a stack (N, n).
+            # A b of shape (N, 1) with n = 1 is a stack.
+            lead = arr.shape[1] if kind == "column" else arr.shape[0]
+            if lead == 1 and not (kind == "column" and n == 1):
                 self.const, self.stack = arr.reshape(-1), None
-            elif arr.ndim == 2:
-                self.const, self.stack = None, arr
             else:
-                raise MasilcError(f"{name}: expected (n,) or stacked (N, n), got shape {arr.shape}")
+                self.const, self.stack = None, arr
+        else:
+            raise MasilcError(f"{name}: expected (n,) or stacked (N, n), got shape {arr.shape}")
 
     @property
     def size(self) -> int | None:
@@ -116,12 +121,13 @@ class LTVAgent:
 
     def __init__(self, A, b, c, x0=None):
         self._A = _TimeSpec(A, "A", "matrix")
-        self._b = _TimeSpec(b, "b", "column")
-        self._c = _TimeSpec(c, "c", "row")
+        n = self._A.size
+        if n is None:
+            n = as_float_array(self._A.fn(0), "A(0)", ndim=2).shape[0]
+        self._b = _TimeSpec(b, "b", "column", n)
+        self._c = _TimeSpec(c, "c", "row", n)
         sizes = {s.name: s.size for s in (self._A, self._b, self._c) if s.size is not None}
-        if not sizes:
-            probe = as_float_array(self._A.fn(0), "A(0)", ndim=2)
-            sizes = {"A": probe.shape[0]}
+        sizes.setdefault("A", n)
         if len(set(sizes.values())) != 1:
             raise MasilcError(f"inconsistent state sizes: {', '.join(f'{k} gives n = {v}' for k, v in sizes.items())}")
         self._n = next(iter(sizes.values()))
