@@ -21,6 +21,9 @@ def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # as an ordinary open() would create it
         os.replace(tmp, path)
     except BaseException:
         try:

@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 from scipy.signal import cont2discrete
 
-from ._validation import as_float_array, check_shape, positive_int
+from ._validation import as_float_array, check_shape, finite_real, positive_int
 from .errors import MasilcError
 
 __all__ = ["LTVAgent"]
@@ -51,9 +51,9 @@ class _TimeSpec:
             self.const, self.stack = arr, None
         elif arr.ndim == 2:
             # (n, 1) for b or (1, n) for c is a constant vector; otherwise a stack (N, n).
-            # A b of shape (N, 1) with n = 1 is a stack.
+            # A b of shape (N, 1), N > 1, with n = 1 is a stack.
             lead = arr.shape[1] if kind == "column" else arr.shape[0]
-            if lead == 1 and not (kind == "column" and n == 1):
+            if lead == 1 and not (kind == "column" and n == 1 and arr.shape[0] > 1):
                 self.const, self.stack = arr.reshape(-1), None
             else:
                 self.const, self.stack = None, arr
@@ -156,10 +156,9 @@ class LTVAgent:
         check_shape(A, (n, n), "A")
         B = check_shape(as_float_array(B, "B").reshape(-1), (n,), "B")
         C = check_shape(as_float_array(C, "C").reshape(-1), (n,), "C")
-        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
-            raise MasilcError(f"dt: sample time must be a finite number > 0, got {dt!r}")
+        dt = finite_real(dt, "dt (sample time)", positive=True)
         try:
-            Ad, Bd, Cd, _, _ = cont2discrete((A, B[:, None], C[None, :], np.zeros((1, 1))), float(dt), method=method)
+            Ad, Bd, Cd, _, _ = cont2discrete((A, B[:, None], C[None, :], np.zeros((1, 1))), dt, method=method)
         except ValueError as exc:
             raise MasilcError(f"method: {exc}") from None
         return cls(Ad, Bd.reshape(-1), Cd.reshape(-1), x0=x0)

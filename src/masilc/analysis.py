@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, svds
 
-from ._validation import as_float_array, check_shape
+from ._validation import as_float_array, check_shape, positive_int
 from .errors import ConvergenceWarning
 from .topology import Topology
 
@@ -115,7 +115,8 @@ def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarr
     """
     G, h, P = _checked(lifted, gains, P)
     e = check_shape(as_float_array(initial_error, "initial_error", ndim=2), h.shape, "initial_error")
-    out = np.empty((int(iterations) + 1, *h.shape))
+    K = positive_int(iterations, "iterations K", minimum=0)
+    out = np.empty((K + 1, *h.shape))
     out[0] = e
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(1, out.shape[0]):

@@ -115,6 +115,10 @@ def _cmd_check(args) -> int:
     rho, srad = topo.rho, topo.spectral_radius
     print(f"scenario: {scenario.name} ({scenario.source})")
     print(f"agents M = {scenario.n_agents}, horizon N = {scenario.horizon}, iterations K = {scenario.iterations}")
+    noise = scenario.noise.params()
+    print("noise: " + ", ".join(f"{k} = {v}" for k, v in noise.items()) + f", seed = {scenario.seed}")
+    print(f"identification: delta in [{scenario.delta.min():g}, {scenario.delta.max():g}], Q = {scenario.repeats}, "
+          f"{scenario.repeats * (scenario.horizon + 1)} plant trials")
     print(f"rho = ||I - P||_2 = {rho:.4f}")
     print(f"spectral radius of I - P = {srad:.4f}")
     if missing:

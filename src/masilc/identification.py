@@ -165,14 +165,17 @@ def estimate_iocp(plan: IdentificationPlan, outputs, *, zero_tolerance: float = 
         and the gain 1/ĝ of eq. 3.14 would blow up.
     """
     M, N, Q = plan.n_agents, plan.horizon, plan.repeats
-    Y = check_shape(as_float_array(outputs, "outputs", ndim=3), (Q * (N + 1), M, N), "outputs")
+    Y = np.asarray(outputs, dtype=float)
+    check_shape(Y, (Q * (N + 1), M, N), "outputs")
+    if not np.all(np.isfinite(Y)):
+        raise MasilcError("outputs: non-finite values")
     Y = Y.reshape(Q, N + 1, M, N)
-    base = Y[:, 0]                                   # (Q, M, N)
-    diff = Y[:, 1:] - base[:, None]                  # (Q, s, M, t): trial s minus base
-    cols = diff.transpose(0, 2, 3, 1) / plan.delta[None, :, None, :]   # (Q, M, t, s)
-    t = np.arange(N)
-    experiments = cols[:, :, t, t]                   # (Q, M, N)
-    lifted = np.tril(cols.mean(axis=0))
+    base = Y[:, 0]                                              # (Q, M, N)
+    # trial t minus the base trial, at time t+1, divided by δ_t: (Q, M, N)
+    experiments = (np.diagonal(Y[:, 1:], axis1=1, axis2=3) - base) / plan.delta[None]
+    # Ĝ_j column s = mean over experiments of (trial s − base) / δ_s; averaged before differencing
+    diff = Y[:, 1:].mean(axis=0) - base.mean(axis=0)[None]     # (s, M, t)
+    lifted = np.tril(diff.transpose(1, 2, 0) / plan.delta[:, None, :])
     iocp = experiments.mean(axis=0)
     variance = experiments.var(axis=0, ddof=1) if Q > 1 else None
     _check_assumption2(iocp, experiments, lifted, zero_tolerance)

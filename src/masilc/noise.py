@@ -131,7 +131,7 @@ class TruncatedGaussianNoise(NoiseModel):
 def make_noise(kind: str = "none", *, std: float | None = None, bound: float | None = None) -> NoiseModel:
     """Build a noise model by name: "none", "gaussian", "uniform" or "truncated-gaussian"."""
     needs = {"none": (), "gaussian": ("std",), "uniform": ("bound",), "truncated-gaussian": ("std", "bound")}
-    if kind not in needs:
+    if not isinstance(kind, str) or kind not in needs:
         raise MasilcError(f"noise kind: expected one of {', '.join(needs)}, got {kind!r}")
     given = {"std": std, "bound": bound}
     for key in ("std", "bound"):

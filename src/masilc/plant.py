@@ -83,7 +83,13 @@ class TrialFunctionPlant:
         return self._n
 
     def run_trials(self, inputs: np.ndarray) -> np.ndarray:
-        return np.stack([np.asarray(self._trial(u.copy()), dtype=float) for u in inputs])
+        outputs = []
+        for i, u in enumerate(inputs):
+            y = np.asarray(self._trial(u.copy()), dtype=float)
+            if y.shape != (self._m, self._n):
+                raise MasilcError(f"plant outputs: trial {i}: expected shape ({self._m}, {self._n}), got {y.shape}")
+            outputs.append(y)
+        return np.stack(outputs)
 
 
 def run_trials(plant: Plant, inputs: np.ndarray, *, noise_free: bool = False) -> np.ndarray:

@@ -92,10 +92,12 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     --------
     >>> import numpy as np
     >>> from masilc import LTVAgent, MultiAgentSystem, Topology
-    >>> plant = MultiAgentSystem([LTVAgent([[0.5]], [1.0], [1.0])] * 2, horizon=5)
-    >>> topo = Topology([[0.5, -0.5], [-0.5, 0.5]], [0.5, 0.0])
-    >>> hist = run(plant, ILCProblem(np.ones(5), topo, u0=0.0), iterations=60)
-    >>> bool(hist.error_max[-1].max() < 1e-3)
+    >>> plant = MultiAgentSystem([LTVAgent([[0.3]], [1.0], [1.0])] * 2, horizon=5)
+    >>> topo = Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0])   # leader -> 1 -> 2
+    >>> hist = run(plant, ILCProblem(np.ones(5), topo, u0=0.0), iterations=30)
+    >>> hist.identification_trials, hist.learning_trials, hist.analysis.monotone
+    (6, 30, True)
+    >>> bool(hist.error_max[-1].max() < 1e-6)
     True
     """
     M, N = problem.n_agents, problem.horizon

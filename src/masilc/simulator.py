@@ -21,27 +21,29 @@ __all__ = ["MultiAgentSystem"]
 
 
 class _Group:
-    """Agents of one state size, stacked time-first: A (N, m, n, n), b/c (N, m, n)."""
+    """Agents of one state size, agents on the last (contiguous) axis:
+    A (N, n, n, m), b and c (N, n, m), x0 (n, m)."""
 
     def __init__(self, index: np.ndarray, agents: Sequence[LTVAgent], horizon: int):
         self.index = index
         mats = [a.matrices(horizon) for a in agents]
-        self.A = np.ascontiguousarray(np.stack([m[0] for m in mats], axis=1))
-        self.b = np.ascontiguousarray(np.stack([m[1] for m in mats], axis=1))
-        self.c = np.ascontiguousarray(np.stack([m[2] for m in mats], axis=1))
-        self.x0 = np.stack([a.x0 for a in agents])
+        self.A = np.ascontiguousarray(np.stack([m[0] for m in mats], axis=-1))
+        self.b = np.ascontiguousarray(np.stack([m[1] for m in mats], axis=-1))
+        self.c = np.ascontiguousarray(np.stack([m[2] for m in mats], axis=-1))
+        self.x0 = np.stack([a.x0 for a in agents], axis=-1)
 
     def simulate(self, u: np.ndarray) -> np.ndarray:
         """u (B, m, N) -> noise-free y (B, m, N)."""
         B, m, N = u.shape
-        x = np.broadcast_to(self.x0, (B, m, self.x0.shape[1])).copy()
-        y = np.empty((B, m, N))
+        ut = np.ascontiguousarray(u.transpose(2, 0, 1))           # (N, B, m)
+        x = np.broadcast_to(self.x0, (B, *self.x0.shape)).copy()  # (B, n, m)
+        y = np.empty((N, B, m))
         A, b, c = self.A, self.b, self.c
         for t in range(N):
             # x(t+1) = A(t) x(t) + b(t) u(t);  y(t+1) = c(t+1) x(t+1)
-            x = np.einsum("mij,bmj->bmi", A[t], x) + b[t] * u[:, :, t, None]
-            y[:, :, t] = np.einsum("mi,bmi->bm", c[t], x)
-        return y
+            x = np.einsum("ijm,bjm->bim", A[t], x) + b[t] * ut[t][:, None, :]
+            np.einsum("im,bim->bm", c[t], x, out=y[t])
+        return y.transpose(1, 2, 0)
 
 
 class MultiAgentSystem:
@@ -115,6 +117,8 @@ class MultiAgentSystem:
     def run_trials(self, inputs: np.ndarray) -> np.ndarray:
         """Measured outputs of eq. 4.1: noise-free outputs plus ω drawn from ``rng``."""
         y = self.noise_free_outputs(inputs)
+        if isinstance(self.noise, NoNoise):
+            return y
         return y + self.noise.sample(self.rng, y.shape)
 
     # Analysis only: the learning code never calls these.

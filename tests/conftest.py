@@ -1,0 +1,179 @@
+"""Shared fixtures for the masilc core tests.
+
+Everything here is written from the paper's text (Example 1, eqs. 5.1-5.4;
+Example 3, eqs. 5.9-5.10) and from eq. 2.1/3.1 directly, independently of
+masilc's own code paths, so that tests can compare masilc against it.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from masilc import LTVAgent, Topology
+
+# --------------------------------------------------------------------------
+# Example 1 (eqs. 5.1-5.4), written out from the paper
+
+
+def ex1_A(t):
+    """A(t) of eqs. 5.1-5.4 (the same for all four agents), t = sample index."""
+    return np.array([
+        [1.0, 0.009, 0.0],
+        [0.0, 1.0, 0.009],
+        [-0.0540, -0.2711, 0.237 - 0.27 * np.exp(-2.0 * t)],
+    ])
+
+
+EX1_B = np.array([0.0, 0.0, 0.009])
+
+
+def ex1_c(j, t):
+    """c_j(t) of eqs. 5.1-5.4, j = 0..3 (agent j+1)."""
+    e = np.exp(-2.0 * t)
+    return np.array([
+        [6.0, 30.0, 84.0 + 30.0 * e],
+        [6.0, 30.0, 55.0 + 30.0 * e],
+        [6.0, 30.0, 75.0 + 20.0 * e],
+        [6.0, 25.0, 60.0 + 30.0 * e],
+    ][j])
+
+
+EX1_L = np.array([
+    [0.4, -0.4, 0.0, 0.0],
+    [-0.2, 0.7, -0.5, 0.0],
+    [0.0, -0.2, 0.7, -0.5],
+    [0.0, 0.0, -0.2, 0.2],
+])
+EX1_S = np.array([0.2, 0.0, 0.0, 0.2])
+
+
+def ex1_reference(N=80, period=20.0):
+    t = np.arange(1, N + 1)
+    return 1.1 * np.sin(np.pi * t / period) + 0.25 * np.cos(np.pi * t / period)
+
+
+# --------------------------------------------------------------------------
+# Independent implementations of eq. 2.1 and eq. 3.1
+
+
+def stack_matrices(A_of_t, b_of_t, c_of_t, N):
+    """Stack A(t), b(t) for t = 0..N-1 and c(t) for t = 1..N (eq. 2.1's T and T+)."""
+    A = np.array([np.asarray(A_of_t(t), float) for t in range(N)])
+    b = np.array([np.asarray(b_of_t(t), float).reshape(-1) for t in range(N)])
+    c = np.array([np.asarray(c_of_t(t), float).reshape(-1) for t in range(1, N + 1)])
+    return A, b, c
+
+
+def lifted_by_products(A, b, c):
+    """G of eq. 3.1 as products of A's: G[i, s] = c(i+1) A(i) A(i-1) ... A(s+1) b(s).
+
+    ``A[t] = A(t)``, ``b[t] = b(t)`` for t = 0..N-1 and ``c[i] = c(i+1)``.
+    """
+    N, n = b.shape
+    G = np.zeros((N, N))
+    for i in range(N):
+        for s in range(i + 1):
+            Phi = np.eye(n)
+            for p in range(s + 1, i + 1):  # Φ(i+1, s+1) = A(i) ... A(s+1), eq. 3.16
+                Phi = A[p] @ Phi
+            G[i, s] = c[i] @ Phi @ b[s]
+    return G
+
+
+def loop_simulate(A, b, c, x0, u):
+    """Plain Python loop of eq. 2.1 for one agent and one trial: y[i] = y(i+1)."""
+    N = len(u)
+    x = np.array(x0, dtype=float).copy()
+    y = np.empty(N)
+    for t in range(N):
+        x = A[t] @ x + b[t] * u[t]
+        y[t] = c[t] @ x
+    return y
+
+
+def loop_simulate_all(mats, x0s, U):
+    """U (B, M, N) -> Y (B, M, N) by looping over trials and agents."""
+    U = np.asarray(U, float)
+    Y = np.empty_like(U)
+    for k in range(U.shape[0]):
+        for j, ((A, b, c), x0) in enumerate(zip(mats, x0s)):
+            Y[k, j] = loop_simulate(A, b, c, x0, U[k, j])
+    return Y
+
+
+def hand_error_map(G, h, P):
+    """T = I - blkdiag(G_j diag(h_j)) (P kron I_N), built with explicit blocks."""
+    M, N = h.shape
+    blk = np.zeros((M * N, M * N))
+    for j in range(M):
+        blk[j * N:(j + 1) * N, j * N:(j + 1) * N] = G[j] @ np.diag(h[j])
+    return np.eye(M * N) - blk @ np.kron(P, np.eye(N))
+
+
+@pytest.fixture(scope="session")
+def helpers():
+    """The independent reference implementations, as a namespace."""
+    return SimpleNamespace(
+        stack_matrices=stack_matrices,
+        lifted_by_products=lifted_by_products,
+        loop_simulate=loop_simulate,
+        loop_simulate_all=loop_simulate_all,
+        hand_error_map=hand_error_map,
+        ex1_A=ex1_A,
+        ex1_c=ex1_c,
+        ex1_reference=ex1_reference,
+    )
+
+
+@pytest.fixture(scope="session")
+def ex1():
+    """Example 1 of the paper: 4 agents, N = 80, the Figure 1 topology, y_d, u0 = 0.1, x0 = 0."""
+    N = 80
+    mats = [stack_matrices(ex1_A, lambda t: EX1_B, lambda t, j=j: ex1_c(j, t), N) for j in range(4)]
+    agents = [LTVAgent(A=ex1_A, b=EX1_B, c=(lambda t, j=j: ex1_c(j, t))) for j in range(4)]
+    G = np.array([lifted_by_products(*m) for m in mats])
+    iocp = np.array([[m[2][t] @ m[1][t] for t in range(N)] for m in mats])  # c(t+1) b(t)
+    return SimpleNamespace(
+        N=N, M=4, mats=mats, agents=agents, G=G, iocp=iocp,
+        L=EX1_L.copy(), S=EX1_S.copy(), P=EX1_L + np.diag(EX1_S),
+        topology=Topology(EX1_L, EX1_S),
+        reference=ex1_reference(N), u0=0.1, x0s=[np.zeros(3)] * 4,
+    )
+
+
+@pytest.fixture
+def ex1_plant(ex1):
+    from masilc import MultiAgentSystem
+
+    return MultiAgentSystem(ex1.agents, ex1.N)
+
+
+# --------------------------------------------------------------------------
+# Example 3: the Parrot AR yaw model (eqs. 5.7-5.10)
+
+
+@pytest.fixture(scope="session")
+def uav():
+    """Example 3: continuous model of eq. 5.9, its ZOH at Ts = 0.05 (via expm), N = 20."""
+    k, wn, zeta, Ts = 106.3128, 15.0994, 1.1002, 0.05
+    Ac = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -wn ** 2, -2.0 * zeta * wn]])
+    Bc = np.array([0.0, 0.0, k * wn ** 2])
+    Cc = np.array([1.0, 0.0, 0.0])
+    aug = np.zeros((4, 4))
+    aug[:3, :3] = Ac
+    aug[:3, 3] = Bc
+    E = expm(aug * Ts)
+    Ad, Bd = E[:3, :3], E[:3, 3]
+    N = 20
+    G = lifted_by_products(np.array([Ad] * N), np.array([Bd] * N), np.array([Cc] * N))
+    return SimpleNamespace(
+        k=k, wn=wn, zeta=zeta, Ts=Ts, Ac=Ac, Bc=Bc, Cc=Cc, Ad=Ad, Bd=Bd, N=N, M=4,
+        G1=G, iocp=float(Cc @ Bd),
+        agent=LTVAgent.from_continuous(Ac, Bc, Cc, Ts),
+        topology=Topology(EX1_L, EX1_S),
+        reference=ex1_reference(N, period=10.0), u0=0.03, noise_std=0.02,
+    )

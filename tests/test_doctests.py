@@ -1,0 +1,19 @@
+"""The runnable examples in the docstrings give what they show."""
+
+import doctest
+import importlib
+import warnings
+
+import pytest
+
+MODULES = ["agents", "analysis", "formula", "identification", "learning", "plant", "runner", "simulator", "topology"]
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_docstring_examples(name):
+    module = importlib.import_module(f"masilc.{name}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0, f"masilc.{name} has no examples"
+    assert result.failed == 0
