@@ -233,3 +233,15 @@ def test_installed_executable():
     res = subprocess.run([str(exe), "check", "/nonexistent.toml"], capture_output=True, text=True, timeout=120,
                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
     assert res.returncode == 2 and "Traceback" not in res.stderr and "no such file" in res.stderr
+
+
+def test_reproduce_example3_prediction_matches_the_plant(reproduced):
+    """Two paths to the same fact: e_k = T^k e_0 from identified data, and the learning loop on the plant."""
+    _, report = reproduced
+    n3 = report["numbers"]["example3"]
+    assert n3["analysis"]["monotonic_norm"] > 1 > n3["analysis"]["asymptotic_rate"]
+    assert n3["predicted_below_1e-3_iteration"] == n3["noise_free_run_below_1e-3_iteration"]
+    assert n3["predicted_peak_iteration"] == n3["noise_free_run_peak_iteration"]
+    assert n3["noise_free_run_final"] < 1e-6
+    verdict = [c for c in report["claims"] if c["claim"].startswith("Example 3: after 60")][0]["verdict"]
+    assert verdict == ("agrees" if n3["approaches_reference"] else "not borne out")

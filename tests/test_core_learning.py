@@ -157,3 +157,13 @@ def test_single_agent_scalar_law_converges_geometrically():
     e = h.errors[:, 0]
     for k in range(10):
         np.testing.assert_allclose(e[k + 1], 0.5 * e[k], rtol=1e-12, atol=1e-15)
+
+
+def test_consensus_error_vanishes_exactly_at_the_reference(ex1):
+    """Decimal Laplacians have row sums of ~1e-17 in floating point; ξ must still be 0 when y = y_d."""
+    from masilc import consensus_error
+
+    assert np.abs(ex1.topology.laplacian.sum(axis=1)).max() > 0      # the residue is really there
+    y = np.tile(1e12 * ex1.reference, (ex1.M, 1))
+    xi = consensus_error(y, 1e12 * ex1.reference, ex1.topology)
+    assert np.all(xi == 0.0)

@@ -15,8 +15,7 @@ index by index.
 Two paths give the same numbers: :func:`agent_consensus_error` and
 :func:`agent_update` need only one agent's own data and its neighbours'
 outputs (what a hardware loop on one agent has); :func:`consensus_error`
-and :meth:`ReciprocalIOCPLaw.step` do all agents at once, ξ = −L y + S(y_d − y)
-= P e (eq. 3.18).
+and :meth:`ReciprocalIOCPLaw.step` do all agents at once, ξ = P e (eq. 3.18).
 """
 
 from __future__ import annotations
@@ -34,7 +33,12 @@ __all__ = ["consensus_error", "agent_consensus_error", "agent_update", "Reciproc
 
 
 def consensus_error(outputs: np.ndarray, reference: np.ndarray, topology: Topology) -> np.ndarray:
-    """ξ for all agents, eq. 3.12 in the form ξ = P e (eq. 3.18).
+    """ξ for all agents, eq. 3.12 evaluated as ξ = P e with e = y_d − y (eqs. 3.13, 3.18).
+
+    The error form is the numerically sound one: a Laplacian typed in
+    decimals (0.7 = 0.2 + 0.5) has row sums of about 1e-17 rather than 0 in
+    floating point, and −L y + S(y_d − y) then carries that residue times
+    |y| into every update; P e vanishes exactly as e does.
 
     Parameters
     ----------
@@ -47,9 +51,8 @@ def consensus_error(outputs: np.ndarray, reference: np.ndarray, topology: Topolo
     -------
     ndarray, shape (M, N)
     """
-    y = np.asarray(outputs, dtype=float)
-    s = topology.pinning[:, None]
-    return -(topology.laplacian_sparse @ y) + s * (np.asarray(reference)[None, :] - y)
+    e = np.asarray(reference, dtype=float)[None, :] - np.asarray(outputs, dtype=float)
+    return topology.P_sparse @ e
 
 
 def agent_consensus_error(own_output, neighbour_outputs, neighbour_weights, pinning: float, reference) -> np.ndarray:

@@ -204,13 +204,17 @@ def reproduce(out_dir, *, progress: bool = False) -> dict:
     numbers["example3"] = _study_numbers(study3)
     numbers["example3"].update(_explain_example3(sc3, h3))
     n3 = numbers["example3"]
+    e3 = h3.error_max.max(axis=1)
+    # "Approaches y_d with a bounded error": below its initial value at k = 60 and never far above it.
+    approaches = bool(e3[60] < e3[0] and e3.max() < 10 * e3[0])
+    n3["approaches_reference"] = approaches
     claims.append(_claim(
         "Example 3: after 60 iterations the UAVs approach y_d with a bounded error",
         "approach y_d, bounded error",
-        f"max_t|e| {_fmt(h3.error_max[0].max())} (k = 0), peak {_fmt(n3['measured_peak'])} (k = {n3['measured_peak_iteration']}), "
-        f"{_fmt(h3.error_max[60].max())} at k = 60",
-        "not borne out",
-        "See 'Why Example 3 does not converge' below."))
+        f"max_t|e| {_fmt(e3[0])} (k = 0), peak {_fmt(n3['measured_peak'])} (k = {n3['measured_peak_iteration']}), "
+        f"{_fmt(e3[60])} at k = 60",
+        "agrees" if approaches else "not borne out",
+        "" if approaches else "See 'Why Example 3 does not converge' below."))
 
     report = {"claims": claims, "numbers": numbers, "figures": figures}
     write_json(report, out / "report.json")
@@ -271,10 +275,17 @@ def _explain_example3(sc: Scenario, hist) -> dict:
     pred = np.abs(predict_errors(ident.lifted, 1.0 / ident.iocp, sc.topology.P, e0, LONG_RUN)).max(axis=(1, 2))
     below = np.flatnonzero((pred < pred[0]) & (np.arange(pred.size) > np.argmax(pred)))
     tiny = np.flatnonzero(pred < 1e-3)
-    # The same agents without noise: the learning loop itself, in floating point.
+    # The same learning loop run much longer: on the agents without noise, and with the scenario's noise.
     clean = MultiAgentSystem(sc.agents, sc.horizon)
-    hc = run(clean, sc.problem(), iterations=LONG_RUN, analysis=False)
-    ec = hc.error_max.max(axis=1)
+    ec = run(clean, sc.problem(), iterations=LONG_RUN, analysis=False).error_max.max(axis=1)
+    noisy = run(sc.plant(), sc.problem(), delta=sc.delta, repeats=sc.repeats, iterations=LONG_RUN, analysis=False)
+    en = noisy.true_error_max.max(axis=1)
+
+    def first(mask):
+        idx = np.flatnonzero(mask)
+        return int(idx[0]) if idx.size else None
+
+    after_peak = np.arange(LONG_RUN + 1) > np.argmax(ec)
     # The exact input that tracks y_d: u_d = G^{-1} y_d (lifted model, one agent).
     G = clean.lifted()[0]
     u_d = np.linalg.solve(G, sc.reference - clean.noise_free_outputs(np.zeros((1, sc.n_agents, sc.horizon)))[0, 0])
@@ -292,14 +303,18 @@ def _explain_example3(sc: Scenario, hist) -> dict:
         "predicted_error_iteration_60": float(pred[60]),
         "predicted_below_initial_iteration": int(below[0]) if below.size else None,
         "predicted_below_1e-3_iteration": int(tiny[0]) if tiny.size else None,
-        "noise_free_run_iterations": LONG_RUN,
-        "noise_free_run_peak": float(ec.max()), "noise_free_run_final": float(ec[-1]),
-        "noise_free_run_min_after_peak": float(ec[int(ec.argmax()):].min()),
+        "long_run_iterations": LONG_RUN,
+        "noise_free_run_peak": float(ec.max()), "noise_free_run_peak_iteration": int(ec.argmax()),
+        "noise_free_run_below_initial_iteration": first(after_peak & (ec < ec[0])),
+        "noise_free_run_below_1e-3_iteration": first(ec < 1e-3),
+        "noise_free_run_final": float(ec[-1]),
+        "noisy_run_final": float(en[-1]), "noisy_run_min_after_k60": float(en[60:].min()),
     }
 
 
 def _markdown(report: dict, sc2: Scenario, sc3: Scenario) -> str:
-    n1, n2, n3 = (report["numbers"][k] for k in ("example1", "example2", "example3"))
+    """The report as markdown; the Example 3 explanation only when its claim fails."""
+    n2, n3 = report["numbers"]["example2"], report["numbers"]["example3"]
     lines = [
         "# masilc: the paper's Section 5, reproduced",
         "",
@@ -313,7 +328,6 @@ def _markdown(report: dict, sc2: Scenario, sc3: Scenario) -> str:
         lines.append("| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |")
     lines += ["", "Notes:", ""]
     lines += [f"- {c['claim']}: {c['note']}" for c in report["claims"] if c["note"]]
-    a3 = n3["analysis"]
     lines += [
         "",
         "## Settings the paper leaves open",
@@ -324,6 +338,21 @@ def _markdown(report: dict, sc2: Scenario, sc3: Scenario) -> str:
         f"{sc3.delta[0]:g} and Q = {sc3.repeats}; noise seed {sc3.seed}; t in y_d is the sample index 1..20.",
         "- Figures 4, 5 and 8 come from identification runs of their own (seeds 21 and 31), one per delta.",
         "",
+    ]
+    if not n3["approaches_reference"]:
+        lines += _why_example3(n3)
+    lines += [
+        "## Figures",
+        "",
+    ]
+    lines += [f"- `{f}`" for f in report["figures"]]
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _why_example3(n3: dict) -> list[str]:
+    a3 = n3["analysis"]
+    return [
         "## Why Example 3 does not converge",
         "",
         f"The paper's condition holds (rho = {a3['rho']:.4f} < 1) and so does the exact asymptotic condition "
@@ -343,21 +372,19 @@ def _markdown(report: dict, sc2: Scenario, sc3: Scenario) -> str:
         f"iteration {n3['predicted_below_1e-3_iteration']}.",
         f"- Measured on the simulated UAVs with noise: peak {n3['measured_peak']:.3g} at iteration "
         f"{n3['measured_peak_iteration']}, {n3['measured_error_max_iteration_60']:.3g} at iteration 60.",
-        f"- Even without noise, the learning loop run on the plant for {n3['noise_free_run_iterations']} iterations "
-        f"peaks at {n3['noise_free_run_peak']:.3g} and ends at {n3['noise_free_run_final']:.3g} "
-        f"(lowest after the peak {n3['noise_free_run_min_after_peak']:.3g}): during the transient the inputs reach "
-        "about 1e15, and floating-point rounding of that size, amplified by the same transient, keeps the loop from "
-        "settling. Measurement noise of std 0.02 is amplified the same way (the bound of Theorem 4 is finite but "
-        "astronomically large here).",
+        f"- Run on the simulated UAVs without noise for {n3['long_run_iterations']} iterations, the learning loop "
+        f"follows that prediction: peak {n3['noise_free_run_peak']:.3g} at iteration {n3['noise_free_run_peak_iteration']}, "
+        f"below the initial error at iteration {n3['noise_free_run_below_initial_iteration']}, below 1e-3 at iteration "
+        f"{n3['noise_free_run_below_1e-3_iteration']}, {n3['noise_free_run_final']:.3g} at the end.",
+        f"- With the noise of the example (std 0.02), every trial's noise enters xi and is amplified by the same "
+        f"transient: after {n3['long_run_iterations']} iterations the noise-free part of the error is still "
+        f"{n3['noisy_run_final']:.3g} (lowest after iteration 60: {n3['noisy_run_min_after_k60']:.3g}). The bound of "
+        "Theorem 4 is finite but astronomically large here.",
         "",
         "A faithful implementation of the law (4.16) on the model (5.10) as printed therefore does not give "
         "Figures 9-10, and the paper reports no setting that would change this. The example has not been tuned "
-        "to match them. Where the plant's lifted matrix is this far from its diagonal, a law that uses the "
-        "whole identified matrix (the columns masilc keeps in IdentificationResult.lifted) is the remedy.",
-        "",
-        "## Figures",
+        "to match them. Where the plant's lifted matrix is this far from its diagonal, laws that use the "
+        "whole identified matrix (the columns masilc keeps in IdentificationResult.lifted) are the natural "
+        "next step; they are not part of the paper's method and not used here.",
         "",
     ]
-    lines += [f"- `{f}`" for f in report["figures"]]
-    lines.append("")
-    return "\n".join(lines)
