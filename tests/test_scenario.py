@@ -134,3 +134,12 @@ def test_adjacency_equals_laplacian(tmp_path):
     adj = MINIMAL.replace("laplacian = [[0.5, -0.5], [-0.5, 0.5]]", "adjacency = [[0, 0.5], [0.5, 0]]")
     a, b = load_scenario(write(tmp_path, adj, "a.toml")), load_scenario(write(tmp_path, MINIMAL, "b.toml"))
     np.testing.assert_array_equal(a.topology.laplacian, b.topology.laplacian)
+
+
+def test_safety_table(tmp_path):
+    sc = load_scenario(write(tmp_path, MINIMAL.replace("[[agents]]", "[safety]\ninput_limit = 3.5\n\n[[agents]]")))
+    assert sc.safeguards.input_limit == 3.5 and sc.safeguards.error_limit is None
+    with pytest.raises(ScenarioError, match=r"safety.max_input: unknown key"):
+        load_scenario(write(tmp_path, MINIMAL.replace("[[agents]]", "[safety]\nmax_input = 3\n\n[[agents]]")))
+    with pytest.raises(ScenarioError, match=r"safety.error_limit: must be > 0"):
+        load_scenario(write(tmp_path, MINIMAL.replace("[[agents]]", "[safety]\nerror_limit = 0\n\n[[agents]]")))

@@ -15,13 +15,14 @@ from .learning import ReciprocalIOCPLaw, agent_consensus_error, agent_update, co
 from .noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
 from .plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
 from .runner import ILCProblem, run
+from .safety import Safeguards
 from .simulator import MultiAgentSystem
 from .topology import Topology
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History",
+    "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards",
     "identify", "plan_identification", "estimate_iocp", "IdentificationPlan", "IdentificationResult",
     "ReciprocalIOCPLaw", "consensus_error", "agent_consensus_error", "agent_update",
     "ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors",

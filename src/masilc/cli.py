@@ -92,13 +92,18 @@ def _cmd_run(args) -> int:
         warnings.simplefilter("always", ConvergenceWarning)
         try:
             history = run(scenario.plant(seed), scenario.problem(), delta=scenario.delta, repeats=scenario.repeats,
-                          iterations=K, tolerance=scenario.tolerance, callback=callback,
+                          iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards,
+                          callback=callback,
                           metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
         finally:
             close()
     for w in caught:
         print(f"masilc: warning: {w.message}", file=sys.stderr)
     summary = write_run_outputs(history, out, name=scenario.name)
+    meta = history.metadata
+    if meta["stop_reason"] in ("input_limit", "error_limit"):
+        print(f"masilc: warning: learning stopped after iteration {history.iterations}: {meta['stop_detail']}",
+              file=sys.stderr)
     final = max(summary["final_error_max"])
     print(f"{scenario.name}: M = {summary['agents']}, N = {summary['horizon']}, K = {summary['iterations']}, "
           f"{summary['identification_trials']} identification + {summary['learning_trials']} learning trials; "

@@ -33,6 +33,7 @@ def summarize(history: History, *, name: str) -> dict:
         "horizon": N,
         "iterations": history.iterations,
         "iterations_requested": history.metadata.get("iterations_requested", history.iterations),
+        "stop_reason": history.metadata.get("stop_reason", "completed"),
     }
     if history.analysis is not None:
         summary.update(history.analysis.to_dict())

@@ -16,9 +16,10 @@ from ._validation import as_float_array, check_shape, finite_real, per_agent_tim
 from .analysis import analyze
 from .errors import MasilcError
 from .history import History
-from .identification import IdentificationResult, identify
+from .identification import IdentificationResult, identify, plan_identification
 from .learning import ReciprocalIOCPLaw
 from .plant import NoiseFreePlant, Plant, run_trials
+from .safety import Safeguards
 from .topology import Topology
 
 __all__ = ["ILCProblem", "run"]
@@ -61,8 +62,8 @@ class ILCProblem:
 
 def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int = 1, iterations: int = 40,
         tolerance: float | None = None, identification: IdentificationResult | None = None,
-        analysis: bool = True, callback: Callable[[int, np.ndarray], None] | None = None,
-        metadata: dict | None = None) -> History:
+        analysis: bool = True, safeguards: Safeguards | None = None,
+        callback: Callable[[int, np.ndarray], None] | None = None, metadata: dict | None = None) -> History:
     """Identify the IOCPs, then learn for up to K iterations.
 
     Parameters
@@ -83,6 +84,13 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         Reuse an earlier identification instead of running one.
     analysis : bool
         Compute the convergence figures from the identified data.
+    safeguards : Safeguards, optional
+        Input and error limits checked around every trial.  Identification
+        inputs beyond the input limit raise :class:`MasilcError` before any
+        trial; a learning update beyond it, or a measured error beyond the
+        error limit, stops the run.  ``history.metadata["stop_reason"]``
+        says why a run ended: "completed", "tolerance", "input_limit" or
+        "error_limit" (with ``stop_detail``).
     callback : callable, optional
         ``callback(k, error_max)`` after each measured iteration (for progress).
     metadata : dict, optional
@@ -110,19 +118,30 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     if tolerance is not None:
         tolerance = finite_real(tolerance, "tolerance", nonnegative=True)
     law = ReciprocalIOCPLaw() if law is None else law
+    guard = Safeguards() if safeguards is None else safeguards
+    if not isinstance(guard, Safeguards):
+        raise MasilcError(f"safeguards: expected a Safeguards, got {type(guard).__name__}")
 
     if identification is None:
+        plan = plan_identification(problem.u0, delta, repeats)
+        problem_inputs = guard.input_violation(plan.experiment_inputs())
+        if problem_inputs:
+            raise MasilcError(f"identification: u0 + delta would send {problem_inputs}; lower delta or u0")
         identification = identify(plant, problem.u0, delta, repeats)
         first = identification.base_outputs[0]
         learning_trials = 0
     else:
         check_shape(identification.iocp, (M, N), "identification.iocp")
+        violation = guard.input_violation(problem.u0)
+        if violation:
+            raise MasilcError(f"u0: would send {violation}")
         first = run_trials(plant, problem.u0[None])[0]
         learning_trials = 1
     state = law.init(identification.iocp, problem.reference, problem.topology)
     figures = analyze(problem.topology, identification.lifted, law.learning_gains(state)) if analysis else None
 
     inputs, outputs, consensus = [problem.u0], [first], []
+    stop, detail = "completed", ""
     for k in range(K + 1):
         u, y = inputs[-1], outputs[-1]
         emax = np.abs(problem.reference[None, :] - y).max(axis=1)
@@ -130,7 +149,18 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
             callback(k, emax)
         u_next, xi = law.step(state, u, y)
         consensus.append(xi)
-        if k == K or (tolerance is not None and emax.max() <= tolerance):
+        if k == K:
+            break
+        if tolerance is not None and emax.max() <= tolerance:
+            stop = "tolerance"
+            break
+        detail = guard.error_violation(float(emax.max())) or ""
+        if detail:
+            stop = "error_limit"
+            break
+        detail = guard.input_violation(u_next) or ""
+        if detail:
+            stop = "input_limit"
             break
         inputs.append(u_next)
         outputs.append(run_trials(plant, u_next[None])[0])
@@ -139,7 +169,8 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     U = np.stack(inputs)
     true_outputs = run_trials(plant, U, noise_free=True) if isinstance(plant, NoiseFreePlant) else None
     meta = {"law": getattr(law, "name", type(law).__name__), "delta_max": float(np.max(identification.delta)),
-            "repeats": identification.repeats, "iterations_requested": K, "tolerance": tolerance}
+            "repeats": identification.repeats, "iterations_requested": K, "tolerance": tolerance,
+            "safeguards": guard.to_dict(), "stop_reason": stop, "stop_detail": detail}
     meta.update(metadata or {})
     return History(reference=problem.reference, inputs=U, outputs=np.stack(outputs), true_outputs=true_outputs,
                    consensus=np.stack(consensus), identification=identification, analysis=figures,

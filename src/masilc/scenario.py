@@ -14,6 +14,7 @@ Layout (see the README for a full example)::
                        | continuous = {A, B, C, dt, method}
     [noise]            kind, std, bound, seed
     [identification]   delta, repeats
+    [safety]           input_limit, error_limit
 """
 
 from __future__ import annotations
@@ -30,19 +31,21 @@ from .errors import AssumptionError, MasilcError
 from .formula import FormulaError, evaluate_entry
 from .noise import NoiseModel, make_noise
 from .runner import ILCProblem
+from .safety import Safeguards
 from .simulator import MultiAgentSystem
 from .topology import Topology
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "builtin_scenarios", "builtin_scenario_path"]
 
 _TOP = {"name", "description", "horizon", "iterations", "tolerance", "reference", "topology", "agents",
-        "noise", "identification"}
+        "noise", "identification", "safety"}
 _REFERENCE = {"expr", "values"}
 _TOPOLOGY = {"laplacian", "adjacency", "pinning"}
 _AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous"}
 _CONTINUOUS = {"A", "B", "C", "dt", "method"}
 _NOISE = {"kind", "std", "bound", "seed"}
 _IDENT = {"delta", "repeats"}
+_SAFETY = {"input_limit", "error_limit"}
 
 
 class ScenarioError(MasilcError):
@@ -71,6 +74,8 @@ class Scenario:
     repeats : int
         Q.
     tolerance : float or None
+    safeguards : Safeguards
+        Input and error limits of the ``[safety]`` table (none by default).
     source : str
         Where the scenario came from.
     """
@@ -88,6 +93,7 @@ class Scenario:
     repeats: int
     tolerance: float | None
     source: str
+    safeguards: Safeguards = Safeguards()
     description: str = ""
 
     @property
@@ -246,7 +252,9 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: b
     topology = _topology(f, data["topology"], M, check_reachable)
     noise, seed = _noise(f, data.get("noise", {}))
     delta, repeats = _identification(f, data.get("identification", {}), N)
-    return Scenario(name=name, horizon=N, iterations=K, reference=reference, topology=topology,
+    safety = f.table(data.get("safety", {}), "safety", _SAFETY)
+    limits = {k: f.number(v, f"safety.{k}", positive=True) for k, v in safety.items()}
+    return Scenario(safeguards=Safeguards(**limits), name=name, horizon=N, iterations=K, reference=reference, topology=topology,
                     agents=tuple(agents), u0=u0, noise=noise, seed=seed, delta=delta, repeats=repeats,
                     tolerance=tolerance, source=source, description=description)
 
