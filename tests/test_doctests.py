@@ -6,7 +6,7 @@ import warnings
 
 import pytest
 
-MODULES = ["agents", "analysis", "formula", "identification", "learning", "plant", "runner", "simulator", "topology"]
+MODULES = ["agents", "analysis", "campaign", "safety", "formula", "identification", "learning", "plant", "runner", "simulator", "topology"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -7,6 +7,7 @@ then learn with the reciprocal IOCP as gain (eqs. 3.14 and 4.16).
 """
 
 from .agents import LTVAgent
+from .campaign import Campaign
 from .analysis import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
 from .errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
 from .history import History
@@ -22,7 +23,7 @@ from .topology import Topology
 __version__ = "0.1.0"
 
 __all__ = [
-    "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards",
+    "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Campaign",
     "identify", "plan_identification", "estimate_iocp", "IdentificationPlan", "IdentificationResult",
     "ReciprocalIOCPLaw", "consensus_error", "agent_consensus_error", "agent_update",
     "ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors",

@@ -1,8 +1,10 @@
-"""The runner: identification, then K learning iterations (the only loop).
+"""The runner: identification, then K learning iterations.
 
 :class:`ILCProblem` is pure data (reference, topology, base input); a law
-is a small frozen object with ``init`` and a pure ``step``; :func:`run`
-drives the plant trial by trial and returns a :class:`~masilc.history.History`.
+is a small frozen object with ``init`` and a pure ``step``; the decisions
+of a run live in :class:`~masilc.campaign.Campaign`, and :func:`run` is the
+thin loop that feeds it trials from a plant (the identification as one
+batch) and returns a :class:`~masilc.history.History`.
 """
 
 from __future__ import annotations
@@ -12,12 +14,11 @@ from typing import Callable
 
 import numpy as np
 
-from ._validation import as_float_array, check_shape, finite_real, per_agent_time, positive_int
-from .analysis import analyze
+from ._validation import as_float_array, per_agent_time
+from .campaign import Campaign
 from .errors import MasilcError
 from .history import History
-from .identification import IdentificationResult, identify, plan_identification
-from .learning import ReciprocalIOCPLaw
+from .identification import IdentificationResult
 from .plant import NoiseFreePlant, Plant, run_trials
 from .safety import Safeguards
 from .topology import Topology
@@ -114,64 +115,15 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
             f"plant: has M = {plant.n_agents} agents and N = {plant.horizon} samples, "
             f"but the problem has M = {M} and N = {N}"
         )
-    K = positive_int(iterations, "iterations K", minimum=0)
-    if tolerance is not None:
-        tolerance = finite_real(tolerance, "tolerance", nonnegative=True)
-    law = ReciprocalIOCPLaw() if law is None else law
-    guard = Safeguards() if safeguards is None else safeguards
-    if not isinstance(guard, Safeguards):
-        raise MasilcError(f"safeguards: expected a Safeguards, got {type(guard).__name__}")
-
-    if identification is None:
-        plan = plan_identification(problem.u0, delta, repeats)
-        problem_inputs = guard.input_violation(plan.experiment_inputs())
-        if problem_inputs:
-            raise MasilcError(f"identification: u0 + delta would send {problem_inputs}; lower delta or u0")
-        identification = identify(plant, problem.u0, delta, repeats)
-        first = identification.base_outputs[0]
-        learning_trials = 0
-    else:
-        check_shape(identification.iocp, (M, N), "identification.iocp")
-        violation = guard.input_violation(problem.u0)
-        if violation:
-            raise MasilcError(f"u0: would send {violation}")
-        first = run_trials(plant, problem.u0[None])[0]
-        learning_trials = 1
-    state = law.init(identification.iocp, problem.reference, problem.topology)
-    figures = analyze(problem.topology, identification.lifted, law.learning_gains(state)) if analysis else None
-
-    inputs, outputs, consensus = [problem.u0], [first], []
-    stop, detail = "completed", ""
-    for k in range(K + 1):
-        u, y = inputs[-1], outputs[-1]
-        emax = np.abs(problem.reference[None, :] - y).max(axis=1)
+    camp = Campaign(problem, law=law, delta=delta, repeats=repeats, iterations=iterations, tolerance=tolerance,
+                    safeguards=safeguards, identification=identification, analysis=analysis, metadata=metadata)
+    # first all Q(N+1) identification trials in one batch (or, reusing an identification, iteration 0)
+    camp.record(run_trials(plant, camp.pending_inputs()))
+    if callback is not None:
+        callback(0, camp.last_error_max)
+    while not camp.done:
+        camp.record(run_trials(plant, camp.pending_inputs()))
         if callback is not None:
-            callback(k, emax)
-        u_next, xi = law.step(state, u, y)
-        consensus.append(xi)
-        if k == K:
-            break
-        if tolerance is not None and emax.max() <= tolerance:
-            stop = "tolerance"
-            break
-        detail = guard.error_violation(float(emax.max())) or ""
-        if detail:
-            stop = "error_limit"
-            break
-        detail = guard.input_violation(u_next) or ""
-        if detail:
-            stop = "input_limit"
-            break
-        inputs.append(u_next)
-        outputs.append(run_trials(plant, u_next[None])[0])
-        learning_trials += 1
-
-    U = np.stack(inputs)
-    true_outputs = run_trials(plant, U, noise_free=True) if isinstance(plant, NoiseFreePlant) else None
-    meta = {"law": getattr(law, "name", type(law).__name__), "delta_max": float(np.max(identification.delta)),
-            "repeats": identification.repeats, "iterations_requested": K, "tolerance": tolerance,
-            "safeguards": guard.to_dict(), "stop_reason": stop, "stop_detail": detail}
-    meta.update(metadata or {})
-    return History(reference=problem.reference, inputs=U, outputs=np.stack(outputs), true_outputs=true_outputs,
-                   consensus=np.stack(consensus), identification=identification, analysis=figures,
-                   learning_trials=learning_trials, metadata=meta)
+            callback(camp.iteration, camp.last_error_max)
+    true_outputs = run_trials(plant, camp.inputs_so_far(), noise_free=True) if isinstance(plant, NoiseFreePlant) else None
+    return camp.history(true_outputs)

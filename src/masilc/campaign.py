@@ -1,0 +1,306 @@
+"""A run driven one trial at a time, checkpointed after every trial.
+
+:class:`Campaign` is the state machine behind :func:`masilc.run`: it plans
+the identification experiments, takes measured outputs as they come,
+identifies the IOCPs, and then proposes each learning input in turn.  A
+hardware loop asks :meth:`Campaign.next_input`, applies it, and hands the
+measurement to :meth:`Campaign.record`; with a checkpoint folder, every
+record is saved atomically and :meth:`Campaign.resume` carries on after a
+crash with exactly the numbers an uninterrupted run would have given.
+
+Examples
+--------
+>>> import numpy as np
+>>> from masilc import ILCProblem, LTVAgent, MultiAgentSystem, Topology
+>>> plant = MultiAgentSystem([LTVAgent([[0.3]], [1.0], [1.0])] * 2, horizon=5)
+>>> problem = ILCProblem(np.ones(5), Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0]), u0=0.0)
+>>> camp = Campaign(problem, iterations=10)
+>>> while not camp.done:
+...     u = camp.next_input()               # send u to the agents ...
+...     camp.record(plant.run_trials(u[None])[0])   # ... and record what they measured
+>>> camp.history().iterations, camp.trials
+(10, 16)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ._io import atomic_write
+from ._validation import as_float_array, check_shape, finite_real, positive_int
+from .analysis import analyze
+from .errors import MasilcError
+from .history import History
+from .identification import IdentificationResult, estimate_iocp, plan_identification
+from .learning import ReciprocalIOCPLaw
+from .safety import Safeguards
+from .topology import Topology
+
+__all__ = ["Campaign"]
+
+CHECKPOINT_FORMAT = "masilc-campaign"
+_LAWS = {ReciprocalIOCPLaw.name: ReciprocalIOCPLaw}
+
+
+class Campaign:
+    """Identification, then learning, one recorded trial at a time.
+
+    Parameters
+    ----------
+    problem : ILCProblem
+    law : object, optional
+        ``init``/``step`` learning law; :class:`ReciprocalIOCPLaw` by default.
+    delta, repeats : optional
+        δ and Q of the identification.
+    iterations : int
+        K learning updates at most.
+    tolerance : float, optional
+        Stop once the measured max |e| <= tolerance.
+    safeguards : Safeguards, optional
+    identification : IdentificationResult, optional
+        Skip identification and reuse this one (then iteration 0 costs a trial).
+    analysis : bool
+        Compute the convergence figures once the IOCPs are identified.
+    metadata : dict, optional
+    checkpoint : path, optional
+        A new (or empty) folder; the campaign is saved there after every
+        recorded trial (needs the default law and no reused identification).
+    """
+
+    def __init__(self, problem, *, law=None, delta=1.0, repeats: int = 1, iterations: int = 40,
+                 tolerance: float | None = None, safeguards: Safeguards | None = None,
+                 identification: IdentificationResult | None = None, analysis: bool = True,
+                 metadata: dict | None = None, checkpoint=None):
+        self.problem = problem
+        self.law = ReciprocalIOCPLaw() if law is None else law
+        self.iterations = positive_int(iterations, "iterations K", minimum=0)
+        self.tolerance = None if tolerance is None else finite_real(tolerance, "tolerance", nonnegative=True)
+        self.guard = Safeguards() if safeguards is None else safeguards
+        if not isinstance(self.guard, Safeguards):
+            raise MasilcError(f"safeguards: expected a Safeguards, got {type(self.guard).__name__}")
+        self.analysis_enabled = bool(analysis)
+        self.metadata = dict(metadata or {})
+        self.checkpoint = None if checkpoint is None else Path(checkpoint)
+        if self.checkpoint is not None and (identification is not None or self.law.name not in _LAWS):
+            raise MasilcError("checkpoint: needs the default law and an identification run by this campaign")
+        self._saved = 0  # recorded trials already in the checkpoint folder
+        M, N = problem.n_agents, problem.horizon
+        self._plan = None
+        self._ident_outputs: list[np.ndarray] = []
+        self.identification = identification
+        self.analysis = None
+        self._state = None
+        self._inputs: list[np.ndarray] = []
+        self._outputs: list[np.ndarray] = []
+        self._consensus: list[np.ndarray] = []
+        self._next: np.ndarray | None = None
+        self.stop_reason: str | None = None
+        self.stop_detail = ""
+        self.learning_trials = 0
+        self.last_error_max: np.ndarray | None = None
+        if identification is None:
+            self._plan = plan_identification(problem.u0, delta, repeats)
+            violation = self.guard.input_violation(self._plan.experiment_inputs())
+            if violation:
+                raise MasilcError(f"identification: u0 + delta would send {violation}; lower delta or u0")
+            if self.checkpoint is not None:
+                self._write_setup(self.checkpoint)
+        else:
+            check_shape(identification.iocp, (M, N), "identification.iocp")
+            violation = self.guard.input_violation(problem.u0)
+            if violation:
+                raise MasilcError(f"u0: would send {violation}")
+            self._begin_learning()
+            self._next = problem.u0
+
+    # -- where the campaign stands -------------------------------------
+    @property
+    def phase(self) -> str:
+        """"identification", "learning" or "done"."""
+        if self.identification is None:
+            return "identification"
+        return "done" if self.stop_reason is not None else "learning"
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "done"
+
+    @property
+    def trials(self) -> int:
+        """Plant trials recorded so far."""
+        return len(self._ident_outputs) + self.learning_trials
+
+    def pending_inputs(self) -> np.ndarray:
+        """Inputs still to apply now, ``(B, M, N)``: the rest of the identification
+        experiments, the next learning trial, or none when done."""
+        M, N = self.problem.n_agents, self.problem.horizon
+        if self.phase == "identification":
+            plan = self._plan
+            k = len(self._ident_outputs)
+            exp = plan.experiment_inputs()
+            idx = np.arange(k, plan.n_trials) % (N + 1)
+            return exp[idx]
+        if self.phase == "learning":
+            return self._next[None].copy()
+        return np.empty((0, M, N))
+
+    def next_input(self) -> np.ndarray:
+        """The input ``(M, N)`` of the next trial."""
+        if self.done:
+            raise MasilcError(f"campaign is done ({self.stop_reason}); no further trials")
+        return self.pending_inputs()[0]
+
+    # -- feeding measurements ------------------------------------------
+    def record(self, outputs) -> None:
+        """Record the measured outputs of the next trial ``(M, N)``, or of several
+        pending trials at once ``(B, M, N)``; then checkpoint."""
+        try:
+            self._record(outputs)
+        finally:  # also when the outputs just recorded reveal a violated assumption: keep them
+            if self.checkpoint is not None:
+                self._write_trials(self.checkpoint)
+
+    def _record(self, outputs) -> None:
+        M, N = self.problem.n_agents, self.problem.horizon
+        Y = np.asarray(outputs, dtype=float)
+        if Y.ndim == 2:
+            Y = Y[None]
+        pending = self.pending_inputs().shape[0]
+        if self.done:
+            raise MasilcError(f"campaign is done ({self.stop_reason}); nothing more to record")
+        if Y.ndim != 3 or Y.shape[1:] != (M, N) or not 1 <= Y.shape[0] <= pending:
+            raise MasilcError(f"outputs: expected shape ({M}, {N}) or (B <= {pending}, {M}, {N}), got {np.shape(outputs)}")
+        if not np.all(np.isfinite(Y)):
+            raise MasilcError("outputs: non-finite measured values")
+        if self.phase == "identification":
+            self._ident_outputs.extend(Y)
+            if len(self._ident_outputs) == self._plan.n_trials:
+                self.identification = estimate_iocp(self._plan, np.stack(self._ident_outputs))
+                self._begin_learning()
+                self._inputs.append(self.problem.u0)
+                self._outputs.append(self.identification.base_outputs[0])
+                self._advance()
+            return
+        for y in Y:
+            self._inputs.append(self._next)
+            self._outputs.append(y)
+            self.learning_trials += 1
+            self._advance()
+
+    def _begin_learning(self) -> None:
+        self._state = self.law.init(self.identification.iocp, self.problem.reference, self.problem.topology)
+        if self.analysis_enabled:
+            self.analysis = analyze(self.problem.topology, self.identification.lifted,
+                                    self.law.learning_gains(self._state), warn=True)
+
+    def _advance(self) -> None:
+        """One step of the learning loop after iteration k was measured."""
+        k = len(self._outputs) - 1
+        u, y = self._inputs[-1], self._outputs[-1]
+        emax = np.abs(self.problem.reference[None, :] - y).max(axis=1)
+        self.last_error_max = emax
+        u_next, xi = self.law.step(self._state, u, y)
+        self._consensus.append(xi)
+        self._next = None
+        if k == self.iterations:
+            self.stop_reason = "completed"
+        elif self.tolerance is not None and emax.max() <= self.tolerance:
+            self.stop_reason = "tolerance"
+        elif detail := self.guard.error_violation(float(emax.max())):
+            self.stop_reason, self.stop_detail = "error_limit", detail
+        elif detail := self.guard.input_violation(u_next):
+            self.stop_reason, self.stop_detail = "input_limit", detail
+        else:
+            self._next = u_next
+
+    # -- results ---------------------------------------------------------
+    @property
+    def iteration(self) -> int:
+        """Index k of the last measured learning iteration (-1 during identification)."""
+        return len(self._outputs) - 1
+
+    def history(self, true_outputs: np.ndarray | None = None) -> History:
+        """The :class:`History` so far (learning must have started).
+
+        ``true_outputs`` ``(K+1, M, N)`` are noise-free outputs of the inputs, if known.
+        """
+        if self.identification is None:
+            raise MasilcError("history: the identification is not complete yet")
+        meta = {"law": getattr(self.law, "name", type(self.law).__name__),
+                "delta_max": float(np.max(self.identification.delta)), "repeats": self.identification.repeats,
+                "iterations_requested": self.iterations, "tolerance": self.tolerance,
+                "safeguards": self.guard.to_dict(), "stop_reason": self.stop_reason or "running",
+                "stop_detail": self.stop_detail}
+        meta.update(self.metadata)
+        return History(reference=self.problem.reference, inputs=np.stack(self._inputs),
+                       outputs=np.stack(self._outputs), true_outputs=true_outputs,
+                       consensus=np.stack(self._consensus), identification=self.identification,
+                       analysis=self.analysis, learning_trials=self.learning_trials, metadata=meta)
+
+    def inputs_so_far(self) -> np.ndarray:
+        """Learning inputs u_0..u_k applied so far, ``(k+1, M, N)``."""
+        return np.stack(self._inputs)
+
+    # -- checkpoints -----------------------------------------------------
+    # A checkpoint is a folder: setup.npz (problem and settings, written once)
+    # and one trial_NNNNNN.npy per recorded trial, each written atomically, so a
+    # record costs one small file however long the campaign is.
+    def _recorded_outputs(self) -> list[np.ndarray]:
+        return self._ident_outputs + self._outputs[1:]
+
+    def _write_setup(self, folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        if any(folder.iterdir()):
+            raise MasilcError(f"checkpoint: {folder} is not empty; resume it with Campaign.resume or pick a new folder")
+        p = self.problem
+        meta = {"format": CHECKPOINT_FORMAT, "version": 1, "law": self.law.name, "repeats": self._plan.repeats,
+                "iterations": self.iterations, "tolerance": self.tolerance, "safeguards": self.guard.to_dict(),
+                "analysis": self.analysis_enabled, "metadata": self.metadata}
+        arrays = {"reference": p.reference, "laplacian": p.topology.laplacian, "pinning": p.topology.pinning,
+                  "u0": p.u0, "delta": self._plan.delta, "metadata_json": np.array(json.dumps(meta))}
+        atomic_write(folder / "setup.npz", lambda fh: np.savez(fh, **arrays))
+
+    def _write_trials(self, folder: Path) -> None:
+        recorded = self._recorded_outputs()
+        for i in range(self._saved, len(recorded)):
+            atomic_write(folder / f"trial_{i:06d}.npy", lambda fh, y=recorded[i]: np.save(fh, y))
+        self._saved = len(recorded)
+
+    @classmethod
+    def resume(cls, folder, *, checkpoint: bool = True) -> "Campaign":
+        """Rebuild a campaign from its checkpoint folder by replaying the recorded trials.
+
+        With ``checkpoint`` (default) it goes on saving into the same folder.
+        """
+        from .runner import ILCProblem
+
+        folder = Path(folder)
+        try:
+            with np.load(folder / "setup.npz", allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+            meta = json.loads(str(arrays["metadata_json"]))
+            if meta.get("format") != CHECKPOINT_FORMAT:
+                raise KeyError("format")
+        except (OSError, ValueError, KeyError) as exc:
+            raise MasilcError(f"{folder}: not a masilc campaign checkpoint ({exc})") from None
+        topology = Topology(arrays["laplacian"], arrays["pinning"])
+        problem = ILCProblem(arrays["reference"], topology, arrays["u0"])
+        camp = cls(problem, law=_LAWS[meta["law"]](), delta=arrays["delta"], repeats=meta["repeats"],
+                   iterations=meta["iterations"], tolerance=meta["tolerance"],
+                   safeguards=Safeguards(**meta["safeguards"]), analysis=meta["analysis"],
+                   metadata=meta["metadata"])
+        files = sorted(folder.glob("trial_*.npy"))
+        for i, f in enumerate(files):
+            if f.name != f"trial_{i:06d}.npy":
+                raise MasilcError(f"{folder}: trial {i} is missing from the checkpoint (found {f.name})")
+            try:
+                y = np.load(f, allow_pickle=False)
+            except (OSError, ValueError) as exc:
+                raise MasilcError(f"{f}: unreadable trial ({exc})") from None
+            camp._record(y)
+        camp._saved = len(files)
+        camp.checkpoint = folder if checkpoint else None
+        return camp
