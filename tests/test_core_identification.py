@@ -214,3 +214,16 @@ def test_scalar_state_agent_with_stacked_b(helpers):
     res = identify(MultiAgentSystem([agent, other], N), 0.2, delta=0.7)
     np.testing.assert_allclose(res.iocp[0], 2.0 * b[:, 0], rtol=1e-12)
     np.testing.assert_allclose(res.lifted[0], helpers.lifted_by_products(A, b, c), rtol=1e-10, atol=1e-13)
+
+
+def test_trial_input_matches_the_batch_of_inputs():
+    from masilc import plan_identification
+
+    rng = np.random.default_rng(0)
+    plan = plan_identification(rng.normal(size=(3, 6)), rng.uniform(1, 2, size=(3, 6)), repeats=2)
+    batch = plan.inputs()
+    assert batch.shape == (plan.n_trials, 3, 6)
+    for i in range(plan.n_trials):
+        np.testing.assert_array_equal(plan.trial_input(i), batch[i])
+    with pytest.raises(MasilcError, match=r"trial index: expected 0..13, got 14"):
+        plan.trial_input(14)

@@ -15,7 +15,8 @@ from .identification import IdentificationPlan, IdentificationResult, estimate_i
 from .learning import ReciprocalIOCPLaw, agent_consensus_error, agent_update, consensus_error
 from .noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
 from .plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
-from .runner import ILCProblem, run
+from .problem import ILCProblem
+from .runner import run
 from .safety import Safeguards
 from .simulator import MultiAgentSystem
 from .topology import Topology

@@ -36,6 +36,7 @@ from .errors import MasilcError
 from .history import History
 from .identification import IdentificationResult, estimate_iocp, plan_identification
 from .learning import ReciprocalIOCPLaw
+from .problem import ILCProblem
 from .safety import Safeguards
 from .topology import Topology
 
@@ -74,6 +75,8 @@ class Campaign:
                  tolerance: float | None = None, safeguards: Safeguards | None = None,
                  identification: IdentificationResult | None = None, analysis: bool = True,
                  metadata: dict | None = None, checkpoint=None):
+        if not isinstance(problem, ILCProblem):
+            raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
         self.problem = problem
         self.law = ReciprocalIOCPLaw() if law is None else law
         self.iterations = positive_int(iterations, "iterations K", minimum=0)
@@ -84,7 +87,7 @@ class Campaign:
         self.analysis_enabled = bool(analysis)
         self.metadata = dict(metadata or {})
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
-        if self.checkpoint is not None and (identification is not None or self.law.name not in _LAWS):
+        if self.checkpoint is not None and (identification is not None or getattr(self.law, "name", None) not in _LAWS):
             raise MasilcError("checkpoint: needs the default law and an identification run by this campaign")
         self._saved = 0  # recorded trials already in the checkpoint folder
         M, N = problem.n_agents, problem.horizon
@@ -139,10 +142,8 @@ class Campaign:
         M, N = self.problem.n_agents, self.problem.horizon
         if self.phase == "identification":
             plan = self._plan
-            k = len(self._ident_outputs)
-            exp = plan.experiment_inputs()
-            idx = np.arange(k, plan.n_trials) % (N + 1)
-            return exp[idx]
+            idx = np.arange(len(self._ident_outputs), plan.n_trials) % (N + 1)
+            return plan.experiment_inputs()[idx]
         if self.phase == "learning":
             return self._next[None].copy()
         return np.empty((0, M, N))
@@ -151,7 +152,9 @@ class Campaign:
         """The input ``(M, N)`` of the next trial."""
         if self.done:
             raise MasilcError(f"campaign is done ({self.stop_reason}); no further trials")
-        return self.pending_inputs()[0]
+        if self.phase == "identification":
+            return self._plan.trial_input(len(self._ident_outputs))
+        return self._next.copy()
 
     # -- feeding measurements ------------------------------------------
     def record(self, outputs) -> None:
@@ -275,8 +278,6 @@ class Campaign:
 
         With ``checkpoint`` (default) it goes on saving into the same folder.
         """
-        from .runner import ILCProblem
-
         folder = Path(folder)
         try:
             with np.load(folder / "setup.npz", allow_pickle=False) as data:

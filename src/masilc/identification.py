@@ -68,6 +68,16 @@ class IdentificationPlan:
         U[1 + t, :, t] += self.delta.T
         return U
 
+    def trial_input(self, i: int) -> np.ndarray:
+        """The input ``(M, N)`` of trial ``i`` of ``inputs()``, without building the rest."""
+        if not 0 <= i < self.n_trials:
+            raise MasilcError(f"trial index: expected 0..{self.n_trials - 1}, got {i}")
+        u = self.u0.copy()
+        s = i % (self.horizon + 1)
+        if s:
+            u[:, s - 1] += self.delta[:, s - 1]
+        return u
+
     def inputs(self) -> np.ndarray:
         """All inputs, ``(Q·(N+1), M, N)``, experiment after experiment."""
         return np.tile(self.experiment_inputs(), (self.repeats, 1, 1))

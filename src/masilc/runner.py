@@ -9,56 +9,19 @@ batch) and returns a :class:`~masilc.history.History`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from ._validation import as_float_array, per_agent_time
 from .campaign import Campaign
 from .errors import MasilcError
 from .history import History
 from .identification import IdentificationResult
 from .plant import NoiseFreePlant, Plant, run_trials
+from .problem import ILCProblem
 from .safety import Safeguards
-from .topology import Topology
 
 __all__ = ["ILCProblem", "run"]
-
-
-@dataclass(frozen=True)
-class ILCProblem:
-    """The learning task: M agents track y_d over N samples.
-
-    Parameters
-    ----------
-    reference : array_like, shape (N,)
-        y_d(t) for t = 1..N (the virtual leader).
-    topology : Topology
-    u0 : float or array_like
-        Base input u_{j,0}: scalar, ``(N,)`` or ``(M, N)``.
-    """
-
-    reference: np.ndarray
-    topology: Topology
-    u0: np.ndarray
-
-    def __post_init__(self):
-        if not isinstance(self.topology, Topology):
-            raise MasilcError(f"topology: expected a Topology, got {type(self.topology).__name__}")
-        ref = as_float_array(self.reference, "reference", ndim=1)
-        if ref.shape[0] < 1:
-            raise MasilcError("reference: the horizon N must be >= 1")
-        object.__setattr__(self, "reference", ref)
-        object.__setattr__(self, "u0", per_agent_time(self.u0, self.topology.n_agents, ref.shape[0], "u0"))
-
-    @property
-    def horizon(self) -> int:
-        return self.reference.shape[0]
-
-    @property
-    def n_agents(self) -> int:
-        return self.topology.n_agents
 
 
 def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int = 1, iterations: int = 40,

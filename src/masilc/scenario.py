@@ -30,7 +30,7 @@ from .agents import LTVAgent
 from .errors import AssumptionError, MasilcError
 from .formula import FormulaError, evaluate_entry
 from .noise import NoiseModel, make_noise
-from .runner import ILCProblem
+from .problem import ILCProblem
 from .safety import Safeguards
 from .simulator import MultiAgentSystem
 from .topology import Topology
