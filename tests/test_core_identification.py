@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from masilc import LTVAgent, MultiAgentSystem, identify, plan_identification, estimate_iocp
+from masilc import LTVAgent, MasilcError, MultiAgentSystem, identify, plan_identification, estimate_iocp
 
 
 def _rel(a, b):
