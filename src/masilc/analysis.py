@@ -18,6 +18,12 @@ e stacked agent after agent.  Three figures describe learning:
 * ‖T‖₂: below 1, the 2-norm of the error falls at every iteration
   (monotonic convergence).  Above 1 while ρ(T) < 1, the error converges
   only after a transient that can grow by orders of magnitude.
+
+From noisy identification, Ĝ_j carries the measurement noise in every
+lower-triangular entry (and the base trial's noise is shared along each
+row), so ‖T‖₂ computed from Ĝ is biased upwards by roughly
+‖ΔG_j‖₂·max|h|·‖P‖₂.  With δ small against the noise and few repeats Q,
+a figure just above 1 may be that bias; raise δ or Q to tell.
 """
 
 from __future__ import annotations
