@@ -134,3 +134,14 @@ def test_generator_instance_is_used_as_given(ex1):
     y1, y2 = p1.run_trials(U), p1.run_trials(U)
     assert not np.array_equal(y1, y2)
     assert not np.array_equal(y1[0], y1[1])
+
+
+@pytest.mark.parametrize("bound", [3.0, 0.5, 0.02])   # rejection sampling (first two) and inverse CDF
+def test_truncated_gaussian_samples_follow_the_truncated_law(bound):
+    from scipy import stats
+
+    noise = TruncatedGaussianNoise(2.0, 2.0 * bound)
+    x = noise.sample(np.random.default_rng(11), (40, 500)).ravel()
+    assert np.abs(x).max() <= 2.0 * bound
+    ks = stats.kstest(x, stats.truncnorm(-bound, bound, scale=2.0).cdf)
+    assert ks.pvalue > 1e-4

@@ -219,17 +219,17 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
     if rate >= 1:
         notes.append(
             f"the learning does not converge: the asymptotic rate rho(T) = {rate:.4g} >= 1"
-            + (f" although the paper's condition ||I - P|| = {rho:.4g} < 1 holds" if rho < 1 else "")
+            + (f" although the paper's condition ||I - P|| = {rho:.6g} < 1 holds" if rho < 1 else "")
         )
     elif norm >= 1:
         notes.append(
             f"learning will not be monotone: ||T||_2 = {norm:.4g} >= 1"
-            + (f" although the paper's condition ||I - P|| = {rho:.4g} < 1 holds" if rho < 1 else "")
+            + (f" although the paper's condition ||I - P|| = {rho:.6g} < 1 holds" if rho < 1 else "")
             + f"; the error converges at rate {rate:.4g} per iteration only after a transient that may grow"
         )
     if rho >= 1 and rate < 1:
         notes.append(
-            f"the paper's sufficient condition fails (||I - P|| = {rho:.4g} >= 1) but the learning "
+            f"the paper's sufficient condition fails (||I - P|| = {rho:.6g} >= 1) but the learning "
             f"converges (rho(T) = {rate:.4g} < 1)"
         )
     if warn:

@@ -122,7 +122,19 @@ class TruncatedGaussianNoise(NoiseModel):
         return float(self._dist.var())
 
     def sample(self, rng, shape):
-        return self._dist.rvs(size=shape, random_state=rng)
+        std, bound = float(self.std), float(self.bound)
+        accept = math.erf(bound / std / math.sqrt(2.0))   # P(|N(0, std²)| <= bound)
+        if accept < 0.05:                                  # narrow window: inverse-CDF sampling
+            return self._dist.rvs(size=shape, random_state=rng)
+        out = np.empty(int(np.prod(shape)))
+        filled = 0
+        while filled < out.size:                           # rejection sampling from N(0, std²)
+            need = out.size - filled
+            draw = rng.normal(0.0, std, size=int(need / accept * 1.05) + 16)
+            keep = draw[np.abs(draw) <= bound][:need]
+            out[filled:filled + keep.size] = keep
+            filled += keep.size
+        return out.reshape(shape)
 
     def params(self):
         return {"kind": self.kind, "std": float(self.std), "bound": float(self.bound)}

@@ -19,8 +19,22 @@ def save_figure(fig: Figure, path) -> Path:
     return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=120, bbox_inches="tight"))
 
 
+#: Up to this many agents every agent gets a line and a legend entry; above
+#: it, plots show the spread over agents (min-max band, median, worst agent).
+MAX_AGENT_LINES = 10
+
+
 def _agent_label(j: int) -> str:
     return f"Agent {j + 1}"
+
+
+def _spread(ax, x, values, label: str, color="C0"):
+    """values (M, len(x)): min-max band, median and the worst agent."""
+    worst = int(np.argmax(np.abs(values).max(axis=1)))
+    ax.fill_between(x, values.min(axis=0), values.max(axis=0), color=color, alpha=0.25,
+                    label=f"{label}: min-max over {values.shape[0]} agents")
+    ax.plot(x, np.median(values, axis=0), color=color, label=f"{label}: median")
+    ax.plot(x, values[worst], color=color, ls=":", label=f"{label}: worst, {_agent_label(worst)}")
 
 
 def plot_tracking_error(history: History, path, *, title: str = "Tracking error of each agent",
@@ -33,10 +47,16 @@ def plot_tracking_error(history: History, path, *, title: str = "Tracking error 
     ax = fig.subplots()
     k = np.arange(history.iterations + 1)
     true = history.true_error_max
-    for j in range(history.inputs.shape[1]):
-        line, = ax.plot(k, history.error_max[:, j], label=_agent_label(j))
+    if history.inputs.shape[1] > MAX_AGENT_LINES:
+        _spread(ax, k, history.error_max.T, "measured")
         if true is not None and not np.array_equal(true, history.error_max):
-            ax.plot(k, true[:, j], "--", color=line.get_color(), alpha=0.7)
+            ax.plot(k, true.max(axis=1), "k--", alpha=0.7, label="noise-free, worst agent")
+        true = None
+    else:
+        for j in range(history.inputs.shape[1]):
+            line, = ax.plot(k, history.error_max[:, j], label=_agent_label(j))
+            if true is not None and not np.array_equal(true, history.error_max):
+                ax.plot(k, true[:, j], "--", color=line.get_color(), alpha=0.7)
     if log:
         ax.set_yscale("log")
     ax.set_xlabel("iteration k")
@@ -55,8 +75,11 @@ def plot_outputs(history: History, iterations: Sequence[int], path, *, title: st
     t = np.arange(1, history.reference.shape[0] + 1)
     for n, (ax, k) in enumerate(zip(axes, iterations)):
         ax.plot(t, history.reference, "k-", lw=2, label="leader $y_d$")
-        for j in range(history.outputs.shape[1]):
-            ax.plot(t, history.outputs[k, j], "--", label=_agent_label(j))
+        if history.outputs.shape[1] > MAX_AGENT_LINES:
+            _spread(ax, t, history.outputs[k], "outputs")
+        else:
+            for j in range(history.outputs.shape[1]):
+                ax.plot(t, history.outputs[k, j], "--", label=_agent_label(j))
         prefix = f"({chr(ord('a') + n)}) " if len(iterations) > 1 else ""
         ax.set_title(f"{prefix}{title}, iteration {k}")
         ax.set_xlabel("t")
@@ -92,7 +115,9 @@ def plot_identified_iocp(history: History, path) -> Path:
     ax = fig.subplots()
     t = np.arange(ident.iocp.shape[1])
     se = ident.standard_error
-    for j in range(ident.iocp.shape[0]):
+    if ident.iocp.shape[0] > MAX_AGENT_LINES:
+        _spread(ax, t, ident.iocp, "IOCP")
+    for j in range(ident.iocp.shape[0] if ident.iocp.shape[0] <= MAX_AGENT_LINES else 0):
         line, = ax.plot(t, ident.iocp[j], marker=".", label=_agent_label(j))
         if se is not None:
             ax.fill_between(t, ident.iocp[j] - 2 * se[j], ident.iocp[j] + 2 * se[j],
