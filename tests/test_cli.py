@@ -245,3 +245,16 @@ def test_reproduce_example3_prediction_matches_the_plant(reproduced):
     assert n3["noise_free_run_final"] < 1e-6
     verdict = [c for c in report["claims"] if c["claim"].startswith("Example 3: after 60")][0]["verdict"]
     assert verdict == ("agrees" if n3["approaches_reference"] else "not borne out")
+
+
+def test_check_predict_matches_the_run(tmp_path, capsys):
+    """check --predict (lifted-model recursion) and run (trials on the plant) agree on Example 1."""
+    import re
+
+    assert main(["check", "example1", "--predict"]) == 0
+    out = capsys.readouterr().out
+    assert "||T||_2 = 0.9518 (monotone)" in out
+    predicted = float(re.search(r", (\S+) at k = 40", out).group(1))
+    assert main(["run", "example1", "--out", str(tmp_path)]) == 0
+    final = max(json.loads((tmp_path / "summary.json").read_text())["final_error_max"])
+    assert predicted == pytest.approx(final, rel=1e-3)

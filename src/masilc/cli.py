@@ -40,6 +40,9 @@ def _build_parser() -> argparse.ArgumentParser:
                        description="Validate SCENARIO; print M, N, rho, the spectral radius and whether "
                                    "Assumption 1 and the paper's condition hold. Exit 0 if valid, 2 if not.")
     c.add_argument("scenario", metavar="SCENARIO")
+    c.add_argument("--predict", action="store_true",
+                   help="also identify the scenario's simulated agents without noise (N+1 trials) and "
+                        "predict the learning: asymptotic rate, ||T||_2 and the error after K iterations")
 
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
                         description="Run the paper's three examples from the shipped scenarios and write "
@@ -136,7 +139,32 @@ def _cmd_check(args) -> int:
     if missing:
         raise AssumptionError("Assumption 1 violated: the leader cannot reach agent(s) "
                               + ", ".join(str(j + 1) for j in missing))
+    if args.predict:
+        _print_prediction(scenario)
     return 0
+
+
+def _print_prediction(scenario) -> None:
+    """Noise-free identification of the simulated agents, then the analysis and e_k = T^k e_0."""
+    import numpy as np
+
+    from .analysis import analyze, predict_errors
+    from .identification import identify
+    from .simulator import MultiAgentSystem
+
+    clean = MultiAgentSystem(scenario.agents, scenario.horizon)
+    ident = identify(clean, scenario.u0, scenario.delta)
+    gains = 1.0 / ident.iocp
+    a = analyze(scenario.topology, ident.lifted, gains, warn=False)
+    e0 = scenario.reference[None, :] - ident.base_outputs[0]
+    pred = np.abs(predict_errors(ident.lifted, gains, scenario.topology.P, e0, scenario.iterations)).max(axis=(1, 2))
+    print(f"prediction (noise-free identification of the simulated agents, {ident.trials} trials):")
+    print(f"  asymptotic rate rho(T) = {a.asymptotic_rate:.4f} ({'converges' if a.converges else 'does not converge'})")
+    print(f"  ||T||_2 = {a.monotonic_norm:.4g} ({'monotone' if a.monotone else 'not monotone'})")
+    print(f"  max |e|: {pred[0]:.4g} at k = 0, peak {pred.max():.4g} at k = {int(pred.argmax())}, "
+          f"{pred[-1]:.4g} at k = {scenario.iterations}")
+    for note in a.warnings:
+        print(f"  warning: {note}")
 
 
 def _cmd_reproduce(args) -> int:
