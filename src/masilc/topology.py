@@ -28,6 +28,16 @@ __all__ = ["Topology"]
 DENSE_LIMIT = 2000
 
 
+def _as_sparse(matrix, name: str) -> sp.csr_array:
+    """A dense or scipy.sparse matrix as a finite CSR float array."""
+    if sp.issparse(matrix):
+        out = sp.csr_array(matrix, dtype=float)
+        if not np.all(np.isfinite(out.data)):
+            raise MasilcError(f"{name}: non-finite entries")
+        return out
+    return sp.csr_array(as_float_array(matrix, name, ndim=2))
+
+
 class Topology:
     """A leader-follower graph of M agents.
 
@@ -52,12 +62,7 @@ class Topology:
     """
 
     def __init__(self, laplacian, pinning, *, check_reachable: bool = True):
-        if sp.issparse(laplacian):
-            L = sp.csr_array(laplacian, dtype=float)
-            if not np.all(np.isfinite(L.data)):
-                raise MasilcError("laplacian: non-finite entries")
-        else:
-            L = sp.csr_array(as_float_array(laplacian, "laplacian", ndim=2))
+        L = _as_sparse(laplacian, "laplacian")
         M = L.shape[0]
         if L.shape != (M, M) or M < 1:
             raise MasilcError(f"laplacian: expected a square (M, M) matrix, got shape {L.shape}")
@@ -95,12 +100,7 @@ class Topology:
 
         ``L = diag(row sums) - adjacency``; the diagonal of ``adjacency`` must be zero.
         """
-        if sp.issparse(adjacency):
-            Adj = sp.csr_array(adjacency, dtype=float)
-            if not np.all(np.isfinite(Adj.data)):
-                raise MasilcError("adjacency: non-finite entries")
-        else:
-            Adj = sp.csr_array(as_float_array(adjacency, "adjacency", ndim=2))
+        Adj = _as_sparse(adjacency, "adjacency")
         if Adj.shape[0] != Adj.shape[1]:
             raise MasilcError(f"adjacency: expected a square (M, M) matrix, got shape {Adj.shape}")
         if np.any(Adj.data < 0):
