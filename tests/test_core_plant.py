@@ -1,7 +1,6 @@
 """The plant boundary: identification and learning see the plant only through trials."""
 
 import numpy as np
-import pytest
 
 from masilc import ILCProblem, MultiAgentSystem, NoiseFreePlant, Plant, TrialFunctionPlant, run
 

@@ -15,7 +15,6 @@ Array convention (used across masilc)
 
 from __future__ import annotations
 
-from typing import Callable
 
 import numpy as np
 from scipy.signal import cont2discrete
@@ -25,7 +24,6 @@ from .errors import MasilcError
 
 __all__ = ["LTVAgent"]
 
-MatrixSpec = "np.ndarray | Callable[[int], np.ndarray]"
 
 
 class _TimeSpec:

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ._io import atomic_write
-from ._validation import as_float_array, check_shape, finite_real, positive_int
+from ._validation import check_shape, finite_real, positive_int
 from .analysis import analyze
 from .errors import MasilcError
 from .history import History
