@@ -15,7 +15,6 @@ Array convention (used across masilc)
 
 from __future__ import annotations
 
-
 import numpy as np
 from scipy.signal import cont2discrete
 
@@ -23,7 +22,6 @@ from ._validation import as_float_array, check_shape, finite_real, positive_int
 from .errors import MasilcError
 
 __all__ = ["LTVAgent"]
-
 
 
 class _TimeSpec:
