@@ -148,6 +148,11 @@ class Campaign:
             return self._next[None].copy()
         return np.empty((0, M, N))
 
+    def _pending_count(self) -> int:
+        if self.phase == "identification":
+            return self._plan.n_trials - len(self._ident_outputs)
+        return int(self.phase == "learning")
+
     def next_input(self) -> np.ndarray:
         """The input ``(M, N)`` of the next trial."""
         if self.done:
@@ -171,7 +176,7 @@ class Campaign:
         Y = np.asarray(outputs, dtype=float)
         if Y.ndim == 2:
             Y = Y[None]
-        pending = self.pending_inputs().shape[0]
+        pending = self._pending_count()
         if self.done:
             raise MasilcError(f"campaign is done ({self.stop_reason}); nothing more to record")
         if Y.ndim != 3 or Y.shape[1:] != (M, N) or not 1 <= Y.shape[0] <= pending:

@@ -60,6 +60,13 @@ def _scenario_path(arg: str) -> Path:
     return path
 
 
+def _out_dir(arg: str) -> Path:
+    out = Path(arg)
+    if out.exists() and not out.is_dir():
+        raise MasilcError(f"--out: {out} exists and is not a directory")
+    return out
+
+
 def _progress(total: int, desc: str):
     """A tqdm bar on a terminal, nothing otherwise; returns (callback, close)."""
     if not sys.stderr.isatty():
@@ -87,9 +94,7 @@ def _cmd_run(args) -> int:
     if args.seed is not None and args.seed < 0:
         raise MasilcError(f"--seed: must be >= 0, got {args.seed}")
     seed = scenario.seed if args.seed is None else args.seed
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise MasilcError(f"--out: {out} exists and is not a directory")
+    out = _out_dir(args.out)
     callback, close = _progress(K + 1, scenario.name)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
@@ -170,9 +175,7 @@ def _print_prediction(scenario) -> None:
 def _cmd_reproduce(args) -> int:
     from .reproduce import reproduce
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise MasilcError(f"--out: {out} exists and is not a directory")
+    out = _out_dir(args.out)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)  # the report states them
         report = reproduce(out, progress=sys.stderr.isatty())

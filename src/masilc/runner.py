@@ -80,10 +80,8 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         )
     camp = Campaign(problem, law=law, delta=delta, repeats=repeats, iterations=iterations, tolerance=tolerance,
                     safeguards=safeguards, identification=identification, analysis=analysis, metadata=metadata)
-    # first all Q(N+1) identification trials in one batch (or, reusing an identification, iteration 0)
-    camp.record(run_trials(plant, camp.pending_inputs()))
-    if callback is not None:
-        callback(0, camp.last_error_max)
+    # The first batch is all Q(N+1) identification trials (or, reusing an identification, iteration 0);
+    # after it, iteration k = camp.iteration is measured, one trial per pass.
     while not camp.done:
         camp.record(run_trials(plant, camp.pending_inputs()))
         if callback is not None:
