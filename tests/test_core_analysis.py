@@ -5,10 +5,10 @@ import warnings
 import numpy as np
 import pytest
 
-import masilc.analysis as analysis_mod
+import masilc.analysis.convergence as analysis_mod
 from masilc import (ConvergenceWarning, ILCProblem, LTVAgent, MasilcError, MultiAgentSystem, Topology, analyze,
                     asymptotic_rate, identify, lifted_error_map, monotonic_norm, predict_errors, run)
-from masilc.learning import ReciprocalIOCPLaw
+from masilc.laws.reciprocal import ReciprocalIOCPLaw
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-import masilc.topology as topology_mod
+import masilc.system.topology as topology_mod
 from masilc import AssumptionError, Topology, agent_consensus_error, consensus_error
 
 

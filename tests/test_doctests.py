@@ -6,7 +6,8 @@ import warnings
 
 import pytest
 
-MODULES = ["agents", "analysis", "campaign", "safety", "formula", "identification", "learning", "plant", "runner", "simulator", "topology"]
+MODULES = ["system.agents", "analysis.convergence", "running.campaign", "running.safety", "formula", "identification.nstep",
+           "laws.reciprocal", "system.plant", "running.runner", "system.simulator", "system.topology"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -6,20 +6,20 @@ identify each agent's IOCPs c_j(t+1) b_j(t) from trials (Theorems 1 and 3),
 then learn with the reciprocal IOCP as gain (eqs. 3.14 and 4.16).
 """
 
-from .agents import LTVAgent
-from .campaign import Campaign
-from .analysis import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
-from .errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
-from .history import History
-from .identification import IdentificationPlan, IdentificationResult, estimate_iocp, identify, plan_identification
-from .learning import ReciprocalIOCPLaw, agent_consensus_error, agent_update, consensus_error
-from .noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
-from .plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
-from .problem import ILCProblem
-from .runner import run
-from .safety import Safeguards
-from .simulator import MultiAgentSystem
-from .topology import Topology
+from masilc.system.agents import LTVAgent
+from masilc.running.campaign import Campaign
+from masilc.analysis.convergence import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
+from masilc.errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
+from masilc.running.history import History
+from masilc.identification.nstep import IdentificationPlan, IdentificationResult, estimate_iocp, identify, plan_identification
+from masilc.laws.reciprocal import ReciprocalIOCPLaw, agent_consensus_error, agent_update, consensus_error
+from masilc.system.noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
+from masilc.system.plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
+from masilc.running.problem import ILCProblem
+from masilc.running.runner import run
+from masilc.running.safety import Safeguards
+from masilc.system.simulator import MultiAgentSystem
+from masilc.system.topology import Topology
 
 __version__ = "0.1.0"
 

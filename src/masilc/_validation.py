@@ -6,7 +6,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
-from .errors import MasilcError
+from masilc.errors import MasilcError
 
 
 def as_float_array(value, name: str, *, ndim: int | tuple[int, ...] | None = None) -> np.ndarray:

@@ -11,8 +11,8 @@ import sys
 import warnings
 from pathlib import Path
 
-from . import __version__
-from .errors import AssumptionError, ConvergenceWarning, MasilcError
+from masilc import __version__
+from masilc.errors import AssumptionError, ConvergenceWarning, MasilcError
 
 __all__ = ["main"]
 
@@ -52,7 +52,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 def _scenario_path(arg: str) -> Path:
-    from .scenario import builtin_scenario_path, builtin_scenarios
+    from masilc.scenario import builtin_scenario_path, builtin_scenarios
 
     path = Path(arg)
     if not path.exists() and arg in builtin_scenarios():
@@ -83,9 +83,9 @@ def _progress(total: int, desc: str):
 
 
 def _cmd_run(args) -> int:
-    from .results import write_run_outputs
-    from .runner import run
-    from .scenario import load_scenario
+    from masilc.results import write_run_outputs
+    from masilc.running.runner import run
+    from masilc.scenario import load_scenario
 
     scenario = load_scenario(_scenario_path(args.scenario))
     K = scenario.iterations if args.iterations is None else args.iterations
@@ -120,7 +120,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_check(args) -> int:
-    from .scenario import load_scenario
+    from masilc.scenario import load_scenario
 
     scenario = load_scenario(_scenario_path(args.scenario), check_reachable=False)
     topo = scenario.topology
@@ -153,9 +153,9 @@ def _print_prediction(scenario) -> None:
     """Noise-free identification of the simulated agents, then the analysis and e_k = T^k e_0."""
     import numpy as np
 
-    from .analysis import analyze, predict_errors
-    from .identification import identify
-    from .simulator import MultiAgentSystem
+    from masilc.analysis.convergence import analyze, predict_errors
+    from masilc.identification import identify
+    from masilc.system.simulator import MultiAgentSystem
 
     clean = MultiAgentSystem(scenario.agents, scenario.horizon)
     ident = identify(clean, scenario.u0, scenario.delta)
@@ -173,7 +173,7 @@ def _print_prediction(scenario) -> None:
 
 
 def _cmd_reproduce(args) -> int:
-    from .reproduce import reproduce
+    from masilc.reproduce import reproduce
 
     out = _out_dir(args.out)
     with warnings.catch_warnings():

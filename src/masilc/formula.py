@@ -20,7 +20,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import MasilcError
+from masilc.errors import MasilcError
 
 __all__ = ["FormulaError", "Formula", "evaluate", "evaluate_entry"]
 

@@ -8,8 +8,8 @@ from typing import Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from ._io import atomic_write
-from .history import History
+from masilc._io import atomic_write
+from masilc.running.history import History
 
 __all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_identified_iocp", "save_figure"]
 

@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import BadCoefficients, ss2zpk
 
-from .analysis import predict_errors
-from .identification import identify
-from .plotting import plot_iocp_curves, plot_outputs, plot_tracking_error
-from .results import write_json, write_run_outputs
-from ._io import atomic_write
-from .runner import run
-from .scenario import Scenario, builtin_scenario_path, load_scenario
-from .simulator import MultiAgentSystem
+from masilc.analysis.convergence import predict_errors
+from masilc.identification import identify
+from masilc.plotting import plot_iocp_curves, plot_outputs, plot_tracking_error
+from masilc.results import write_json, write_run_outputs
+from masilc._io import atomic_write
+from masilc.running.runner import run
+from masilc.scenario import Scenario, builtin_scenario_path, load_scenario
+from masilc.system.simulator import MultiAgentSystem
 
 __all__ = ["reproduce", "PAPER"]
 

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_write
-from .errors import MasilcError
-from .history import History
-from .plotting import plot_identified_iocp, plot_outputs, plot_tracking_error
+from masilc._io import atomic_write
+from masilc.errors import MasilcError
+from masilc.running.history import History
+from masilc.plotting import plot_identified_iocp, plot_outputs, plot_tracking_error
 
 __all__ = ["summarize", "write_json", "write_run_outputs"]
 

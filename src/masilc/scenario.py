@@ -26,14 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .agents import LTVAgent
-from .errors import AssumptionError, MasilcError
-from .formula import FormulaError, evaluate_entry
-from .noise import NoiseModel, make_noise
-from .problem import ILCProblem
-from .safety import Safeguards
-from .simulator import MultiAgentSystem
-from .topology import Topology
+from masilc.system.agents import LTVAgent
+from masilc.errors import AssumptionError, MasilcError
+from masilc.formula import FormulaError, evaluate_entry
+from masilc.system.noise import NoiseModel, make_noise
+from masilc.running.problem import ILCProblem
+from masilc.running.safety import Safeguards
+from masilc.system.simulator import MultiAgentSystem
+from masilc.system.topology import Topology
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "builtin_scenarios", "builtin_scenario_path"]
 

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import as_float_array, per_agent_time
-from .errors import MasilcError
-from .topology import Topology
+from masilc._validation import as_float_array, per_agent_time
+from masilc.errors import MasilcError
+from masilc.system.topology import Topology
 
 __all__ = ["ILCProblem"]
 

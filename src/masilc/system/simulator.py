@@ -1,6 +1,6 @@
 """The built-in multi-agent LTV simulator (eqs. 2.1 and 4.1).
 
-One implementation of the :class:`~masilc.plant.Plant` protocol. Agents
+One implementation of the :class:`~masilc.system.plant.Plant` protocol. Agents
 are grouped by state size and simulated together: the hot path loops over
 time only, with every agent and every trial of a batch in one array
 operation, and never builds lifted matrices.
@@ -12,10 +12,10 @@ from typing import Sequence
 
 import numpy as np
 
-from ._validation import positive_int
-from .agents import LTVAgent
-from .errors import MasilcError
-from .noise import NoiseModel, NoNoise
+from masilc._validation import positive_int
+from masilc.system.agents import LTVAgent
+from masilc.errors import MasilcError
+from masilc.system.noise import NoiseModel, NoNoise
 
 __all__ = ["MultiAgentSystem"]
 

@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import as_float_array, check_shape
-from .errors import MasilcError
-from .identification import IdentificationResult
-from .topology import Topology
+from masilc._validation import as_float_array, check_shape
+from masilc.errors import MasilcError
+from masilc.identification import IdentificationResult
+from masilc.system.topology import Topology
 
 __all__ = ["consensus_error", "agent_consensus_error", "agent_update", "ReciprocalIOCPLaw", "LawState"]
 
@@ -149,5 +149,5 @@ class ReciprocalIOCPLaw:
         return inputs + state.gains * xi, xi
 
     def learning_gains(self, state: LawState) -> np.ndarray:
-        """The diagonal learning gains ``(M, N)`` used by :mod:`masilc.analysis`."""
+        """The diagonal learning gains ``(M, N)`` used by :mod:`masilc.analysis.convergence`."""
         return state.gains

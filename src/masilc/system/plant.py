@@ -7,7 +7,7 @@ with ``y[j, i] = y_j(i + 1)``.  Batches carry a leading trial axis
 system from the same initial state (Assumption 3).
 
 Anything with ``n_agents``, ``horizon`` and ``run_trials`` is a plant: the
-built-in :class:`~masilc.simulator.MultiAgentSystem`, a wrapper around a
+built-in :class:`~masilc.system.simulator.MultiAgentSystem`, a wrapper around a
 user's simulator, or hardware driven one trial at a time
 (:class:`TrialFunctionPlant`).
 """
@@ -18,8 +18,8 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from ._validation import positive_int
-from .errors import MasilcError
+from masilc._validation import positive_int
+from masilc.errors import MasilcError
 
 __all__ = ["Plant", "NoiseFreePlant", "TrialFunctionPlant", "run_trials"]
 

@@ -2,9 +2,9 @@
 
 :class:`ILCProblem` is pure data (reference, topology, base input); a law
 is a small frozen object with ``init`` and a pure ``step``; the decisions
-of a run live in :class:`~masilc.campaign.Campaign`, and :func:`run` is the
+of a run live in :class:`~masilc.running.campaign.Campaign`, and :func:`run` is the
 thin loop that feeds it trials from a plant (the identification as one
-batch) and returns a :class:`~masilc.history.History`.
+batch) and returns a :class:`~masilc.running.history.History`.
 """
 
 from __future__ import annotations
@@ -13,13 +13,13 @@ from typing import Callable
 
 import numpy as np
 
-from .campaign import Campaign
-from .errors import MasilcError
-from .history import History
-from .identification import IdentificationResult
-from .plant import NoiseFreePlant, Plant, run_trials
-from .problem import ILCProblem
-from .safety import Safeguards
+from masilc.running.campaign import Campaign
+from masilc.errors import MasilcError
+from masilc.running.history import History
+from masilc.identification import IdentificationResult
+from masilc.system.plant import NoiseFreePlant, Plant, run_trials
+from masilc.running.problem import ILCProblem
+from masilc.running.safety import Safeguards
 
 __all__ = ["ILCProblem", "run"]
 

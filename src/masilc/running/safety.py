@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import finite_real
+from masilc._validation import finite_real
 
 __all__ = ["Safeguards"]
 

@@ -19,8 +19,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order
 
-from ._validation import as_float_array, check_shape
-from .errors import AssumptionError, MasilcError
+from masilc._validation import as_float_array, check_shape
+from masilc.errors import AssumptionError, MasilcError
 
 __all__ = ["Topology"]
 

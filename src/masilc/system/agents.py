@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import cont2discrete
 
-from ._validation import as_float_array, check_shape, finite_real, positive_int
-from .errors import MasilcError
+from masilc._validation import as_float_array, check_shape, finite_real, positive_int
+from masilc.errors import MasilcError
 
 __all__ = ["LTVAgent"]
 

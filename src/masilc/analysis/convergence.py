@@ -34,9 +34,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, svds
 
-from ._validation import as_float_array, check_shape, positive_int
-from .errors import ConvergenceWarning
-from .topology import Topology
+from masilc._validation import as_float_array, check_shape, positive_int
+from masilc.errors import ConvergenceWarning
+from masilc.system.topology import Topology
 
 __all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors"]
 

@@ -11,10 +11,10 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ._io import atomic_write
-from .analysis import ConvergenceAnalysis
-from .errors import MasilcError
-from .identification import IdentificationResult
+from masilc._io import atomic_write
+from masilc.analysis.convergence import ConvergenceAnalysis
+from masilc.errors import MasilcError
+from masilc.identification import IdentificationResult
 
 __all__ = ["History"]
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import truncnorm
 
-from ._validation import finite_real
-from .errors import MasilcError
+from masilc._validation import finite_real
+from masilc.errors import MasilcError
 
 __all__ = ["NoiseModel", "NoNoise", "GaussianNoise", "UniformNoise", "TruncatedGaussianNoise", "make_noise"]
 

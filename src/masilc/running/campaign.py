@@ -29,16 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_write
-from ._validation import check_shape, finite_real, positive_int
-from .analysis import analyze
-from .errors import MasilcError
-from .history import History
-from .identification import IdentificationResult, estimate_iocp, plan_identification
-from .learning import ReciprocalIOCPLaw
-from .problem import ILCProblem
-from .safety import Safeguards
-from .topology import Topology
+from masilc._io import atomic_write
+from masilc._validation import check_shape, finite_real, positive_int
+from masilc.analysis.convergence import analyze
+from masilc.errors import MasilcError
+from masilc.running.history import History
+from masilc.identification import IdentificationResult, estimate_iocp, plan_identification
+from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.running.problem import ILCProblem
+from masilc.running.safety import Safeguards
+from masilc.system.topology import Topology
 
 __all__ = ["Campaign"]
 

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import as_float_array, check_shape, per_agent_time, positive_int
-from .errors import IdentificationError, MasilcError
-from .plant import Plant, run_trials
+from masilc._validation import as_float_array, check_shape, per_agent_time, positive_int
+from masilc.errors import IdentificationError, MasilcError
+from masilc.system.plant import Plant, run_trials
 
 __all__ = ["IdentificationPlan", "IdentificationResult", "plan_identification", "estimate_iocp", "identify"]
 

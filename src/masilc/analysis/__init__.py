@@ -1,0 +1,1 @@
+"""Convergence analysis of a learning law from identified data, before any learning trial."""
