@@ -56,7 +56,7 @@ def test_resume_after_a_crash_gives_the_uninterrupted_numbers(tmp_path, ex1, pro
     assert again.done and again.trials == camp.trials
     assert_same(again.history(), reference)
     names = sorted(p.name for p in path.iterdir())
-    assert names == ["setup.npz"] + [f"trial_{i:06d}.npy" for i in range(camp.trials)]  # no temporary files
+    assert names == [".lock", "setup.masilc"] + [f"trial_{i:06d}.masilc" for i in range(camp.trials)]  # no temporaries
 
 
 def test_batches_of_pending_trials(ex1, problem):
@@ -107,8 +107,8 @@ def test_campaign_errors(tmp_path, ex1, problem):
         Campaign(problem, law=MyLaw(), checkpoint=tmp_path / "x.npz")
     bad = tmp_path / "bad"
     bad.mkdir()
-    np.savez(bad / "setup.npz", a=np.zeros(1))
-    with pytest.raises(MasilcError, match="not a masilc campaign checkpoint"):
+    (bad / "setup.masilc").write_bytes(b"\x00" * 100)
+    with pytest.raises(MasilcError, match="setup.masilc: truncated or not a masilc checkpoint file"):
         Campaign.resume(bad)
     with pytest.raises(MasilcError, match="is not empty"):
         Campaign(problem, checkpoint=bad)
@@ -120,6 +120,7 @@ def test_a_lost_trial_file_is_reported(tmp_path, ex1, problem):
     path = tmp_path / "c"
     camp = Campaign(problem, checkpoint=path, **SETTINGS)
     camp.record(noisy_plant(ex1).run_trials(camp.pending_inputs()[:5]))
-    (path / "trial_000002.npy").unlink()
+    camp.close()
+    (path / "trial_000002.masilc").unlink()
     with pytest.raises(MasilcError, match="trial 2 is missing"):
         Campaign.resume(path)

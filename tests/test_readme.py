@@ -35,6 +35,6 @@ def test_readme_python_examples(tmp_path, monkeypatch):
         warnings.simplefilter("error")
         exec(campaign, ns)
     assert ns["history"].metadata["stop_reason"] == "completed"
-    assert (tmp_path / "my-campaign" / "setup.npz").exists()
+    assert (tmp_path / "my-campaign" / "setup.masilc").exists()
     resumed = ns["masilc"].Campaign.resume("my-campaign")
     np.testing.assert_array_equal(resumed.history().inputs, ns["history"].inputs)

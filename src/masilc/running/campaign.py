@@ -24,25 +24,23 @@ Examples
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from masilc._io import atomic_write
 from masilc._validation import check_shape, finite_real, positive_int
 from masilc.analysis.convergence import analyze
 from masilc.errors import MasilcError
 from masilc.running.history import History
 from masilc.identification import IdentificationResult, estimate_iocp, plan_identification
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.running.checkpoint import CheckpointFolder
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
 from masilc.system.topology import Topology
 
 __all__ = ["Campaign"]
 
-CHECKPOINT_FORMAT = "masilc-campaign"
 _LAWS = {ReciprocalIOCPLaw.name: ReciprocalIOCPLaw}
 
 
@@ -90,6 +88,7 @@ class Campaign:
         if self.checkpoint is not None and (identification is not None or getattr(self.law, "name", None) not in _LAWS):
             raise MasilcError("checkpoint: needs the default law and an identification run by this campaign")
         self._saved = 0  # recorded trials already in the checkpoint folder
+        self._ckpt: CheckpointFolder | None = None
         M, N = problem.n_agents, problem.horizon
         self._plan = None
         self._ident_outputs: list[np.ndarray] = []
@@ -110,7 +109,7 @@ class Campaign:
             if violation:
                 raise MasilcError(f"identification: u0 + delta would send {violation}; lower delta or u0")
             if self.checkpoint is not None:
-                self._write_setup(self.checkpoint)
+                self._ckpt = CheckpointFolder.create(self.checkpoint, *self._setup())
         else:
             check_shape(identification.iocp, (M, N), "identification.iocp")
             violation = self.guard.input_violation(problem.u0)
@@ -165,11 +164,17 @@ class Campaign:
     def record(self, outputs) -> None:
         """Record the measured outputs of the next trial ``(M, N)``, or of several
         pending trials at once ``(B, M, N)``; then checkpoint."""
+        saved = len(self._recorded_outputs())
         try:
             self._record(outputs)
-        finally:  # also when the outputs just recorded reveal a violated assumption: keep them
-            if self.checkpoint is not None:
-                self._write_trials(self.checkpoint)
+        except BaseException:
+            # outputs that reveal a violated assumption are kept; the campaign cannot go on
+            if self._ckpt is not None and len(self._recorded_outputs()) > saved:
+                self._write_trials()
+                self._ckpt.close()
+            raise
+        if self._ckpt is not None:
+            self._write_trials()
 
     def _record(self, outputs) -> None:
         M, N = self.problem.n_agents, self.problem.horizon
@@ -253,29 +258,33 @@ class Campaign:
         return np.stack(self._inputs)
 
     # -- checkpoints -----------------------------------------------------
-    # A checkpoint is a folder: setup.npz (problem and settings, written once)
-    # and one trial_NNNNNN.npy per recorded trial, each written atomically, so a
-    # record costs one small file however long the campaign is.
+    # A checkpoint is a folder (running/checkpoint.py): the setup, written once,
+    # and one sealed file per recorded trial, so a record costs one small file
+    # however long the campaign is.
     def _recorded_outputs(self) -> list[np.ndarray]:
         return self._ident_outputs + self._outputs[1:]
 
-    def _write_setup(self, folder: Path) -> None:
-        folder.mkdir(parents=True, exist_ok=True)
-        if any(folder.iterdir()):
-            raise MasilcError(f"checkpoint: {folder} is not empty; resume it with Campaign.resume or pick a new folder")
+    def _setup(self) -> tuple[dict, dict]:
         p = self.problem
-        meta = {"format": CHECKPOINT_FORMAT, "version": 1, "law": self.law.name, "repeats": self._plan.repeats,
+        meta = {"law": self.law.name, "repeats": self._plan.repeats,
                 "iterations": self.iterations, "tolerance": self.tolerance, "safeguards": self.guard.to_dict(),
                 "analysis": self.analysis_enabled, "metadata": self.metadata}
         arrays = {"reference": p.reference, "laplacian": p.topology.laplacian, "pinning": p.topology.pinning,
-                  "u0": p.u0, "delta": self._plan.delta, "metadata_json": np.array(json.dumps(meta))}
-        atomic_write(folder / "setup.npz", lambda fh: np.savez(fh, **arrays))
+                  "u0": p.u0, "delta": self._plan.delta}
+        return meta, arrays
 
-    def _write_trials(self, folder: Path) -> None:
+    def _write_trials(self) -> None:
         recorded = self._recorded_outputs()
         for i in range(self._saved, len(recorded)):
-            atomic_write(folder / f"trial_{i:06d}.npy", lambda fh, y=recorded[i]: np.save(fh, y))
+            self._ckpt.write_trial(i, recorded[i])
         self._saved = len(recorded)
+        if self.done:
+            self._ckpt.close()
+
+    def close(self) -> None:
+        """Release the checkpoint folder (a later :meth:`resume` may then take it over)."""
+        if self._ckpt is not None:
+            self._ckpt.close()
 
     @classmethod
     def resume(cls, folder, *, checkpoint: bool = True) -> "Campaign":
@@ -283,30 +292,29 @@ class Campaign:
 
         With ``checkpoint`` (default) it goes on saving into the same folder.
         """
-        folder = Path(folder)
+        ckpt = CheckpointFolder.open(folder)
         try:
-            with np.load(folder / "setup.npz", allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-            meta = json.loads(str(arrays["metadata_json"]))
-            if meta.get("format") != CHECKPOINT_FORMAT:
-                raise KeyError("format")
-        except (OSError, ValueError, KeyError) as exc:
-            raise MasilcError(f"{folder}: not a masilc campaign checkpoint ({exc})") from None
-        topology = Topology(arrays["laplacian"], arrays["pinning"])
-        problem = ILCProblem(arrays["reference"], topology, arrays["u0"])
-        camp = cls(problem, law=_LAWS[meta["law"]](), delta=arrays["delta"], repeats=meta["repeats"],
-                   iterations=meta["iterations"], tolerance=meta["tolerance"],
-                   safeguards=Safeguards(**meta["safeguards"]), analysis=meta["analysis"],
-                   metadata=meta["metadata"])
-        files = sorted(folder.glob("trial_*.npy"))
-        for i, f in enumerate(files):
-            if f.name != f"trial_{i:06d}.npy":
-                raise MasilcError(f"{folder}: trial {i} is missing from the checkpoint (found {f.name})")
-            try:
-                y = np.load(f, allow_pickle=False)
-            except (OSError, ValueError) as exc:
-                raise MasilcError(f"{f}: unreadable trial ({exc})") from None
-            camp._record(y)
-        camp._saved = len(files)
-        camp.checkpoint = folder if checkpoint else None
+            meta, arrays = ckpt.meta, ckpt.arrays
+            topology = Topology(arrays["laplacian"], arrays["pinning"])
+            problem = ILCProblem(arrays["reference"], topology, arrays["u0"])
+            camp = cls(problem, law=_LAWS[meta["law"]](), delta=arrays["delta"], repeats=meta["repeats"],
+                       iterations=meta["iterations"], tolerance=meta["tolerance"],
+                       safeguards=Safeguards(**meta["safeguards"]), analysis=meta["analysis"],
+                       metadata=meta["metadata"])
+            n = ckpt.count()
+            shape = (problem.n_agents, problem.horizon)
+            for i in range(n):
+                camp._record(ckpt.read_trial(i, shape))
+        except (KeyError, TypeError) as exc:  # a sealed setup that lacks a setting: another version
+            ckpt.close()
+            raise MasilcError(f"{ckpt.folder / 'setup.masilc'}: incomplete campaign setup ({exc})") from None
+        except BaseException:
+            ckpt.close()
+            raise
+        camp._saved = n
+        if checkpoint and not camp.done:
+            camp.checkpoint, camp._ckpt = ckpt.folder, ckpt
+        else:
+            ckpt.close()
+            camp.checkpoint = ckpt.folder if checkpoint else None
         return camp
