@@ -177,3 +177,19 @@ def uav():
         topology=Topology(EX1_L, EX1_S),
         reference=ex1_reference(N, period=10.0), u0=0.03, noise_std=0.02,
     )
+
+
+# --------------------------------------------------------------------------
+# One `masilc reproduce` per test session, shared by the tests that read it
+
+
+@pytest.fixture(scope="session")
+def reproduced(tmp_path_factory):
+    """(out_dir, report.json data) of one ``masilc reproduce --out DIR``."""
+    import json
+
+    from masilc.cli import main
+
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--out", str(out)]) == 0
+    return out, json.loads((out / "report.json").read_text())

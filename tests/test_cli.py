@@ -161,13 +161,6 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]
 
 
-@pytest.fixture(scope="module")
-def reproduced(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--out", str(out)]) == 0
-    return out, json.loads((out / "report.json").read_text())
-
-
 def test_reproduce_writes_every_figure(reproduced):
     out, report = reproduced
     for n in range(2, 11):

@@ -21,7 +21,7 @@ from masilc.running.safety import Safeguards
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
-__version__ = "0.1.0"
+from masilc._version import __version__
 
 __all__ = [
     "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Campaign",

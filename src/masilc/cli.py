@@ -82,7 +82,19 @@ def _progress(total: int, desc: str):
     return callback, bar.close
 
 
+def _html_available() -> bool:
+    """Whether report.html can be written; if not, say why on stderr."""
+    from masilc.report_html import html_available
+
+    if html_available():
+        return True
+    print("masilc: note: report.html not written: plotly is not installed (pip install 'masilc[html]')",
+          file=sys.stderr)
+    return False
+
+
 def _cmd_run(args) -> int:
+    from masilc.report_html import write_run_report
     from masilc.results import write_run_outputs
     from masilc.running.runner import run
     from masilc.scenario import load_scenario
@@ -108,6 +120,8 @@ def _cmd_run(args) -> int:
     for w in caught:
         print(f"masilc: warning: {w.message}", file=sys.stderr)
     summary = write_run_outputs(history, out, name=scenario.name)
+    if _html_available():
+        write_run_report(history, out / "report.html", name=scenario.name, summary=summary)
     meta = history.metadata
     if meta["stop_reason"] in ("input_limit", "error_limit"):
         print(f"masilc: warning: learning stopped after iteration {history.iterations}: {meta['stop_detail']}",
@@ -179,7 +193,8 @@ def _cmd_reproduce(args) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)  # the report states them
         report = reproduce(out, progress=sys.stderr.isatty())
-    print(f"reproduced Examples 1-3: {len(report['figures'])} figures and report.md in {out}")
+    html = " and report.html" if _html_available() else ""
+    print(f"reproduced Examples 1-3: {len(report['figures'])} figures, report.md{html} in {out}")
     for claim in report["claims"]:
         print(f"  [{claim['verdict']}] {claim['claim']}: {claim['measured']}")
     return 0

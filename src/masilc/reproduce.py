@@ -21,6 +21,7 @@ from scipy.signal import BadCoefficients, ss2zpk
 from masilc.analysis.convergence import predict_errors
 from masilc.identification import identify
 from masilc.plotting import plot_iocp_curves, plot_outputs, plot_tracking_error
+from masilc.report_html import html_available, write_reproduce_report
 from masilc.results import write_json, write_run_outputs
 from masilc._io import atomic_write
 from masilc.running.runner import run
@@ -220,6 +221,8 @@ def reproduce(out_dir, *, progress: bool = False) -> dict:
     write_json(report, out / "report.json")
     text = _markdown(report, sc2, sc3)
     atomic_write(out / "report.md", lambda fh: fh.write(text), binary=False)
+    if html_available():
+        write_reproduce_report(out / "report.html", report, text, {sc.name: h for sc, h in ((sc1, h1), (sc2, h2), (sc3, h3))})
     return report
 
 

@@ -1,0 +1,138 @@
+"""report.html opened in a real browser: headless Chromium driven by playwright.
+
+Checks what a reader sees: no console or page errors, every plotly figure
+drawn (an SVG with plotted paths, or a canvas), the claims table showing the
+measured values of report.json, working offline (every request other than
+the file itself is refused), and a screenshot saved beside the report.
+
+Chromium comes from the system (Debian's ``chromium`` package); no browser
+is downloaded.  Outside CI the test skips when it is missing; with
+``CI=true`` it fails instead, so CI cannot pass without running it.
+"""
+
+from __future__ import annotations
+
+import html
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = os.environ.get("MASILC_CHROMIUM", "/usr/bin/chromium")
+# As root Chromium needs --no-sandbox; the rest keep it off the (closed) network.
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+        "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage"]
+
+
+def _require_browser():
+    missing = []
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        missing.append("the playwright package")
+    if not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
+        missing.append(f"Chromium at {CHROMIUM}")
+    if missing:
+        why = " and ".join(missing) + " not installed"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"browser test cannot run in CI: {why}")
+        pytest.skip(why)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    _require_browser()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
+        yield b
+        b.close()
+
+
+FIGURES_DRAWN = """() => {
+  const divs = Array.from(document.querySelectorAll('.js-plotly-plot'));
+  return divs.map(d => {
+    const paths = Array.from(d.querySelectorAll('svg.main-svg path'))
+      .filter(p => (p.getAttribute('d') || '').length > 10).length;
+    const canvases = d.querySelectorAll('canvas').length;
+    const box = d.getBoundingClientRect();
+    return {id: d.id, paths: paths, canvases: canvases, width: box.width, height: box.height};
+  });
+}"""
+
+
+def open_report(browser, path: Path):
+    """Load ``path`` offline; return (page, console errors, figures found, blocked requests)."""
+    context = browser.new_context(viewport={"width": 1200, "height": 900}, offline=True)
+    page = context.new_page()
+    errors, blocked = [], []
+    page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    url = path.resolve().as_uri()
+
+    def route(r):
+        if r.request.url == url:
+            r.continue_()
+        else:
+            blocked.append(r.request.url)
+            r.abort()
+
+    page.route("**/*", route)
+    page.goto(url, wait_until="load")
+    page.wait_for_function("document.querySelectorAll('.js-plotly-plot .main-svg').length > 0", timeout=20000)
+    n_figs = page.evaluate("document.querySelectorAll('div.figure').length")
+    page.wait_for_function(f"document.querySelectorAll('.js-plotly-plot').length >= {n_figs}", timeout=20000)
+    return page, errors, page.evaluate(FIGURES_DRAWN), blocked
+
+
+def test_reproduce_report_renders_in_chromium(browser, reproduced):
+    out, report = reproduced
+    path = out / "report.html"
+    assert path.exists()
+    text = path.read_text()
+    assert text.count("<script>") >= 1 and text.count("plotly.js v") <= 2   # the library inlined once
+    page, errors, figs, blocked = open_report(browser, path)
+    assert errors == []
+    assert blocked == []                                   # nothing but the file itself was requested
+    # Every figure of the page drew: three per example (analysis, errors, outputs).
+    n_divs = page.evaluate("document.querySelectorAll('div.figure').length")
+    assert n_divs == len(figs) == 9
+    for f in figs:
+        assert f["paths"] > 0 or f["canvases"] > 0, f
+        assert f["width"] > 100 and f["height"] > 100, f
+    # The claims table shows the measured value of every claim in report.json.
+    cells = page.eval_on_selector_all("table.claims tbody tr", "rows => rows.map(r => Array.from(r.cells).map(c => c.innerText))")
+    assert len(cells) == len(report["claims"])
+    for row, claim in zip(cells, report["claims"]):
+        assert row[0] == claim["claim"]
+        assert row[2] == claim["measured"]
+        assert row[3] == claim["verdict"]
+    shot = out / "report_screenshot.png"
+    page.screenshot(path=str(shot), full_page=False)
+    assert shot.read_bytes()[:4] == b"\x89PNG"
+    page.context.close()
+
+
+def test_run_report_slider_changes_iteration(browser, tmp_path):
+    """masilc run's report: the outputs slider shows the chosen iteration."""
+    from masilc.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "example1", "--out", str(out), "--iterations", "6"]) == 0
+    page, errors, figs, _ = open_report(browser, out / "report.html")
+    assert errors == [] and len(figs) == 3
+    assert all(f["paths"] > 0 for f in figs)
+    title = lambda: page.evaluate("() => { const d = document.querySelectorAll('.js-plotly-plot')[2];"  # noqa: E731
+                                  " return d.layout.title.text; }")
+    assert title().endswith("iteration 6")
+    # Move the slider to iteration 2 through plotly's own API, as a click on it would.
+    page.evaluate("() => { const d = document.querySelectorAll('.js-plotly-plot')[2];"
+                  " const s = d.layout.sliders[0].steps[2]; return Plotly.update(d, s.args[0], s.args[1]); }")
+    assert title().endswith("iteration 2")
+    visible = page.evaluate("() => document.querySelectorAll('.js-plotly-plot')[2].data"
+                            ".filter(t => t.visible !== false).map(t => t.name)")
+    assert visible == ["leader y_d"] + [f"Agent {j}, k = 2" for j in range(1, 5)]
+    assert html.escape("example1") in page.content()
+    page.context.close()
