@@ -159,6 +159,50 @@ class LTVAgent:
             raise MasilcError(f"method: {exc}") from None
         return cls(Ad, Bd.reshape(-1), Cd.reshape(-1), x0=x0)
 
+    @classmethod
+    def from_statespace(cls, sys, dt: float | None = None, *, x0=None, method: str = "zoh") -> "LTVAgent":
+        """An agent from a python-control or scipy model, or from per-time models (LTV).
+
+        Parameters
+        ----------
+        sys : model or sequence of models
+            A python-control ``StateSpace``/``TransferFunction`` (extra
+            ``masilc[control]``) or a scipy ``StateSpace``/``lti``/``dlti``,
+            SISO with ``D = 0``.  Discrete models (python-control ``dt > 0``
+            or ``True``, scipy ``dlti``) are used as they are; continuous ones
+            are discretised at ``dt`` (zero-order hold by default, as
+            eq. 5.9 -> eq. 5.10).  A list of N + 1 models, one per sample
+            ``t = 0..N``, gives a time-varying agent: ``A(t)``, ``b(t)`` from
+            models ``0..N-1`` and ``c(t)`` from models ``1..N``.
+        dt : float, optional
+            Sample time; required for continuous models, checked against a
+            discrete model's own.
+        x0 : array_like, optional
+            ``(n,)`` initial state, zeros by default.
+        method : str
+            Discretisation method of :func:`scipy.signal.cont2discrete`.
+
+        Raises
+        ------
+        MasilcError
+            A MIMO model, a nonzero D, a continuous model without ``dt``,
+            or a model that is neither python-control's nor scipy's.
+
+        Examples
+        --------
+        >>> from scipy import signal
+        >>> agent = LTVAgent.from_statespace(signal.dlti([1.0], [1.0, -0.5], dt=0.1))
+        >>> agent.iocp(3)        # c b of y(z)/u(z) = 1 / (z - 0.5)
+        array([1., 1., 1.])
+        """
+        from masilc.system.statespace import statespace_matrices, statespace_stacks
+
+        if isinstance(sys, (list, tuple)):
+            A, b, c = statespace_stacks(sys, dt, method=method)
+        else:
+            A, b, c = statespace_matrices(sys, dt, method=method)
+        return cls(A, b, c, x0=x0)
+
     @property
     def state_size(self) -> int:
         """The state dimension n."""

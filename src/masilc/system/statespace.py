@@ -1,0 +1,152 @@
+"""Agents from the linear models users already have: python-control and scipy.
+
+:func:`statespace_matrices` turns one model into the ``(A, b, c)`` of an
+agent of eq. 2.1 (``x(t+1) = A x(t) + b u(t)``, ``y(t) = c x(t)``):
+
+* a python-control ``StateSpace`` or ``TransferFunction`` (extra
+  ``masilc[control]``): discrete when its ``dt`` is a number > 0 or
+  ``True``, continuous when ``dt == 0``;
+* a scipy ``StateSpace``, ``lti`` or ``dlti`` (any of its forms: state
+  space, transfer function, zeros-poles-gain): discrete when it is a
+  ``dlti``, continuous otherwise.
+
+Discrete models are used as they are; continuous ones are discretised at
+the sample time ``dt`` (zero-order hold by default, as Example 3's
+eq. 5.9 -> eq. 5.10).  Only SISO models without direct feedthrough fit
+eq. 2.1 (the IOCP is ``c(t+1) b(t)``, not ``D``); anything else is refused
+with a :class:`~masilc.errors.MasilcError` naming what is wrong.
+
+python-control is not imported here: models are recognised by their
+attributes, so masilc runs without it.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.signal import cont2discrete
+
+from masilc._validation import finite_real
+from masilc.errors import MasilcError
+
+__all__ = ["statespace_matrices", "statespace_stacks"]
+
+
+def _is_scipy(sys: Any) -> bool:
+    from scipy.signal import dlti, lti
+
+    return isinstance(sys, (lti, dlti))
+
+
+def _is_control(sys: Any) -> bool:
+    return type(sys).__module__.split(".")[0] == "control" and hasattr(sys, "dt")
+
+
+def _describe(sys: Any) -> str:
+    return f"{type(sys).__module__.split('.')[0]}.{type(sys).__name__}"
+
+
+def _arrays(sys: Any, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float | None]:
+    """(A, B, C, D, dt) with dt None for a continuous model, 0.0 for a discrete one of unknown dt."""
+    if _is_scipy(sys):
+        from scipy.signal import dlti
+
+        ss = sys if hasattr(sys, "A") else sys.to_ss()
+        dt = None
+        if isinstance(sys, dlti):
+            dt = 0.0 if sys.dt is True or sys.dt is None else float(sys.dt)
+        return (np.atleast_2d(ss.A), np.atleast_2d(ss.B), np.atleast_2d(ss.C), np.atleast_2d(ss.D), dt)
+    if _is_control(sys):
+        if not all(hasattr(sys, a) for a in "ABCD"):
+            import control  # a TransferFunction: convert with python-control itself
+
+            sys = control.ss(sys)
+        raw = sys.dt
+        if raw is None:
+            raise MasilcError(f"{name}: {_describe(sys)} has an unspecified timebase (dt = None); "
+                              "set dt = 0 (continuous) or the sample time")
+        if raw is True:
+            dt: float | None = 0.0
+        elif float(raw) == 0.0:
+            dt = None
+        else:
+            dt = float(raw)
+        return (np.atleast_2d(np.asarray(sys.A, dtype=float)), np.atleast_2d(np.asarray(sys.B, dtype=float)),
+                np.atleast_2d(np.asarray(sys.C, dtype=float)), np.atleast_2d(np.asarray(sys.D, dtype=float)), dt)
+    raise MasilcError(f"{name}: expected a python-control StateSpace/TransferFunction or a scipy StateSpace, "
+                      f"lti or dlti; got {type(sys).__name__}")
+
+
+def statespace_matrices(sys: Any, dt: float | None = None, *, method: str = "zoh",
+                        name: str = "sys") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The discrete ``A (n, n)``, ``b (n,)`` and ``c (n,)`` of one SISO model.
+
+    Parameters
+    ----------
+    sys : control.StateSpace, control.TransferFunction, scipy.signal.lti or scipy.signal.dlti
+        The model; see the module doc for which are discrete.
+    dt : float, optional
+        Sample time.  Required for a continuous model (it is discretised
+        with ``method``); for a discrete model with a known sample time it
+        must agree with it, and is otherwise ignored.
+    method : str
+        Discretisation of a continuous model, any method of
+        :func:`scipy.signal.cont2discrete` ("zoh", "foh", "bilinear", ...).
+    name : str
+        How the model is called in error messages.
+
+    Raises
+    ------
+    MasilcError
+        Not SISO, a nonzero feedthrough D, a continuous model without dt,
+        or a dt that contradicts the model's own.
+    """
+    A, B, C, D, sys_dt = _arrays(sys, name)
+    n = A.shape[0]
+    if A.shape != (n, n) or n == 0:
+        raise MasilcError(f"{name}: A must be square with at least one state, got shape {A.shape}")
+    if B.shape[1] != 1 or C.shape[0] != 1:
+        raise MasilcError(f"{name}: masilc agents are SISO (eq. 2.1) but {_describe(sys)} has "
+                          f"{B.shape[1]} input(s) and {C.shape[0]} output(s)")
+    if np.any(D != 0):
+        raise MasilcError(f"{name}: direct feedthrough D = {D.ravel()[0]:g} is not part of eq. 2.1 "
+                          "(y(t) = c(t) x(t)); give a model with D = 0")
+    if dt is not None:
+        dt = finite_real(dt, "dt (sample time)", positive=True)
+    if sys_dt is None:   # continuous
+        if dt is None:
+            raise MasilcError(f"{name}: {_describe(sys)} is continuous; give the sample time dt to discretise it")
+        try:
+            Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method=method)
+        except ValueError as exc:
+            raise MasilcError(f"method: {exc}") from None
+        return np.asarray(Ad, float), np.asarray(Bd, float).reshape(-1), np.asarray(Cd, float).reshape(-1)
+    if dt is not None and sys_dt > 0 and not np.isclose(dt, sys_dt, rtol=1e-12, atol=0):
+        raise MasilcError(f"{name}: {_describe(sys)} is discrete with dt = {sys_dt:g}, but dt = {dt:g} was given")
+    return A.astype(float), B.astype(float).reshape(-1), C.astype(float).reshape(-1)
+
+
+def statespace_stacks(models: Sequence[Any], dt: float | None = None, *,
+                      method: str = "zoh") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time stacks of a linear time-varying agent from N + 1 per-time models.
+
+    ``models[t]`` is the model at sample ``t = 0..N``: ``A(t)`` and
+    ``b(t)`` come from models ``0..N-1`` and ``c(t)`` from models ``1..N``
+    (eq. 2.1: outputs live on ``t = 1..N``), so model 0's C and model N's
+    A and B are not used.  Returns ``A (N, n, n)``, ``b (N, n)`` and
+    ``c (N, n)`` with ``c[i]`` at ``t = i + 1``, the stacks
+    :class:`~masilc.LTVAgent` takes.
+    """
+    models = list(models)
+    if len(models) < 2:
+        raise MasilcError(f"models: a time-varying agent needs N + 1 >= 2 per-time models (t = 0..N), "
+                          f"got {len(models)}")
+    mats = [statespace_matrices(m, dt, method=method, name=f"models[{t}]") for t, m in enumerate(models)]
+    sizes = {m[0].shape[0] for m in mats}
+    if len(sizes) != 1:
+        raise MasilcError(f"models: the per-time models have different state sizes {sorted(sizes)}")
+    A = np.array([m[0] for m in mats[:-1]])
+    b = np.array([m[1] for m in mats[:-1]])
+    c = np.array([m[2] for m in mats[1:]])
+    return A, b, c
