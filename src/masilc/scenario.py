@@ -15,6 +15,7 @@ Layout (see the README for a full example)::
     [noise]            kind, std, bound, seed
     [identification]   delta, repeats
     [safety]           input_limit, error_limit
+    [faults]           packet loss, switching graphs, dropout, ... (see :mod:`masilc.scenario_faults`)
 """
 
 from __future__ import annotations
@@ -32,13 +33,14 @@ from masilc.formula import FormulaError, evaluate_entry
 from masilc.system.noise import NoiseModel, make_noise
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
+from masilc.scenario_faults import FaultSpec, parse_faults
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "builtin_scenarios", "builtin_scenario_path"]
 
 _TOP = {"name", "description", "horizon", "iterations", "tolerance", "reference", "topology", "agents",
-        "noise", "identification", "safety"}
+        "noise", "identification", "safety", "faults"}
 _REFERENCE = {"expr", "values"}
 _TOPOLOGY = {"laplacian", "adjacency", "pinning"}
 _AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous"}
@@ -95,18 +97,28 @@ class Scenario:
     source: str
     safeguards: Safeguards = Safeguards()
     description: str = ""
+    faults: FaultSpec | None = None
 
     @property
     def n_agents(self) -> int:
         return len(self.agents)
 
     def plant(self, seed: int | None = None) -> MultiAgentSystem:
-        """The simulated plant; ``seed`` overrides the file's noise seed."""
-        return MultiAgentSystem(self.agents, self.horizon, noise=self.noise,
-                                rng=self.seed if seed is None else seed)
+        """The simulated plant; ``seed`` overrides the file's noise seed.
+
+        With plant faults in ``[faults]`` it is wrapped in a
+        :class:`~masilc.system.faults.FaultyPlant` (drawn from the faults' seed)."""
+        plant = MultiAgentSystem(self.agents, self.horizon, noise=self.noise,
+                                 rng=self.seed if seed is None else seed)
+        return plant if self.faults is None else self.faults.wrap_plant(plant)
 
     def problem(self) -> ILCProblem:
         return ILCProblem(self.reference, self.topology, self.u0)
+
+    def network(self, seed: int | None = None):
+        """The ``[faults]`` network (:class:`~masilc.system.network.FaultyNetwork`), or None
+        for a perfect one; ``seed`` overrides the faults' seed."""
+        return None if self.faults is None else self.faults.make_network(self.topology, seed)
 
 
 def builtin_scenarios() -> list[str]:
@@ -254,7 +266,8 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: b
     delta, repeats = _identification(f, data.get("identification", {}), N)
     safety = f.table(data.get("safety", {}), "safety", _SAFETY)
     limits = {k: f.number(v, f"safety.{k}", positive=True) for k, v in safety.items()}
-    return Scenario(safeguards=Safeguards(**limits), name=name, horizon=N, iterations=K, reference=reference, topology=topology,
+    faults = parse_faults(f, data.get("faults"), n_agents=M, horizon=N, default_seed=seed)
+    return Scenario(faults=faults, safeguards=Safeguards(**limits), name=name, horizon=N, iterations=K, reference=reference, topology=topology,
                     agents=tuple(agents), u0=u0, noise=noise, seed=seed, delta=delta, repeats=repeats,
                     tolerance=tolerance, source=source, description=description)
 

@@ -1,0 +1,245 @@
+"""The ``[faults]`` table of a scenario file: network and plant faults.
+
+::
+
+    [faults]
+    seed = 5                    # default: the [noise] seed
+    packet_loss = 0.2           # every link i -> j, every iteration; or an M x M matrix, row j = receiver
+    leader_loss = 0.2           # y_d to a pinned agent; a number or M numbers (default: packet_loss)
+    policy = "hold"             # "hold" (last received trajectory) or "drop"
+    renormalise = false         # with drop: rescale the weights that are left
+    dropout = 0.0               # an agent misses a trial; a number or M numbers
+    delay = 0                   # whole trials; an integer or an M x M matrix of integers
+
+    initial_shift = { std = 0.01 }          # or { bound = 0.01 }: x_j(0) + Δ per trial, every state
+    saturation = { limit = 5.0 }            # or { lower = -1, upper = 4 }: the actuators clip u
+    disturbance = { std = 0.01, repeating = "0.05*sin(pi*t/40)", where = "output" }   # or "input"
+
+    [faults.switching]          # a switching graph
+    rule = "cyclic"             # "cyclic" | "random" (with probabilities) | "sequence" (with sequence)
+    probabilities = [0.5, 0.5]
+    sequence = [0, 1, 1]        # 0-based graph indices, repeated
+    [[faults.switching.graphs]] # each like [topology]: laplacian or adjacency, and pinning
+    laplacian = [[...]]
+    pinning = [...]
+
+Validation names the field; a bad table is one :class:`~masilc.scenario.ScenarioError`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from masilc.errors import AssumptionError, MasilcError
+from masilc.system.faults import Disturbance, FaultyPlant, InitialShift, Saturation
+from masilc.system.network import POLICIES, SWITCHING_RULES, FaultyNetwork, Switching
+from masilc.system.topology import Topology
+
+__all__ = ["FaultSpec", "parse_faults"]
+
+_FAULTS = {"seed", "packet_loss", "leader_loss", "policy", "renormalise", "dropout", "delay", "switching",
+           "initial_shift", "saturation", "disturbance"}
+_SHIFT = {"std", "bound"}
+_SATURATION = {"limit", "lower", "upper"}
+_DISTURBANCE = {"repeating", "std", "where"}
+_SWITCHING = {"rule", "probabilities", "sequence", "graphs"}
+_GRAPH = {"laplacian", "adjacency", "pinning"}
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """The faults of a scenario, as validated data.
+
+    Attributes
+    ----------
+    seed : int or None
+    network : dict
+        Keyword arguments of :class:`~masilc.system.network.FaultyNetwork`
+        (without the graph and the seed).
+    switching : Switching or None
+    plant : dict
+        Keyword arguments of :class:`~masilc.system.faults.FaultyPlant`
+        (``initial_shift``, ``saturation``, ``disturbance``).
+    """
+
+    seed: int | None = None
+    network: dict = field(default_factory=dict)
+    switching: Switching | None = None
+    plant: dict = field(default_factory=dict)
+
+    def wrap_plant(self, plant, seed: int | None = None):
+        """``plant`` with the table's plant faults (itself when there are none)."""
+        if not self.plant:
+            return plant
+        return FaultyPlant(plant, seed=self.seed if seed is None else seed, **self.plant)
+
+    @property
+    def has_network_faults(self) -> bool:
+        return bool(self.network) or self.switching is not None
+
+    def make_network(self, topology: Topology, seed: int | None = None) -> FaultyNetwork | None:
+        """The network of the scenario (None when no network fault is set)."""
+        if not self.has_network_faults:
+            return None
+        graph = self.switching if self.switching is not None else topology
+        return FaultyNetwork(graph, seed=self.seed if seed is None else seed, **self.network)
+
+
+def _probabilities(f, value, field_name: str, shape: tuple) -> object:
+    if isinstance(value, list):
+        if len(shape) == 2:
+            rows = f.matrix(value, field_name, shape[0], shape[1])
+            arr = np.stack([f.numbers(r, f"{field_name}[{i}]") for i, r in enumerate(rows)])
+        else:
+            arr = f.numbers(value, field_name, shape[0])
+        bad = arr[(arr < 0) | (arr > 1)]
+        if bad.size:
+            raise f.error(field_name, f"a probability must lie in [0, 1], got {bad[0]:g}")
+        return arr
+    p = f.number(value, field_name)
+    if not 0 <= p <= 1:
+        raise f.error(field_name, f"a probability must lie in [0, 1], got {p:g}")
+    return p
+
+
+def parse_faults(f, value, *, n_agents: int, horizon: int, default_seed: int | None) -> FaultSpec | None:
+    """Validate a ``[faults]`` table (``value``: the dict, or None when absent).
+
+    Parameters
+    ----------
+    f : scenario field helper (names the file in messages)
+    value : dict or None
+    n_agents, horizon : int
+        M and N of the scenario.
+    default_seed : int or None
+        The scenario's noise seed, used when the table has no ``seed``.
+    """
+    if value is None:
+        return None
+    spec = f.table(value, "faults", _FAULTS)
+    M, n_horizon = n_agents, horizon
+    seed = default_seed if "seed" not in spec else f.integer(spec["seed"], "faults.seed", 0)
+    net: dict = {}
+    for key, shape in (("packet_loss", (M, M)), ("leader_loss", (M,)), ("dropout", (M,))):
+        if key in spec:
+            net[key] = _probabilities(f, spec[key], f"faults.{key}", shape)
+    if "policy" in spec:
+        if spec["policy"] not in POLICIES:
+            raise f.error("faults.policy", f"expected one of {', '.join(repr(p) for p in POLICIES)}, got {spec['policy']!r}")
+        net["policy"] = spec["policy"]
+    if "renormalise" in spec:
+        if not isinstance(spec["renormalise"], bool):
+            raise f.error("faults.renormalise", f"expected true or false, got {spec['renormalise']!r}")
+        net["renormalise"] = spec["renormalise"]
+    if "delay" in spec:
+        d = spec["delay"]
+        if isinstance(d, list):
+            rows = f.matrix(d, "faults.delay", M, M)
+            d = np.array([[f.integer(v, f"faults.delay[{i}][{j}]", 0) for j, v in enumerate(r)] for i, r in enumerate(rows)])
+        else:
+            d = f.integer(d, "faults.delay", 0)
+        net["delay"] = d
+    plant = _plant_faults(f, spec, N=n_horizon)
+    switching = None
+    if "switching" in spec:
+        switching = _switching(f, spec["switching"], M)
+    try:
+        # build once so that every cross-field problem is reported here, with the file's name
+        if net or switching is not None:
+            probe = switching if switching is not None else Topology(np.zeros((M, M)), np.ones(M))
+            FaultyNetwork(probe, seed=seed, **net)
+    except MasilcError as exc:
+        raise f.error("faults", str(exc)) from None
+    return FaultSpec(seed=seed, network=net, switching=switching, plant=plant)
+
+
+def _switching(f, value, M: int) -> Switching:
+    sw = f.table(value, "faults.switching", _SWITCHING)
+    rule = sw.get("rule", "cyclic")
+    if rule not in SWITCHING_RULES:
+        raise f.error("faults.switching.rule", f"expected one of {', '.join(repr(r) for r in SWITCHING_RULES)}, got {rule!r}")
+    graphs_raw = sw.get("graphs")
+    if not isinstance(graphs_raw, list) or not graphs_raw:
+        raise f.error("faults.switching.graphs", "expected one or more [[faults.switching.graphs]] tables "
+                                                  "(each like [topology]), got none")
+    graphs = [_graph(f, g, M, f"faults.switching.graphs[{i}]") for i, g in enumerate(graphs_raw)]
+    probabilities = None
+    if "probabilities" in sw:
+        probabilities = f.numbers(sw["probabilities"], "faults.switching.probabilities", len(graphs))
+    sequence = None
+    if "sequence" in sw:
+        seq = sw["sequence"]
+        if not isinstance(seq, list) or not seq:
+            raise f.error("faults.switching.sequence", "expected a non-empty list of graph indices")
+        sequence = [f.integer(v, f"faults.switching.sequence[{i}]", 0) for i, v in enumerate(seq)]
+        for i, v in enumerate(sequence):
+            if v >= len(graphs):
+                raise f.error(f"faults.switching.sequence[{i}]", f"graph index {v} out of range 0..{len(graphs) - 1}")
+    try:
+        return Switching(graphs, rule, probabilities=probabilities, sequence=sequence)
+    except AssumptionError as exc:
+        raise f.error("faults.switching", str(exc)) from None
+    except MasilcError as exc:
+        raise f.error("faults.switching", str(exc).removeprefix("switching: ")) from None
+
+
+def _graph(f, value, M: int, where: str) -> Topology:
+    """One switching graph, a table like ``[topology]`` (Assumption 1 is checked jointly, not here)."""
+    g = f.table(value, where, _GRAPH)
+    if ("laplacian" in g) == ("adjacency" in g):
+        raise f.error(where, "give exactly one of laplacian or adjacency")
+    if "pinning" not in g:
+        raise f.error(f"{where}.pinning", "required key is missing")
+    key = "laplacian" if "laplacian" in g else "adjacency"
+    rows = f.matrix(g[key], f"{where}.{key}", M, M)
+    mat = np.stack([f.numbers(r, f"{where}.{key}[{i}]") for i, r in enumerate(rows)])
+    pinning = f.numbers(g["pinning"], f"{where}.pinning", M)
+    try:
+        if key == "laplacian":
+            return Topology(mat, pinning, check_reachable=False)
+        return Topology.from_adjacency(mat, pinning, check_reachable=False)
+    except MasilcError as exc:
+        raise f.error(where, str(exc)) from None
+
+
+def _plant_faults(f, spec: dict, N: int) -> dict:
+    out = {}
+    if "initial_shift" in spec:
+        sh = f.table(spec["initial_shift"], "faults.initial_shift", _SHIFT)
+        if len(sh) != 1:
+            raise f.error("faults.initial_shift", "give exactly one of std or bound")
+        key = next(iter(sh))
+        out["initial_shift"] = InitialShift(**{key: f.number(sh[key], f"faults.initial_shift.{key}", nonnegative=True)})
+    if "saturation" in spec:
+        sat = f.table(spec["saturation"], "faults.saturation", _SATURATION)
+        if "limit" in sat:
+            if len(sat) != 1:
+                raise f.error("faults.saturation", "give either limit or lower and upper")
+            out["saturation"] = Saturation.symmetric(f.number(sat["limit"], "faults.saturation.limit", positive=True))
+        else:
+            if set(sat) != {"lower", "upper"}:
+                raise f.error("faults.saturation", "give either limit or lower and upper")
+            lo = f.number(sat["lower"], "faults.saturation.lower")
+            hi = f.number(sat["upper"], "faults.saturation.upper")
+            if not lo < hi:
+                raise f.error("faults.saturation", f"lower must be < upper, got [{lo:g}, {hi:g}]")
+            out["saturation"] = Saturation(lo, hi)
+    if "disturbance" in spec:
+        d = f.table(spec["disturbance"], "faults.disturbance", _DISTURBANCE)
+        rep = 0.0
+        if "repeating" in d:
+            raw = d["repeating"]
+            if isinstance(raw, list):
+                rep = f.numbers(raw, "faults.disturbance.repeating", N)
+            elif isinstance(raw, str):
+                rep = f.entries([raw], "faults.disturbance.repeating", np.arange(1, N + 1))[:, 0]
+            else:
+                rep = f.number(raw, "faults.disturbance.repeating")
+        std = f.number(d.get("std", 0.0), "faults.disturbance.std", nonnegative=True)
+        where = d.get("where", "output")
+        if where not in ("output", "input"):
+            raise f.error("faults.disturbance.where", f"expected 'output' or 'input', got {where!r}")
+        out["disturbance"] = Disturbance(rep, std, where)
+    return out
