@@ -71,11 +71,11 @@ def test_T_is_the_error_map_of_one_learning_step(ex1, helpers):
              for j, f in enumerate([0.8, 1.1, 1.25, 0.9])]
     ghat = identify(MultiAgentSystem(other, ex1.N), 0.1).iocp
     law = ReciprocalIOCPLaw()
-    state = law.init(ghat, ex1.reference, ex1.topology)
+    state = law.init(ILCProblem(ex1.reference, ex1.topology, 0.0), ghat)
     plant = MultiAgentSystem(ex1.agents, ex1.N)
     u = np.random.default_rng(0).normal(size=(4, ex1.N)) * 0.1
     y = plant.run_trials(u[None])[0]
-    u1, _ = law.step(state, u, y)
+    u1, _ = law.step(state, 0, u, y, ex1.P @ (ex1.reference - y))
     y1 = plant.run_trials(u1[None])[0]
     T = lifted_error_map(ex1.G, 1.0 / ghat, ex1.P)
     e0 = (ex1.reference - y).ravel()

@@ -208,14 +208,17 @@ def test_identified_iocp_near_zero():
 
 def test_law_refuses_zero_iocp_and_bad_reference(ex1):
     law = ReciprocalIOCPLaw()
+    problem = ILCProblem(ex1.reference, ex1.topology, 0.1)
     g = np.ones((4, 80))
     g[2, 7] = 0.0
     with pytest.raises(MasilcError, match=r"iocp: zero IOCP for agent 3 at t = 7"):
-        law.init(g, ex1.reference, ex1.topology)
-    with pytest.raises(MasilcError, match=r"iocp: 3 agents but the topology has 4"):
-        law.init(np.ones((3, 80)), ex1.reference, ex1.topology)
-    with pytest.raises(MasilcError, match=r"reference: expected shape \(80\), got \(79,\)"):
-        law.init(np.ones((4, 80)), ex1.reference[:79], ex1.topology)
+        law.init(problem, g)
+    with pytest.raises(MasilcError, match=r"iocp: expected shape \(4, 80\), got \(3, 80\)"):
+        law.init(problem, np.ones((3, 80)))
+    with pytest.raises(MasilcError, match=r"iocp: expected shape \(4, 80\), got \(4, 79\)"):
+        law.init(problem, np.ones((4, 79)))
+    with pytest.raises(MasilcError, match=r"law 'paper' needs identified IOCPs, but there is no identification"):
+        law.init(problem, None)
 
 
 # ------------------------------------------------------------ plant outputs

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from masilc import (ILCProblem, MasilcError, MultiAgentSystem, ReciprocalIOCPLaw, Topology, agent_consensus_error,
+                    consensus_error,
                     agent_update, identify, run)
 
 
@@ -60,14 +61,15 @@ def test_per_agent_path_equals_vectorised_path(ex1, ex1_plant):
     g = ident.iocp
     topo = ex1.topology
     law = ReciprocalIOCPLaw()
-    state = law.init(ident, ex1.reference, topo)
+    state = law.init(ILCProblem(ex1.reference, topo, ex1.u0), ident)
     np.testing.assert_allclose(law.learning_gains(state), 1.0 / g, rtol=1e-15)
     u_vec = np.full((4, ex1.N), ex1.u0)
     u_ag = u_vec.copy()
     for k in range(8):
         y_vec = ex1_plant.run_trials(u_vec[None])[0]
         y_ag = ex1_plant.run_trials(u_ag[None])[0]
-        u_next, xi = law.step(state, u_vec, y_vec)
+        xi = consensus_error(y_vec, ex1.reference, topo)
+        u_next, state = law.step(state, k, u_vec, y_vec, xi)
         new = np.empty_like(u_ag)
         for j in range(4):
             idx, w = topo.neighbours(j)

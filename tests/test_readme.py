@@ -18,7 +18,7 @@ def test_readme_python_examples(tmp_path, monkeypatch):
     if not README.exists():
         pytest.skip("README.md is not beside the tests")
     monkeypatch.chdir(tmp_path)
-    api, own_plant, campaign = blocks()
+    api, own_plant, campaign, laws = blocks()[:4]
     ns = {}
     with warnings.catch_warnings():
         warnings.simplefilter("error")     # no convergence warning on these well-posed examples
@@ -38,3 +38,9 @@ def test_readme_python_examples(tmp_path, monkeypatch):
     assert (tmp_path / "my-campaign" / "setup.masilc").exists()
     resumed = ns["masilc"].Campaign.resume("my-campaign")
     np.testing.assert_array_equal(resumed.history().inputs, ns["history"].inputs)
+    ns["plant"] = sim
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        exec(laws, ns)
+    assert ns["history"].metadata["law_params"]["schedule"]["kind"] == "decreasing"
+    assert ns["history"].error_max[-1].max() < 0.1

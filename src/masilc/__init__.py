@@ -12,6 +12,7 @@ from masilc.analysis.convergence import ConvergenceAnalysis, analyze, asymptotic
 from masilc.errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
 from masilc.running.history import History
 from masilc.identification.nstep import IdentificationPlan, IdentificationResult, estimate_iocp, identify, plan_identification
+from masilc.laws.base import Law, Schedule, available_laws, law_from_dict, make_law
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, agent_consensus_error, agent_update, consensus_error
 from masilc.system.noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
 from masilc.system.plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
@@ -26,6 +27,7 @@ from masilc._version import __version__
 __all__ = [
     "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Campaign",
     "identify", "plan_identification", "estimate_iocp", "IdentificationPlan", "IdentificationResult",
+    "Law", "Schedule", "make_law", "law_from_dict", "available_laws",
     "ReciprocalIOCPLaw", "consensus_error", "agent_consensus_error", "agent_update",
     "ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors",
     "NoiseModel", "NoNoise", "GaussianNoise", "UniformNoise", "TruncatedGaussianNoise", "make_noise",

@@ -4,9 +4,10 @@ Consensus error (eq. 3.12), for agent j at time t+1::
 
     ξ_j(t+1) = Σ_i a_{j,i} (y_i(t+1) − y_j(t+1)) + s_j (y_d(t+1) − y_j(t+1))
 
-and the update (eqs. 3.14 and 4.16)::
+and the update (eqs. 3.14 and 4.16), here with a gain γ_k (γ_k = 1 is the
+paper's law exactly)::
 
-    u_{j,k+1}(t) = u_{j,k}(t) + ξ_{j,k}(t+1) / ĝ_j(t),    t = 0..N-1.
+    u_{j,k+1}(t) = u_{j,k}(t) + γ_k ξ_{j,k}(t+1) / ĝ_j(t),    t = 0..N-1.
 
 Signals use masilc's convention: ``u[j, t]`` at t = 0..N-1 and
 ``y[j, i] = y_j(i+1)``, so ξ[j, t] (= ξ_j(t+1)) and ĝ[j, t] line up
@@ -15,7 +16,8 @@ index by index.
 Two paths give the same numbers: :func:`agent_consensus_error` and
 :func:`agent_update` need only one agent's own data and its neighbours'
 outputs (what a hardware loop on one agent has); :func:`consensus_error`
-and :meth:`ReciprocalIOCPLaw.step` do all agents at once, ξ = P e (eq. 3.18).
+and :meth:`ReciprocalIOCPLaw.step` do all agents at once, ξ = P e (eq. 3.18);
+:meth:`ReciprocalIOCPLaw.agent_step` is the law's own per-agent path.
 """
 
 from __future__ import annotations
@@ -24,12 +26,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from masilc._validation import as_float_array, check_shape
 from masilc.errors import MasilcError
-from masilc.identification import IdentificationResult
+from masilc.laws.base import register_law
+from masilc.laws.linear import LinearLaw
 from masilc.system.topology import Topology
 
-__all__ = ["consensus_error", "agent_consensus_error", "agent_update", "ReciprocalIOCPLaw", "LawState"]
+__all__ = ["consensus_error", "agent_consensus_error", "agent_update", "ReciprocalIOCPLaw"]
 
 
 def consensus_error(outputs: np.ndarray, reference: np.ndarray, topology: Topology) -> np.ndarray:
@@ -91,63 +93,48 @@ def agent_update(u, xi, iocp) -> np.ndarray:
     return np.asarray(u, dtype=float) + np.asarray(xi, dtype=float) / np.asarray(iocp, dtype=float)
 
 
+@register_law
 @dataclass(frozen=True)
-class LawState:
-    """What a law precomputes in :meth:`ReciprocalIOCPLaw.init`.
+class ReciprocalIOCPLaw(LinearLaw):
+    """The paper's law with a gain: u_{j,k+1}(t) = u_{j,k}(t) + γ_k ξ_{j,k}(t+1) / ĝ_j(t).
 
-    Attributes
+    With γ_k = 1 this is eq. 3.14 (noise-free IOCPs) and eq. 4.16 (IOCPs
+    averaged over Q noisy experiments) exactly: K_j = diag(1/ĝ_j) is the
+    H(t) of eq. 3.19.  A decreasing schedule γ_k = γ/(1 + k/k0)^a averages
+    the measurement noise out instead of leaving the error floor of
+    Theorem 4.  Needs the identified IOCPs only.
+
+    Parameters
     ----------
-    gains : ndarray, shape (M, N)
-        The learning gains 1/ĝ_j(t) (the H(t) of eq. 3.19).
-    reference : ndarray, shape (N,)
-    topology : Topology
-    """
-
-    gains: np.ndarray
-    reference: np.ndarray
-    topology: Topology
-
-
-@dataclass(frozen=True)
-class ReciprocalIOCPLaw:
-    """The paper's law, eqs. 3.14 (noise-free) and 4.16 (with noise).
-
-    The learning gain is the reciprocal of the identified IOCP; the law has
-    no tuning parameters.
+    gain : float
+        γ > 0 (1 by default).
+    schedule : Schedule
+        γ_k = γ φ_k; constant by default.
 
     Examples
     --------
     >>> import numpy as np
-    >>> from masilc import Topology, ReciprocalIOCPLaw
-    >>> topo = Topology([[0.0]], [1.0])
+    >>> from masilc import ILCProblem, Topology
+    >>> problem = ILCProblem(np.array([1.0, 1.0]), Topology([[0.0]], [1.0]), u0=0.0)
     >>> law = ReciprocalIOCPLaw()
-    >>> state = law.init(np.array([[2.0, 2.0]]), np.array([1.0, 1.0]), topo)
-    >>> u_next, xi = law.step(state, np.zeros((1, 2)), np.zeros((1, 2)))
+    >>> state = law.init(problem, np.array([[2.0, 2.0]]))
+    >>> y = np.zeros((1, 2))
+    >>> xi = consensus_error(y, problem.reference, problem.topology)
+    >>> u_next, state = law.step(state, 0, np.zeros((1, 2)), y, xi)
     >>> u_next
     array([[0.5, 0.5]])
     """
 
-    name = "reciprocal-iocp"
+    name = "paper"
+    needs = "iocp"
 
-    def init(self, iocp, reference, topology: Topology) -> LawState:
-        """Precompute the gains from identified IOCPs ``(M, N)`` (or an IdentificationResult)."""
-        if isinstance(iocp, IdentificationResult):
-            iocp = iocp.iocp
-        g = as_float_array(iocp, "iocp", ndim=2)
-        M, N = g.shape
-        if M != topology.n_agents:
-            raise MasilcError(f"iocp: {M} agents but the topology has {topology.n_agents}")
+    def build(self, problem, part) -> np.ndarray:
+        g = part
         if np.any(g == 0):
             j, t = np.argwhere(g == 0)[0]
             raise MasilcError(f"iocp: zero IOCP for agent {j + 1} at t = {t}; its reciprocal gain is undefined")
-        ref = check_shape(as_float_array(reference, "reference", ndim=1), (N,), "reference")
-        return LawState(gains=1.0 / g, reference=ref, topology=topology)
+        return 1.0 / g
 
-    def step(self, state: LawState, inputs: np.ndarray, outputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """All agents at once: returns ``(u_{k+1}, ξ_k)``, both ``(M, N)``."""
-        xi = consensus_error(outputs, state.reference, state.topology)
-        return inputs + state.gains * xi, xi
-
-    def learning_gains(self, state: LawState) -> np.ndarray:
-        """The diagonal learning gains ``(M, N)`` used by :mod:`masilc.analysis.convergence`."""
-        return state.gains
+    def learning_gains(self, state) -> np.ndarray:
+        """The diagonal learning gains 1/ĝ ``(M, N)`` at γ = 1."""
+        return state.operators

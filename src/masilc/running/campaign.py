@@ -33,7 +33,8 @@ from masilc.analysis.convergence import analyze
 from masilc.errors import MasilcError
 from masilc.running.history import History
 from masilc.identification import IdentificationResult, estimate_iocp, plan_identification
-from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.laws.base import law_class, law_from_dict
+from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
 from masilc.running.checkpoint import CheckpointFolder
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
@@ -41,7 +42,6 @@ from masilc.system.topology import Topology
 
 __all__ = ["Campaign"]
 
-_LAWS = {ReciprocalIOCPLaw.name: ReciprocalIOCPLaw}
 
 
 class Campaign:
@@ -50,8 +50,11 @@ class Campaign:
     Parameters
     ----------
     problem : ILCProblem
-    law : object, optional
-        ``init``/``step`` learning law; :class:`ReciprocalIOCPLaw` by default.
+    law : Law, optional
+        A learning law of :mod:`masilc.laws` (the protocol of
+        :mod:`masilc.laws.base`); :class:`ReciprocalIOCPLaw` by default.
+        The campaign computes ξ_k = P e_k (eq. 3.18) from each measured
+        trial and hands it to ``law.step``.
     delta, repeats : optional
         δ and Q of the identification.
     iterations : int
@@ -66,7 +69,8 @@ class Campaign:
     metadata : dict, optional
     checkpoint : path, optional
         A new (or empty) folder; the campaign is saved there after every
-        recorded trial (needs the default law and no reused identification).
+        recorded trial (needs a registered law, rebuilt from its ``to_dict``
+        on resume, and no reused identification).
     """
 
     def __init__(self, problem, *, law=None, delta=1.0, repeats: int = 1, iterations: int = 40,
@@ -85,8 +89,14 @@ class Campaign:
         self.analysis_enabled = bool(analysis)
         self.metadata = dict(metadata or {})
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
-        if self.checkpoint is not None and (identification is not None or getattr(self.law, "name", None) not in _LAWS):
-            raise MasilcError("checkpoint: needs the default law and an identification run by this campaign")
+        if hasattr(self.law, "check_updates"):
+            self.law.check_updates(self.iterations)
+        if self.checkpoint is not None:
+            if identification is not None:
+                raise MasilcError("checkpoint: needs an identification run by this campaign")
+            if not _rebuildable(self.law):
+                raise MasilcError("checkpoint: needs the default law or a registered one that rebuilds from its "
+                                  f"parameters; {getattr(self.law, 'name', type(self.law).__name__)!r} does not")
         self._saved = 0  # recorded trials already in the checkpoint folder
         self._ckpt: CheckpointFolder | None = None
         M, N = problem.n_agents, problem.horizon
@@ -204,10 +214,11 @@ class Campaign:
             self._advance()
 
     def _begin_learning(self) -> None:
-        self._state = self.law.init(self.identification.iocp, self.problem.reference, self.problem.topology)
-        if self.analysis_enabled:
-            self.analysis = analyze(self.problem.topology, self.identification.lifted,
-                                    self.law.learning_gains(self._state), warn=True)
+        self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
+        lifted = getattr(self.identification, "lifted", None)
+        operator = self.law.operator(self._state, 0)
+        if self.analysis_enabled and lifted is not None and operator is not None:
+            self.analysis = analyze(self.problem.topology, lifted, operator, warn=True)
 
     def _advance(self) -> None:
         """One step of the learning loop after iteration k was measured."""
@@ -215,7 +226,7 @@ class Campaign:
         u, y = self._inputs[-1], self._outputs[-1]
         emax = np.abs(self.problem.reference[None, :] - y).max(axis=1)
         self.last_error_max = emax
-        u_next, xi = self.law.step(self._state, u, y)
+        xi = consensus_error(y, self.problem.reference, self.problem.topology)
         self._consensus.append(xi)
         self._next = None
         if k == self.iterations:
@@ -224,10 +235,12 @@ class Campaign:
             self.stop_reason = "tolerance"
         elif detail := self.guard.error_violation(float(emax.max())):
             self.stop_reason, self.stop_detail = "error_limit", detail
-        elif detail := self.guard.input_violation(u_next):
-            self.stop_reason, self.stop_detail = "input_limit", detail
         else:
-            self._next = u_next
+            u_next, self._state = self.law.step(self._state, k, u, y, xi)
+            if detail := self.guard.input_violation(u_next):
+                self.stop_reason, self.stop_detail = "input_limit", detail
+            else:
+                self._next = u_next
 
     # -- results ---------------------------------------------------------
     @property
@@ -243,6 +256,7 @@ class Campaign:
         if self.identification is None:
             raise MasilcError("history: the identification is not complete yet")
         meta = {"law": getattr(self.law, "name", type(self.law).__name__),
+                "law_params": self.law.to_dict() if hasattr(self.law, "to_dict") else None,
                 "delta_max": float(np.max(self.identification.delta)), "repeats": self.identification.repeats,
                 "iterations_requested": self.iterations, "tolerance": self.tolerance,
                 "safeguards": self.guard.to_dict(), "stop_reason": self.stop_reason or "running",
@@ -266,7 +280,7 @@ class Campaign:
 
     def _setup(self) -> tuple[dict, dict]:
         p = self.problem
-        meta = {"law": self.law.name, "repeats": self._plan.repeats,
+        meta = {"law": self.law.to_dict(), "repeats": self._plan.repeats,
                 "iterations": self.iterations, "tolerance": self.tolerance, "safeguards": self.guard.to_dict(),
                 "analysis": self.analysis_enabled, "metadata": self.metadata}
         arrays = {"reference": p.reference, "laplacian": p.topology.laplacian, "pinning": p.topology.pinning,
@@ -297,7 +311,12 @@ class Campaign:
             meta, arrays = ckpt.meta, ckpt.arrays
             topology = Topology(arrays["laplacian"], arrays["pinning"])
             problem = ILCProblem(arrays["reference"], topology, arrays["u0"])
-            camp = cls(problem, law=_LAWS[meta["law"]](), delta=arrays["delta"], repeats=meta["repeats"],
+            law = meta["law"]
+            if isinstance(law, str):  # the first format stored the name of the paper's law
+                law = ReciprocalIOCPLaw() if law == "reciprocal-iocp" else law_class(law)()
+            else:
+                law = law_from_dict(law)
+            camp = cls(problem, law=law, delta=arrays["delta"], repeats=meta["repeats"],
                        iterations=meta["iterations"], tolerance=meta["tolerance"],
                        safeguards=Safeguards(**meta["safeguards"]), analysis=meta["analysis"],
                        metadata=meta["metadata"])
@@ -318,3 +337,11 @@ class Campaign:
             ckpt.close()
             camp.checkpoint = ckpt.folder if checkpoint else None
         return camp
+
+
+def _rebuildable(law) -> bool:
+    """Whether ``law`` comes back equal from its ``to_dict`` through the registry."""
+    try:
+        return law_from_dict(law.to_dict()) == law
+    except (AttributeError, MasilcError, TypeError):
+        return False

@@ -35,9 +35,9 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     plant : Plant
         Seen only through trials.
     problem : ILCProblem
-    law : object, optional
-        A learning law with ``init(iocp, reference, topology)`` and
-        ``step(state, u, y) -> (u_next, xi)``; :class:`ReciprocalIOCPLaw` by default.
+    law : Law, optional
+        A learning law of :mod:`masilc.laws` (``init(problem, model, *, safeguards)``,
+        ``step(state, k, u, y, xi) -> (u_next, state)``); :class:`ReciprocalIOCPLaw` by default.
     delta, repeats : optional
         δ and Q of the identification (Theorem 3, Remark 4).
     iterations : int
