@@ -6,23 +6,62 @@ identify each agent's IOCPs c_j(t+1) b_j(t) from trials (Theorems 1 and 3),
 then learn with the reciprocal IOCP as gain (eqs. 3.14 and 4.16).
 """
 
-from masilc.system.agents import LTVAgent
-from masilc.running.campaign import Campaign
-from masilc.analysis.convergence import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
-from masilc.errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
-from masilc.running.history import History
-from masilc.identification.nstep import IdentificationPlan, IdentificationResult, estimate_iocp, identify, plan_identification
-from masilc.laws.base import Law, Schedule, available_laws, law_from_dict, make_law
-from masilc.laws.reciprocal import ReciprocalIOCPLaw, agent_consensus_error, agent_update, consensus_error
-from masilc.system.noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
-from masilc.system.plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
-from masilc.running.problem import ILCProblem
-from masilc.running.runner import run
-from masilc.running.safety import Safeguards
-from masilc.system.simulator import MultiAgentSystem
-from masilc.system.topology import Topology
+import importlib
+from typing import TYPE_CHECKING
 
-from masilc._version import __version__
+# The public names are imported on first use (PEP 562), so that ``import masilc``
+# and ``masilc --version`` stay fast; ``from masilc import X`` works as usual.
+_LAZY = {
+    "masilc.system.agents": ("LTVAgent",),
+    "masilc.running.campaign": ("Campaign",),
+    "masilc.analysis.convergence": ("ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors"),
+    "masilc.errors": ("AssumptionError", "ConvergenceWarning", "IdentificationError", "MasilcError"),
+    "masilc.running.history": ("History",),
+    "masilc.identification.nstep": ("IdentificationPlan", "IdentificationResult", "estimate_iocp", "identify", "plan_identification"),
+    "masilc.laws.base": ("Law", "Schedule", "available_laws", "law_from_dict", "make_law"),
+    "masilc.laws.reciprocal": ("ReciprocalIOCPLaw", "agent_consensus_error", "agent_update", "consensus_error"),
+    "masilc.system.noise": ("GaussianNoise", "NoiseModel", "NoNoise", "TruncatedGaussianNoise", "UniformNoise", "make_noise"),
+    "masilc.system.plant": ("NoiseFreePlant", "Plant", "TrialFunctionPlant", "run_trials"),
+    "masilc.running.problem": ("ILCProblem",),
+    "masilc.running.runner": ("run",),
+    "masilc.running.safety": ("Safeguards",),
+    "masilc.system.simulator": ("MultiAgentSystem",),
+    "masilc.system.topology": ("Topology",),
+}
+_WHERE = {name: module for module, names in _LAZY.items() for name in names}
+
+if TYPE_CHECKING:
+    from masilc.system.agents import LTVAgent
+    from masilc.running.campaign import Campaign
+    from masilc.analysis.convergence import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
+    from masilc.errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
+    from masilc.running.history import History
+    from masilc.identification.nstep import IdentificationPlan, IdentificationResult, estimate_iocp, identify, plan_identification
+    from masilc.laws.base import Law, Schedule, available_laws, law_from_dict, make_law
+    from masilc.laws.reciprocal import ReciprocalIOCPLaw, agent_consensus_error, agent_update, consensus_error
+    from masilc.system.noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
+    from masilc.system.plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
+    from masilc.running.problem import ILCProblem
+    from masilc.running.runner import run
+    from masilc.running.safety import Safeguards
+    from masilc.system.simulator import MultiAgentSystem
+    from masilc.system.topology import Topology
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'masilc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE))
+
+
+from masilc._version import __version__  # noqa: E402
 
 __all__ = [
     "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Campaign",

@@ -16,7 +16,6 @@ Array convention (used across masilc)
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import cont2discrete
 
 from masilc._validation import as_float_array, check_shape, finite_real, positive_int
 from masilc.errors import MasilcError
@@ -153,6 +152,8 @@ class LTVAgent:
         B = check_shape(as_float_array(B, "B").reshape(-1), (n,), "B")
         C = check_shape(as_float_array(C, "C").reshape(-1), (n,), "C")
         dt = finite_real(dt, "dt (sample time)", positive=True)
+        from scipy.signal import cont2discrete  # imported here: scipy.signal is slow to import
+
         try:
             Ad, Bd, Cd, _, _ = cont2discrete((A, B[:, None], C[None, :], np.zeros((1, 1))), dt, method=method)
         except ValueError as exc:

@@ -11,7 +11,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import truncnorm
 
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
@@ -115,6 +114,8 @@ class TruncatedGaussianNoise(NoiseModel):
     @property
     def _dist(self):
         z = float(self.bound) / float(self.std)
+        from scipy.stats import truncnorm  # imported here: scipy.stats is slow to import
+
         return truncnorm(-z, z, loc=0.0, scale=float(self.std))
 
     @property

@@ -25,7 +25,6 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.signal import cont2discrete
 
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
@@ -117,6 +116,8 @@ def statespace_matrices(sys: Any, dt: float | None = None, *, method: str = "zoh
     if sys_dt is None:   # continuous
         if dt is None:
             raise MasilcError(f"{name}: {_describe(sys)} is continuous; give the sample time dt to discretise it")
+        from scipy.signal import cont2discrete  # imported here: scipy.signal is slow to import
+
         try:
             Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method=method)
         except ValueError as exc:

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import breadth_first_order
 
+from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import AssumptionError, MasilcError
 
@@ -187,16 +187,24 @@ class Topology:
         rows = np.concatenate([adj.col, np.full(np.count_nonzero(self._s), M)])
         cols = np.concatenate([adj.row, np.flatnonzero(self._s)])
         graph = sp.csr_array((np.ones(rows.size), (rows, cols)), shape=(M + 1, M + 1))  # graph[i, j]: i -> j
-        seen = breadth_first_order(graph, M, directed=True, return_predecessors=False)
-        mask = np.ones(M + 1, bool)
-        mask[seen] = False
-        return [int(j) for j in np.flatnonzero(mask[:M])]
+        graph.sum_duplicates()
+        indptr, indices = graph.indptr, graph.indices
+        seen = np.zeros(M + 1, bool)     # breadth-first search from the leader (node M)
+        seen[M] = True
+        frontier = np.array([M])
+        while frontier.size:
+            nxt = np.concatenate([indices[indptr[f]:indptr[f + 1]] for f in frontier])
+            nxt = np.unique(nxt[~seen[nxt]])
+            seen[nxt] = True
+            frontier = nxt
+        return [int(j) for j in np.flatnonzero(~seen[:M])]
 
     @property
     def rho(self) -> float:
         """The paper's ρ = ‖I − P‖₂ (Theorem 2: sufficient for convergence if < 1)."""
         if self.n_agents <= DENSE_LIMIT:
-            return float(np.linalg.norm(np.eye(self.n_agents) - self.P, 2))
+            with blas_threads():
+                return float(np.linalg.norm(np.eye(self.n_agents) - self.P, 2))
         from scipy.sparse.linalg import svds
 
         op = sp.eye_array(self.n_agents) - self.P_sparse
@@ -206,7 +214,8 @@ class Topology:
     def spectral_radius(self) -> float:
         """Spectral radius of I − P: the exact asymptotic rate when ĝ equals the true IOCP."""
         if self.n_agents <= DENSE_LIMIT:
-            return float(np.max(np.abs(np.linalg.eigvals(np.eye(self.n_agents) - self.P))))
+            with blas_threads():
+                return float(np.max(np.abs(np.linalg.eigvals(np.eye(self.n_agents) - self.P))))
         from scipy.sparse.linalg import eigs
 
         op = sp.eye_array(self.n_agents) - self.P_sparse
