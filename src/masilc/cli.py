@@ -113,7 +113,7 @@ def _cmd_run(args) -> int:
         try:
             history = run(scenario.plant(seed), scenario.problem(), delta=scenario.delta, repeats=scenario.repeats,
                           iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards,
-                          callback=callback,
+                          callback=callback, design=scenario.identification.design,
                           metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
         finally:
             close()
@@ -144,8 +144,13 @@ def _cmd_check(args) -> int:
     print(f"agents M = {scenario.n_agents}, horizon N = {scenario.horizon}, iterations K = {scenario.iterations}")
     noise = scenario.noise.params()
     print("noise: " + ", ".join(f"{k} = {v}" for k, v in noise.items()) + f", seed = {scenario.seed}")
-    print(f"identification: delta in [{scenario.delta.min():g}, {scenario.delta.max():g}], Q = {scenario.repeats}, "
-          f"{scenario.repeats * (scenario.horizon + 1)} plant trials")
+    design = scenario.identification.design
+    if design.method == "none":
+        print("identification: method none, 0 plant trials")
+    else:
+        bound = "at most " if design.method == "auto" else ""
+        print(f"identification: method {design.method}, delta in [{scenario.delta.min():g}, {scenario.delta.max():g}], "
+              f"Q = {scenario.repeats}, {bound}{design.n_trials(scenario.horizon)} plant trials")
     print(f"rho = ||I - P||_2 = {rho:.4f}")
     print(f"spectral radius of I - P = {srad:.4f}")
     if missing:

@@ -26,7 +26,7 @@ def _rows(arr) -> list | None:
 def summarize(history: History, *, name: str) -> dict:
     """The facts of a run as plain JSON-able data (the ``summary.json`` of ``masilc run``)."""
     ident = history.identification
-    M, N = ident.iocp.shape
+    M, N = history.inputs.shape[1:]
     summary = {
         "name": name,
         "agents": M,
@@ -38,12 +38,19 @@ def summarize(history: History, *, name: str) -> dict:
     if history.analysis is not None:
         summary.update(history.analysis.to_dict())
     summary.update({
+        "identification_method": getattr(ident, "method", "n-step"),
         "identification_trials": ident.trials,
         "learning_trials": history.learning_trials,
-        "delta": _rows(ident.delta[0]) if np.all(ident.delta == ident.delta[0]) else _rows(ident.delta),
-        "repeats": ident.repeats,
-        "iocp": _rows(ident.iocp),
     })
+    if ident.iocp is not None:
+        summary.update({
+            "delta": _rows(ident.delta[0]) if np.all(ident.delta == ident.delta[0]) else _rows(ident.delta),
+            "repeats": ident.repeats,
+            "iocp": _rows(ident.iocp),
+        })
+    details = getattr(ident, "details", None)
+    if details:
+        summary["identification_details"] = details
     if ident.variance is not None:
         summary["iocp_variance"] = _rows(ident.variance)
     summary["error_max"] = _rows(history.error_max)
@@ -76,7 +83,10 @@ def write_run_outputs(history: History, out_dir, *, name: str, output_iterations
     plot_tracking_error(history, out / "tracking_error.png", title=f"{name}: tracking error")
     ks = sorted({history.iterations if k is None else min(k, history.iterations) for k in output_iterations})
     plot_outputs(history, ks, out / "outputs.png", title=name)
-    plot_identified_iocp(history, out / "iocp.png")
-    summary["files"] = ["summary.json", "history.npz", "tracking_error.png", "outputs.png", "iocp.png"]
+    files = ["summary.json", "history.npz", "tracking_error.png", "outputs.png"]
+    if history.identification.iocp is not None:
+        plot_identified_iocp(history, out / "iocp.png")
+        files.append("iocp.png")
+    summary["files"] = files
     write_json(summary, out / "summary.json")
     return summary

@@ -13,7 +13,7 @@ Layout (see the README for a full example)::
     [[agents]]         A, b, c (entries: numbers or formulas in t), x0, u0, count
                        | continuous = {A, B, C, dt, method}
     [noise]            kind, std, bound, seed
-    [identification]   delta, repeats
+    [identification]   method, delta, repeats, ... (see masilc.identification.spec)
     [safety]           input_limit, error_limit
     [faults]           packet loss, switching graphs, dropout, ... (see :mod:`masilc.scenario_faults`)
 """
@@ -30,6 +30,7 @@ import numpy as np
 from masilc.system.agents import LTVAgent
 from masilc.errors import AssumptionError, MasilcError
 from masilc.formula import FormulaError, evaluate_entry
+from masilc.identification.spec import IdentificationSpec, parse_identification
 from masilc.system.noise import NoiseModel, make_noise
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
@@ -46,7 +47,6 @@ _TOPOLOGY = {"laplacian", "adjacency", "pinning"}
 _AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous"}
 _CONTINUOUS = {"A", "B", "C", "dt", "method"}
 _NOISE = {"kind", "std", "bound", "seed"}
-_IDENT = {"delta", "repeats"}
 _SAFETY = {"input_limit", "error_limit"}
 
 
@@ -78,6 +78,9 @@ class Scenario:
     tolerance : float or None
     safeguards : Safeguards
         Input and error limits of the ``[safety]`` table (none by default).
+    identification : IdentificationSpec
+        The ``[identification]`` table: design and online refinement
+        (:mod:`masilc.identification.spec`).
     source : str
         Where the scenario came from.
     """
@@ -98,6 +101,7 @@ class Scenario:
     safeguards: Safeguards = Safeguards()
     description: str = ""
     faults: FaultSpec | None = None
+    identification: IdentificationSpec | None = None
 
     @property
     def n_agents(self) -> int:
@@ -263,13 +267,14 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: b
     M = len(agents)
     topology = _topology(f, data["topology"], M, check_reachable)
     noise, seed = _noise(f, data.get("noise", {}))
-    delta, repeats = _identification(f, data.get("identification", {}), N)
+    ident = parse_identification(data.get("identification", {}), N, f.error, number=f.number, integer=f.integer)
+    delta, repeats = ident.delta, ident.repeats
     safety = f.table(data.get("safety", {}), "safety", _SAFETY)
     limits = {k: f.number(v, f"safety.{k}", positive=True) for k, v in safety.items()}
     faults = parse_faults(f, data.get("faults"), n_agents=M, horizon=N, default_seed=seed)
     return Scenario(faults=faults, safeguards=Safeguards(**limits), name=name, horizon=N, iterations=K, reference=reference, topology=topology,
                     agents=tuple(agents), u0=u0, noise=noise, seed=seed, delta=delta, repeats=repeats,
-                    tolerance=tolerance, source=source, description=description)
+                    tolerance=tolerance, source=source, description=description, identification=ident)
 
 
 def _reference(f: _Fields, value, N: int) -> np.ndarray:
@@ -379,16 +384,3 @@ def _noise(f: _Fields, value) -> tuple[NoiseModel, int | None]:
         return make_noise(kind, std=std, bound=bound), seed
     except MasilcError as exc:
         raise f.error("noise", str(exc)) from None
-
-
-def _identification(f: _Fields, value, N: int) -> tuple[np.ndarray, int]:
-    spec = f.table(value, "identification", _IDENT)
-    delta = spec.get("delta", 1.0)
-    if isinstance(delta, list):
-        delta = f.numbers(delta, "identification.delta", N)
-        if np.any(delta <= 0):
-            raise f.error("identification.delta", f"every value must be > 0, got {delta[delta <= 0][0]}")
-    else:
-        delta = np.full(N, f.number(delta, "identification.delta", positive=True))
-    repeats = f.integer(spec.get("repeats", 1), "identification.repeats", 1)
-    return delta, repeats

@@ -28,11 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from masilc._validation import check_shape, finite_real, positive_int
+from masilc._validation import check_shape, finite_real, per_agent_time, positive_int
 from masilc.analysis.convergence import analyze
 from masilc.errors import MasilcError
 from masilc.running.history import History
-from masilc.identification import IdentificationResult, estimate_iocp, plan_identification
+from masilc.identification import IdentificationResult
+from masilc.identification.design import NStepDesign, design_from_dict
+from masilc.identification.result import method_of
 from masilc.laws.base import law_class, law_from_dict
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
 from masilc.running.checkpoint import CheckpointFolder
@@ -56,7 +58,7 @@ class Campaign:
         The campaign computes ξ_k = P e_k (eq. 3.18) from each measured
         trial and hands it to ``law.step``.
     delta, repeats : optional
-        δ and Q of the identification.
+        δ and Q of the paper's N-step identification (when no ``design`` is given).
     iterations : int
         K learning updates at most.
     tolerance : float, optional
@@ -64,6 +66,10 @@ class Campaign:
     safeguards : Safeguards, optional
     identification : IdentificationResult, optional
         Skip identification and reuse this one (then iteration 0 costs a trial).
+    design : object, optional
+        An identification design of :mod:`masilc.identification.design`
+        (N-step, comb, random, none or auto), run trial by trial; by
+        default the paper's N-step design with ``delta`` and ``repeats``.
     analysis : bool
         Compute the convergence figures once the IOCPs are identified.
     metadata : dict, optional
@@ -76,7 +82,7 @@ class Campaign:
     def __init__(self, problem, *, law=None, delta=1.0, repeats: int = 1, iterations: int = 40,
                  tolerance: float | None = None, safeguards: Safeguards | None = None,
                  identification: IdentificationResult | None = None, analysis: bool = True,
-                 metadata: dict | None = None, checkpoint=None):
+                 metadata: dict | None = None, checkpoint=None, design=None):
         if not isinstance(problem, ILCProblem):
             raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
         self.problem = problem
@@ -100,7 +106,8 @@ class Campaign:
         self._saved = 0  # recorded trials already in the checkpoint folder
         self._ckpt: CheckpointFolder | None = None
         M, N = problem.n_agents, problem.horizon
-        self._plan = None
+        self._design = None
+        self._session = None
         self._ident_outputs: list[np.ndarray] = []
         self.identification = identification
         self.analysis = None
@@ -114,12 +121,21 @@ class Campaign:
         self.learning_trials = 0
         self.last_error_max: np.ndarray | None = None
         if identification is None:
-            self._plan = plan_identification(problem.u0, delta, repeats)
-            violation = self.guard.input_violation(self._plan.experiment_inputs())
+            self._design = NStepDesign(delta=delta, repeats=repeats) if design is None else design
+            needs = getattr(self.law, "needs", "iocp")
+            if self._design.method == "none" and needs != "none":
+                raise MasilcError(f"law {getattr(self.law, 'name', type(self.law).__name__)!r} needs the "
+                                  f"identified {needs}, but identification method 'none' identifies nothing")
+            self._session = self._design.session(problem.u0)
+            violation = self.guard.input_violation(self._session.envelope())
             if violation:
                 raise MasilcError(f"identification: u0 + delta would send {violation}; lower delta or u0")
             if self.checkpoint is not None:
                 self._ckpt = CheckpointFolder.create(self.checkpoint, *self._setup())
+            if self._session.done:  # a design without trials (method "none")
+                self.identification = self._session.result()
+                self._begin_learning()
+                self._next = problem.u0
         else:
             check_shape(identification.iocp, (M, N), "identification.iocp")
             violation = self.guard.input_violation(problem.u0)
@@ -150,16 +166,14 @@ class Campaign:
         experiments, the next learning trial, or none when done."""
         M, N = self.problem.n_agents, self.problem.horizon
         if self.phase == "identification":
-            plan = self._plan
-            idx = np.arange(len(self._ident_outputs), plan.n_trials) % (N + 1)
-            return plan.experiment_inputs()[idx]
+            return self._session.pending()
         if self.phase == "learning":
             return self._next[None].copy()
         return np.empty((0, M, N))
 
     def _pending_count(self) -> int:
         if self.phase == "identification":
-            return self._plan.n_trials - len(self._ident_outputs)
+            return self._session.pending_count()
         return int(self.phase == "learning")
 
     def next_input(self) -> np.ndarray:
@@ -167,7 +181,7 @@ class Campaign:
         if self.done:
             raise MasilcError(f"campaign is done ({self.stop_reason}); no further trials")
         if self.phase == "identification":
-            return self._plan.trial_input(len(self._ident_outputs))
+            return self._session.next_input()
         return self._next.copy()
 
     # -- feeding measurements ------------------------------------------
@@ -200,8 +214,9 @@ class Campaign:
             raise MasilcError("outputs: non-finite measured values")
         if self.phase == "identification":
             self._ident_outputs.extend(Y)
-            if len(self._ident_outputs) == self._plan.n_trials:
-                self.identification = estimate_iocp(self._plan, np.stack(self._ident_outputs))
+            self._session.record(Y)
+            if self._session.done:
+                self.identification = self._session.result()
                 self._begin_learning()
                 self._inputs.append(self.problem.u0)
                 self._outputs.append(self.identification.base_outputs[0])
@@ -255,9 +270,12 @@ class Campaign:
         """
         if self.identification is None:
             raise MasilcError("history: the identification is not complete yet")
+        ident = self.identification
+        delta = getattr(ident, "delta", None)
         meta = {"law": getattr(self.law, "name", type(self.law).__name__),
                 "law_params": self.law.to_dict() if hasattr(self.law, "to_dict") else None,
-                "delta_max": float(np.max(self.identification.delta)), "repeats": self.identification.repeats,
+                "identification_method": method_of(ident),
+                "delta_max": None if delta is None else float(np.max(delta)), "repeats": ident.repeats,
                 "iterations_requested": self.iterations, "tolerance": self.tolerance,
                 "safeguards": self.guard.to_dict(), "stop_reason": self.stop_reason or "running",
                 "stop_detail": self.stop_detail}
@@ -280,11 +298,13 @@ class Campaign:
 
     def _setup(self) -> tuple[dict, dict]:
         p = self.problem
-        meta = {"law": self.law.to_dict(), "repeats": self._plan.repeats,
+        design = self._design.to_dict()
+        meta = {"law": self.law.to_dict(), "design": design, "repeats": design.get("repeats", 1),
                 "iterations": self.iterations, "tolerance": self.tolerance, "safeguards": self.guard.to_dict(),
                 "analysis": self.analysis_enabled, "metadata": self.metadata}
+        delta = per_agent_time(getattr(self._design, "delta", 1.0), p.n_agents, p.horizon, "delta")
         arrays = {"reference": p.reference, "laplacian": p.topology.laplacian, "pinning": p.topology.pinning,
-                  "u0": p.u0, "delta": self._plan.delta}
+                  "u0": p.u0, "delta": delta}
         return meta, arrays
 
     def _write_trials(self) -> None:
@@ -316,7 +336,9 @@ class Campaign:
                 law = ReciprocalIOCPLaw() if law == "reciprocal-iocp" else law_class(law)()
             else:
                 law = law_from_dict(law)
-            camp = cls(problem, law=law, delta=arrays["delta"], repeats=meta["repeats"],
+            design = design_from_dict(meta.get("design", {"method": "n-step", "repeats": meta["repeats"]}),
+                                      arrays["delta"])
+            camp = cls(problem, law=law, design=design,
                        iterations=meta["iterations"], tolerance=meta["tolerance"],
                        safeguards=Safeguards(**meta["safeguards"]), analysis=meta["analysis"],
                        metadata=meta["metadata"])

@@ -15,6 +15,7 @@ from masilc._io import atomic_write
 from masilc.analysis.convergence import ConvergenceAnalysis
 from masilc.errors import MasilcError
 from masilc.identification import IdentificationResult
+from masilc.identification.result import NoIdentification
 
 __all__ = ["History"]
 
@@ -97,12 +98,10 @@ class History:
             "inputs": self.inputs,
             "outputs": self.outputs,
             "consensus": self.consensus,
-            "iocp": ident.iocp,
-            "iocp_experiments": ident.experiments,
-            "iocp_lifted": ident.lifted,
-            "iocp_base_outputs": ident.base_outputs,
-            "iocp_delta": ident.delta,
         }
+        if ident.iocp is not None:  # method "none" identifies nothing
+            arrays.update({"iocp": ident.iocp, "iocp_experiments": ident.experiments, "iocp_lifted": ident.lifted,
+                           "iocp_base_outputs": ident.base_outputs, "iocp_delta": ident.delta})
         if self.true_outputs is not None:
             arrays["true_outputs"] = self.true_outputs
         if ident.variance is not None:
@@ -111,7 +110,8 @@ class History:
             "format": FORMAT,
             "version": FORMAT_VERSION,
             "learning_trials": self.learning_trials,
-            "identification": {"repeats": ident.repeats, "trials": ident.trials},
+            "identification": {"repeats": ident.repeats, "trials": ident.trials,
+                               "method": getattr(ident, "method", "n-step")},
             "analysis": None if self.analysis is None else self.analysis.to_dict(),
             "metadata": self.metadata,
         }
@@ -130,11 +130,15 @@ class History:
             meta = json.loads(str(arrays.pop("metadata_json")))
             if meta.get("format") != FORMAT:
                 raise KeyError("format")
-            ident = IdentificationResult(
-                iocp=arrays["iocp"], variance=arrays.get("iocp_variance"), experiments=arrays["iocp_experiments"],
-                lifted=arrays["iocp_lifted"], base_outputs=arrays["iocp_base_outputs"], delta=arrays["iocp_delta"],
-                repeats=int(meta["identification"]["repeats"]), trials=int(meta["identification"]["trials"]),
-            )
+            if "iocp" not in arrays and meta["identification"].get("method") == "none":
+                ident = NoIdentification(n_agents=arrays["inputs"].shape[1], horizon=arrays["inputs"].shape[2])
+            else:
+                ident = IdentificationResult(
+                    iocp=arrays["iocp"], variance=arrays.get("iocp_variance"),
+                    experiments=arrays["iocp_experiments"], lifted=arrays["iocp_lifted"],
+                    base_outputs=arrays["iocp_base_outputs"], delta=arrays["iocp_delta"],
+                    repeats=int(meta["identification"]["repeats"]), trials=int(meta["identification"]["trials"]),
+                )
             analysis = None if meta["analysis"] is None else ConvergenceAnalysis.from_dict(meta["analysis"])
             return cls(reference=arrays["reference"], inputs=arrays["inputs"], outputs=arrays["outputs"],
                        true_outputs=arrays.get("true_outputs"), consensus=arrays["consensus"],

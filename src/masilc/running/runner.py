@@ -27,7 +27,8 @@ __all__ = ["ILCProblem", "run"]
 def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int = 1, iterations: int = 40,
         tolerance: float | None = None, identification: IdentificationResult | None = None,
         analysis: bool = True, safeguards: Safeguards | None = None,
-        callback: Callable[[int, np.ndarray], None] | None = None, metadata: dict | None = None) -> History:
+        callback: Callable[[int, np.ndarray], None] | None = None, metadata: dict | None = None,
+        design=None) -> History:
     """Identify the IOCPs, then learn for up to K iterations.
 
     Parameters
@@ -59,6 +60,9 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         ``callback(k, error_max)`` after each measured iteration (for progress).
     metadata : dict, optional
         Extra JSON-able facts stored in the history.
+    design : object, optional
+        An identification design (:mod:`masilc.identification.design`) instead
+        of the paper's N-step design with ``delta`` and ``repeats``.
 
     Examples
     --------
@@ -79,7 +83,8 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
             f"but the problem has M = {M} and N = {N}"
         )
     camp = Campaign(problem, law=law, delta=delta, repeats=repeats, iterations=iterations, tolerance=tolerance,
-                    safeguards=safeguards, identification=identification, analysis=analysis, metadata=metadata)
+                    safeguards=safeguards, identification=identification, analysis=analysis, metadata=metadata,
+                    design=design)
     # The first batch is all Q(N+1) identification trials (or, reusing an identification, iteration 0);
     # after it, iteration k = camp.iteration is measured, one trial per pass.
     while not camp.done:
