@@ -94,6 +94,7 @@ def _html_available() -> bool:
 
 
 def _cmd_run(args) -> int:
+    from masilc.identification.spec import refined_law
     from masilc.report_html import write_run_report
     from masilc.results import write_run_outputs
     from masilc.running.runner import run
@@ -111,7 +112,8 @@ def _cmd_run(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         try:
-            history = run(scenario.plant(seed), scenario.problem(), delta=scenario.delta, repeats=scenario.repeats,
+            law = refined_law(getattr(scenario, "law", None), scenario.identification)
+            history = run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta, repeats=scenario.repeats,
                           iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards,
                           callback=callback, design=scenario.identification.design,
                           metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})

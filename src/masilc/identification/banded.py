@@ -167,8 +167,13 @@ class BandedLeastSquares:
         # scale-free rank test on the normalised normal equations
         d = np.sqrt(np.maximum(np.einsum("jtpp->jtp", A), 1e-300))
         An = A / (d[..., :, None] * d[..., None, :])
-        ev = np.linalg.eigvalsh(An)
-        bad = ev[..., 0] <= 1e-10 * ev[..., -1]
+        try:  # a Cholesky factor with a tiny pivot is the cheap sign of a (near) rank deficiency
+            L = np.linalg.cholesky(An)
+            pivots = np.einsum("jtpp->jtp", L) ** 2
+            bad = pivots.min(axis=-1) <= 1e-10 * pivots.max(axis=-1)
+        except np.linalg.LinAlgError:
+            ev = np.linalg.eigvalsh(An)
+            bad = ev[..., 0] <= 1e-10 * ev[..., -1]
         if np.any(bad):
             j, t = np.argwhere(bad)[0]
             raise IdentificationError(

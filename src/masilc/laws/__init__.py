@@ -8,6 +8,7 @@ of the linear laws; :mod:`masilc.laws.reciprocal` is the paper's law
 
 from masilc.laws.base import Law, Schedule, available_laws, law_class, law_from_dict, make_law, register_law
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.laws.adaptive import AdaptiveLaw  # noqa: E402  (registers "adaptive")
 
 __all__ = ["Law", "Schedule", "available_laws", "law_class", "law_from_dict", "make_law", "register_law",
            "ReciprocalIOCPLaw"]

@@ -1,0 +1,139 @@
+"""A law whose model is refined from the learning trials: adaptive ILC.
+
+:class:`AdaptiveLaw` wraps any law that needs an identified model (the
+paper's law, gradient, norm-optimal, ...).  Before each update it adds the
+trial just measured to the model (recursive least squares or a Broyden
+rank-one update, :mod:`masilc.identification.online`) and rebuilds the
+wrapped law's operators from the refined model, then takes the wrapped
+law's step::
+
+    Ĝ_{j,k} = refine(Ĝ_{j,k−1}; u_{j,k}, y_{j,k}),     u_{j,k+1} = step_base(Ĝ_{j,k}; u_{j,k}, ξ_{j,k}).
+
+It is the model-free adaptive ILC idea (pseudo-partial derivatives
+updated from Δy = G Δu) on top of a model-based distributed law; every
+agent refines its own Ĝ_j from its own u_j and y_j.  The trial that the
+identification already used (iteration 0 reuses the base trial) is not
+counted twice.
+
+For analysis, :meth:`AdaptiveLaw.operator` gives the wrapped law's
+operator for the current model (the law is linear between refinements,
+with an operator that changes as the model does).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from masilc.errors import MasilcError
+from masilc.identification.online import REFINE_MODES, OnlineRefiner
+from masilc.laws.base import Law, register_law
+from masilc.laws.reciprocal import ReciprocalIOCPLaw
+
+__all__ = ["AdaptiveLaw", "AdaptiveState"]
+
+
+@dataclass(frozen=True)
+class AdaptiveState:
+    """State of :class:`AdaptiveLaw`: the refiner and the wrapped law's state."""
+
+    refiner: OnlineRefiner | None
+    base_state: object
+    problem: object
+    safeguards: object
+    agent: int | None = None
+
+
+@register_law
+@dataclass(frozen=True)
+class AdaptiveLaw(Law):
+    """Refine the model from every learning trial, then step the wrapped law.
+
+    Parameters
+    ----------
+    base : Law
+        The wrapped law (needs "iocp" or "lifted"); the paper's law by default.
+    refine : str
+        "rls" (recursive least squares on all trials), "broyden", or "auto":
+        what the identification chose (``model.details["refine"]`` of
+        ``method = "auto"``; no refinement if it chose none).
+    forgetting : float
+        λ in (0, 1] for "rls".
+    """
+
+    base: Law = field(default_factory=ReciprocalIOCPLaw)
+    refine: str = "rls"
+    forgetting: float = 1.0
+
+    name = "adaptive"
+    needs = "lifted"
+    linear = False
+
+    def __post_init__(self):
+        if not isinstance(self.base, Law):
+            raise MasilcError(f"law 'adaptive': base must be a law, got {type(self.base).__name__}")
+        if self.base.needs == "none":
+            raise MasilcError(f"law 'adaptive': the wrapped law {self.base.name!r} uses no model to refine")
+        if self.refine not in REFINE_MODES + ("auto",):
+            raise MasilcError(f"law 'adaptive': refine must be one of {', '.join(REFINE_MODES + ('auto',))}, "
+                              f"got {self.refine!r}")
+        if not 0 < float(self.forgetting) <= 1:
+            raise MasilcError(f"law 'adaptive': forgetting must be in (0, 1], got {self.forgetting}")
+
+    def check_updates(self, updates: int) -> None:
+        self.base.check_updates(updates)
+
+    def init(self, problem, model, *, safeguards=None) -> AdaptiveState:
+        if model is None or getattr(model, "lifted", None) is None:
+            raise MasilcError("law 'adaptive' needs an identified lifted matrix to refine")
+        mode = self.refine
+        if mode == "auto":
+            mode = (getattr(model, "details", None) or {}).get("refine", "none")
+        refiner = None if mode == "none" else OnlineRefiner.start(model, problem.u0, mode, forgetting=self.forgetting)
+        return AdaptiveState(refiner=refiner, base_state=self.base.init(problem, model, safeguards=safeguards),
+                             problem=problem, safeguards=safeguards)
+
+    def _refined(self, state: AdaptiveState, u, y) -> OnlineRefiner | None:
+        if state.refiner is None:
+            return None
+        model = state.refiner.model
+        base_y = np.asarray(model.base_outputs)[0]
+        if state.refiner.updates == 0 and np.array_equal(u, state.problem.u0) and np.array_equal(y, base_y):
+            return state.refiner  # the identification's own base trial: already in the model
+        return state.refiner.update(u, y)
+
+    def step(self, state: AdaptiveState, k: int, u, y, xi):
+        refiner = self._refined(state, u, y)
+        base_state = state.base_state
+        if refiner is not state.refiner:
+            base_state = self.base.init(state.problem, refiner.model, safeguards=state.safeguards)
+        u_next, base_state = self.base.step(base_state, k, u, y, xi)
+        return u_next, replace(state, refiner=refiner, base_state=base_state)
+
+    def agent_state(self, state: AdaptiveState, j: int) -> AdaptiveState:
+        return replace(state, agent=j)
+
+    def agent_step(self, agent_state: AdaptiveState, k: int, u_j, y_j, xi_j):
+        """Agent j alone: its own Ĝ_j refined from its own u_j, y_j (other agents' rows are untouched)."""
+        j = agent_state.agent
+        if agent_state.refiner is None:
+            u_next, _ = self.base.agent_step(self.base.agent_state(agent_state.base_state, j), k, u_j, y_j, xi_j)
+            return u_next, agent_state
+        model = agent_state.refiner.model
+        # the refiner works per agent; feed agent j's data and keep the others' last values
+        U = np.array(agent_state.problem.u0, dtype=float)
+        Y = np.asarray(model.base_outputs, dtype=float)[0].copy()
+        first = agent_state.refiner.updates == 0
+        if first and np.array_equal(u_j, agent_state.problem.u0[j]) and np.array_equal(y_j, Y[j]):
+            refiner = agent_state.refiner
+        else:
+            U[j], Y[j] = u_j, y_j
+            refiner = agent_state.refiner.update(U, Y)
+        base_state = self.base.init(agent_state.problem, refiner.model, safeguards=agent_state.safeguards)
+        base_agent = self.base.agent_state(base_state, j)
+        u_next, _ = self.base.agent_step(base_agent, k, u_j, y_j, xi_j)
+        return u_next, replace(agent_state, refiner=refiner, base_state=base_state)
+
+    def operator(self, state: AdaptiveState, k: int):
+        return self.base.operator(state.base_state, k)
