@@ -28,7 +28,7 @@ import numpy as np
 from masilc._validation import per_agent_time, positive_int
 from masilc.errors import MasilcError
 from masilc.identification.comb import CombDesign, RandomDesign
-from masilc.identification.nstep import estimate_iocp, plan_identification
+from masilc.identification.nstep import IdentificationAccumulator, plan_identification
 from masilc.identification.result import NoIdentification
 from masilc.identification.session import FixedSession
 
@@ -51,10 +51,12 @@ class NStepDesign:
     def __post_init__(self):
         positive_int(self.repeats, "repeats Q")
 
-    def session(self, u0, *, zero_tolerance: float = 1e-8) -> FixedSession:
+    def session(self, u0, *, zero_tolerance: float = 1e-8, **keep) -> IdentificationAccumulator:
+        """The streaming session (``keep``: ``lifted``, ``keep_experiments``, ``memory`` of
+        :class:`~masilc.identification.nstep.IdentificationAccumulator`); the numbers are
+        those of :func:`estimate_iocp` on all outputs at once."""
         plan = plan_identification(u0, self.delta, self.repeats)
-        env = np.maximum(np.abs(plan.u0), np.abs(plan.u0 + plan.delta))
-        return FixedSession(plan, lambda Y: estimate_iocp(plan, Y, zero_tolerance=zero_tolerance), env)
+        return IdentificationAccumulator(plan, zero_tolerance=zero_tolerance, **keep)
 
     def n_trials(self, horizon: int) -> int:
         return self.repeats * (horizon + 1)

@@ -26,7 +26,8 @@ from masilc._validation import as_float_array, check_shape, per_agent_time, posi
 from masilc.errors import IdentificationError, MasilcError
 from masilc.system.plant import Plant, run_trials
 
-__all__ = ["IdentificationPlan", "IdentificationResult", "plan_identification", "estimate_iocp", "identify"]
+__all__ = ["IdentificationPlan", "IdentificationResult", "IdentificationAccumulator", "LiftedBand", "plan_identification",
+           "estimate_iocp", "identify", "batch_size", "trial_bytes"]
 
 
 @dataclass(frozen=True)
@@ -82,6 +83,17 @@ class IdentificationPlan:
         """All inputs, ``(Q·(N+1), M, N)``, experiment after experiment."""
         return np.tile(self.experiment_inputs(), (self.repeats, 1, 1))
 
+    def trial_inputs(self, start: int, stop: int) -> np.ndarray:
+        """Inputs of trials ``start..stop-1`` of ``inputs()``, ``(stop - start, M, N)``,
+        without building the others."""
+        if not 0 <= start <= stop <= self.n_trials:
+            raise MasilcError(f"trial range: expected 0 <= start <= stop <= {self.n_trials}, got {start}..{stop}")
+        U = np.broadcast_to(self.u0, (stop - start, *self.u0.shape)).copy()
+        s = np.arange(start, stop) % (self.horizon + 1)
+        rows = np.flatnonzero(s)
+        U[rows, :, s[rows] - 1] += self.delta[:, s[rows] - 1].T
+        return U
+
 
 def plan_identification(u0, delta=1.0, repeats: int = 1, *, n_agents: int | None = None,
                         horizon: int | None = None) -> IdentificationPlan:
@@ -128,13 +140,16 @@ class IdentificationResult:
     variance : ndarray, shape (M, N), or None
         Sample variance (ddof = 1) over the Q experiments of the
         single-experiment estimate (tends to 2χ²/δ², Theorem 3); None if Q = 1.
-    experiments : ndarray, shape (Q, M, N)
-        The single-experiment estimates.
-    lifted : ndarray, shape (M, N, N)
+    experiments : ndarray, shape (Q, M, N), or None
+        The single-experiment estimates (None when not kept).
+    lifted : ndarray, shape (M, N, N), or LiftedBand, or None
         Ĝ_j: the mean output differences divided by δ, column t from trial t
-        (lower triangular by causality of eq. 2.1).
+        (lower triangular by causality of eq. 2.1); a :class:`LiftedBand`
+        (the entries of lag t − s <= w only) or None when the identification
+        was asked to keep less (see :class:`IdentificationAccumulator`).
     base_outputs : ndarray, shape (Q, M, N)
-        Measured outputs of the base trials (input u0).
+        Measured outputs of the base trials (input u0); ``(1, M, N)``, the
+        first experiment's, when the single experiments were not kept.
     delta : ndarray, shape (M, N)
     repeats : int
     trials : int
@@ -177,45 +192,326 @@ def estimate_iocp(plan: IdentificationPlan, outputs, *, zero_tolerance: float = 
     M, N, Q = plan.n_agents, plan.horizon, plan.repeats
     Y = np.asarray(outputs, dtype=float)
     check_shape(Y, (Q * (N + 1), M, N), "outputs")
-    if not np.all(np.isfinite(Y)):
-        raise MasilcError("outputs: non-finite values")
-    Y = Y.reshape(Q, N + 1, M, N)
-    base = Y[:, 0]                                              # (Q, M, N)
-    # trial t minus the base trial, at time t+1, divided by δ_t: (Q, M, N)
-    experiments = (np.diagonal(Y[:, 1:], axis1=1, axis2=3) - base) / plan.delta[None]
-    # Ĝ_j column s = mean over experiments of (trial s − base) / δ_s; averaged before differencing
-    diff = Y[:, 1:].mean(axis=0) - base.mean(axis=0)[None]     # (s, M, t)
-    lifted = np.tril(diff.transpose(1, 2, 0) / plan.delta[:, None, :])
-    iocp = experiments.mean(axis=0)
-    variance = experiments.var(axis=0, ddof=1) if Q > 1 else None
-    _check_assumption2(iocp, experiments, lifted, zero_tolerance)
-    return IdentificationResult(iocp=iocp, variance=variance, experiments=experiments, lifted=lifted,
-                                base_outputs=base, delta=plan.delta, repeats=Q, trials=plan.n_trials)
+    acc = IdentificationAccumulator(plan, lifted="full", keep_experiments=True, zero_tolerance=zero_tolerance)
+    acc.record(Y)
+    return acc.result()
 
 
-def _check_assumption2(iocp, experiments, lifted, zero_tolerance):
-    scale = np.abs(lifted).max(axis=(1, 2))[:, None]
-    small = np.abs(iocp) <= zero_tolerance * scale
+def _check_assumption2(iocp, scale, lo, hi, Q, zero_tolerance):
+    """Assumption 2 on the estimates: nonzero, and (Q > 1) one sign in every experiment.
+
+    ``scale (M,)``: max |Ĝ_j|; ``lo``, ``hi`` ``(M, N)``: the smallest and largest
+    single-experiment estimate.
+    """
+    small = np.abs(iocp) <= zero_tolerance * scale[:, None]
     if np.any(small):
         j, t = np.argwhere(small)[0]
         raise IdentificationError(
             f"agent {j + 1}, t = {t}: identified IOCP c(t+1)b(t) = {iocp[j, t]:.3g} is zero or near zero; "
             "Assumption 2 requires it to be nonzero, and the learning gain 1/IOCP would blow up"
         )
-    if experiments.shape[0] > 1:
-        flips = np.any(np.sign(experiments) != np.sign(iocp)[None], axis=0)
+    if Q > 1:
+        # sign(ĝ^q) != sign(ĝ) for some q  <=>  the range of the ĝ^q touches or crosses 0
+        flips = (lo <= 0) & (hi >= 0)
         if np.any(flips):
             j, t = np.argwhere(flips)[0]
-            e = experiments[:, j, t]
             raise IdentificationError(
-                f"agent {j + 1}, t = {t}: the IOCP estimates change sign across the {e.size} experiments "
-                f"(min {e.min():.3g}, max {e.max():.3g}); Assumption 2 requires a nonzero IOCP, "
+                f"agent {j + 1}, t = {t}: the IOCP estimates change sign across the {Q} experiments "
+                f"(min {lo[j, t]:.3g}, max {hi[j, t]:.3g}); Assumption 2 requires a nonzero IOCP, "
                 "so the noise swamps it: increase delta or repeats"
             )
 
 
-def identify(plant: Plant, u0, delta=1.0, repeats: int = 1, *, zero_tolerance: float = 1e-8) -> IdentificationResult:
-    """Run the identification experiments on ``plant`` in one batch and estimate the IOCPs.
+class LiftedBand:
+    """The identified Ĝ_j kept as a band: the entries of lag ``0 <= t − s <= w``.
+
+    Parameters
+    ----------
+    data : ndarray, shape (M, w+1, N)
+        ``data[j, d, s] = Ĝ_j[s + d, s]`` (zero where s + d >= N).
+
+    Notes
+    -----
+    Memory M·N·(w+1) floats instead of M·N².  Analysis on a band treats the
+    entries beyond the lag as zero, so its figures are those of Ĝ with the
+    Markov parameters of lag > w dropped (exact when they vanish).
+    """
+
+    def __init__(self, data: np.ndarray):
+        data = np.asarray(data, dtype=float)
+        if data.ndim != 3 or data.shape[1] < 1 or data.shape[1] > data.shape[2]:
+            raise MasilcError(f"band: expected shape (M, w+1, N) with 0 <= w < N, got {data.shape}")
+        self.data = data
+
+    @property
+    def lag(self) -> int:
+        """w, the largest lag t − s kept."""
+        return self.data.shape[1] - 1
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        M, _, N = self.data.shape
+        return (M, N, N)
+
+    def diagonal(self) -> np.ndarray:
+        """ĝ_j(t) = Ĝ_j[t, t], ``(M, N)``."""
+        return self.data[:, 0, :]
+
+    def to_dense(self) -> np.ndarray:
+        """Ĝ_j with zeros beyond the lag, ``(M, N, N)`` (for small sizes)."""
+        M, w1, N = self.data.shape
+        G = np.zeros((M, N, N))
+        for d in range(w1):
+            s = np.arange(N - d)
+            G[:, s + d, s] = self.data[:, d, :N - d]
+        return G
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        """``Ĝ_j x_j`` for every agent: x ``(M, N)`` -> ``(M, N)``."""
+        out = self.data[:, 0, :] * x
+        N = x.shape[1]
+        for d in range(1, self.data.shape[1]):
+            out[:, d:] += self.data[:, d, :N - d] * x[:, :N - d]
+        return out
+
+    def rmatvec(self, y: np.ndarray) -> np.ndarray:
+        """``Ĝ_jᵀ y_j`` for every agent: y ``(M, N)`` -> ``(M, N)``."""
+        out = self.data[:, 0, :] * y
+        N = y.shape[1]
+        for d in range(1, self.data.shape[1]):
+            out[:, :N - d] += self.data[:, d, :N - d] * y[:, d:]
+        return out
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, LiftedBand) and np.array_equal(self.data, other.data)
+
+    def __repr__(self) -> str:
+        M, N, _ = self.shape
+        return f"LiftedBand(M={M}, N={N}, lag={self.lag})"
+
+
+#: Memory for the identification's working set when not told otherwise (bytes).
+DEFAULT_MEMORY = 1 << 30
+
+
+def _lifted_kept(lifted, M: int, N: int, memory: int):
+    """Resolve the ``lifted`` option to "full", "none" or a lag w (int)."""
+    if lifted in ("full", "none"):
+        return lifted
+    if lifted == "auto":
+        if 8 * M * N * N <= memory // 2:
+            return "full"
+        w = int(memory // 2 // (8 * M * N)) - 1
+        return max(0, min(w, N - 1))
+    if isinstance(lifted, (int, np.integer)) and not isinstance(lifted, bool) and lifted >= 0:
+        return "full" if lifted >= N - 1 else int(lifted)
+    raise MasilcError(f"lifted: expected 'auto', 'full', 'none' or a lag w >= 0, got {lifted!r}")
+
+
+class IdentificationAccumulator:
+    """The N-step estimate built trial by trial, in bounded memory.
+
+    Takes the outputs of ``plan.inputs()`` in order, in batches of any size
+    (:meth:`record`), and keeps only running sums:
+
+    * the single-experiment estimates ĝ^q_j(t) ``(Q, M, N)`` when
+      ``keep_experiments`` (their mean and ddof-1 variance are then those of
+      :func:`estimate_iocp`, bit for bit); otherwise their running mean and
+      variance by Welford's update, and their running min and max for the
+      sign check of Assumption 2;
+    * Ĝ_j as chosen by ``lifted``: "full" (M·N² floats), a lag w (the band
+      ``0 <= t − s <= w``, M·N·(w+1) floats, a :class:`LiftedBand`), "none",
+      or "auto": full when M·N²·8 bytes fit half of ``memory``, else the
+      widest band that does.
+
+    A trial's output is not kept once it has been added.  Also the session
+    of the N-step design: ``pending(max_trials)``, ``record``, ``done``,
+    ``result()``, ``envelope()``.
+
+    Parameters
+    ----------
+    plan : IdentificationPlan
+    lifted : "auto", "full", "none" or int
+    keep_experiments : bool or None
+        Keep ĝ^q and the base outputs of every experiment; None (default):
+        when 2·Q·M·N·8 bytes fit a quarter of ``memory``.
+    memory : int
+        Bytes the retained estimate may take (default 1 GiB).
+    zero_tolerance : float
+        As for :func:`estimate_iocp`.
+    """
+
+    def __init__(self, plan: IdentificationPlan, *, lifted="auto", keep_experiments: bool | None = None,
+                 memory: int = DEFAULT_MEMORY, zero_tolerance: float = 1e-8):
+        self.plan = plan
+        M, N, Q = plan.n_agents, plan.horizon, plan.repeats
+        self.memory = positive_int(memory, "memory")
+        self.zero_tolerance = zero_tolerance
+        self.kept = _lifted_kept(lifted, M, N, self.memory)
+        if keep_experiments is None:
+            keep_experiments = 16 * Q * M * N <= self.memory // 4
+        self.keep_experiments = bool(keep_experiments)
+        self._count = 0
+        self._base = None                                   # base output of the current experiment
+        self._base_sum = np.zeros((M, N))
+        if self.keep_experiments:
+            self._experiments = np.empty((Q, M, N))
+            self._bases = np.empty((Q, M, N))
+        else:
+            self._experiments = self._bases = None
+            self._first_base = None
+            self._mean = np.zeros((M, N))
+            self._m2 = np.zeros((M, N))
+            self._lo = np.full((M, N), np.inf)
+            self._hi = np.full((M, N), -np.inf)
+        if self.kept == "full":
+            self._sum = np.zeros((M, N, N))                   # [j, t, s]: Σ_q y^q_{j,s}(t+1)
+        elif self.kept != "none":
+            self._sum = np.zeros((M, self.kept + 1, N))       # [j, d, s]: Σ_q y^q_{j,s}(s+d+1)
+        else:
+            self._sum = None
+        self._scale = np.zeros(M)                           # max over trials of |Δy|/δ (no full Ĝ)
+        self._result = None
+
+    # -- the session protocol ----------------------------------------------
+    @property
+    def trials(self) -> int:
+        """Trials recorded so far."""
+        return self._count
+
+    @property
+    def done(self) -> bool:
+        return self._count == self.plan.n_trials
+
+    def pending_count(self) -> int:
+        return self.plan.n_trials - self._count
+
+    def next_input(self) -> np.ndarray:
+        if self.done:
+            raise MasilcError("identification is complete; no further identification trials")
+        return self.plan.trial_input(self._count)
+
+    def pending(self, max_trials: int | None = None) -> np.ndarray:
+        """The inputs of the next ``max_trials`` trials (all remaining by default)."""
+        stop = self.plan.n_trials if max_trials is None else min(self.plan.n_trials, self._count + max_trials)
+        return self.plan.trial_inputs(self._count, stop)
+
+    def envelope(self) -> np.ndarray:
+        return np.maximum(np.abs(self.plan.u0), np.abs(self.plan.u0 + self.plan.delta))
+
+    # -- adding trials -------------------------------------------------------
+    def record(self, outputs) -> None:
+        """Add the outputs ``(B, M, N)`` (or ``(M, N)``) of the next B trials of the plan."""
+        plan = self.plan
+        M, N = plan.n_agents, plan.horizon
+        Y = np.asarray(outputs, dtype=float)
+        if Y.ndim == 2:
+            Y = Y[None]
+        if Y.ndim != 3 or Y.shape[1:] != (M, N):
+            raise MasilcError(f"outputs: expected shape (B, {M}, {N}), got {Y.shape}")
+        if Y.shape[0] > self.pending_count():
+            raise MasilcError(f"outputs: {Y.shape[0]} trials recorded but {self.pending_count()} pending")
+        if not np.all(np.isfinite(Y)):
+            raise MasilcError("outputs: non-finite values")
+        for y in Y:
+            self._add(y)
+
+    def _add(self, y: np.ndarray) -> None:
+        plan = self.plan
+        N = plan.horizon
+        q, i = divmod(self._count, N + 1)
+        self._count += 1
+        if i == 0:                                          # the base trial of experiment q
+            self._base = y.copy()
+            self._base_sum += y
+            if self.keep_experiments:
+                self._bases[q] = y
+            elif q == 0:
+                self._first_base = y.copy()
+            return
+        s = i - 1                                           # trial with δ added at t = s
+        d = plan.delta[:, s]
+        est = (y[:, s] - self._base[:, s]) / d              # ĝ^q_j(s), Remark 4
+        if self.keep_experiments:
+            self._experiments[q, :, s] = est
+        else:                                               # Welford over experiments q = 0..Q-1
+            delta1 = est - self._mean[:, s]
+            self._mean[:, s] += delta1 / (q + 1)
+            self._m2[:, s] += delta1 * (est - self._mean[:, s])
+            np.minimum(self._lo[:, s], est, out=self._lo[:, s])
+            np.maximum(self._hi[:, s], est, out=self._hi[:, s])
+        if self.kept == "full":
+            self._sum[:, :, s] += y
+        else:
+            np.maximum(self._scale, np.abs(y[:, s:] - self._base[:, s:]).max(axis=1) / d, out=self._scale)
+            if self.kept != "none":
+                w1 = min(self.kept + 1, N - s)
+                self._sum[:, :w1, s] += y[:, s:s + w1]
+
+    # -- the estimate --------------------------------------------------------
+    def result(self) -> IdentificationResult:
+        """The :class:`IdentificationResult` once every trial of the plan was recorded."""
+        if not self.done:
+            raise MasilcError(f"identification: {self.pending_count()} trials still to run")
+        if self._result is not None:
+            return self._result
+        plan = self.plan
+        M, N, Q = plan.n_agents, plan.horizon, plan.repeats
+        base_mean = self._base_sum / Q
+        lifted = None
+        if self.kept == "full":
+            # Ĝ_j[t, s] = (mean_q y^q_{j,s}(t+1) − mean_q y^q_{j,0}(t+1)) / δ_{j,s}
+            lifted = np.tril((self._sum / Q - base_mean[:, :, None]) / plan.delta[:, None, :])
+            scale = np.abs(lifted).max(axis=(1, 2))
+        else:
+            scale = self._scale
+            if self.kept != "none":
+                band = self._sum / Q
+                for dd in range(band.shape[1]):
+                    band[:, dd, :N - dd] -= base_mean[:, dd:]
+                    band[:, dd, N - dd:] = 0.0
+                lifted = LiftedBand(band / plan.delta[:, None, :])
+        if self.keep_experiments:
+            experiments = self._experiments
+            iocp = experiments.mean(axis=0)
+            variance = experiments.var(axis=0, ddof=1) if Q > 1 else None
+            lo, hi = experiments.min(axis=0), experiments.max(axis=0)
+            bases = self._bases
+        else:
+            experiments = None
+            iocp = self._mean.copy()
+            variance = self._m2 / (Q - 1) if Q > 1 else None
+            lo, hi = self._lo, self._hi
+            bases = self._first_base[None]
+        _check_assumption2(iocp, scale, lo, hi, Q, self.zero_tolerance)
+        self._result = IdentificationResult(iocp=iocp, variance=variance, experiments=experiments, lifted=lifted,
+                                            base_outputs=bases, delta=plan.delta, repeats=Q, trials=plan.n_trials)
+        return self._result
+
+
+def trial_bytes(n_agents: int, horizon: int) -> int:
+    """Working memory of one trial in a batch: input, output and the simulator's copies."""
+    return 6 * 8 * n_agents * horizon
+
+
+#: Memory for one batch of trials when not told otherwise (bytes).
+DEFAULT_BATCH_MEMORY = 256 << 20
+
+
+def batch_size(n_agents: int, horizon: int, batch_memory: int = DEFAULT_BATCH_MEMORY) -> int:
+    """Trials per batch that fit ``batch_memory`` bytes (at least one)."""
+    return max(1, int(batch_memory) // trial_bytes(n_agents, horizon))
+
+
+def identify(plant: Plant, u0, delta=1.0, repeats: int = 1, *, zero_tolerance: float = 1e-8,
+             lifted="auto", keep_experiments: bool | None = None, memory: int = DEFAULT_MEMORY,
+             batch_memory: int = DEFAULT_BATCH_MEMORY) -> IdentificationResult:
+    """Run the identification experiments on ``plant`` and estimate the IOCPs.
+
+    The Q·(N+1) trials stream through the plant in batches of
+    :func:`batch_size` trials (as many as fit ``batch_memory``) into an
+    :class:`IdentificationAccumulator`, so memory does not grow with Q·N;
+    the numbers are those of :func:`estimate_iocp` on all outputs at once.
 
     Parameters
     ----------
@@ -227,6 +523,10 @@ def identify(plant: Plant, u0, delta=1.0, repeats: int = 1, *, zero_tolerance: f
         δ > 0: scalar, ``(N,)`` or ``(M, N)``.
     repeats : int
         Q >= 1.
+    lifted, keep_experiments, memory
+        What of the estimate to keep (see :class:`IdentificationAccumulator`).
+    batch_memory : int
+        Bytes for one batch of trials (default 256 MiB).
 
     Examples
     --------
@@ -239,5 +539,9 @@ def identify(plant: Plant, u0, delta=1.0, repeats: int = 1, *, zero_tolerance: f
     plan = plan_identification(u0, delta, repeats, n_agents=plant.n_agents, horizon=plant.horizon)
     if plan.u0.shape != (plant.n_agents, plant.horizon):
         raise MasilcError(f"u0: expected shape ({plant.n_agents}, {plant.horizon}), got {plan.u0.shape}")
-    outputs = run_trials(plant, plan.inputs())
-    return estimate_iocp(plan, outputs, zero_tolerance=zero_tolerance)
+    acc = IdentificationAccumulator(plan, lifted=lifted, keep_experiments=keep_experiments, memory=memory,
+                                    zero_tolerance=zero_tolerance)
+    B = batch_size(plan.n_agents, plan.horizon, positive_int(batch_memory, "batch_memory"))
+    while not acc.done:
+        acc.record(run_trials(plant, acc.pending(B)))
+    return acc.result()

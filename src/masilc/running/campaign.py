@@ -34,12 +34,14 @@ from masilc.errors import MasilcError
 from masilc.running.history import History
 from masilc.identification import IdentificationResult
 from masilc.identification.design import NStepDesign, design_from_dict
+from masilc.identification.nstep import DEFAULT_MEMORY, IdentificationAccumulator
 from masilc.identification.result import method_of
 from masilc.laws.base import law_class, law_from_dict
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
 from masilc.running.checkpoint import CheckpointFolder
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
+from masilc.running.store import SignalStore
 from masilc.system.topology import Topology
 
 __all__ = ["Campaign"]
@@ -82,7 +84,8 @@ class Campaign:
     def __init__(self, problem, *, law=None, delta=1.0, repeats: int = 1, iterations: int = 40,
                  tolerance: float | None = None, safeguards: Safeguards | None = None,
                  identification: IdentificationResult | None = None, analysis: bool = True,
-                 metadata: dict | None = None, checkpoint=None, design=None):
+                 metadata: dict | None = None, checkpoint=None, design=None, keep="all", stream=None,
+                 lifted="auto", memory: int = DEFAULT_MEMORY):
         if not isinstance(problem, ILCProblem):
             raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
         self.problem = problem
@@ -108,13 +111,14 @@ class Campaign:
         M, N = problem.n_agents, problem.horizon
         self._design = None
         self._session = None
-        self._ident_outputs: list[np.ndarray] = []
+        self._ident_count = 0
+        self._unsaved: list[np.ndarray] = []   # recorded trials not yet in the checkpoint folder
         self.identification = identification
         self.analysis = None
         self._state = None
-        self._inputs: list[np.ndarray] = []
-        self._outputs: list[np.ndarray] = []
-        self._consensus: list[np.ndarray] = []
+        self._store = SignalStore(problem.reference, M, self.iterations, keep="none" if stream is not None and keep == "all" else keep,
+                                  stream=stream)
+        self._last: tuple[np.ndarray, np.ndarray] | None = None   # (u_k, y_k) of the last iteration
         self._next: np.ndarray | None = None
         self.stop_reason: str | None = None
         self.stop_detail = ""
@@ -126,7 +130,12 @@ class Campaign:
             if self._design.method == "none" and needs != "none":
                 raise MasilcError(f"law {getattr(self.law, 'name', type(self.law).__name__)!r} needs the "
                                   f"identified {needs}, but identification method 'none' identifies nothing")
-            self._session = self._design.session(problem.u0)
+            if isinstance(self._design, NStepDesign):
+                # keep the lifted matrices only when the law or the analysis uses them
+                kept = "full" if needs == "lifted" else (lifted if self.analysis_enabled else "none")
+                self._session = self._design.session(problem.u0, lifted=kept, memory=memory)
+            else:
+                self._session = self._design.session(problem.u0)
             violation = self.guard.input_violation(self._session.envelope())
             if violation:
                 raise MasilcError(f"identification: u0 + delta would send {violation}; lower delta or u0")
@@ -159,13 +168,16 @@ class Campaign:
     @property
     def trials(self) -> int:
         """Plant trials recorded so far."""
-        return len(self._ident_outputs) + self.learning_trials
+        return self._ident_count + self.learning_trials
 
-    def pending_inputs(self) -> np.ndarray:
+    def pending_inputs(self, max_trials: int | None = None) -> np.ndarray:
         """Inputs still to apply now, ``(B, M, N)``: the rest of the identification
-        experiments, the next learning trial, or none when done."""
+        experiments (at most ``max_trials`` of them), the next learning trial, or
+        none when done."""
         M, N = self.problem.n_agents, self.problem.horizon
         if self.phase == "identification":
+            if max_trials is not None and isinstance(self._session, IdentificationAccumulator):
+                return self._session.pending(max_trials)
             return self._session.pending()
         if self.phase == "learning":
             return self._next[None].copy()
@@ -188,12 +200,12 @@ class Campaign:
     def record(self, outputs) -> None:
         """Record the measured outputs of the next trial ``(M, N)``, or of several
         pending trials at once ``(B, M, N)``; then checkpoint."""
-        saved = len(self._recorded_outputs())
+        saved = self.trials
         try:
             self._record(outputs)
         except BaseException:
             # outputs that reveal a violated assumption are kept; the campaign cannot go on
-            if self._ckpt is not None and len(self._recorded_outputs()) > saved:
+            if self._ckpt is not None and self.trials > saved:
                 self._write_trials()
                 self._ckpt.close()
             raise
@@ -213,20 +225,31 @@ class Campaign:
         if not np.all(np.isfinite(Y)):
             raise MasilcError("outputs: non-finite measured values")
         if self.phase == "identification":
-            self._ident_outputs.extend(Y)
+            self._ident_count += Y.shape[0]
+            if self._ckpt is not None:
+                self._unsaved.extend(Y)
             self._session.record(Y)
             if self._session.done:
                 self.identification = self._session.result()
                 self._begin_learning()
-                self._inputs.append(self.problem.u0)
-                self._outputs.append(self.identification.base_outputs[0])
-                self._advance()
+                self._push(self.problem.u0, self.identification.base_outputs[0])
             return
         for y in Y:
-            self._inputs.append(self._next)
-            self._outputs.append(y)
+            if self._ckpt is not None:
+                self._unsaved.append(y)
             self.learning_trials += 1
-            self._advance()
+            self._push(self._next, y)
+
+    def _push(self, u: np.ndarray, y: np.ndarray) -> None:
+        self._last = (u, y)
+        self._advance()
+
+    def record_noise_free(self, outputs) -> None:
+        """Record the noise-free outputs ``(B, M, N)`` of the next B learning iterations
+        that have none yet (a simulator knows them: :func:`masilc.run` passes them)."""
+        Y = np.asarray(outputs, dtype=float)
+        for y in (Y[None] if Y.ndim == 2 else Y):
+            self._store.append_true(y)
 
     def _begin_learning(self) -> None:
         self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
@@ -237,12 +260,11 @@ class Campaign:
 
     def _advance(self) -> None:
         """One step of the learning loop after iteration k was measured."""
-        k = len(self._outputs) - 1
-        u, y = self._inputs[-1], self._outputs[-1]
+        u, y = self._last
         emax = np.abs(self.problem.reference[None, :] - y).max(axis=1)
         self.last_error_max = emax
         xi = consensus_error(y, self.problem.reference, self.problem.topology)
-        self._consensus.append(xi)
+        k = self._store.append(u, y, xi)
         self._next = None
         if k == self.iterations:
             self.stop_reason = "completed"
@@ -261,12 +283,15 @@ class Campaign:
     @property
     def iteration(self) -> int:
         """Index k of the last measured learning iteration (-1 during identification)."""
-        return len(self._outputs) - 1
+        return self._store.count - 1
 
     def history(self, true_outputs: np.ndarray | None = None) -> History:
         """The :class:`History` so far (learning must have started).
 
-        ``true_outputs`` ``(K+1, M, N)`` are noise-free outputs of the inputs, if known.
+        ``true_outputs`` ``(K+1, M, N)`` are noise-free outputs of the inputs, if
+        known (or recorded as the run went with :meth:`record_noise_free`).  With
+        ``stream``, the folder is completed (``history.npz``, ``stream.json``) and
+        the history returned is the one :meth:`History.load` reads from it.
         """
         if self.identification is None:
             raise MasilcError("history: the identification is not complete yet")
@@ -279,22 +304,35 @@ class Campaign:
                 "iterations_requested": self.iterations, "tolerance": self.tolerance,
                 "safeguards": self.guard.to_dict(), "stop_reason": self.stop_reason or "running",
                 "stop_detail": self.stop_detail}
+        meta["keep"] = self._store.keep
         meta.update(self.metadata)
-        return History(reference=self.problem.reference, inputs=np.stack(self._inputs),
-                       outputs=np.stack(self._outputs), true_outputs=true_outputs,
-                       consensus=np.stack(self._consensus), identification=self.identification,
-                       analysis=self.analysis, learning_trials=self.learning_trials, metadata=meta)
+        store = self._store
+        if true_outputs is not None:
+            for y in np.asarray(true_outputs, dtype=float)[store._true_count:]:
+                store.append_true(y)
+        kept = store.kept_iterations()
+        all_kept = store.keep == "all"
+        hist = History(reference=self.problem.reference, inputs=store.signals("inputs"),
+                       outputs=store.signals("outputs"), true_outputs=store.signals("true_outputs"),
+                       consensus=store.signals("consensus"), identification=self.identification,
+                       analysis=self.analysis, learning_trials=self.learning_trials, metadata=meta,
+                       summary=store.summary(), kept=None if all_kept else kept)
+        if store.stream is not None:
+            hist.save(store.stream / "history.npz")
+            store.close()
+            hist = History.load(store.stream)
+        return hist
 
     def inputs_so_far(self) -> np.ndarray:
-        """Learning inputs u_0..u_k applied so far, ``(k+1, M, N)``."""
-        return np.stack(self._inputs)
+        """Learning inputs u_0..u_k applied so far, ``(k+1, M, N)`` (keep policy "all" only)."""
+        if self._store.keep != "all":
+            raise MasilcError(f"inputs_so_far: the campaign keeps {self._store.keep!r} of its signals, not all")
+        return self._store.signals("inputs")
 
     # -- checkpoints -----------------------------------------------------
     # A checkpoint is a folder (running/checkpoint.py): the setup, written once,
     # and one sealed file per recorded trial, so a record costs one small file
     # however long the campaign is.
-    def _recorded_outputs(self) -> list[np.ndarray]:
-        return self._ident_outputs + self._outputs[1:]
 
     def _setup(self) -> tuple[dict, dict]:
         p = self.problem
@@ -308,10 +346,10 @@ class Campaign:
         return meta, arrays
 
     def _write_trials(self) -> None:
-        recorded = self._recorded_outputs()
-        for i in range(self._saved, len(recorded)):
-            self._ckpt.write_trial(i, recorded[i])
-        self._saved = len(recorded)
+        for y in self._unsaved:
+            self._ckpt.write_trial(self._saved, y)
+            self._saved += 1
+        self._unsaved.clear()
         if self.done:
             self._ckpt.close()
 

@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from masilc.identification.nstep import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, batch_size
 from masilc.running.campaign import Campaign
 from masilc.errors import MasilcError
 from masilc.running.history import History
@@ -28,7 +29,8 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         tolerance: float | None = None, identification: IdentificationResult | None = None,
         analysis: bool = True, safeguards: Safeguards | None = None,
         callback: Callable[[int, np.ndarray], None] | None = None, metadata: dict | None = None,
-        design=None) -> History:
+        design=None, keep="all", stream=None, lifted="auto", memory: int = DEFAULT_MEMORY,
+        batch_memory: int = DEFAULT_BATCH_MEMORY) -> History:
     """Identify the IOCPs, then learn for up to K iterations.
 
     Parameters
@@ -63,6 +65,18 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     design : object, optional
         An identification design (:mod:`masilc.identification.design`) instead
         of the paper's N-step design with ``delta`` and ``repeats``.
+    keep : "all", "last", "none" or int
+        Which iterations' full signals the history keeps (summaries are
+        always kept; :mod:`masilc.running.store`).
+    stream : path, optional
+        A new folder to stream every iteration's signals to as the run goes.
+    lifted : "auto", "full", "none" or int
+        How much of the identified Ĝ_j to keep when the law or the analysis
+        uses it ("auto": all of it if it fits ``memory``/2, else a band).
+    memory : int
+        Bytes the identification's retained estimate may take (default 1 GiB).
+    batch_memory : int
+        Bytes for one batch of identification trials (default 256 MiB).
 
     Examples
     --------
@@ -84,12 +98,23 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         )
     camp = Campaign(problem, law=law, delta=delta, repeats=repeats, iterations=iterations, tolerance=tolerance,
                     safeguards=safeguards, identification=identification, analysis=analysis, metadata=metadata,
-                    design=design)
-    # The first batch is all Q(N+1) identification trials (or, reusing an identification, iteration 0);
-    # after it, iteration k = camp.iteration is measured, one trial per pass.
+                    design=design, keep=keep, stream=stream, lifted=lifted, memory=memory)
+    # Identification trials go in batches of as many as fit batch_memory (any design's pending
+    # trials at once when it cannot be cut); after them, iteration k = camp.iteration is measured,
+    # one trial per pass.  A simulator's noise-free outputs are recorded as the run goes.
+    B = batch_size(M, N, batch_memory)
+    noise_free = isinstance(plant, NoiseFreePlant)
+    seen = camp.iteration
     while not camp.done:
-        camp.record(run_trials(plant, camp.pending_inputs()))
-        if callback is not None:
-            callback(camp.iteration, camp.last_error_max)
-    true_outputs = run_trials(plant, camp.inputs_so_far(), noise_free=True) if isinstance(plant, NoiseFreePlant) else None
-    return camp.history(true_outputs)
+        phase = camp.phase
+        U = camp.pending_inputs(B)
+        camp.record(run_trials(plant, U))
+        if noise_free:
+            if phase == "learning":
+                camp.record_noise_free(run_trials(plant, U, noise_free=True))
+            elif camp.phase != "identification":   # identification complete: iteration 0 is u0
+                camp.record_noise_free(run_trials(plant, problem.u0[None], noise_free=True))
+        if callback is not None and camp.iteration > seen:
+            seen = camp.iteration
+            callback(seen, camp.last_error_max)
+    return camp.history()
