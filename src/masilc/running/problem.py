@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from masilc._validation import as_float_array, per_agent_time
 from masilc.errors import MasilcError
@@ -13,7 +14,7 @@ from masilc.system.topology import Topology
 __all__ = ["ILCProblem"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class ILCProblem:
     """The learning task: M agents track y_d over N samples.
 
@@ -30,7 +31,13 @@ class ILCProblem:
     topology: Topology
     u0: np.ndarray
 
-    def __post_init__(self):
+    def __init__(self, reference: ArrayLike, topology: Topology, u0: ArrayLike) -> None:
+        object.__setattr__(self, "reference", reference)
+        object.__setattr__(self, "topology", topology)
+        object.__setattr__(self, "u0", u0)
+        self.__post_init__()
+
+    def __post_init__(self) -> None:
         if not isinstance(self.topology, Topology):
             raise MasilcError(f"topology: expected a Topology, got {type(self.topology).__name__}")
         ref = as_float_array(self.reference, "reference", ndim=1)

@@ -15,12 +15,18 @@ Array convention (used across masilc)
 
 from __future__ import annotations
 
+from typing import Any, Callable, Union
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from masilc._validation import as_float_array, check_shape, finite_real, positive_int
 from masilc.errors import MasilcError
 
 __all__ = ["LTVAgent"]
+
+#: What A, b and c may be: a constant, a time stack, or a function of t.
+TimeSpec = Union[ArrayLike, Callable[[int], ArrayLike]]
 
 
 class _TimeSpec:
@@ -114,7 +120,7 @@ class LTVAgent:
     array([3., 4., 5.])
     """
 
-    def __init__(self, A, b, c, x0=None):
+    def __init__(self, A: TimeSpec, b: TimeSpec, c: TimeSpec, x0: ArrayLike | None = None) -> None:
         self._A = _TimeSpec(A, "A", "matrix")
         n = self._A.size
         if n is None:
@@ -132,7 +138,8 @@ class LTVAgent:
             self._x0 = check_shape(as_float_array(x0, "x0").reshape(-1), (self._n,), "x0")
 
     @classmethod
-    def from_continuous(cls, A, B, C, dt: float, x0=None, method: str = "zoh") -> "LTVAgent":
+    def from_continuous(cls, A: ArrayLike, B: ArrayLike, C: ArrayLike, dt: float, x0: ArrayLike | None = None,
+                        method: str = "zoh") -> "LTVAgent":
         """Discretise a continuous LTI agent ``dx/dt = A x + B u, y = C x``.
 
         Zero-order hold by default, as in Example 3 (eq. 5.9 -> eq. 5.10).
@@ -161,7 +168,8 @@ class LTVAgent:
         return cls(Ad, Bd.reshape(-1), Cd.reshape(-1), x0=x0)
 
     @classmethod
-    def from_statespace(cls, sys, dt: float | None = None, *, x0=None, method: str = "zoh") -> "LTVAgent":
+    def from_statespace(cls, sys: Any, dt: float | None = None, *, x0: ArrayLike | None = None,
+                        method: str = "zoh") -> "LTVAgent":
         """An agent from a python-control or scipy model, or from per-time models (LTV).
 
         Parameters
