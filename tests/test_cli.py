@@ -116,19 +116,13 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
     assert "not a directory" in capsys.readouterr().err
     assert main(["check", str(tmp_path / "nope.toml")]) == 2
     assert "no such file" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as info:
-        main(["run"])
-    assert info.value.code == 2
-    with pytest.raises(SystemExit) as info:
-        main(["frobnicate"])
-    assert info.value.code == 2
+    assert main(["run"]) == 2
+    assert main(["frobnicate"]) == 2
 
 
 def test_help_and_version(capsys):
     for args in (["--help"], ["run", "--help"], ["check", "--help"], ["reproduce", "--help"], ["--version"]):
-        with pytest.raises(SystemExit) as info:
-            main(args)
-        assert info.value.code == 0
+        assert main(args) == 0
     assert "masilc 0.1.0" in capsys.readouterr().out
 
 

@@ -1,17 +1,21 @@
 """The ``masilc`` command line: it parses arguments and calls the library.
 
 Exit status: 0 on success, 2 on a bad file, a bad argument or a problem
-found while running (one line on stderr, no traceback).
+found while running (one line on stderr, no traceback), 130 after Ctrl-C
+and 143 after SIGTERM (temporary files removed, results as they were).
+Every message is one line of printable characters on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import warnings
 from pathlib import Path
 
 from masilc import __version__
+from masilc._validation import printable
 from masilc.errors import AssumptionError, ConvergenceWarning, MasilcError
 
 __all__ = ["main"]
@@ -19,7 +23,20 @@ __all__ = ["main"]
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse's own errors exit 2 with one line too
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        sub = self.prog.split(" ", 1)[1] + ": " if " " in self.prog else ""
+        self.exit(2, f"masilc: error: {printable(sub + message, 500)}\n")
+
+
+class _Terminated(BaseException):
+    """Raised by the SIGTERM handler, so that cleanup runs as after Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def _say(kind: str, message) -> None:
+    print(f"masilc: {kind}: {printable(message, 500)}", file=sys.stderr)
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -35,6 +52,8 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, metavar="DIR", help="output folder")
     r.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
     r.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    r.add_argument("--allow-large", action="store_true",
+                   help="run even if the estimated memory exceeds what this machine has")
 
     c = sub.add_parser("check", help="validate a scenario file and print its convergence figures",
                        description="Validate SCENARIO; print M, N, rho, the spectral radius and whether "
@@ -43,6 +62,8 @@ def _build_parser() -> argparse.ArgumentParser:
     c.add_argument("--predict", action="store_true",
                    help="also identify the scenario's simulated agents without noise (N+1 trials) and "
                         "predict the learning: asymptotic rate, ||T||_2 and the error after K iterations")
+    c.add_argument("--allow-large", action="store_true",
+                   help="go on even if the estimated memory exceeds what this machine has")
 
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
                         description="Run the paper's three examples from the shipped scenarios and write "
@@ -100,13 +121,18 @@ def _cmd_run(args) -> int:
     from masilc.running.runner import run
     from masilc.scenario import load_scenario
 
-    scenario = load_scenario(_scenario_path(args.scenario))
-    K = scenario.iterations if args.iterations is None else args.iterations
-    if K < 0:
-        raise MasilcError(f"--iterations: must be >= 0, got {K}")
-    if args.seed is not None and args.seed < 0:
-        raise MasilcError(f"--seed: must be >= 0, got {args.seed}")
+    from masilc._validation import positive_int
+    from masilc.running.budget import check, estimate_run
+
+    K = None if args.iterations is None else positive_int(args.iterations, "--iterations", minimum=0)
+    if args.seed is not None:
+        positive_int(args.seed, "--seed", minimum=0, maximum=2**63 - 1)
+    scenario = load_scenario(_scenario_path(args.scenario), allow_large=args.allow_large)
+    K = scenario.iterations if K is None else K
     seed = scenario.seed if args.seed is None else args.seed
+    check(estimate_run(scenario.n_agents, scenario.horizon, scenario.repeats, K,
+                       state=max(a.state_size for a in scenario.agents)),
+          allow_large=args.allow_large, option="--allow-large")
     out = _out_dir(args.out)
     callback, close = _progress(K + 1, scenario.name)
     with warnings.catch_warnings(record=True) as caught:
@@ -119,8 +145,8 @@ def _cmd_run(args) -> int:
                           metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
         finally:
             close()
-    for w in caught:
-        print(f"masilc: warning: {w.message}", file=sys.stderr)
+    for message in dict.fromkeys(str(w.message) for w in caught):
+        _say("warning", message)
     summary = write_run_outputs(history, out, name=scenario.name)
     if _html_available():
         write_run_report(history, out / "report.html", name=scenario.name, summary=summary)
@@ -138,11 +164,11 @@ def _cmd_run(args) -> int:
 def _cmd_check(args) -> int:
     from masilc.scenario import load_scenario
 
-    scenario = load_scenario(_scenario_path(args.scenario), check_reachable=False)
+    scenario = load_scenario(_scenario_path(args.scenario), check_reachable=False, allow_large=args.allow_large)
     topo = scenario.topology
     missing = topo.unreachable()
     rho, srad = topo.rho, topo.spectral_radius
-    print(f"scenario: {scenario.name} ({scenario.source})")
+    print(f"scenario: {scenario.name} ({printable(scenario.source)})")
     print(f"agents M = {scenario.n_agents}, horizon N = {scenario.horizon}, iterations K = {scenario.iterations}")
     noise = scenario.noise.params()
     print("noise: " + ", ".join(f"{k} = {v}" for k, v in noise.items()) + f", seed = {scenario.seed}")
@@ -166,6 +192,11 @@ def _cmd_check(args) -> int:
         raise AssumptionError("Assumption 1 violated: the leader cannot reach agent(s) "
                               + ", ".join(str(j + 1) for j in missing))
     if args.predict:
+        from masilc.running.budget import check, estimate_prediction
+
+        check(estimate_prediction(scenario.n_agents, scenario.horizon, scenario.iterations,
+                                  state=max(a.state_size for a in scenario.agents)),
+              allow_large=args.allow_large, option="--allow-large")
         _print_prediction(scenario)
     return 0
 
@@ -209,23 +240,36 @@ def _cmd_reproduce(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``masilc``; returns the exit status."""
-    parser = _build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        parser.print_help()
-        return 2
-    handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce}[args.command]
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
+        parser = _build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help, --version, or argparse's one-line error
+            return exc.code if isinstance(exc.code, int) else 2
+        if args.command is None:
+            _say("error", "a command is required: run, check or reproduce (see masilc --help)")
+            return 2
+        handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce}[args.command]
         return handler(args)
     except MasilcError as exc:
-        print(f"masilc: error: {exc}", file=sys.stderr)
+        _say("error", exc)
         return 2
     except OSError as exc:
-        print(f"masilc: error: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename else ""
+        _say("error", f"{where}{exc.strerror or exc}")
+        return 2
+    except MemoryError:
+        _say("error", "out of memory (the run is larger than the estimate; lower its size)")
         return 2
     except KeyboardInterrupt:
-        print("masilc: interrupted", file=sys.stderr)
+        _say("error", "interrupted")
         return 130
+    except _Terminated:
+        _say("error", "terminated (SIGTERM)")
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

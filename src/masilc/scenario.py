@@ -20,6 +20,8 @@ Layout (see the README for a full example)::
 
 from __future__ import annotations
 
+import os
+import stat
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -27,11 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
+from masilc._validation import MAX_COUNT, MAX_MAGNITUDE, describe, finite_real, positive_int, printable
 from masilc.system.agents import LTVAgent
 from masilc.errors import AssumptionError, MasilcError
 from masilc.formula import FormulaError, evaluate_entry
 from masilc.identification.spec import IdentificationSpec, parse_identification
 from masilc.system.noise import NoiseModel, make_noise
+from masilc.running.budget import check, estimate_scenario
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
 from masilc.scenario_faults import FaultSpec, parse_faults
@@ -48,6 +52,8 @@ _AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous"}
 _CONTINUOUS = {"A", "B", "C", "dt", "method"}
 _NOISE = {"kind", "std", "bound", "seed"}
 _SAFETY = {"input_limit", "error_limit"}
+#: Largest scenario file read (a reference of 100,000 values takes about 2 MiB).
+MAX_SCENARIO_BYTES = 16 * 2**20
 
 
 class ScenarioError(MasilcError):
@@ -138,8 +144,12 @@ def builtin_scenario_path(name: str) -> Path:
     return Path(str(resources.files("masilc").joinpath("scenarios", f"{name}.toml")))
 
 
-def load_scenario(path, *, check_reachable: bool = True) -> Scenario:
+def load_scenario(path, *, check_reachable: bool = True, allow_large: bool = False) -> Scenario:
     """Read and validate a scenario TOML file.
+
+    The file must be a regular file of at most ``MAX_SCENARIO_BYTES``; the
+    arrays it describes are sized (:mod:`masilc.running.budget`) before
+    they are built, and refused if they cannot fit unless ``allow_large``.
 
     Raises
     ------
@@ -147,18 +157,59 @@ def load_scenario(path, *, check_reachable: bool = True) -> Scenario:
         For an unreadable file, bad TOML or any invalid field.
     """
     path = Path(path)
+    text = _read_text(path)
     try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: invalid TOML: arrays or tables nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer literal of more than 4300 digits
+        raise ScenarioError(f"{path}: invalid TOML: a value cannot be held ({printable(exc, 80)})") from None
+    return parse_scenario(data, source=str(path), check_reachable=check_reachable, allow_large=allow_large)
+
+
+def _read_text(path: Path) -> str:
+    """The text of a scenario file: a regular file of at most MAX_SCENARIO_BYTES, in UTF-8.
+
+    The file is opened without blocking (a FIFO gives no data) and checked
+    with ``fstat`` before anything is read, so a device (``/dev/zero``), a
+    FIFO or a socket is refused rather than read without end.
+    """
+    rule = f"a scenario is a regular TOML file of at most {MAX_SCENARIO_BYTES // 2**20} MiB"
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ScenarioError(f"{path}: is a directory, expected a TOML file") from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
-    return parse_scenario(data, source=str(path), check_reachable=check_reachable)
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ScenarioError(f"{path}: is a directory, expected a TOML file")
+        if not stat.S_ISREG(st.st_mode):
+            what = ("a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode)
+                    or stat.S_ISBLK(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a file")
+            raise ScenarioError(f"{path}: is {what}, not a regular file; {rule}")
+        if st.st_size > MAX_SCENARIO_BYTES:
+            raise ScenarioError(f"{path}: {st.st_size} bytes is too large; {rule}")
+        chunks, size = [], 0
+        while size <= MAX_SCENARIO_BYTES:
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > MAX_SCENARIO_BYTES:
+            raise ScenarioError(f"{path}: grew beyond {MAX_SCENARIO_BYTES} bytes while read; {rule}")
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    try:
+        return b"".join(chunks).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML: not UTF-8 text (byte {exc.start})") from None
 
 
 class _Fields:
@@ -179,24 +230,19 @@ class _Fields:
                              f"unknown key (allowed: {', '.join(sorted(allowed))})")
         return value
 
-    def integer(self, value, field: str, minimum: int) -> int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.error(field, f"expected an integer, got {_kind(value)}")
-        if value < minimum:
-            raise self.error(field, f"must be >= {minimum}, got {value}")
-        return value
+    def integer(self, value, field: str, minimum: int, maximum: int = MAX_COUNT) -> int:
+        try:
+            return positive_int(value, field, minimum=minimum, maximum=maximum)
+        except MasilcError as exc:
+            raise ScenarioError(f"{self.source}: {exc}") from None
 
     def number(self, value, field: str, *, positive: bool = False, nonnegative: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(field, f"expected a number, got {_kind(value)}")
-        value = float(value)
-        if not np.isfinite(value):
-            raise self.error(field, f"must be finite, got {value}")
-        if positive and value <= 0:
-            raise self.error(field, f"must be > 0, got {value}")
-        if nonnegative and value < 0:
-            raise self.error(field, f"must be >= 0, got {value}")
-        return value
+        """Every number of a scenario comes through here: real, finite, |x| <= MAX_MAGNITUDE, in range."""
+        try:
+            return finite_real(value, field, positive=positive, nonnegative=nonnegative,
+                               max_magnitude=MAX_MAGNITUDE)
+        except MasilcError as exc:
+            raise ScenarioError(f"{self.source}: {exc}") from None
 
     def numbers(self, value, field: str, length: int | None = None) -> np.ndarray:
         if not isinstance(value, list):
@@ -228,10 +274,17 @@ class _Fields:
             for i in idx:
                 entry = entry[i]
             where = f"{field}" + "".join(f"[{i}]" for i in idx)
+            if not isinstance(entry, str):
+                entry = self.number(entry, where)
             try:
-                arr[(slice(None), *idx)] = evaluate_entry(entry, times, where=where)
+                values = evaluate_entry(entry, times, where=where)
             except FormulaError as exc:
-                raise ScenarioError(f"{self.source}: {exc}") from None
+                raise ScenarioError(f"{self.source}: {printable(exc)}") from None
+            peak = np.abs(values).max(initial=0.0)
+            if peak > MAX_MAGNITUDE:
+                raise self.error(where, f"reaches |{peak:.3g}|, beyond {MAX_MAGNITUDE:g}, "
+                                        "the largest magnitude masilc accepts")
+            arr[(slice(None), *idx)] = values
         return arr
 
 
@@ -242,10 +295,11 @@ def _shape(value) -> tuple[int, ...]:
 
 
 def _kind(value) -> str:
-    return {dict: "a table", list: "a list", str: "a string", bool: "a boolean"}.get(type(value), type(value).__name__)
+    return {dict: "a table", list: "a list", str: "a string", bool: "a boolean"}.get(type(value)) or describe(value)
 
 
-def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: bool = True) -> Scenario:
+def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: bool = True,
+                   allow_large: bool = False) -> Scenario:
     """Validate a scenario given as a dict (as :mod:`tomllib` returns it)."""
     f = _Fields(source)
     f.table(data, "", _TOP)
@@ -255,6 +309,9 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: b
     name = data["name"]
     if not isinstance(name, str) or not name.strip():
         raise f.error("name", f"expected a non-empty string, got {_kind(name)}")
+    if not name.isprintable() or len(name) > 200:
+        raise f.error("name", f"expected at most 200 printable characters (no control characters), "
+                              f"got {describe(name)}")
     description = data.get("description", "")
     if not isinstance(description, str):
         raise f.error("description", f"expected a string, got {_kind(description)}")
@@ -262,6 +319,7 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: b
     K = f.integer(data["iterations"], "iterations", 0)
     tolerance = None if "tolerance" not in data else f.number(data["tolerance"], "tolerance", nonnegative=True)
 
+    _size_before_building(f, data, N, allow_large)
     reference = _reference(f, data["reference"], N)
     agents, u0 = _agents(f, data["agents"], N)
     M = len(agents)
@@ -275,6 +333,32 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: b
     return Scenario(faults=faults, safeguards=Safeguards(**limits), name=name, horizon=N, iterations=K, reference=reference, topology=topology,
                     agents=tuple(agents), u0=u0, noise=noise, seed=seed, delta=delta, repeats=repeats,
                     tolerance=tolerance, source=source, description=description, identification=ident)
+
+
+def _size_before_building(f: _Fields, data: dict, N: int, allow_large: bool) -> None:
+    """Count the agents and their state sizes, match them to the graph, and size the arrays: before any is built."""
+    groups, M = [], 0
+    value = data["agents"]
+    if not isinstance(value, list) or not value:
+        raise f.error("agents", "expected one or more [[agents]] tables")
+    for g, spec in enumerate(value):
+        where = f"agents[{g}]"
+        spec = f.table(spec, where, _AGENT)
+        M += f.integer(spec.get("count", 1), f"{where}.count", 1)
+        raw = spec.get("A") if "continuous" not in spec else (spec["continuous"] or {}).get("A") \
+            if isinstance(spec["continuous"], dict) else None
+        groups.append(len(raw) if isinstance(raw, list) else 1)
+    if M > MAX_COUNT:
+        raise f.error("agents", f"{describe(M)} agents in all, more than {MAX_COUNT}")
+    topo = data["topology"]
+    if isinstance(topo, dict):
+        for key in ("laplacian", "adjacency"):
+            if isinstance(topo.get(key), list) and len(topo[key]) != M:
+                raise f.error(f"topology.{key}", f"expected {M} rows (one per agent), got {len(topo[key])}")
+    try:
+        check(estimate_scenario(M, N, groups), allow_large=allow_large, option="--allow-large")
+    except MasilcError as exc:
+        raise ScenarioError(f"{f.source}: {exc}") from None
 
 
 def _reference(f: _Fields, value, N: int) -> np.ndarray:
@@ -379,7 +463,7 @@ def _noise(f: _Fields, value) -> tuple[NoiseModel, int | None]:
         raise f.error("noise.kind", f"expected a string, got {_kind(kind)}")
     std = None if "std" not in spec else f.number(spec["std"], "noise.std", nonnegative=True)
     bound = None if "bound" not in spec else f.number(spec["bound"], "noise.bound", positive=True)
-    seed = None if "seed" not in spec else f.integer(spec["seed"], "noise.seed", 0)
+    seed = None if "seed" not in spec else f.integer(spec["seed"], "noise.seed", 0, 2**63 - 1)
     try:
         return make_noise(kind, std=std, bound=bound), seed
     except MasilcError as exc:

@@ -38,6 +38,7 @@ from masilc.identification.nstep import DEFAULT_MEMORY, IdentificationAccumulato
 from masilc.identification.result import method_of
 from masilc.laws.base import law_class, law_from_dict
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
+from masilc.running.arguments import check_identification, check_law, check_metadata
 from masilc.running.checkpoint import CheckpointFolder
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
@@ -88,6 +89,7 @@ class Campaign:
                  lifted="auto", memory: int = DEFAULT_MEMORY):
         if not isinstance(problem, ILCProblem):
             raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
+        check_law(law), check_identification(identification), check_metadata(metadata)
         self.problem = problem
         self.law = ReciprocalIOCPLaw() if law is None else law
         self.iterations = positive_int(iterations, "iterations K", minimum=0)

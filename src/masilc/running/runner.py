@@ -14,6 +14,9 @@ from typing import Callable
 import numpy as np
 
 from masilc.identification.nstep import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, batch_size
+from masilc._validation import positive_int
+from masilc.running.arguments import check_callback, check_identification, check_law, check_metadata, check_plant
+from masilc.running.budget import check as check_budget, estimate_run
 from masilc.running.campaign import Campaign
 from masilc.errors import MasilcError
 from masilc.running.history import History
@@ -30,7 +33,8 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         analysis: bool = True, safeguards: Safeguards | None = None,
         callback: Callable[[int, np.ndarray], None] | None = None, metadata: dict | None = None,
         design=None, keep="all", stream=None, lifted="auto", memory: int = DEFAULT_MEMORY,
-        batch_memory: int = DEFAULT_BATCH_MEMORY) -> History:
+        batch_memory: int = DEFAULT_BATCH_MEMORY,
+        allow_large: bool = False) -> History:
     """Identify the IOCPs, then learn for up to K iterations.
 
     Parameters
@@ -77,6 +81,10 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         Bytes the identification's retained estimate may take (default 1 GiB).
     batch_memory : int
         Bytes for one batch of identification trials (default 256 MiB).
+    allow_large : bool
+        Run even if the estimated peak memory (:mod:`masilc.running.budget`)
+        exceeds what this machine has; by default such a run is refused
+        before anything is allocated.
 
     Examples
     --------
@@ -90,7 +98,22 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     >>> bool(hist.error_max[-1].max() < 1e-6)
     True
     """
+    check_plant(plant)
+    if not isinstance(problem, ILCProblem):
+        raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
+    check_law(law)
+    check_identification(identification)
+    check_callback(callback)
+    check_metadata(metadata)
     M, N = problem.n_agents, problem.horizon
+    Q = positive_int(repeats, "repeats Q")
+    K = positive_int(iterations, "iterations K", minimum=0)
+    from masilc.system.simulator import MultiAgentSystem
+
+    state = max(a.state_size for a in plant.agents) if isinstance(plant, MultiAgentSystem) else 1
+    check_budget(estimate_run(M, N, 0 if identification is not None else Q, K, state=state, analysis=bool(analysis),
+                              true_outputs=isinstance(plant, NoiseFreePlant), batch_memory=batch_memory,
+                              memory=memory, keep=keep), allow_large=allow_large)
     if (plant.n_agents, plant.horizon) != (M, N):
         raise MasilcError(
             f"plant: has M = {plant.n_agents} agents and N = {plant.horizon} samples, "

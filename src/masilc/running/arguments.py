@@ -1,0 +1,58 @@
+"""Checks of :func:`masilc.run`'s and :class:`masilc.Campaign`'s arguments, at the door.
+
+Each failure is a :class:`~masilc.errors.MasilcError` that names the
+argument, raised before any trial is run or any file is written.
+"""
+
+from __future__ import annotations
+
+from masilc._validation import describe, json_data
+from masilc.errors import MasilcError
+
+__all__ = ["check_plant", "check_callback", "check_metadata", "check_law", "check_identification"]
+
+
+def check_plant(plant) -> None:
+    """``plant`` has ``n_agents``, ``horizon`` (positive integers) and a callable ``run_trials``."""
+    if plant is None:
+        raise MasilcError("plant: expected a plant (n_agents, horizon, run_trials), got None")
+    for attr in ("n_agents", "horizon"):
+        try:
+            value = getattr(plant, attr)
+        except Exception as exc:  # a property of the user's plant that raises
+            raise MasilcError(f"plant: reading plant.{attr} failed ({type(exc).__name__}: {exc})") from None
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise MasilcError(f"plant: plant.{attr} must be a positive integer, got {describe(value)} "
+                              f"(a {type(plant).__name__} is not a plant)")
+    if not callable(getattr(plant, "run_trials", None)):
+        raise MasilcError(f"plant: a {type(plant).__name__} has no run_trials(inputs) method")
+
+
+def check_callback(callback) -> None:
+    if callback is not None and not callable(callback):
+        raise MasilcError(f"callback: expected a callable callback(k, error_max), got {describe(callback)}")
+
+
+def check_metadata(metadata) -> None:
+    if metadata is None:
+        return
+    if not isinstance(metadata, dict):
+        raise MasilcError(f"metadata: expected a dict, got {describe(metadata)}")
+    json_data(metadata, "metadata")
+
+
+def check_law(law) -> None:
+    """A law object has callable ``init`` and ``step``."""
+    if law is None:
+        return
+    missing = [m for m in ("init", "step") if not callable(getattr(law, m, None))]
+    if missing:
+        raise MasilcError(f"law: a {type(law).__name__} is not a learning law (no callable "
+                          f"{' or '.join(missing)})")
+
+
+def check_identification(identification) -> None:
+    from masilc.identification import IdentificationResult
+
+    if identification is not None and not isinstance(identification, IdentificationResult):
+        raise MasilcError(f"identification: expected an IdentificationResult, got {describe(identification)}")

@@ -1,0 +1,225 @@
+"""What a run needs, estimated before anything is allocated: peak memory and plant trials.
+
+A run of M agents over N samples with Q identification experiments and K
+learning iterations costs Q·(N+1) + K plant trials, and its memory is the
+sum of the arrays it holds at its peak.  :func:`estimate_run` adds them up
+part by part (each part is one line below, in float64 words, so a change
+of the memory profile, e.g. streaming identification, is a change of one
+line), and :func:`check` compares the total with what this machine can
+give (:func:`available_memory`: free RAM, the address-space limit of
+``ulimit -v`` and the cgroup limit, whichever is smallest) and refuses,
+with both figures in the message, a run that cannot fit.  An explicit
+override (``allow_large=True``, ``--allow-large``) lets a user who knows
+better go on.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+from dataclasses import dataclass, field
+
+from masilc.errors import MasilcError
+
+__all__ = ["Estimate", "BudgetError", "estimate_run", "estimate_prediction", "estimate_scenario",
+           "available_memory", "check", "format_bytes", "MAX_TRIALS"]
+
+_WORD = 8  # bytes of a float64
+#: Dense lifted error maps T are built up to this many rows (analysis/convergence.py).
+_DENSE_MAP_LIMIT = 4000
+#: Baseline of the interpreter with numpy, scipy and matplotlib loaded.
+_BASELINE = 200 * 2**20
+#: Most plant trials one run may plan (a run of 10^12 iterations would never end).
+MAX_TRIALS = 10**9
+
+
+class BudgetError(MasilcError):
+    """A run would need more memory (or trials) than this machine can give."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """An estimated peak and its parts.
+
+    Attributes
+    ----------
+    what : str
+        What is estimated ("run", "prediction", "scenario").
+    parts : dict of str to int
+        Bytes per part; the peak is their sum.
+    trials : int
+        Plant trials the run plans.
+    """
+
+    what: str
+    parts: dict = field(default_factory=dict)
+    trials: int = 0
+
+    @property
+    def peak_bytes(self) -> int:
+        return int(sum(self.parts.values()))
+
+    def describe(self) -> str:
+        top = sorted(self.parts.items(), key=lambda kv: -kv[1])[:3]
+        return ", ".join(f"{name} {format_bytes(b)}" for name, b in top if b)
+
+
+def format_bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} EiB"  # pragma: no cover
+
+
+def _sim_words(M: int, N: int, state: int) -> int:
+    """The simulator's stacked A (N, n, n, M), b and c (N, n, M)."""
+    return N * M * (state * state + 2 * state)
+
+
+def _dense_map_words(M: int, N: int) -> int:
+    rows = M * N
+    return 3 * rows * rows if rows <= _DENSE_MAP_LIMIT else 4 * M * N
+
+
+def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bool = True,
+                 true_outputs: bool = True, batch_memory: int | None = None, memory: int | None = None,
+                 keep="all") -> Estimate:
+    """Peak memory and trials of :func:`masilc.run` on the built-in simulator.
+
+    Parameters
+    ----------
+    M, N, Q, K : int
+        Agents, horizon, identification experiments, learning iterations.
+    state : int
+        Largest state size n of an agent.
+    analysis : bool
+        Whether the convergence figures are computed (dense T up to 4000 rows).
+    true_outputs : bool
+        Whether noise-free outputs of every iteration are kept (simulators).
+    batch_memory : int, optional
+        Bytes one batch of identification trials may take (trials stream in
+        batches); None: all Q(N+1) trials at once.
+    memory : int, optional
+        Bytes the retained identification estimate may take (Ĝ is banded
+        beyond it); None: the full Ĝ.
+    keep : "all", "last", "none" or int
+        Which iterations' signals the history keeps.
+    """
+    trials = Q * (N + 1)
+    signal = M * N
+    batch = trials * signal * _WORD if batch_memory is None else min(trials * signal * _WORD, int(batch_memory))
+    lifted = 3 * M * N * N * _WORD if memory is None else min(3 * M * N * N * _WORD, int(memory))
+    kept = K + 1 if keep == "all" else 1 if keep in ("last", "none") else K // max(int(keep), 1) + 2
+    parts = {
+        "agents": _sim_words(M, N, state) * _WORD,
+        # one batch of identification inputs and outputs, the simulator's copy and the estimate's accumulators
+        "identification trials": 4 * batch + 4 * Q * signal * _WORD,
+        # the identified lifted matrices (or their band within ``memory``)
+        "lifted matrices": lifted,
+        # u, y, xi (and noise-free y) of the kept iterations, one temporary of that size, and summaries
+        "learning history": ((4 if true_outputs else 3) + 1) * kept * signal * _WORD + 4 * (K + 1) * M * _WORD,
+        "analysis": _dense_map_words(M, N) * _WORD if analysis else 0,
+        "interpreter": _BASELINE,
+    }
+    return Estimate("run", parts, trials + K)
+
+
+def estimate_prediction(M: int, N: int, K: int, *, state: int = 1) -> Estimate:
+    """``masilc check --predict``: noise-free identification (N+1 trials), the analysis and e_k for k = 0..K."""
+    parts = {
+        "agents": _sim_words(M, N, state) * _WORD,
+        "identification trials": 4 * (N + 1) * M * N * _WORD,
+        "lifted matrices": 3 * M * N * N * _WORD,
+        "analysis": _dense_map_words(M, N) * _WORD,
+        "predicted errors": 2 * (K + 1) * M * N * _WORD,
+        "interpreter": _BASELINE,
+    }
+    return Estimate("prediction", parts, N + 1)
+
+
+def estimate_scenario(M: int, N: int, groups: list[int]) -> Estimate:
+    """What loading a scenario file builds: the reference, u0, each group's matrices (state sizes ``groups``)."""
+    parts = {
+        "reference and u0": (3 * N + 2 * M * N) * _WORD,
+        # each formula entry is evaluated over t with a few temporaries
+        "agent matrices": sum(N * (n * n + 2 * n) * 4 for n in groups) * _WORD,
+        "interpreter": _BASELINE,
+    }
+    return Estimate("scenario", parts, 0)
+
+
+def _meminfo_available() -> int | None:
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _address_space_left() -> int | None:
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft == resource.RLIM_INFINITY:
+        return None
+    used = 0
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmSize:"):
+                    used = int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return max(soft - used, 0)
+
+
+def _cgroup_left() -> int | None:
+    try:
+        with open("/sys/fs/cgroup/memory.max", encoding="ascii") as fh:
+            limit = fh.read().strip()
+        if limit == "max":
+            return None
+        with open("/sys/fs/cgroup/memory.current", encoding="ascii") as fh:
+            current = int(fh.read().strip())
+        return max(int(limit) - current, 0)
+    except (OSError, ValueError):
+        return None
+
+
+def available_memory() -> tuple[int | None, str]:
+    """Bytes this process can still allocate, and where the figure comes from (None if unknown)."""
+    figures = [(v, name) for v, name in ((_meminfo_available(), "available RAM"),
+                                          (_address_space_left(), "address space left under ulimit -v"),
+                                          (_cgroup_left(), "cgroup memory limit left"))
+               if v is not None]
+    if os.environ.get("MASILC_MEMORY_LIMIT"):
+        try:
+            figures.append((int(float(os.environ["MASILC_MEMORY_LIMIT"])), "MASILC_MEMORY_LIMIT"))
+        except ValueError:
+            pass
+    if not figures:
+        return None, "unknown"
+    return min(figures)
+
+
+def check(estimate: Estimate, *, allow_large: bool = False, option: str = "allow_large=True") -> Estimate:
+    """Refuse ``estimate`` if it cannot fit, unless ``allow_large``.
+
+    Raises
+    ------
+    BudgetError
+        With the estimate, its largest parts and the machine's figure.
+    """
+    if allow_large:
+        return estimate
+    if estimate.trials > MAX_TRIALS:
+        raise BudgetError(f"{estimate.what}: plans {estimate.trials:.3g} plant trials, more than the "
+                          f"{MAX_TRIALS:.0e} masilc runs; lower the iterations or horizon, or pass {option}")
+    free, source = available_memory()
+    if free is not None and estimate.peak_bytes > free:
+        raise BudgetError(f"{estimate.what}: needs an estimated {format_bytes(estimate.peak_bytes)} of memory "
+                          f"({estimate.describe()}), but this machine has {format_bytes(free)} ({source}); "
+                          f"lower the horizon, agents, repeats or iterations, or pass {option} to try anyway")
+    return estimate
