@@ -345,8 +345,9 @@ def _size_before_building(f: _Fields, data: dict, N: int, allow_large: bool) -> 
         where = f"agents[{g}]"
         spec = f.table(spec, where, _AGENT)
         M += f.integer(spec.get("count", 1), f"{where}.count", 1)
-        raw = spec.get("A") if "continuous" not in spec else (spec["continuous"] or {}).get("A") \
-            if isinstance(spec["continuous"], dict) else None
+        raw = spec.get("A")
+        if "continuous" in spec:
+            raw = f.table(spec["continuous"], f"{where}.continuous", _CONTINUOUS).get("A")
         groups.append(len(raw) if isinstance(raw, list) else 1)
     if M > MAX_COUNT:
         raise f.error("agents", f"{describe(M)} agents in all, more than {MAX_COUNT}")
