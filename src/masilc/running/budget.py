@@ -110,7 +110,12 @@ def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bo
     signal = M * N
     batch = trials * signal * _WORD if batch_memory is None else min(trials * signal * _WORD, int(batch_memory))
     lifted = 3 * M * N * N * _WORD if memory is None else min(3 * M * N * N * _WORD, int(memory))
-    kept = K + 1 if keep == "all" else 1 if keep in ("last", "none") else K // max(int(keep), 1) + 2
+    if isinstance(keep, str) and keep in ("last", "none"):
+        kept = 1
+    elif isinstance(keep, int) and not isinstance(keep, bool) and keep >= 1:
+        kept = K // keep + 2
+    else:  # "all" (an invalid policy is refused by the campaign)
+        kept = K + 1
     parts = {
         "agents": _sim_words(M, N, state) * _WORD,
         # one batch of identification inputs and outputs, the simulator's copy and the estimate's accumulators
