@@ -17,7 +17,10 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+import masilc
 
 CHROMIUM = os.environ.get("MASILC_CHROMIUM", "/usr/bin/chromium")
 # As root Chromium needs --no-sandbox; the rest keep it off the (closed) network.
@@ -127,12 +130,16 @@ def test_run_report_slider_changes_iteration(browser, tmp_path):
     title = lambda: page.evaluate("() => { const d = document.querySelectorAll('.js-plotly-plot')[2];"  # noqa: E731
                                   " return d.layout.title.text; }")
     assert title().endswith("iteration 6")
-    # Move the slider to iteration 2 through plotly's own API, as a click on it would.
+    # Move the slider to iteration 2 through plotly's own API, with the step's own arguments, as a click does.
     page.evaluate("() => { const d = document.querySelectorAll('.js-plotly-plot')[2];"
-                  " const s = d.layout.sliders[0].steps[2]; return Plotly.update(d, s.args[0], s.args[1]); }")
-    assert title().endswith("iteration 2")
-    visible = page.evaluate("() => document.querySelectorAll('.js-plotly-plot')[2].data"
-                            ".filter(t => t.visible !== false).map(t => t.name)")
-    assert visible == ["leader y_d"] + [f"Agent {j}, k = 2" for j in range(1, 5)]
+                  " const s = d.layout.sliders[0].steps[2]; return Plotly[s.method](d, ...s.args); }")
+    page.wait_for_function("() => document.querySelectorAll('.js-plotly-plot')[2].layout.title.text"
+                           ".endsWith('iteration 2')", timeout=10000)
+    shown = page.evaluate("() => document.querySelectorAll('.js-plotly-plot')[2]._fullData"
+                          ".map(t => [t.name, Array.from(t.y)])")  # the values plotly decoded and drew
+    assert [name for name, _ in shown] == ["leader y_d"] + [f"Agent {j}" for j in range(1, 5)]
+    hist = masilc.History.load(out / "history.npz")
+    for j in range(4):     # the plotted values are the outputs of iteration 2 (float32 in the page)
+        np.testing.assert_allclose(shown[1 + j][1], hist.outputs[2, j], rtol=1e-6)
     assert html.escape("example1") in page.content()
     page.context.close()

@@ -142,7 +142,7 @@ def figure(fig, *, caption: str | None = None) -> Part:
     import plotly.io as pio
 
     div_id = f"fig{next(_counter)}"
-    body = pio.to_html(fig, full_html=False, include_plotlyjs=False, div_id=div_id,
+    body = pio.to_html(fig, full_html=False, include_plotlyjs=False, div_id=div_id, auto_play=False,
                        config={"displaylogo": False, "responsive": True})
     cap = f'<p class="caption">{_esc(caption)}</p>' if caption else ""
     return Part(f'<div class="figure">{body}{cap}</div>', is_figure=True)
@@ -246,34 +246,32 @@ def outputs_figure(history, iterations: Sequence[int] | None = None, *, title: s
     N = history.reference.shape[0]
     t = np.arange(1, N + 1, dtype=np.int32)
     M = y.shape[1]
-    fig = go.Figure()
-    fig.add_trace(go.Scatter(x=t, y=_compact(history.reference), mode="lines", name="leader y_d",
-                             line={"color": "black", "width": 3}, hovertemplate="t = %{x}<br>y_d = %{y:.4g}<extra></extra>"))
-    groups = []
-    last = len(ks) - 1
-    for n, k in enumerate(ks):
-        start = len(fig.data)
+    reference = go.Scatter(x=t, y=_compact(history.reference), mode="lines", name="leader y_d",
+                           line={"color": "black", "width": 3},
+                           hovertemplate="t = %{x}<br>y_d = %{y:.4g}<extra></extra>")
+
+    def traces_at(k: int) -> list:
         hover = f"k = {k}, t = %{{x}}<br>y = %{{y:.4g}}"
         if M > MAX_AGENT_TRACES:
-            traces = _spread_traces(go, t, _compact(y[k]), f"outputs, k = {k}", _BAND, hover)
-        else:
-            traces = [go.Scatter(x0=1, dx=1, y=_compact(y[k, j]), mode="lines", name=f"{_agent(j)}, k = {k}",
-                                 line={"dash": "dash", "color": _PALETTE[j % len(_PALETTE)]},
-                                 hovertemplate=f"{_agent(j)}, " + hover + "<extra></extra>") for j in range(M)]
-        for tr in traces:
-            tr.visible = n == last
-            fig.add_trace(tr)
-        groups.append(range(start, len(fig.data)))
-    steps = []
-    for n, k in enumerate(ks):
-        visible = [True] + [False] * (len(fig.data) - 1)
-        for i in groups[n]:
-            visible[i] = True
-        steps.append({"method": "update", "label": str(k),
-                      "args": [{"visible": visible}, {"title.text": f"{title}, iteration {k}"}]})
-    fig.update_layout(title=f"{title}, iteration {ks[last]}", xaxis_title="t", yaxis_title="y",
+            return _spread_traces(go, t, _compact(y[k]), "outputs", _BAND, hover)
+        return [go.Scatter(x0=1, dx=1, y=_compact(y[k, j]), mode="lines", name=_agent(j),
+                           line={"dash": "dash", "color": _PALETTE[j % len(_PALETTE)]},
+                           hovertemplate=f"{_agent(j)}, " + hover + "<extra></extra>") for j in range(M)]
+
+    # Only the shown iteration is plotted at load; the others are animation frames, drawn when chosen.
+    last = ks[-1]
+    shown = traces_at(last)
+    indices = list(range(1, 1 + len(shown)))
+    frames = [go.Frame(name=str(k), data=traces_at(k), traces=indices,
+                       layout={"title": {"text": f"{title}, iteration {k}"}, "yaxis": {"autorange": True}})
+              for k in ks]
+    steps = [{"method": "animate", "label": str(k),
+              "args": [[str(k)], {"mode": "immediate", "frame": {"duration": 0, "redraw": True},
+                                  "transition": {"duration": 0}}]} for k in ks]
+    fig = go.Figure(data=[reference, *shown], frames=frames)
+    fig.update_layout(title=f"{title}, iteration {last}", xaxis_title="t", yaxis_title="y",
                       template="plotly_white", height=460, hovermode="closest",
-                      sliders=[{"active": last, "currentvalue": {"prefix": "iteration k = "}, "steps": steps,
+                      sliders=[{"active": len(ks) - 1, "currentvalue": {"prefix": "iteration k = "}, "steps": steps,
                                 "pad": {"t": 40}}])
     return fig
 
