@@ -89,7 +89,7 @@ def test_campaign_errors(tmp_path, ex1, problem):
     camp = Campaign(problem, iterations=0)
     with pytest.raises(MasilcError, match=r"outputs: expected shape \(4, 80\)"):
         camp.record(np.zeros((4, 79)))
-    with pytest.raises(MasilcError, match="outputs: non-finite"):
+    with pytest.raises(MasilcError, match=r"trial 0 \(identification\) failed on attempt 1: agent 1 returned nan at t = 1"):
         camp.record(np.full((4, 80), np.nan))
     with pytest.raises(MasilcError, match="identification is not complete"):
         camp.history()

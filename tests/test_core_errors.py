@@ -229,7 +229,8 @@ def _plant(f, M=4, N=80):
 
 def test_plant_returning_wrong_shape(ex1):
     plant = _plant(lambda u: np.zeros((4, 79)))
-    with pytest.raises(MasilcError, match=r"plant outputs: trial 0: expected shape \(4, 80\), got \(4, 79\)"):
+    with pytest.raises(MasilcError, match=r"trial 0 failed on 1 attempt\(s\); last: returned outputs of shape "
+                                          r"\(4, 79\), expected \(4, 80\)"):
         identify(plant, 0.1)
 
     class BatchPlant:  # a plant of its own that returns a whole batch of the wrong shape
@@ -240,7 +241,7 @@ def test_plant_returning_wrong_shape(ex1):
 
     with pytest.raises(MasilcError, match=r"plant outputs: expected shape \(81, 4, 80\), got \(81, 4, 79\)"):
         identify(BatchPlant(), 0.1)
-    with pytest.raises(MasilcError, match=r"plant outputs: trial 0: expected shape"):
+    with pytest.raises(MasilcError, match=r"trial 0 \(identification\) failed on attempt 1: returned outputs of shape"):
         run(plant, ILCProblem(ex1.reference, ex1.topology, 0.1), iterations=2)
 
 
@@ -250,7 +251,7 @@ def test_plant_returning_nan(ex1, ex1_plant):
         y[1, 2] = np.nan
         return y
 
-    with pytest.raises(MasilcError, match=r"plant outputs: non-finite value nan in trial 0, agent 2, t = 3"):
+    with pytest.raises(MasilcError, match=r"trial 0 failed on 1 attempt\(s\); last: agent 2 returned nan at t = 3"):
         identify(_plant(trial), 0.1)
 
     # a plant that goes bad only during learning (after identification)
@@ -263,7 +264,7 @@ def test_plant_returning_nan(ex1, ex1_plant):
             y[3, 79] = np.inf
         return y
 
-    with pytest.raises(MasilcError, match=r"non-finite value inf in trial 0, agent 4, t = 80"):
+    with pytest.raises(MasilcError, match=r"trial 83 \(learning iteration 3\) failed on attempt 1: agent 4 returned inf at t = 80"):
         run(_plant(late), ILCProblem(ex1.reference, ex1.topology, 0.1), iterations=5)
 
 

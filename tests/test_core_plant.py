@@ -65,8 +65,9 @@ def test_opaque_plant_gives_identical_run(ex1):
     # trials the plant received: (N + 1) identification trials and K = 40 learning trials
     assert log["trials"] == (ex1.N + 1) + 40
     assert log["trials"] == h.identification_trials + h.learning_trials
-    # nothing beyond the protocol was asked for (only the NoiseFreePlant probe)
-    assert set(log["asked"]) <= {"noise_free_outputs"}
+    # nothing beyond the protocol was asked for (only the probes of its optional parts:
+    # NoiseFreePlant, and a plant that reports the inputs it applied)
+    assert set(log["asked"]) <= {"noise_free_outputs", "applied_inputs"}
     assert h.error_max[40].max() < 5e-3
 
 

@@ -142,6 +142,7 @@ def _cmd_run(args) -> int:
             history = run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta, repeats=scenario.repeats,
                           iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards,
                           callback=callback, design=scenario.identification.design,
+                          network=scenario.network(),
                           metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
         finally:
             close()

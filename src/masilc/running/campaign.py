@@ -40,6 +40,7 @@ from masilc.laws.base import law_class, law_from_dict
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
 from masilc.running.arguments import check_identification, check_law, check_metadata
 from masilc.running.checkpoint import CheckpointFolder
+from masilc.running import failures as _failures
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
 from masilc.running.store import SignalStore
@@ -76,6 +77,11 @@ class Campaign:
     analysis : bool
         Compute the convergence figures once the IOCPs are identified.
     metadata : dict, optional
+    network : optional
+        What each agent receives: an object with ``consensus(k, outputs,
+        reference) -> (xi, record)`` (:mod:`masilc.system.network`); by
+        default ξ = P e.  An agent the record lists as ``dropped`` keeps its
+        input; the records go to the history's metadata (``network_faults``).
     checkpoint : path, optional
         A new (or empty) folder; the campaign is saved there after every
         recorded trial (needs a registered law, rebuilt from its ``to_dict``
@@ -86,7 +92,7 @@ class Campaign:
                  tolerance: float | None = None, safeguards: Safeguards | None = None,
                  identification: IdentificationResult | None = None, analysis: bool = True,
                  metadata: dict | None = None, checkpoint=None, design=None, keep="all", stream=None,
-                 lifted="auto", memory: int = DEFAULT_MEMORY):
+                 lifted="auto", memory: int = DEFAULT_MEMORY, network=None):
         if not isinstance(problem, ILCProblem):
             raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
         check_law(law), check_identification(identification), check_metadata(metadata)
@@ -126,6 +132,9 @@ class Campaign:
         self.stop_detail = ""
         self.learning_trials = 0
         self.last_error_max: np.ndarray | None = None
+        self.failures: list[dict] = []  # failed trial attempts (running/failures.py)
+        self.network = _check_network(network, problem)
+        self._network_log: list[dict | None] = []
         if identification is None:
             self._design = NStepDesign(delta=delta, repeats=repeats) if design is None else design
             needs = getattr(self.law, "needs", "iocp")
@@ -199,12 +208,25 @@ class Campaign:
         return self._next.copy()
 
     # -- feeding measurements ------------------------------------------
-    def record(self, outputs) -> None:
+    def record(self, outputs, *, applied=None) -> None:
         """Record the measured outputs of the next trial ``(M, N)``, or of several
-        pending trials at once ``(B, M, N)``; then checkpoint."""
+        pending trials at once ``(B, M, N)``; then checkpoint.
+
+        ``applied`` (same shape) are the inputs the plant really applied when
+        it reports them (a saturated actuator): the law then learns from them.
+        Outputs with a non-finite value raise
+        :class:`~masilc.system.attempts.TrialFailedError` naming the trial and
+        the agent; the trials before it are kept, the failed attempt is
+        recorded (in the checkpoint folder too) and the same trial may be
+        recorded again.
+        """
         saved = self.trials
         try:
-            self._record(outputs)
+            self._record(outputs, applied)
+        except _failures.TrialFailedError:
+            if self._ckpt is not None:  # the campaign goes on: keep what was measured, keep the folder
+                self._write_trials()
+            raise
         except BaseException:
             # outputs that reveal a violated assumption are kept; the campaign cannot go on
             if self._ckpt is not None and self.trials > saved:
@@ -214,18 +236,25 @@ class Campaign:
         if self._ckpt is not None:
             self._write_trials()
 
-    def _record(self, outputs) -> None:
+    def _record(self, outputs, applied=None) -> None:
         M, N = self.problem.n_agents, self.problem.horizon
         Y = np.asarray(outputs, dtype=float)
         if Y.ndim == 2:
             Y = Y[None]
+        U = None if applied is None else np.asarray(applied, dtype=float).reshape(Y.shape)
         pending = self._pending_count()
         if self.done:
             raise MasilcError(f"campaign is done ({self.stop_reason}); nothing more to record")
         if Y.ndim != 3 or Y.shape[1:] != (M, N) or not 1 <= Y.shape[0] <= pending:
             raise MasilcError(f"outputs: expected shape ({M}, {N}) or (B <= {pending}, {M}, {N}), got {np.shape(outputs)}")
-        if not np.all(np.isfinite(Y)):
-            raise MasilcError("outputs: non-finite measured values")
+        good, failure, failed = _failures.check_batch(Y, self.trials, (M, N), self._attempts)
+        if failure is not None:
+            if good:
+                self._record(Y[:good], None if U is None else U[:good])
+            self._note_failure(failure, failed.outputs)
+            raise _failures.trial_error(failure, self.phase, self.iteration + 1, completed=Y[:good], index=good)
+        if U is not None:
+            U = self._check_applied(U)
         if self.phase == "identification":
             self._ident_count += Y.shape[0]
             if self._ckpt is not None:
@@ -236,11 +265,11 @@ class Campaign:
                 self._begin_learning()
                 self._push(self.problem.u0, self.identification.base_outputs[0])
             return
-        for y in Y:
+        for b, y in enumerate(Y):
             if self._ckpt is not None:
                 self._unsaved.append(y)
             self.learning_trials += 1
-            self._push(self._next, y)
+            self._push(self._next if U is None else U[b], y)
 
     def _push(self, u: np.ndarray, y: np.ndarray) -> None:
         self._last = (u, y)
@@ -252,6 +281,120 @@ class Campaign:
         Y = np.asarray(outputs, dtype=float)
         for y in (Y[None] if Y.ndim == 2 else Y):
             self._store.append_true(y)
+
+    # -- failed trials and applied inputs (running/failures.py) ---------
+    def _attempts(self, trial: int) -> int:
+        return sum(1 for r in self.failures if r["trial"] == trial)
+
+    def _note_failure(self, record: dict, outputs=None) -> None:
+        self.failures.append(record)
+        if self._ckpt is not None:
+            _failures.write_failure(self._ckpt.folder, record, outputs)
+
+    def _check_applied(self, U: np.ndarray) -> np.ndarray:
+        """Applied inputs of the trials being recorded; identification inputs must be applied as planned."""
+        if self.phase == "identification":
+            first = self._ident_count
+            planned = self.pending_inputs()[:U.shape[0]]
+            if not np.array_equal(U, planned):
+                b, j = np.argwhere(np.any(U != planned, axis=2))[0]
+                raise MasilcError(f"identification trial {first + b}: agent {j + 1}'s input was not applied as planned "
+                                  "(saturated?); identification needs u0 + delta within the actuator limits")
+        elif self._ckpt is not None and not np.array_equal(U, self._next[None]):
+            raise MasilcError("applied inputs differ from the commanded ones (saturation); a checkpointed "
+                              "campaign replays only outputs, so it cannot learn from them: run without a checkpoint")
+        return U
+
+    def drive(self, plant, *, retries: int = 0, callback=None) -> None:
+        """Run the campaign to the end on ``plant``, one :meth:`run_batch` of pending trials at a time.
+
+        ``callback(k, error_max)`` is called after every recorded batch.
+        """
+        while not self.done:
+            self.run_batch(plant, self.pending_inputs(), retries=retries)
+            if callback is not None:
+                callback(self.iteration, self.last_error_max)
+
+    def run_batch(self, plant, inputs, *, retries: int = 0) -> None:
+        """Run the pending trials ``inputs`` ``(B, M, N)`` (the head of :meth:`pending_inputs`) on
+        ``plant`` and record them, retrying failed trials.
+
+        Parameters
+        ----------
+        plant : Plant
+            A plant that reports its applied inputs (``applied_inputs``) has
+            the law learn from them.
+        inputs : ndarray, shape (B, M, N)
+        retries : int
+            Further attempts at a trial whose outputs are non-finite, or
+            whose batch raised (a :class:`~masilc.system.plant.TrialFunctionPlant`
+            also retries by itself with its own ``retries``).
+
+        Raises
+        ------
+        TrialFailedError
+            When a trial has failed ``retries + 1`` times.  Everything
+            measured before it is recorded (and checkpointed), every failed
+            attempt is in :attr:`failures` and the checkpoint folder, and the
+            campaign can carry on (or :meth:`resume` it) once the cause is fixed.
+        """
+        from masilc.system.attempts import AttemptFailed, TrialFailedError, _describe, failure_record
+        from masilc.system.faults import applied_inputs
+        from masilc.system.plant import TrialFunctionPlant
+
+        retries = positive_int(retries, "retries", minimum=0)
+        inputs = np.asarray(inputs, dtype=float)
+        target = self.trials + inputs.shape[0]
+        while self.trials < target and not self.done:
+            U = inputs[inputs.shape[0] - (target - self.trials):]
+            first = self.trials
+            own = isinstance(plant, TrialFunctionPlant)   # keeps its own failed attempts
+            seen, base = (len(plant.failures), plant.trials_run) if own else (0, 0)
+            try:
+                Y = plant.run_trials(U)
+            except TrialFailedError as exc:   # a plant that retried by itself, up to its own limit
+                if len(exc.completed):
+                    self.record(exc.completed, applied=applied_inputs(plant, U[:len(exc.completed)]))
+                self._adopt_failures(plant, seen, base, first, own)
+                if not self.failures or self.failures[-1]["trial"] != first + exc.index:
+                    self._note_failure(failure_record(first + exc.index, self._attempts(first + exc.index) + 1,
+                                                      AttemptFailed("raised", str(exc))))
+                record = self.failures[-1]
+                if self._attempts(record["trial"]) <= retries:
+                    continue
+                raise _failures.trial_error(record, self.phase, self.iteration + 1, completed=exc.completed,
+                                            index=exc.index, hint=self._hint()) from None
+            except (KeyboardInterrupt, SystemExit):
+                raise
+            except Exception as exc:          # any other plant: the batch failed, count it on its first trial
+                self._note_failure(failure_record(first, self._attempts(first) + 1, AttemptFailed("raised", _describe(exc))))
+                if self._attempts(first) <= retries:
+                    continue
+                raise _failures.trial_error(self.failures[-1], self.phase, self.iteration + 1,
+                                            completed=np.empty((0, *U.shape[1:])), index=0, hint=self._hint()) from exc
+            self._adopt_failures(plant, seen, base, first, own)
+            if np.shape(Y) != U.shape:
+                raise MasilcError(f"plant outputs: expected shape {U.shape}, got {np.shape(Y)}")
+            try:
+                self.record(Y, applied=applied_inputs(plant, U))
+            except TrialFailedError as exc:
+                if self._attempts(exc.trial) <= retries:
+                    continue
+                raise TrialFailedError(str(exc) + self._hint(), trial=exc.trial, index=exc.index,
+                                       completed=exc.completed, failures=exc.failures) from None
+
+    def _adopt_failures(self, plant, seen: int, base: int, first: int, own: bool) -> None:
+        """Failed attempts a TrialFunctionPlant kept itself, renumbered as campaign trials."""
+        if not own:
+            return
+        kept = plant.failed_outputs
+        for rec in plant.failures[seen:]:
+            self._note_failure(dict(rec, trial=first + rec["trial"] - base), kept.get((rec["trial"], rec["attempt"])))
+
+    def _hint(self) -> str:
+        if self._ckpt is not None:
+            return f"; what was measured is in {self._ckpt.folder}: fix the cause, then Campaign.resume it"
+        return ""
 
     def _begin_learning(self) -> None:
         self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
@@ -265,8 +408,13 @@ class Campaign:
         u, y = self._last
         emax = np.abs(self.problem.reference[None, :] - y).max(axis=1)
         self.last_error_max = emax
-        xi = consensus_error(y, self.problem.reference, self.problem.topology)
-        k = self._store.append(u, y, xi)
+        k = self._store.count
+        if self.network is None:
+            xi, faults = consensus_error(y, self.problem.reference, self.problem.topology), None
+        else:  # what each agent received (system/network.py)
+            xi, faults = self.network.consensus(k, y, self.problem.reference)
+            self._network_log.append(faults)
+        self._store.append(u, y, xi)
         self._next = None
         if k == self.iterations:
             self.stop_reason = "completed"
@@ -276,6 +424,9 @@ class Campaign:
             self.stop_reason, self.stop_detail = "error_limit", detail
         else:
             u_next, self._state = self.law.step(self._state, k, u, y, xi)
+            if faults and faults.get("dropped"):  # an agent that missed the trial keeps its input
+                u_next = np.array(u_next, dtype=float)
+                u_next[faults["dropped"]] = u[faults["dropped"]]
             if detail := self.guard.input_violation(u_next):
                 self.stop_reason, self.stop_detail = "input_limit", detail
             else:
@@ -307,6 +458,11 @@ class Campaign:
                 "safeguards": self.guard.to_dict(), "stop_reason": self.stop_reason or "running",
                 "stop_detail": self.stop_detail}
         meta["keep"] = self._store.keep
+        if self.failures:
+            meta["failed_attempts"] = list(self.failures)
+        if self.network is not None:
+            meta["network"] = self.network.to_dict() if hasattr(self.network, "to_dict") else type(self.network).__name__
+            meta["network_faults"] = list(self._network_log)
         meta.update(self.metadata)
         store = self._store
         if true_outputs is not None:
@@ -342,6 +498,8 @@ class Campaign:
         meta = {"law": self.law.to_dict(), "design": design, "repeats": design.get("repeats", 1),
                 "iterations": self.iterations, "tolerance": self.tolerance, "safeguards": self.guard.to_dict(),
                 "analysis": self.analysis_enabled, "metadata": self.metadata}
+        if self.network is not None:
+            meta["network"] = _network_setup(self.network)
         delta = per_agent_time(getattr(self._design, "delta", 1.0), p.n_agents, p.horizon, "delta")
         arrays = {"reference": p.reference, "laplacian": p.topology.laplacian, "pinning": p.topology.pinning,
                   "u0": p.u0, "delta": delta}
@@ -361,16 +519,20 @@ class Campaign:
             self._ckpt.close()
 
     @classmethod
-    def resume(cls, folder, *, checkpoint: bool = True) -> "Campaign":
+    def resume(cls, folder, *, checkpoint: bool = True, problem: ILCProblem | None = None) -> "Campaign":
         """Rebuild a campaign from its checkpoint folder by replaying the recorded trials.
 
         With ``checkpoint`` (default) it goes on saving into the same folder.
+        With ``problem``, a folder that holds another problem is refused.
         """
         ckpt = CheckpointFolder.open(folder)
         try:
             meta, arrays = ckpt.meta, ckpt.arrays
             topology = Topology(arrays["laplacian"], arrays["pinning"])
-            problem = ILCProblem(arrays["reference"], topology, arrays["u0"])
+            stored = ILCProblem(arrays["reference"], topology, arrays["u0"])
+            if problem is not None:
+                _failures.check_same_problem(ckpt.folder, stored, problem)
+            problem = stored
             law = meta["law"]
             if isinstance(law, str):  # the first format stored the name of the paper's law
                 law = ReciprocalIOCPLaw() if law == "reciprocal-iocp" else law_class(law)()
@@ -381,7 +543,7 @@ class Campaign:
             camp = cls(problem, law=law, design=design,
                        iterations=meta["iterations"], tolerance=meta["tolerance"],
                        safeguards=Safeguards(**meta["safeguards"]), analysis=meta["analysis"],
-                       metadata=meta["metadata"])
+                       metadata=meta["metadata"], network=_network_restore(meta.get("network")))
             n = ckpt.count()
             shape = (problem.n_agents, problem.horizon)
             for i in range(n):
@@ -393,6 +555,7 @@ class Campaign:
             ckpt.close()
             raise
         camp._saved = n
+        camp.failures = _failures.read_failures(ckpt.folder)
         if checkpoint and not camp.done:
             camp.checkpoint, camp._ckpt = ckpt.folder, ckpt
         else:
@@ -407,3 +570,31 @@ def _rebuildable(law) -> bool:
         return law_from_dict(law.to_dict()) == law
     except (AttributeError, MasilcError, TypeError):
         return False
+
+
+def _check_network(network, problem):
+    """A network object (``consensus(k, outputs, reference)``) for ``problem``, or None for ξ = P e."""
+    if network is None:
+        return None
+    if not callable(getattr(network, "consensus", None)):
+        raise MasilcError(f"network: expected an object with consensus(k, outputs, reference), got {type(network).__name__}")
+    M = getattr(network, "n_agents", problem.n_agents)
+    if M != problem.n_agents:
+        raise MasilcError(f"network: has {M} agents, the problem has {problem.n_agents}")
+    return network
+
+
+def _network_setup(network) -> dict:
+    from masilc.system.network import network_to_dict
+
+    try:
+        return network_to_dict(network)
+    except MasilcError:
+        raise MasilcError("checkpoint: only a FaultyNetwork can be saved with a campaign "
+                          f"(got {type(network).__name__})") from None
+
+
+def _network_restore(data):
+    from masilc.system.network import network_from_dict
+
+    return None if data is None else network_from_dict(data)

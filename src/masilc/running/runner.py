@@ -34,7 +34,7 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         callback: Callable[[int, np.ndarray], None] | None = None, metadata: dict | None = None,
         design=None, keep="all", stream=None, lifted="auto", memory: int = DEFAULT_MEMORY,
         batch_memory: int = DEFAULT_BATCH_MEMORY,
-        allow_large: bool = False) -> History:
+        allow_large: bool = False, network=None, retries: int = 0) -> History:
     """Identify the IOCPs, then learn for up to K iterations.
 
     Parameters
@@ -85,6 +85,11 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         Run even if the estimated peak memory (:mod:`masilc.running.budget`)
         exceeds what this machine has; by default such a run is refused
         before anything is allocated.
+    network : optional
+        What each agent receives (:mod:`masilc.system.network`, e.g. a
+        :class:`~masilc.system.network.FaultyNetwork`); ξ = P e by default.
+    retries : int
+        Further attempts at a failed trial (see :meth:`Campaign.drive`).
 
     Examples
     --------
@@ -121,7 +126,7 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         )
     camp = Campaign(problem, law=law, delta=delta, repeats=repeats, iterations=iterations, tolerance=tolerance,
                     safeguards=safeguards, identification=identification, analysis=analysis, metadata=metadata,
-                    design=design, keep=keep, stream=stream, lifted=lifted, memory=memory)
+                    design=design, keep=keep, stream=stream, lifted=lifted, memory=memory, network=network)
     # Identification trials go in batches of as many as fit batch_memory (any design's pending
     # trials at once when it cannot be cut); after them, iteration k = camp.iteration is measured,
     # one trial per pass.  A simulator's noise-free outputs are recorded as the run goes.
@@ -131,7 +136,7 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     while not camp.done:
         phase = camp.phase
         U = camp.pending_inputs(B)
-        camp.record(run_trials(plant, U))
+        camp.run_batch(plant, U, retries=retries)
         if noise_free:
             if phase == "learning":
                 camp.record_noise_free(run_trials(plant, U, noise_free=True))

@@ -22,8 +22,9 @@ life) comes from ``default_rng(SeedSequence(seed, spawn_key=(1, i)))``, so a
 run is reproducible from the seed.  :meth:`FaultyPlant.noise_free_outputs`
 gives the outputs of trials that were run, with their shifts and
 disturbances but without measurement noise (the "true" outputs of a
-history); it matches each input to the first not yet matched trial that
-applied exactly that input.
+history); it matches each input to the earliest trial with exactly that
+applied input that no earlier call matched (the latest one once all are
+matched), so asking once per trial, in order, gives each trial its own faults.
 """
 
 from __future__ import annotations
@@ -222,6 +223,7 @@ class FaultyPlant:
             self._sizes = [O.shape[1] for O in self._O]
         self.trials_run = 0
         self._log: dict[bytes, list[int]] = {}
+        self._cursor: dict[bytes, int] = {}
 
     @property
     def n_agents(self) -> int:
@@ -297,15 +299,14 @@ class FaultyPlant:
         if not isinstance(self.plant, NoiseFreePlant):
             raise MasilcError("noise_free_outputs: the wrapped plant cannot give noise-free outputs")
         applied = self._prepare(inputs)
-        used: dict[bytes, int] = {}
         trials = []
         for b, u in enumerate(applied):
             key = u.tobytes()
-            runs = self._log.get(key, [])
-            n = used.get(key, 0)
-            if n >= len(runs):
+            runs = self._log.get(key)
+            if not runs:
                 raise MasilcError(f"noise_free_outputs: input {b} was never run on this plant (the faults of a "
                                   "trial are known only for trials that were run)")
-            trials.append(runs[n])
-            used[key] = n + 1
+            n = self._cursor.get(key, 0)
+            trials.append(runs[min(n, len(runs) - 1)])
+            self._cursor[key] = n + 1
         return self._faulted(applied, trials, self.plant.noise_free_outputs)

@@ -50,7 +50,7 @@ from masilc.errors import AssumptionError, MasilcError
 from masilc.system.topology import Topology
 
 __all__ = ["Network", "PerfectNetwork", "FaultyNetwork", "Switching", "Inbox", "POLICIES", "SWITCHING_RULES",
-           "iteration_rng"]
+           "iteration_rng", "network_to_dict", "network_from_dict"]
 
 POLICIES = ("hold", "drop")
 SWITCHING_RULES = ("cyclic", "random", "sequence")
@@ -514,3 +514,32 @@ class FaultyNetwork:
         pin = float(factor[j] * s[j]) if ref_used[j] else 0.0
         r = self._held_ref[j] if ref_used[j] else ref
         return Inbox(True, self._cols[links].copy(), factor[j] * w[links], traj, pin, r.copy())
+
+
+# ---------------------------------------------------------------------------
+# persistence (checkpoints rebuild the network of a campaign)
+
+
+def network_to_dict(network: FaultyNetwork) -> dict:
+    """Everything that defines a :class:`FaultyNetwork`, as JSON-able data (graphs included)."""
+    if not isinstance(network, FaultyNetwork):
+        raise MasilcError(f"network: only a FaultyNetwork can be saved, got {type(network).__name__}")
+    sw = network.switching
+    return {"graphs": [{"laplacian": g.laplacian.tolist(), "pinning": g.pinning.tolist()} for g in sw.graphs],
+            "rule": sw.rule, "probabilities": None if sw.probabilities is None else sw.probabilities.tolist(),
+            "sequence": None if sw.sequence is None else list(sw.sequence),
+            "packet_loss": network.link_loss.tolist(), "leader_loss": network.leader_loss.tolist(),
+            "policy": network.policy, "renormalise": network.renormalise, "dropout": network.dropout.tolist(),
+            "delay": network.delay.tolist(), "seed": network.seed}
+
+
+def network_from_dict(data: dict) -> FaultyNetwork:
+    """The network saved by :func:`network_to_dict`."""
+    try:
+        graphs = [Topology(g["laplacian"], g["pinning"], check_reachable=False) for g in data["graphs"]]
+        sw = Switching(graphs, data["rule"], probabilities=data["probabilities"], sequence=data["sequence"])
+        return FaultyNetwork(sw, packet_loss=data["packet_loss"], leader_loss=data["leader_loss"],
+                             policy=data["policy"], renormalise=data["renormalise"], dropout=data["dropout"],
+                             delay=np.array(data["delay"], dtype=int), seed=data["seed"])
+    except (KeyError, TypeError) as exc:
+        raise MasilcError(f"network: incomplete description ({exc})") from None

@@ -18,8 +18,9 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from masilc._validation import positive_int
+from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
+from masilc.system.attempts import AttemptFailed, TrialFailedError, attempt, failure_record
 
 __all__ = ["Plant", "NoiseFreePlant", "TrialFunctionPlant", "run_trials"]
 
@@ -58,6 +59,24 @@ class TrialFunctionPlant:
         function that sends the inputs to hardware and returns what was measured.
     n_agents, horizon : int
         M and N.
+    timeout : float, optional
+        Seconds a trial may take; a call still running then counts as a
+        failed attempt (see :func:`masilc.system.attempts.attempt`).
+    retries : int
+        Further attempts at a trial that raised, timed out or returned
+        non-finite values or the wrong shape (0: fail at once).
+    on_failure : callable, optional
+        ``on_failure(record)`` after every failed attempt (a dict, see
+        :func:`~masilc.system.attempts.failure_record`); the records are
+        also kept in :attr:`failures` (and what a failed attempt returned,
+        if anything, in :attr:`failed_outputs`, keyed by (trial, attempt)).
+
+    Raises
+    ------
+    TrialFailedError
+        From :meth:`run_trials` once a trial has failed ``retries + 1``
+        times; it names the trial (counted from 0 over this plant's life)
+        and the agent, and carries the outputs of the batch's earlier trials.
 
     Examples
     --------
@@ -67,12 +86,21 @@ class TrialFunctionPlant:
     (4, 2, 3)
     """
 
-    def __init__(self, trial: Callable[[np.ndarray], np.ndarray], n_agents: int, horizon: int):
+    def __init__(self, trial: Callable[[np.ndarray], np.ndarray], n_agents: int, horizon: int, *,
+                 timeout: float | None = None, retries: int = 0, on_failure: Callable[[dict], None] | None = None):
         if not callable(trial):
             raise MasilcError(f"trial: expected a callable, got {type(trial).__name__}")
         self._trial = trial
         self._m = positive_int(n_agents, "n_agents M")
         self._n = positive_int(horizon, "horizon N")
+        self.timeout = None if timeout is None else finite_real(timeout, "timeout", positive=True)
+        self.retries = positive_int(retries, "retries", minimum=0)
+        if on_failure is not None and not callable(on_failure):
+            raise MasilcError(f"on_failure: expected a callable, got {type(on_failure).__name__}")
+        self._on_failure = on_failure
+        self.trials_run = 0
+        self.failures: list[dict] = []
+        self.failed_outputs: dict[tuple[int, int], np.ndarray] = {}
 
     @property
     def n_agents(self) -> int:
@@ -84,12 +112,28 @@ class TrialFunctionPlant:
 
     def run_trials(self, inputs: np.ndarray) -> np.ndarray:
         outputs = []
-        for i, u in enumerate(inputs):
-            y = np.asarray(self._trial(u.copy()), dtype=float)
-            if y.shape != (self._m, self._n):
-                raise MasilcError(f"plant outputs: trial {i}: expected shape ({self._m}, {self._n}), got {y.shape}")
+        for b, u in enumerate(inputs):
+            trial = self.trials_run
+            tried = []
+            for a in range(self.retries + 1):
+                try:
+                    y = attempt(self._trial, np.array(u, dtype=float), (self._m, self._n), self.timeout)
+                    break
+                except AttemptFailed as failed:
+                    record = failure_record(trial, a + 1, failed)
+                    tried.append(record)
+                    self.failures.append(record)
+                    if failed.outputs is not None:
+                        self.failed_outputs[(trial, a + 1)] = failed.outputs
+                    if self._on_failure is not None:
+                        self._on_failure(record)
+            else:
+                completed = np.stack(outputs) if outputs else np.empty((0, self._m, self._n))
+                raise TrialFailedError(f"trial {trial} failed on {len(tried)} attempt(s); last: {tried[-1]['detail']}",
+                                       trial=trial, index=b, completed=completed, failures=tried)
             outputs.append(y)
-        return np.stack(outputs)
+            self.trials_run += 1
+        return np.stack(outputs) if outputs else np.empty((0, self._m, self._n))
 
 
 def run_trials(plant: Plant, inputs: np.ndarray, *, noise_free: bool = False) -> np.ndarray:
