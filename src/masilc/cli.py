@@ -65,6 +65,18 @@ def _build_parser() -> argparse.ArgumentParser:
     c.add_argument("--allow-large", action="store_true",
                    help="go on even if the estimated memory exceeds what this machine has")
 
+    cp = sub.add_parser("compare", help="run several learning laws on the same plant and compare their cost",
+                        description="Run each law of --laws on SCENARIO's plant with the same noise seed and "
+                                    "write comparison.json, comparison.md and comparison.png into DIR.")
+    cp.add_argument("scenario", metavar="SCENARIO")
+    cp.add_argument("--laws", required=True, metavar="LIST",
+                    help="comma-separated law kinds, each optionally with :name=value, e.g. paper,p-type:gain=2,auto")
+    cp.add_argument("--out", required=True, metavar="DIR")
+    cp.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
+    cp.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    cp.add_argument("--tolerance", type=float, metavar="TOL",
+                    help="for 'total trials to tolerance' (default: the file's tolerance, else 1e-3)")
+
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
                         description="Run the paper's three examples from the shipped scenarios and write "
                                     "Figures 2-10 and report.md into DIR.")
@@ -225,6 +237,37 @@ def _print_prediction(scenario) -> None:
         print(f"  warning: {note}")
 
 
+def _cmd_compare(args) -> int:
+    import math
+
+    from masilc.compare import compare, parse_law_list
+    from masilc.scenario import load_scenario
+
+    scenario = load_scenario(_scenario_path(args.scenario))
+    K = scenario.iterations if args.iterations is None else args.iterations
+    if K < 0:
+        raise MasilcError(f"--iterations: must be >= 0, got {K}")
+    if args.seed is not None and args.seed < 0:
+        raise MasilcError(f"--seed: must be >= 0, got {args.seed}")
+    if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        raise MasilcError(f"--tolerance: must be a finite number > 0, got {args.tolerance}")
+    laws = parse_law_list(args.laws, iterations=max(K, 1), tolerance=args.tolerance or scenario.tolerance)
+    out = _out_dir(args.out)
+    progress = (lambda name: print(f"masilc: running {name}", file=sys.stderr)) if sys.stderr.isatty() else None
+    result = compare(scenario, laws, out, iterations=K, seed=args.seed, tolerance=args.tolerance, progress=progress)
+    print(f"compared {len(result['laws'])} laws on {scenario.name}: comparison.json, comparison.md and "
+          f"comparison.png in {out}")
+    for r in result["laws"]:
+        if "failed" in r:
+            print(f"  {r['law']}: failed: {r['failed']}")
+            continue
+        reach = r["trials_to_tolerance"]
+        print(f"  {r['law']}: {r['identification_trials']} identification + {r['learning_trials']} learning trials; "
+              f"tolerance {result['tolerance']:g} " + (f"after {reach} trials" if reach is not None else "not reached")
+              + f"; true max|e| at K {r['error_max_final_true']:.3g}; {r['stop_reason']}")
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from masilc.reproduce import reproduce
 
@@ -249,9 +292,10 @@ def main(argv: list[str] | None = None) -> int:
         except SystemExit as exc:  # --help, --version, or argparse's one-line error
             return exc.code if isinstance(exc.code, int) else 2
         if args.command is None:
-            _say("error", "a command is required: run, check or reproduce (see masilc --help)")
+            _say("error", "a command is required: run, check, compare or reproduce (see masilc --help)")
             return 2
-        handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce}[args.command]
+        handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce,
+                   "compare": _cmd_compare}[args.command]
         return handler(args)
     except MasilcError as exc:
         _say("error", exc)

@@ -11,7 +11,8 @@ from matplotlib.figure import Figure
 from masilc._io import atomic_write
 from masilc.running.history import History
 
-__all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_identified_iocp", "save_figure"]
+__all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_identified_iocp", "plot_cost_curves",
+           "save_figure"]
 
 
 def save_figure(fig: Figure, path) -> Path:
@@ -127,4 +128,27 @@ def plot_identified_iocp(history: History, path) -> Path:
     ax.set_title(f"Identified IOCPs (Q = {ident.repeats}, {ident.trials} trials)")
     ax.grid(True, alpha=0.3)
     ax.legend()
+    return save_figure(fig, path)
+
+
+def plot_cost_curves(curves: Mapping[str, tuple], path, *, title: str, tolerance: float | None = None) -> Path:
+    """True max|e| against cumulative plant trials, one line per law, log scale (``masilc compare``).
+
+    ``curves`` maps a label to ``(trials, error_max)``: the plant trials spent
+    when each iteration was measured (identification included) and the
+    noise-free max_{j,t} |e| of that iteration.
+    """
+    fig = Figure(figsize=(7.0, 4.4))
+    ax = fig.subplots()
+    for label, (trials, emax) in curves.items():
+        emax = np.asarray(emax, dtype=float)
+        ax.plot(trials, np.where(emax > 0, emax, np.nan), marker=".", ms=3, label=label)
+    if tolerance is not None:
+        ax.axhline(tolerance, color="k", ls=":", lw=1, label=f"tolerance {tolerance:g}")
+    ax.set_yscale("log")
+    ax.set_xlabel("cumulative plant trials (identification included)")
+    ax.set_ylabel(r"true $\max_{j,t} |e_{j,k}(t)|$")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="small")
     return save_figure(fig, path)

@@ -1,0 +1,224 @@
+"""``masilc compare``: several learning laws on the same plant, costed in plant trials.
+
+Each law runs on a fresh copy of the scenario's simulated plant with the
+same noise seed, with the scenario's ``[identification]`` (a model-free
+law, ``needs = "none"``, runs no identification: ``method = "none"``) and
+``[safety]``.  Every plant trial is counted, identification included:
+iteration k of a run is measured after ``identification_trials + k``
+trials when the identification's base trial is reused as iteration 0, and
+after ``k + 1`` trials without identification.
+
+The table (``comparison.json``, ``comparison.md``) has, per law: the
+identification method and trials, the learning trials, the total plant
+trials until the true (noise-free) max|e| first reaches the tolerance,
+max|e| at the last iteration (true and measured), the peak/initial ratio
+of the true max|e|, the largest input sent while learning, whether the
+true ‖e_k‖₂ never rose, and why the run stopped.  One figure
+(``comparison.png``): true max|e| against cumulative plant trials, log scale.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from masilc._io import atomic_write
+from masilc.errors import ConvergenceWarning, MasilcError
+
+__all__ = ["compare", "parse_law_list", "law_row", "cumulative_trials"]
+
+#: Relative slack when deciding that ‖e_k‖₂ did not rise (rounding only).
+MONOTONE_SLACK = 1e-9
+
+
+def parse_law_list(text: str, *, iterations: int, tolerance: float | None) -> list:
+    """Laws from ``"paper,p-type:gain=2,norm-optimal:weight=0.01,auto"``.
+
+    Each item is a registered law kind, optionally followed by
+    ``:name=value`` numeric parameters.  ``auto`` gets the run's
+    iterations and tolerance.
+    """
+    from masilc.laws.base import available_laws, make_law
+
+    if not isinstance(text, str) or not text.strip():
+        raise MasilcError("--laws: give a comma-separated list of laws, e.g. paper,p-type,auto")
+    laws = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            raise MasilcError(f"--laws: empty item in {text!r}")
+        kind, *params = item.split(":")
+        if kind not in available_laws():
+            raise MasilcError(f"--laws: unknown law {kind!r} (available: {', '.join(available_laws())})")
+        kwargs = {}
+        for p in params:
+            key, sep, value = p.partition("=")
+            if not sep or not key:
+                raise MasilcError(f"--laws: expected name=value after {kind!r}, got {p!r}")
+            try:
+                kwargs[key] = float(value)
+            except ValueError:
+                raise MasilcError(f"--laws: {kind}:{key} expects a number, got {value!r}") from None
+        if kind == "auto":
+            kwargs.setdefault("iterations", iterations)
+            if tolerance is not None:
+                kwargs.setdefault("tolerance", tolerance)
+            if "iterations" in kwargs:
+                kwargs["iterations"] = int(kwargs["iterations"])
+        laws.append((item, make_law(kind, **kwargs)))
+    names = [n for n, _ in laws]
+    if len(set(names)) != len(names):
+        raise MasilcError(f"--laws: a law is listed twice in {text!r}")
+    return laws
+
+
+def cumulative_trials(history) -> np.ndarray:
+    """Plant trials spent when each iteration k = 0..K was measured, ``(K+1,)``."""
+    K = history.iterations
+    first = history.identification_trials + history.learning_trials - K
+    return first + np.arange(K + 1)
+
+
+def law_row(name: str, history, tolerance: float | None) -> dict:
+    """One row of the comparison table from a run's history (see the module doc)."""
+    true = history.true_error_max
+    if true is None:
+        raise MasilcError("compare: the plant gives no noise-free outputs")
+    emax = true.max(axis=1)
+    measured = history.error_max.max(axis=1)
+    cum = cumulative_trials(history)
+    reached = np.flatnonzero(emax <= tolerance) if tolerance is not None else np.array([], int)
+    norms = np.linalg.norm(history.true_errors.reshape(emax.shape[0], -1), axis=1)
+    monotone = bool(np.all(np.diff(norms) <= MONOTONE_SLACK * norms[:-1]))
+    ident = history.identification
+    meta = history.metadata
+    return {
+        "law": name,
+        "kind": meta.get("law"),
+        "law_params": meta.get("law_params"),
+        "identification_method": getattr(ident, "method", "n-step"),
+        "identification_trials": int(ident.trials),
+        "learning_trials": int(history.learning_trials),
+        "total_trials": int(ident.trials + history.learning_trials),
+        "trials_to_tolerance": int(cum[reached[0]]) if reached.size else None,
+        "iterations": int(history.iterations),
+        "error_max_final_true": float(emax[-1]),
+        "error_max_final_measured": float(measured[-1]),
+        "error_max_initial_true": float(emax[0]),
+        "peak_ratio": float(emax.max() / emax[0]) if emax[0] > 0 else None,
+        "input_max": float(np.abs(history.inputs).max()),
+        "monotone": monotone,
+        "stop_reason": meta.get("stop_reason"),
+        "stop_detail": meta.get("stop_detail", ""),
+        "curve": {"trials": cum.tolist(), "true_error_max": emax.tolist()},
+    }
+
+
+def _run_one(scenario, law, *, seed, iterations):
+    from masilc.identification.design import NoDesign
+    from masilc.identification.spec import refined_law
+    from masilc.running.runner import run
+
+    spec = scenario.identification
+    if getattr(law, "needs", "iocp") == "none":
+        design = NoDesign()
+    else:
+        design = spec.design
+        law = refined_law(law, spec)
+    return run(scenario.plant(seed), scenario.problem(), law=law, design=design, iterations=iterations,
+               safeguards=scenario.safeguards, analysis=False,
+               metadata={"scenario": scenario.name, "seed": seed})
+
+
+def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int | None = None,
+            tolerance: float | None = None, progress=None) -> dict:
+    """Run each law on the scenario's plant and write the comparison files.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    laws : list of (name, Law)
+        From :func:`parse_law_list`.
+    out_dir : path
+    iterations : int, optional
+        K (default: the scenario's).
+    seed : int, optional
+        Noise seed, the same for every law (default: the scenario's).
+    tolerance : float, optional
+        For "trials to tolerance" (default: the scenario's tolerance, else 1e-3).
+    progress : callable, optional
+        ``progress(name)`` before each law.
+
+    Returns
+    -------
+    dict
+        The content of ``comparison.json``.
+    """
+    from masilc.plotting import plot_cost_curves
+    from masilc.results import write_json
+
+    K = scenario.iterations if iterations is None else int(iterations)
+    seed = scenario.seed if seed is None else seed
+    tol = tolerance if tolerance is not None else (scenario.tolerance if scenario.tolerance else 1e-3)
+    out = Path(out_dir)
+    rows = []
+    for name, law in laws:
+        if progress is not None:
+            progress(name)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            try:
+                hist = _run_one(scenario, law, seed=seed, iterations=K)
+            except MasilcError as exc:
+                rows.append({"law": name, "kind": law.name, "failed": str(exc), "stop_reason": "failed"})
+                continue
+        rows.append(law_row(name, hist, tol))
+    result = {"scenario": scenario.name, "source": scenario.source, "seed": seed, "iterations": K,
+              "tolerance": tol, "safeguards": scenario.safeguards.to_dict(), "laws": rows}
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(result, out / "comparison.json")
+    text = comparison_markdown(result)
+    atomic_write(out / "comparison.md", lambda fh: fh.write(text), binary=False)
+    curves = {r["law"]: (np.array(r["curve"]["trials"]), np.array(r["curve"]["true_error_max"]))
+              for r in rows if "curve" in r}
+    plot_cost_curves(curves, out / "comparison.png", tolerance=tol,
+                     title=f"{scenario.name}: true max|e| against plant trials (identification included)")
+    return result
+
+
+def _fmt(x) -> str:
+    if x is None:
+        return "—"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        return f"{x:.3g}"
+    return str(x)
+
+
+def comparison_markdown(result: dict) -> str:
+    """The table of ``comparison.json`` as markdown."""
+    tol = result["tolerance"]
+    lines = [
+        f"# Comparison of learning laws: {result['scenario']}",
+        "",
+        f"Same plant and noise seed ({result['seed']}) for every law; {result['iterations']} learning iterations; "
+        f"every plant trial counted, identification included. Errors are max_j,t |e|; \"true\" is noise-free.",
+        "",
+        f"| law | identification | ident. trials | learning trials | total trials to max\\|e\\| <= {tol:g} | "
+        "max\\|e\\| at K, true | max\\|e\\| at K, measured | peak / initial | max\\|u\\| | monotone | stop |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["laws"]:
+        if "failed" in r:
+            lines.append(f"| {r['law']} | — | — | — | — | — | — | — | — | — | failed: {r['failed']} |")
+            continue
+        cells = [r["law"], r["identification_method"], r["identification_trials"], r["learning_trials"],
+                 r["trials_to_tolerance"] if r["trials_to_tolerance"] is not None else "not reached",
+                 r["error_max_final_true"], r["error_max_final_measured"], r["peak_ratio"], r["input_max"],
+                 r["monotone"], r["stop_reason"]]
+        lines.append("| " + " | ".join(_fmt(c).replace("|", "\\|") for c in cells) + " |")
+    lines += ["", "Figure: `comparison.png` (true max|e| against cumulative plant trials, log scale).", ""]
+    return "\n".join(lines)
