@@ -39,7 +39,7 @@ from masilc._io import atomic_write
 __all__ = [
     "Part", "html_available", "heading", "paragraph", "table", "claims_table", "figure",
     "error_figure", "outputs_figure", "analysis_figure", "run_parts", "render_report", "write_report",
-    "write_run_report", "write_reproduce_report", "markdown_parts", "MAX_AGENT_TRACES", "MAX_OUTPUT_ITERATIONS",
+    "write_run_report", "write_reproduce_report", "comparison_figure", "write_comparison_report", "markdown_parts", "MAX_AGENT_TRACES", "MAX_OUTPUT_ITERATIONS",
 ]
 
 #: Up to this many agents every agent gets its own trace; above it the
@@ -79,7 +79,12 @@ def _cell(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.6g}" if math.isfinite(value) else str(value)
     if isinstance(value, (list, tuple)):
-        return ", ".join(_cell(v) for v in value)
+        flat = list(value)
+        if len(flat) > 3 and all(not isinstance(v, (list, tuple)) and v == flat[0] for v in flat):
+            return f"{_cell(flat[0])} (all {len(flat)})"
+        if len(flat) > 12:
+            return ", ".join(_cell(v) for v in flat[:5]) + f", ... ({len(flat)} values), " + _cell(flat[-1])
+        return ", ".join(_cell(v) for v in flat)
     return str(value)
 
 
@@ -301,6 +306,75 @@ def analysis_figure(analysis: Mapping[str, Any], *, title: str = "Convergence fi
     fig.update_layout(title=title, yaxis_type="log" if positive and max(positive) / min(positive) > 20 else "linear",
                       template="plotly_white", height=380, showlegend=False)
     return fig
+
+
+def comparison_figure(histories: Mapping[str, Any], *, title: str = "Worst-agent error of each run",
+                      against: str = "iteration"):
+    """max_{j,t} |e_{j,k}(t)| of several runs on one log-scale figure, one trace per run.
+
+    Parameters
+    ----------
+    histories : mapping of str to History
+        Label -> run (e.g. one per law, or one per fault setting).
+    against : {"iteration", "trials"}
+        The x axis: the iteration k, or the cumulative plant trials
+        (identification trials + k), which charges each run for what it
+        spent on identification.
+    """
+    import plotly.graph_objects as go
+
+    if against not in ("iteration", "trials"):
+        from masilc.errors import MasilcError
+
+        raise MasilcError(f"against: expected 'iteration' or 'trials', got {against!r}")
+    fig = go.Figure()
+    for n, (label, h) in enumerate(histories.items()):
+        worst = _positive(np.asarray(h.error_max, dtype=float).max(axis=1))
+        k = np.arange(worst.shape[0], dtype=np.int64)
+        x = k if against == "iteration" else h.identification_trials + k
+        fig.add_trace(go.Scatter(x=x.astype(np.int32), y=worst, mode="lines+markers", name=str(label),
+                                 marker={"size": 4}, line={"color": _PALETTE[n % len(_PALETTE)]},
+                                 hovertemplate=f"{_esc(label)}<br>{against} = %{{x}}<br>max|e| = %{{y:.4g}}<extra></extra>"))
+    fig.update_layout(title=title, xaxis_title="iteration k" if against == "iteration" else "cumulative plant trials",
+                      yaxis_title="max_j,t |e_j,k(t)|", yaxis_type="log", template="plotly_white", height=440,
+                      hovermode="closest")
+    return fig
+
+
+def write_comparison_report(path, title: str, rows: Sequence[Mapping[str, Any]], histories: Mapping[str, Any], *,
+                            columns: Sequence[str] | None = None, notes: Sequence[str] = (),
+                            details: bool = False) -> Path:
+    """``report.html`` of a comparison of runs (laws, identification designs, fault settings).
+
+    Parameters
+    ----------
+    path : path
+    title : str
+    rows : sequence of mapping
+        One row per run for the table (e.g. ``comparison.json``'s rows).
+    histories : mapping of str to History
+        The runs, drawn together against the iteration and against the
+        cumulative plant trials.
+    columns : sequence of str, optional
+        Table columns (default: the keys of the first row that hold
+        numbers, strings or booleans).
+    notes : sequence of str
+        Paragraphs after the table.
+    details : bool
+        Also add each run's own parts (:func:`run_parts`).
+    """
+    if columns is None and rows:
+        columns = [k for k, v in rows[0].items() if isinstance(v, (str, int, float, bool)) or v is None]
+    parts = [table(list(rows), columns, caption=title)] if rows else []
+    parts += [paragraph(n) for n in notes]
+    if histories:
+        parts.append(figure(comparison_figure(histories, title="Worst-agent error per iteration")))
+        parts.append(figure(comparison_figure(histories, title="Worst-agent error against the plant trials spent",
+                                              against="trials")))
+    if details:
+        for label, h in histories.items():
+            parts += run_parts(h, name=str(label), level=3)
+    return write_report(path, title, parts)
 
 
 def _settings_rows(summary: Mapping[str, Any]) -> list[dict]:

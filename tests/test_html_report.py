@@ -1,0 +1,99 @@
+"""report.html pieces without a browser: escaping, data, spread for large groups, comparisons."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+pytest.importorskip("plotly")
+
+import masilc  # noqa: E402
+from masilc import report_html as rh  # noqa: E402
+from masilc.errors import MasilcError  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def runs():
+    agents = [masilc.LTVAgent(A=[[0.3, 0.1], [0.0, 0.2]], b=[0.0, 1.0], c=[1.0, 1.0 + 0.01 * j]) for j in range(12)]
+    adj = np.zeros((12, 12))
+    adj[np.arange(1, 12), np.arange(11)] = 0.8          # a chain: agent j receives agent j-1
+    topo = masilc.Topology.from_adjacency(adj, pinning=[0.8] + [0.0] * 11)
+    t = np.arange(1, 21)
+    problem = masilc.ILCProblem(reference=np.sin(np.pi * t / 10), topology=topo, u0=0.0)
+    plant = masilc.MultiAgentSystem(agents, horizon=20, noise=masilc.GaussianNoise(1e-3), rng=2)
+    with pytest.warns(masilc.ConvergenceWarning):
+        return {Q: masilc.run(plant, problem, delta=1.0, repeats=Q, iterations=6) for Q in (1, 3)}
+
+
+def figure_json(part: rh.Part) -> dict:
+    """The data and layout passed to Plotly.newPlot in a figure part."""
+    m = re.search(r"Plotly\.newPlot\(\s*\"[^\"]+\",\s*(\[.*?\]),\s*(\{.*?\}),\s*\{\"displaylogo\"", part.html, re.S)
+    assert m, part.html[:500]
+    return {"data": json.loads(m.group(1)), "layout": json.loads(m.group(2))}
+
+
+def decode(arr) -> np.ndarray:
+    import base64
+
+    if isinstance(arr, dict):
+        return np.frombuffer(base64.b64decode(arr["bdata"]), dtype=np.dtype(arr["dtype"]))
+    return np.asarray(arr, dtype=float)
+
+
+def test_large_group_shows_the_spread(runs):
+    h = runs[1]
+    fig = figure_json(rh.figure(rh.error_figure(h)))
+    names = [tr.get("name") for tr in fig["data"]]
+    assert len(fig["data"]) < 8                      # not one trace per agent
+    assert any("min-max over 12 agents" in (n or "") for n in names)
+    worst_trace = next(tr for tr in fig["data"] if (tr.get("name") or "").startswith("measured: worst"))
+    worst = int(np.argmax(np.abs(h.error_max).max(axis=0)))
+    assert worst_trace["name"].endswith(f"Agent {worst + 1}")
+    np.testing.assert_allclose(decode(worst_trace["y"]), h.error_max[:, worst], rtol=1e-6)
+    median = next(tr for tr in fig["data"] if (tr.get("name") or "") == "measured: median")
+    np.testing.assert_allclose(decode(median["y"]), np.median(h.error_max, axis=1), rtol=1e-6)
+    assert fig["layout"]["yaxis"]["type"] == "log"
+
+
+def test_outputs_slider_offers_every_iteration_and_draws_the_last(runs):
+    h = runs[1]
+    f = rh.outputs_figure(h)
+    assert [fr.name for fr in f.frames] == [str(k) for k in range(7)]
+    assert [s["label"] for s in f.layout.sliders[0].steps] == [str(k) for k in range(7)]
+    # Drawn at load: y_d and the spread at the last iteration.
+    np.testing.assert_allclose(np.asarray(f.data[0].y, float), h.reference, rtol=1e-6)
+    band_hi = np.asarray(f.data[1].y, float)
+    np.testing.assert_allclose(band_hi, h.outputs[-1].max(axis=0), rtol=1e-6)
+    hi_at_2 = np.asarray(f.frames[2].data[0].y, float)
+    np.testing.assert_allclose(hi_at_2, h.outputs[2].max(axis=0), rtol=1e-6)
+
+
+def test_many_iterations_are_thinned_with_first_and_last():
+    ks = rh._chosen_iterations(1000)
+    assert len(ks) == rh.MAX_OUTPUT_ITERATIONS and ks[0] == 0 and ks[-1] == 1000
+
+
+def test_text_is_escaped():
+    page = rh.render_report("<b>t</b>", [rh.table([{"a": "<script>x</script>"}]),
+                                         rh.claims_table([{"claim": "&", "paper": "<", "measured": ">",
+                                                           "verdict": "agrees"}])], include_plotlyjs=False)
+    assert "<script>x" not in page and "&lt;script&gt;x&lt;/script&gt;" in page
+    assert "<td>&amp;</td><td>&lt;</td>" in page and "<title>&lt;b&gt;t&lt;/b&gt;</title>" in page
+
+
+def test_comparison_report(runs, tmp_path):
+    hs = {f"Q = {Q}": h for Q, h in runs.items()}
+    rows = [{"run": k, "identification trials": h.identification_trials,
+             "final max |e|": float(h.error_max[-1].max()), "extra": [1, 2]} for k, h in hs.items()]
+    path = rh.write_comparison_report(tmp_path / "report.html", "Q study", rows, hs)
+    text = path.read_text()
+    assert text.count("Plotly.newPlot") == 2 and text.count("<script>") >= 1
+    assert "<th>extra</th>" not in text                           # only scalar columns by default
+    assert f"<td>{runs[3].identification_trials}</td>" in text
+    f = rh.comparison_figure(hs, against="trials")
+    np.testing.assert_array_equal(np.asarray(f.data[1].x), runs[3].identification_trials + np.arange(7))
+    with pytest.raises(MasilcError, match="against"):
+        rh.comparison_figure(hs, against="time")
