@@ -4,6 +4,8 @@
     An autodoc entry for every name in ``masilc.__all__``, grouped by the
     subpackage that defines it, so a new public name is documented without
     editing the docs.
+``.. masilc-laws::``
+    A table of the learning laws registered in :mod:`masilc.laws`.
 ``.. masilc-scenario-reference::``
     The scenario file reference of :mod:`masilc.scenario_reference`, built
     from what the scenario parser accepts (the build fails when a key is
@@ -87,6 +89,25 @@ class ApiDirective(_Generated):
         return api_rst()
 
 
+def laws_rst() -> list[str]:
+    """A table of the registered learning laws: kind, what identification they need, summary."""
+    from masilc.laws.base import available_laws, law_class
+
+    lines = [".. list-table::", "   :header-rows: 1", "   :widths: 15 12 25 48", "",
+             "   * - kind", "     - needs", "     - class", "     - summary"]
+    for kind in available_laws():
+        cls = law_class(kind)
+        doc = (inspect.getdoc(cls) or "").split("\n\n")[0].replace("\n", " ").strip()
+        lines += [f"   * - ``{kind}``", f"     - ``{cls.needs}``", f"     - ``{cls.__module__}.{cls.__name__}``",
+                  f"     - {_escape_bars(doc)}"]
+    return lines + [""]
+
+
+class LawsDirective(_Generated):
+    def lines(self) -> list[str]:
+        return laws_rst()
+
+
 class ScenarioReferenceDirective(_Generated):
     def lines(self) -> list[str]:
         from masilc.scenario_reference import reference_rst
@@ -121,5 +142,6 @@ def escape_docstring_bars(app, what, name, obj, options, lines: list[str]) -> No
 def setup(app):
     app.connect("autodoc-process-docstring", escape_docstring_bars, priority=400)
     app.add_directive("masilc-api", ApiDirective)
+    app.add_directive("masilc-laws", LawsDirective)
     app.add_directive("masilc-scenario-reference", ScenarioReferenceDirective)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
