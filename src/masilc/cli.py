@@ -77,6 +77,17 @@ def _build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--tolerance", type=float, metavar="TOL",
                     help="for 'total trials to tolerance' (default: the file's tolerance, else 1e-3)")
 
+    sw = sub.add_parser("sweep", help="run a study: a base scenario and a grid of overrides, on Dask",
+                        description="Run every point of STUDY (a base scenario plus a [grid] of dotted-key "
+                                    "overrides) on Dask distributed; write DIR/results.parquet, results.csv "
+                                    "and figure.png. Points already in the table are not run again.")
+    sw.add_argument("study", metavar="STUDY", help="study TOML file")
+    sw.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds a table)")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="address of a running Dask scheduler "
+                                                             "(default: an embedded LocalCluster)")
+    sw.add_argument("--workers", type=int, metavar="N", help="workers of the embedded cluster (default: cores)")
+    sw.add_argument("--retry-failed", action="store_true", help="run the points recorded as failed again")
+
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
                         description="Run the paper's three examples from the shipped scenarios and write "
                                     "Figures 2-10 and report.md into DIR.")
@@ -268,6 +279,20 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from masilc.study.spec import load_study
+    from masilc.study.sweep import sweep
+
+    if args.workers is not None and args.workers < 1:
+        raise MasilcError(f"--workers: expected an integer >= 1, got {args.workers}")
+    study = load_study(args.study)
+    res = sweep(study, args.out, scheduler=args.scheduler, workers=args.workers, retry_failed=args.retry_failed)
+    print(f"{study.name}: {study.n_points} points, {res.ran} run now in {res.seconds:.1f} s "
+          f"({res.failed} failed), {res.skipped} already in the table; results in {res.table} and {res.csv}"
+          + (f", figure {res.figure}" if res.figure else ""))
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from masilc.reproduce import reproduce
 
@@ -292,10 +317,10 @@ def main(argv: list[str] | None = None) -> int:
         except SystemExit as exc:  # --help, --version, or argparse's one-line error
             return exc.code if isinstance(exc.code, int) else 2
         if args.command is None:
-            _say("error", "a command is required: run, check, compare or reproduce (see masilc --help)")
+            _say("error", "a command is required: run, check, compare, sweep or reproduce (see masilc --help)")
             return 2
         handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce,
-                   "compare": _cmd_compare}[args.command]
+                   "compare": _cmd_compare, "sweep": _cmd_sweep}[args.command]
         return handler(args)
     except MasilcError as exc:
         _say("error", exc)

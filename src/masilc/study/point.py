@@ -1,0 +1,100 @@
+"""One point of a study: the scenario with its overrides, run as ``masilc run`` runs it."""
+
+from __future__ import annotations
+
+import time
+import traceback
+import warnings
+
+import numpy as np
+
+from masilc.errors import ConvergenceWarning, MasilcError
+
+__all__ = ["run_point", "run_scenario", "point_row"]
+
+
+def run_scenario(scenario, seed=None, iterations=None, callback=None):
+    """The run of ``masilc run SCENARIO [--seed S] [--iterations K]``: returns its History."""
+    from masilc.identification.spec import refined_law
+    from masilc.running.runner import run
+
+    K = scenario.iterations if iterations is None else iterations
+    seed = scenario.seed if seed is None else seed
+    law = refined_law(getattr(scenario, "law", None), scenario.identification)
+    return run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta, repeats=scenario.repeats,
+               iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards, callback=callback,
+               design=scenario.identification.design,
+               metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def point_row(scenario, history, seconds: float) -> dict:
+    """The summary figures of a finished point (the columns of the results table)."""
+    em = history.error_max.max(axis=1)
+    true = history.true_error_max
+    ident = history.identification
+    row = {
+        "final_error_max": _finite(em[-1]),
+        "final_true_error_max": None if true is None else _finite(true[-1].max()),
+        "initial_error_max": _finite(em[0]),
+        "best_error_max": _finite(em.min()),
+        "iocp_max_abs_error": None,
+        "rho": None, "spectral_radius": None, "asymptotic_rate": None, "monotonic_norm": None,
+        "iterations": int(history.iterations),
+        "identification_trials": int(ident.trials),
+        "learning_trials": int(history.learning_trials),
+        "stop_reason": str(history.metadata.get("stop_reason", "")),
+        "seconds": float(seconds),
+    }
+    if getattr(ident, "iocp", None) is not None:
+        true_iocp = np.stack([a.iocp(scenario.horizon) for a in scenario.agents])
+        row["iocp_max_abs_error"] = _finite(np.abs(ident.iocp - true_iocp).max())
+    if history.analysis is not None:
+        a = history.analysis
+        row.update(rho=_finite(a.rho), spectral_radius=_finite(a.spectral_radius),
+                   asymptotic_rate=_finite(a.asymptotic_rate), monotonic_norm=_finite(a.monotonic_norm))
+    return row
+
+
+def run_point(base_data: dict, base_source: str, point: dict, *, threads: int | None = 1) -> dict:
+    """Run one point; never raises: a failure is a row with ``status = "error"`` and the message.
+
+    Parameters
+    ----------
+    base_data : dict
+        The base scenario's TOML content.
+    base_source : str
+        Where it came from (for messages).
+    point : dict
+        ``{dotted key: value}`` (``seed`` and ``iterations`` are run settings).
+    threads : int or None
+        Threads of the simulator kernel in this process (1 in a Dask worker,
+        so that workers do not oversubscribe the cores).
+    """
+    from masilc.scenario import parse_scenario
+    from masilc.study.spec import apply_overrides, point_id
+
+    if threads is not None:
+        from masilc.system import _kernel
+
+        _kernel.set_threads(threads)
+    row = {"point": point_id(point), **point, "status": "ok", "error": ""}
+    t0 = time.perf_counter()
+    try:
+        data, run = apply_overrides(base_data, point)
+        scenario = parse_scenario(data, source=f"{base_source} with {point_id(point)}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            history = run_scenario(scenario, seed=run.get("seed"))
+        row.update(point_row(scenario, history, time.perf_counter() - t0))
+    except MasilcError as exc:
+        row.update(status="error", error=f"{type(exc).__name__}: {exc}", seconds=time.perf_counter() - t0)
+    except Exception as exc:  # a point's failure is recorded, the study goes on
+        tb = traceback.extract_tb(exc.__traceback__)[-1]
+        row.update(status="error", error=f"{type(exc).__name__}: {exc} (at {tb.filename}:{tb.lineno})",
+                   seconds=time.perf_counter() - t0)
+    return row
