@@ -185,6 +185,16 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _law_for(scenario, K: int):
+    """The scenario's law; ``auto`` plans for the K actually run."""
+    law = scenario.law
+    if getattr(law, "name", None) == "auto" and law.iterations != max(K, 1):
+        import dataclasses
+
+        law = dataclasses.replace(law, iterations=max(K, 1))
+    return law
+
+
 def _cmd_check(args) -> int:
     from masilc.scenario import load_scenario
 
@@ -226,26 +236,17 @@ def _cmd_check(args) -> int:
 
 
 def _print_prediction(scenario) -> None:
-    """Noise-free identification of the simulated agents, then the analysis and e_k = T^k e_0."""
-    import numpy as np
-
-    from masilc.analysis.convergence import analyze, predict_errors
+    """Noise-free identification of the simulated agents, then the law's analysis and forecast."""
+    from masilc.analysis.forecast import prediction_lines
     from masilc.identification import identify
     from masilc.system.simulator import MultiAgentSystem
 
     clean = MultiAgentSystem(scenario.agents, scenario.horizon)
     ident = identify(clean, scenario.u0, scenario.delta)
-    gains = 1.0 / ident.iocp
-    a = analyze(scenario.topology, ident.lifted, gains, warn=False)
-    e0 = scenario.reference[None, :] - ident.base_outputs[0]
-    pred = np.abs(predict_errors(ident.lifted, gains, scenario.topology.P, e0, scenario.iterations)).max(axis=(1, 2))
     print(f"prediction (noise-free identification of the simulated agents, {ident.trials} trials):")
-    print(f"  asymptotic rate rho(T) = {a.asymptotic_rate:.4f} ({'converges' if a.converges else 'does not converge'})")
-    print(f"  ||T||_2 = {a.monotonic_norm:.4g} ({'monotone' if a.monotone else 'not monotone'})")
-    print(f"  max |e|: {pred[0]:.4g} at k = 0, peak {pred.max():.4g} at k = {int(pred.argmax())}, "
-          f"{pred[-1]:.4g} at k = {scenario.iterations}")
-    for note in a.warnings:
-        print(f"  warning: {note}")
+    for line in prediction_lines(scenario.law, scenario.problem(), ident, scenario.iterations,
+                                 safeguards=scenario.safeguards, tolerance=scenario.tolerance):
+        print(line)
 
 
 def _cmd_compare(args) -> int:

@@ -34,6 +34,7 @@ from masilc.system.agents import LTVAgent
 from masilc.errors import AssumptionError, MasilcError
 from masilc.formula import FormulaError, evaluate_entry
 from masilc.identification.spec import IdentificationSpec, parse_identification
+from masilc.laws.spec import parse_law
 from masilc.system.noise import NoiseModel, make_noise
 from masilc.running.budget import check, estimate_scenario
 from masilc.running.problem import ILCProblem
@@ -45,7 +46,7 @@ from masilc.system.topology import Topology
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "builtin_scenarios", "builtin_scenario_path"]
 
 _TOP = {"name", "description", "horizon", "iterations", "tolerance", "reference", "topology", "agents",
-        "noise", "identification", "safety", "faults"}
+        "noise", "identification", "safety", "faults", "law"}
 _REFERENCE = {"expr", "values"}
 _TOPOLOGY = {"laplacian", "adjacency", "pinning"}
 _AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous"}
@@ -87,6 +88,8 @@ class Scenario:
     identification : IdentificationSpec
         The ``[identification]`` table: design and online refinement
         (:mod:`masilc.identification.spec`).
+    law : Law
+        The ``[law]`` table (:mod:`masilc.laws.spec`); the paper's law by default.
     source : str
         Where the scenario came from.
     """
@@ -108,6 +111,7 @@ class Scenario:
     description: str = ""
     faults: FaultSpec | None = None
     identification: IdentificationSpec | None = None
+    law: object = None
 
     @property
     def n_agents(self) -> int:
@@ -330,9 +334,12 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: b
     safety = f.table(data.get("safety", {}), "safety", _SAFETY)
     limits = {k: f.number(v, f"safety.{k}", positive=True) for k, v in safety.items()}
     faults = parse_faults(f, data.get("faults"), n_agents=M, horizon=N, default_seed=seed)
+    law = parse_law(data.get("law"), iterations=K, tolerance=tolerance, error=f.error, number=f.number,
+                    identification_method=ident.method)
     return Scenario(faults=faults, safeguards=Safeguards(**limits), name=name, horizon=N, iterations=K, reference=reference, topology=topology,
                     agents=tuple(agents), u0=u0, noise=noise, seed=seed, delta=delta, repeats=repeats,
-                    tolerance=tolerance, source=source, description=description, identification=ident)
+                    tolerance=tolerance, source=source, description=description, identification=ident,
+                    law=law)
 
 
 def _size_before_building(f: _Fields, data: dict, N: int, allow_large: bool) -> None:

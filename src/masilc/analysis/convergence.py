@@ -1,20 +1,34 @@
-"""Convergence analysis of the learning law from (identified) lifted data.
+"""Convergence analysis of any linear learning law from (identified) lifted data.
 
-With lifted matrices G_j (eq. 3.1, true or identified Ĝ_j) and diagonal
-learning gains H_j = diag(h_j) (h_j = 1/ĝ_j for eq. 3.14), the errors of
+A linear distributed law updates Δu_j = K_j ξ_j with agent j's own
+learning operator K_j (diagonal 1/ĝ_j for eq. 3.14, γI for P-type,
+(Ĝ_jᵀĜ_j + rI)⁻¹Ĝ_jᵀ for norm-optimal; :meth:`masilc.laws.base.Law.operator`).
+With lifted matrices G_j (eq. 3.1, true or identified Ĝ_j) the errors of
 successive iterations satisfy e_{k+1} = T e_k (eqs. 3.20-3.21) with
 
-    T = I − blkdiag(G_j H_j) (P ⊗ I_N),
+    T = I − blkdiag(G_j K_j) (P ⊗ I_N),
 
-e stacked agent after agent.  Three figures describe learning:
+e stacked agent after agent.  Operators are given as ``(M, N)`` (the
+diagonals of diagonal K_j) or ``(M, N, N)`` (dense K_j).  Three figures
+describe learning:
 
 * the paper's ρ = ‖I − P‖₂ (Theorem 2): a sufficient condition only;
-* the asymptotic rate ρ(T).  Reordered time-major, T is block lower
-  triangular with M×M diagonal blocks I − diag(g_j(t) h_j(t)) P, so
-  ρ(T) = max_t ρ(I − diag(g_j(t)/ĝ_j(t)) P).  T itself is defective (a
-  repeated eigenvalue with a nilpotent part of order up to N), so a
-  general eigenvalue routine on T returns wrong numbers; the block
-  structure gives them exactly;
+* the asymptotic rate ρ(T).  When every G_j K_j is lower triangular
+  (G_j causal and K_j causal, e.g. diagonal), T reordered time-major is
+  block lower triangular with M×M diagonal blocks
+  I − diag(G_j[t,t] K_j[t,t]) P, so ρ(T) = max_t ρ(I − diag(d(t)) P)
+  exactly.  T is then defective (a repeated eigenvalue with a nilpotent
+  part of order up to N), and a general eigenvalue routine on T would
+  return eigenvalues perturbed by about ε^(1/N), i.e. wrong numbers; the
+  block structure gives them exactly.  For a non-causal K_j (gradient,
+  norm-optimal, zero-phase Q-filters) there is no such structure: ρ(T) is
+  computed by a dense eigenvalue routine and checked against the
+  Gelfand upper bound ρ(T) <= ‖T^(2^m)‖₂^(1/2^m) (repeated squaring,
+  m <= 10), which holds for defective T as well; the smaller of the two
+  is reported (both are upper bounds up to rounding only where T is far
+  from defective; near a nilpotent part the eigenvalue estimate may be
+  too large by ε^(1/m), never too small beyond that, and the Gelfand
+  bound then caps it);
 * ‖T‖₂: below 1, the 2-norm of the error falls at every iteration
   (monotonic convergence).  Above 1 while ρ(T) < 1, the error converges
   only after a transient that can grow by orders of magnitude.
@@ -22,62 +36,131 @@ e stacked agent after agent.  Three figures describe learning:
 From noisy identification, Ĝ_j carries the measurement noise in every
 lower-triangular entry (and the base trial's noise is shared along each
 row), so ‖T‖₂ computed from Ĝ is biased upwards by roughly
-‖ΔG_j‖₂·max|h|·‖P‖₂.  With δ small against the noise and few repeats Q,
+‖ΔG_j‖₂·‖K_j‖₂·‖P‖₂.  With δ small against the noise and few repeats Q,
 a figure just above 1 may be that bias; raise δ or Q to tell.
+
+Time-varying gains (a decreasing schedule) make T depend on k:
+:func:`predict_errors` then iterates e_{k+1} = T_k e_k with the operator
+of each k.
 """
 
 from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, svds
 
 from masilc._validation import as_float_array, check_shape, positive_int
-from masilc.errors import ConvergenceWarning
+from masilc.errors import ConvergenceWarning, MasilcError
 from masilc.system.topology import Topology
 
-__all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors"]
+__all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors",
+           "is_causal", "momentum_rate", "trials_to_tolerance"]
 
 #: Up to this many rows (M·N), T is built densely for its 2-norm.
 DENSE_MAP_LIMIT = 4000
+#: Squarings of T for the Gelfand bound of a non-causal law.
+GELFAND_SQUARINGS = 10
 
 
 def _checked(lifted, gains, P):
     G = as_float_array(lifted, "lifted", ndim=3)
     M, N = G.shape[0], G.shape[1]
     check_shape(G, (M, N, N), "lifted")
-    h = check_shape(as_float_array(gains, "gains", ndim=2), (M, N), "gains")
+    K = as_float_array(gains, "gains", ndim=(2, 3))
+    check_shape(K, (M, N) if K.ndim == 2 else (M, N, N), "gains")
     P = check_shape(as_float_array(P, "P", ndim=2), (M, M), "P")
-    return G, h, P
+    return G, K, P
+
+
+def _apply(K, x):
+    """K_j x_j for every agent: diagonal ``(M, N)`` or dense ``(M, N, N)`` operators."""
+    return K * x if K.ndim == 2 else np.einsum("jts,js->jt", K, x)
+
+
+def _apply_T(K, x):
+    return K * x if K.ndim == 2 else np.einsum("jst,js->jt", K, x)
+
+
+def _products(G, K):
+    """G_j K_j, ``(M, N, N)``."""
+    return G * K[:, None, :] if K.ndim == 2 else G @ K
+
+
+def is_causal(lifted, gains) -> bool:
+    """Whether every G_j K_j is lower triangular (T block-triangular time-major)."""
+    G, K = np.asarray(lifted), np.asarray(gains)
+    if np.any(np.triu(G, 1)):
+        return False
+    return K.ndim == 2 or not np.any(np.triu(K, 1))
+
+
+def _gelfand_bound(T: np.ndarray, squarings: int = GELFAND_SQUARINGS) -> float:
+    """min_m ‖T^(2^m)‖₂^(1/2^m), m = 0..squarings: an upper bound on ρ(T)."""
+    best = np.inf
+    log_scale = 0.0  # T^(2^m) = exp(log_scale) · A
+    A = T.copy()
+    for m in range(squarings + 1):
+        nrm = np.linalg.norm(A, 2)
+        if nrm == 0:
+            return 0.0
+        best = min(best, np.exp((log_scale + np.log(nrm)) / 2 ** m))
+        A = A / nrm
+        log_scale = 2.0 * (log_scale + np.log(nrm))
+        A = A @ A
+    return float(best)
 
 
 def asymptotic_rate(lifted, gains, P) -> float:
-    """ρ(T) = max_t ρ(I − diag(g_j(t) h_j(t)) P), from T's block-triangular structure.
+    """ρ(T), the asymptotic rate of e_{k+1} = T e_k (see the module doc for the method).
 
     Parameters
     ----------
     lifted : ndarray, shape (M, N, N)
-        G_j; only the diagonals g_j(t) = G_j[t, t] are used.
-    gains : ndarray, shape (M, N)
-        h_j(t).
+        G_j.
+    gains : ndarray, shape (M, N) or (M, N, N)
+        K_j: diagonals, or dense operators.
     P : ndarray, shape (M, M)
     """
-    G, h, P = _checked(lifted, gains, P)
-    M, N = h.shape
-    t = np.arange(N)
-    ratio = (G[:, t, t] * h).T  # (N, M): g_j(t) h_j(t)
-    unique = np.unique(ratio, axis=0)
+    G, K, P = _checked(lifted, gains, P)
+    M, N = G.shape[0], G.shape[1]
     eye = np.eye(M)
-    return float(max(np.max(np.abs(np.linalg.eigvals(eye - r[:, None] * P))) for r in unique))
+    if is_causal(G, K):
+        t = np.arange(N)
+        Kd = K if K.ndim == 2 else K[:, t, t]
+        ratio = (G[:, t, t] * Kd).T  # (N, M): G_j[t,t] K_j[t,t]
+        unique = np.unique(ratio, axis=0)
+        return float(max(np.max(np.abs(np.linalg.eigvals(eye - r[:, None] * P))) for r in unique))
+    T = lifted_error_map(G, K, P)
+    eig = float(np.max(np.abs(np.linalg.eigvals(T))))
+    return min(eig, _gelfand_bound(T))
+
+
+def momentum_rate(lifted, gains, P, momentum: float) -> float:
+    """ρ of the heavy-ball recursion e_{k+1} = ((1+μ)I − W) e_k − μ e_{k−1}, W = I − T.
+
+    The companion matrix [[(1+μ)I − W, −μI], [I, 0]] is analysed densely
+    (eigenvalues, capped by the Gelfand bound as for non-causal T).
+    """
+    T = lifted_error_map(lifted, gains, P)
+    n = T.shape[0]
+    mu = float(momentum)
+    C = np.zeros((2 * n, 2 * n))
+    C[:n, :n] = T + mu * np.eye(n)
+    C[:n, n:] = -mu * np.eye(n)
+    C[n:, :n] = np.eye(n)
+    eig = float(np.max(np.abs(np.linalg.eigvals(C))))
+    return min(eig, _gelfand_bound(C))
 
 
 def lifted_error_map(lifted, gains, P) -> np.ndarray:
-    """T = I − blkdiag(G_j H_j)(P ⊗ I_N), dense ``(M·N, M·N)``, agent-major."""
-    G, h, P = _checked(lifted, gains, P)
-    M, N = h.shape
-    B = G * h[:, None, :]  # G_j H_j
+    """T = I − blkdiag(G_j K_j)(P ⊗ I_N), dense ``(M·N, M·N)``, agent-major."""
+    G, K, P = _checked(lifted, gains, P)
+    M, N = G.shape[0], G.shape[1]
+    B = _products(G, K)
     T = -np.einsum("jts,ji->jtis", B, P).reshape(M * N, M * N)
     T[np.diag_indices(M * N)] += 1.0
     return T
@@ -85,25 +168,25 @@ def lifted_error_map(lifted, gains, P) -> np.ndarray:
 
 def monotonic_norm(lifted, gains, P) -> float:
     """‖T‖₂, the largest singular value of the lifted error map."""
-    G, h, P = _checked(lifted, gains, P)
-    M, N = h.shape
+    G, K, P = _checked(lifted, gains, P)
+    M, N = G.shape[0], G.shape[1]
     if M * N <= DENSE_MAP_LIMIT:
-        return float(np.linalg.norm(lifted_error_map(G, h, P), 2))
+        return float(np.linalg.norm(lifted_error_map(G, K, P), 2))
 
     def matvec(v):
         e = v.reshape(M, N)
-        return (e - np.einsum("jts,js->jt", G, h * (P @ e))).ravel()
+        return (e - np.einsum("jts,js->jt", G, _apply(K, P @ e))).ravel()
 
     def rmatvec(v):
         w = v.reshape(M, N)
-        return (w - P.T @ (h * np.einsum("jts,jt->js", G, w))).ravel()
+        return (w - P.T @ _apply_T(K, np.einsum("jts,jt->js", G, w))).ravel()
 
     op = LinearOperator((M * N, M * N), matvec=matvec, rmatvec=rmatvec, dtype=float)
     return float(svds(op, k=1, return_singular_vectors=False, random_state=0)[0])
 
 
 def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarray:
-    """Predicted noise-free errors e_k = T^k e_0 for k = 0..K, ``(K+1, M, N)``.
+    """Predicted noise-free errors e_{k+1} = T_k e_k for k = 0..K, ``(K+1, M, N)``.
 
     Iterates the error recursion of eq. 3.21 directly (no plant trials), so
     a user can see from identified data how learning will go before
@@ -112,23 +195,37 @@ def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarr
     Parameters
     ----------
     lifted : ndarray, shape (M, N, N)
-    gains : ndarray, shape (M, N)
+    gains : ndarray, shape (M, N) or (M, N, N), or callable
+        K_j, or ``k -> K_j at update k`` for a time-varying schedule
+        (e.g. ``lambda k: law.operator(state, k)``).
     P : ndarray, shape (M, M)
     initial_error : ndarray, shape (M, N)
         e_0 = y_d − y_0, e.g. from the identification's base trial.
     iterations : int
         K.
     """
-    G, h, P = _checked(lifted, gains, P)
-    e = check_shape(as_float_array(initial_error, "initial_error", ndim=2), h.shape, "initial_error")
+    G = as_float_array(lifted, "lifted", ndim=3)
+    M, N = G.shape[0], G.shape[1]
+    op: Callable = gains if callable(gains) else (lambda k, K=_checked(G, gains, P)[1]: K)
+    P = check_shape(as_float_array(P, "P", ndim=2), (M, M), "P")
+    e = check_shape(as_float_array(initial_error, "initial_error", ndim=2), (M, N), "initial_error")
     K = positive_int(iterations, "iterations K", minimum=0)
-    out = np.empty((K + 1, *h.shape))
+    out = np.empty((K + 1, M, N))
     out[0] = e
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(1, out.shape[0]):
-            e = e - np.einsum("jts,js->jt", G, h * (P @ e))
+            Kk = np.asarray(op(k - 1), dtype=float)
+            if Kk.shape not in ((M, N), (M, N, N)):
+                raise MasilcError(f"gains: the operator of update {k - 1} has shape {Kk.shape}")
+            e = e - np.einsum("jts,js->jt", G, _apply(Kk, P @ e))
             out[k] = e
     return out
+
+
+def trials_to_tolerance(error_max, tolerance: float) -> int | None:
+    """First k with max |e_k| <= tolerance in a sequence of ``(K+1,)`` maxima, or None."""
+    hit = np.flatnonzero(np.asarray(error_max) <= tolerance)
+    return int(hit[0]) if hit.size else None
 
 
 @dataclass(frozen=True)
@@ -142,7 +239,7 @@ class ConvergenceAnalysis:
     spectral_radius : float
         ρ(I − P).
     asymptotic_rate : float
-        ρ(T) = max_t ρ(I − diag(g/ĝ) P).
+        ρ(T) (max_t ρ(I − diag(g/ĝ) P) for the paper's law).
     monotonic_norm : float
         ‖T‖₂.
     warnings : tuple of str
@@ -196,8 +293,9 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
     topology : Topology
     lifted : ndarray, shape (M, N, N)
         Identified Ĝ_j (data-driven) or true G_j (for checking a simulation).
-    gains : ndarray, shape (M, N)
-        Learning gains h_j(t) (1/ĝ_j(t) for the paper's law).
+    gains : ndarray, shape (M, N) or (M, N, N)
+        Learning operators K_j: diagonals h_j(t) (1/ĝ_j(t) for the paper's
+        law) or dense matrices (:meth:`masilc.laws.base.Law.operator`).
     warn : bool
         Also emit each warning as a :class:`ConvergenceWarning`.
 

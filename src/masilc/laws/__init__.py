@@ -1,14 +1,26 @@
 """Distributed learning laws: Δu_j = K_j ξ_j, each agent with its own data.
 
-:mod:`masilc.laws.base` defines the law protocol, gain schedules and the
-registry of laws by name; :mod:`masilc.laws.linear` the shared machinery
-of the linear laws; :mod:`masilc.laws.reciprocal` is the paper's law
-(eqs. 3.14, 4.16) with a gain and schedule.
+One module per family: :mod:`~masilc.laws.base` (the protocol, gain
+schedules, the registry), :mod:`~masilc.laws.linear` (shared machinery of
+the linear laws), :mod:`~masilc.laws.reciprocal` (the paper's law, eqs.
+3.14, 4.16, with a gain), :mod:`~masilc.laws.pd` (P- and PD-type with a
+zero-phase Q-filter), :mod:`~masilc.laws.optimal` (gradient and
+norm-optimal), :mod:`~masilc.laws.constrained` (projection onto the input
+limit), :mod:`~masilc.laws.momentum` (heavy-ball acceleration),
+:mod:`~masilc.laws.recommend` (gains and laws chosen from data) and
+:mod:`~masilc.laws.auto` (the law ``auto``).
 """
 
 from masilc.laws.base import Law, Schedule, available_laws, law_class, law_from_dict, make_law, register_law
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.laws.pd import PDTypeLaw, PTypeLaw
+from masilc.laws.optimal import GradientLaw, NormOptimalLaw
+from masilc.laws.constrained import ConstrainedLaw
+from masilc.laws.momentum import MomentumLaw
+from masilc.laws.auto import AutoLaw
+from masilc.laws.recommend import recommend
 from masilc.laws.adaptive import AdaptiveLaw  # noqa: E402  (registers "adaptive")
 
 __all__ = ["Law", "Schedule", "available_laws", "law_class", "law_from_dict", "make_law", "register_law",
-           "ReciprocalIOCPLaw"]
+           "ReciprocalIOCPLaw", "PTypeLaw", "PDTypeLaw", "GradientLaw", "NormOptimalLaw", "ConstrainedLaw",
+           "MomentumLaw", "AutoLaw", "recommend"]

@@ -117,6 +117,11 @@ class Schedule:
     def constant(self) -> bool:
         return self.kind == "constant"
 
+    def analysis_operator(self, state, k: int):
+        """K_j for the analysis: :meth:`operator`, or for a nonlinear law the linear
+        law it equals where no nonlinearity acts (None if there is none)."""
+        return self.operator(state, k)
+
     def check_updates(self, updates: int) -> None:
         """Refuse a list schedule shorter than the number of learning updates."""
         if self.kind == "list" and len(self.values) < updates:
@@ -178,6 +183,11 @@ class Law:
     def operator(self, state, k: int):  # pragma: no cover - interface
         raise NotImplementedError
 
+    def analysis_operator(self, state, k: int):
+        """K_j for the analysis: :meth:`operator`, or for a nonlinear law the linear
+        law it equals where no nonlinearity acts (None if there is none)."""
+        return self.operator(state, k)
+
     def check_updates(self, updates: int) -> None:
         """Refuse settings that cannot serve ``updates`` learning updates (a short list schedule)."""
         for f in dataclasses.fields(self):
@@ -238,7 +248,7 @@ def _short(value) -> str:
 
 def register_law(cls: type) -> type:
     """Class decorator: make ``cls`` available by its ``name``."""
-    if not cls.name or cls.needs not in NEEDS:
+    if not cls.name or not (isinstance(cls.needs, property) or cls.needs in NEEDS):
         raise TypeError(f"{cls.__name__}: a law needs a name and needs in {NEEDS}")
     if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
         raise TypeError(f"law name {cls.name!r} is already registered by {_REGISTRY[cls.name].__name__}")
@@ -292,7 +302,11 @@ def model_part(law: Law, model, problem):
         raise MasilcError(f"law {law.name!r} needs identified {'IOCPs' if law.needs == 'iocp' else 'lifted matrices'}, "
                           "but there is no identification")
     if law.needs == "iocp":
-        g = np.asarray(getattr(model, "iocp", model), dtype=float)
+        g = getattr(model, "iocp", model)
+        if g is None:
+            raise MasilcError(f"law {law.name!r} needs identified IOCPs, but the identification "
+                              f"({getattr(model, 'method', 'none')}) has none")
+        g = np.asarray(g, dtype=float)
         if g.shape != (M, N):
             raise MasilcError(f"iocp: expected shape ({M}, {N}), got {g.shape}")
         return g

@@ -399,7 +399,7 @@ class Campaign:
     def _begin_learning(self) -> None:
         self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
         lifted = getattr(self.identification, "lifted", None)
-        operator = self.law.operator(self._state, 0)
+        operator = self.law.analysis_operator(self._state, 0) if hasattr(self.law, "analysis_operator") else None
         if self.analysis_enabled and lifted is not None and operator is not None:
             self.analysis = analyze(self.problem.topology, lifted, operator, warn=True)
 

@@ -1,0 +1,198 @@
+"""Forecast of any law's learning on the identified model, before any learning trial.
+
+The identified lifted matrices Ĝ_j and the base trial's output ŷ_0 give a
+model of the plant's trials: ŷ(u) = ŷ_0 + Ĝ (u − u_0) (eq. 3.1; the base
+estimate of a least-squares design replaces ŷ_0 when there is one).
+:func:`forecast` runs the law itself on that model, with the consensus
+error ξ = P(y_d − ŷ) of eq. 3.18, so the same code path serves linear laws
+(where it equals e_{k+1} = T_k e_k of :func:`~masilc.analysis.convergence.predict_errors`),
+projected laws and laws with memory.  No plant trial is spent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from masilc._validation import positive_int
+from masilc.errors import MasilcError
+
+__all__ = ["Forecast", "forecast", "model_base_output"]
+
+#: A forecast stops once max|e| exceeds this multiple of the initial error (it has blown up).
+BLOW_UP = 1e6
+
+
+@dataclass(frozen=True)
+class Forecast:
+    """Predicted noise-free learning of one law on the identified model.
+
+    Attributes
+    ----------
+    law : dict
+        The law's parameters (``law.to_dict()``).
+    error_max : ndarray, shape (K+1,)
+        max_{j,t} |ê_k| for k = 0..K (inf after a blow-up).
+    error_norm : ndarray, shape (K+1,)
+        ‖ê_k‖₂.
+    input_max : ndarray, shape (K+1,)
+        max_{j,t} |u_k|.
+    """
+
+    law: dict
+    error_max: np.ndarray
+    error_norm: np.ndarray
+    input_max: np.ndarray
+
+    @property
+    def initial(self) -> float:
+        return float(self.error_max[0])
+
+    @property
+    def final(self) -> float:
+        return float(self.error_max[-1])
+
+    @property
+    def peak(self) -> float:
+        return float(self.error_max.max())
+
+    @property
+    def peak_ratio(self) -> float:
+        """peak / initial max |e|."""
+        return self.peak / self.initial if self.initial > 0 else float(self.peak > 0)
+
+    @property
+    def never_above_initial(self) -> bool:
+        """max |ê_k| <= max |ê_0| at every k (to 1e-9 relative)."""
+        return bool(np.all(self.error_max <= self.initial * (1 + 1e-9)))
+
+    @property
+    def monotone(self) -> bool:
+        """‖ê_k‖₂ never increases."""
+        return bool(np.all(np.diff(self.error_norm) <= 1e-12 * max(self.error_norm[0], 1e-300)))
+
+    def trials_to(self, tolerance: float) -> int | None:
+        """First k with max |ê_k| <= tolerance (learning trials after iteration 0), or None."""
+        hit = np.flatnonzero(self.error_max <= tolerance)
+        return int(hit[0]) if hit.size else None
+
+    def to_dict(self, tolerance: float | None = None) -> dict:
+        out = {"law": self.law, "initial": self.initial, "final": self.final, "peak": self.peak,
+               "never_above_initial": self.never_above_initial, "monotone": self.monotone,
+               "input_max": float(self.input_max.max())}
+        if tolerance is not None:
+            out["trials_to_tolerance"] = self.trials_to(tolerance)
+        return out
+
+
+def model_base_output(model) -> np.ndarray:
+    """ŷ_0: the base estimate of a least-squares design, else the mean measured base output."""
+    base = getattr(model, "base_estimate", None)
+    if base is None:
+        base = np.asarray(model.base_outputs, dtype=float).mean(axis=0)
+    return np.asarray(base, dtype=float)
+
+
+def forecast(law, problem, model, iterations: int, *, safeguards=None, state=None) -> Forecast:
+    """Run ``law`` on the identified model for K iterations (no plant trial).
+
+    Parameters
+    ----------
+    law : Law
+    problem : ILCProblem
+    model : IdentificationResult
+        Needs ``lifted`` (M, N, N) and a base output.
+    iterations : int
+        K.
+    safeguards : Safeguards, optional
+        Handed to ``law.init`` (the input limit of a projected law).
+    state : optional
+        A state from ``law.init`` to reuse.
+    """
+    K = positive_int(iterations, "iterations K", minimum=0)
+    G = getattr(model, "lifted", None)
+    if G is None:
+        raise MasilcError("forecast: needs the identified lifted matrices")
+    G = np.asarray(G, dtype=float)
+    y0 = model_base_output(model)
+    u0 = np.asarray(problem.u0, dtype=float)
+    ref = problem.reference[None, :]
+    P = problem.topology.P_sparse
+    if state is None:
+        state = law.init(problem, model, safeguards=safeguards)
+    emax, enorm, umax = (np.full(K + 1, np.inf) for _ in range(3))
+    u = u0.copy()
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(K + 1):
+            y = y0 + np.einsum("jts,js->jt", G, u - u0)
+            e = ref - y
+            emax[k], enorm[k], umax[k] = np.abs(e).max(), np.linalg.norm(e), np.abs(u).max()
+            if k == K or not np.isfinite(emax[k]) or emax[k] > BLOW_UP * max(emax[0], 1e-300):
+                break
+            u, state = law.step(state, k, u, y, P @ e)
+    return Forecast(law=law.to_dict(), error_max=emax, error_norm=enorm, input_max=umax)
+
+
+def prediction_lines(law, problem, model, iterations: int, *, safeguards=None, tolerance: float | None = None) -> list[str]:
+    """What ``masilc check --predict`` prints for ``law``: the analysis, the forecast and, for
+    ``auto``, what it chose and why, in numbers.
+
+    Parameters
+    ----------
+    law : Law
+    problem : ILCProblem
+    model : IdentificationResult
+    iterations : int
+        K.
+    safeguards : Safeguards, optional
+    tolerance : float, optional
+    """
+    from masilc.analysis.convergence import analyze
+
+    lines = []
+    state = law.init(problem, model, safeguards=safeguards)
+    rec = getattr(state, "recommendation", None)
+    if rec is not None:
+        lines.append(f"  law auto chose {state.law.describe()}")
+        lines.append(f"  because: {rec.reason}")
+        for fam in rec.families:
+            best = fam.fastest
+            limit = "none" if fam.monotone_limit is None else f"{fam.monotone_limit:.4g}"
+            if best is None:
+                lines.append(f"    {fam.family}: largest monotone {fam.parameter} {limit}; no candidate predicted safe")
+            else:
+                trials = "-" if best.trials is None else str(best.trials)
+                norm = "" if best.norm is None else f", ||T||_2 = {best.norm:.4g}"
+                lines.append(f"    {fam.family}: largest monotone {fam.parameter} {limit}; fastest safe "
+                             f"{fam.parameter} = {best.value:.4g}: {trials} trials, max|e| {best.forecast.final:.4g} "
+                             f"at k = {iterations}, peak {best.forecast.peak:.4g}, max|u| "
+                             f"{float(best.forecast.input_max.max()):.4g}{norm}")
+        for note in rec.notes:
+            lines.append(f"    note: {note}")
+        law, state = state.law, state.state
+    else:
+        lines.append(f"  law: {law.describe()}")
+    op = law.analysis_operator(state, 0)
+    lifted = getattr(model, "lifted", None)
+    notes = ()
+    if op is not None and lifted is not None:
+        a = analyze(problem.topology, lifted, op, warn=False)
+        lines.append(f"  asymptotic rate rho(T) = {a.asymptotic_rate:.4f} "
+                     f"({'converges' if a.converges else 'does not converge'})")
+        lines.append(f"  ||T||_2 = {a.monotonic_norm:.4g} ({'monotone' if a.monotone else 'not monotone'})")
+        notes = a.warnings
+    elif op is None:
+        lines.append("  (nonlinear law: no single T; forecast by running the law on the identified model)")
+    if lifted is not None:
+        f = forecast(law, problem, model, iterations, safeguards=safeguards, state=state)
+        pred = f.error_max
+        lines.append(f"  max |e|: {pred[0]:.4g} at k = 0, peak {f.peak:.4g} at k = {int(np.argmax(pred))}, "
+                     f"{pred[-1]:.4g} at k = {iterations}; max |u| {float(f.input_max.max()):.4g}")
+        if tolerance is not None:
+            k = f.trials_to(tolerance)
+            lines.append(f"  predicted learning trials to max |e| <= {tolerance:g}: "
+                         + (str(k) if k is not None else f"not within {iterations}"))
+    for note in notes:
+        lines.append(f"  warning: {note}")
+    return lines

@@ -1,0 +1,365 @@
+"""Gains and laws chosen from the identified data alone: :func:`recommend`.
+
+For each law family, a grid of its tuning parameter (the gain γ of the
+paper's law, P-type, PD-type and gradient ILC; the weight r of
+norm-optimal ILC) is scored on the identified model, without a plant
+trial:
+
+* ‖T‖₂ < 1 (:func:`~masilc.analysis.convergence.monotonic_norm`): the
+  error's 2-norm is predicted to fall at every iteration; the most
+  aggressive such value is refined by bisection (``monotone_limit``);
+* the law is run on the model (:func:`~masilc.analysis.forecast.forecast`):
+  predicted learning trials to the tolerance (or, without a tolerance or
+  when none reaches it, the predicted max |e| after K iterations), the
+  predicted peak and the largest input.
+
+A candidate is *safe* when its forecast never exceeds the initial max |e|
+and never proposes an input beyond the input limit (when one is given).
+``fastest`` is, per family, the safe value with the fewest predicted
+trials.  With an input limit, the constrained (projected) norm-optimal
+law joins; where the spectrum of P is real and positive, the heavy-ball
+acceleration (:mod:`masilc.laws.momentum`) joins with its classical
+weights, and its safety is decided by the same forecast and by the rate
+of its second-order recursion.  The choice over all families is the safe
+candidate with the fewest predicted trials (ties: the simpler law, in the
+order of ``FAMILIES``).
+
+Measurement noise: where the identification estimates it (the variance of
+Q > 1 repeated experiments, or a design's residual), the chosen linear law
+gets a decreasing schedule γ_k = γ/(1 + k/k0) with k0 the predicted
+trials to come within a factor 2 of the predicted final error, so that
+the noise is averaged out after the transient instead of leaving the
+floor of Theorem 4.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from scipy.linalg import LinAlgError, cholesky
+
+from masilc._threads import blas_threads
+from masilc.analysis.convergence import lifted_error_map, momentum_rate, monotonic_norm
+from masilc.analysis.forecast import Forecast, forecast
+from masilc.errors import MasilcError
+from masilc.laws.base import Schedule
+from masilc.laws.constrained import ConstrainedLaw
+from masilc.laws.momentum import MomentumLaw, heavy_ball_parameters
+from masilc.laws.optimal import GradientLaw, NormOptimalLaw
+from masilc.laws.pd import PDTypeLaw, PTypeLaw
+from masilc.laws.reciprocal import ReciprocalIOCPLaw
+
+__all__ = ["FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "recommend", "estimated_noise"]
+
+#: Law families scored by :func:`recommend`, simplest first.
+FAMILIES = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum")
+
+_GAINS = tuple(np.geomspace(0.05, 4.0, 10))
+_WEIGHTS = tuple(np.geomspace(1e-8, 1.0, 9))
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One law with one parameter value, scored on the model."""
+
+    family: str
+    parameter: str
+    value: float
+    law: object
+    norm: float | None
+    forecast: Forecast
+    trials: int | None
+    safe: bool
+
+    def score(self) -> tuple:
+        """Smaller is better: reaches the tolerance first, else the smallest final error."""
+        if self.trials is not None:
+            return (0, self.trials, self.forecast.final)
+        return (1, self.forecast.final if np.isfinite(self.forecast.final) else np.inf, 0)
+
+    def to_dict(self) -> dict:
+        f = self.forecast
+        return {"family": self.family, "parameter": self.parameter, "value": self.value, "law": self.law.to_dict(),
+                "norm_T": self.norm, "trials_to_tolerance": self.trials, "final": f.final, "peak": f.peak,
+                "initial": f.initial, "input_max": float(f.input_max.max()), "safe": self.safe}
+
+
+@dataclass(frozen=True)
+class FamilyRecommendation:
+    """Per family: the most aggressive monotone value and the fastest safe one."""
+
+    family: str
+    parameter: str
+    monotone_limit: float | None
+    fastest: Candidate | None
+    candidates: tuple
+
+    def to_dict(self) -> dict:
+        return {"family": self.family, "parameter": self.parameter, "monotone_limit": self.monotone_limit,
+                "fastest": None if self.fastest is None else self.fastest.to_dict()}
+
+
+@dataclass(frozen=True)
+class Recommendation:
+    """What :func:`recommend` found; ``choice`` is the law ``auto`` runs."""
+
+    choice: object
+    chosen: Candidate
+    families: tuple
+    tolerance: float | None
+    iterations: int
+    input_limit: float | None
+    noise_std: float | None
+    reason: str
+    notes: tuple = field(default=())
+
+    def to_dict(self) -> dict:
+        return {"choice": self.choice.to_dict(), "chosen": self.chosen.to_dict(), "reason": self.reason,
+                "tolerance": self.tolerance, "iterations": self.iterations, "input_limit": self.input_limit,
+                "noise_std": self.noise_std, "families": [f.to_dict() for f in self.families],
+                "notes": list(self.notes)}
+
+
+def estimated_noise(model) -> float | None:
+    """χ̂, the measurement noise std the identification reveals, or None.
+
+    From the N-step variance 2χ²/δ² of Theorem 3 (Q > 1) or a design's
+    residual standard deviation.
+    """
+    std = getattr(model, "noise_std", None)
+    if std is not None and np.isfinite(std):
+        return float(std)
+    var = getattr(model, "variance", None)
+    delta = getattr(model, "delta", None)
+    if var is not None and delta is not None:
+        return float(np.sqrt(np.mean(np.asarray(var) * np.asarray(delta) ** 2 / 2.0)))
+    return None
+
+
+def _monotone(G, K, P) -> bool:
+    """‖T‖₂ < 1, decided by a Cholesky factorisation of I − TᵀT (cheaper than an SVD)."""
+    T = lifted_error_map(G, K, P)
+    try:
+        cholesky(np.eye(T.shape[0]) - T.T @ T, lower=True)
+    except LinAlgError:
+        return False
+    return True
+
+
+class _Scorer:
+    def __init__(self, problem, model, iterations, tolerance, input_limit, safeguards):
+        self.problem, self.model = problem, model
+        self.K, self.tol, self.limit = iterations, tolerance, input_limit
+        self.safeguards = safeguards
+        self.G = np.asarray(model.lifted, dtype=float)
+        self.P = problem.topology.P
+
+    def with_norm(self, c: Candidate | None) -> Candidate | None:
+        """The candidate with ‖T‖₂ filled in (one SVD), for the ones that are reported."""
+        if c is None or c.norm is not None:
+            return c
+        op = c.law.operator(c.law.init(self.problem, self.model, safeguards=self.safeguards), 0)
+        if op is None:
+            return c
+        return dataclasses.replace(c, norm=float(monotonic_norm(self.G, op, self.P)))
+
+    def candidate(self, family, parameter, value, law) -> Candidate | None:
+        try:
+            state = law.init(self.problem, self.model, safeguards=self.safeguards)
+        except MasilcError:
+            return None
+        f = forecast(law, self.problem, self.model, self.K, safeguards=self.safeguards, state=state)
+        trials = None if self.tol is None else f.trials_to(self.tol)
+        safe = f.never_above_initial and np.all(np.isfinite(f.error_max))
+        if self.limit is not None:
+            safe = safe and float(f.input_max.max()) <= self.limit * (1 + 1e-12)
+        return Candidate(family, parameter, float(value), law, None, f, trials, bool(safe))
+
+
+def _monotone_limit(scorer, make, values, increasing=True) -> float | None:
+    """Most aggressive value with ‖T‖₂ < 1, refined by bisection towards the first failing value."""
+    def monotone(v):
+        law = make(v)
+        return _monotone(scorer.G, law.operator(law.init(scorer.problem, scorer.model), 0), scorer.P)
+
+    order = list(values) if increasing else list(values)[::-1]
+    ok, bad = None, None
+    for v in order:
+        if monotone(v):
+            ok = v
+        else:
+            if ok is not None:
+                bad = v
+                break
+    if ok is None:
+        return None
+    if bad is None:
+        return float(ok)
+    lo, hi = ok, bad
+    for _ in range(8):
+        mid = np.sqrt(lo * hi)
+        if monotone(mid):
+            lo = mid
+        else:
+            hi = mid
+    return float(lo)
+
+
+def recommend(problem, model, *, iterations: int, tolerance: float | None = None, input_limit: float | None = None,
+              families=FAMILIES, safeguards=None) -> Recommendation:
+    """Score the law families on the identified model and choose one (see the module doc).
+
+    Parameters
+    ----------
+    problem : ILCProblem
+    model : IdentificationResult
+        Needs ``lifted`` (and ``iocp``); no plant trial is run.
+    iterations : int
+        K, the learning iterations planned.
+    tolerance : float, optional
+        Target max |e|; without it candidates are ranked by predicted final error.
+    input_limit : float, optional
+        U: candidates whose forecast sends |u| > U are not safe; adds the constrained law.
+    families : sequence of str
+        Which of :data:`FAMILIES` to score.
+    safeguards : Safeguards, optional
+
+    Returns
+    -------
+    Recommendation
+    """
+    with blas_threads():
+        return _recommend(problem, model, iterations=iterations, tolerance=tolerance, input_limit=input_limit,
+                          families=families, safeguards=safeguards)
+
+
+def _recommend(problem, model, *, iterations, tolerance, input_limit, families, safeguards) -> Recommendation:
+    unknown = sorted(set(families) - set(FAMILIES))
+    if unknown:
+        raise MasilcError(f"recommend: unknown law family {unknown[0]!r} (known: {', '.join(FAMILIES)})")
+    if getattr(model, "lifted", None) is None:
+        raise MasilcError("recommend: needs an identification that keeps the lifted matrices G_j")
+    if input_limit is None and safeguards is not None:
+        input_limit = getattr(safeguards, "input_limit", None)
+    if safeguards is None and input_limit is not None:
+        from masilc.running.safety import Safeguards
+
+        safeguards = Safeguards(input_limit=input_limit)
+    sc = _Scorer(problem, model, iterations, tolerance, input_limit, safeguards)
+    G = sc.G
+    N = G.shape[1]
+    diag = np.abs(G[:, np.arange(N), np.arange(N)])
+    gscale = float(np.median(diag[diag > 0])) if np.any(diag > 0) else 1.0
+    sigma2 = float(np.median(np.linalg.norm(G, 2, axis=(1, 2)) ** 2))
+    makers = {
+        "paper": ("gain", lambda v: ReciprocalIOCPLaw(gain=v), _GAINS, True),
+        "p-type": ("gain", lambda v: PTypeLaw(gain=v), tuple(g / gscale for g in _GAINS), True),
+        "pd-type": ("gain", lambda v: PDTypeLaw(gain=v), tuple(g / gscale for g in _GAINS), True),
+        "gradient": ("gain", lambda v: GradientLaw(gain=v), _GAINS, True),
+        "norm-optimal": ("weight", lambda v: NormOptimalLaw(weight=v), tuple(w * sigma2 for w in _WEIGHTS), False),
+    }
+    out, notes = [], []
+    best_weight = None
+    for fam in [f for f in FAMILIES if f in families and f in makers]:
+        parameter, make, values, increasing = makers[fam]
+        cands = [c for v in values if (c := sc.candidate(fam, parameter, v, make(v))) is not None]
+        limit = _monotone_limit(sc, make, values, increasing) if cands else None
+        safe = [c for c in cands if c.safe]
+        fastest = sc.with_norm(min(safe, key=Candidate.score)) if safe else None
+        if fam == "norm-optimal" and cands:
+            best_weight = (fastest or min(cands, key=Candidate.score)).value
+        out.append(FamilyRecommendation(fam, parameter, limit, fastest, tuple(cands)))
+    weight = best_weight if best_weight is not None else 1e-4 * sigma2
+    if "constrained" in families and input_limit is not None and np.abs(problem.u0).max() <= input_limit:
+        cands = []
+        for w in sorted({weight, weight * 100.0, weight * 1e-2}):
+            c = sc.candidate("constrained", "weight", w, ConstrainedLaw(base=NormOptimalLaw(weight=w)))
+            if c is not None:
+                cands.append(c)
+        safe = [c for c in cands if c.safe]
+        out.append(FamilyRecommendation("constrained", "weight", None,
+                                        min(safe, key=Candidate.score) if safe else None, tuple(cands)))
+    if "momentum" in families:
+        eig = np.linalg.eigvals(sc.P)
+        try:
+            gamma, mu = heavy_ball_parameters(eig)
+        except MasilcError:
+            notes.append("momentum: the spectrum of P is not real and positive; heavy ball not tried")
+        else:
+            cands = []
+            for base in (NormOptimalLaw(weight=weight, gain=gamma), ReciprocalIOCPLaw(gain=gamma)):
+                law = MomentumLaw(base=base, momentum=mu)
+                c = sc.candidate("momentum", "momentum", mu, law)
+                if c is None:
+                    continue
+                rate = momentum_rate(G, base.operator(base.init(problem, model), 0), sc.P, mu)
+                if rate >= 1:
+                    notes.append(f"momentum on {base.name}: recursion rate {rate:.4g} >= 1, not safe")
+                    c = dataclasses.replace(c, safe=False)
+                cands.append(c)
+            safe = [c for c in cands if c.safe]
+            out.append(FamilyRecommendation("momentum", "momentum", None,
+                                            min(safe, key=Candidate.score) if safe else None, tuple(cands)))
+    everything = [c for f in out for c in f.candidates]
+    if not everything:
+        raise MasilcError("recommend: no law family could be scored on this model")
+    safe = [c for c in everything if c.safe]
+    tolerance_used = tolerance
+    if tolerance is None and safe:
+        # no tolerance given: the target is to come within 5% of the best predicted final error
+        finals = [c.forecast.final for c in safe if np.isfinite(c.forecast.final)]
+        if finals:
+            target = 1.05 * min(finals)
+            notes.append(f"no tolerance given: candidates ranked by predicted trials to max|e| <= {target:.4g} "
+                         "(within 5% of the best predicted final error)")
+            tolerance_used = target
+            fams = []
+            for fam in out:
+                cands = tuple(dataclasses.replace(c, trials=c.forecast.trials_to(target)) for c in fam.candidates)
+                ok = [c for c in cands if c.safe]
+                fastest = sc.with_norm(min(ok, key=Candidate.score)) if ok else None
+                fams.append(dataclasses.replace(fam, candidates=cands, fastest=fastest))
+            out = fams
+            everything = [c for f in out for c in f.candidates]
+            safe = [c for c in everything if c.safe]
+    order = {f: i for i, f in enumerate(FAMILIES)}
+    if safe:
+        chosen = min(safe, key=lambda c: (*c.score(), order[c.family]))
+        how = (f"{chosen.trials} predicted learning trials to max|e| <= {tolerance_used:.4g}" if chosen.trials is not None
+               else f"predicted max|e| {chosen.forecast.final:.4g} after {iterations} iterations")
+        reason = (f"{chosen.family} with {chosen.parameter} = {chosen.value:.4g}: {how}, the fewest among "
+                  f"{len(safe)} of {len(everything)} candidates predicted never to exceed the initial max|e| "
+                  f"{chosen.forecast.initial:.4g}" + (f" and to keep |u| <= {input_limit:g}" if input_limit else "")
+                  + f" (predicted peak {chosen.forecast.peak:.4g}, max|u| {float(chosen.forecast.input_max.max()):.4g})")
+    else:
+        chosen = min(everything, key=lambda c: (c.forecast.peak_ratio, *c.score()))
+        reason = (f"no candidate is predicted safe; {chosen.family} with {chosen.parameter} = {chosen.value:.4g} "
+                  f"has the smallest predicted peak ({chosen.forecast.peak_ratio:.3g} x the initial max|e|)")
+        notes.append(reason)
+    choice = chosen.law
+    noise = estimated_noise(model)
+    if noise is not None and noise > 0:
+        choice, note = _with_decreasing_gain(choice, chosen.forecast, iterations)
+        if note:
+            notes.append(note)
+    return Recommendation(choice=choice, chosen=chosen, families=tuple(out), tolerance=tolerance,
+                          iterations=iterations, input_limit=input_limit, noise_std=noise, reason=reason,
+                          notes=tuple(notes))
+
+
+def _with_decreasing_gain(law, fc: Forecast, iterations: int):
+    """The law with γ_k = γ/(1 + k/k0), k0 = predicted trials to within 2x of the final error."""
+    target = max(2.0 * fc.final, 0.0)
+    hit = np.flatnonzero(fc.error_max <= target)
+    k0 = float(max(5, int(hit[0]) if hit.size else iterations))
+    sched = Schedule("decreasing", k0=k0, power=1.0)
+    if hasattr(law, "schedule"):
+        return dataclasses.replace(law, schedule=sched), f"noise estimated: decreasing gain with k0 = {k0:g}"
+    base = getattr(law, "base", None)
+    if base is not None and hasattr(base, "schedule"):
+        return (dataclasses.replace(law, base=dataclasses.replace(base, schedule=sched)),
+                f"noise estimated: decreasing gain with k0 = {k0:g}")
+    return law, None
