@@ -40,7 +40,7 @@ def _write(tmp_path, text, name="s.toml"):
     ('[law]\nkind = "paper"\ngain = -1.0', "law.gain: must be > 0, got -1.0"),
     ('[law]\nkind = "paper"\nschedule = [1.0, 0.5]', "law.schedule: expected 4 values (one per learning update"),
     ('[law]\nkind = "paper"\nschedule = "wild"', "law.schedule: expected \"constant\", \"decreasing\""),
-    ('[law]\nkind = "norm-optimal"\nfilter_pole = 0.5', "law.filter_pole: not a parameter of law kind 'norm-optimal'"),
+    ('[law]\nkind = "norm-optimal"\nfilter_pole = 0.5', "law.filter_pole: unknown key (allowed: gain, k0, kind, power, schedule, weight) for law kind 'norm-optimal'"),
     ('[law]\nkind = "p-type"\nfilter_pole = 1.5', "law.filter_pole: must be in [0, 1), got 1.5"),
     ('[law]\nkind = "momentum"\nmomentum = 1.0', "law.momentum: must be in [0, 1), got 1.0"),
     ('[law]\nkind = "constrained"\nbase = "auto"', "law.base: expected an unconstrained linear law kind"),

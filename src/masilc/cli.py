@@ -161,7 +161,7 @@ def _cmd_run(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ConvergenceWarning)
         try:
-            law = refined_law(getattr(scenario, "law", None), scenario.identification)
+            law = refined_law(_law_for(scenario, K), scenario.identification)
             history = run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta, repeats=scenario.repeats,
                           iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards,
                           callback=callback, design=scenario.identification.design,
@@ -187,7 +187,7 @@ def _cmd_run(args) -> int:
 
 def _law_for(scenario, K: int):
     """The scenario's law; ``auto`` plans for the K actually run."""
-    law = scenario.law
+    law = getattr(scenario, "law", None)
     if getattr(law, "name", None) == "auto" and law.iterations != max(K, 1):
         import dataclasses
 

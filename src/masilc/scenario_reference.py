@@ -92,6 +92,30 @@ FIELDS: dict[str, tuple] = {
     # [safety]
     "safety.input_limit": ("number > 0", "none", "Never send |u| > input_limit to the plant."),
     "safety.error_limit": ("number > 0", "none", "Stop learning when the measured max |e| exceeds it."),
+    # [law]
+    "law": ("table", "the paper's law", "The learning law and its parameters (masilc.laws.spec)."),
+    "law.kind": ('"paper" | "p-type" | "pd-type" | "gradient" | "norm-optimal" | "constrained" | "momentum" | "auto"',
+                 '"paper"', "The law: the paper's (eq. 3.14 at gain 1), model-free P/PD-type, gradient or "
+                            "norm-optimal on the identified G_j, a projected (constrained) or heavy-ball (momentum) "
+                            "law around a base law, or auto (law and gain chosen from the identified data)."),
+    "law.gain": ("number > 0", "1", "gamma: the gain of the linear law (or of the base law)."),
+    "law.schedule": ('"constant" | "decreasing" | list of K numbers >= 0', '"constant"',
+                     "Gain schedule: gamma_k = gamma, gamma / (1 + k/k0)^power, or gamma times the k-th value."),
+    "law.k0": ("number > 0", "30", "k0 of the decreasing schedule."),
+    "law.power": ("number > 0", "1", "Exponent of the decreasing schedule."),
+    "law.filter_pole": ("number in [0, 1)", "0 (no filter)", "Pole of the zero-phase low-pass Q-filter of the "
+                                                             "correction.", {"kind": "p-type"}),
+    "law.d_gain": ("number >= 0", "0.5", "D gain relative to the P gain.", {"kind": "pd-type"}),
+    "law.weight": ("number >= 0", "0.01", "r: the input-change weight of norm-optimal ILC.", {"kind": "norm-optimal"}),
+    "law.base": ('a linear law kind', '"norm-optimal"', "The law inside constrained or momentum; its keys go in "
+                                                         "the same table.", {"kind": "constrained"}),
+    "law.limit": ("number > 0", "[safety] input_limit", "Input limit U the law projects onto.",
+                  {"kind": "constrained"}),
+    "law.momentum": ("number in [0, 1)", "0", "mu: the heavy-ball weight of the previous input change.",
+                     {"kind": "momentum"}),
+    "law.tolerance": ("number > 0", "the scenario's tolerance", "auto: the target max |e| for trials to tolerance.",
+                      {"kind": "auto"}),
+    "law.families": ("list of law kinds", "all", "auto: the law families to choose from.", {"kind": "auto"}),
     # [faults]
     "faults": ("table", "no faults", "Communication and plant faults (see masilc.scenario_faults)."),
     "faults.seed": ("integer >= 0", "the [noise] seed", "Seed of the random faults."),

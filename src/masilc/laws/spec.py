@@ -84,8 +84,8 @@ def parse_law(table, *, iterations: int, tolerance: float | None, error: Callabl
         base_kind, allowed = None, LAW_KEYS[kind]
     unknown = sorted(keys - allowed)
     if unknown:
-        raise error(f"law.{unknown[0]}", f"not a parameter of law kind {kind!r}"
-                    + (f" with base {base_kind!r}" if base_kind else "") + f" (allowed: {', '.join(sorted(allowed))})")
+        raise error(f"law.{unknown[0]}", f"unknown key (allowed: {', '.join(sorted(allowed | {'kind'}))}) for law kind "
+                    f"{kind!r}" + (f" with base {base_kind!r}" if base_kind else ""))
     if kind == "auto":
         law = _auto(table, iterations, tolerance, error, number)
     elif base_kind is not None:
