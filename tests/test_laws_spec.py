@@ -37,7 +37,7 @@ def _write(tmp_path, text, name="s.toml"):
 
 @pytest.mark.parametrize("table, message", [
     ('[law]\nkind = "fancy"', "law.kind: unknown law kind 'fancy'"),
-    ('[law]\nkind = "paper"\ngain = -1.0', "law.gain: must be > 0, got -1.0"),
+    ('[law]\nkind = "paper"\ngain = -1.0', "law.gain: must be > 0, got -1"),
     ('[law]\nkind = "paper"\nschedule = [1.0, 0.5]', "law.schedule: expected 4 values (one per learning update"),
     ('[law]\nkind = "paper"\nschedule = "wild"', "law.schedule: expected \"constant\", \"decreasing\""),
     ('[law]\nkind = "norm-optimal"\nfilter_pole = 0.5', "law.filter_pole: unknown key (allowed: gain, k0, kind, power, schedule, weight) for law kind 'norm-optimal'"),
