@@ -143,3 +143,26 @@ def test_run_report_slider_changes_iteration(browser, tmp_path):
         np.testing.assert_allclose(shown[1 + j][1], hist.outputs[2, j], rtol=1e-6)
     assert html.escape("example1") in page.content()
     page.context.close()
+
+
+def test_compare_report_renders(browser, tmp_path):
+    """masilc compare's report: the table shows comparison.json's numbers, the cost curves draw."""
+    import json
+
+    from masilc.cli import main
+
+    out = tmp_path / "cmp"
+    assert main(["compare", "example1", "--laws", "paper,paper:gain=0.5", "--iterations", "4", "--out", str(out)]) == 0
+    result = json.loads((out / "comparison.json").read_text())
+    page, errors, figs, blocked = open_report(browser, out / "report.html")
+    assert errors == [] and blocked == [] and len(figs) == 1 and figs[0]["paths"] > 0
+    rows = page.eval_on_selector_all("table.data tbody tr", "rows => rows.map(r => Array.from(r.cells).map(c => c.innerText))")
+    assert [r[0] for r in rows] == [r["law"] for r in result["laws"]]
+    header = page.eval_on_selector_all("table.data thead th", "hs => hs.map(h => h.innerText)")
+    col = header.index("max|e| at K, true")
+    for row, law in zip(rows, result["laws"]):
+        assert float(row[col]) == pytest.approx(law["error_max_final_true"], rel=1e-5)
+        assert int(row[header.index("ident. trials")]) == law["identification_trials"]
+    traces = page.evaluate("() => document.querySelector('.js-plotly-plot')._fullData.map(t => [t.name, t.x.length])")
+    assert traces == [[r["law"], len(r["curve"]["trials"])] for r in result["laws"]]
+    page.context.close()

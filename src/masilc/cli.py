@@ -267,8 +267,13 @@ def _cmd_compare(args) -> int:
     out = _out_dir(args.out)
     progress = (lambda name: print(f"masilc: running {name}", file=sys.stderr)) if sys.stderr.isatty() else None
     result = compare(scenario, laws, out, iterations=K, seed=args.seed, tolerance=args.tolerance, progress=progress)
-    print(f"compared {len(result['laws'])} laws on {scenario.name}: comparison.json, comparison.md and "
-          f"comparison.png in {out}")
+    html = _html_available()
+    if html:
+        from masilc.report_html import write_compare_report
+
+        write_compare_report(out / "report.html", result)
+    print(f"compared {len(result['laws'])} laws on {scenario.name}: comparison.json, comparison.md"
+          + (", comparison.png and report.html" if html else " and comparison.png") + f" in {out}")
     for r in result["laws"]:
         if "failed" in r:
             print(f"  {r['law']}: failed: {r['failed']}")

@@ -39,7 +39,8 @@ from masilc._io import atomic_write
 __all__ = [
     "Part", "html_available", "heading", "paragraph", "table", "claims_table", "figure",
     "error_figure", "outputs_figure", "analysis_figure", "run_parts", "render_report", "write_report",
-    "write_run_report", "write_reproduce_report", "comparison_figure", "write_comparison_report", "markdown_parts", "MAX_AGENT_TRACES", "MAX_OUTPUT_ITERATIONS",
+    "write_run_report", "write_reproduce_report", "comparison_figure", "write_comparison_report",
+    "curves_figure", "write_compare_report", "COMPARE_COLUMNS", "markdown_parts", "MAX_AGENT_TRACES", "MAX_OUTPUT_ITERATIONS",
 ]
 
 #: Up to this many agents every agent gets its own trace; above it the
@@ -339,6 +340,64 @@ def comparison_figure(histories: Mapping[str, Any], *, title: str = "Worst-agent
                       yaxis_title="max_j,t |e_j,k(t)|", yaxis_type="log", template="plotly_white", height=440,
                       hovermode="closest")
     return fig
+
+
+def curves_figure(curves: Mapping[str, tuple[Any, Any]], *, title: str, x_title: str, y_title: str,
+                  log: bool = True, hline: float | None = None, hline_label: str = ""):
+    """Labelled curves ``{label: (x, y)}`` on one figure (log-scale y by default), with an optional line."""
+    import plotly.graph_objects as go
+
+    fig = go.Figure()
+    for n, (label, (x, y)) in enumerate(curves.items()):
+        yy = _positive(y) if log else _compact(y)
+        fig.add_trace(go.Scatter(x=np.asarray(x), y=yy, mode="lines+markers", name=str(label), marker={"size": 4},
+                                 line={"color": _PALETTE[n % len(_PALETTE)]},
+                                 hovertemplate=f"{_esc(label)}<br>x = %{{x}}<br>y = %{{y:.4g}}<extra></extra>"))
+    if hline is not None:
+        fig.add_hline(y=hline, line_dash="dot", line_color="black", annotation_text=hline_label)
+    fig.update_layout(title=title, xaxis_title=x_title, yaxis_title=y_title, yaxis_type="log" if log else "linear",
+                      template="plotly_white", height=440, hovermode="closest")
+    return fig
+
+
+#: Columns of the ``masilc compare`` table, as in ``comparison.md``.
+COMPARE_COLUMNS = {
+    "law": "law", "identification_method": "identification", "identification_trials": "ident. trials",
+    "learning_trials": "learning trials", "trials_to_tolerance": "total trials to tolerance",
+    "error_max_final_true": "max|e| at K, true", "error_max_final_measured": "max|e| at K, measured",
+    "peak_ratio": "peak / initial", "input_max": "max|u|", "monotone": "monotone", "stop_reason": "stop",
+}
+
+
+def write_compare_report(path, result: Mapping[str, Any]) -> Path:
+    """``report.html`` of ``masilc compare`` from its ``comparison.json`` data.
+
+    The table of the laws (failed ones with their reason) and the true
+    error against the cumulative plant trials, identification included.
+    """
+    tol = result.get("tolerance")
+    rows = []
+    for r in result.get("laws", []):
+        if "failed" in r:
+            rows.append({"law": r.get("law", ""), "stop": f"failed: {r['failed']}"})
+            continue
+        row = {label: r.get(key) for key, label in COMPARE_COLUMNS.items()}
+        if row["total trials to tolerance"] is None:
+            row["total trials to tolerance"] = "not reached"
+        rows.append({k: ("—" if v is None else v) for k, v in row.items()})
+    curves = {r["law"]: (r["curve"]["trials"], r["curve"]["true_error_max"]) for r in result.get("laws", [])
+              if "curve" in r}
+    seed = result.get("seed")
+    parts = [paragraph(f"Same plant and noise seed ({'none' if seed is None else seed}) for every law; "
+                       f"{result.get('iterations')} "
+                       "learning iterations; every plant trial counted, identification included. Errors are "
+                       "max_j,t |e|; \"true\" is noise-free."),
+             table(rows, list(COMPARE_COLUMNS.values()), caption=f"Learning laws on {result.get('scenario')}")]
+    if curves:
+        parts.append(figure(curves_figure(curves, title="True max|e| against cumulative plant trials",
+                                          x_title="cumulative plant trials", y_title="max_j,t |e| (noise-free)",
+                                          hline=tol, hline_label=f"tolerance {tol:g}" if tol else "")))
+    return write_report(path, f"masilc compare: {result.get('scenario')}", parts)
 
 
 def write_comparison_report(path, title: str, rows: Sequence[Mapping[str, Any]], histories: Mapping[str, Any], *,
