@@ -160,3 +160,16 @@ def _lsq_too_few(plant):
     est = BandedLeastSquares(np.zeros((2, 12)), 3)
     est.add(np.zeros((2, 2, 12)), plant.run_trials(np.zeros((2, 2, 12))))
     est.solve()
+
+
+def test_auto_models_a_slow_tail_from_the_probe():
+    """h(k) = 0.2^k + 0.01·0.999^k: a fast mode and a slow one that has not died out.  Auto's band
+    covers the fast mode and the probe's column supplies the slow tail (time-invariant agent)."""
+    agent = LTVAgent([[0.2, 0.0], [0.0, 0.999]], [1.0, 0.01], [1.0, 1.0])
+    plant = MultiAgentSystem([agent], horizon=30)
+    res = run_design(AutoDesign(delta=1.0), plant, 0.0)
+    G = plant.lifted()[0]
+    assert res.details["design"] == "comb" and res.details["tail_modelled"] and res.trials == 2 + res.bandwidth
+    rel = np.linalg.norm(res.lifted[0] - G, 2) / np.linalg.norm(G, 2)
+    band_only = np.where(np.subtract.outer(np.arange(30), np.arange(30)) < res.bandwidth, G, 0.0)
+    assert rel < 2e-3 < np.linalg.norm(band_only - G, 2) / np.linalg.norm(G, 2)

@@ -45,7 +45,7 @@ from masilc.identification.comb import CombDesign, check_assumption2
 from masilc.identification.nstep import estimate_iocp, plan_identification
 from masilc.identification.result import DesignResult, _as_result
 
-__all__ = ["AutoDesign", "AutoSession", "choose_bandwidth"]
+__all__ = ["AutoDesign", "AutoSession", "choose_bandwidth", "tail_model"]
 
 #: Standard deviations above which a Markov parameter counts as measured.
 SIGNIFICANCE = 4.0
@@ -54,6 +54,10 @@ SIGNIFICANCE = 4.0
 def choose_bandwidth(column: np.ndarray, noise_std: np.ndarray | None, delta: np.ndarray,
                      model_error: float) -> tuple[int | None, dict]:
     """The band w from a probed column of Markov parameters (step 2 of the module doc).
+
+    Agent j's band w_j is the smallest w < W such that every |h_j(k)|, k >= w,
+    is below the noise (SIGNIFICANCE standard deviations of the estimate,
+    √2·χ̂_j/δ_j) or below ``model_error``·|h_j(0)|; w = max_j w_j.
 
     Parameters
     ----------
@@ -68,28 +72,61 @@ def choose_bandwidth(column: np.ndarray, noise_std: np.ndarray | None, delta: np
     Returns
     -------
     w : int or None
-        None if no w < W qualifies.
+        None if no w < W qualifies for some agent.
     facts : dict
+        Per agent: the band, the significant tail (the Markov parameters at
+        lags >= w above the noise, which auto models from the probe) and its
+        sum relative to |h_j(0)|.
     """
     M, W = column.shape
     sd = np.zeros(M) if noise_std is None else np.sqrt(2.0) * noise_std / delta
-    chosen = []
-    tails = []
+    chosen, tails, significant_tail = [], [], []
     for j in range(M):
         h = np.abs(column[j])
-        tail = np.concatenate([np.cumsum(h[::-1])[::-1], [0.0]])  # tail[w] = Σ_{k >= w} |h(k)|
-        significant = h > SIGNIFICANCE * sd[j]
+        floor = SIGNIFICANCE * sd[j]
+        small = (h <= floor) | (h <= model_error * h[0])
         w_j = None
         for w in range(1, W):  # lags >= W are not observed: a band must end inside the window
-            if not np.any(significant[w:]) or tail[w] <= model_error * h[0]:
+            if np.all(small[w:]):
                 w_j = w
                 break
         chosen.append(w_j)
-        tails.append(float(tail[w_j] / h[0]) if w_j is not None and h[0] > 0 else None)
-    facts = {"bandwidth_by_agent": chosen, "relative_tail_by_agent": tails}
+        if w_j is None:
+            tails.append(None)
+            significant_tail.append(None)
+            continue
+        sig = h[w_j:] > floor
+        significant_tail.append(bool(np.any(sig)))
+        tails.append(float(np.sum(h[w_j:][sig]) / h[0]) if h[0] > 0 else None)
+    facts = {"bandwidth_by_agent": chosen, "modelled_tail_relative_sum_by_agent": tails}
     if any(w is None for w in chosen):
         return None, facts
     return int(max(chosen)), facts
+
+
+def tail_model(column: np.ndarray, noise_std: np.ndarray | None, delta: np.ndarray, bandwidth: int,
+               horizon: int) -> np.ndarray:
+    """The Markov parameters beyond the band, from the probe: ``(M, N, N)``, zero inside the band.
+
+    G_j[t, s] = h_j(t − s) for t − s >= w, where h_j is the probed column
+    with the values below the noise set to zero, extended beyond the probed
+    window by its last value when that is above the noise.  Exact when the
+    agent is time-invariant at lags >= w and its impulse response is
+    constant beyond the window (a slow mode that has settled); otherwise
+    this is where the model errs.
+    """
+    M, W = column.shape
+    sd = np.zeros(M) if noise_std is None else np.sqrt(2.0) * noise_std / delta
+    h = np.where(np.abs(column) > SIGNIFICANCE * sd[:, None], column, 0.0)
+    full = np.zeros((M, horizon))
+    n = min(W, horizon)
+    full[:, :n] = h[:, :n]
+    if horizon > W:
+        full[:, W:] = h[:, W - 1:W]
+    t, s = np.indices((horizon, horizon))
+    lag = t - s
+    out = np.where((lag >= bandwidth)[None], full[:, np.clip(lag, 0, horizon - 1)], 0.0)
+    return out
 
 
 @dataclass(frozen=True)
@@ -146,6 +183,8 @@ class AutoSession:
         self._facts: dict = {}
         self._result = None
         self._nstep_plan = None
+        self._tail = None
+        self._noise = None
 
     def _impulse(self, s: int) -> np.ndarray:
         u = self.u0.copy()
@@ -192,11 +231,14 @@ class AutoSession:
         if self._stage == "probe":
             self._decide()
         elif self._stage == "comb":
-            est = BandedLeastSquares(self.u0, self._facts["bandwidth"])
+            w = self._facts["bandwidth"]
+            est = BandedLeastSquares(self.u0, w, fixed=self._tail)
             est.add(np.stack(self._inputs), np.stack(self._outputs))
             result = _as_result(est, method="auto", trials=self.trials, delta=self.delta,
                                 base_output=self._outputs[0], details=self._details())
             check_assumption2(result.iocp, result.lifted, self.zero_tolerance)
+            if self._noise is not None:  # the probe's pure-noise rows: an unbiased estimate of χ
+                object.__setattr__(result, "noise_std", self._noise)
             object.__setattr__(result, "_estimator", est)
             self._finish(result)
         elif self._stage == "n-step":
@@ -232,6 +274,7 @@ class AutoSession:
         column = diff[:, s:] / self.delta[:, s:s + 1]
         w, facts = choose_bandwidth(column, noise, self.delta[:, s], self.design.model_error)
         noise_max = None if noise is None else float(noise.max())
+        self._noise = None if noise is None else float(np.sqrt(np.mean(noise ** 2)))
         self._facts.update(facts)
         self._facts.update({
             "probe_time": s, "probe_window": N - s, "noise_std_probe": noise_max,
@@ -252,13 +295,22 @@ class AutoSession:
         self._stage = "comb"
         plan = CombDesign(spacing=w, delta=self.delta).plan(self.u0)
         self._planned += [plan.trial_input(i) for i in range(1, w + 1)]
-        worst_tail = max(t for t in facts["relative_tail_by_agent"] if t is not None)
-        refine = "rls" if noisy or worst_tail > 0 else "none"
+        tails = [t for t in facts["modelled_tail_relative_sum_by_agent"] if t is not None]
+        worst_tail = max(tails) if tails else 0.0
+        if worst_tail > 0:
+            self._tail = tail_model(column, noise, self.delta[:, s], w, N)
+        refine = "rls" if noisy else "none"
+        tail_text = (f"; the Markov parameters beyond lag {w} that are above the noise (up to "
+                     f"{100 * worst_tail:.3g} % of the IOCP in sum) are taken from the probed column as "
+                     "time-invariant" if worst_tail > 0 else f"; beyond lag {w} they are below the noise")
         self._facts.update({
             "design": "comb", "bandwidth": w, "spacing": w, "refine": refine,
-            "reason": (f"the probed Markov parameters beyond lag {w} are below the noise or sum to at most "
-                       f"{100 * worst_tail:.3g} % of the IOCP (accepted: {100 * self.design.model_error:g} %); "
-                       f"comb with spacing {w}: {w + 2} trials instead of N + 1 = {N + 1}"),
+            "tail_modelled": worst_tail > 0,
+            "reason": (f"the probed Markov parameters at lags >= {w} are each below "
+                       f"{100 * self.design.model_error:g} % of the IOCP or below the noise{tail_text}; "
+                       f"comb with spacing {w}: {w + 2} trials instead of N + 1 = {N + 1}"
+                       + ("; the learning trials refine the band by recursive least squares (noise "
+                          f"std {noise_max:.3g} measured by the probe)" if noisy else "")),
         })
 
     def _nstep_order(self) -> list[int]:

@@ -49,6 +49,10 @@ class BandedLeastSquares:
         Start from a previous estimate: ``lifted (M, N, N)`` and ``base (M, N)``
         with information ``weight`` (a scalar: as many equivalent trials per
         parameter).  Without it the estimator starts empty.
+    fixed : ndarray, shape (M, N, N), optional
+        A known part of G outside the band (e.g. a modelled tail of Markov
+        parameters): its contribution ``fixed @ Δu`` is taken off every
+        output before the fit and added back by :meth:`unpack`.
 
     Notes
     -----
@@ -56,7 +60,7 @@ class BandedLeastSquares:
     themselves are not kept.
     """
 
-    def __init__(self, u0, bandwidth: int, *, prior=None):
+    def __init__(self, u0, bandwidth: int, *, prior=None, fixed=None):
         self.u0 = as_float_array(u0, "u0", ndim=2)
         M, N = self.u0.shape
         self.bandwidth = positive_int(bandwidth, "bandwidth w")
@@ -71,6 +75,11 @@ class BandedLeastSquares:
         t = np.arange(N)[:, None]
         lags = np.arange(self.bandwidth)[None, :]
         self._valid = np.concatenate([np.ones((N, 1), bool), t - lags >= 0], axis=1)  # (N, p)
+        self.fixed = None
+        if fixed is not None:
+            F = check_shape(as_float_array(fixed, "fixed", ndim=3), (M, N, N), "fixed")
+            t, s = np.indices((N, N))
+            self.fixed = np.where((t - s >= self.bandwidth)[None], F, 0.0)
         if prior is not None:
             lifted, base, weight = prior
             self.add_prior(lifted, base, weight)
@@ -82,6 +91,7 @@ class BandedLeastSquares:
     def copy(self) -> "BandedLeastSquares":
         new = object.__new__(BandedLeastSquares)
         new.u0, new.bandwidth, new._valid, new.count = self.u0, self.bandwidth, self._valid, self.count
+        new.fixed = self.fixed
         new.A, new.b, new.yy = self.A.copy(), self.b.copy(), self.yy.copy()
         return new
 
@@ -104,6 +114,8 @@ class BandedLeastSquares:
         check_shape(U, (None, *self.shape), "inputs")
         check_shape(Y, U.shape, "outputs")
         X = self.regressors(U)
+        if self.fixed is not None:
+            Y = Y - np.einsum("jts,bjs->bjt", self.fixed, U - self.u0[None])
         self.A += weight * np.einsum("bjtp,bjtq->jtpq", X, X)
         self.b += weight * np.einsum("bjtp,bjt->jtp", X, Y)
         self.yy += weight * np.einsum("bjt,bjt->jt", Y, Y)
@@ -145,6 +157,8 @@ class BandedLeastSquares:
         for lag in range(self.bandwidth):
             rows = t[lag:]
             G[:, rows, rows - lag] = theta[:, rows, 1 + lag]
+        if self.fixed is not None:
+            G = G + self.fixed
         return G, theta[..., 0].copy()
 
     def solve(self, *, what: str = "identification") -> np.ndarray:
