@@ -15,8 +15,10 @@ agent refines its own Ĝ_j from its own u_j and y_j.  The trial that the
 identification already used (iteration 0 reuses the base trial) is not
 counted twice.
 
-For analysis, :meth:`AdaptiveLaw.operator` gives the wrapped law's
-operator for the current model (the law is linear between refinements,
+Wrapping the law ``auto`` refines the law it chose (the choice is made
+once, on the identified data; the chosen law's operators are rebuilt from
+each refined model).  For analysis, :meth:`AdaptiveLaw.operator` gives the
+wrapped law's operator for the current model (the law is linear between refinements,
 with an operator that changes as the model does).
 """
 
@@ -43,6 +45,7 @@ class AdaptiveState:
     problem: object
     safeguards: object
     agent: int | None = None
+    law: object = None
 
 
 @register_law
@@ -91,8 +94,12 @@ class AdaptiveLaw(Law):
         if mode == "auto":
             mode = (getattr(model, "details", None) or {}).get("refine", "none")
         refiner = None if mode == "none" else OnlineRefiner.start(model, problem.u0, mode, forgetting=self.forgetting)
-        return AdaptiveState(refiner=refiner, base_state=self.base.init(problem, model, safeguards=safeguards),
-                             problem=problem, safeguards=safeguards)
+        base_state = self.base.init(problem, model, safeguards=safeguards)
+        law = self.base
+        chosen = getattr(base_state, "law", None)   # a law that chooses another (law "auto"): refine the choice
+        if isinstance(chosen, Law) and chosen.needs != "none":
+            law, base_state = chosen, base_state.state
+        return AdaptiveState(refiner=refiner, base_state=base_state, problem=problem, safeguards=safeguards, law=law)
 
     def _refined(self, state: AdaptiveState, u, y) -> OnlineRefiner | None:
         if state.refiner is None:
@@ -107,8 +114,8 @@ class AdaptiveLaw(Law):
         refiner = self._refined(state, u, y)
         base_state = state.base_state
         if refiner is not state.refiner:
-            base_state = self.base.init(state.problem, refiner.model, safeguards=state.safeguards)
-        u_next, base_state = self.base.step(base_state, k, u, y, xi)
+            base_state = state.law.init(state.problem, refiner.model, safeguards=state.safeguards)
+        u_next, base_state = state.law.step(base_state, k, u, y, xi)
         return u_next, replace(state, refiner=refiner, base_state=base_state)
 
     def agent_state(self, state: AdaptiveState, j: int) -> AdaptiveState:
@@ -118,7 +125,8 @@ class AdaptiveLaw(Law):
         """Agent j alone: its own Ĝ_j refined from its own u_j, y_j (other agents' rows are untouched)."""
         j = agent_state.agent
         if agent_state.refiner is None:
-            u_next, _ = self.base.agent_step(self.base.agent_state(agent_state.base_state, j), k, u_j, y_j, xi_j)
+            law = agent_state.law
+            u_next, _ = law.agent_step(law.agent_state(agent_state.base_state, j), k, u_j, y_j, xi_j)
             return u_next, agent_state
         model = agent_state.refiner.model
         # the refiner works per agent; feed agent j's data and keep the others' last values
@@ -130,10 +138,10 @@ class AdaptiveLaw(Law):
         else:
             U[j], Y[j] = u_j, y_j
             refiner = agent_state.refiner.update(U, Y)
-        base_state = self.base.init(agent_state.problem, refiner.model, safeguards=agent_state.safeguards)
-        base_agent = self.base.agent_state(base_state, j)
-        u_next, _ = self.base.agent_step(base_agent, k, u_j, y_j, xi_j)
+        law = agent_state.law
+        base_state = law.init(agent_state.problem, refiner.model, safeguards=agent_state.safeguards)
+        u_next, _ = law.agent_step(law.agent_state(base_state, j), k, u_j, y_j, xi_j)
         return u_next, replace(agent_state, refiner=refiner, base_state=base_state)
 
     def operator(self, state: AdaptiveState, k: int):
-        return self.base.operator(state.base_state, k)
+        return state.law.operator(state.base_state, k)
