@@ -112,28 +112,40 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
         "monotone": monotone,
         "stop_reason": meta.get("stop_reason"),
         "stop_detail": meta.get("stop_detail", ""),
+        "identification_reason": (getattr(ident, "details", None) or {}).get("reason"),
+        "law_choice": meta.get("law_choice"),
         "curve": {"trials": cum.tolist(), "true_error_max": emax.tolist()},
     }
 
 
-def _run_one(scenario, law, *, seed, iterations):
+def _run_one(scenario, law, *, seed, iterations, spec=None):
     from masilc.identification.design import NoDesign
     from masilc.identification.spec import refined_law
-    from masilc.running.runner import run
 
-    spec = scenario.identification
+    spec = scenario.identification if spec is None else spec
     if getattr(law, "needs", "iocp") == "none":
         design = NoDesign()
     else:
         design = spec.design
         law = refined_law(law, spec)
-    return run(scenario.plant(seed), scenario.problem(), law=law, design=design, iterations=iterations,
-               safeguards=scenario.safeguards, analysis=False,
-               metadata={"scenario": scenario.name, "seed": seed})
+    from masilc.running.campaign import Campaign
+    from masilc.system.plant import run_trials
+
+    plant = scenario.plant(seed)
+    camp = Campaign(scenario.problem(), law=law, design=design, iterations=iterations,
+                    safeguards=scenario.safeguards, analysis=False, metadata={"scenario": scenario.name, "seed": seed})
+    while not camp.done:
+        camp.record(run_trials(plant, camp.pending_inputs()))
+    hist = camp.history(run_trials(plant, camp.inputs_so_far(), noise_free=True))
+    rec = getattr(camp.law_state, "recommendation", None)
+    if rec is not None and getattr(rec, "reason", None):
+        hist.metadata["law_choice"] = rec.reason
+    return hist
 
 
 def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int | None = None,
-            tolerance: float | None = None, progress=None) -> dict:
+            tolerance: float | None = None, progress=None, identification: dict | None = None,
+            title: str | None = None) -> dict:
     """Run each law on the scenario's plant and write the comparison files.
 
     Parameters
@@ -150,6 +162,11 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
         For "trials to tolerance" (default: the scenario's tolerance, else 1e-3).
     progress : callable, optional
         ``progress(name)`` before each law.
+    identification : dict, optional
+        Per law name, an :class:`~masilc.identification.spec.IdentificationSpec`
+        to use instead of the scenario's.
+    title : str, optional
+        Heading of ``comparison.md``.
 
     Returns
     -------
@@ -170,12 +187,14 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             try:
-                hist = _run_one(scenario, law, seed=seed, iterations=K)
+                hist = _run_one(scenario, law, seed=seed, iterations=K,
+                                spec=(identification or {}).get(name))
             except MasilcError as exc:
                 rows.append({"law": name, "kind": law.name, "failed": str(exc), "stop_reason": "failed"})
                 continue
         rows.append(law_row(name, hist, tol))
-    result = {"scenario": scenario.name, "source": scenario.source, "seed": seed, "iterations": K,
+    result = {"scenario": scenario.name, "title": title or f"Comparison of learning laws: {scenario.name}",
+              "source": scenario.source, "seed": seed, "iterations": K,
               "tolerance": tol, "safeguards": scenario.safeguards.to_dict(), "laws": rows}
     out.mkdir(parents=True, exist_ok=True)
     write_json(result, out / "comparison.json")
@@ -202,7 +221,7 @@ def comparison_markdown(result: dict) -> str:
     """The table of ``comparison.json`` as markdown."""
     tol = result["tolerance"]
     lines = [
-        f"# Comparison of learning laws: {result['scenario']}",
+        f"# {result.get('title', 'Comparison of learning laws: ' + result['scenario'])}",
         "",
         f"Same plant and noise seed ({result['seed']}) for every law; {result['iterations']} learning iterations; "
         f"every plant trial counted, identification included. Errors are max_j,t |e|; \"true\" is noise-free.",
@@ -220,5 +239,13 @@ def comparison_markdown(result: dict) -> str:
                  r["error_max_final_true"], r["error_max_final_measured"], r["peak_ratio"], r["input_max"],
                  r["monotone"], r["stop_reason"]]
         lines.append("| " + " | ".join(_fmt(c).replace("|", "\\|") for c in cells) + " |")
+    lines += [""]
+    for r in result["laws"]:
+        if r.get("identification_reason"):
+            lines.append(f"- {r['law']}, identification: {r['identification_reason']}")
+        if r.get("law_choice"):
+            lines.append(f"- {r['law']}, law: {r['law_choice']}")
+        if r.get("stop_detail"):
+            lines.append(f"- {r['law']}, stopped: {r['stop_detail']}")
     lines += ["", "Figure: `comparison.png` (true max|e| against cumulative plant trials, log scale).", ""]
     return "\n".join(lines)

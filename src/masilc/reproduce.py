@@ -217,9 +217,13 @@ def reproduce(out_dir, *, progress: bool = False) -> dict:
         "agrees" if approaches else "not borne out",
         "" if approaches else "See 'Why Example 3 does not converge' below."))
 
-    report = {"claims": claims, "numbers": numbers, "figures": figures}
+    from masilc.beyond import beyond_the_paper
+
+    beyond_lines, numbers["beyond_the_paper"], beyond_figures = beyond_the_paper(
+        {"example1": sc1, "example2": sc2, "example3": sc3}, out)
+    report = {"claims": claims, "numbers": numbers, "figures": figures + beyond_figures}
     write_json(report, out / "report.json")
-    text = _markdown(report, sc2, sc3)
+    text = _markdown(report, sc2, sc3, beyond_lines)
     atomic_write(out / "report.md", lambda fh: fh.write(text), binary=False)
     if html_available():
         write_reproduce_report(out / "report.html", report, text, {sc.name: h for sc, h in ((sc1, h1), (sc2, h2), (sc3, h3))})
@@ -315,7 +319,7 @@ def _explain_example3(sc: Scenario, hist) -> dict:
     }
 
 
-def _markdown(report: dict, sc2: Scenario, sc3: Scenario) -> str:
+def _markdown(report: dict, sc2: Scenario, sc3: Scenario, beyond: list[str] = ()) -> str:
     """The report as markdown; the Example 3 explanation only when its claim fails."""
     n2, n3 = report["numbers"]["example2"], report["numbers"]["example3"]
     lines = [
@@ -344,6 +348,7 @@ def _markdown(report: dict, sc2: Scenario, sc3: Scenario) -> str:
     ]
     if not n3["approaches_reference"]:
         lines += _why_example3(n3)
+    lines += list(beyond)
     lines += [
         "## Figures",
         "",

@@ -46,6 +46,7 @@ class AdaptiveState:
     safeguards: object
     agent: int | None = None
     law: object = None
+    recommendation: object = None
 
 
 @register_law
@@ -95,11 +96,12 @@ class AdaptiveLaw(Law):
             mode = (getattr(model, "details", None) or {}).get("refine", "none")
         refiner = None if mode == "none" else OnlineRefiner.start(model, problem.u0, mode, forgetting=self.forgetting)
         base_state = self.base.init(problem, model, safeguards=safeguards)
-        law = self.base
+        law, recommendation = self.base, None
         chosen = getattr(base_state, "law", None)   # a law that chooses another (law "auto"): refine the choice
         if isinstance(chosen, Law) and chosen.needs != "none":
-            law, base_state = chosen, base_state.state
-        return AdaptiveState(refiner=refiner, base_state=base_state, problem=problem, safeguards=safeguards, law=law)
+            law, recommendation, base_state = chosen, getattr(base_state, "recommendation", None), base_state.state
+        return AdaptiveState(refiner=refiner, base_state=base_state, problem=problem, safeguards=safeguards, law=law,
+                             recommendation=recommendation)
 
     def _refined(self, state: AdaptiveState, u, y) -> OnlineRefiner | None:
         if state.refiner is None:

@@ -432,6 +432,11 @@ class Campaign:
             else:
                 self._next = u_next
 
+    @property
+    def law_state(self):
+        """The learning law's current state (None before learning starts), e.g. what law "auto" chose."""
+        return self._state
+
     # -- results ---------------------------------------------------------
     @property
     def iteration(self) -> int:
