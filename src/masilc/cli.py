@@ -232,6 +232,8 @@ def _cmd_check(args) -> int:
                                   state=max(a.state_size for a in scenario.agents)),
               allow_large=args.allow_large, option="--allow-large")
         _print_prediction(scenario)
+        if scenario.identification.design.method == "auto":
+            _print_auto_identification(scenario)
     return 0
 
 
@@ -247,6 +249,18 @@ def _print_prediction(scenario) -> None:
     for line in prediction_lines(scenario.law, scenario.problem(), ident, scenario.iterations,
                                  safeguards=scenario.safeguards, tolerance=scenario.tolerance):
         print(line)
+
+
+def _print_auto_identification(scenario) -> None:
+    """What ``method = "auto"`` will choose on the scenario's simulated plant (its own noise and seed)."""
+    from masilc.identification.design import run_design
+
+    ident = run_design(scenario.identification.design, scenario.plant(), scenario.u0)
+    d = ident.details
+    print(f"identification auto (on the simulated agents, noise seed {scenario.seed}): {d['design']}, "
+          f"{ident.trials} plant trials instead of {scenario.horizon + 1}, band w = {d['bandwidth']}, "
+          f"online refinement: {d['refine']}")
+    print(f"  why: {d['reason']}")
 
 
 def _cmd_compare(args) -> int:
