@@ -1,6 +1,6 @@
 """Hidden models: random stable LTV agents on random directed graphs, never tuned on.
 
-Auto (identification ``auto``, and the law ``auto`` when it is registered)
+Auto (identification ``auto`` and the law ``auto``)
 must never let the true error rise above its initial value and must never
 need more plant trials than the paper's method (N-step + eq. 3.14) to
 reach the tolerance.
@@ -56,11 +56,13 @@ def trials_to(hist, tol):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_auto_on_hidden_models(seed):
+    if "auto" not in available_laws():
+        pytest.skip("the law 'auto' is not registered")
     plant, problem = hidden_case(seed)
     K, tol = 120, 1e-3
     paper = run(plant, problem, law=ReciprocalIOCPLaw(), design=NStepDesign(delta=1.0), iterations=K,
                 tolerance=tol, analysis=False)
-    law = make_law("auto", iterations=K, tolerance=tol) if "auto" in available_laws() else ReciprocalIOCPLaw()
+    law = make_law("auto", iterations=K, tolerance=tol)
     auto = run(plant, problem, law=law, design=AutoDesign(delta=1.0), iterations=K, tolerance=tol, analysis=False)
     e = auto.true_error_max.max(axis=1)
     assert np.all(np.isfinite(e)) and e.max() <= e[0] * (1 + 1e-9)          # never above the initial error
