@@ -57,7 +57,9 @@ __all__ = ["FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "r
 #: Law families scored by :func:`recommend`, simplest first.
 FAMILIES = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum")
 
-_GAINS = tuple(np.geomspace(0.05, 4.0, 10))
+_GAINS = tuple(sorted({*np.geomspace(0.05, 4.0, 10), 1.0}))  # γ = 1: the paper's law itself is always scored
+#: Golden-section steps refining the best grid value of each family.
+REFINE_STEPS = 8
 _WEIGHTS = tuple(np.geomspace(1e-8, 1.0, 9))
 
 
@@ -179,6 +181,40 @@ class _Scorer:
         return Candidate(family, parameter, float(value), law, None, f, trials, bool(safe))
 
 
+def _refine(sc, family, parameter, make, cands) -> list:
+    """Golden-section search (in log scale) between the grid neighbours of the best safe value."""
+    safe = sorted((c for c in cands if c.safe), key=Candidate.score)
+    if not safe:
+        return []
+    values = sorted(c.value for c in cands)
+    i = values.index(safe[0].value)
+    lo = np.log(values[i - 1] if i > 0 else values[i] / 2)
+    hi = np.log(values[i + 1] if i + 1 < len(values) else values[i] * 2)
+    found = []
+
+    def score(x):
+        c = sc.candidate(family, parameter, float(np.exp(x)), make(float(np.exp(x))))
+        if c is None:
+            return (2, np.inf, 0)
+        found.append(c)
+        return c.score() if c.safe else (2, np.inf, 0)
+
+    g = (np.sqrt(5) - 1) / 2
+    a, b = lo, hi
+    x1, x2 = b - g * (b - a), a + g * (b - a)
+    f1, f2 = score(x1), score(x2)
+    for _ in range(REFINE_STEPS - 2):
+        if f1 <= f2:
+            b, x2, f2 = x2, x1, f1
+            x1 = b - g * (b - a)
+            f1 = score(x1)
+        else:
+            a, x1, f1 = x1, x2, f2
+            x2 = a + g * (b - a)
+            f2 = score(x2)
+    return found
+
+
 def _monotone_limit(scorer, make, values, increasing=True) -> float | None:
     """Most aggressive value with ‖T‖₂ < 1, refined by bisection towards the first failing value."""
     def monotone(v):
@@ -266,6 +302,7 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     for fam in [f for f in FAMILIES if f in families and f in makers]:
         parameter, make, values, increasing = makers[fam]
         cands = [c for v in values if (c := sc.candidate(fam, parameter, v, make(v))) is not None]
+        cands += _refine(sc, fam, parameter, make, cands)
         limit = _monotone_limit(sc, make, values, increasing) if cands else None
         safe = [c for c in cands if c.safe]
         fastest = sc.with_norm(min(safe, key=Candidate.score)) if safe else None
