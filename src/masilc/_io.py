@@ -32,3 +32,205 @@ def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
             pass
         raise
     return path
+
+
+# -- result sets ---------------------------------------------------------------------------------
+
+MANIFEST = ".masilc-results.json"
+_RENAME_EXCHANGE = 2
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths atomically (Linux ``renameat2(RENAME_EXCHANGE)``); False if not supported."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    at_fdcwd = -100
+    if fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (38, 22, 95):  # ENOSYS, EINVAL, EOPNOTSUPP: this file system cannot exchange
+        return False
+    raise OSError(err, os.strerror(err), str(b))
+
+
+def _remove_tree(path: Path) -> None:
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
+
+
+class ResultSet:
+    """A set of result files published all at once: a reader sees the old set or the whole new one.
+
+    The files are written into a fresh staging folder ``.NAME.masilc-partial``
+    beside the target folder ``NAME``, which only this run can hold (a lock
+    inside it; a second run into the same target is refused while the first
+    is writing; a staging folder left by a killed run is removed).  On
+    :meth:`publish` the staging folder becomes the target with one rename, or,
+    if the target exists, with one atomic exchange (``renameat2``) followed
+    by removing the old set.  On any error, Ctrl-C or SIGTERM before that,
+    the staging folder is removed and the target is as it was.
+
+    The target must be new, an empty folder, or a folder of masilc results
+    (it holds the manifest :data:`MANIFEST` listing the files with their
+    sha256); anything else is refused, so no unrelated file is ever replaced.
+
+    Parameters
+    ----------
+    target : path
+    option : str
+        How the target was given (``"--out"``), for messages.
+    """
+
+    def __init__(self, target, *, option: str = "out"):
+        self.target = Path(target)
+        self.option = option
+        self.staging = self.target.parent / f".{self.target.name}.masilc-partial"
+        self._lock_fd: int | None = None
+        self.files: list[str] = []
+
+    # -- claiming ------------------------------------------------------------
+    def _error(self, message: str):
+        from masilc.errors import MasilcError
+
+        return MasilcError(f"{self.option}: {self.target}: {message}")
+
+    def _check_target(self) -> None:
+        t = self.target
+        if t.exists() or t.is_symlink():
+            if not t.is_dir() or t.is_symlink():
+                raise self._error("exists and is not a directory")
+            entries = [p.name for p in t.iterdir()]
+            if entries and MANIFEST not in entries:
+                raise self._error("is not empty and holds no masilc results; pick a new or empty folder")
+            if not os.access(t, os.W_OK | os.X_OK):
+                raise self._error("is not writable")
+        parent = t.parent
+        if not parent.exists():
+            try:
+                parent.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise self._error(f"cannot create its parent folder ({exc.strerror})") from None
+        if not parent.is_dir():
+            raise self._error(f"its parent {parent} is not a directory")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise self._error(f"cannot write in its parent folder {parent} (permission denied)")
+
+    def claim(self) -> "ResultSet":
+        """Check the target and take the staging folder (before any computation)."""
+        import fcntl
+
+        self._check_target()
+        for _ in range(3):
+            fresh = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".claim", dir=self.target.parent))
+            fd = os.open(fresh / ".lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            try:
+                os.rename(fresh, self.staging)        # fails if another staging folder is there
+            except OSError:
+                os.close(fd)
+                _remove_tree(fresh)
+                if self._stale():
+                    continue
+                raise self._error("another masilc run is writing this folder; wait for it or pick another "
+                                  "--out") from None
+            self._lock_fd = fd
+            return self
+        raise self._error("cannot take the staging folder beside it")
+
+    def _stale(self) -> bool:
+        """Remove a staging folder whose run is gone (its lock is free); True if removed."""
+        import fcntl
+
+        try:
+            fd = os.open(self.staging / ".lock", os.O_RDWR | getattr(os, "O_CLOEXEC", 0))
+        except FileNotFoundError:
+            _remove_tree(self.staging) if self.staging.exists() else None
+            return True
+        except OSError:
+            return False
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return False
+        _remove_tree(self.staging)
+        os.close(fd)
+        return True
+
+    # -- writing ---------------------------------------------------------------
+    def path(self, name: str) -> Path:
+        """Where to write the file ``name`` of the set (inside the staging folder)."""
+        if self._lock_fd is None:
+            raise self._error("the result set is not claimed")
+        return self.staging / name
+
+    def translate(self, exc: OSError):
+        """A MasilcError for a failed write, naming the target file rather than the staging one."""
+        name = str(exc.filename or "")
+        shown = name.replace(str(self.staging), str(self.target)) if name else str(self.target)
+        if "/." in shown and shown.endswith(".tmp"):       # an atomic_write temporary: name its file
+            head, _, tail = shown.rpartition("/.")
+            shown = head + "/" + tail.split(".tmp")[0].rsplit(".", 1)[0]
+        from masilc.errors import MasilcError
+
+        return MasilcError(f"{self.option}: {shown}: cannot write ({exc.strerror or exc})")
+
+    # -- publishing --------------------------------------------------------------
+    def _manifest(self) -> None:
+        import hashlib
+        import json
+
+        files = {}
+        for p in sorted(self.staging.rglob("*")):
+            if p.is_file() and p.name not in (".lock", MANIFEST):
+                files[str(p.relative_to(self.staging))] = hashlib.sha256(p.read_bytes()).hexdigest()
+        text = json.dumps({"format": "masilc-results", "version": 1, "files": files}, indent=1)
+        atomic_write(self.staging / MANIFEST, lambda fh: fh.write(text + "\n"), binary=False)
+
+    def publish(self) -> Path:
+        """Make the staged files the target folder, all at once."""
+        try:
+            self._manifest()
+            if self.target.exists():
+                if _exchange(self.staging, self.target):
+                    _remove_tree(self.staging)       # now the old set
+                else:
+                    old = self.target.parent / f".{self.target.name}.masilc-old"
+                    _remove_tree(old)
+                    os.rename(self.target, old)
+                    os.rename(self.staging, self.target)
+                    _remove_tree(old)
+            else:
+                os.rename(self.staging, self.target)
+            try:
+                os.unlink(self.target / ".lock")
+            except FileNotFoundError:
+                pass
+        except OSError as exc:
+            raise self.translate(exc) from None
+        finally:
+            self.release()
+        return self.target
+
+    def release(self) -> None:
+        """Drop the staging folder (if still there) and the lock."""
+        if self._lock_fd is not None:
+            if self.staging.exists():
+                _remove_tree(self.staging)
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+    def __enter__(self) -> "ResultSet":
+        if self._lock_fd is None:
+            self.claim()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()

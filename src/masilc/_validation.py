@@ -24,6 +24,7 @@ from numbers import Integral, Real
 
 import numpy as np
 
+from masilc._text import printable
 from masilc.errors import MasilcError
 
 #: Largest count (N, M, Q, K, ...) the loader holds: numpy's index range on every platform.
@@ -47,12 +48,6 @@ def describe(value, limit: int = 40) -> str:
         text = value.encode("unicode_escape").decode("ascii")
         return repr(text if len(text) <= limit else text[:limit] + "...")
     return f"a {type(value).__name__}"
-
-
-def printable(text: str, limit: int = 200) -> str:
-    """``text`` on one line: control and other non-printable characters escaped, shortened."""
-    out = "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode("ascii") for ch in str(text))
-    return out if len(out) <= limit else out[:limit] + "..."
 
 
 def finite_real(value, name: str, *, positive: bool = False, nonnegative: bool = False,

@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 from masilc import __version__
-from masilc._validation import printable
+from masilc._text import printable
 from masilc.errors import AssumptionError, ConvergenceWarning, MasilcError
 
 __all__ = ["main"]
@@ -31,8 +31,31 @@ class _Terminated(BaseException):
     """Raised by the SIGTERM handler, so that cleanup runs as after Ctrl-C."""
 
 
+_signalled: list[int] = []   # signals received by this command
+
+
 def _on_sigterm(signum, frame):
+    _signalled.append(signum)
     raise _Terminated()
+
+
+def _on_sigint(signum, frame):
+    _signalled.append(signum)
+    raise KeyboardInterrupt
+
+
+def _raise_if_signalled() -> None:
+    """At a safe point: a signal whose exception a library swallowed (e.g. in a ``__del__``) stops here."""
+    if _signalled:
+        raise _Terminated() if _signalled[0] == signal.SIGTERM else KeyboardInterrupt
+
+
+def _quiet_unraisable(previous):
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, (KeyboardInterrupt, _Terminated)):
+            return   # the signal is acted on at the next safe point
+        previous(unraisable)
+    return hook
 
 
 def _say(kind: str, message) -> None:
@@ -104,13 +127,6 @@ def _scenario_path(arg: str) -> Path:
     return path
 
 
-def _out_dir(arg: str) -> Path:
-    out = Path(arg)
-    if out.exists() and not out.is_dir():
-        raise MasilcError(f"--out: {out} exists and is not a directory")
-    return out
-
-
 def _progress(total: int, desc: str):
     """A tqdm bar on a terminal, nothing otherwise; returns (callback, close)."""
     if not sys.stderr.isatty():
@@ -156,24 +172,36 @@ def _cmd_run(args) -> int:
     check(estimate_run(scenario.n_agents, scenario.horizon, scenario.repeats, K,
                        state=max(a.state_size for a in scenario.agents)),
           allow_large=args.allow_large, option="--allow-large")
-    out = _out_dir(args.out)
-    callback, close = _progress(K + 1, scenario.name)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", ConvergenceWarning)
-        try:
-            law = refined_law(_law_for(scenario, K), scenario.identification)
-            history = run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta, repeats=scenario.repeats,
-                          iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards,
-                          callback=callback, design=scenario.identification.design,
-                          network=scenario.network(),
-                          metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
-        finally:
-            close()
+    from masilc._io import ResultSet
+
+    out = Path(args.out)
+    rs = ResultSet(out, option="--out").claim()   # writable, and ours, before computing
+    try:
+        callback, close = _progress(K + 1, scenario.name)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ConvergenceWarning)
+            try:
+                law = refined_law(_law_for(scenario, K), scenario.identification)
+                history = run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta,
+                              repeats=scenario.repeats, iterations=K, tolerance=scenario.tolerance,
+                              safeguards=scenario.safeguards, callback=callback,
+                              design=scenario.identification.design, allow_large=args.allow_large,
+                              network=scenario.network(),
+                              metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
+            finally:
+                close()
+            html = _html_available()
+
+            def also(folder, summary):
+                if html:
+                    write_run_report(history, folder / "report.html", name=scenario.name, summary=summary)
+                _raise_if_signalled()   # last safe point before the set is published
+
+            summary = write_run_outputs(history, out, name=scenario.name, result_set=rs, also=also)
+    finally:
+        rs.release()
     for message in dict.fromkeys(str(w.message) for w in caught):
         _say("warning", message)
-    summary = write_run_outputs(history, out, name=scenario.name)
-    if _html_available():
-        write_run_report(history, out / "report.html", name=scenario.name, summary=summary)
     meta = history.metadata
     if meta["stop_reason"] in ("input_limit", "error_limit"):
         print(f"masilc: warning: learning stopped after iteration {history.iterations}: {meta['stop_detail']}",
@@ -316,10 +344,16 @@ def _cmd_sweep(args) -> int:
 def _cmd_reproduce(args) -> int:
     from masilc.reproduce import reproduce
 
-    out = _out_dir(args.out)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)  # the report states them
-        report = reproduce(out, progress=sys.stderr.isatty())
+    from masilc._io import ResultSet
+
+    out = Path(args.out)
+    rs = ResultSet(out, option="--out").claim()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)  # the report states them
+            report = reproduce(out, progress=sys.stderr.isatty(), result_set=rs, before_publish=_raise_if_signalled)
+    finally:
+        rs.release()
     html = " and report.html" if _html_available() else ""
     print(f"reproduced Examples 1-3: {len(report['figures'])} figures, report.md{html} in {out}")
     for claim in report["claims"]:
@@ -329,7 +363,14 @@ def _cmd_reproduce(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``masilc``; returns the exit status."""
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        previous_int = signal.signal(signal.SIGINT, _on_sigint)
+    except ValueError:  # not the main thread: signals stay as they are
+        previous = previous_int = None
+    _signalled.clear()
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _quiet_unraisable(previous_hook)
     try:
         parser = _build_parser()
         try:
@@ -342,24 +383,35 @@ def main(argv: list[str] | None = None) -> int:
         handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce,
                    "compare": _cmd_compare, "sweep": _cmd_sweep}[args.command]
         return handler(args)
-    except MasilcError as exc:
-        _say("error", exc)
-        return 2
-    except OSError as exc:
-        where = f"{exc.filename}: " if exc.filename else ""
-        _say("error", f"{where}{exc.strerror or exc}")
-        return 2
-    except MemoryError:
-        _say("error", "out of memory (the run is larger than the estimate; lower its size)")
-        return 2
-    except KeyboardInterrupt:
-        _say("error", "interrupted")
-        return 130
-    except _Terminated:
-        _say("error", "terminated (SIGTERM)")
-        return 143
+    except BaseException as exc:
+        if _signalled:   # a library may turn the interrupt into an error of its own: the cause is the signal
+            return _interrupted(_signalled[0])
+        if isinstance(exc, (KeyboardInterrupt, _Terminated)):
+            return _interrupted(signal.SIGTERM if isinstance(exc, _Terminated) else signal.SIGINT)
+        if isinstance(exc, MasilcError):
+            _say("error", exc)
+            return 2
+        if isinstance(exc, OSError):
+            where = f"{exc.filename}: " if exc.filename else ""
+            _say("error", f"{where}{exc.strerror or exc}")
+            return 2
+        if isinstance(exc, MemoryError):
+            _say("error", "out of memory (the run is larger than the estimate; lower its size)")
+            return 2
+        raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        sys.unraisablehook = previous_hook
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+            signal.signal(signal.SIGINT, previous_int)
+
+
+def _interrupted(signum: int) -> int:
+    if signum == signal.SIGTERM:
+        _say("error", "terminated (SIGTERM); no partial results are left")
+        return 143
+    _say("error", "interrupted; no partial results are left")
+    return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -62,7 +62,7 @@ def _run(sc: Scenario, out: Path, progress: bool, iterations: int | None = None,
                metadata={"scenario": sc.name, "seed": sc.seed})
     if progress:
         bar.close()
-    write_run_outputs(hist, out / sc.name, name=sc.name, output_iterations=(5, None))
+    write_run_outputs(hist, out / sc.name, name=sc.name, output_iterations=(5, None), publish=False)
     return hist
 
 
@@ -98,21 +98,46 @@ def _fmt(x: float) -> str:
     return f"{x:.4g}"
 
 
-def reproduce(out_dir, *, progress: bool = False) -> dict:
+def reproduce(out_dir, *, progress: bool = False, result_set=None, before_publish=None) -> dict:
     """Run Examples 1-3 and write Figures 2-10, ``report.md`` and ``report.json``.
 
     Parameters
     ----------
     out_dir : path
         Created if needed.  Each example's run also goes to ``out_dir/<name>/``.
+        Everything is written into a staging folder and published as one set
+        (:class:`masilc._io.ResultSet`), so ``out_dir`` is either as before
+        or complete.
     progress : bool
         Show progress bars (for a terminal).
+    result_set : ResultSet, optional
+        A set for ``out_dir`` claimed earlier.
+    before_publish : callable, optional
+        Called once everything is written, just before the set is published
+        (it may raise to abandon the set).
 
     Returns
     -------
     dict
         The report: ``claims``, ``numbers`` and ``figures``.
     """
+    from masilc._io import ResultSet
+
+    rs = result_set if result_set is not None else ResultSet(out_dir).claim()
+    try:
+        try:
+            report = _reproduce_into(rs.path(""), progress)
+            if before_publish is not None:
+                before_publish()
+        except OSError as exc:
+            raise rs.translate(exc) from None
+        rs.publish()
+    finally:
+        rs.release()
+    return report
+
+
+def _reproduce_into(out_dir, progress: bool) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figures, claims, numbers = [], [], {}

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from masilc._io import atomic_write
+from masilc._io import ResultSet, atomic_write
 from masilc.errors import MasilcError
 from masilc.running.history import History
 from masilc.plotting import plot_identified_iocp, plot_outputs, plot_tracking_error
@@ -70,14 +70,41 @@ def write_json(data: dict, path) -> Path:
     return atomic_write(path, lambda fh: fh.write(text + "\n"), binary=False)
 
 
-def write_run_outputs(history: History, out_dir, *, name: str, output_iterations=(5, None)) -> dict:
-    """Write summary.json, history.npz and figures into ``out_dir``; return the summary.
+def write_run_outputs(history: History, out_dir, *, name: str, output_iterations=(5, None),
+                      result_set: ResultSet | None = None, publish: bool = True, also=None) -> dict:
+    """Write summary.json, history.npz and figures into ``out_dir``, as one set; return the summary.
+
+    The files are written into a staging folder beside ``out_dir`` and
+    published together (:class:`masilc._io.ResultSet`): a reader finds the
+    old set or the whole new one, never a mix, and an error leaves
+    ``out_dir`` as it was.  ``result_set`` is a set claimed earlier (the CLI
+    claims it before computing, so an unwritable folder is found first).
+    With ``publish=False`` the files go straight into ``out_dir``, a folder
+    that is itself part of a staged set (as in :func:`masilc.reproduce.reproduce`).
 
     ``output_iterations`` lists the iterations whose outputs are plotted
-    (``None`` = the last one).
+    (``None`` = the last one).  ``also(folder, summary)``, if given, writes
+    further files of the set into ``folder`` before it is published.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if not publish:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        return _write_files(history, out, name, output_iterations)
+    rs = result_set if result_set is not None else ResultSet(out_dir).claim()
+    try:
+        try:
+            summary = _write_files(history, rs.path(""), name, output_iterations)
+            if also is not None:
+                also(rs.path(""), summary)
+        except OSError as exc:
+            raise rs.translate(exc) from None
+        rs.publish()
+    finally:
+        rs.release()
+    return summary
+
+
+def _write_files(history: History, out: Path, name: str, output_iterations) -> dict:
     summary = summarize(history, name=name)
     history.save(out / "history.npz")
     plot_tracking_error(history, out / "tracking_error.png", title=f"{name}: tracking error")

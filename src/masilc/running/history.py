@@ -18,11 +18,12 @@ from masilc.errors import MasilcError
 from masilc.identification import IdentificationResult
 from masilc.identification.nstep import LiftedBand
 from masilc.identification.result import NoIdentification
+from masilc.running.npzfile import DIGEST_KEY, array_digest, check_digest, read_npz
 
 __all__ = ["History"]
 
 FORMAT = "masilc-history"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: with the sha256 of its arrays (running/npzfile.py)
 
 
 @dataclass(frozen=True)
@@ -155,6 +156,8 @@ class History:
             "metadata": self.metadata,
         }
         arrays["metadata_json"] = np.array(json.dumps(meta))
+        arrays = {k: np.asarray(v) for k, v in arrays.items()}
+        arrays[DIGEST_KEY] = np.array(array_digest(arrays))
         atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 
     @classmethod
@@ -165,15 +168,16 @@ class History:
 
         if Path(path).is_dir():
             return cls._load_stream(Path(path))
+        arrays = read_npz(path, "masilc history")
         try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
-        except (OSError, ValueError) as exc:
-            raise MasilcError(f"{path}: not a readable masilc history ({exc})") from None
+            meta = json.loads(str(arrays["metadata_json"]))
+        except (KeyError, ValueError, RecursionError):
+            raise MasilcError(f"{path}: not a masilc history file (no readable metadata)") from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") not in (1, FORMAT_VERSION):
+            raise MasilcError(f"{path}: not a masilc history file of version 1 or {FORMAT_VERSION}")
+        check_digest(path, arrays, required=meta["version"] >= 2)
+        arrays.pop("metadata_json"), arrays.pop(DIGEST_KEY, None)
         try:
-            meta = json.loads(str(arrays.pop("metadata_json")))
-            if meta.get("format") != FORMAT:
-                raise KeyError("format")
             if "iocp" not in arrays and meta["identification"].get("method") == "none":
                 ident = NoIdentification(n_agents=arrays["inputs"].shape[1], horizon=arrays["inputs"].shape[2])
             else:
@@ -190,12 +194,17 @@ class History:
             summary = {k[len("summary_"):]: v for k, v in arrays.items() if k.startswith("summary_")} or None
             if summary is not None:
                 summary = {k: (v if v.ndim else float(v)) for k, v in summary.items()}
-            return cls(reference=arrays["reference"], inputs=arrays["inputs"], outputs=arrays["outputs"],
-                       true_outputs=arrays.get("true_outputs"), consensus=arrays["consensus"],
-                       identification=ident, analysis=analysis, learning_trials=int(meta["learning_trials"]),
-                       metadata=meta["metadata"], summary=summary, kept=arrays.get("kept"))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise MasilcError(f"{path}: not a masilc history file (missing {exc})") from None
+            history = cls(reference=arrays["reference"], inputs=arrays["inputs"], outputs=arrays["outputs"],
+                          true_outputs=arrays.get("true_outputs"), consensus=arrays["consensus"],
+                          identification=ident, analysis=analysis, learning_trials=int(meta["learning_trials"]),
+                          metadata=meta["metadata"], summary=summary, kept=arrays.get("kept"))
+        except MasilcError as exc:
+            raise MasilcError(f"{path}: inconsistent masilc history ({exc})") from None
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            what = f"missing {exc}" if isinstance(exc, KeyError) else f"{type(exc).__name__}: {exc}"
+            raise MasilcError(f"{path}: incomplete or inconsistent masilc history ({what})") from None
+        _check_consistent(history, path)
+        return history
 
     @classmethod
     def _load_stream(cls, folder) -> "History":
@@ -204,12 +213,14 @@ class History:
 
         try:
             info = json.loads((folder / "stream.json").read_text())
-            if info.get("format") != STREAM_FORMAT:
+            if not isinstance(info, dict) or info.get("format") != STREAM_FORMAT:
                 raise KeyError("format")
-        except (OSError, ValueError, KeyError) as exc:
-            raise MasilcError(f"{folder}: not a streamed masilc history ({exc})") from None
+            n = int(info["iterations"])
+        except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError, RecursionError) as exc:
+            raise MasilcError(f"{folder}: not a streamed masilc history ({type(exc).__name__}: {exc})") from None
         base = cls.load(folder / "history.npz")
-        n = int(info["iterations"])
+        want = (n, base.identification.iocp.shape[0] if base.identification.iocp is not None else base.inputs.shape[1],
+                base.reference.shape[0])
         sig = {}
         for name in SIGNALS:
             f = folder / f"{name}.npy"
@@ -218,8 +229,10 @@ class History:
                 continue
             try:
                 sig[name] = np.load(f, mmap_mode="r", allow_pickle=False)[:n]
-            except (OSError, ValueError) as exc:
-                raise MasilcError(f"{f}: unreadable streamed signal ({exc})") from None
+            except Exception as exc:
+                raise MasilcError(f"{f}: unreadable streamed signal ({type(exc).__name__}: {exc})") from None
+            if sig[name].dtype.kind != "f" or sig[name].shape != want:
+                raise MasilcError(f"{f}: expected floats of shape {want}, got {sig[name].dtype} {sig[name].shape}")
         return dataclasses.replace(base, inputs=sig["inputs"], outputs=sig["outputs"], consensus=sig["consensus"],
                                    true_outputs=sig["true_outputs"], kept=None)
 
@@ -239,3 +252,51 @@ class History:
             elif not same(a, b):
                 return False
         return True
+
+
+def _check_consistent(h: History, path) -> None:
+    """Shapes, dtypes and values of a loaded history agree with each other; else a MasilcError naming ``path``."""
+    def bad(what: str):
+        return MasilcError(f"{path}: inconsistent masilc history: {what}")
+
+    def real(a, name, shape):
+        if not isinstance(a, np.ndarray) or a.dtype.kind != "f" or a.ndim != len(shape) \
+                or any(s is not None and s != d for s, d in zip(shape, a.shape)):
+            got = (a.dtype, a.shape) if isinstance(a, np.ndarray) else type(a).__name__
+            raise bad(f"{name} should be floats of shape {shape}, got {got}")
+        if not np.all(np.isfinite(a)):
+            raise bad(f"{name} holds non-finite values")
+
+    real(h.reference, "reference", (None,))
+    N = h.reference.shape[0]
+    real(h.inputs, "inputs", (None, None, N))
+    kk, M = h.inputs.shape[:2]
+    for name in ("outputs", "consensus", "true_outputs"):
+        if name != "true_outputs" or h.true_outputs is not None:
+            real(getattr(h, name), name, (kk, M, N))
+    ident = h.identification
+    if ident.iocp is not None:
+        real(ident.iocp, "iocp", (M, N))
+        real(ident.delta, "iocp_delta", (M, N))
+        real(ident.base_outputs, "iocp_base_outputs", (None, M, N))
+        if ident.variance is not None:
+            real(ident.variance, "iocp_variance", (M, N))
+        if getattr(ident, "experiments", None) is not None:
+            real(ident.experiments, "iocp_experiments", (None, M, N))
+        lifted = ident.lifted
+        if isinstance(lifted, LiftedBand):
+            real(lifted.data, "iocp_lifted_band", (M, None, N))
+        elif lifted is not None:
+            real(lifted, "iocp_lifted", (M, N, N))
+    if not isinstance(h.learning_trials, int) or h.learning_trials < 0 or not isinstance(h.metadata, dict):
+        raise bad("learning_trials or metadata")
+    K = h.iterations
+    if h.summary is not None:
+        real(h.summary.get("error_max"), "summary_error_max", (None, M))
+    if h.kept is not None:
+        kept = np.asarray(h.kept)
+        if kept.dtype.kind not in "iu" or kept.shape != (kk,) or np.any(np.diff(kept) <= 0) \
+                or (kk and (kept[0] < 0 or kept[-1] > K)):
+            raise bad(f"kept should be {kk} increasing iterations in 0..{K}")
+    elif kk != K + 1:
+        raise bad(f"{kk} iterations of signals for K = {K}")
