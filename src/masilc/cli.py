@@ -306,14 +306,26 @@ def _cmd_compare(args) -> int:
     if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
         raise MasilcError(f"--tolerance: must be a finite number > 0, got {args.tolerance}")
     laws = parse_law_list(args.laws, iterations=max(K, 1), tolerance=args.tolerance or scenario.tolerance)
-    out = _out_dir(args.out)
-    progress = (lambda name: print(f"masilc: running {name}", file=sys.stderr)) if sys.stderr.isatty() else None
-    result = compare(scenario, laws, out, iterations=K, seed=args.seed, tolerance=args.tolerance, progress=progress)
-    html = _html_available()
-    if html:
-        from masilc.report_html import write_compare_report
+    from masilc._io import ResultSet
 
-        write_compare_report(out / "report.html", result)
+    out = Path(args.out)
+    progress = (lambda name: print(f"masilc: running {name}", file=sys.stderr)) if sys.stderr.isatty() else None
+    rs = ResultSet(out, option="--out").claim()   # the files are published together
+    try:
+        try:
+            result = compare(scenario, laws, rs.path(""), iterations=K, seed=args.seed, tolerance=args.tolerance,
+                             progress=progress)
+            html = _html_available()
+            if html:
+                from masilc.report_html import write_compare_report
+
+                write_compare_report(rs.path("report.html"), result)
+        except OSError as exc:
+            raise rs.translate(exc) from None
+        _raise_if_signalled()
+        rs.publish()
+    finally:
+        rs.release()
     print(f"compared {len(result['laws'])} laws on {scenario.name}: comparison.json, comparison.md"
           + (", comparison.png and report.html" if html else " and comparison.png") + f" in {out}")
     for r in result["laws"]:
