@@ -164,3 +164,124 @@ def json_data(value, name: str) -> str:
     except (TypeError, ValueError, RecursionError) as exc:
         raise MasilcError(f"{name}: must be JSON data (numbers, strings, lists, dicts with string keys): "
                           f"{printable(exc, 120)}") from None
+
+
+def _where(first_trial, index: tuple) -> str:
+    """'trial n, agent j, t = i' for an index into (B, M, N) outputs, or 'agent j, t = i' into (M, N)
+    (``first_trial`` None); y[..., i] is y(i+1)."""
+    index = tuple(int(i) for i in index)
+    names = ([f"trial {first_trial + index[0]}"] if first_trial is not None and index else [])
+    rest = index[1:] if first_trial is not None else index
+    if len(rest) >= 1:
+        names.append(f"agent {rest[0] + 1}")
+    if len(rest) >= 2:
+        names.append(f"t = {rest[1] + 1}")
+    return ", ".join(names) or "the outputs"
+
+
+def _first_bad(value, depth: int, index: tuple = ()):
+    """Index and description of the first entry of a nested sequence that is not a real number."""
+    if isinstance(value, (list, tuple)) or (isinstance(value, np.ndarray) and value.dtype.kind == "O"):
+        for i, v in enumerate(value):
+            found = _first_bad(v, depth - 1, index + (i,))
+            if found is not None:
+                return found
+        return None
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind in "iuf":
+            return None
+        if value.dtype.kind in "bUS" and value.size:
+            what = {"b": "a boolean", "U": "a string", "S": "bytes"}[value.dtype.kind]
+            return index + (0,) * value.ndim, f"{what} ({value.flat[0]!r}) in an array of {value.dtype}"
+        if value.dtype.kind == "c":
+            flat = np.flatnonzero(value.imag != 0)
+            k = int(flat[0]) if flat.size else 0
+            sub = np.unravel_index(k, value.shape) if value.ndim else ()
+            return index + tuple(int(i) for i in sub), f"complex value {value.flat[k]}"
+        return index, f"{value.dtype} values"
+    if isinstance(value, (bool, np.bool_)):
+        return index, f"a boolean ({value})"
+    if isinstance(value, (complex, np.complexfloating)):
+        return index, f"complex value {value}"
+    if isinstance(value, Real):
+        try:
+            float(value)
+        except OverflowError:
+            return index, f"{describe(value)}, too large for a float"
+        return None
+    return index, describe(value)
+
+
+def plant_outputs(value, shape: tuple, *, first_trial: int = 0, what: str = "plant outputs",
+                  finite: bool = True) -> np.ndarray:
+    """Outputs from a plant as real finite float64 of exactly ``shape`` ((B, M, N) or (M, N)).
+
+    Strings, dicts, ragged lists, complex values, masked arrays and booleans
+    are refused, never converted; the message names the trial (counted from
+    ``first_trial``) and the agent.
+    """
+    shape = tuple(shape)
+    trial0 = first_trial if len(shape) == 3 else None
+    if isinstance(value, np.ma.MaskedArray):
+        if np.ma.count_masked(value):
+            k = np.argwhere(np.ma.getmaskarray(value))[0]
+            raise MasilcError(f"{what}: {_where(trial0, tuple(k))}: masked (missing) value")
+        value = value.filled()
+    if isinstance(value, (str, bytes, dict, set)) or value is None:
+        raise MasilcError(f"{what}: expected an array of numbers of shape {shape}, got {describe(value)}")
+    nested = isinstance(value, (list, tuple))
+    if nested:   # Python sequences: every entry must be a real number (no bool or string hidden in ints)
+        found = _first_bad(value, len(shape))
+        if found is not None:
+            index, desc = found
+            raise MasilcError(f"{what}: {_where(trial0, tuple(index))}: expected a real number, got {desc}")
+    try:
+        raw = np.asarray(value)
+    except (ValueError, TypeError, OverflowError):
+        raw = None
+    if raw is None or raw.dtype.kind not in "iuf":
+        found = _first_bad(value if raw is None or raw.dtype.kind == "O" or nested else raw, len(shape))
+        if found is not None:
+            index, desc = found
+            raise MasilcError(f"{what}: {_where(trial0, tuple(index))}: expected a real number, got {desc}")
+        raise MasilcError(f"{what}: expected a regular array of shape {shape}, got nested sequences of unequal "
+                          "lengths")
+    if raw.shape != shape:
+        raise MasilcError(f"{what}: expected shape {shape}, got {raw.shape}")
+    out = raw.astype(float)
+    bad = ~np.isfinite(out)
+    if finite and bad.any():
+        k = tuple(np.argwhere(bad)[0])
+        raise MasilcError(f"{what}: {_where(trial0, k)}: non-finite value {out[k]}")
+    return out
+
+
+def finite_inputs(inputs: np.ndarray, *, first_trial: int = 0) -> None:
+    """Refuse to send a batch of inputs ``(B, M, N)`` that holds a non-finite value."""
+    bad = ~np.isfinite(inputs)
+    if bad.any():
+        b, j, t = np.argwhere(bad)[0]
+        raise MasilcError(f"inputs: trial {first_trial + int(b)}, agent {int(j) + 1}, t = {int(t)}: non-finite "
+                          f"input {inputs[b, j, t]}; it is not sent to the plant")
+
+
+def refuse_lossy_outputs(outputs, tail: tuple, *, first_trial: int = 0, what: str = "plant outputs") -> None:
+    """Refuse outputs ``(M, N)`` or ``(B, M, N)`` that a float conversion would silently change.
+
+    Arrays of real numbers pass at once (their shape is checked by the
+    caller); anything else (lists, masked arrays, strings, booleans,
+    complex values, objects) goes through :func:`plant_outputs`.
+    """
+    try:
+        probe = np.asarray(outputs)
+    except (ValueError, TypeError, OverflowError):
+        probe = None
+    if probe is not None and probe.dtype.kind in "iuf" and not isinstance(outputs, (list, tuple, np.ma.MaskedArray)):
+        return
+    if probe is not None and probe.ndim == len(tail):
+        shape = tuple(tail)
+    elif hasattr(outputs, "__len__") and not isinstance(outputs, (str, bytes, dict)):
+        shape = (len(outputs), *tail)
+    else:
+        shape = tuple(tail)
+    plant_outputs(outputs, shape, first_trial=first_trial, what=what, finite=False)

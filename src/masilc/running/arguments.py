@@ -42,13 +42,22 @@ def check_metadata(metadata) -> None:
 
 
 def check_law(law) -> None:
-    """A law object has callable ``init`` and ``step``."""
+    """A law object follows the protocol of :mod:`masilc.laws.base`: ``name``, ``needs``, callable ``init`` and ``step``."""
     if law is None:
         return
+    from masilc.laws.base import NEEDS
+
     missing = [m for m in ("init", "step") if not callable(getattr(law, m, None))]
-    if missing:
-        raise MasilcError(f"law: a {type(law).__name__} is not a learning law (no callable "
-                          f"{' or '.join(missing)})")
+    if missing or isinstance(law, (str, type)):
+        raise MasilcError(f"law: {describe(law) if isinstance(law, str) else 'a ' + type(law).__name__} is not a "
+                          f"learning law object (no callable {' or '.join(missing) or 'init'}; "
+                          "see masilc.laws.make_law)")
+    name = getattr(law, "name", None)
+    if not isinstance(name, str) or not name:
+        raise MasilcError(f"law: a {type(law).__name__} has no name (a string naming the law)")
+    needs = getattr(law, "needs", "iocp")
+    if needs not in NEEDS:
+        raise MasilcError(f"law: {name!r} needs {needs!r}; expected one of {', '.join(NEEDS)}")
 
 
 def check_identification(identification) -> None:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from masilc._validation import check_shape, finite_real, per_agent_time, positive_int
+from masilc._validation import refuse_lossy_outputs, check_shape, finite_real, per_agent_time, positive_int
 from masilc.analysis.convergence import analyze
 from masilc.errors import MasilcError
 from masilc.running.history import History
@@ -238,6 +238,7 @@ class Campaign:
 
     def _record(self, outputs, applied=None) -> None:
         M, N = self.problem.n_agents, self.problem.horizon
+        refuse_lossy_outputs(outputs, (M, N), first_trial=self.trials, what="outputs")
         Y = np.asarray(outputs, dtype=float)
         if Y.ndim == 2:
             Y = Y[None]
@@ -427,7 +428,11 @@ class Campaign:
             if faults and faults.get("dropped"):  # an agent that missed the trial keeps its input
                 u_next = np.array(u_next, dtype=float)
                 u_next[faults["dropped"]] = u[faults["dropped"]]
-            if detail := self.guard.input_violation(u_next):
+            if not np.all(np.isfinite(u_next)):   # never sent, with or without input_limit
+                j, t = np.argwhere(~np.isfinite(np.asarray(u_next, dtype=float)))[0]
+                self.stop_reason = "non_finite_input"
+                self.stop_detail = f"the update gave input {u_next[j, t]} at agent {j + 1}, t = {t}"
+            elif detail := self.guard.input_violation(u_next):
                 self.stop_reason, self.stop_detail = "input_limit", detail
             else:
                 self._next = u_next

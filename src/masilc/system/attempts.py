@@ -62,8 +62,13 @@ class TrialFailedError(MasilcError):
 
 def check_trial_outputs(y, shape: tuple[int, int]) -> np.ndarray:
     """Outputs of one trial as a float ``(M, N)`` array, or :class:`AttemptFailed` naming the agent."""
-    try:
+    from masilc._validation import refuse_lossy_outputs
+
+    try:  # strings, dicts, ragged lists, complex values, masked arrays and booleans are refused
+        refuse_lossy_outputs(y, shape, what="returned outputs")
         arr = np.asarray(y, dtype=float)
+    except MasilcError as exc:
+        raise AttemptFailed("shape", str(exc)) from None
     except (TypeError, ValueError) as exc:
         raise AttemptFailed("shape", f"returned {type(y).__name__}, not numbers ({exc})") from None
     if arr.shape != tuple(shape):

@@ -18,7 +18,7 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from masilc._validation import finite_real, positive_int
+from masilc._validation import finite_inputs, plant_outputs, finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.system.attempts import AttemptFailed, TrialFailedError, attempt, failure_record
 
@@ -111,6 +111,10 @@ class TrialFunctionPlant:
         return self._n
 
     def run_trials(self, inputs: np.ndarray) -> np.ndarray:
+        inputs = np.asarray(inputs, dtype=float)
+        if inputs.ndim != 3 or inputs.shape[1:] != (self._m, self._n):
+            raise MasilcError(f"inputs: expected shape (B, {self._m}, {self._n}), got {inputs.shape}")
+        finite_inputs(inputs, first_trial=self.trials_run)
         outputs = []
         for b, u in enumerate(inputs):
             trial = self.trials_run
@@ -136,7 +140,7 @@ class TrialFunctionPlant:
         return np.stack(outputs) if outputs else np.empty((0, self._m, self._n))
 
 
-def run_trials(plant: Plant, inputs: np.ndarray, *, noise_free: bool = False) -> np.ndarray:
+def run_trials(plant: Plant, inputs: np.ndarray, *, noise_free: bool = False, first_trial: int = 0) -> np.ndarray:
     """Run trials on ``plant`` and check what comes back.
 
     Parameters
@@ -145,6 +149,8 @@ def run_trials(plant: Plant, inputs: np.ndarray, *, noise_free: bool = False) ->
     inputs : ndarray, shape (B, M, N)
     noise_free : bool
         Ask a :class:`NoiseFreePlant` for its noise-free outputs instead.
+    first_trial : int
+        The run's number of the batch's first trial, for messages.
 
     Returns
     -------
@@ -153,22 +159,18 @@ def run_trials(plant: Plant, inputs: np.ndarray, *, noise_free: bool = False) ->
     Raises
     ------
     MasilcError
-        If the plant returns the wrong shape or a non-finite value.
+        If an input is not finite (it is never sent), or the plant returns
+        anything but real finite floats of the right shape (strings, dicts,
+        ragged lists, complex values, masked arrays, booleans); the message
+        names the trial and the agent.
     """
     inputs = np.asarray(inputs, dtype=float)
     expected = (plant.n_agents, plant.horizon)
     if inputs.ndim != 3 or inputs.shape[1:] != expected:
         raise MasilcError(f"inputs: expected shape (B, {expected[0]}, {expected[1]}), got {inputs.shape}")
+    finite_inputs(inputs, first_trial=first_trial)
     if noise_free:
         out = plant.noise_free_outputs(inputs)
     else:
         out = plant.run_trials(inputs)
-    out = np.asarray(out, dtype=float)
-    if out.shape != inputs.shape:
-        raise MasilcError(f"plant outputs: expected shape {inputs.shape}, got {out.shape}")
-    if not np.all(np.isfinite(out)):
-        b, j, i = np.argwhere(~np.isfinite(out))[0]
-        raise MasilcError(
-            f"plant outputs: non-finite value {out[b, j, i]} in trial {b}, agent {j + 1}, t = {i + 1}"
-        )
-    return out
+    return plant_outputs(out, inputs.shape, first_trial=first_trial)

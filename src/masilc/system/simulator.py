@@ -149,6 +149,8 @@ class MultiAgentSystem:
         if not isinstance(noise, NoiseModel):
             raise MasilcError(f"noise: expected a NoiseModel, got {type(noise).__name__}")
         self.noise = noise
+        if not (rng is None or isinstance(rng, np.random.Generator)):
+            rng = positive_int(rng, "rng (a numpy Generator, a seed >= 0 or None)", minimum=0, maximum=2**128)
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         if backend not in BACKENDS:
             raise MasilcError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")

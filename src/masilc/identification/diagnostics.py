@@ -1,0 +1,144 @@
+"""What the identification trials say about their own noise, and whether the estimate carries information.
+
+The N-step design (Theorems 1 and 3) perturbs the input of trial t at time
+t only, so for a causal plant (eq. 2.1) the outputs y(1..t) of trial t are
+those of the base trial of its experiment: their difference is pure
+measurement noise, ω_t − ω_0, of variance 2χ² (Assumption 4).  Every
+experiment repeats this N(N−1)/2 times per agent, so the noise can be
+estimated even from Q = 1 (where the Q experiments give no variance):
+
+    χ̂_j² = Σ (y_{j,t}(i) − y_{j,0}(i))² / (2·n),   i <= t, over n such pairs.
+
+From χ̂ the standard error of ĝ_j(t) is χ̂·sqrt(2/Q)/δ_{j,t} (Theorem 3 and
+Remark 4), and the ratio z = |ĝ|/se says whether the data support the sign
+of the estimate that the paper's Assumption 2 (ĝ ≠ 0, the learning gain
+1/ĝ) needs: below :data:`Z_REFUSE` the sign is not supported and the
+identification is refused; below :data:`Z_WARN` a warning gives the
+numbers, and the forecast's convergence claim is qualified (the ratio
+g/ĝ of true to identified IOCP may lie anywhere in 1 ± 2/z, and the rate
+ρ(I − diag(g/ĝ) P) may be above 1 although the identified data say it is
+below).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+
+from masilc.errors import ConvergenceWarning, IdentificationError
+
+__all__ = ["NoiseProbe", "diagnose", "Z_REFUSE", "Z_WARN"]
+
+#: |ĝ| / se below this: the sign of the estimate is not supported (refused).
+Z_REFUSE = 2.0
+#: |ĝ| / se below this: a warning with the numbers.
+Z_WARN = 4.0
+
+
+class NoiseProbe:
+    """Accumulates the pre-perturbation output differences of N-step experiments (pure noise).
+
+    Call :meth:`add` with each perturbed trial's outputs, the base trial of
+    its experiment and the time s of its perturbation.
+    """
+
+    def __init__(self, n_agents: int):
+        self.sum_squares = np.zeros(n_agents)
+        self.count = 0
+
+    def add(self, s: int, outputs: np.ndarray, base: np.ndarray) -> None:
+        """Outputs y(1..s) (indices 0..s-1) of the trial perturbed at t = s equal the base trial's but for noise."""
+        if s > 0:
+            d = outputs[:, :s] - base[:, :s]
+            self.sum_squares += np.einsum("ij,ij->i", d, d)
+            self.count += s
+
+    def noise_std(self) -> np.ndarray | None:
+        """χ̂_j per agent ``(M,)``, or None without any pre-perturbation sample (N = 1)."""
+        if self.count == 0:
+            return None
+        return np.sqrt(self.sum_squares / (2.0 * self.count))
+
+
+def _rate(ratio_rows: np.ndarray, P: np.ndarray) -> float:
+    eye = np.eye(P.shape[0])
+    return float(max(np.max(np.abs(np.linalg.eigvals(eye - r[:, None] * P))) for r in ratio_rows))
+
+
+def diagnose(iocp: np.ndarray, delta: np.ndarray, repeats: int, noise_std, samples: int, *,
+             P: np.ndarray | None = None, warn: bool = True, refuse: bool = True) -> dict:
+    """Judge an IOCP estimate against the noise the trials showed.
+
+    Parameters
+    ----------
+    iocp : ndarray, shape (M, N)
+        ĝ_j(t).
+    delta : ndarray, shape (M, N)
+        δ_{j,t} of the design.
+    repeats : int
+        Q.
+    noise_std : ndarray, shape (M,), or None
+        χ̂_j (None: the trials cannot show it).
+    samples : int
+        Pre-perturbation samples per agent behind ``noise_std``.
+    P : ndarray, shape (M, M), optional
+        L + S, to bound the asymptotic rate over the uncertainty of ĝ.
+    warn, refuse : bool
+        Emit a ConvergenceWarning below Z_WARN; raise IdentificationError below Z_REFUSE.
+
+    Returns
+    -------
+    dict
+        JSON-able: ``noise_std`` per agent, ``samples``, ``min_z`` and where,
+        ``sign_changes`` along t per agent, ``rate_bound`` (the worst
+        ρ(I − r P) for uniform ratios r = 1 ± 2/min_z, when P is given),
+        ``informative`` (min_z >= Z_WARN) and ``notes``.
+    """
+    iocp = np.asarray(iocp, dtype=float)
+    M, N = iocp.shape
+    signs = np.sign(iocp)
+    changes = [int(np.count_nonzero(np.diff(signs[j]) != 0)) for j in range(M)]
+    out = {"noise_std": None, "samples": int(samples), "min_z": None, "at": None,
+           "sign_changes": changes, "rate_bound": None, "informative": None, "notes": []}
+    if noise_std is None:
+        note = ("the noise cannot be estimated from these trials (N = 1 and Q = 1 leave no repeated samples); "
+                "the size and sign of the identified IOCPs are unchecked")
+        out["notes"].append(note)
+        if warn and repeats == 1:
+            warnings.warn(note, ConvergenceWarning, stacklevel=3)
+        return out
+    chi = np.asarray(noise_std, dtype=float)
+    out["noise_std"] = chi.tolist()
+    se = chi[:, None] * math.sqrt(2.0 / repeats) / np.asarray(delta, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(se > 0, np.abs(iocp) / se, np.inf)
+    j, t = np.unravel_index(int(np.argmin(z)), z.shape)
+    zmin = float(z[j, t])
+    out["min_z"] = zmin if math.isfinite(zmin) else None
+    out["at"] = {"agent": int(j) + 1, "t": int(t), "iocp": float(iocp[j, t]), "standard_error": float(se[j, t])}
+    out["informative"] = bool(zmin >= Z_WARN)
+    where = (f"agent {j + 1}, t = {t}: identified IOCP {iocp[j, t]:.3g} with standard error {se[j, t]:.3g} "
+             f"(noise std {chi[j]:.3g} estimated from {samples} repeated samples, delta = {delta[j, t]:.3g}, "
+             f"Q = {repeats})")
+    if P is not None and math.isfinite(zmin) and zmin > 0:
+        spread = min(2.0 / zmin, 10.0)
+        rows = np.array([np.full(M, 1.0 - spread), np.full(M, 1.0 + spread)])
+        out["rate_bound"] = _rate(rows, np.asarray(P, dtype=float))
+    if zmin < Z_REFUSE:
+        sign_note = f"; its sign changes {changes[j]} time(s) along t" if changes[j] else ""
+        message = (f"{where}: |IOCP|/se = {zmin:.2g} < {Z_REFUSE:g}, so the data cannot support the sign of the "
+                   f"estimate that Assumption 2 and the gain 1/IOCP need{sign_note}; increase delta or repeats")
+        if refuse:
+            raise IdentificationError(message)
+        out["notes"].append(message)
+    elif zmin < Z_WARN:
+        bound = out["rate_bound"]
+        message = (f"{where}: |IOCP|/se = {zmin:.2g}: the identified IOCPs carry little information; the forecast "
+                   "assumes they are exact" + (f", and within 2 standard errors the asymptotic rate may reach "
+                                                f"{bound:.3g}" if bound is not None else ""))
+        out["notes"].append(message)
+        if warn:
+            warnings.warn(message, ConvergenceWarning, stacklevel=3)
+    return out
