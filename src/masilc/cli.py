@@ -110,6 +110,20 @@ def _build_parser() -> argparse.ArgumentParser:
                                                              "(default: an embedded LocalCluster)")
     sw.add_argument("--workers", type=int, metavar="N", help="workers of the embedded cluster (default: cores)")
     sw.add_argument("--retry-failed", action="store_true", help="run the points recorded as failed again")
+    rb = sub.add_parser("robustness", help="sweep a fault intensity for each law: final error and trials to tolerance",
+                        description="For packet loss on every link (0, 10, 20, 30 %%) and an initial-state shift "
+                                    "(std 0, 0.01, 0.05), run each law of --laws on SCENARIO and write "
+                                    "robustness.json, robustness.md and robustness.png into DIR.")
+    rb.add_argument("scenario", metavar="SCENARIO")
+    rb.add_argument("--out", required=True, metavar="DIR")
+    rb.add_argument("--laws", default="paper", metavar="LIST",
+                    help="comma-separated law kinds as for compare (default: paper)")
+    rb.add_argument("--faults", metavar="LIST",
+                    help="faults to sweep, optionally with levels: packet_loss=0:0.1:0.2,initial_shift "
+                         "(default: both, with the levels above)")
+    rb.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
+    rb.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    rb.add_argument("--tolerance", type=float, metavar="TOL", help="default: the file's tolerance, else 1e-3")
 
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
                         description="Run the paper's three examples from the shipped scenarios and write "
@@ -253,6 +267,11 @@ def _cmd_check(args) -> int:
     if missing:
         raise AssumptionError("Assumption 1 violated: the leader cannot reach agent(s) "
                               + ", ".join(str(j + 1) for j in missing))
+    if scenario.faults is not None:
+        from masilc.scenario_faults import check_report
+
+        for line in check_report(scenario):
+            print(line)
     if args.predict:
         from masilc.running.budget import check, estimate_prediction
 
@@ -289,6 +308,35 @@ def _print_auto_identification(scenario) -> None:
           f"{ident.trials} plant trials instead of {scenario.horizon + 1}, band w = {d['bandwidth']}, "
           f"online refinement: {d['refine']}")
     print(f"  why: {d['reason']}")
+
+
+def _cmd_robustness(args) -> int:
+    import math
+
+    from masilc.compare import parse_law_list
+    from masilc.robustness import parse_sweeps, robustness
+    from masilc.scenario import load_scenario
+
+    scenario = load_scenario(_scenario_path(args.scenario))
+    K = scenario.iterations if args.iterations is None else args.iterations
+    if K < 0:
+        raise MasilcError(f"--iterations: must be >= 0, got {K}")
+    if args.seed is not None and args.seed < 0:
+        raise MasilcError(f"--seed: must be >= 0, got {args.seed}")
+    if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        raise MasilcError(f"--tolerance: must be a finite number > 0, got {args.tolerance}")
+    sweeps = parse_sweeps(args.faults)
+    laws = parse_law_list(args.laws, iterations=max(K, 1), tolerance=args.tolerance or scenario.tolerance)
+    out = _out_dir(args.out)
+    progress = (lambda text: print(f"masilc: running {text}", file=sys.stderr)) if sys.stderr.isatty() else None
+    result = robustness(scenario, laws, out, sweeps=sweeps, iterations=K, seed=args.seed,
+                        tolerance=args.tolerance, progress=progress)
+    print(f"robustness of {scenario.name}: {len(result['rows'])} runs; robustness.json, robustness.md and "
+          f"robustness.png in {out}")
+    for r in result["rows"]:
+        print(f"  {r['fault']} = {r['level']:g}, {r['law']}: final true max|e| = {r['error_max_final_true']:.3g}, "
+              f"trials to tolerance: {r['trials_to_tolerance'] if r['trials_to_tolerance'] is not None else 'never'}")
+    return 0
 
 
 def _cmd_compare(args) -> int:
@@ -393,7 +441,8 @@ def main(argv: list[str] | None = None) -> int:
             _say("error", "a command is required: run, check, compare, sweep or reproduce (see masilc --help)")
             return 2
         handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce,
-                   "compare": _cmd_compare, "sweep": _cmd_sweep}[args.command]
+                   "compare": _cmd_compare, "sweep": _cmd_sweep,
+                   "robustness": _cmd_robustness}[args.command]
         return handler(args)
     except BaseException as exc:
         if _signalled:   # a library may turn the interrupt into an error of its own: the cause is the signal

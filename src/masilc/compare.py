@@ -133,7 +133,8 @@ def _run_one(scenario, law, *, seed, iterations, spec=None):
 
     plant = scenario.plant(seed)
     camp = Campaign(scenario.problem(), law=law, design=design, iterations=iterations,
-                    safeguards=scenario.safeguards, analysis=False, metadata={"scenario": scenario.name, "seed": seed})
+                    safeguards=scenario.safeguards, analysis=False, network=scenario.network(),
+                    metadata={"scenario": scenario.name, "seed": seed})
     while not camp.done:
         camp.record(run_trials(plant, camp.pending_inputs()))
     hist = camp.history(run_trials(plant, camp.inputs_so_far(), noise_free=True))

@@ -37,7 +37,7 @@ from masilc.system.faults import Disturbance, FaultyPlant, InitialShift, Saturat
 from masilc.system.network import POLICIES, SWITCHING_RULES, FaultyNetwork, Switching
 from masilc.system.topology import Topology
 
-__all__ = ["FaultSpec", "parse_faults"]
+__all__ = ["FaultSpec", "parse_faults", "check_report"]
 
 _FAULTS = {"seed", "packet_loss", "leader_loss", "policy", "renormalise", "dropout", "delay", "switching",
            "initial_shift", "saturation", "disturbance"}
@@ -243,3 +243,68 @@ def _plant_faults(f, spec: dict, N: int) -> dict:
             raise f.error("faults.disturbance.where", f"expected 'output' or 'input', got {where!r}")
         out["disturbance"] = Disturbance(rep, std, where)
     return out
+
+
+def check_report(scenario) -> list[str]:
+    """Lines for ``masilc check``: what theory says about the scenario's faults (analysis/faults.py).
+
+    Rates use the scenario's true IOCPs with the paper's law (g/ĝ = 1), as
+    the spectral radius of ``masilc check`` does.
+    """
+    from masilc.analysis.faults import network_analysis, shift_analysis
+
+    spec = scenario.faults
+    lines = []
+    net = scenario.network()
+    if net is not None:
+        d = net.to_dict()
+        lines.append(f"faults: network: policy {d['policy']}, packet loss {d['packet_loss']}, leader loss "
+                     f"{d['leader_loss']}, dropout {d['dropout']}, delay {d['delay']}, {d['graphs']} graph(s) "
+                     f"({d['rule']}), seed {d['seed']}")
+        a = network_analysis(net)
+        if len(net.graphs) > 1:
+            lines.append("  switching graphs: ||I - P_s||_2 = " + ", ".join(f"{r:.4f}" for r in a.graph_rho)
+                         + "; rho(I - P_s) = " + ", ".join(f"{r:.4f}" for r in a.graph_spectral_radius))
+            missing = [j for j, g in enumerate(net.graphs) if g.unreachable()]
+            alone = ("every graph satisfies Assumption 1 on its own" if not missing else
+                     "graph(s) " + ", ".join(str(g) for g in missing) + " leave agents unreached on their own")
+            lines.append(f"  Assumption 1, joint form (union over {net.switching._window_text()}): holds; {alone}")
+        for note in a.notes:
+            lines.append("  " + note)
+        if a.exact_rate is not None and a.exact_rate >= 1 or a.mean_rate is not None and a.mean_rate >= 1:
+            lines.append("  warning: the asymptotic rate is >= 1: learning does not converge over this network")
+        elif not a.sufficient and len(net.graphs) > 1 and a.exact_rate is not None:
+            lines.append("  warning: the sufficient condition max ||I - P_s||_2 < 1 fails")
+        if a.mean_square_rate is not None and a.mean_square_rate >= 1:
+            lines.append("  warning: the mean-square rate is >= 1: the RMS error does not converge")
+    shift = spec.plant.get("initial_shift")
+    if shift is not None:
+        from masilc.analysis.convergence import lifted_error_map
+        from masilc.system.faults import free_response
+
+        G = np.stack([a.lifted(scenario.horizon) for a in scenario.agents])
+        gains = 1.0 / np.stack([a.iocp(scenario.horizon) for a in scenario.agents])
+        if scenario.n_agents * scenario.horizon > 2000:
+            lines.append("  initial shifts: the predicted floor is not computed for M*N > 2000")
+        else:
+            T = lifted_error_map(G, gains, scenario.topology.P)
+            O = free_response(scenario.agents, scenario.horizon)
+            kind = f"std {shift.std:g}" if shift.std is not None else f"bound {shift.bound:g}"
+            try:
+                sa = shift_analysis(T, O, std=shift.std if shift.std is not None else None,
+                                    bound=shift.bound)
+            except MasilcError as exc:
+                lines.append(f"  warning: initial shifts ({kind}): {exc}")
+            else:
+                lines.append(f"faults: initial shifts ({kind} per state, every trial), paper's law, exact IOCPs:")
+                if sa.std_constant is not None:
+                    lines.append(f"  predicted stationary std of e: max {sa.std_constant.max():.4g} (constant gain), "
+                                 f"{sa.std_decreasing.max():.4g} (a decreasing gain: the free response of the "
+                                 "shift alone)")
+                if sa.bound_constant is not None:
+                    lines.append(f"  predicted bound on max |e| after the transient (constant gain): "
+                                 f"{sa.bound_constant:.4g}")
+    for key in ("saturation", "disturbance"):
+        if key in spec.plant:
+            lines.append(f"faults: {key} {spec.plant[key].to_dict()}: no convergence figure is computed for it")
+    return lines

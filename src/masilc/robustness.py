@@ -1,0 +1,204 @@
+"""``masilc robustness``: how each law fares as a fault gets stronger.
+
+For every fault intensity of a sweep (packet loss on every link: 0, 10,
+20, 30 %; an initial-state shift of std 0, 0.01, 0.05 in every state) and
+every chosen law, the scenario runs from scratch (identification included,
+on a plant with the fault, the same noise seed for all) and the table
+records the true (noise-free) max|e| at the last iteration, its floor
+(the median over the last ten iterations), and the plant trials spent
+until the true max|e| first reaches the tolerance (None: never).  Faults
+other than the swept one keep the scenario's ``[faults]`` values; the
+packet-loss sweep keeps the scenario's policy (``hold`` if it has none).
+
+Writes ``robustness.json``, ``robustness.md`` and ``robustness.png``
+(final true error and trials to tolerance against the intensity, one line
+per law and fault), each atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from masilc._io import atomic_write
+from masilc.errors import ConvergenceWarning, MasilcError
+
+__all__ = ["SWEEPS", "robustness", "robustness_markdown", "parse_sweeps"]
+
+#: The default intensities of each sweep.
+SWEEPS = {"packet_loss": (0.0, 0.1, 0.2, 0.3), "initial_shift": (0.0, 0.01, 0.05)}
+
+
+def parse_sweeps(text: str | None) -> dict:
+    """``"packet_loss,initial_shift"`` or ``"packet_loss=0:0.5:0.9"`` -> {fault: levels}."""
+    if text is None:
+        return dict(SWEEPS)
+    out = {}
+    for item in text.split(","):
+        name, sep, levels = item.strip().partition("=")
+        if name not in SWEEPS:
+            raise MasilcError(f"--faults: unknown fault {name!r} (sweepable: {', '.join(SWEEPS)})")
+        if sep:
+            try:
+                vals = tuple(float(v) for v in levels.split(":"))
+            except ValueError:
+                raise MasilcError(f"--faults: {name}: levels must be numbers separated by ':', got {levels!r}") from None
+            if not vals or any(not np.isfinite(v) or v < 0 for v in vals):
+                raise MasilcError(f"--faults: {name}: levels must be finite and >= 0, got {levels!r}")
+            if name == "packet_loss" and any(v > 1 for v in vals):
+                raise MasilcError(f"--faults: packet_loss: a probability must lie in [0, 1], got {levels!r}")
+        else:
+            vals = SWEEPS[name]
+        out[name] = vals
+    return out
+
+
+def _with_fault(scenario, fault: str, level: float):
+    """The scenario with one fault set to ``level`` (the others as in its [faults] table)."""
+    from masilc.scenario_faults import FaultSpec
+    from masilc.system.faults import InitialShift
+
+    spec = scenario.faults or FaultSpec(seed=scenario.seed if scenario.seed is not None else 0)
+    if fault == "packet_loss":
+        net = dict(spec.network)
+        net["packet_loss"] = level
+        net.pop("leader_loss", None)
+        net.setdefault("policy", "hold")
+        spec = dataclasses.replace(spec, network=net)
+    else:
+        plant = dict(spec.plant)
+        plant.pop("initial_shift", None)
+        if level > 0:
+            plant["initial_shift"] = InitialShift(std=level)
+        spec = dataclasses.replace(spec, plant=plant)
+    return dataclasses.replace(scenario, faults=spec)
+
+
+def _run(scenario, law, *, seed, iterations):
+    from masilc.identification.design import NoDesign
+    from masilc.identification.spec import refined_law
+    from masilc.running.runner import run
+
+    spec = scenario.identification
+    if getattr(law, "needs", "iocp") == "none":
+        design = NoDesign()
+    else:
+        design = spec.design
+        law = refined_law(law, spec)
+    return run(scenario.plant(seed), scenario.problem(), law=law, design=design, iterations=iterations,
+               safeguards=scenario.safeguards, analysis=False, network=scenario.network(),
+               metadata={"scenario": scenario.name, "seed": seed})
+
+
+def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iterations: int | None = None,
+               seed: int | None = None, tolerance: float | None = None, progress=None) -> dict:
+    """Run the sweep and write the table and the figure into ``out_dir`` (module doc).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    laws : list of (label, Law)
+        As :func:`masilc.compare.parse_law_list` gives them.
+    sweeps : dict, optional
+        {fault: levels}; :data:`SWEEPS` by default.
+    iterations, seed, tolerance : optional
+        Override the scenario's K, noise seed and tolerance (default 1e-3).
+    progress : callable, optional
+        ``progress(text)`` before each run.
+    """
+    from masilc.compare import law_row
+
+    sweeps = dict(SWEEPS) if sweeps is None else sweeps
+    K = scenario.iterations if iterations is None else iterations
+    tol = tolerance if tolerance is not None else (scenario.tolerance if scenario.tolerance is not None else 1e-3)
+    seed = scenario.seed if seed is None else seed
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise MasilcError(f"--out: {out} exists and is not a directory")
+    rows = []
+    for fault, levels in sweeps.items():
+        for level in levels:
+            sc = _with_fault(scenario, fault, float(level))
+            for label, law in laws:
+                if progress is not None:
+                    progress(f"{fault} = {level:g}, {label}")
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", ConvergenceWarning)
+                    hist = _run(sc, law, seed=seed, iterations=K)
+                row = law_row(label, hist, tol)
+                true = hist.true_error_max.max(axis=1)
+                rows.append({"fault": fault, "level": float(level), "law": label,
+                             "error_max_final_true": row["error_max_final_true"],
+                             "error_floor_true": float(np.median(true[-min(10, true.size):])),
+                             "trials_to_tolerance": row["trials_to_tolerance"],
+                             "identification_trials": row["identification_trials"],
+                             "iterations": row["iterations"], "stop_reason": row["stop_reason"]})
+    result = {"scenario": scenario.name, "source": scenario.source, "seed": seed, "iterations": K,
+              "tolerance": tol, "laws": [label for label, _ in laws],
+              "sweeps": {k: [float(v) for v in vals] for k, vals in sweeps.items()}, "rows": rows}
+    out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(result, indent=1, allow_nan=False)
+    atomic_write(out / "robustness.json", lambda fh: fh.write(text.encode("utf-8")))
+    md = robustness_markdown(result)
+    atomic_write(out / "robustness.md", lambda fh: fh.write(md.encode("utf-8")))
+    _figure(result, out / "robustness.png")
+    return result
+
+
+def _fmt(x) -> str:
+    if x is None:
+        return "never"
+    if isinstance(x, float):
+        return f"{x:.3g}"
+    return str(x)
+
+
+def robustness_markdown(result: dict) -> str:
+    """The table of a :func:`robustness` result as Markdown."""
+    lines = [f"# Robustness of {result['scenario']}", "",
+             f"K = {result['iterations']} learning iterations, noise seed {result['seed']}, tolerance "
+             f"{result['tolerance']:g} on the true (noise-free) max|e|; trials include identification.", ""]
+    for fault in result["sweeps"]:
+        unit = "probability per link and trial" if fault == "packet_loss" else "std per state and trial"
+        lines += [f"## {fault} ({unit})", "",
+                  "| level | law | final true max abs e | floor (median, last 10) | trials to tolerance |",
+                  "|---|---|---|---|---|"]
+        for r in result["rows"]:
+            if r["fault"] == fault:
+                lines.append(f"| {r['level']:g} | {r['law']} | {_fmt(r['error_max_final_true'])} | "
+                             f"{_fmt(r['error_floor_true'])} | {_fmt(r['trials_to_tolerance'])} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _figure(result: dict, path) -> None:
+    from matplotlib.figure import Figure
+
+    from masilc.plotting import save_figure
+
+    faults = list(result["sweeps"])
+    fig = Figure(figsize=(10.0, 3.6 * len(faults)))
+    axes = fig.subplots(len(faults), 2, squeeze=False)
+    for row, fault in enumerate(faults):
+        ax_e, ax_t = axes[row]
+        for i, law in enumerate(result["laws"]):
+            pts = [r for r in result["rows"] if r["fault"] == fault and r["law"] == law]
+            x = [r["level"] for r in pts]
+            ax_e.plot(x, [r["error_max_final_true"] for r in pts], marker="o", color=f"C{i}", label=law)
+            trials = [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"] for r in pts]
+            ax_t.plot(x, trials, marker="o", color=f"C{i}", label=law)
+        ax_e.set_yscale("log")
+        ax_e.axhline(result["tolerance"], color="k", ls=":", lw=1)
+        ax_e.set_xlabel(fault)
+        ax_e.set_ylabel("final true max|e|")
+        ax_t.set_xlabel(fault)
+        ax_t.set_ylabel(f"plant trials to max|e| <= {result['tolerance']:g}")
+        for ax in (ax_e, ax_t):
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize="small")
+    fig.suptitle(f"Robustness of {result['scenario']} (missing points: tolerance never reached)")
+    save_figure(fig, path)
