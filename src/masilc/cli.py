@@ -327,10 +327,21 @@ def _cmd_robustness(args) -> int:
         raise MasilcError(f"--tolerance: must be a finite number > 0, got {args.tolerance}")
     sweeps = parse_sweeps(args.faults)
     laws = parse_law_list(args.laws, iterations=max(K, 1), tolerance=args.tolerance or scenario.tolerance)
-    out = _out_dir(args.out)
+    from masilc._io import ResultSet
+
+    out = Path(args.out)
     progress = (lambda text: print(f"masilc: running {text}", file=sys.stderr)) if sys.stderr.isatty() else None
-    result = robustness(scenario, laws, out, sweeps=sweeps, iterations=K, seed=args.seed,
-                        tolerance=args.tolerance, progress=progress)
+    rs = ResultSet(out, option="--out").claim()   # the files are published together
+    try:
+        try:
+            result = robustness(scenario, laws, rs.path(""), sweeps=sweeps, iterations=K, seed=args.seed,
+                                tolerance=args.tolerance, progress=progress)
+        except OSError as exc:
+            raise rs.translate(exc) from None
+        _raise_if_signalled()
+        rs.publish()
+    finally:
+        rs.release()
     print(f"robustness of {scenario.name}: {len(result['rows'])} runs; robustness.json, robustness.md and "
           f"robustness.png in {out}")
     for r in result["rows"]:
