@@ -88,6 +88,8 @@ def test_run_uses_the_law_table_and_check_predict_says_what_auto_chose(tmp_path,
     assert max(summary["final_error_max"]) < 1.0 < 3.0 < summary["error_max"][0][0]  # from 3.06, the paper law: 1e6
     history = History.load(tmp_path / "r" / "history.npz")
     assert history.metadata["law_params"]["kind"] == "auto"
+    choice = history.metadata["law_choice"]
+    assert choice["law"]["kind"] == "constrained" and "predicted never to exceed" in choice["reason"]
     assert np.abs(history.inputs).max() <= 20.0
 
 

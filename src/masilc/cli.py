@@ -255,6 +255,7 @@ def _cmd_check(args) -> int:
         bound = "at most " if design.method == "auto" else ""
         print(f"identification: method {design.method}, delta in [{scenario.delta.min():g}, {scenario.delta.max():g}], "
               f"Q = {scenario.repeats}, {bound}{design.n_trials(scenario.horizon)} plant trials")
+    print(f"law: {scenario.law.describe()}")
     print(f"rho = ||I - P||_2 = {rho:.4f}")
     print(f"spectral radius of I - P = {srad:.4f}")
     if missing:

@@ -401,6 +401,9 @@ class Campaign:
         self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
         lifted = getattr(self.identification, "lifted", None)
         operator = self.law.analysis_operator(self._state, 0) if hasattr(self.law, "analysis_operator") else None
+        chosen = getattr(self._state, "recommendation", None)  # the law auto: what it chose and why
+        self.law_choice = None if chosen is None else {"law": self._state.law.to_dict(), "reason": chosen.reason,
+                                                       "notes": list(chosen.notes)}
         if self.analysis_enabled and lifted is not None and operator is not None:
             self.analysis = analyze(self.problem.topology, lifted, operator, warn=True)
 
@@ -462,6 +465,7 @@ class Campaign:
         delta = getattr(ident, "delta", None)
         meta = {"law": getattr(self.law, "name", type(self.law).__name__),
                 "law_params": self.law.to_dict() if hasattr(self.law, "to_dict") else None,
+                "law_choice": getattr(self, "law_choice", None),
                 "identification_method": method_of(ident),
                 "delta_max": None if delta is None else float(np.max(delta)), "repeats": ident.repeats,
                 "iterations_requested": self.iterations, "tolerance": self.tolerance,
