@@ -99,9 +99,11 @@ def test_reproduce_report_renders_in_chromium(browser, reproduced):
     page, errors, figs, blocked = open_report(browser, path)
     assert errors == []
     assert blocked == []                                   # nothing but the file itself was requested
-    # Every figure of the page drew: three per example (analysis, errors, outputs).
+    # Every figure of the page drew: three per example (analysis, errors, outputs), and one per
+    # "beyond the paper" comparison.
     n_divs = page.evaluate("document.querySelectorAll('div.figure').length")
-    assert n_divs == len(figs) == 9
+    beyond = [n for n in report["numbers"].get("beyond_the_paper", {}) if (out / f"beyond_{n}" / "comparison.json").exists()]
+    assert n_divs == len(figs) == 9 + len(beyond)
     for f in figs:
         assert f["paths"] > 0 or f["canvases"] > 0, f
         assert f["width"] > 100 and f["height"] > 100, f

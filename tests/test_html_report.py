@@ -97,3 +97,14 @@ def test_comparison_report(runs, tmp_path):
     np.testing.assert_array_equal(np.asarray(f.data[1].x), runs[3].identification_trials + np.arange(7))
     with pytest.raises(MasilcError, match="against"):
         rh.comparison_figure(hs, against="time")
+
+
+def test_markdown_tables_become_html_tables():
+    md = "# T\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\nText `code` **bold**.\n\n## S\n\n| x \\| y | z |\n|---|---|\n| <i> | 3 |\n"
+    parts = rh.markdown_parts(md)                      # the first table is skipped (drawn from data)
+    html = "".join(p.html for p in parts)
+    assert "<td>1</td>" not in html
+    assert "<th>x | y</th><th>z</th>" in html and "<td>&lt;i&gt;</td><td>3</td>" in html
+    assert "<p>Text <code>code</code> bold.</p>" in html and "<h2>S</h2>" in html
+    html_all = "".join(p.html for p in rh.markdown_parts(md, skip_tables=0))
+    assert "<td>1</td><td>2</td>" in html_all

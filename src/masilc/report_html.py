@@ -27,6 +27,8 @@ True
 from __future__ import annotations
 
 import html
+import json
+import re
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -369,6 +371,12 @@ COMPARE_COLUMNS = {
 }
 
 
+def _compare_curves(result: Mapping[str, Any]) -> dict:
+    """{law: (cumulative trials, true max|e|)} of a ``comparison.json``-shaped result."""
+    return {r["law"]: (r["curve"]["trials"], r["curve"]["true_error_max"]) for r in result.get("laws", [])
+            if isinstance(r, Mapping) and "curve" in r}
+
+
 def write_compare_report(path, result: Mapping[str, Any]) -> Path:
     """``report.html`` of ``masilc compare`` from its ``comparison.json`` data.
 
@@ -385,8 +393,7 @@ def write_compare_report(path, result: Mapping[str, Any]) -> Path:
         if row["total trials to tolerance"] is None:
             row["total trials to tolerance"] = "not reached"
         rows.append({k: ("—" if v is None else v) for k, v in row.items()})
-    curves = {r["law"]: (r["curve"]["trials"], r["curve"]["true_error_max"]) for r in result.get("laws", [])
-              if "curve" in r}
+    curves = _compare_curves(result)
     seed = result.get("seed")
     parts = [paragraph(f"Same plant and noise seed ({'none' if seed is None else seed}) for every law; "
                        f"{result.get('iterations')} "
@@ -524,30 +531,52 @@ def write_run_report(history, path, *, name: str, summary: Mapping[str, Any] | N
     return write_report(path, f"masilc run: {name}", run_parts(history, name=name, summary=summary))
 
 
-def markdown_parts(text: str, *, skip_sections: Sequence[str] = ("Figures",)) -> list[Part]:
-    """The prose of a masilc markdown report as parts: ``#`` headings, ``-`` lists and paragraphs.
+def _md_cells(line: str) -> list[str]:
+    """Cells of a markdown table row; ``\\|`` is a literal bar."""
+    cells = re.split(r"(?<!\\)\|", line.strip())
+    if cells and not cells[0].strip():
+        cells = cells[1:]
+    if cells and not cells[-1].strip():
+        cells = cells[:-1]
+    return [c.strip().replace("\\|", "|") for c in cells]
 
-    Table lines (``|``) and the first-level title are left out (the tables
-    are drawn from data by :func:`claims_table`); sections whose heading is
-    in ``skip_sections`` are dropped.  Inline code in backticks becomes
-    ``<code>``; everything else is escaped.
+
+def markdown_parts(text: str, *, skip_sections: Sequence[str] = ("Figures",), skip_tables: int = 1) -> list[Part]:
+    """The prose of a masilc markdown report as parts: headings, lists, paragraphs and tables.
+
+    The first-level title and the first ``skip_tables`` tables are left out
+    (the claims table is drawn from data by :func:`claims_table`); sections
+    whose heading is in ``skip_sections`` are dropped.  Inline code in
+    backticks becomes ``<code>``; everything else is escaped.
     """
     parts: list[Part] = []
     items: list[str] = []
     para: list[str] = []
+    rows: list[str] = []
     skipping = False
+    tables_seen = 0
 
     def inline(s: str) -> str:
         pieces = s.split("`")
         return "".join(f"<code>{_esc(p)}</code>" if i % 2 else _esc(p).replace("**", "") for i, p in enumerate(pieces))
 
     def flush():
+        nonlocal tables_seen
         if items:
             parts.append(Part("<ul>" + "".join(f"<li>{inline(i)}</li>" for i in items) + "</ul>"))
             items.clear()
         if para:
             parts.append(Part(f"<p>{inline(' '.join(para))}</p>"))
             para.clear()
+        if rows:
+            tables_seen += 1
+            if tables_seen > skip_tables:
+                body = [r for r in rows[1:] if not re.fullmatch(r"[\s|:-]+", r)]
+                html_rows = ["<thead><tr>" + "".join(f"<th>{inline(c)}</th>" for c in _md_cells(rows[0])) + "</tr></thead>"]
+                html_rows += ["<tr>" + "".join(f"<td>{inline(c)}</td>" for c in _md_cells(r)) + "</tr>" for r in body]
+                parts.append(Part('<table class="data">' + html_rows[0] + "<tbody>" + "".join(html_rows[1:])
+                                  + "</tbody></table>"))
+            rows.clear()
 
     for line in text.splitlines():
         stripped = line.strip()
@@ -559,8 +588,15 @@ def markdown_parts(text: str, *, skip_sections: Sequence[str] = ("Figures",)) ->
             if level > 1 and not skipping:
                 parts.append(heading(title, level))
             continue
-        if skipping or stripped.startswith("|"):
+        if skipping:
             continue
+        if stripped.startswith("|"):
+            if not rows:
+                flush()
+            rows.append(stripped)
+            continue
+        if rows:
+            flush()
         if not stripped:
             flush()
         elif stripped.startswith("- "):
@@ -587,6 +623,10 @@ def write_reproduce_report(path, report: Mapping[str, Any], markdown: str, histo
         ``report.md``: its notes, settings and explanations become the prose.
     histories : mapping of str to History
         One learning run per example, drawn with :func:`run_parts`.
+
+    The comparisons of ``numbers["beyond_the_paper"]`` (one per example)
+    are drawn as error-against-trials figures, their curves taken from the
+    results or from ``beyond_<example>/comparison.json`` beside ``path``.
     """
     parts = [paragraph("Every number below was measured by masilc reproduce; the claims of the paper stand "
                        "beside them."),
@@ -595,4 +635,20 @@ def write_reproduce_report(path, report: Mapping[str, Any], markdown: str, histo
     parts.append(heading("Interactive figures of the learning runs"))
     for name, hist in histories.items():
         parts += run_parts(hist, name=name, level=3)
+    # "Beyond the paper": each example's comparison (curves from its comparison.json beside the report).
+    beyond_figures = []
+    for name, result in (report.get("numbers", {}).get("beyond_the_paper") or {}).items():
+        curves = _compare_curves(result)
+        saved = Path(path).parent / f"beyond_{name}" / "comparison.json"
+        if not curves and saved.is_file():
+            curves = _compare_curves(json.loads(saved.read_text()))
+        if curves:
+            tol = result.get("tolerance")
+            beyond_figures.append(figure(curves_figure(
+                curves, title=f"{name}: true max|e| against cumulative plant trials",
+                x_title="cumulative plant trials", y_title="max_j,t |e| (noise-free)", hline=tol,
+                hline_label=f"tolerance {tol:g}" if tol else "")))
+    if beyond_figures:
+        parts.append(heading("Beyond the paper: error against the plant trials spent"))
+        parts += beyond_figures
     return write_report(path, "masilc: the paper's Section 5, reproduced", parts)
