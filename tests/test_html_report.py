@@ -108,3 +108,19 @@ def test_markdown_tables_become_html_tables():
     assert "<p>Text <code>code</code> bold.</p>" in html and "<h2>S</h2>" in html
     html_all = "".join(p.html for p in rh.markdown_parts(md, skip_tables=0))
     assert "<td>1</td><td>2</td>" in html_all
+
+
+def test_robustness_report(tmp_path):
+    """The table and one pair of figures per swept fault, from robustness.json-shaped data."""
+    rows = [{"fault": f, "level": lv, "law": law, "error_max_final_true": 0.01 * (1 + lv) * (2 if law == "b" else 1),
+             "error_floor_true": 0.01, "trials_to_tolerance": None if lv > 0.2 else 90 + int(100 * lv),
+             "identification_trials": 81, "iterations": 10, "stop_reason": "completed"}
+            for f, levels in (("packet_loss", (0.0, 0.1, 0.3)), ("initial_shift", (0.0, 0.05)))
+            for lv in levels for law in ("a", "b")]
+    result = {"scenario": "s", "seed": 1, "iterations": 10, "tolerance": 0.001, "laws": ["a", "b"],
+              "sweeps": {"packet_loss": [0.0, 0.1, 0.3], "initial_shift": [0.0, 0.05]}, "rows": rows}
+    text = rh.write_robustness_report(tmp_path / "report.html", result).read_text()
+    assert text.count("Plotly.newPlot") == 4
+    assert text.count("<td>never</td>") == sum(r["trials_to_tolerance"] is None for r in rows)
+    f = rh.curves_figure({"a": ([0.0, 0.1, 0.3], [1.0, np.nan, 3.0])}, title="t", x_title="x", y_title="y", log=False)
+    assert np.isnan(np.asarray(f.data[0].y, float)[1])

@@ -42,7 +42,7 @@ __all__ = [
     "Part", "html_available", "heading", "paragraph", "table", "claims_table", "figure",
     "error_figure", "outputs_figure", "analysis_figure", "run_parts", "render_report", "write_report",
     "write_run_report", "write_reproduce_report", "comparison_figure", "write_comparison_report",
-    "curves_figure", "write_compare_report", "COMPARE_COLUMNS", "markdown_parts", "MAX_AGENT_TRACES", "MAX_OUTPUT_ITERATIONS",
+    "curves_figure", "write_compare_report", "COMPARE_COLUMNS", "write_robustness_report", "ROBUSTNESS_COLUMNS", "markdown_parts", "MAX_AGENT_TRACES", "MAX_OUTPUT_ITERATIONS",
 ]
 
 #: Up to this many agents every agent gets its own trace; above it the
@@ -405,6 +405,48 @@ def write_compare_report(path, result: Mapping[str, Any]) -> Path:
                                           x_title="cumulative plant trials", y_title="max_j,t |e| (noise-free)",
                                           hline=tol, hline_label=f"tolerance {tol:g}" if tol else "")))
     return write_report(path, f"masilc compare: {result.get('scenario')}", parts)
+
+
+#: Columns of the ``masilc robustness`` table.
+ROBUSTNESS_COLUMNS = {
+    "fault": "fault", "level": "intensity", "law": "law", "error_max_final_true": "max|e| at K, true",
+    "error_floor_true": "floor (median of last 10)", "trials_to_tolerance": "trials to tolerance",
+    "identification_trials": "ident. trials", "stop_reason": "stop",
+}
+
+
+def write_robustness_report(path, result: Mapping[str, Any]) -> Path:
+    """``report.html`` of ``masilc robustness`` from its ``robustness.json`` data.
+
+    The table of every run, and per swept fault the final true error and
+    the trials to tolerance against the fault's intensity, one line per law.
+    """
+    rows = []
+    for r in result.get("rows", []):
+        row = {label: r.get(key) for key, label in ROBUSTNESS_COLUMNS.items()}
+        if row["trials to tolerance"] is None:
+            row["trials to tolerance"] = "never"
+        rows.append({k: ("—" if v is None else v) for k, v in row.items()})
+    seed = result.get("seed")
+    parts = [paragraph(f"Each run from scratch (identification included) on a plant with the fault; noise seed "
+                       f"{'none' if seed is None else seed} for all; {result.get('iterations')} learning iterations; "
+                       f"tolerance {result.get('tolerance')}. Errors are the true (noise-free) max_j,t |e|."),
+             table(rows, list(ROBUSTNESS_COLUMNS.values()), caption=f"Robustness of {result.get('scenario')}")]
+    for fault in result.get("sweeps", {}):
+        mine = [r for r in result.get("rows", []) if r.get("fault") == fault]
+        laws = list(dict.fromkeys(r.get("law") for r in mine))
+        finals = {law: ([r["level"] for r in mine if r["law"] == law],
+                        [r["error_max_final_true"] for r in mine if r["law"] == law]) for law in laws}
+        trials = {law: ([r["level"] for r in mine if r["law"] == law],
+                        [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"]
+                         for r in mine if r["law"] == law]) for law in laws}
+        parts += [heading(f"{fault}"),
+                  figure(curves_figure(finals, title=f"{fault}: true max|e| at the last iteration",
+                                       x_title=f"{fault} intensity", y_title="max_j,t |e| at K (noise-free)",
+                                       hline=result.get("tolerance"), hline_label="tolerance")),
+                  figure(curves_figure(trials, title=f"{fault}: plant trials until the tolerance (gap: never)",
+                                       x_title=f"{fault} intensity", y_title="plant trials", log=False))]
+    return write_report(path, f"masilc robustness: {result.get('scenario')}", parts)
 
 
 def write_comparison_report(path, title: str, rows: Sequence[Mapping[str, Any]], histories: Mapping[str, Any], *,
