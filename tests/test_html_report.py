@@ -124,3 +124,16 @@ def test_robustness_report(tmp_path):
     assert text.count("<td>never</td>") == sum(r["trials_to_tolerance"] is None for r in rows)
     f = rh.curves_figure({"a": ([0.0, 0.1, 0.3], [1.0, np.nan, 3.0])}, title="t", x_title="x", y_title="y", log=False)
     assert np.isnan(np.asarray(f.data[0].y, float)[1])
+
+
+def test_robustness_command_writes_the_report(tmp_path):
+    from masilc.cli import main
+
+    out = tmp_path / "rob"
+    assert main(["robustness", "example1", "--laws", "paper", "--faults", "packet_loss=0:0.2",
+                 "--iterations", "3", "--out", str(out)]) == 0
+    result = json.loads((out / "robustness.json").read_text())
+    text = (out / "report.html").read_text()
+    assert text.count("Plotly.newPlot") == 2 * len(result["sweeps"])
+    for r in result["rows"]:
+        assert f"<td>{r['error_max_final_true']:.6g}</td>" in text

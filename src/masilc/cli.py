@@ -337,14 +337,19 @@ def _cmd_robustness(args) -> int:
         try:
             result = robustness(scenario, laws, rs.path(""), sweeps=sweeps, iterations=K, seed=args.seed,
                                 tolerance=args.tolerance, progress=progress)
+            html = _html_available()
+            if html:
+                from masilc.report_html import write_robustness_report
+
+                write_robustness_report(rs.path("report.html"), result)
         except OSError as exc:
             raise rs.translate(exc) from None
         _raise_if_signalled()
         rs.publish()
     finally:
         rs.release()
-    print(f"robustness of {scenario.name}: {len(result['rows'])} runs; robustness.json, robustness.md and "
-          f"robustness.png in {out}")
+    print(f"robustness of {scenario.name}: {len(result['rows'])} runs; robustness.json, robustness.md"
+          + (", robustness.png and report.html" if html else " and robustness.png") + f" in {out}")
     for r in result["rows"]:
         print(f"  {r['fault']} = {r['level']:g}, {r['law']}: final true max|e| = {r['error_max_final_true']:.3g}, "
               f"trials to tolerance: {r['trials_to_tolerance'] if r['trials_to_tolerance'] is not None else 'never'}")
