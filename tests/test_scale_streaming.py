@@ -148,3 +148,25 @@ def test_law_without_lifted_and_no_analysis_keeps_no_lifted(ex1):
     h = run_ex1(ex1, analysis=False)
     assert h.identification.lifted is None and h.analysis is None
     np.testing.assert_array_equal(h.error_max, run_ex1(ex1).error_max)
+
+
+def test_cli_run_keep_last_writes_results(tmp_path, capsys):
+    from masilc.cli import main
+
+    assert main(["run", "example1", "--out", str(tmp_path / "r"), "--iterations", "6", "--keep", "last"]) == 0
+    back = masilc.History.load(tmp_path / "r" / "history.npz")
+    assert back.kept_iterations.tolist() == [6] and back.error_max.shape == (7, 4)
+    assert (tmp_path / "r" / "outputs.png").exists()
+    assert main(["run", "example1", "--out", str(tmp_path / "s"), "--keep", "0"]) == 2
+    assert "--keep" in capsys.readouterr().err
+
+
+def test_budget_estimate_follows_streaming():
+    from masilc.running.budget import estimate_run
+
+    streamed = estimate_run(1000, 1000, 1, 40, state=3, keep="last")
+    at_once = estimate_run(1000, 1000, 1, 40, state=3, keep="last", batch_memory=None, memory=None)
+    assert streamed.parts["identification trials"] < 2**30 < at_once.parts["identification trials"]
+    assert streamed.parts["lifted matrices"] <= 2**29 < at_once.parts["lifted matrices"]
+    assert estimate_run(1000, 1000, 1, 40, state=3, keep="all").parts["learning history"] > \
+        10 * streamed.parts["learning history"]

@@ -75,6 +75,9 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, metavar="DIR", help="output folder")
     r.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
     r.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    r.add_argument("--keep", default="all", metavar="POLICY",
+                   help="full signals kept in history.npz: all (default), last, or an integer k "
+                        "(every k-th iteration and the last); per-iteration summaries are always kept")
     r.add_argument("--allow-large", action="store_true",
                    help="run even if the estimated memory exceeds what this machine has")
 
@@ -183,8 +186,9 @@ def _cmd_run(args) -> int:
     scenario = load_scenario(_scenario_path(args.scenario), allow_large=args.allow_large)
     K = scenario.iterations if K is None else K
     seed = scenario.seed if args.seed is None else args.seed
+    keep = _keep_policy(args.keep)
     check(estimate_run(scenario.n_agents, scenario.horizon, scenario.repeats, K,
-                       state=max(a.state_size for a in scenario.agents)),
+                       state=max(a.state_size for a in scenario.agents), keep=keep),
           allow_large=args.allow_large, option="--allow-large")
     from masilc._io import ResultSet
 
@@ -199,7 +203,7 @@ def _cmd_run(args) -> int:
                 history = run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta,
                               repeats=scenario.repeats, iterations=K, tolerance=scenario.tolerance,
                               safeguards=scenario.safeguards, callback=callback,
-                              design=scenario.identification.design, allow_large=args.allow_large,
+                              design=scenario.identification.design, allow_large=args.allow_large, keep=keep,
                               network=scenario.network(),
                               metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
             finally:
@@ -235,6 +239,19 @@ def _law_for(scenario, K: int):
 
         law = dataclasses.replace(law, iterations=max(K, 1))
     return law
+
+
+def _keep_policy(text: str):
+    """--keep: "all", "last" or an integer k >= 1."""
+    if text in ("all", "last"):
+        return text
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise MasilcError(f"--keep: expected all, last or an integer k >= 1, got {text!r}")
+    return k
 
 
 def _cmd_check(args) -> int:

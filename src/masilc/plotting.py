@@ -70,17 +70,19 @@ def plot_tracking_error(history: History, path, *, title: str = "Tracking error 
 
 def plot_outputs(history: History, iterations: Sequence[int], path, *, title: str = "Outputs of the agents") -> Path:
     """Measured outputs of every agent against y_d at the given iterations (Figures 3, 7, 10)."""
-    iterations = [k for k in iterations if k <= history.iterations] or [history.iterations]
+    kept = [int(k) for k in getattr(history, "kept_iterations", range(history.outputs.shape[0]))]
+    pos = {k: i for i, k in enumerate(kept)}   # a keep policy may hold the signals of some iterations only
+    iterations = [k for k in iterations if k in pos] or [kept[-1]]
     fig = Figure(figsize=(6.4 * len(iterations), 4.0))
     axes = np.atleast_1d(fig.subplots(1, len(iterations)))
     t = np.arange(1, history.reference.shape[0] + 1)
     for n, (ax, k) in enumerate(zip(axes, iterations)):
         ax.plot(t, history.reference, "k-", lw=2, label="leader $y_d$")
         if history.outputs.shape[1] > MAX_AGENT_LINES:
-            _spread(ax, t, history.outputs[k], "outputs")
+            _spread(ax, t, history.outputs[pos[k]], "outputs")
         else:
             for j in range(history.outputs.shape[1]):
-                ax.plot(t, history.outputs[k, j], "--", label=_agent_label(j))
+                ax.plot(t, history.outputs[pos[k], j], "--", label=_agent_label(j))
         prefix = f"({chr(ord('a') + n)}) " if len(iterations) > 1 else ""
         ax.set_title(f"{prefix}{title}, iteration {k}")
         ax.set_xlabel("t")

@@ -247,10 +247,14 @@ def outputs_figure(history, iterations: Sequence[int] | None = None, *, title: s
     import plotly.graph_objects as go
 
     y = history.outputs
-    K = y.shape[0] - 1
-    ks = _chosen_iterations(K) if iterations is None else sorted({int(k) for k in iterations if 0 <= int(k) <= K})
+    kept = [int(k) for k in getattr(history, "kept_iterations", range(y.shape[0]))]  # a keep policy may hold fewer
+    pos = {k: i for i, k in enumerate(kept)}
+    if iterations is None:
+        ks = [kept[i] for i in _chosen_iterations(len(kept) - 1)]
+    else:
+        ks = sorted({int(k) for k in iterations if int(k) in pos})
     if not ks:
-        ks = [K]
+        ks = [kept[-1]]
     N = history.reference.shape[0]
     t = np.arange(1, N + 1, dtype=np.int32)
     M = y.shape[1]
@@ -261,8 +265,8 @@ def outputs_figure(history, iterations: Sequence[int] | None = None, *, title: s
     def traces_at(k: int) -> list:
         hover = f"k = {k}, t = %{{x}}<br>y = %{{y:.4g}}"
         if M > MAX_AGENT_TRACES:
-            return _spread_traces(go, t, _compact(y[k]), "outputs", _BAND, hover)
-        return [go.Scatter(x0=1, dx=1, y=_compact(y[k, j]), mode="lines", name=_agent(j),
+            return _spread_traces(go, t, _compact(y[pos[k]]), "outputs", _BAND, hover)
+        return [go.Scatter(x0=1, dx=1, y=_compact(y[pos[k], j]), mode="lines", name=_agent(j),
                            line={"dash": "dash", "color": _PALETTE[j % len(_PALETTE)]},
                            hovertemplate=f"{_agent(j)}, " + hover + "<extra></extra>") for j in range(M)]
 

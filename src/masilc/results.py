@@ -108,7 +108,9 @@ def _write_files(history: History, out: Path, name: str, output_iterations) -> d
     summary = summarize(history, name=name)
     history.save(out / "history.npz")
     plot_tracking_error(history, out / "tracking_error.png", title=f"{name}: tracking error")
-    ks = sorted({history.iterations if k is None else min(k, history.iterations) for k in output_iterations})
+    kept = set(int(k) for k in history.kept_iterations)
+    ks = sorted({history.iterations if k is None else min(k, history.iterations) for k in output_iterations} & kept) \
+        or [int(max(kept))]
     plot_outputs(history, ks, out / "outputs.png", title=name)
     files = ["summary.json", "history.npz", "tracking_error.png", "outputs.png"]
     if history.identification.iocp is not None:

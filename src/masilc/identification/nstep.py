@@ -460,17 +460,27 @@ class IdentificationAccumulator:
         base_mean = self._base_sum / Q
         lifted = None
         if self.kept == "full":
-            # Ĝ_j[t, s] = (mean_q y^q_{j,s}(t+1) − mean_q y^q_{j,0}(t+1)) / δ_{j,s}
-            lifted = np.tril((self._sum / Q - base_mean[:, :, None]) / plan.delta[:, None, :])
-            scale = np.abs(lifted).max(axis=(1, 2))
+            # Ĝ_j[t, s] = (mean_q y^q_{j,s}(t+1) − mean_q y^q_{j,0}(t+1)) / δ_{j,s}, in place
+            lifted = self._sum
+            self._sum = None
+            lifted /= Q
+            lifted -= base_mean[:, :, None]
+            lifted /= plan.delta[:, None, :]
+            iu = np.triu_indices(N, 1)
+            for j in range(M):   # causality (eq. 2.1): zero above the diagonal
+                lifted[j][iu] = 0.0
+            scale = np.array([np.abs(lifted[j]).max() for j in range(M)])
         else:
             scale = self._scale
             if self.kept != "none":
-                band = self._sum / Q
+                band = self._sum
+                self._sum = None
+                band /= Q
                 for dd in range(band.shape[1]):
                     band[:, dd, :N - dd] -= base_mean[:, dd:]
                     band[:, dd, N - dd:] = 0.0
-                lifted = LiftedBand(band / plan.delta[:, None, :])
+                band /= plan.delta[:, None, :]
+                lifted = LiftedBand(band)
         if self.keep_experiments:
             experiments = self._experiments
             iocp = experiments.mean(axis=0)

@@ -25,8 +25,8 @@ __all__ = ["Estimate", "BudgetError", "estimate_run", "estimate_prediction", "es
            "available_memory", "check", "format_bytes", "MAX_TRIALS"]
 
 _WORD = 8  # bytes of a float64
-#: Dense lifted error maps T are built up to this many rows (analysis/convergence.py).
-_DENSE_MAP_LIMIT = 4000
+#: Dense lifted error maps T are built up to this many rows (analysis/spectral.py: DENSE_NORM_LIMIT).
+_DENSE_MAP_LIMIT = 400
 #: Baseline of the interpreter with numpy, scipy and matplotlib loaded.
 _BASELINE = 200 * 2**20
 #: Most plant trials one run may plan (a run of 10^12 iterations would never end).
@@ -78,12 +78,13 @@ def _sim_words(M: int, N: int, state: int) -> int:
 
 
 def _dense_map_words(M: int, N: int) -> int:
+    """The analysis: dense T up to the dense limit, else the Lanczos vectors of ||T||_2 (analysis/spectral.py)."""
     rows = M * N
-    return 3 * rows * rows if rows <= _DENSE_MAP_LIMIT else 4 * M * N
+    return 3 * rows * rows if rows <= _DENSE_MAP_LIMIT else 24 * M * N
 
 
 def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bool = True,
-                 true_outputs: bool = True, batch_memory: int | None = None, memory: int | None = None,
+                 true_outputs: bool = True, batch_memory: int | None = -1, memory: int | None = -1,
                  keep="all") -> Estimate:
     """Peak memory and trials of :func:`masilc.run` on the built-in simulator.
 
@@ -99,17 +100,31 @@ def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bo
         Whether noise-free outputs of every iteration are kept (simulators).
     batch_memory : int, optional
         Bytes one batch of identification trials may take (trials stream in
-        batches); None: all Q(N+1) trials at once.
+        batches; default that of :func:`masilc.run`); None: all Q(N+1) trials at once.
     memory : int, optional
         Bytes the retained identification estimate may take (Ĝ is banded
-        beyond it); None: the full Ĝ.
+        beyond half of it; default that of :func:`masilc.run`); None: the full Ĝ.
     keep : "all", "last", "none" or int
         Which iterations' signals the history keeps.
     """
+    from masilc.identification.nstep import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, trial_bytes
+
+    batch_memory = DEFAULT_BATCH_MEMORY if batch_memory == -1 else batch_memory
+    memory = DEFAULT_MEMORY if memory == -1 else memory
     trials = Q * (N + 1)
     signal = M * N
-    batch = trials * signal * _WORD if batch_memory is None else min(trials * signal * _WORD, int(batch_memory))
-    lifted = 3 * M * N * N * _WORD if memory is None else min(3 * M * N * N * _WORD, int(memory))
+    if batch_memory is None:
+        batch = trials * signal * _WORD
+    else:  # whole trials: at least one, however small the budget
+        batch = min(trials, max(1, int(batch_memory) // trial_bytes(M, N))) * signal * _WORD
+    if memory is None:
+        lifted = 3 * M * N * N * _WORD
+    elif not analysis:   # the paper's law needs the IOCPs only: no Ĝ is kept
+        lifted = 0
+    else:                # the accumulator holds Ĝ (or its band) in place, within half of ``memory``
+        lifted = min(M * N * N * _WORD, int(memory) // 2)
+    # the single experiments and base outputs are kept when they fit a quarter of ``memory``
+    kept_experiments = 2 * Q * signal if memory is None or 16 * Q * signal <= int(memory) // 4 else 5 * signal
     if isinstance(keep, str) and keep in ("last", "none"):
         kept = 1
     elif isinstance(keep, int) and not isinstance(keep, bool) and keep >= 1:
@@ -119,7 +134,7 @@ def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bo
     parts = {
         "agents": _sim_words(M, N, state) * _WORD,
         # one batch of identification inputs and outputs, the simulator's copy and the estimate's accumulators
-        "identification trials": 4 * batch + 4 * Q * signal * _WORD,
+        "identification trials": 4 * batch + kept_experiments * _WORD,
         # the identified lifted matrices (or their band within ``memory``)
         "lifted matrices": lifted,
         # u, y, xi (and noise-free y) of the kept iterations, one temporary of that size, and summaries

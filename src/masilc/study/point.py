@@ -20,10 +20,12 @@ def run_scenario(scenario, seed=None, iterations=None, callback=None):
 
     K = scenario.iterations if iterations is None else iterations
     seed = scenario.seed if seed is None else seed
-    law = refined_law(getattr(scenario, "law", None), scenario.identification)
+    from masilc.cli import _law_for   # the law exactly as masilc run builds it
+
+    law = refined_law(_law_for(scenario, K), scenario.identification)
     return run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta, repeats=scenario.repeats,
                iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards, callback=callback,
-               design=scenario.identification.design,
+               design=scenario.identification.design, network=scenario.network(),
                metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
 
 
