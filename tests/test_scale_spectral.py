@@ -112,3 +112,30 @@ def test_strong_components_of_a_chain_are_single_agents():
     d = np.random.default_rng(5).uniform(0.5, 1.5, (M, 10))
     expected = np.max(np.abs(1.0 - d * np.diag(P)[:, None]))      # triangular: eigenvalues on the diagonal
     assert spectral.causal_rate(d, P) == pytest.approx(expected, rel=1e-14)
+
+
+def test_analyze_on_a_band_equals_analyze_on_its_dense_form(ex1):
+    from masilc import analyze
+
+    rng = np.random.default_rng(6)
+    band = LiftedBand(np.stack([np.stack([np.diagonal(G, -d) if d == 0 else np.concatenate([np.diagonal(G, -d), np.zeros(d)])
+                                          for d in range(6)]) for G in ex1.G]))
+    h = 1.0 / ex1.iocp * rng.uniform(0.9, 1.1, ex1.iocp.shape)
+    a, b = analyze(ex1.topology, band, h, warn=False), analyze(ex1.topology, band.to_dense(), h, warn=False)
+    assert a.asymptotic_rate == pytest.approx(b.asymptotic_rate, rel=1e-12)
+    assert a.monotonic_norm == pytest.approx(b.monotonic_norm, rel=1e-9)
+
+
+def test_run_with_a_small_memory_budget_analyses_the_band(ex1):
+    import masilc
+
+    problem = masilc.ILCProblem(ex1.reference, ex1.topology, u0=ex1.u0)
+    plant = masilc.MultiAgentSystem(ex1.agents, ex1.N)
+    h = masilc.run(plant, problem, iterations=3, memory=2 * 8 * ex1.M * ex1.N * 9)   # room for lag 8
+    assert isinstance(h.identification.lifted, LiftedBand) and h.identification.lifted.lag == 8
+    full = masilc.run(masilc.MultiAgentSystem(ex1.agents, ex1.N), problem, iterations=3)
+    # the rate uses the diagonal only: the same; the norm is that of Ĝ without the lags > 8
+    assert h.analysis.asymptotic_rate == pytest.approx(full.analysis.asymptotic_rate, rel=1e-12)
+    expected = spectral.norm2(h.identification.lifted.to_dense(), 1.0 / h.identification.iocp, ex1.P)
+    assert h.analysis.monotonic_norm == pytest.approx(expected, rel=1e-9)
+    np.testing.assert_array_equal(h.error_max, full.error_max)

@@ -51,7 +51,9 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.sparse.linalg import LinearOperator, svds
+import scipy.sparse as sp
+
+from masilc.analysis import spectral
 
 from masilc._validation import as_float_array, check_shape, positive_int
 from masilc.errors import ConvergenceWarning, MasilcError
@@ -60,8 +62,8 @@ from masilc.system.topology import Topology
 __all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors",
            "is_causal", "momentum_rate", "trials_to_tolerance"]
 
-#: Up to this many rows (M·N), T is built densely for its 2-norm.
-DENSE_MAP_LIMIT = 4000
+#: Up to this many rows (M·N), T is built densely for its 2-norm (beyond: Lanczos on the operator).
+DENSE_MAP_LIMIT = spectral.DENSE_NORM_LIMIT
 #: Squarings of T for the Gelfand bound of a non-causal law.
 GELFAND_SQUARINGS = 10
 
@@ -123,17 +125,17 @@ def asymptotic_rate(lifted, gains, P) -> float:
         G_j.
     gains : ndarray, shape (M, N) or (M, N, N)
         K_j: diagonals, or dense operators.
-    P : ndarray, shape (M, M)
+    P : ndarray or scipy.sparse matrix, shape (M, M)
     """
+    if spectral.is_band(lifted) or sp.issparse(P):   # a band of Ĝ, or a sparse graph: the scalable kernels
+        if np.ndim(gains) == 2 or not np.any(np.triu(gains, 1)):
+            return spectral.causal_rate(spectral.diagonal_products(lifted, gains), P)
+        lifted = lifted.to_dense() if spectral.is_band(lifted) else lifted
+        P = P.toarray() if sp.issparse(P) else P
     G, K, P = _checked(lifted, gains, P)
-    M, N = G.shape[0], G.shape[1]
-    eye = np.eye(M)
     if is_causal(G, K):
-        t = np.arange(N)
-        Kd = K if K.ndim == 2 else K[:, t, t]
-        ratio = (G[:, t, t] * Kd).T  # (N, M): G_j[t,t] K_j[t,t]
-        unique = np.unique(ratio, axis=0)
-        return float(max(np.max(np.abs(np.linalg.eigvals(eye - r[:, None] * P))) for r in unique))
+        # max_t ρ(I − diag(G_j[t,t] K_j[t,t]) P): equal times grouped, strong components of P
+        return spectral.causal_rate(spectral.diagonal_products(G, K), P)
     T = lifted_error_map(G, K, P)
     eig = float(np.max(np.abs(np.linalg.eigvals(T))))
     return min(eig, _gelfand_bound(T))
@@ -167,22 +169,9 @@ def lifted_error_map(lifted, gains, P) -> np.ndarray:
 
 
 def monotonic_norm(lifted, gains, P) -> float:
-    """‖T‖₂, the largest singular value of the lifted error map."""
-    G, K, P = _checked(lifted, gains, P)
-    M, N = G.shape[0], G.shape[1]
-    if M * N <= DENSE_MAP_LIMIT:
-        return float(np.linalg.norm(lifted_error_map(G, K, P), 2))
-
-    def matvec(v):
-        e = v.reshape(M, N)
-        return (e - np.einsum("jts,js->jt", G, _apply(K, P @ e))).ravel()
-
-    def rmatvec(v):
-        w = v.reshape(M, N)
-        return (w - P.T @ _apply_T(K, np.einsum("jts,jt->js", G, w))).ravel()
-
-    op = LinearOperator((M * N, M * N), matvec=matvec, rmatvec=rmatvec, dtype=float)
-    return float(svds(op, k=1, return_singular_vectors=False, random_state=0)[0])
+    """‖T‖₂, the largest singular value of the lifted error map (:func:`masilc.analysis.spectral.norm2`:
+    one dense SVD for small maps, Lanczos on the block operator beyond; Ĝ dense or a band, P dense or sparse)."""
+    return spectral.norm2(lifted, gains, P, dense_limit=DENSE_MAP_LIMIT)
 
 
 def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarray:
@@ -204,10 +193,15 @@ def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarr
     iterations : int
         K.
     """
-    G = as_float_array(lifted, "lifted", ndim=3)
+    G = lifted if spectral.is_band(lifted) else as_float_array(lifted, "lifted", ndim=3)
     M, N = G.shape[0], G.shape[1]
-    op: Callable = gains if callable(gains) else (lambda k, K=_checked(G, gains, P)[1]: K)
-    P = check_shape(as_float_array(P, "P", ndim=2), (M, M), "P")
+    if callable(gains):
+        op: Callable = gains
+    else:
+        Kc = as_float_array(gains, "gains", ndim=(2, 3))
+        check_shape(Kc, (M, N) if Kc.ndim == 2 else (M, N, N), "gains")
+        op = lambda k: Kc  # noqa: E731
+    P = P.tocsr() if sp.issparse(P) else check_shape(as_float_array(P, "P", ndim=2), (M, M), "P")
     e = check_shape(as_float_array(initial_error, "initial_error", ndim=2), (M, N), "initial_error")
     K = positive_int(iterations, "iterations K", minimum=0)
     out = np.empty((K + 1, M, N))
@@ -217,7 +211,7 @@ def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarr
             Kk = np.asarray(op(k - 1), dtype=float)
             if Kk.shape not in ((M, N), (M, N, N)):
                 raise MasilcError(f"gains: the operator of update {k - 1} has shape {Kk.shape}")
-            e = e - np.einsum("jts,js->jt", G, _apply(Kk, P @ e))
+            e = e - spectral.lifted_apply(G, _apply(Kk, P @ e))
             out[k] = e
     return out
 
@@ -308,7 +302,7 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
     >>> a.asymptotic_rate, a.monotone
     (0.5, True)
     """
-    P = topology.P
+    P = topology.P_sparse   # the kernels take P sparse (a dense M x M P is never needed for causal laws)
     rho = topology.rho
     srad = topology.spectral_radius
     rate = asymptotic_rate(lifted, gains, P)

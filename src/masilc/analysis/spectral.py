@@ -43,8 +43,8 @@ from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import MasilcError
 
-__all__ = ["DENSE_NORM_LIMIT", "DENSE_EIG_LIMIT", "lifted_diagonal", "error_map_operator", "norm2",
-           "causal_rate", "diagonal_products"]
+__all__ = ["DENSE_NORM_LIMIT", "DENSE_EIG_LIMIT", "is_band", "lifted_apply", "lifted_diagonal",
+           "error_map_operator", "norm2", "causal_rate", "diagonal_products"]
 
 #: Up to this many rows M·N, ‖T‖₂ is one dense SVD.
 DENSE_NORM_LIMIT = 400
@@ -73,6 +73,16 @@ def _sparse_P(P):
     if sp.issparse(P):
         return sp.csr_array(P, dtype=float)
     return sp.csr_array(as_float_array(P, "P", ndim=2))
+
+
+def is_band(lifted) -> bool:
+    """Whether ``lifted`` is a :class:`~masilc.identification.nstep.LiftedBand`."""
+    return isinstance(lifted, _band_type())
+
+
+def lifted_apply(lifted, x: np.ndarray) -> np.ndarray:
+    """``G_j x_j`` for every agent, ``(M, N)``, of a dense lifted stack or a band."""
+    return _G_apply(lifted, x)
 
 
 def lifted_diagonal(lifted) -> np.ndarray:
@@ -142,15 +152,16 @@ def error_map_operator(lifted, gains, P):
     return LinearOperator((M * N, M * N), matvec=matvec, rmatvec=rmatvec, dtype=float)
 
 
-def norm2(lifted, gains, P, *, tol: float = 1e-10) -> float:
-    """‖T‖₂: one dense SVD up to :data:`DENSE_NORM_LIMIT` rows, else Lanczos on the operator.
+def norm2(lifted, gains, P, *, tol: float = 1e-10, dense_limit: int | None = None) -> float:
+    """‖T‖₂: one dense SVD up to ``dense_limit`` rows (:data:`DENSE_NORM_LIMIT`), else Lanczos
+    on the operator.
 
     ``tol`` is ARPACK's relative accuracy of the singular value.
     """
     op = error_map_operator(lifted, gains, P)
     n = op.shape[0]
     with blas_threads():
-        if n <= DENSE_NORM_LIMIT:
+        if n <= (DENSE_NORM_LIMIT if dense_limit is None else dense_limit):
             T = op.matmat(np.eye(n))
             return float(np.linalg.norm(T, 2))
         from scipy.sparse.linalg import svds
