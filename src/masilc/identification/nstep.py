@@ -413,40 +413,68 @@ class IdentificationAccumulator:
             raise MasilcError(f"outputs: {Y.shape[0]} trials recorded but {self.pending_count()} pending")
         if not np.all(np.isfinite(Y)):
             raise MasilcError("outputs: non-finite values")
-        for y in Y:
-            self._add(y)
+        N = plan.horizon
+        i = 0
+        while i < Y.shape[0]:
+            q, pos = divmod(self._count, N + 1)
+            if pos == 0:
+                self._add_base(q, Y[i])
+                i += 1
+                continue
+            n = min(Y.shape[0] - i, N + 1 - pos)      # perturbed trials left in experiment q
+            self._add_block(q, pos - 1, Y[i:i + n])
+            i += n
 
-    def _add(self, y: np.ndarray) -> None:
+    def _add_base(self, q: int, y: np.ndarray) -> None:
+        """The base trial of experiment q."""
+        self._count += 1
+        self._base = y.copy()
+        self._base_sum += y
+        if self.keep_experiments:
+            self._bases[q] = y
+        elif q == 0:
+            self._first_base = y.copy()
+
+    def _add_block(self, q: int, s0: int, Y: np.ndarray) -> None:
+        """Trials s0..s0+n-1 of experiment q (δ added at t = s), outputs ``Y (n, M, N)``.
+
+        Each column s of the sums gets one addition per experiment, in experiment
+        order, whatever the batches: the numbers do not depend on the batch size.
+        """
         plan = self.plan
         N = plan.horizon
-        q, i = divmod(self._count, N + 1)
-        self._count += 1
-        if i == 0:                                          # the base trial of experiment q
-            self._base = y.copy()
-            self._base_sum += y
-            if self.keep_experiments:
-                self._bases[q] = y
-            elif q == 0:
-                self._first_base = y.copy()
-            return
-        s = i - 1                                           # trial with δ added at t = s
-        d = plan.delta[:, s]
-        est = (y[:, s] - self._base[:, s]) / d              # ĝ^q_j(s), Remark 4
+        n = Y.shape[0]
+        self._count += n
+        b = np.arange(n)
+        cols = s0 + b
+        d = plan.delta[:, cols]                                  # (M, n)
+        est = (Y[b, :, cols].T - self._base[:, cols]) / d        # ĝ^q_j(s), Remark 4
         if self.keep_experiments:
-            self._experiments[q, :, s] = est
-        else:                                               # Welford over experiments q = 0..Q-1
-            delta1 = est - self._mean[:, s]
-            self._mean[:, s] += delta1 / (q + 1)
-            self._m2[:, s] += delta1 * (est - self._mean[:, s])
-            np.minimum(self._lo[:, s], est, out=self._lo[:, s])
-            np.maximum(self._hi[:, s], est, out=self._hi[:, s])
+            self._experiments[q][:, cols] = est
+        else:                                                    # Welford over experiments q = 0..Q-1
+            mean = self._mean[:, cols]
+            delta1 = est - mean
+            mean += delta1 / (q + 1)
+            self._mean[:, cols] = mean
+            self._m2[:, cols] += delta1 * (est - mean)
+            self._lo[:, cols] = np.minimum(self._lo[:, cols], est)
+            self._hi[:, cols] = np.maximum(self._hi[:, cols], est)
         if self.kept == "full":
-            self._sum[:, :, s] += y
-        else:
-            np.maximum(self._scale, np.abs(y[:, s:] - self._base[:, s:]).max(axis=1) / d, out=self._scale)
-            if self.kept != "none":
-                w1 = min(self.kept + 1, N - s)
-                self._sum[:, :w1, s] += y[:, s:s + w1]
+            self._sum[:, :, cols] += Y.transpose(1, 2, 0)
+            return
+        for k in range(n):
+            s = s0 + k
+            np.maximum(self._scale, np.abs(Y[k, :, s:] - self._base[:, s:]).max(axis=1) / plan.delta[:, s],
+                       out=self._scale)
+        if self.kept != "none":
+            # the windows y_s(s+1 .. s+w+1) of the block's trials, side by side, then one addition
+            w1 = self.kept + 1
+            W = np.zeros((Y.shape[1], n, w1))
+            for k in range(n):
+                s = s0 + k
+                m = min(w1, N - s)
+                W[:, k, :m] = Y[k, :, s:s + m]
+            self._sum[:, :, s0:s0 + n] += W.transpose(0, 2, 1)
 
     # -- the estimate --------------------------------------------------------
     def result(self) -> IdentificationResult:
