@@ -24,6 +24,7 @@ with an operator that changes as the model does).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -33,7 +34,29 @@ from masilc.identification.online import REFINE_MODES, OnlineRefiner
 from masilc.laws.base import Law, register_law
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 
-__all__ = ["AdaptiveLaw", "AdaptiveState"]
+__all__ = ["AdaptiveLaw", "AdaptiveState", "carry_memory"]
+
+
+def carry_memory(old, new):
+    """The state ``new`` (rebuilt from a refined model) with the run-time memory of ``old``.
+
+    A law's ``init`` leaves its memory of past trials empty (None, e.g. the
+    previous input of a momentum law); those fields are taken from the old
+    state, recursively through nested states, so that rebuilding the
+    operators from a refined model does not reset the law's memory.
+    """
+    if old is None or type(old) is not type(new) or not dataclasses.is_dataclass(new):
+        return new
+    changes = {}
+    for f in dataclasses.fields(new):
+        nv, ov = getattr(new, f.name), getattr(old, f.name)
+        if nv is None and ov is not None:
+            changes[f.name] = ov
+        elif dataclasses.is_dataclass(nv) and not isinstance(nv, type):
+            carried = carry_memory(ov, nv)
+            if carried is not nv:
+                changes[f.name] = carried
+    return dataclasses.replace(new, **changes) if changes else new
 
 
 @dataclass(frozen=True)
@@ -116,7 +139,8 @@ class AdaptiveLaw(Law):
         refiner = self._refined(state, u, y)
         base_state = state.base_state
         if refiner is not state.refiner:
-            base_state = state.law.init(state.problem, refiner.model, safeguards=state.safeguards)
+            base_state = carry_memory(state.base_state,
+                                      state.law.init(state.problem, refiner.model, safeguards=state.safeguards))
         u_next, base_state = state.law.step(base_state, k, u, y, xi)
         return u_next, replace(state, refiner=refiner, base_state=base_state)
 
@@ -141,7 +165,8 @@ class AdaptiveLaw(Law):
             U[j], Y[j] = u_j, y_j
             refiner = agent_state.refiner.update(U, Y)
         law = agent_state.law
-        base_state = law.init(agent_state.problem, refiner.model, safeguards=agent_state.safeguards)
+        base_state = carry_memory(agent_state.base_state,
+                                  law.init(agent_state.problem, refiner.model, safeguards=agent_state.safeguards))
         u_next, _ = law.agent_step(law.agent_state(base_state, j), k, u_j, y_j, xi_j)
         return u_next, replace(agent_state, refiner=refiner, base_state=base_state)
 
