@@ -150,3 +150,26 @@ def test_adaptive_law_on_a_noisy_plant_lowers_the_model_error(ex1, problem):
     true = MultiAgentSystem(ex1.agents, ex1.N).iocp()
     # learning inputs change little from trial to trial, so they add information slowly
     assert np.abs(state.refiner.model.iocp - true).mean() < np.abs(ident.iocp - true).mean()
+
+
+def test_carry_memory_keeps_what_init_leaves_empty():
+    from dataclasses import dataclass
+
+    from masilc.laws.adaptive import carry_memory
+
+    @dataclass(frozen=True)
+    class Inner:
+        operators: np.ndarray
+        previous: object = None
+
+    @dataclass(frozen=True)
+    class Outer:
+        base: Inner
+        previous: object = None
+
+    old = Outer(base=Inner(np.zeros(2), previous=np.ones(2)), previous=np.full(2, 3.0))
+    new = Outer(base=Inner(np.full(2, 7.0)))
+    out = carry_memory(old, new)
+    np.testing.assert_array_equal(out.base.operators, np.full(2, 7.0))      # rebuilt from the new model
+    np.testing.assert_array_equal(out.base.previous, np.ones(2))            # memory carried over
+    np.testing.assert_array_equal(out.previous, np.full(2, 3.0))
