@@ -51,7 +51,19 @@ def say(msg: str = "") -> None:
 
 
 def peak_rss() -> int:
-    """Peak RSS of this process in bytes (Linux: ru_maxrss in KiB)."""
+    """Peak RSS of this process in bytes.
+
+    Linux: VmHWM of /proc/self/status, the peak of this address space (ru_maxrss
+    survives exec, so a child started from a large parent would report the
+    parent's peak); elsewhere ru_maxrss.
+    """
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return rss if sys.platform == "darwin" else rss * 1024
 
@@ -146,10 +158,11 @@ def child_run_vs_analysis(M, N, K):
     plant, _ = random_plant(M, N)
     problem = ring_problem(M, N)
     t0 = time.perf_counter()
-    h = masilc.run(plant, problem, iterations=K, analysis=False, lifted="full")
+    masilc.run(plant, problem, iterations=K, analysis=False)
     t_run = time.perf_counter() - t0
+    res = masilc.identify(plant, u0=0.1, lifted="full")
     t0 = time.perf_counter()
-    a = masilc.analyze(problem.topology, h.identification.lifted, 1.0 / h.identification.iocp, warn=False)
+    a = masilc.analyze(problem.topology, res.lifted, 1.0 / res.iocp, warn=False)
     t_an = time.perf_counter() - t0
     return {"seconds": t_run, "run_seconds": t_run, "analysis_seconds": t_an, "rate": a.asymptotic_rate,
             "norm": a.monotonic_norm}
@@ -161,8 +174,12 @@ CASES = {
                     child_run, dict(M=1000, N=1000, K=40, keep="all"), 4 * GB),
     "run_1e4_200": ("full run M=1e4, N=200, K=40 (keep last)", "runs, peak RSS <= 4 GB",
                     child_run, dict(M=10_000, N=200, K=40, keep="last"), 4 * GB),
+    "run_1e4_200_noan": ("same, analysis=False", "runs, peak RSS <= 4 GB",
+                         child_run, dict(M=10_000, N=200, K=40, keep="last", analysis=False), 4 * GB),
     "run_1e4_1e3": ("full run M=1e4, N=1e3, K=40 (keep last)", "runs, peak RSS <= 8 GB, time reported",
                     child_run, dict(M=10_000, N=1000, K=40, keep="last"), 8 * GB),
+    "run_1e4_1e3_noan": ("same, analysis=False", "runs, peak RSS <= 8 GB, time reported",
+                         child_run, dict(M=10_000, N=1000, K=40, keep="last", analysis=False), 8 * GB),
     "ident_1e3_80_Q100": ("identification M=1e3, N=80, Q=100, noise 0.01", "runs in bounded memory",
                           child_identify, dict(M=1000, N=80, Q=100), None),
     "run_100_1e3": ("full run M=100, N=1e3, K=40 (keep all)", "peak RSS <= 1 GB",
@@ -288,7 +305,7 @@ def main(argv=None) -> int:
         throughput(args)
     if "runs" in parts:
         say("")
-        say("[2] sizes of the issue's table (each in a fresh process; peak RSS = its ru_maxrss)")
+        say("[2] sizes of the issue's table (each in a fresh process; peak RSS = its VmHWM)")
         head = f"    {'case':<46} {'seconds':>9} {'peak RSS':>10}  goal / details"
         say(head)
         for name in args.cases.split(","):
