@@ -258,6 +258,12 @@ def _cmd_check(args) -> int:
     from masilc.scenario import load_scenario
 
     scenario = load_scenario(_scenario_path(args.scenario), check_reachable=False, allow_large=args.allow_large)
+    if args.predict:   # sized before anything is printed or allocated
+        from masilc.running.budget import check, estimate_prediction
+
+        check(estimate_prediction(scenario.n_agents, scenario.horizon, scenario.iterations,
+                                  state=max(a.state_size for a in scenario.agents)),
+              allow_large=args.allow_large, option="--allow-large")
     topo = scenario.topology
     missing = topo.unreachable()
     rho, srad = topo.rho, topo.spectral_radius
@@ -291,11 +297,6 @@ def _cmd_check(args) -> int:
         for line in check_report(scenario):
             print(line)
     if args.predict:
-        from masilc.running.budget import check, estimate_prediction
-
-        check(estimate_prediction(scenario.n_agents, scenario.horizon, scenario.iterations,
-                                  state=max(a.state_size for a in scenario.agents)),
-              allow_large=args.allow_large, option="--allow-large")
         _print_prediction(scenario)
         if scenario.identification.design.method == "auto":
             _print_auto_identification(scenario)

@@ -53,6 +53,8 @@ def summarize(history: History, *, name: str) -> dict:
         summary["identification_details"] = details
     if ident.variance is not None:
         summary["iocp_variance"] = _rows(ident.variance)
+    if getattr(ident, "diagnostics", None) is not None:
+        summary["identification_diagnostics"] = ident.diagnostics
     summary["error_max"] = _rows(history.error_max)
     if history.true_error_max is not None:
         summary["true_error_max"] = _rows(history.true_error_max)

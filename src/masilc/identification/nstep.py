@@ -24,6 +24,7 @@ import numpy as np
 
 from masilc._validation import as_float_array, check_shape, per_agent_time, positive_int
 from masilc.errors import IdentificationError, MasilcError
+from masilc.identification.diagnostics import NoiseProbe, diagnose
 from masilc.system.plant import Plant, run_trials
 
 __all__ = ["IdentificationPlan", "IdentificationResult", "IdentificationAccumulator", "LiftedBand", "plan_identification",
@@ -154,6 +155,9 @@ class IdentificationResult:
     repeats : int
     trials : int
         Plant trials used, Q·(N+1).
+    diagnostics : dict or None
+        What the trials say about their own noise and whether the estimate
+        carries information (:func:`masilc.identification.diagnostics.diagnose`).
     """
 
     iocp: np.ndarray
@@ -164,6 +168,7 @@ class IdentificationResult:
     delta: np.ndarray
     repeats: int
     trials: int
+    diagnostics: dict | None = None
 
     @property
     def standard_error(self) -> np.ndarray | None:
@@ -371,6 +376,7 @@ class IdentificationAccumulator:
         else:
             self._sum = None
         self._scale = np.zeros(M)                           # max over trials of |Δy|/δ (no full Ĝ)
+        self._probe = NoiseProbe(M)                         # pre-perturbation differences: pure noise
         self._result = None
 
     # -- the session protocol ----------------------------------------------
@@ -449,6 +455,8 @@ class IdentificationAccumulator:
         cols = s0 + b
         d = plan.delta[:, cols]                                  # (M, n)
         est = (Y[b, :, cols].T - self._base[:, cols]) / d        # ĝ^q_j(s), Remark 4
+        for k in range(n):                                       # pre-perturbation outputs: pure noise
+            self._probe.add(int(cols[k]), Y[k], self._base)
         if self.keep_experiments:
             self._experiments[q][:, cols] = est
         else:                                                    # Welford over experiments q = 0..Q-1
@@ -521,9 +529,15 @@ class IdentificationAccumulator:
             variance = self._m2 / (Q - 1) if Q > 1 else None
             lo, hi = self._lo, self._hi
             bases = self._first_base[None]
+        if not (np.all(np.isfinite(iocp)) and np.all(np.isfinite(scale))):
+            peak = max(float(np.abs(self._base_sum).max()) / Q, float(np.abs(bases).max()))
+            raise MasilcError(f"identification: the output differences overflow (outputs up to |y| = {peak:.3g}); "
+                              "the plant's outputs are too large for the estimate")
         _check_assumption2(iocp, scale, lo, hi, Q, self.zero_tolerance)
+        diagnostics = diagnose(iocp, plan.delta, Q, self._probe.noise_std(), self._probe.count)
         self._result = IdentificationResult(iocp=iocp, variance=variance, experiments=experiments, lifted=lifted,
-                                            base_outputs=bases, delta=plan.delta, repeats=Q, trials=plan.n_trials)
+                                            base_outputs=bases, delta=plan.delta, repeats=Q, trials=plan.n_trials,
+                                            diagnostics=diagnostics)
         return self._result
 
 
