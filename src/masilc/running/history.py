@@ -151,7 +151,8 @@ class History:
             "version": FORMAT_VERSION,
             "learning_trials": self.learning_trials,
             "identification": {"repeats": ident.repeats, "trials": ident.trials,
-                               "method": getattr(ident, "method", "n-step")},
+                               "method": getattr(ident, "method", "n-step"),
+                               "diagnostics": getattr(ident, "diagnostics", None)},
             "analysis": None if self.analysis is None else self.analysis.to_dict(),
             "metadata": self.metadata,
         }
@@ -189,6 +190,7 @@ class History:
                     experiments=arrays.get("iocp_experiments"), lifted=lifted,
                     base_outputs=arrays["iocp_base_outputs"], delta=arrays["iocp_delta"],
                     repeats=int(meta["identification"]["repeats"]), trials=int(meta["identification"]["trials"]),
+                    diagnostics=meta["identification"].get("diagnostics"),
                 )
             analysis = None if meta["analysis"] is None else ConvergenceAnalysis.from_dict(meta["analysis"])
             summary = {k[len("summary_"):]: v for k, v in arrays.items() if k.startswith("summary_")} or None
