@@ -6,6 +6,13 @@ identify each agent's IOCPs c_j(t+1) b_j(t) from trials (Theorems 1 and 3),
 then learn with the reciprocal IOCP as gain (eqs. 3.14 and 4.16).
 """
 
+import sys as _sys
+
+if _sys.argv and _sys.argv[0].replace("\\", "/").rsplit("/", 1)[-1] in ("masilc", "masilc.exe"):
+    from masilc._text import quiet_startup_interrupts  # the masilc command: no traceback while importing
+
+    quiet_startup_interrupts()
+
 import importlib
 from typing import TYPE_CHECKING
 
