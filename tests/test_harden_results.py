@@ -167,6 +167,8 @@ def test_out_is_checked_before_computing(tmp_path, scenario, capsys, monkeypatch
     afile.write_text("x")
     cases.append((afile, "is not a directory"))
     cases.append((afile / "sub", "is not a directory"))
+    # a parent folder that refuses new entries (even to root): the message names the target, no temp name
+    cases.append((Path("/proc/masilc-out"), "/proc/masilc-out: cannot write"))
     held = ResultSet(tmp_path / "held").claim()          # another run writing there
     cases.append((tmp_path / "held", "another masilc run is writing"))
     outcomes = []

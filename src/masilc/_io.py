@@ -128,8 +128,11 @@ class ResultSet:
 
         self._check_target()
         for _ in range(3):
-            fresh = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".claim", dir=self.target.parent))
-            fd = os.open(fresh / ".lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+            try:
+                fresh = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".claim", dir=self.target.parent))
+                fd = os.open(fresh / ".lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+            except OSError as exc:
+                raise self._error(f"cannot write beside it in {self.target.parent} ({exc.strerror})") from None
             fcntl.flock(fd, fcntl.LOCK_EX)
             try:
                 os.rename(fresh, self.staging)        # fails if another staging folder is there

@@ -473,7 +473,7 @@ def main(argv: list[str] | None = None) -> int:
         except SystemExit as exc:  # --help, --version, or argparse's one-line error
             return exc.code if isinstance(exc.code, int) else 2
         if args.command is None:
-            _say("error", "a command is required: run, check, compare, sweep or reproduce (see masilc --help)")
+            _say("error", "a command is required: run, check, compare, robustness, sweep or reproduce (see masilc --help)")
             return 2
         handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce,
                    "compare": _cmd_compare, "sweep": _cmd_sweep,
