@@ -167,3 +167,19 @@ def test_robustness_bad_arguments(tmp_path, capsys, faults, message):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
     assert not (tmp_path / "x").exists()
+
+
+def test_robustness_records_a_point_whose_run_is_refused_and_goes_on(tmp_path, capsys):
+    # shifts of std 0.05 make Example 1's delta = 1, Q = 1 identification unusable: that point is refused
+    # by the identification diagnostics, recorded with its error, and the other points still run
+    out = tmp_path / "rb"
+    assert main(["robustness", "example1", "--out", str(out), "--laws", "paper",
+                 "--faults", "initial_shift=0:0.05", "--iterations", "2"]) == 0
+    rows = json.loads((out / "robustness.json").read_text())["rows"]
+    assert [r["level"] for r in rows] == [0.0, 0.05]
+    assert "error" not in rows[0] and rows[0]["error_max_final_true"] > 0
+    assert rows[1]["stop_reason"] == "failed" and "standard error" in rows[1]["error"]
+    assert rows[1]["error_max_final_true"] is None
+    md = (out / "robustness.md").read_text()
+    assert "| 0.05 | paper | failed |" in md and "failed: agent" in md
+    assert "failed:" in capsys.readouterr().out

@@ -329,11 +329,10 @@ def _print_auto_identification(scenario) -> None:
     print(f"  why: {d['reason']}")
 
 
-def _cmd_robustness(args) -> int:
+def _scenario_and_iterations(args):
+    """The scenario of a compare/robustness command and its K, with --iterations, --seed and --tolerance checked."""
     import math
 
-    from masilc.compare import parse_law_list
-    from masilc.robustness import parse_sweeps, robustness
     from masilc.scenario import load_scenario
 
     scenario = load_scenario(_scenario_path(args.scenario))
@@ -344,6 +343,14 @@ def _cmd_robustness(args) -> int:
         raise MasilcError(f"--seed: must be >= 0, got {args.seed}")
     if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
         raise MasilcError(f"--tolerance: must be a finite number > 0, got {args.tolerance}")
+    return scenario, K
+
+
+def _cmd_robustness(args) -> int:
+    from masilc.compare import parse_law_list
+    from masilc.robustness import parse_sweeps, robustness
+
+    scenario, K = _scenario_and_iterations(args)
     sweeps = parse_sweeps(args.faults)
     laws = parse_law_list(args.laws, iterations=max(K, 1), tolerance=args.tolerance or scenario.tolerance)
     from masilc._io import ResultSet
@@ -369,25 +376,18 @@ def _cmd_robustness(args) -> int:
     print(f"robustness of {scenario.name}: {len(result['rows'])} runs; robustness.json, robustness.md"
           + (", robustness.png and report.html" if html else " and robustness.png") + f" in {out}")
     for r in result["rows"]:
+        if r.get("error"):
+            print(f"  {r['fault']} = {r['level']:g}, {r['law']}: failed: {r['error']}")
+            continue
         print(f"  {r['fault']} = {r['level']:g}, {r['law']}: final true max|e| = {r['error_max_final_true']:.3g}, "
               f"trials to tolerance: {r['trials_to_tolerance'] if r['trials_to_tolerance'] is not None else 'never'}")
     return 0
 
 
 def _cmd_compare(args) -> int:
-    import math
-
     from masilc.compare import compare, parse_law_list
-    from masilc.scenario import load_scenario
 
-    scenario = load_scenario(_scenario_path(args.scenario))
-    K = scenario.iterations if args.iterations is None else args.iterations
-    if K < 0:
-        raise MasilcError(f"--iterations: must be >= 0, got {K}")
-    if args.seed is not None and args.seed < 0:
-        raise MasilcError(f"--seed: must be >= 0, got {args.seed}")
-    if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
-        raise MasilcError(f"--tolerance: must be a finite number > 0, got {args.tolerance}")
+    scenario, K = _scenario_and_iterations(args)
     laws = parse_law_list(args.laws, iterations=max(K, 1), tolerance=args.tolerance or scenario.tolerance)
     from masilc._io import ResultSet
 

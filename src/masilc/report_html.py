@@ -440,7 +440,8 @@ def write_robustness_report(path, result: Mapping[str, Any]) -> Path:
         mine = [r for r in result.get("rows", []) if r.get("fault") == fault]
         laws = list(dict.fromkeys(r.get("law") for r in mine))
         finals = {law: ([r["level"] for r in mine if r["law"] == law],
-                        [r["error_max_final_true"] for r in mine if r["law"] == law]) for law in laws}
+                        [np.nan if r["error_max_final_true"] is None else r["error_max_final_true"]
+                         for r in mine if r["law"] == law]) for law in laws}
         trials = {law: ([r["level"] for r in mine if r["law"] == law],
                         [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"]
                          for r in mine if r["law"] == law]) for law in laws}

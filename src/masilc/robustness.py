@@ -126,9 +126,16 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
             for label, law in laws:
                 if progress is not None:
                     progress(f"{fault} = {level:g}, {label}")
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", ConvergenceWarning)
-                    hist = _run(sc, law, seed=seed, iterations=K)
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", ConvergenceWarning)
+                        hist = _run(sc, law, seed=seed, iterations=K)
+                except MasilcError as exc:  # e.g. identification the fault has made unusable: record, go on
+                    rows.append({"fault": fault, "level": float(level), "law": label,
+                                 "error_max_final_true": None, "error_floor_true": None,
+                                 "trials_to_tolerance": None, "identification_trials": None,
+                                 "iterations": 0, "stop_reason": "failed", "error": str(exc)})
+                    continue
                 row = law_row(label, hist, tol)
                 true = hist.true_error_max.max(axis=1)
                 rows.append({"fault": fault, "level": float(level), "law": label,
@@ -169,9 +176,12 @@ def robustness_markdown(result: dict) -> str:
                   "|---|---|---|---|---|"]
         for r in result["rows"]:
             if r["fault"] == fault:
-                lines.append(f"| {r['level']:g} | {r['law']} | {_fmt(r['error_max_final_true'])} | "
+                final = "failed" if r.get("error") else _fmt(r["error_max_final_true"])
+                lines.append(f"| {r['level']:g} | {r['law']} | {final} | "
                              f"{_fmt(r['error_floor_true'])} | {_fmt(r['trials_to_tolerance'])} |")
         lines.append("")
+        lines += [f"- {r['fault']} = {r['level']:g}, {r['law']} failed: {r['error']}"
+                  for r in result["rows"] if r["fault"] == fault and r.get("error")]
     return "\n".join(lines)
 
 
@@ -188,7 +198,8 @@ def _figure(result: dict, path) -> None:
         for i, law in enumerate(result["laws"]):
             pts = [r for r in result["rows"] if r["fault"] == fault and r["law"] == law]
             x = [r["level"] for r in pts]
-            ax_e.plot(x, [r["error_max_final_true"] for r in pts], marker="o", color=f"C{i}", label=law)
+            finals = [np.nan if r["error_max_final_true"] is None else r["error_max_final_true"] for r in pts]
+            ax_e.plot(x, finals, marker="o", color=f"C{i}", label=law)
             trials = [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"] for r in pts]
             ax_t.plot(x, trials, marker="o", color=f"C{i}", label=law)
         ax_e.set_yscale("log")
