@@ -346,6 +346,31 @@ def _scenario_and_iterations(args):
     return scenario, K
 
 
+def _publish_study(out: Path, compute, write_report):
+    """Claim ``--out``, run ``compute(folder, progress)`` into its staging folder, add report.html when
+    plotly is installed (``write_report(path, result)``), and publish the files as one set.
+
+    Returns ``(result, html_written)``.
+    """
+    from masilc._io import ResultSet
+
+    progress = (lambda text: print(f"masilc: running {text}", file=sys.stderr)) if sys.stderr.isatty() else None
+    rs = ResultSet(out, option="--out").claim()   # the files are published together
+    try:
+        try:
+            result = compute(rs.path(""), progress)
+            html = _html_available()
+            if html:
+                write_report(rs.path("report.html"), result)
+        except OSError as exc:
+            raise rs.translate(exc) from None
+        _raise_if_signalled()
+        rs.publish()
+    finally:
+        rs.release()
+    return result, html
+
+
 def _cmd_robustness(args) -> int:
     from masilc.compare import parse_law_list
     from masilc.robustness import parse_sweeps, robustness
@@ -353,26 +378,16 @@ def _cmd_robustness(args) -> int:
     scenario, K = _scenario_and_iterations(args)
     sweeps = parse_sweeps(args.faults)
     laws = parse_law_list(args.laws, iterations=max(K, 1), tolerance=args.tolerance or scenario.tolerance)
-    from masilc._io import ResultSet
-
     out = Path(args.out)
-    progress = (lambda text: print(f"masilc: running {text}", file=sys.stderr)) if sys.stderr.isatty() else None
-    rs = ResultSet(out, option="--out").claim()   # the files are published together
-    try:
-        try:
-            result = robustness(scenario, laws, rs.path(""), sweeps=sweeps, iterations=K, seed=args.seed,
-                                tolerance=args.tolerance, progress=progress)
-            html = _html_available()
-            if html:
-                from masilc.report_html import write_robustness_report
 
-                write_robustness_report(rs.path("report.html"), result)
-        except OSError as exc:
-            raise rs.translate(exc) from None
-        _raise_if_signalled()
-        rs.publish()
-    finally:
-        rs.release()
+    def report(path, result):
+        from masilc.report_html import write_robustness_report
+
+        write_robustness_report(path, result)
+
+    result, html = _publish_study(out, lambda folder, progress: robustness(
+        scenario, laws, folder, sweeps=sweeps, iterations=K, seed=args.seed, tolerance=args.tolerance,
+        progress=progress), report)
     print(f"robustness of {scenario.name}: {len(result['rows'])} runs; robustness.json, robustness.md"
           + (", robustness.png and report.html" if html else " and robustness.png") + f" in {out}")
     for r in result["rows"]:
@@ -389,26 +404,15 @@ def _cmd_compare(args) -> int:
 
     scenario, K = _scenario_and_iterations(args)
     laws = parse_law_list(args.laws, iterations=max(K, 1), tolerance=args.tolerance or scenario.tolerance)
-    from masilc._io import ResultSet
-
     out = Path(args.out)
-    progress = (lambda name: print(f"masilc: running {name}", file=sys.stderr)) if sys.stderr.isatty() else None
-    rs = ResultSet(out, option="--out").claim()   # the files are published together
-    try:
-        try:
-            result = compare(scenario, laws, rs.path(""), iterations=K, seed=args.seed, tolerance=args.tolerance,
-                             progress=progress)
-            html = _html_available()
-            if html:
-                from masilc.report_html import write_compare_report
 
-                write_compare_report(rs.path("report.html"), result)
-        except OSError as exc:
-            raise rs.translate(exc) from None
-        _raise_if_signalled()
-        rs.publish()
-    finally:
-        rs.release()
+    def report(path, result):
+        from masilc.report_html import write_compare_report
+
+        write_compare_report(path, result)
+
+    result, html = _publish_study(out, lambda folder, progress: compare(
+        scenario, laws, folder, iterations=K, seed=args.seed, tolerance=args.tolerance, progress=progress), report)
     print(f"compared {len(result['laws'])} laws on {scenario.name}: comparison.json, comparison.md"
           + (", comparison.png and report.html" if html else " and comparison.png") + f" in {out}")
     for r in result["laws"]:
