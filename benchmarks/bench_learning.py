@@ -65,9 +65,14 @@ def case_ex1():
     h = run(sc.plant(), sc.problem(), law=auto_law(K, tol), design=AutoDesign(delta=1.0), iterations=K,
             tolerance=tol)
     total = trials_to(h, tol)
+    e = h.true_error_max.max(axis=1)
     print(f"ex1: auto + auto: {h.identification_trials} identification + {h.learning_trials} learning trials; "
           f"total trials to max|e| < 1e-3: {total} (target <= 20; paper law 133)  [{time.perf_counter() - t0:.1f} s]")
+    print(f"     true max|e| per learning trial: {' '.join(f'{x:.3g}' for x in e)}; peak/initial {e.max() / e[0]:.4g}")
     print("     " + chosen(h))
+    choice = h.metadata.get("law_choice") or {}
+    if choice:
+        print("     auto chose: " + str(choice.get("reason")))
     return total
 
 

@@ -7,8 +7,8 @@ import pytest
 
 from masilc import Campaign, GaussianNoise, History, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, run
 from masilc.cli import main
-from masilc.laws import (AutoLaw, ConstrainedLaw, GradientLaw, MomentumLaw, NormOptimalLaw, PDTypeLaw, PTypeLaw,
-                         ReciprocalIOCPLaw, Schedule)
+from masilc.laws import (AutoLaw, ConstrainedLaw, GradientLaw, MomentumLaw, NormOptimalLaw, PDTypeLaw, PolynomialLaw,
+                         PTypeLaw, ReciprocalIOCPLaw, Schedule)
 from masilc.scenario import builtin_scenario_path, load_scenario
 
 SMALL = """
@@ -103,6 +103,7 @@ EVERY_LAW = [
     NormOptimalLaw(weight=0.01, schedule=Schedule("decreasing", k0=3.0)),
     ConstrainedLaw(base=NormOptimalLaw(weight=0.01), limit=2.0),
     MomentumLaw(base=NormOptimalLaw(weight=0.01), momentum=0.3),
+    PolynomialLaw(base=NormOptimalLaw(weight=0.01)),
     AutoLaw(iterations=8, families=("paper", "norm-optimal", "constrained", "momentum")),
 ]
 

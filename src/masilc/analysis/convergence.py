@@ -60,7 +60,8 @@ from masilc.errors import ConvergenceWarning, MasilcError
 from masilc.system.topology import Topology
 
 __all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors",
-           "is_causal", "momentum_rate", "trials_to_tolerance"]
+           "is_causal", "momentum_rate", "trials_to_tolerance", "periodic_error_map", "periodic_rate",
+           "predict_periodic_errors"]
 
 #: Up to this many rows (M·N), T is built densely for its 2-norm (beyond: Lanczos on the operator).
 DENSE_MAP_LIMIT = spectral.DENSE_NORM_LIMIT
@@ -329,3 +330,120 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
             warnings.warn(note, ConvergenceWarning, stacklevel=2)
     return ConvergenceAnalysis(rho=rho, spectral_radius=srad, asymptotic_rate=rate, monotonic_norm=norm,
                                warnings=tuple(notes))
+
+
+# --------------------------------------------------------------------------- periodic schedules with memory
+#
+# A law whose update i of a repeating period is
+#     Δu_k = K_i ξ_k + K'_i ξ_{k−1}      (K'_i = 0 for most steps)
+# (the polynomial law, :mod:`masilc.laws.polynomial`) gives
+#     e_{k+1} = e_k − B_i (P ⊗ I) e_k − B'_i (P ⊗ I) e_{k−1},   B_i = blkdiag(G_j K_{i,j}),
+# and, when the first step of the period uses no ξ_{k−1}, one period maps e
+# at its start to e at its end by a single matrix Φ = Φ_p ... Φ_1 (of the
+# error alone).  The asymptotic rate per trial is ρ(Φ)^(1/p).
+
+#: Up to this many rows (M·N) the period map Φ is built densely; beyond it the rate is a power-method estimate.
+PERIODIC_DENSE_LIMIT = DENSE_MAP_LIMIT
+#: Periods of the power method beyond PERIODIC_DENSE_LIMIT.
+PERIODIC_POWER_PERIODS = 60
+
+
+def _periodic_steps(steps):
+    steps = [(np.asarray(c, dtype=float), None if p is None else np.asarray(p, dtype=float)) for c, p in steps]
+    if not steps:
+        raise MasilcError("periodic schedule: needs at least one step")
+    if steps[0][1] is not None:
+        raise MasilcError("periodic schedule: the first step of the period must not use the previous trial")
+    return steps
+
+
+def _periodic_step(G, step, P, e, e_prev):
+    Kc, Kp = step
+    d = _apply(Kc, P @ e)
+    if Kp is not None:
+        d = d + _apply(Kp, P @ e_prev)
+    return e - spectral.lifted_apply(G, d)
+
+
+def predict_periodic_errors(lifted, steps, P, initial_error, iterations: int) -> np.ndarray:
+    """Predicted noise-free errors of a periodic law with memory, ``(K+1, M, N)``.
+
+    Iterates e_{k+1} = e_k − G(K_i P e_k + K'_i P e_{k−1}), i = k mod p
+    (see the comment above), without a plant trial.
+
+    Parameters
+    ----------
+    lifted : ndarray, shape (M, N, N)
+    steps : sequence of (K_i, K'_i or None)
+        One period; each operator ``(M, N)`` (diagonal) or ``(M, N, N)``
+        (e.g. :meth:`masilc.laws.polynomial.PolynomialLaw.period_steps`).
+    P : ndarray, shape (M, M)
+    initial_error : ndarray, shape (M, N)
+    iterations : int
+    """
+    G = lifted if spectral.is_band(lifted) else as_float_array(lifted, "lifted", ndim=3)
+    steps = _periodic_steps(steps)
+    P = P.tocsr() if sp.issparse(P) else np.asarray(P, dtype=float)
+    e = np.asarray(initial_error, dtype=float)
+    K = positive_int(iterations, "iterations K", minimum=0)
+    out = np.empty((K + 1, *e.shape))
+    out[0] = e
+    prev = e
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(K):
+            nxt = _periodic_step(G, steps[k % len(steps)], P, e, prev)
+            prev, e = e, nxt
+            out[k + 1] = e
+    return out
+
+
+def periodic_error_map(lifted, steps, P) -> np.ndarray:
+    """Φ, the dense ``(M·N, M·N)`` map of one period (agent-major), e_{k+p} = Φ e_k at a period start."""
+    steps = _periodic_steps(steps)
+    G = np.asarray(lifted, dtype=float)
+    M, N = G.shape[0], G.shape[1]
+    n = M * N
+    eye = np.eye(n)
+    E_prev = E = eye
+    for Kc, Kp in steps:
+        nxt = lifted_error_map(G, Kc, P) @ E
+        if Kp is not None:
+            nxt = nxt - (eye - lifted_error_map(G, Kp, P)) @ E_prev
+        E_prev, E = E, nxt
+    return E
+
+
+def periodic_rate(lifted, steps, P) -> float:
+    """ρ(Φ)^(1/p): the asymptotic rate per trial of a periodic schedule.
+
+    Up to :data:`PERIODIC_DENSE_LIMIT` rows, Φ is built densely and ρ(Φ)
+    is the smaller of its largest eigenvalue modulus and the Gelfand bound
+    (as for a non-causal T, :func:`asymptotic_rate`); beyond it, a power
+    method: ‖Φ^m x‖^(1/m) for a random x (seeded) after m =
+    :data:`PERIODIC_POWER_PERIODS` periods, an estimate from below for
+    most x (it converges to ρ(Φ) as m grows).
+    """
+    steps = _periodic_steps(steps)
+    G = lifted if spectral.is_band(lifted) else np.asarray(lifted, dtype=float)
+    M, N = G.shape[0], G.shape[1]
+    p = len(steps)
+    if M * N <= PERIODIC_DENSE_LIMIT and not spectral.is_band(G):
+        Pd = P.toarray() if sp.issparse(P) else P
+        Phi = periodic_error_map(G, steps, Pd)
+        eig = float(np.max(np.abs(np.linalg.eigvals(Phi))))
+        return float(min(eig, _gelfand_bound(Phi)) ** (1.0 / p))
+    Ps = P.tocsr() if sp.issparse(P) else np.asarray(P, dtype=float)
+    x = np.random.default_rng(0).normal(size=(M, N))
+    x /= np.linalg.norm(x)
+    log_growth = 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(PERIODIC_POWER_PERIODS):
+            e, prev = x, x
+            for i in range(p):
+                e, prev = _periodic_step(G, steps[i], Ps, e, prev), e
+            nrm = float(np.linalg.norm(e))
+            if nrm == 0 or not np.isfinite(nrm):
+                return 0.0 if nrm == 0 else float("inf")
+            log_growth += np.log(nrm)
+            x = e / nrm
+    return float(np.exp(log_growth / (PERIODIC_POWER_PERIODS * p)))

@@ -182,6 +182,13 @@ def prediction_lines(law, problem, model, iterations: int, *, safeguards=None, t
                      f"({'converges' if a.converges else 'does not converge'})")
         lines.append(f"  ||T||_2 = {a.monotonic_norm:.4g} ({'monotone' if a.monotone else 'not monotone'})")
         notes = a.warnings
+    elif op is None and lifted is not None and hasattr(law, "period_steps"):   # a periodic schedule (polynomial)
+        from masilc.analysis.convergence import periodic_rate
+
+        steps = law.period_steps(state)
+        rate = periodic_rate(lifted, steps, problem.topology.P)
+        lines.append(f"  periodic schedule of {len(steps)} trials: rate rho(Phi)^(1/{len(steps)}) = {rate:.4f} per trial "
+                     f"({'converges' if rate < 1 else 'does not converge'})")
     elif op is None:
         lines.append("  (nonlinear law: no single T; forecast by running the law on the identified model)")
     if lifted is not None:

@@ -7,6 +7,7 @@ the linear laws), :mod:`~masilc.laws.reciprocal` (the paper's law, eqs.
 zero-phase Q-filter), :mod:`~masilc.laws.optimal` (gradient and
 norm-optimal), :mod:`~masilc.laws.constrained` (projection onto the input
 limit), :mod:`~masilc.laws.momentum` (heavy-ball acceleration),
+:mod:`~masilc.laws.polynomial` (step sizes from the spectrum of P),
 :mod:`~masilc.laws.recommend` (gains and laws chosen from data) and
 :mod:`~masilc.laws.auto` (the law ``auto``).
 """
@@ -17,10 +18,11 @@ from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.optimal import GradientLaw, NormOptimalLaw
 from masilc.laws.constrained import ConstrainedLaw
 from masilc.laws.momentum import MomentumLaw
+from masilc.laws.polynomial import PolynomialLaw
 from masilc.laws.auto import AutoLaw
 from masilc.laws.recommend import recommend
 from masilc.laws.adaptive import AdaptiveLaw  # noqa: E402  (registers "adaptive")
 
 __all__ = ["Law", "Schedule", "available_laws", "law_class", "law_from_dict", "make_law", "register_law",
            "ReciprocalIOCPLaw", "PTypeLaw", "PDTypeLaw", "GradientLaw", "NormOptimalLaw", "ConstrainedLaw",
-           "MomentumLaw", "AutoLaw", "recommend"]
+           "MomentumLaw", "PolynomialLaw", "AutoLaw", "recommend"]

@@ -20,7 +20,11 @@ trials.  With an input limit, the constrained (projected) norm-optimal
 law joins; where the spectrum of P is real and positive, the heavy-ball
 acceleration (:mod:`masilc.laws.momentum`) joins with its classical
 weights, and its safety is decided by the same forecast and by the rate
-of its second-order recursion.  The choice over all families is the safe
+of its second-order recursion (computed only for a candidate the forecast
+has not already refused).  The polynomial law (:mod:`masilc.laws.polynomial`:
+step sizes 1/λ_i(P) in a repeating period around norm-optimal ILC) is
+scored over the weight r by the same forecast, and the period's rate
+ρ(Φ)^(1/p) is checked for its fastest safe candidate.  The choice over all families is the safe
 candidate with the fewest predicted trials (ties: the simpler law, in the
 order of ``FAMILIES``).
 
@@ -42,20 +46,21 @@ import numpy as np
 from scipy.linalg import LinAlgError, cholesky
 
 from masilc._threads import blas_threads
-from masilc.analysis.convergence import lifted_error_map, momentum_rate, monotonic_norm
+from masilc.analysis.convergence import lifted_error_map, momentum_rate, monotonic_norm, periodic_rate
 from masilc.analysis.forecast import Forecast, forecast
 from masilc.errors import MasilcError
 from masilc.laws.base import Schedule
 from masilc.laws.constrained import ConstrainedLaw
 from masilc.laws.momentum import MomentumLaw, heavy_ball_parameters
 from masilc.laws.optimal import GradientLaw, NormOptimalLaw
+from masilc.laws.polynomial import PolynomialLaw
 from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 
 __all__ = ["FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "recommend", "estimated_noise"]
 
 #: Law families scored by :func:`recommend`, simplest first.
-FAMILIES = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum")
+FAMILIES = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "polynomial")
 
 _GAINS = tuple(sorted({*np.geomspace(0.05, 4.0, 10), 1.0}))  # γ = 1: the paper's law itself is always scored
 #: Golden-section steps refining the best grid value of each family.
@@ -332,6 +337,9 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
                 c = sc.candidate("momentum", "momentum", mu, law)
                 if c is None:
                     continue
+                if not c.safe:   # already refused by the forecast: the recursion's rate cannot save it
+                    cands.append(c)
+                    continue
                 rate = momentum_rate(G, base.operator(base.init(problem, model), 0), sc.P, mu)
                 if rate >= 1:
                     notes.append(f"momentum on {base.name}: recursion rate {rate:.4g} >= 1, not safe")
@@ -340,6 +348,8 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
             safe = [c for c in cands if c.safe]
             out.append(FamilyRecommendation("momentum", "momentum", None,
                                             min(safe, key=Candidate.score) if safe else None, tuple(cands)))
+    if "polynomial" in families:
+        out.append(_polynomial_family(sc, weight, sigma2, notes))
     everything = [c for f in out for c in f.candidates]
     if not everything:
         raise MasilcError("recommend: no law family could be scored on this model")
@@ -385,6 +395,42 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     return Recommendation(choice=choice, chosen=chosen, families=tuple(out), tolerance=tolerance,
                           iterations=iterations, input_limit=input_limit, noise_std=noise, reason=reason,
                           notes=tuple(notes))
+
+
+def _polynomial_family(sc, weight, sigma2, notes) -> FamilyRecommendation:
+    """Step sizes 1/λ_i(P) around norm-optimal ILC (:mod:`masilc.laws.polynomial`), over the weight r.
+
+    The schedule depends on P alone; each weight r gives K_j and one forecast.
+    A candidate whose forecast passes the initial max|e| or the input limit is
+    not safe (as for every family); the period's rate ρ(Φ)^(1/p) is computed
+    for the fastest safe one only (:func:`masilc.analysis.convergence.periodic_rate`).
+    """
+    law0 = PolynomialLaw()
+    try:
+        schedule = law0.schedule_for(sc.problem)
+    except MasilcError as exc:
+        notes.append(f"polynomial: {exc}")
+        return FamilyRecommendation("polynomial", "weight", None, None, ())
+    cands = []
+    for w in sorted({weight, *(x * sigma2 for x in _WEIGHTS)}):
+        c = sc.candidate("polynomial", "weight", w, PolynomialLaw(base=NormOptimalLaw(weight=w)))
+        if c is not None:
+            cands.append(c)
+    safe = [c for c in cands if c.safe]
+    fastest = min(safe, key=Candidate.score) if safe else None
+    if fastest is not None:
+        law = fastest.law
+        state = law.init(sc.problem, sc.model, safeguards=sc.safeguards)
+        rate = periodic_rate(sc.G, law.period_steps(state), sc.P)
+        notes.append(f"polynomial: {schedule.kind} schedule of period {schedule.period} from the spectrum of P "
+                     f"(gains {', '.join(f'{g:.4g}' for g in schedule.current)}; exact-model transient bound "
+                     f"{schedule.transient:.3g} x the initial max|e|); with r = {fastest.value:.3g} the period's "
+                     f"rate on the identified model is {rate:.3g} per trial")
+        if rate > 1 + 1e-6:   # 1 itself: directions the weight r leaves unlearnt (they stay, they do not grow)
+            notes.append(f"polynomial: periodic rate {rate:.6g} > 1, not safe")
+            fastest = None
+            cands = [dataclasses.replace(c, safe=False) if c is fastest else c for c in cands]
+    return FamilyRecommendation("polynomial", "weight", None, fastest, tuple(cands))
 
 
 def _with_decreasing_gain(law, fc: Forecast, iterations: int):

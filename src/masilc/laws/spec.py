@@ -3,7 +3,7 @@
 ::
 
     [law]
-    kind = "paper"         # paper | p-type | pd-type | gradient | norm-optimal | constrained | momentum | auto
+    kind = "paper"         # paper | p-type | pd-type | gradient | norm-optimal | constrained | momentum | polynomial | auto
     gain = 1.0             # γ > 0 (paper, p-type, pd-type, gradient, norm-optimal)
     schedule = "constant"  # "constant" | "decreasing" | [K numbers >= 0], one per learning update
     k0 = 30.0              # decreasing: γ_k = γ / (1 + k/k0)^power
@@ -11,9 +11,11 @@
     weight = 0.01          # norm-optimal: r >= 0
     filter_pole = 0.0      # p-type, pd-type: zero-phase Q-filter pole in [0, 1)
     d_gain = 0.5           # pd-type: D gain relative to the P gain
-    base = "norm-optimal"  # constrained, momentum: the inner law (its keys in this same table)
+    base = "norm-optimal"  # constrained, momentum, polynomial: the inner law (its keys in this same table)
     limit = 20.0           # constrained, auto: input limit U (default: [safety] input_limit)
     momentum = 0.3         # momentum: μ in [0, 1)
+    max_period = 12        # polynomial: longest period (trials) of steps 1/λ_i(P); beyond it Chebyshev nodes
+    cluster = 1e-3         # polynomial: eigenvalues of P closer than cluster·ρ(P) share a step
     tolerance = 1e-3       # auto: target max |e| (default: the scenario's tolerance)
     families = ["paper", "norm-optimal"]   # auto: the families to choose from (default: all)
 
@@ -43,9 +45,10 @@ LAW_KEYS = {
     "norm-optimal": _LINEAR | {"weight"},
     "constrained": {"base", "limit"},
     "momentum": {"base", "momentum"},
+    "polynomial": {"base", "max_period", "cluster"},
     "auto": {"tolerance", "limit", "families"},
 }
-_WRAPPERS = {"constrained", "momentum"}
+_WRAPPERS = {"constrained", "momentum", "polynomial"}
 
 
 def parse_law(table, *, iterations: int, tolerance: float | None, error: Callable[[str, str], Exception],
@@ -98,6 +101,13 @@ def parse_law(table, *, iterations: int, tolerance: float | None, error: Callabl
             if mu >= 1:
                 raise error("law.momentum", f"must be in [0, 1), got {mu}")
             params["momentum"] = mu
+        if "max_period" in table:
+            period = table["max_period"]
+            if isinstance(period, bool) or not isinstance(period, int) or period < 1:
+                raise error("law.max_period", f"expected an integer >= 1, got {period!r}")
+            params["max_period"] = period
+        if "cluster" in table:
+            params["cluster"] = number(table["cluster"], "law.cluster", nonnegative=True)
         law = _make(kind, error, **params)
     else:
         law = _linear(kind, table, iterations, error, number)
