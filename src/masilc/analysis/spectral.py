@@ -15,8 +15,8 @@ dense M·N × M·N matrix beyond a small size:
 * ρ(T) for a causal law (every G_j K_j lower triangular, e.g. diagonal
   K_j) (:func:`causal_rate`): reordered time-major T is block lower
   triangular with diagonal blocks A_t = I − diag(d(t)) P, d_j(t) =
-  G_j[t,t] K_j[t,t], so ρ(T) = max_t ρ(A_t).  Two reductions make this
-  cheap and keep it exact:
+  G_j[t,t] K_j[t,t], so ρ(T) = max_t ρ(A_t).  Three reductions make this
+  cheap and keep it certain:
 
   1. times t whose d(t) agree to ``rtol`` (relative) share one
      eigenvalue problem.  With exact or noise-free identification
@@ -24,11 +24,19 @@ dense M·N × M·N matrix beyond a small size:
   2. eigenvalues of A_t are those of its diagonal blocks on the strongly
      connected components of the graph of P (a permutation makes A_t
      block triangular, the Frobenius normal form).  A component of one
-     agent gives 1 − d_j P_jj exactly; only cyclic components need an
-     eigenvalue routine (dense up to :data:`DENSE_EIG_LIMIT` agents, on one
-     BLAS thread; beyond it ARPACK's largest-magnitude eigenvalue of the
-     sparse block).
+     agent gives 1 − d_j P_jj exactly; a cyclic component gets a certain
+     interval from :mod:`masilc.analysis.radius` (Collatz–Wielandt bounds
+     of a Perron vector found by power or Noda iteration when the block is
+     nonnegative, the usual case; a dense eigenvalue routine on one BLAS
+     thread up to :data:`DENSE_EIG_LIMIT` agents, and certain bounds beyond
+     it, otherwise);
+  3. the times are not all solved: the Perron vector of one time gives every
+     other time a certain upper bound from one sparse product; times are
+     solved in decreasing order of that bound until it falls within the
+     current interval's width of the upper end, and the rest enter by it.
 
+  :func:`causal_rate_bounds` returns ``lower <= ρ(T) <= upper``;
+  :func:`causal_rate` (and every decision on convergence) uses ``upper``.
   The grouping's error is stated: rows of d within ``rtol`` of their
   representative (default 1e-12, far below identification noise) move
   the eigenvalues by at most κ·rtol·max|d|·‖P‖₂ (Bauer–Fike, κ the
@@ -44,7 +52,7 @@ from masilc._validation import as_float_array, check_shape
 from masilc.errors import MasilcError
 
 __all__ = ["DENSE_NORM_LIMIT", "DENSE_EIG_LIMIT", "is_band", "lifted_apply", "lifted_diagonal",
-           "error_map_operator", "norm2", "causal_rate", "diagonal_products"]
+           "error_map_operator", "norm2", "causal_rate", "causal_rate_bounds", "diagonal_products"]
 
 #: Up to this many rows M·N, ‖T‖₂ is one dense SVD.
 DENSE_NORM_LIMIT = 400
@@ -171,45 +179,31 @@ def norm2(lifted, gains, P, *, tol: float = 1e-10, dense_limit: int | None = Non
         return float(s[0])
 
 
-def _group_rows(d: np.ndarray, rtol: float) -> list[int]:
-    """Representatives of the rows of ``d (N, M)``: each row is within rtol·max|d| of one."""
+def _group_rows(d: np.ndarray, rtol: float, recent: int = 8) -> list[int]:
+    """Representatives of the rows of ``d (N, M)``: each row within rtol·max|d| of one.
+
+    A row is compared with the ``recent`` latest representatives only (O(N·recent·M));
+    equal rows (exact or noise-free identification) always share one.
+    """
     scale = max(float(np.abs(d).max()), np.finfo(float).tiny)
     reps: list[int] = []
-    stack = np.empty((0, d.shape[1]))
     for t in range(d.shape[0]):
-        if stack.shape[0] and np.min(np.abs(stack - d[t]).max(axis=1)) <= rtol * scale:
+        near = reps[-recent:]
+        if near and np.min(np.abs(d[near] - d[t]).max(axis=1)) <= rtol * scale:
             continue
         reps.append(t)
-        stack = np.vstack([stack, d[t]])
     return reps
 
 
 def _components(Ps):
     """Strongly connected components of the graph of P: list of index arrays."""
-    from scipy.sparse.csgraph import connected_components
+    from masilc.analysis.radius import strong_components
 
-    n, labels = connected_components(Ps, directed=True, connection="strong")
-    order = np.argsort(labels, kind="stable")
-    bounds = np.searchsorted(labels[order], np.arange(n + 1))
-    return [order[bounds[i]:bounds[i + 1]] for i in range(n)]
+    return strong_components(Ps)
 
 
-def _block_radius(Ps_block, r_block) -> float:
-    """ρ(I − diag(r) P_C) of one strongly connected block."""
-    m = r_block.shape[0]
-    if m <= DENSE_EIG_LIMIT:
-        A = np.eye(m) - r_block[:, None] * Ps_block.toarray()
-        return float(np.max(np.abs(np.linalg.eigvals(A))))
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import eigs
-
-    A = sp.eye_array(m) - sp.diags_array(r_block) @ Ps_block
-    v0 = np.random.default_rng(0).standard_normal(m)
-    return float(np.max(np.abs(eigs(A, k=1, which="LM", v0=v0, return_eigenvectors=False))))
-
-
-def causal_rate(d, P, *, rtol: float = 1e-12) -> float:
-    """ρ(T) = max_t ρ(I − diag(d(t)) P) for a causal law (see the module doc).
+def causal_rate_bounds(d, P, *, rtol: float = 1e-12):
+    """Certain bounds on ρ(T) = max_t ρ(I − diag(d(t)) P) for a causal law (see the module doc).
 
     Parameters
     ----------
@@ -217,8 +211,18 @@ def causal_rate(d, P, *, rtol: float = 1e-12) -> float:
         d_j(t) = G_j[t, t] K_j[t, t] (:func:`diagonal_products`).
     P : ndarray or scipy.sparse matrix, shape (M, M)
     rtol : float
-        Times whose d(t) agree to rtol·max|d| share one eigenvalue problem.
+        Times whose d(t) agree to rtol·max|d| share one eigenvalue problem,
+        and the relative width at which each block's interval stops shrinking.
+
+    Returns
+    -------
+    masilc.analysis.radius.Bounds
+        ``lower <= ρ(T) <= upper``; decisions (convergence) use ``upper``.
     """
+    import scipy.sparse as sp
+
+    from masilc.analysis.radius import Bounds, block_bounds, quick_upper
+
     d = as_float_array(d, "d", ndim=2)
     M, N = d.shape
     Ps = _sparse_P(P)
@@ -231,12 +235,50 @@ def causal_rate(d, P, *, rtol: float = 1e-12) -> float:
     single = np.array([c[0] for c in comps if c.size == 1], dtype=int)
     cyclic = [c for c in comps if c.size > 1]
     pdiag = Ps.diagonal()
-    best = 0.0
+    lo = up = 0.0
+    methods, steps = set(), 0
+    if single.size:
+        vals = np.abs(1.0 - rows[np.ix_(reps, single)] * pdiag[single])
+        lo = up = float(vals.max())
+        methods.add("exact")
     with blas_threads():
-        for t in reps:
-            r = rows[t]
-            if single.size:
-                best = max(best, float(np.max(np.abs(1.0 - r[single] * pdiag[single]))))
-            for c in cyclic:
-                best = max(best, _block_radius(Ps[c][:, c], r[c]))
-    return best
+        for c in cyclic:
+            Pc = Ps[c][:, c].tocsr()
+            eye = sp.eye_array(c.size, format="csr")
+
+            def block(t):
+                return (eye - sp.diags_array(rows[t, c]) @ Pc).tocsr()
+
+            b, state = block_bounds(block(reps[0]), rtol=rtol, dense_limit=DENSE_EIG_LIMIT)
+            lo, up = max(lo, b.lower), max(up, b.upper)
+            methods.add(b.method)
+            steps += b.iterations
+            rest = reps[1:]
+            quick = np.array([quick_upper(block(t), state) for t in rest])   # one product each
+            top_t, top_up = reps[0], b.upper
+            rest_up = 0.0
+            for i in np.argsort(-quick, kind="stable"):
+                if quick[i] <= up + max(up - lo, rtol * up):
+                    # this time and every later one: its one-product bound is within the
+                    # interval's width of the upper end, so it enters by that bound
+                    rest_up = quick[i]
+                    break
+                b, new = block_bounds(block(rest[i]), rtol=rtol, warm=state, dense_limit=DENSE_EIG_LIMIT,
+                                      lower=False)
+                state = new or state
+                lo, up = max(lo, b.lower), max(up, b.upper)
+                if b.upper > top_up:
+                    top_t, top_up = rest[i], b.upper
+                methods.add(b.method)
+                steps += b.iterations
+            if top_t != reps[0]:              # the lower end at the time of the largest upper end
+                b, _ = block_bounds(block(top_t), rtol=rtol, warm=state, dense_limit=DENSE_EIG_LIMIT)
+                lo = max(lo, b.lower)
+                steps += b.iterations
+            up = max(up, rest_up)
+    return Bounds(float(min(lo, up)), float(up), "+".join(sorted(methods)) or "exact", steps)
+
+
+def causal_rate(d, P, *, rtol: float = 1e-12) -> float:
+    """ρ(T) = max_t ρ(I − diag(d(t)) P) for a causal law: the upper end of :func:`causal_rate_bounds`."""
+    return causal_rate_bounds(d, P, rtol=rtol).upper

@@ -24,8 +24,8 @@ from masilc.errors import AssumptionError, MasilcError
 
 __all__ = ["Topology"]
 
-#: Up to this many agents, norms and spectra are computed densely.
-DENSE_LIMIT = 2000
+#: Up to this many agents, norms and spectra are computed densely (beyond: certain sparse bounds).
+DENSE_LIMIT = 200
 
 
 def _as_sparse(matrix, name: str) -> sp.csr_array:
@@ -201,25 +201,42 @@ class Topology:
 
     @property
     def rho(self) -> float:
-        """The paper's ρ = ‖I − P‖₂ (Theorem 2: sufficient for convergence if < 1)."""
-        if self.n_agents <= DENSE_LIMIT:
-            with blas_threads():
-                return float(np.linalg.norm(np.eye(self.n_agents) - self.P, 2))
-        from scipy.sparse.linalg import svds
+        """The paper's ρ = ‖I − P‖₂ (Theorem 2: sufficient for convergence if < 1).
 
-        op = sp.eye_array(self.n_agents) - self.P_sparse
-        return float(svds(op, k=1, return_singular_vectors=False, random_state=0)[0])
+        Dense up to :data:`DENSE_LIMIT` agents; beyond, the upper end of
+        :meth:`rho_bounds` (a certain upper bound, so ``rho < 1`` never
+        claims the paper's condition on an estimate below the truth).
+        """
+        return self.rho_bounds().upper
 
     @property
     def spectral_radius(self) -> float:
-        """Spectral radius of I − P: the exact asymptotic rate when ĝ equals the true IOCP."""
+        """Spectral radius of I − P: the exact asymptotic rate when ĝ equals the true IOCP.
+
+        Dense up to :data:`DENSE_LIMIT` agents; beyond, the upper end of
+        :meth:`spectral_radius_bounds`.
+        """
+        return self.spectral_radius_bounds().upper
+
+    def rho_bounds(self, *, rtol: float = 1e-12):
+        """``lower <= ‖I − P‖₂ <= upper`` (:func:`masilc.analysis.radius.norm2_bounds`; dense: [v, v])."""
+        from masilc.analysis.radius import Bounds, norm2_bounds
+
         if self.n_agents <= DENSE_LIMIT:
             with blas_threads():
-                return float(np.max(np.abs(np.linalg.eigvals(np.eye(self.n_agents) - self.P))))
-        from scipy.sparse.linalg import eigs
+                v = float(np.linalg.norm(np.eye(self.n_agents) - self.P, 2))
+            return Bounds(v, v, "dense")
+        return norm2_bounds(sp.eye_array(self.n_agents) - self.P_sparse, rtol=rtol)
 
-        op = sp.eye_array(self.n_agents) - self.P_sparse
-        return float(np.abs(eigs(op, k=1, which="LM", return_eigenvectors=False)[0]))
+    def spectral_radius_bounds(self, *, rtol: float = 1e-12):
+        """``lower <= ρ(I − P) <= upper`` (:func:`masilc.analysis.radius.radius_bounds`; dense: [v, v])."""
+        from masilc.analysis.radius import Bounds, radius_bounds
+
+        if self.n_agents <= DENSE_LIMIT:
+            with blas_threads():
+                v = float(np.max(np.abs(np.linalg.eigvals(np.eye(self.n_agents) - self.P))))
+            return Bounds(v, v, "dense")
+        return radius_bounds(sp.eye_array(self.n_agents) - self.P_sparse, rtol=rtol)
 
     def __repr__(self) -> str:
         return f"Topology(M={self.n_agents}, pinned={np.flatnonzero(self._s).tolist()})"
