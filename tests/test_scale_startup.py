@@ -14,8 +14,12 @@ from masilc._threads import blas_thread_cap, blas_threads
 HEAVY = ("scipy.signal", "scipy.stats", "matplotlib", "numba", "dask", "distributed", "pyarrow", "plotly")
 
 
-def heavy_modules_after(code: str) -> list[str]:
-    probe = code + f"\nimport sys\nprint(','.join(m for m in {HEAVY!r} if m in sys.modules))"
+#: Not needed to load a scenario or check a small one (~0.25 s of imports between them).
+SOLVERS = ("scipy.optimize", "scipy.linalg")
+
+
+def heavy_modules_after(code: str, heavy=HEAVY) -> list[str]:
+    probe = code + f"\nimport sys\nprint(','.join(m for m in {tuple(heavy)!r} if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     return [m for m in out.stdout.strip().splitlines()[-1].split(",") if m] if out.stdout.strip() else []
 
@@ -30,6 +34,20 @@ def test_version_and_check_are_light():
             "    try:\n        main(['--version'])\n    except SystemExit:\n        pass\n"
             "    assert main(['check', 'example2']) == 0\n")
     assert heavy_modules_after(code) == []
+
+
+def test_scenario_loading_and_check_import_no_solver():
+    # the laws' solvers (least squares, Cholesky) are imported by the step that uses them
+    assert heavy_modules_after("import masilc.scenario", SOLVERS) == []
+    code = ("import contextlib, io\nfrom masilc.cli import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    assert main(['check', 'example1']) == 0\n")
+    assert heavy_modules_after(code, HEAVY + SOLVERS) == []
+    # and the path that needs one still gets it
+    code = ("import numpy as np\nfrom masilc.laws.optimal import NormOptimalLaw\n"
+            "K = NormOptimalLaw(weight=1.0).build(None, np.eye(3)[None])\n"
+            "assert np.allclose(K[0], np.eye(3) / 2)\n")
+    assert heavy_modules_after(code, ("scipy.linalg",)) == ["scipy.linalg"]
 
 
 def test_every_public_name_resolves():

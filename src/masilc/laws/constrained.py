@@ -26,7 +26,6 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import lsq_linear
 
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
@@ -116,6 +115,8 @@ class ConstrainedLaw(Law):
         target = np.concatenate([self.base.gain_at(k) * np.asarray(xi_j, dtype=float), np.zeros(N)])
         lower, upper = -U - u_j, U - u_j
         lower, upper = np.minimum(lower, 0.0), np.maximum(upper, 0.0)  # u_j itself is within ±U
+        from scipy.optimize import lsq_linear   # here: scipy.optimize costs ~0.1 s to import
+
         sol = lsq_linear(A, target, bounds=(lower, upper), method="bvls" if N <= 400 else "trf",
                          tol=1e-12, lsq_solver="exact")
         return np.clip(u_j + sol.x, -U, U), agent_state

@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import LinAlgError, cho_factor, cho_solve
+from numpy.linalg import LinAlgError   # the class scipy.linalg raises
 
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
@@ -82,6 +82,8 @@ class NormOptimalLaw(LinearLaw):
         object.__setattr__(self, "weight", finite_real(self.weight, f"law {self.name!r} weight", nonnegative=True))
 
     def build(self, problem, part) -> np.ndarray:
+        from scipy.linalg import cho_factor, cho_solve   # here: not needed to load a scenario
+
         G = part
         M, N, _ = G.shape
         K = np.empty_like(G)

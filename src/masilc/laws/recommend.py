@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scipy.linalg import LinAlgError, cholesky
+from numpy.linalg import LinAlgError   # the class scipy.linalg raises
 
 from masilc._threads import blas_threads
 from masilc.analysis.convergence import lifted_error_map, momentum_rate, monotonic_norm, periodic_rate
@@ -148,6 +148,8 @@ def estimated_noise(model) -> float | None:
 
 def _monotone(G, K, P) -> bool:
     """‖T‖₂ < 1, decided by a Cholesky factorisation of I − TᵀT (cheaper than an SVD)."""
+    from scipy.linalg import cholesky   # here: not needed to load a scenario
+
     T = lifted_error_map(G, K, P)
     try:
         cholesky(np.eye(T.shape[0]) - T.T @ T, lower=True)
