@@ -221,7 +221,7 @@ def throughput(args) -> None:
             times = []
             for _ in range(args.repeat):
                 t0 = time.perf_counter()
-                Y = plant.noise_free_outputs(U)
+                Y = np.ascontiguousarray(plant.noise_free_outputs(U))   # a (B, M, N) array, as used
                 times.append(time.perf_counter() - t0)
             med = statistics.median(times)
             rows.append((plant.backend, B, med, B * M * N / med))

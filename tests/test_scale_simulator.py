@@ -66,19 +66,40 @@ def test_batch_equals_trial_by_trial(backend):
         np.testing.assert_array_equal(plant.noise_free_outputs(U[k]), batch[k])
 
 
-def test_numpy_blocks_over_trials_equal_one_block(monkeypatch, helpers):
-    """The numpy path cuts a batch into blocks of trials; the cut does not change a number."""
+@pytest.mark.parametrize("block, min_agents, steps", [(7, 1, 4), (4, 2, 1), (1, 1, 15), (3, 3, 6), (100, 50, 2)])
+def test_numpy_blocks_equal_one_block(monkeypatch, helpers, block, min_agents, steps):
+    """The numpy path cuts a batch into (trials x agents) blocks and time into chunks;
+    no cut changes a number."""
     from masilc.system import simulator
 
     rng = np.random.default_rng(6)
     N = 15
-    agents = random_agents(rng, [3, 3, 1], N)
-    U = rng.standard_normal((11, 3, N))
+    agents = random_agents(rng, [3, 3, 1, 3, 2, 3, 3], N)
+    U = rng.standard_normal((11, len(agents), N))
     plant = MultiAgentSystem(agents, N, backend="numpy")
     whole = plant.noise_free_outputs(U)
-    monkeypatch.setattr(simulator, "_BLOCK", 7)   # 2 trials per block, the last one short
-    np.testing.assert_array_equal(plant.noise_free_outputs(U), whole)
+    assert whole.flags.c_contiguous
+    monkeypatch.setattr(simulator, "_BLOCK", block)
+    monkeypatch.setattr(simulator, "_MIN_AGENTS", min_agents)
+    monkeypatch.setattr(simulator, "_STEPS", steps)
+    cut = plant.noise_free_outputs(U)
+    assert cut.flags.c_contiguous
+    np.testing.assert_array_equal(cut, whole)
+    for k in (0, 5, 10):   # one trial at a time: blocks of agents only
+        np.testing.assert_array_equal(plant.noise_free_outputs(U[k]), whole[k])
     np.testing.assert_allclose(whole, loop_reference(helpers, agents, N, U), rtol=0, atol=1e-12)
+
+
+def test_numpy_block_shape_covers_the_batch(monkeypatch):
+    from masilc.system import simulator
+
+    monkeypatch.setattr(simulator, "_BLOCK", 64)
+    monkeypatch.setattr(simulator, "_MIN_AGENTS", 8)
+    assert simulator._block_shape(1, 1000) == (64, 1)      # one trial: agents only
+    assert simulator._block_shape(4, 1000) == (16, 4)      # the whole batch, fewer agents
+    assert simulator._block_shape(32, 1000) == (8, 8)      # at least 8 agents: trials cut
+    assert simulator._block_shape(32, 5) == (5, 12)        # a small group: all its agents
+    assert simulator._block_shape(1000, 1) == (1, 64)
 
 
 def test_auto_falls_back_to_numpy_without_numba(monkeypatch, ex1):

@@ -31,8 +31,21 @@ from masilc.system.noise import NoiseModel, NoNoise
 __all__ = ["MultiAgentSystem", "BACKENDS"]
 
 BACKENDS = ("auto", "numba", "numpy")
-#: Elements of one (trials x agents) block of the numpy path.
-_BLOCK = 8192
+#: Elements of one (trials x agents) block of the numpy path: a (b, m') float array is
+#: 128 KiB, and the ~8 of them a time step touches fit a core's L2 cache (2 MiB here).
+_BLOCK = 16384
+#: Fewest agents of a block (when the group has them): coefficient rows of >= 8 KiB
+#: stay contiguous runs that the prefetcher follows; more trials are cut instead.
+_MIN_AGENTS = 1024
+#: Time steps of one input/output chunk of the numpy path.
+_STEPS = 32
+
+
+def _block_shape(B: int, m: int) -> tuple[int, int]:
+    """Agents and trials of one numpy block: about ``_BLOCK`` elements, as many
+    agents as the batch allows but at least ``_MIN_AGENTS`` (or all m)."""
+    agents = min(m, max(_MIN_AGENTS, _BLOCK // B))
+    return agents, max(1, min(B, _BLOCK // agents))
 
 
 class _Group:
@@ -67,46 +80,64 @@ class _Group:
     def simulate_numpy(self, u: np.ndarray) -> np.ndarray:
         """The reference path: a loop over time of in-place ufuncs on ``(b, m')`` blocks.
 
-        The trials are cut into blocks of about ``_BLOCK`` elements (at
-        least one trial) so that the working set of a time step stays in
-        cache: a batch then costs per agent-step what one trial costs.
+        The (trials x agents) plane is cut into blocks of about ``_BLOCK``
+        elements (:func:`_block_shape`): all B trials of ``_BLOCK // B``
+        agents while that is at least ``_MIN_AGENTS``, else fewer trials of
+        ``_MIN_AGENTS`` agents.  A block's state stays in cache through a
+        time step, and each coefficient is read from memory once per block of
+        trials rather than once per trial, so a batch costs per agent-step no
+        more than one trial.  Every output is computed by the same operations
+        in the same order whatever the blocks: the numbers do not depend on
+        them.  The result is C-contiguous ``(B, m, N)``.
         """
         if self._time_major is None:
             self._time_major = np.ascontiguousarray(self.coef.transpose(1, 2, 0))  # (N, nn+2n, m)
         B, m, N = u.shape
-        ut = np.ascontiguousarray(u.transpose(2, 0, 1))            # (N, B, m)
-        y = np.empty((N, B, m))
-        bc = max(1, min(B, _BLOCK // m))
+        y = np.empty((B, m, N))
+        ma, bt = _block_shape(B, m)
         C = self._time_major
-        x0 = self.x0.T[:, None, :]
-        for k0 in range(0, B, bc):
-            y[:, k0:k0 + bc] = self._block(C, x0, ut[:, k0:k0 + bc])
-        return y.transpose(1, 2, 0)
+        x0 = self.x0.T[:, None, :]                                 # (n, 1, m)
+        for a0 in range(0, m, ma):
+            a = slice(a0, a0 + ma)
+            for k0 in range(0, B, bt):
+                k = slice(k0, k0 + bt)
+                self._block(C[:, :, a], x0[:, :, a], u[k, a], y[k, a])
+        return y
 
-    def _block(self, C: np.ndarray, x0: np.ndarray, ut: np.ndarray) -> np.ndarray:
-        """C (N, nn+2n, m'), x0 (n, 1, m'), ut (N, b, m') -> y (N, b, m')."""
+    def _block(self, C: np.ndarray, x0: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
+        """C (N, nn+2n, m'), x0 (n, 1, m'), u (b, m', N) -> y (b, m', N), in place.
+
+        Time runs in chunks of ``_STEPS``; each chunk's inputs and outputs are
+        turned time-major ``(steps, b, m')`` and back in one small copy that
+        stays in cache.
+        """
         n, nn = self.n, self.n * self.n
-        N, B, m = ut.shape
+        B, m, N = u.shape
         x = np.empty((n, B, m))
         x[:] = x0
         xn = np.empty_like(x)
         tmp = np.empty((B, m))
-        y = np.empty((N, B, m))
-        for t in range(N):
-            # x(t+1) = A(t) x(t) + b(t) u(t);  y(t+1) = c(t+1) x(t+1)
-            row = C[t]
-            for i in range(n):
-                np.multiply(row[nn + i], ut[t], out=xn[i])
-                for l in range(n):
-                    np.multiply(row[i * n + l], x[l], out=tmp)
-                    xn[i] += tmp
-            x, xn = xn, x
-            yt = y[t]
-            np.multiply(row[nn + n], x[0], out=yt)
-            for i in range(1, n):
-                np.multiply(row[nn + n + i], x[i], out=tmp)
-                yt += tmp
-        return y
+        T = min(N, _STEPS)
+        ut = np.empty((T, B, m))
+        yc = np.empty((T, B, m))
+        for t0 in range(0, N, T):
+            steps = min(T, N - t0)
+            ut[:steps] = u[:, :, t0:t0 + steps].transpose(2, 0, 1)
+            for s in range(steps):
+                # x(t+1) = A(t) x(t) + b(t) u(t);  y(t+1) = c(t+1) x(t+1)
+                row = C[t0 + s]
+                for i in range(n):
+                    np.multiply(row[nn + i], ut[s], out=xn[i])
+                    for l in range(n):
+                        np.multiply(row[i * n + l], x[l], out=tmp)
+                        xn[i] += tmp
+                x, xn = xn, x
+                yt = yc[s]
+                np.multiply(row[nn + n], x[0], out=yt)
+                for i in range(1, n):
+                    np.multiply(row[nn + n + i], x[i], out=tmp)
+                    yt += tmp
+            y[:, :, t0:t0 + steps] = yc[:steps].transpose(1, 2, 0)
 
 
 class MultiAgentSystem:
