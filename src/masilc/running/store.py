@@ -66,6 +66,9 @@ class SignalStore:
         self.K = int(iterations)
         self.keep = check_keep(keep)
         self._mem: dict[str, dict[int, np.ndarray]] = {name: {} for name in SIGNALS}
+        # keep="all": one (K+1, M, N) array per signal, filled in place (pages are
+        # committed as iterations arrive), so the history needs no second copy
+        self._all: dict[str, np.ndarray] = {}
         self._sum: dict[str, list] = {"error_max": [], "error_norm": [], "true_error_max": [], "true_error_norm": []}
         self.count = 0
         self.stream = None if stream is None else Path(stream)
@@ -99,7 +102,11 @@ class SignalStore:
                                               shape=(self.K + 1, self.M, self.N))
                 self._maps[name] = m
             m[k] = value
-        if self.keep != "none":
+        if self.keep == "all":
+            if name not in self._all:
+                self._all[name] = np.empty((self.K + 1, self.M, self.N))
+            self._all[name][k] = value
+        elif self.keep != "none":
             self._mem[name][k] = np.array(value, dtype=float, copy=True)
 
     def append(self, u: np.ndarray, y: np.ndarray, xi: np.ndarray) -> int:
@@ -135,6 +142,8 @@ class SignalStore:
     # -- reading back -----------------------------------------------------
     def kept_iterations(self) -> np.ndarray:
         """Indices k whose signals are held in memory."""
+        if self.keep == "all":
+            return np.arange(self.count)
         return np.array(sorted(self._mem["inputs"]), dtype=int)
 
     def signals(self, name: str) -> np.ndarray | None:
@@ -144,6 +153,8 @@ class SignalStore:
         ks = self.kept_iterations()
         if not ks.size:
             return np.empty((0, self.M, self.N))
+        if self.keep == "all":   # iterations 0..count-1, a view of the filled part
+            return self._all[name][:ks.size]
         return np.stack([self._mem[name][int(k)] for k in ks])
 
     def summary(self) -> dict:
