@@ -27,8 +27,8 @@ from masilc.errors import IdentificationError, MasilcError
 from masilc.identification.diagnostics import NoiseProbe, diagnose
 from masilc.system.plant import Plant, run_trials
 
-__all__ = ["IdentificationPlan", "IdentificationResult", "IdentificationAccumulator", "LiftedBand", "plan_identification",
-           "estimate_iocp", "identify", "batch_size", "trial_bytes"]
+__all__ = ["IdentificationPlan", "IdentificationResult", "IdentificationAccumulator", "LiftedBand", "band_length",
+           "plan_identification", "estimate_iocp", "identify", "batch_size", "trial_bytes"]
 
 
 @dataclass(frozen=True)
@@ -227,68 +227,117 @@ def _check_assumption2(iocp, scale, lo, hi, Q, zero_tolerance):
             )
 
 
+def band_length(lag: int, horizon: int) -> int:
+    """Entries of one agent's band of lag w over N samples: (w+1)·N − w(w+1)/2."""
+    return (lag + 1) * horizon - lag * (lag + 1) // 2
+
+
 class LiftedBand:
     """The identified Ĝ_j kept as a band: the entries of lag ``0 <= t − s <= w``.
+
+    Stored packed (Ĝ is causal, eq. 2.1: nothing above the diagonal is
+    kept, nor the corner past t = N − 1): lag d's N − d entries
+    ``Ĝ_j[s + d, s]``, s = 0..N−d−1, one after the other, d = 0..w, in
+    :attr:`packed` ``(M, (w+1)·N − w(w+1)/2)``.
 
     Parameters
     ----------
     data : ndarray, shape (M, w+1, N)
-        ``data[j, d, s] = Ĝ_j[s + d, s]`` (zero where s + d >= N).
+        ``data[j, d, s] = Ĝ_j[s + d, s]``; entries with s + d >= N are ignored.
 
     Notes
     -----
-    Memory M·N·(w+1) floats instead of M·N².  Analysis on a band treats the
-    entries beyond the lag as zero, so its figures are those of Ĝ with the
-    Markov parameters of lag > w dropped (exact when they vanish).
+    Memory M·((w+1)·N − w(w+1)/2) floats instead of M·N².  Analysis on a
+    band treats the entries beyond the lag as zero, so its figures are
+    those of Ĝ with the Markov parameters of lag > w dropped (exact when
+    they vanish).
     """
 
     def __init__(self, data: np.ndarray):
         data = np.asarray(data, dtype=float)
         if data.ndim != 3 or data.shape[1] < 1 or data.shape[1] > data.shape[2]:
             raise MasilcError(f"band: expected shape (M, w+1, N) with 0 <= w < N, got {data.shape}")
-        self.data = data
+        M, w1, N = data.shape
+        packed = np.empty((M, band_length(w1 - 1, N)))
+        self._set(packed, w1 - 1, N)
+        for d in range(w1):
+            self.lag_entries(d)[:] = data[:, d, :N - d]
+
+    @classmethod
+    def from_packed(cls, packed: np.ndarray, horizon: int) -> "LiftedBand":
+        """A band from its :attr:`packed` entries ``(M, L)`` (not copied); the lag follows from L and N."""
+        packed = np.asarray(packed, dtype=float)
+        N = positive_int(horizon, "horizon N")
+        lengths = np.cumsum(N - np.arange(N))           # band_length(w, N) for w = 0..N-1
+        L = packed.shape[1] if packed.ndim == 2 else -1
+        w = int(np.searchsorted(lengths, L))
+        if packed.ndim != 2 or w >= N or lengths[w] != L:
+            raise MasilcError(f"band: expected packed entries (M, (w+1)·N − w(w+1)/2) with N = {N}, "
+                              f"got shape {packed.shape}")
+        band = cls.__new__(cls)
+        band._set(packed, w, N)
+        return band
+
+    def _set(self, packed: np.ndarray, lag: int, horizon: int) -> None:
+        self.packed = packed
+        self._lag, self._n = lag, horizon
+        d = np.arange(lag + 2)
+        self._offsets = d * horizon - d * (d - 1) // 2   # where lag d starts
+
+    def lag_entries(self, d: int) -> np.ndarray:
+        """``Ĝ_j[s + d, s]`` for s = 0..N−d−1, ``(M, N − d)`` (a view)."""
+        return self.packed[:, self._offsets[d]:self._offsets[d + 1]]
 
     @property
     def lag(self) -> int:
         """w, the largest lag t − s kept."""
-        return self.data.shape[1] - 1
+        return self._lag
 
     @property
     def shape(self) -> tuple[int, int, int]:
-        M, _, N = self.data.shape
-        return (M, N, N)
+        return (self.packed.shape[0], self._n, self._n)
+
+    @property
+    def data(self) -> np.ndarray:
+        """The band as ``(M, w+1, N)``, ``data[j, d, s] = Ĝ_j[s + d, s]``, zero where s + d >= N (a new array)."""
+        M, N, _ = self.shape
+        out = np.zeros((M, self._lag + 1, N))
+        for d in range(self._lag + 1):
+            out[:, d, :N - d] = self.lag_entries(d)
+        return out
 
     def diagonal(self) -> np.ndarray:
         """ĝ_j(t) = Ĝ_j[t, t], ``(M, N)``."""
-        return self.data[:, 0, :]
+        return self.lag_entries(0)
 
     def to_dense(self) -> np.ndarray:
         """Ĝ_j with zeros beyond the lag, ``(M, N, N)`` (for small sizes)."""
-        M, w1, N = self.data.shape
+        M, N, _ = self.shape
         G = np.zeros((M, N, N))
-        for d in range(w1):
+        for d in range(self._lag + 1):
             s = np.arange(N - d)
-            G[:, s + d, s] = self.data[:, d, :N - d]
+            G[:, s + d, s] = self.lag_entries(d)
         return G
 
     def matvec(self, x: np.ndarray) -> np.ndarray:
         """``Ĝ_j x_j`` for every agent: x ``(M, N)`` -> ``(M, N)``."""
-        out = self.data[:, 0, :] * x
+        out = self.lag_entries(0) * x
         N = x.shape[1]
-        for d in range(1, self.data.shape[1]):
-            out[:, d:] += self.data[:, d, :N - d] * x[:, :N - d]
+        for d in range(1, self._lag + 1):
+            out[:, d:] += self.lag_entries(d) * x[:, :N - d]
         return out
 
     def rmatvec(self, y: np.ndarray) -> np.ndarray:
         """``Ĝ_jᵀ y_j`` for every agent: y ``(M, N)`` -> ``(M, N)``."""
-        out = self.data[:, 0, :] * y
+        out = self.lag_entries(0) * y
         N = y.shape[1]
-        for d in range(1, self.data.shape[1]):
-            out[:, :N - d] += self.data[:, d, :N - d] * y[:, d:]
+        for d in range(1, self._lag + 1):
+            out[:, :N - d] += self.lag_entries(d) * y[:, d:]
         return out
 
     def __eq__(self, other) -> bool:
-        return isinstance(other, LiftedBand) and np.array_equal(self.data, other.data)
+        return (isinstance(other, LiftedBand) and self.shape == other.shape and self.lag == other.lag
+                and np.array_equal(self.packed, other.packed))
 
     def __repr__(self) -> str:
         M, N, _ = self.shape
@@ -325,7 +374,8 @@ class IdentificationAccumulator:
       variance by Welford's update, and their running min and max for the
       sign check of Assumption 2;
     * Ĝ_j as chosen by ``lifted``: "full" (M·N² floats), a lag w (the band
-      ``0 <= t − s <= w``, M·N·(w+1) floats, a :class:`LiftedBand`), "none",
+      ``0 <= t − s <= w``, a packed :class:`LiftedBand` of at most M·N·(w+1)
+      floats), "none",
       or "auto": full when M·N²·8 bytes fit half of ``memory``, else the
       widest band that does.
 
@@ -371,8 +421,8 @@ class IdentificationAccumulator:
             self._hi = np.full((M, N), -np.inf)
         if self.kept == "full":
             self._sum = np.zeros((M, N, N))                   # [j, t, s]: Σ_q y^q_{j,s}(t+1)
-        elif self.kept != "none":
-            self._sum = np.zeros((M, self.kept + 1, N))       # [j, d, s]: Σ_q y^q_{j,s}(s+d+1)
+        elif self.kept != "none":                            # lag d, entry s: Σ_q y^q_{j,s}(s+d+1)
+            self._sum = LiftedBand.from_packed(np.zeros((M, band_length(self.kept, N))), N)
         else:
             self._sum = None
         self._scale = np.zeros(M)                           # max over trials of |Δy|/δ (no full Ĝ)
@@ -475,14 +525,13 @@ class IdentificationAccumulator:
             np.maximum(self._scale, np.abs(Y[k, :, s:] - self._base[:, s:]).max(axis=1) / plan.delta[:, s],
                        out=self._scale)
         if self.kept != "none":
-            # the windows y_s(s+1 .. s+w+1) of the block's trials, side by side, then one addition
-            w1 = self.kept + 1
-            W = np.zeros((Y.shape[1], n, w1))
-            for k in range(n):
-                s = s0 + k
-                m = min(w1, N - s)
-                W[:, k, :m] = Y[k, :, s:s + m]
-            self._sum[:, :, s0:s0 + n] += W.transpose(0, 2, 1)
+            # lag d of trial s is y_s(s+d+1): for the block's trials, one addition per lag
+            for d in range(self.kept + 1):
+                m = min(n, N - d - s0)                           # trials s with s + d < N
+                if m <= 0:
+                    break
+                k = np.arange(m)
+                self._sum.lag_entries(d)[:, s0:s0 + m] += Y[k, :, s0 + d + k].T
 
     # -- the estimate --------------------------------------------------------
     def result(self) -> IdentificationResult:
@@ -509,14 +558,13 @@ class IdentificationAccumulator:
         else:
             scale = self._scale
             if self.kept != "none":
-                band = self._sum
+                lifted = self._sum
                 self._sum = None
-                band /= Q
-                for dd in range(band.shape[1]):
-                    band[:, dd, :N - dd] -= base_mean[:, dd:]
-                    band[:, dd, N - dd:] = 0.0
-                band /= plan.delta[:, None, :]
-                lifted = LiftedBand(band)
+                for dd in range(lifted.lag + 1):   # Ĝ_j[s+d, s] = (mean y_s(s+d+1) − mean y_0(s+d+1)) / δ_{j,s}
+                    entries = lifted.lag_entries(dd)
+                    entries /= Q
+                    entries -= base_mean[:, dd:]
+                    entries /= plan.delta[:, :N - dd]
         if self.keep_experiments:
             experiments = self._experiments
             iocp = experiments.mean(axis=0)

@@ -135,7 +135,7 @@ class History:
             if ident.experiments is not None:
                 arrays["iocp_experiments"] = ident.experiments
             if isinstance(ident.lifted, LiftedBand):
-                arrays["iocp_lifted_band"] = ident.lifted.data
+                arrays["iocp_lifted_packed"] = ident.lifted.packed
             elif ident.lifted is not None:
                 arrays["iocp_lifted"] = ident.lifted
         if self.summary is not None:
@@ -183,8 +183,10 @@ class History:
                 ident = NoIdentification(n_agents=arrays["inputs"].shape[1], horizon=arrays["inputs"].shape[2])
             else:
                 lifted = arrays.get("iocp_lifted")
-                if "iocp_lifted_band" in arrays:
+                if "iocp_lifted_band" in arrays:      # a band saved whole, (M, w+1, N)
                     lifted = LiftedBand(arrays["iocp_lifted_band"])
+                if "iocp_lifted_packed" in arrays:    # a band saved packed (LiftedBand.packed)
+                    lifted = LiftedBand.from_packed(arrays["iocp_lifted_packed"], arrays["inputs"].shape[2])
                 ident = IdentificationResult(
                     iocp=arrays["iocp"], variance=arrays.get("iocp_variance"),
                     experiments=arrays.get("iocp_experiments"), lifted=lifted,
@@ -287,7 +289,7 @@ def _check_consistent(h: History, path) -> None:
             real(ident.experiments, "iocp_experiments", (None, M, N))
         lifted = ident.lifted
         if isinstance(lifted, LiftedBand):
-            real(lifted.data, "iocp_lifted_band", (M, None, N))
+            real(lifted.packed, "iocp_lifted_packed", (M, None))
         elif lifted is not None:
             real(lifted, "iocp_lifted", (M, N, N))
     if not isinstance(h.learning_trials, int) or h.learning_trials < 0 or not isinstance(h.metadata, dict):
