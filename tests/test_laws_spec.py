@@ -7,8 +7,10 @@ import pytest
 
 from masilc import Campaign, GaussianNoise, History, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, run
 from masilc.cli import main
-from masilc.laws import (AutoLaw, ConstrainedLaw, GradientLaw, MomentumLaw, NormOptimalLaw, PDTypeLaw, PolynomialLaw,
-                         PTypeLaw, ReciprocalIOCPLaw, Schedule)
+from masilc.laws import (AutoLaw, AveragedLaw, ConstrainedLaw, GatedLaw, GradientLaw, MomentumLaw, NormOptimalLaw,
+                         PDTypeLaw, PolynomialLaw, PTypeLaw, ReciprocalIOCPLaw, Schedule)
+from masilc.laws.base import law_from_dict
+from masilc.laws.noise import respects_limit
 from masilc.scenario import builtin_scenario_path, load_scenario
 
 SMALL = """
@@ -89,7 +91,8 @@ def test_run_uses_the_law_table_and_check_predict_says_what_auto_chose(tmp_path,
     history = History.load(tmp_path / "r" / "history.npz")
     assert history.metadata["law_params"]["kind"] == "auto"
     choice = history.metadata["law_choice"]
-    assert choice["law"]["kind"] == "constrained" and "predicted never to exceed" in choice["reason"]
+    # under noise the projected law may come wrapped (gate, averaging): the projection is inside
+    assert respects_limit(law_from_dict(choice["law"])) and "predicted never to exceed" in choice["reason"]
     assert np.abs(history.inputs).max() <= 20.0
 
 
@@ -105,6 +108,8 @@ EVERY_LAW = [
     MomentumLaw(base=NormOptimalLaw(weight=0.01), momentum=0.3),
     PolynomialLaw(base=NormOptimalLaw(weight=0.01)),
     AutoLaw(iterations=8, families=("paper", "norm-optimal", "constrained", "momentum")),
+    AveragedLaw(base=MomentumLaw(base=NormOptimalLaw(weight=0.01), momentum=0.3), start=2, final=6),
+    GatedLaw(base=NormOptimalLaw(weight=0.01), noise_std=0.05),
 ]
 
 

@@ -8,7 +8,10 @@ zero-phase Q-filter), :mod:`~masilc.laws.optimal` (gradient and
 norm-optimal), :mod:`~masilc.laws.constrained` (projection onto the input
 limit), :mod:`~masilc.laws.momentum` (heavy-ball acceleration),
 :mod:`~masilc.laws.polynomial` (step sizes from the spectrum of P),
-:mod:`~masilc.laws.recommend` (gains and laws chosen from data) and
+:mod:`~masilc.laws.recommend` (gains and laws chosen from data),
+:mod:`~masilc.laws.averaged` (iterate averaging under noise),
+:mod:`~masilc.laws.gated` (the noise-aware first step),
+:mod:`~masilc.laws.noise` (the noise-aware choice) and
 :mod:`~masilc.laws.auto` (the law ``auto``).
 """
 
@@ -19,10 +22,12 @@ from masilc.laws.optimal import GradientLaw, NormOptimalLaw
 from masilc.laws.constrained import ConstrainedLaw
 from masilc.laws.momentum import MomentumLaw
 from masilc.laws.polynomial import PolynomialLaw
+from masilc.laws.averaged import AveragedLaw
+from masilc.laws.gated import GatedLaw
 from masilc.laws.auto import AutoLaw
 from masilc.laws.recommend import recommend
 from masilc.laws.adaptive import AdaptiveLaw  # noqa: E402  (registers "adaptive")
 
 __all__ = ["Law", "Schedule", "available_laws", "law_class", "law_from_dict", "make_law", "register_law",
            "ReciprocalIOCPLaw", "PTypeLaw", "PDTypeLaw", "GradientLaw", "NormOptimalLaw", "ConstrainedLaw",
-           "MomentumLaw", "PolynomialLaw", "AutoLaw", "recommend"]
+           "MomentumLaw", "PolynomialLaw", "AveragedLaw", "GatedLaw", "AutoLaw", "recommend"]

@@ -23,6 +23,7 @@ from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.laws.base import Law, register_law
 from masilc.laws.constrained import ConstrainedLaw
+from masilc.laws.noise import respects_limit
 from masilc.laws.recommend import FAMILIES, recommend
 
 __all__ = ["AutoLaw", "AutoState"]
@@ -81,7 +82,7 @@ class AutoLaw(Law):
         rec = recommend(problem, model, iterations=self.iterations, tolerance=self.tolerance, input_limit=limit,
                         families=self.families)
         law = rec.choice
-        if limit is not None and not isinstance(law, ConstrainedLaw):
+        if limit is not None and not respects_limit(law):
             law = ConstrainedLaw(base=law, limit=limit)
         return AutoState(law=law, state=law.init(problem, model, safeguards=safeguards), recommendation=rec)
 

@@ -29,11 +29,11 @@ candidate with the fewest predicted trials (ties: the simpler law, in the
 order of ``FAMILIES``).
 
 Measurement noise: where the identification estimates it (the variance of
-Q > 1 repeated experiments, or a design's residual), the chosen linear law
-gets a decreasing schedule γ_k = γ/(1 + k/k0) with k0 the predicted
-trials to come within a factor 2 of the predicted final error, so that
-the noise is averaged out after the transient instead of leaving the
-floor of Theorem 4.
+Q > 1 repeated experiments, or a design's residual), the chosen law's
+noise-aware variants (gated first step, decreasing gain, iterate
+averaging) are scored on the model under simulated noise of that std and
+the best is run (:mod:`masilc.laws.noise`), so that the noise is averaged
+out after the transient instead of leaving the floor of Theorem 4.
 """
 
 from __future__ import annotations
@@ -49,7 +49,6 @@ from masilc._threads import blas_threads
 from masilc.analysis.convergence import lifted_error_map, momentum_rate, monotonic_norm, periodic_rate
 from masilc.analysis.forecast import Forecast, forecast
 from masilc.errors import MasilcError
-from masilc.laws.base import Schedule
 from masilc.laws.constrained import ConstrainedLaw
 from masilc.laws.momentum import MomentumLaw, heavy_ball_parameters
 from masilc.laws.optimal import GradientLaw, NormOptimalLaw
@@ -122,12 +121,14 @@ class Recommendation:
     noise_std: float | None
     reason: str
     notes: tuple = field(default=())
+    under_noise: object = None   # masilc.laws.noise.NoiseChoice when the identification estimated noise
 
     def to_dict(self) -> dict:
         return {"choice": self.choice.to_dict(), "chosen": self.chosen.to_dict(), "reason": self.reason,
                 "tolerance": self.tolerance, "iterations": self.iterations, "input_limit": self.input_limit,
                 "noise_std": self.noise_std, "families": [f.to_dict() for f in self.families],
-                "notes": list(self.notes)}
+                "notes": list(self.notes),
+                "under_noise": None if self.under_noise is None else self.under_noise.to_dict()}
 
 
 def estimated_noise(model) -> float | None:
@@ -390,13 +391,17 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         notes.append(reason)
     choice = chosen.law
     noise = estimated_noise(model)
-    if noise is not None and noise > 0:
-        choice, note = _with_decreasing_gain(choice, chosen.forecast, iterations)
-        if note:
-            notes.append(note)
+    under_noise = None
+    if noise is not None and noise > 0:   # scored under simulated noise: masilc.laws.noise
+        from masilc.laws.noise import noise_aware
+
+        under_noise = noise_aware(choice, problem, model, iterations, noise, input_limit=input_limit,
+                                  safeguards=safeguards)
+        choice = under_noise.law
+        notes.extend(under_noise.notes)
     return Recommendation(choice=choice, chosen=chosen, families=tuple(out), tolerance=tolerance,
                           iterations=iterations, input_limit=input_limit, noise_std=noise, reason=reason,
-                          notes=tuple(notes))
+                          notes=tuple(notes), under_noise=under_noise)
 
 
 def _polynomial_family(sc, weight, sigma2, notes) -> FamilyRecommendation:
@@ -434,17 +439,3 @@ def _polynomial_family(sc, weight, sigma2, notes) -> FamilyRecommendation:
             cands = [dataclasses.replace(c, safe=False) if c is fastest else c for c in cands]
     return FamilyRecommendation("polynomial", "weight", None, fastest, tuple(cands))
 
-
-def _with_decreasing_gain(law, fc: Forecast, iterations: int):
-    """The law with γ_k = γ/(1 + k/k0), k0 = predicted trials to within 2x of the final error."""
-    target = max(2.0 * fc.final, 0.0)
-    hit = np.flatnonzero(fc.error_max <= target)
-    k0 = float(max(5, int(hit[0]) if hit.size else iterations))
-    sched = Schedule("decreasing", k0=k0, power=1.0)
-    if hasattr(law, "schedule"):
-        return dataclasses.replace(law, schedule=sched), f"noise estimated: decreasing gain with k0 = {k0:g}"
-    base = getattr(law, "base", None)
-    if base is not None and hasattr(base, "schedule"):
-        return (dataclasses.replace(law, base=dataclasses.replace(base, schedule=sched)),
-                f"noise estimated: decreasing gain with k0 = {k0:g}")
-    return law, None

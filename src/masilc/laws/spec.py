@@ -3,7 +3,8 @@
 ::
 
     [law]
-    kind = "paper"         # paper | p-type | pd-type | gradient | norm-optimal | constrained | momentum | polynomial | auto
+    kind = "paper"         # paper | p-type | pd-type | gradient | norm-optimal | constrained | momentum | polynomial
+                           # | averaged | gated | auto
     gain = 1.0             # γ > 0 (paper, p-type, pd-type, gradient, norm-optimal)
     schedule = "constant"  # "constant" | "decreasing" | [K numbers >= 0], one per learning update
     k0 = 30.0              # decreasing: γ_k = γ / (1 + k/k0)^power
@@ -11,11 +12,13 @@
     weight = 0.01          # norm-optimal: r >= 0
     filter_pole = 0.0      # p-type, pd-type: zero-phase Q-filter pole in [0, 1)
     d_gain = 0.5           # pd-type: D gain relative to the P gain
-    base = "norm-optimal"  # constrained, momentum, polynomial: the inner law (its keys in this same table)
+    base = "norm-optimal"  # constrained, momentum, polynomial, averaged, gated: the inner law (its keys here)
     limit = 20.0           # constrained, auto: input limit U (default: [safety] input_limit)
     momentum = 0.3         # momentum: μ in [0, 1)
     max_period = 12        # polynomial: longest period (trials) of steps 1/λ_i(P); beyond it Chebyshev nodes
     cluster = 1e-3         # polynomial: eigenvalues of P closer than cluster·ρ(P) share a step
+    start = 30             # averaged: first averaged iterate s; final = n (default: iterations)
+    level = 1e-3           # gated: false-alarm probability α in (0, 1); noise_std = χ̂ (default: identified)
     tolerance = 1e-3       # auto: target max |e| (default: the scenario's tolerance)
     families = ["paper", "norm-optimal"]   # auto: the families to choose from (default: all)
 
@@ -46,9 +49,11 @@ LAW_KEYS = {
     "constrained": {"base", "limit"},
     "momentum": {"base", "momentum"},
     "polynomial": {"base", "max_period", "cluster"},
+    "averaged": {"base", "start", "final"},
+    "gated": {"base", "level", "noise_std"},
     "auto": {"tolerance", "limit", "families"},
 }
-_WRAPPERS = {"constrained", "momentum", "polynomial"}
+_WRAPPERS = {"constrained", "momentum", "polynomial", "averaged", "gated"}
 
 
 def parse_law(table, *, iterations: int, tolerance: float | None, error: Callable[[str, str], Exception],
@@ -108,6 +113,7 @@ def parse_law(table, *, iterations: int, tolerance: float | None, error: Callabl
             params["max_period"] = period
         if "cluster" in table:
             params["cluster"] = number(table["cluster"], "law.cluster", nonnegative=True)
+        params.update(_noise_wrapper(kind, table, iterations, error, number))
         law = _make(kind, error, **params)
     else:
         law = _linear(kind, table, iterations, error, number)
@@ -118,6 +124,28 @@ def parse_law(table, *, iterations: int, tolerance: float | None, error: Callabl
                     "identifies nothing; use a model-free law (p-type, pd-type) or identify")
     assert needs in NEEDS
     return law
+
+
+def _noise_wrapper(kind, table, iterations, error, number) -> dict:
+    """The keys of ``averaged`` (start, final: default the scenario's iterations) and ``gated`` (level, noise_std)."""
+    params = {}
+    if kind == "averaged":
+        for key, default in (("start", 0), ("final", max(int(iterations), 1))):
+            value = table.get(key, default)
+            if isinstance(value, bool) or not isinstance(value, int) or value < (1 if key == "final" else 0):
+                raise error(f"law.{key}", f"expected an integer >= {1 if key == 'final' else 0}, got {value!r}")
+            params[key] = value
+        if params["start"] > params["final"]:
+            raise error("law.start", f"start = {params['start']} is after final = {params['final']}")
+    if kind == "gated":
+        if "level" in table:
+            level = number(table["level"], "law.level", positive=True)
+            if level >= 1:
+                raise error("law.level", f"must be in (0, 1), got {level}")
+            params["level"] = level
+        if "noise_std" in table:
+            params["noise_std"] = number(table["noise_std"], "law.noise_std", nonnegative=True)
+    return params
 
 
 def _make(kind, error, **params) -> Law:

@@ -1,0 +1,129 @@
+"""Monte Carlo forecast under measurement noise, on the identified model, before any learning trial.
+
+:func:`~masilc.analysis.forecast.forecast` runs a law on the identified
+model ŷ(u) = ŷ_0 + Ĝ(u − u_0) without noise.  Under noise the law sees
+ŷ(u) + v with v ~ N(0, χ̂²) white over agents, samples and trials
+(Assumption 4, with the χ̂ the identification estimated), and what
+matters is the *true* error y_d − ŷ(u) it leaves: the noise floor of a
+constant gain, what averaging removes, the rise a noise-driven first step
+can cause.  :func:`noisy_forecast` runs the law on a few noise sequences
+drawn from a seeded generator and records the model's noise-free error
+of every iteration.  No plant trial is spent; the cost is a few runs of
+the law on the model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from masilc._validation import finite_real, positive_int
+from masilc.analysis.forecast import BLOW_UP, model_base_output
+from masilc.errors import MasilcError
+
+__all__ = ["NoisyForecast", "noisy_forecast"]
+
+
+@dataclass(frozen=True)
+class NoisyForecast:
+    """The true (model, noise-free) error of a law run on the model with simulated measurement noise.
+
+    Attributes
+    ----------
+    law : dict
+        ``law.to_dict()``.
+    noise_std : float
+        χ̂ of the simulated noise.
+    error_max : ndarray, shape (S, K+1)
+        max_{j,t} |ê_k| per noise sequence and iteration (inf after a blow-up).
+    input_max : ndarray, shape (S, K+1)
+        max_{j,t} |u_k|.
+    """
+
+    law: dict
+    noise_std: float
+    error_max: np.ndarray
+    input_max: np.ndarray
+
+    @property
+    def initial(self) -> float:
+        return float(self.error_max[0, 0])
+
+    @property
+    def final(self) -> float:
+        """Mean over the noise sequences of the true max|e| after K iterations."""
+        return float(np.mean(self.error_max[:, -1]))
+
+    @property
+    def final_spread(self) -> float:
+        """Standard deviation over the noise sequences of the final true max|e|."""
+        return float(np.std(self.error_max[:, -1]))
+
+    @property
+    def peak_ratio(self) -> float:
+        """Largest true max|e| over all iterations and sequences, relative to the initial one."""
+        return float(self.error_max.max() / self.initial) if self.initial > 0 else float(self.error_max.max() > 0)
+
+    @property
+    def never_above_initial(self) -> bool:
+        """True max|e| never above the initial one, in every sequence (to 1e-9 relative)."""
+        return bool(np.all(self.error_max <= self.initial * (1 + 1e-9)))
+
+    def to_dict(self) -> dict:
+        return {"law": self.law, "noise_std": self.noise_std, "sequences": int(self.error_max.shape[0]),
+                "final_mean": self.final, "final_std": self.final_spread, "peak_ratio": self.peak_ratio,
+                "never_above_initial": self.never_above_initial, "input_max": float(self.input_max.max())}
+
+
+def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
+                   safeguards=None) -> NoisyForecast:
+    """Run ``law`` on the identified model with simulated measurement noise (see the module doc).
+
+    Parameters
+    ----------
+    law : Law
+    problem : ILCProblem
+    model : IdentificationResult
+        Needs ``lifted`` ``(M, N, N)`` and a base output.
+    iterations : int
+        K.
+    noise_std : float
+        χ̂ >= 0.
+    sequences : int
+        S >= 1 noise sequences.
+    seed : int
+        Seed of the numpy Generator that draws them (the same seed, the same sequences).
+    safeguards : Safeguards, optional
+        Handed to ``law.init``.
+
+    Returns
+    -------
+    NoisyForecast
+    """
+    K = positive_int(iterations, "iterations K", minimum=0)
+    S = positive_int(sequences, "sequences", minimum=1)
+    chi = finite_real(noise_std, "noise_std", nonnegative=True)
+    G = getattr(model, "lifted", None)
+    if G is None:
+        raise MasilcError("noisy forecast: needs the identified lifted matrices")
+    G = np.asarray(G, dtype=float)
+    y0 = model_base_output(model)
+    u0 = np.asarray(problem.u0, dtype=float)
+    ref = problem.reference[None, :]
+    P = problem.topology.P_sparse
+    rng = np.random.default_rng(seed)
+    emax, umax = np.full((S, K + 1), np.inf), np.full((S, K + 1), np.inf)
+    first = law.init(problem, model, safeguards=safeguards)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for i in range(S):
+            state, u = first, u0.copy()
+            for k in range(K + 1):
+                y = y0 + np.einsum("jts,js->jt", G, u - u0)
+                e = ref - y
+                emax[i, k], umax[i, k] = np.abs(e).max(), np.abs(u).max()
+                if k == K or not np.isfinite(emax[i, k]) or emax[i, k] > BLOW_UP * max(emax[i, 0], 1e-300):
+                    break
+                y_meas = y + chi * rng.standard_normal(y.shape)
+                u, state = law.step(state, k, u, y_meas, P @ (ref - y_meas))
+    return NoisyForecast(law=law.to_dict(), noise_std=chi, error_max=emax, input_max=umax)

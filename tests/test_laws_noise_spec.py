@@ -1,0 +1,56 @@
+"""The [law] tables of the noise-aware wrappers: built as written, bad ones refused in one line (exit 2)."""
+
+import pytest
+
+from masilc.cli import main
+from masilc.laws import AveragedLaw, GatedLaw, NormOptimalLaw, ReciprocalIOCPLaw
+from masilc.scenario import load_scenario
+
+SMALL = """
+name = "small"
+horizon = 6
+iterations = 4
+[reference]
+values = [1, 1, 1, 1, 1, 1]
+[topology]
+laplacian = [[0, 0], [-0.5, 0.5]]
+pinning = [0.8, 0]
+[[agents]]
+A = [[0.3]]
+b = [1.0]
+c = [1.0]
+u0 = 0.0
+count = 2
+"""
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_wrapper_tables_build_the_laws(tmp_path):
+    s = load_scenario(_write(tmp_path, SMALL + '[law]\nkind = "averaged"\nbase = "paper"\nstart = 1\n'))
+    assert s.law == AveragedLaw(base=ReciprocalIOCPLaw(), start=1, final=4)   # final: the scenario's iterations
+    s = load_scenario(_write(tmp_path, SMALL + '[law]\nkind = "gated"\nweight = 0.1\nlevel = 0.01\n'
+                                               'noise_std = 0.02\n'))
+    assert s.law == GatedLaw(base=NormOptimalLaw(weight=0.1), level=0.01, noise_std=0.02)
+
+
+@pytest.mark.parametrize("table, message", [
+    ('[law]\nkind = "averaged"\nstart = -1', "law.start: expected an integer >= 0, got -1"),
+    ('[law]\nkind = "averaged"\nstart = 5\nfinal = 3', "law.start: start = 5 is after final = 3"),
+    ('[law]\nkind = "averaged"\nfinal = 2.5', "law.final: expected an integer >= 1, got 2.5"),
+    ('[law]\nkind = "averaged"\nlevel = 0.1', "law.level: unknown key"),
+    ('[law]\nkind = "gated"\nlevel = 1.0', "law.level: must be in (0, 1), got 1.0"),
+    ('[law]\nkind = "gated"\nnoise_std = -0.1', "law.noise_std: must be >= 0"),
+    ('[law]\nkind = "gated"\nbase = "averaged"', "law.base: expected an unconstrained linear law kind"),
+])
+def test_bad_wrapper_tables_give_one_line_and_exit_2(tmp_path, capsys, table, message):
+    path = _write(tmp_path, SMALL + table)
+    assert main(["check", path]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+    assert main(["run", path, "--out", str(tmp_path / "out")]) == 2
+    assert not (tmp_path / "out" / "summary.json").exists()
