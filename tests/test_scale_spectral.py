@@ -56,7 +56,10 @@ def test_norm2_equals_dense_svd(helpers, monkeypatch, dense_K, iterative):
         np.testing.assert_allclose(T, helpers.hand_error_map(G, K, P), atol=1e-14)
     expected = np.linalg.norm(T, 2)
     for PP in (P, sp.csr_array(P)):
-        assert spectral.norm2(G, K, PP) == pytest.approx(expected, rel=1e-9)
+        b = spectral.norm2_bounds(G, K, PP)
+        assert b.lower <= expected * (1 + 1e-12) and expected <= b.upper * (1 + 1e-12)
+        assert b.width <= 1e-8 * expected                       # the stated tolerance
+        assert spectral.norm2(G, K, PP) == b.upper
 
 
 def test_norm2_of_a_band_equals_its_dense_form(monkeypatch):
@@ -67,7 +70,7 @@ def test_norm2_of_a_band_equals_its_dense_form(monkeypatch):
     P = mixed_P(M)
     dense = spectral.norm2(band.to_dense(), K, P)
     monkeypatch.setattr(spectral, "DENSE_NORM_LIMIT", 0)
-    assert spectral.norm2(band, K, P) == pytest.approx(dense, rel=1e-9)
+    assert spectral.norm2(band, K, P) == pytest.approx(dense, rel=1e-8)
 
 
 def reference_rate(d, P):
@@ -137,5 +140,5 @@ def test_run_with_a_small_memory_budget_analyses_the_band(ex1):
     # the rate uses the diagonal only: the same; the norm is that of Ĝ without the lags > 8
     assert h.analysis.asymptotic_rate == pytest.approx(full.analysis.asymptotic_rate, rel=1e-12)
     expected = spectral.norm2(h.identification.lifted.to_dense(), 1.0 / h.identification.iocp, ex1.P)
-    assert h.analysis.monotonic_norm == pytest.approx(expected, rel=1e-9)
+    assert h.analysis.monotonic_norm == pytest.approx(expected, rel=1e-8)
     np.testing.assert_array_equal(h.error_max, full.error_max)

@@ -7,11 +7,11 @@ The error map of a linear law Δu_j = K_j ξ_j (eqs. 3.20-3.21) is
 Its two figures are computed from the block structure, never from a
 dense M·N × M·N matrix beyond a small size:
 
-* ‖T‖₂ (:func:`norm2`): one largest singular value by Lanczos
-  bidiagonalisation (ARPACK through :func:`scipy.sparse.linalg.svds`) on
-  the operator ``e -> e − G_j K_j (P e)_j`` and its transpose; each product
-  costs M·N² (dense Ĝ) or M·N·(w+1) (a band of lag w), and P is applied
-  sparse.  Dense SVD only up to :data:`DENSE_NORM_LIMIT` rows.
+* ‖T‖₂ (:func:`norm2`, :func:`norm2_bounds`): Lanczos on TᵀT
+  (:mod:`masilc.analysis.normest`), each product one pass over Ĝ: M·N²
+  (dense Ĝ) or M·N·(w+1) (a band of lag w), P applied sparse; an interval
+  of stated relative width (default 1e-8 on ‖T‖₂²).  Dense SVD only up to
+  :data:`DENSE_NORM_LIMIT` rows.
 * ρ(T) for a causal law (every G_j K_j lower triangular, e.g. diagonal
   K_j) (:func:`causal_rate`): reordered time-major T is block lower
   triangular with diagonal blocks A_t = I − diag(d(t)) P, d_j(t) =
@@ -52,7 +52,7 @@ from masilc._validation import as_float_array, check_shape
 from masilc.errors import MasilcError
 
 __all__ = ["DENSE_NORM_LIMIT", "DENSE_EIG_LIMIT", "is_band", "lifted_apply", "lifted_diagonal",
-           "error_map_operator", "norm2", "causal_rate", "causal_rate_bounds", "diagonal_products"]
+           "error_map_operator", "norm2", "norm2_bounds", "causal_rate", "causal_rate_bounds", "diagonal_products"]
 
 #: Up to this many rows M·N, ‖T‖₂ is one dense SVD.
 DENSE_NORM_LIMIT = 400
@@ -160,23 +160,46 @@ def error_map_operator(lifted, gains, P):
     return LinearOperator((M * N, M * N), matvec=matvec, rmatvec=rmatvec, dtype=float)
 
 
-def norm2(lifted, gains, P, *, tol: float = 1e-10, dense_limit: int | None = None) -> float:
-    """‖T‖₂: one dense SVD up to ``dense_limit`` rows (:data:`DENSE_NORM_LIMIT`), else Lanczos
-    on the operator.
+def norm2_bounds(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | None = None,
+                 max_products: int = 300):
+    """Bounds on ‖T‖₂: one dense SVD up to ``dense_limit`` rows (:data:`DENSE_NORM_LIMIT`, ``[v, v]``),
+    else Lanczos on TᵀT with one pass over Ĝ per product (:func:`masilc.analysis.normest.norm_bounds`).
 
-    ``tol`` is ARPACK's relative accuracy of the singular value.
+    Parameters
+    ----------
+    lifted : ndarray (M, N, N) or LiftedBand
+    gains : ndarray, shape (M, N) or (M, N, N)
+    P : ndarray or scipy.sparse matrix, shape (M, M)
+    rtol : float
+        Lanczos stops once its residual on ‖T‖₂² is at most rtol times the estimate.
+    max_products : int
+        Cap on products with TᵀT; beyond it the upper end is the certain √(‖T‖₁‖T‖_∞).
+
+    Returns
+    -------
+    masilc.analysis.radius.Bounds
     """
-    op = error_map_operator(lifted, gains, P)
-    n = op.shape[0]
+    from masilc.analysis.normest import norm_bounds
+    from masilc.analysis.radius import Bounds
+
+    G = _lifted(lifted)
+    M, N = G.shape[0], G.shape[1]
+    K = as_float_array(gains, "gains", ndim=(2, 3))
+    check_shape(K, (M, N) if K.ndim == 2 else (M, N, N), "gains")
+    Ps = _sparse_P(P)
+    check_shape(Ps, (M, M), "P")
+    n = M * N
     with blas_threads():
         if n <= (DENSE_NORM_LIMIT if dense_limit is None else dense_limit):
-            T = op.matmat(np.eye(n))
-            return float(np.linalg.norm(T, 2))
-        from scipy.sparse.linalg import svds
+            T = error_map_operator(G, K, Ps).matmat(np.eye(n))
+            v = float(np.linalg.norm(T, 2))
+            return Bounds(v, v, "dense")
+        return norm_bounds(G, K, Ps, rtol=rtol, max_products=max_products)
 
-        v0 = np.random.default_rng(0).standard_normal(n)
-        s = svds(op, k=1, tol=tol, v0=v0, return_singular_vectors=False)
-        return float(s[0])
+
+def norm2(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | None = None) -> float:
+    """‖T‖₂: the upper end of :func:`norm2_bounds` (monotonicity is decided on it)."""
+    return norm2_bounds(lifted, gains, P, rtol=rtol, dense_limit=dense_limit).upper
 
 
 def _group_rows(d: np.ndarray, rtol: float, recent: int = 8) -> list[int]:

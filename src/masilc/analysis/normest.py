@@ -1,0 +1,176 @@
+"""‖T‖₂ of the lifted error map by Lanczos on TᵀT, with a stated interval.
+
+T = I − blkdiag(G_j K_j)(P ⊗ I_N) (eqs. 3.20-3.21) is never formed.  One
+product with H = TᵀT,
+
+    c = K (P v),   w = v − G c,   b = Gᵀ w,   H v = w − Pᵀ (K b),
+
+reads each agent's Ĝ_j once: G_j c_j and G_jᵀ w_j are taken together for a
+few agents at a time (:data:`CHUNK_BYTES` of Ĝ, kept in cache between the
+two), so a product costs one pass over Ĝ (M·N² floats dense, M·N·(w+1) for
+a band) where a separate T and Tᵀ would cost two.
+
+Lanczos with full reorthogonalisation from a Gaussian start vector builds
+the tridiagonal matrix T_k of H; its largest eigenvalue θ and the residual
+r = β_k |s_k| of its eigenvector give
+
+* ``lower = √θ``: θ is a Rayleigh quotient of H, so θ <= ‖T‖₂² (certain,
+  up to rounding);
+* ``upper = √(θ + r)``: an eigenvalue of H lies in [θ − r, θ + r].  It is
+  the largest one unless the start vector is nearly orthogonal to the top
+  singular vector, which a Gaussian start makes improbable (Kuczyński and
+  Woźniakowski 1992); it is not a certain bound.
+
+Iterations stop when ``r <= rtol·θ`` (default 1e-8, so the interval on
+‖T‖₂ is about 5e-9 relative wide) or after ``max_products`` products.  At
+most :data:`BASIS_BYTES` of Lanczos vectors are kept; beyond, Lanczos is
+restarted from its Ritz vector.  If the products run out first, the upper
+end is the certain bound ‖T‖₂ <= √(‖T‖₁ ‖T‖_∞) (with
+‖T‖_∞ <= 1 + max_{j,t} Σ_i |P_ji| Σ_s |G_j[t,s] K_j[s]| and ‖T‖₁ alike,
+one more pass over Ĝ; diagonal K_j only, else ``inf``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from masilc.analysis.radius import Bounds
+
+__all__ = ["BASIS_BYTES", "CHUNK_BYTES", "normal_operator", "norm_bounds", "abs_norm_bound"]
+
+#: Bytes of Ĝ handled per chunk of agents in a product with TᵀT.
+CHUNK_BYTES = 1 << 20
+#: Bytes of Lanczos vectors kept before a restart.
+BASIS_BYTES = 256 << 20
+
+
+def _band_type():
+    from masilc.identification.nstep import LiftedBand
+
+    return LiftedBand
+
+
+def normal_operator(G, K, Ps):
+    """``v -> TᵀT v`` on ``(M, N)`` arrays, one pass over Ĝ per product.
+
+    Parameters
+    ----------
+    G : ndarray (M, N, N) or LiftedBand
+    K : ndarray, shape (M, N) or (M, N, N)
+    Ps : scipy.sparse CSR matrix, shape (M, M)
+    """
+    PT = Ps.T.tocsr()
+    M, N = G.shape[0], G.shape[1]
+    diag = K.ndim == 2
+
+    def kmul(x):
+        return K * x if diag else np.matmul(K, x[:, :, None])[:, :, 0]
+
+    def kmul_t(x):
+        return K * x if diag else np.matmul(x[:, None, :], K)[:, 0, :]
+
+    if isinstance(G, np.ndarray):
+        step = max(1, CHUNK_BYTES // max(1, G[0].nbytes))
+
+        def gpair(c, v):
+            w = np.empty_like(v)
+            b = np.empty_like(v)
+            for j0 in range(0, M, step):
+                Gj = G[j0:j0 + step]
+                w[j0:j0 + step] = v[j0:j0 + step] - np.matmul(Gj, c[j0:j0 + step, :, None])[:, :, 0]
+                b[j0:j0 + step] = np.matmul(w[j0:j0 + step, None, :], Gj)[:, 0, :]
+            return w, b
+    else:
+        def gpair(c, v):
+            w = v - G.matvec(c)
+            return w, G.rmatvec(w)
+
+    def apply(v):
+        w, b = gpair(kmul(Ps @ v), v)
+        return w - PT @ kmul_t(b)
+
+    return apply
+
+
+def abs_norm_bound(G, K, Ps) -> float:
+    """The certain bound √(‖T‖₁ ‖T‖_∞) of the module doc (``inf`` for dense K_j)."""
+    if K.ndim != 2:
+        return np.inf
+    absK = np.abs(K)
+    if isinstance(G, np.ndarray):
+        rows = np.empty_like(K)
+        cols = np.empty_like(K)
+        step = max(1, CHUNK_BYTES // max(1, G[0].nbytes))
+        for j0 in range(0, G.shape[0], step):
+            A = np.abs(G[j0:j0 + step])
+            rows[j0:j0 + step] = np.matmul(A, absK[j0:j0 + step, :, None])[:, :, 0]
+            cols[j0:j0 + step] = A.sum(axis=1) * absK[j0:j0 + step]
+    else:
+        band = abs(G.data)                             # (M, w+1, N): band[j, d, s] = |G_j[s+d, s]|
+        absG = _band_type()(band)
+        rows = absG.matvec(absK)
+        cols = band.sum(axis=1) * absK
+    absP = abs(Ps)
+    deg = np.asarray(absP.sum(axis=1)).ravel()             # Σ_i |P_ji|
+    inf_norm = 1 + float(np.max(deg[:, None] * rows))
+    one_norm = 1 + float(np.max(absP.T @ cols))
+    return float(np.sqrt(inf_norm * one_norm))
+
+
+def norm_bounds(G, K, Ps, *, rtol: float = 1e-8, max_products: int = 300, seed: int = 0) -> Bounds:
+    """Bounds on ‖T‖₂ by Lanczos on TᵀT (see the module doc).
+
+    Parameters
+    ----------
+    G : ndarray (M, N, N) or LiftedBand
+    K : ndarray, shape (M, N) or (M, N, N)
+    Ps : scipy.sparse CSR matrix, shape (M, M)
+    rtol : float
+        Stop once the residual r <= rtol·θ.
+    max_products : int
+        Cap on products with TᵀT.
+    seed : int
+        Seed of the Gaussian start vector.
+    """
+    from scipy.linalg import eigh_tridiagonal
+
+    M, N = G.shape[0], G.shape[1]
+    n = M * N
+    H = normal_operator(G, K, Ps)
+    m = int(max(4, min(max_products, BASIS_BYTES // (8 * n))))
+    v = np.random.default_rng(seed).standard_normal((M, N))
+    lo, products = 0.0, 0
+    while products < max_products:
+        V = np.empty((m + 1, M, N))
+        V[0] = v / np.linalg.norm(v)
+        alpha, beta = [], []
+        theta, s = 0.0, np.ones(1)
+        for j in range(m):
+            w = H(V[j])
+            products += 1
+            alpha.append(float(np.vdot(V[j], w)))
+            w -= alpha[-1] * V[j]
+            if j:
+                w -= beta[-1] * V[j - 1]
+            for _ in range(2):                             # full reorthogonalisation
+                Vj = V[:j + 1].reshape(j + 1, n)
+                w -= (Vj.T @ (Vj @ w.ravel())).reshape(M, N)
+            b = float(np.linalg.norm(w))
+            if j:
+                vals, vecs = eigh_tridiagonal(np.array(alpha), np.array(beta))
+            else:
+                vals, vecs = np.array(alpha), np.ones((1, 1))
+            theta, s = float(vals[-1]), vecs[:, -1]
+            res = b * abs(float(s[-1]))
+            lo = max(lo, theta)
+            if res <= rtol * abs(theta) or b <= 1e-14 * max(abs(theta), 1e-300):
+                return Bounds(float(np.sqrt(max(lo, 0.0))), float(np.sqrt(max(theta + res, lo, 0.0))),
+                              "lanczos", products)
+            if products >= max_products:
+                break
+            beta.append(b)
+            V[j + 1] = w / b
+        k = len(alpha)
+        v = np.tensordot(s, V[:k], axes=1)                # restart from the Ritz vector
+    cap = abs_norm_bound(G, K, Ps)
+    return Bounds(float(np.sqrt(max(lo, 0.0))), max(cap, float(np.sqrt(max(lo, 0.0)))), "lanczos+abs", products)
