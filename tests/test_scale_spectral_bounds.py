@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from masilc import Topology
+from masilc import Topology, analyze
 from masilc.analysis.convergence import asymptotic_rate
 from masilc.analysis import radius, spectral
 
@@ -151,6 +151,10 @@ def test_decisions_use_the_upper_end(monkeypatch):
     b = spectral.causal_rate_bounds(h, topo.P_sparse)
     assert b.lower < 1 < b.upper
     assert asymptotic_rate(G, h, topo.P_sparse) == b.upper
+    a = analyze(topo, G, h, warn=False)
+    assert a.asymptotic_rate == b.upper and not a.converges
+    assert a.bounds["asymptotic_rate"] == (b.lower, b.upper)
+    assert any("only known to lie in" in w and "rho(T)" in w for w in a.warnings)
 
 
 def reference_rate(d, P):

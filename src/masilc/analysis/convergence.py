@@ -59,7 +59,8 @@ from masilc._validation import as_float_array, check_shape, positive_int
 from masilc.errors import ConvergenceWarning, MasilcError
 from masilc.system.topology import Topology
 
-__all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors",
+__all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "asymptotic_rate_bounds", "monotonic_norm_bounds",
+           "lifted_error_map", "monotonic_norm", "predict_errors",
            "is_causal", "momentum_rate", "trials_to_tolerance", "periodic_error_map", "periodic_rate",
            "predict_periodic_errors"]
 
@@ -118,7 +119,7 @@ def _gelfand_bound(T: np.ndarray, squarings: int = GELFAND_SQUARINGS) -> float:
 
 
 def asymptotic_rate(lifted, gains, P) -> float:
-    """ρ(T), the asymptotic rate of e_{k+1} = T e_k (see the module doc for the method).
+    """ρ(T), the asymptotic rate of e_{k+1} = T e_k: the upper end of :func:`asymptotic_rate_bounds`.
 
     Parameters
     ----------
@@ -128,18 +129,35 @@ def asymptotic_rate(lifted, gains, P) -> float:
         K_j: diagonals, or dense operators.
     P : ndarray or scipy.sparse matrix, shape (M, M)
     """
+    return asymptotic_rate_bounds(lifted, gains, P).upper
+
+
+def asymptotic_rate_bounds(lifted, gains, P):
+    """``lower <= ρ(T) <= upper`` (see the module doc for the method).
+
+    Causal laws: :func:`masilc.analysis.spectral.causal_rate_bounds` (certain
+    intervals, tight for nonnegative blocks).  Non-causal laws: the dense
+    eigenvalue estimate capped by the Gelfand bound, ``[v, v]``.
+
+    Returns
+    -------
+    masilc.analysis.radius.Bounds
+    """
+    from masilc.analysis.radius import Bounds
+
     if spectral.is_band(lifted) or sp.issparse(P):   # a band of Ĝ, or a sparse graph: the scalable kernels
         if np.ndim(gains) == 2 or not np.any(np.triu(gains, 1)):
-            return spectral.causal_rate(spectral.diagonal_products(lifted, gains), P)
+            return spectral.causal_rate_bounds(spectral.diagonal_products(lifted, gains), P)
         lifted = lifted.to_dense() if spectral.is_band(lifted) else lifted
         P = P.toarray() if sp.issparse(P) else P
     G, K, P = _checked(lifted, gains, P)
     if is_causal(G, K):
         # max_t ρ(I − diag(G_j[t,t] K_j[t,t]) P): equal times grouped, strong components of P
-        return spectral.causal_rate(spectral.diagonal_products(G, K), P)
+        return spectral.causal_rate_bounds(spectral.diagonal_products(G, K), P)
     T = lifted_error_map(G, K, P)
     eig = float(np.max(np.abs(np.linalg.eigvals(T))))
-    return min(eig, _gelfand_bound(T))
+    v = min(eig, _gelfand_bound(T))
+    return Bounds(v, v, "dense+gelfand")
 
 
 def momentum_rate(lifted, gains, P, momentum: float) -> float:
@@ -170,9 +188,15 @@ def lifted_error_map(lifted, gains, P) -> np.ndarray:
 
 
 def monotonic_norm(lifted, gains, P) -> float:
-    """‖T‖₂, the largest singular value of the lifted error map (:func:`masilc.analysis.spectral.norm2`:
-    one dense SVD for small maps, Lanczos on the block operator beyond; Ĝ dense or a band, P dense or sparse)."""
-    return spectral.norm2(lifted, gains, P, dense_limit=DENSE_MAP_LIMIT)
+    """‖T‖₂, the largest singular value of the lifted error map: the upper end of
+    :func:`monotonic_norm_bounds`."""
+    return monotonic_norm_bounds(lifted, gains, P).upper
+
+
+def monotonic_norm_bounds(lifted, gains, P):
+    """``lower <= ‖T‖₂ <= upper`` (:func:`masilc.analysis.spectral.norm2_bounds`: one dense SVD for
+    small maps, Lanczos on TᵀT beyond; Ĝ dense or a band, P dense or sparse)."""
+    return spectral.norm2_bounds(lifted, gains, P, dense_limit=DENSE_MAP_LIMIT)
 
 
 def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarray:
@@ -238,6 +262,10 @@ class ConvergenceAnalysis:
     monotonic_norm : float
         ‖T‖₂.
     warnings : tuple of str
+    bounds : dict
+        ``name -> (lower, upper)`` of each figure that carries an interval
+        (:mod:`masilc.analysis.radius`); the figures above are the upper ends,
+        and the decisions below use them.
     """
 
     rho: float
@@ -245,6 +273,7 @@ class ConvergenceAnalysis:
     asymptotic_rate: float
     monotonic_norm: float
     warnings: tuple[str, ...] = field(default=())
+    bounds: dict = field(default_factory=dict, compare=False)
 
     @property
     def paper_condition(self) -> bool:
@@ -271,13 +300,15 @@ class ConvergenceAnalysis:
             "converges": self.converges,
             "monotone": self.monotone,
             "warnings": list(self.warnings),
+            "bounds": {k: [float(v[0]), float(v[1])] for k, v in self.bounds.items()},
         }
 
     @classmethod
     def from_dict(cls, data: dict) -> "ConvergenceAnalysis":
         return cls(rho=float(data["rho"]), spectral_radius=float(data["spectral_radius"]),
                    asymptotic_rate=float(data["asymptotic_rate"]), monotonic_norm=float(data["monotonic_norm"]),
-                   warnings=tuple(data.get("warnings", ())))
+                   warnings=tuple(data.get("warnings", ())),
+                   bounds={k: (float(v[0]), float(v[1])) for k, v in data.get("bounds", {}).items()})
 
 
 def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> ConvergenceAnalysis:
@@ -304,11 +335,17 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
     (0.5, True)
     """
     P = topology.P_sparse   # the kernels take P sparse (a dense M x M P is never needed for causal laws)
-    rho = topology.rho
-    srad = topology.spectral_radius
-    rate = asymptotic_rate(lifted, gains, P)
-    norm = monotonic_norm(lifted, gains, P)
+    intervals = {"rho": topology.rho_bounds(), "spectral_radius": topology.spectral_radius_bounds(),
+                 "asymptotic_rate": asymptotic_rate_bounds(lifted, gains, P),
+                 "monotonic_norm": monotonic_norm_bounds(lifted, gains, P)}
+    rho, srad, rate, norm = (intervals[k].upper for k in ("rho", "spectral_radius", "asymptotic_rate",
+                                                          "monotonic_norm"))
     notes = []
+    for name, label in (("asymptotic_rate", "rho(T)"), ("monotonic_norm", "||T||_2"), ("rho", "||I - P||")):
+        b = intervals[name]
+        if b.lower < 1 <= b.upper:
+            notes.append(f"{label} is only known to lie in [{b.lower:.6g}, {b.upper:.6g}] ({b.method}); "
+                         f"the decision uses the upper end")
     if rate >= 1:
         notes.append(
             f"the learning does not converge: the asymptotic rate rho(T) = {rate:.4g} >= 1"
@@ -329,7 +366,8 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
         for note in notes:
             warnings.warn(note, ConvergenceWarning, stacklevel=2)
     return ConvergenceAnalysis(rho=rho, spectral_radius=srad, asymptotic_rate=rate, monotonic_norm=norm,
-                               warnings=tuple(notes))
+                               warnings=tuple(notes),
+                               bounds={k: (b.lower, b.upper) for k, b in intervals.items()})
 
 
 # --------------------------------------------------------------------------- periodic schedules with memory

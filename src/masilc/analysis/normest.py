@@ -10,24 +10,33 @@ few agents at a time (:data:`CHUNK_BYTES` of Ĝ, kept in cache between the
 two), so a product costs one pass over Ĝ (M·N² floats dense, M·N·(w+1) for
 a band) where a separate T and Tᵀ would cost two.
 
-Lanczos with full reorthogonalisation from a Gaussian start vector builds
-the tridiagonal matrix T_k of H; its largest eigenvalue θ and the residual
-r = β_k |s_k| of its eigenvector give
+Lanczos (the three-term recurrence, three vectors of memory, no
+reorthogonalisation: its extreme Ritz value converges as in exact
+arithmetic, lost orthogonality only adds copies of converged values, and
+Ritz values stay inside the spectrum up to rounding, Paige 1980) from a
+Gaussian start vector builds the tridiagonal matrix T_k of H; its largest
+eigenvalue θ and the residual r = β_k |s_k| of its eigenvector give
 
-* ``lower = √θ``: θ is a Rayleigh quotient of H, so θ <= ‖T‖₂² (certain,
-  up to rounding);
+* ``lower = √(θ(1 − 1e-12))``: θ <= ‖T‖₂² up to rounding
+  (:data:`ROUNDING`);
 * ``upper = √(θ + r)``: an eigenvalue of H lies in [θ − r, θ + r].  It is
   the largest one unless the start vector is nearly orthogonal to the top
   singular vector, which a Gaussian start makes improbable (Kuczyński and
   Woźniakowski 1992); it is not a certain bound.
 
 Iterations stop when ``r <= rtol·θ`` (default 1e-8, so the interval on
-‖T‖₂ is about 5e-9 relative wide) or after ``max_products`` products.  At
-most :data:`BASIS_BYTES` of Lanczos vectors are kept; beyond, Lanczos is
-restarted from its Ritz vector.  If the products run out first, the upper
-end is the certain bound ‖T‖₂ <= √(‖T‖₁ ‖T‖_∞) (with
-‖T‖_∞ <= 1 + max_{j,t} Σ_i |P_ji| Σ_s |G_j[t,s] K_j[s]| and ‖T‖₁ alike,
-one more pass over Ĝ; diagonal K_j only, else ``inf``).
+‖T‖₂ is about 5e-9 relative wide) or after ``max_products`` products
+(default 300): bounded time.  If the products run out first (singular
+values clustered at the top, as on a ring), the upper end is the smaller of
+
+* the certain bound ‖T‖₂ <= √(‖T‖₁ ‖T‖_∞) (with
+  ‖T‖_∞ <= 1 + max_{j,t} Σ_i |P_ji| Σ_s |G_j[t,s] K_j[s]| and ‖T‖₁ alike,
+  one more pass over Ĝ; diagonal K_j only, else ``inf``), and
+* √(θ/(1 − ε)) with ε from Kuczyński and Woźniakowski's bound for k steps
+  from a random start (:func:`kw_epsilon`): it holds except with
+  probability :data:`MISS_PROBABILITY` (1e-6) over the start vector; for
+  M·N = 2·10⁵ and k = 300, ε = 1.2e-3, i.e. ‖T‖₂ within 0.06 % above the
+  lower end.
 """
 
 from __future__ import annotations
@@ -36,12 +45,16 @@ import numpy as np
 
 from masilc.analysis.radius import Bounds
 
-__all__ = ["BASIS_BYTES", "CHUNK_BYTES", "normal_operator", "norm_bounds", "abs_norm_bound"]
+__all__ = ["CHUNK_BYTES", "ROUNDING", "MISS_PROBABILITY", "kw_epsilon", "normal_operator", "norm_bounds", "abs_norm_bound"]
 
 #: Bytes of Ĝ handled per chunk of agents in a product with TᵀT.
 CHUNK_BYTES = 1 << 20
-#: Bytes of Lanczos vectors kept before a restart.
-BASIS_BYTES = 256 << 20
+#: Relative allowance for rounding in a Lanczos Ritz value (Paige: Ritz values of the
+#: finite-precision recurrence stay within the spectrum up to a small multiple of ε‖H‖).
+ROUNDING = 1e-12
+#: Probability, over the Gaussian start vector, that the upper end of a Lanczos run that
+#: used up its products is below ‖T‖₂ (:func:`kw_epsilon`).
+MISS_PROBABILITY = 1e-6
 
 
 def _band_type():
@@ -135,42 +148,47 @@ def norm_bounds(G, K, Ps, *, rtol: float = 1e-8, max_products: int = 300, seed: 
     from scipy.linalg import eigh_tridiagonal
 
     M, N = G.shape[0], G.shape[1]
-    n = M * N
     H = normal_operator(G, K, Ps)
-    m = int(max(4, min(max_products, BASIS_BYTES // (8 * n))))
     v = np.random.default_rng(seed).standard_normal((M, N))
-    lo, products = 0.0, 0
-    while products < max_products:
-        V = np.empty((m + 1, M, N))
-        V[0] = v / np.linalg.norm(v)
-        alpha, beta = [], []
-        theta, s = 0.0, np.ones(1)
-        for j in range(m):
-            w = H(V[j])
-            products += 1
-            alpha.append(float(np.vdot(V[j], w)))
-            w -= alpha[-1] * V[j]
-            if j:
-                w -= beta[-1] * V[j - 1]
-            for _ in range(2):                             # full reorthogonalisation
-                Vj = V[:j + 1].reshape(j + 1, n)
-                w -= (Vj.T @ (Vj @ w.ravel())).reshape(M, N)
-            b = float(np.linalg.norm(w))
-            if j:
-                vals, vecs = eigh_tridiagonal(np.array(alpha), np.array(beta))
-            else:
-                vals, vecs = np.array(alpha), np.ones((1, 1))
-            theta, s = float(vals[-1]), vecs[:, -1]
-            res = b * abs(float(s[-1]))
-            lo = max(lo, theta)
-            if res <= rtol * abs(theta) or b <= 1e-14 * max(abs(theta), 1e-300):
-                return Bounds(float(np.sqrt(max(lo, 0.0))), float(np.sqrt(max(theta + res, lo, 0.0))),
-                              "lanczos", products)
-            if products >= max_products:
-                break
-            beta.append(b)
-            V[j + 1] = w / b
-        k = len(alpha)
-        v = np.tensordot(s, V[:k], axes=1)                # restart from the Ritz vector
-    cap = abs_norm_bound(G, K, Ps)
-    return Bounds(float(np.sqrt(max(lo, 0.0))), max(cap, float(np.sqrt(max(lo, 0.0)))), "lanczos+abs", products)
+    v /= np.linalg.norm(v)
+    v_prev = np.zeros_like(v)
+    alpha: list[float] = []
+    beta: list[float] = []
+    lo = 0.0
+    for k in range(1, max(1, max_products) + 1):
+        w = H(v)
+        alpha.append(float(np.vdot(v, w)))
+        w -= alpha[-1] * v
+        if beta:
+            w -= beta[-1] * v_prev
+        b = float(np.linalg.norm(w))
+        if k > 1:
+            vals, vecs = eigh_tridiagonal(np.array(alpha), np.array(beta), select="i",
+                                          select_range=(k - 1, k - 1))
+            theta, s_last = float(vals[0]), float(vecs[-1, 0])
+        else:
+            theta, s_last = alpha[0], 1.0
+        res = b * abs(s_last)
+        lo = max(lo, theta * (1 - ROUNDING))
+        if res <= rtol * abs(theta) or b <= 1e-14 * max(abs(theta), 1e-300):
+            return Bounds(float(np.sqrt(max(lo, 0.0))), float(np.sqrt(max(theta + res, lo, 0.0))),
+                          "lanczos", k)
+        beta.append(b)
+        v_prev, v = v, w / b
+    low = float(np.sqrt(max(lo, 0.0)))
+    cap, method = abs_norm_bound(G, K, Ps), "lanczos+abs"
+    eps = kw_epsilon(M * N, max_products, MISS_PROBABILITY)
+    if eps < 1 and np.sqrt(lo / (1 - eps)) < cap:
+        cap, method = float(np.sqrt(lo / (1 - eps))), "lanczos+kw"
+    return Bounds(low, max(cap, low), method, max_products)
+
+
+def kw_epsilon(n: int, k: int, probability: float) -> float:
+    """ε with P(θ_k < (1 − ε) λ_max) <= probability after k Lanczos steps from a random start.
+
+    Kuczyński and Woźniakowski (1992), Theorem 4.2: for a positive semidefinite
+    matrix of order n the probability is at most 1.648 √n exp(−√ε (2k − 1)).
+    """
+    if k < 2:
+        return np.inf
+    return float((np.log(1.648 * np.sqrt(n) / probability) / (2 * k - 1)) ** 2)

@@ -70,6 +70,14 @@ def _lifted(lifted):
     """A dense ``(M, N, N)`` array or a LiftedBand, validated."""
     if isinstance(lifted, _band_type()):
         return lifted
+    if isinstance(lifted, np.ndarray) and lifted.dtype == np.float64 and lifted.ndim == 3:
+        # a float64 stack is validated in place: no copy of a possibly large Ĝ
+        check_shape(lifted, (lifted.shape[0], lifted.shape[1], lifted.shape[1]), "lifted")
+        step = max(1, (1 << 24) // max(1, lifted[0].nbytes))
+        for j0 in range(0, lifted.shape[0], step):
+            if not np.isfinite(lifted[j0:j0 + step]).all():
+                raise MasilcError("lifted: has non-finite entries")
+        return lifted
     G = as_float_array(lifted, "lifted", ndim=3)
     check_shape(G, (G.shape[0], G.shape[1], G.shape[1]), "lifted")
     return G
