@@ -341,3 +341,16 @@ def test_check_predict_prints_the_periodic_rate(tmp_path, capsys):
     assert main(["check", str(path), "--predict"]) == 0
     out = capsys.readouterr().out
     assert "periodic schedule of 2 trials: rate rho(Phi)^(1/2) =" in out and "converges" in out
+
+
+def test_momentum_rate_equals_the_companion_matrix_built_by_hand(ex1):
+    from masilc.analysis.convergence import momentum_rate
+
+    N = 10
+    G = ex1.G[:, :N, :N]
+    K = np.array([0.5 * np.linalg.solve(Gj.T @ Gj + 1e-2 * np.eye(N), Gj.T) for Gj in G])
+    W = _blkdiag(G @ K) @ np.kron(ex1.P, np.eye(N))
+    n = 4 * N
+    for mu in (0.1, 0.4):
+        C = np.block([[(1 + mu) * np.eye(n) - W, -mu * np.eye(n)], [np.eye(n), np.zeros((n, n))]])
+        assert momentum_rate(G, K, ex1.P, mu) == pytest.approx(np.abs(np.linalg.eigvals(C)).max(), rel=1e-8)

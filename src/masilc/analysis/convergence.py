@@ -163,17 +163,25 @@ def asymptotic_rate_bounds(lifted, gains, P):
 def momentum_rate(lifted, gains, P, momentum: float) -> float:
     """ρ of the heavy-ball recursion e_{k+1} = ((1+μ)I − W) e_k − μ e_{k−1}, W = I − T.
 
-    The companion matrix [[(1+μ)I − W, −μI], [I, 0]] is analysed densely
-    (eigenvalues, capped by the Gelfand bound as for non-causal T).
+    The companion matrix C = [[T + μI, −μI], [I, 0]] has commuting blocks,
+    so det(zI − C) = det(z²I − z(T + μI) + μI): its eigenvalues are the
+    roots of z² − (t + μ)z + μ for each eigenvalue t of T, and one dense
+    eigenvalue computation of T (half the size of C) gives them.  Where
+    that estimate is >= 1 (a defective T perturbs computed eigenvalues
+    upwards), it is capped by the Gelfand bound of C, as for a non-causal T.
     """
     T = lifted_error_map(lifted, gains, P)
-    n = T.shape[0]
     mu = float(momentum)
+    b = np.linalg.eigvals(T) + mu
+    disc = np.sqrt(b * b - 4.0 * mu + 0j)
+    eig = float(max(np.abs((b + disc) / 2).max(), np.abs((b - disc) / 2).max()))
+    if eig < 1:
+        return eig
+    n = T.shape[0]
     C = np.zeros((2 * n, 2 * n))
     C[:n, :n] = T + mu * np.eye(n)
     C[:n, n:] = -mu * np.eye(n)
     C[n:, :n] = np.eye(n)
-    eig = float(np.max(np.abs(np.linalg.eigvals(C))))
     return min(eig, _gelfand_bound(C))
 
 
@@ -455,8 +463,10 @@ def periodic_rate(lifted, steps, P) -> float:
     """ρ(Φ)^(1/p): the asymptotic rate per trial of a periodic schedule.
 
     Up to :data:`PERIODIC_DENSE_LIMIT` rows, Φ is built densely and ρ(Φ)
-    is the smaller of its largest eigenvalue modulus and the Gelfand bound
-    (as for a non-causal T, :func:`asymptotic_rate`); beyond it, a power
+    is its largest eigenvalue modulus, capped by the Gelfand bound where
+    that is >= 1 (as for a non-causal T, :func:`asymptotic_rate`; below 1
+    the figure is an estimate that a defective Φ can only make too large,
+    by about ε^(1/n)); beyond it, a power
     method: ‖Φ^m x‖^(1/m) for a random x (seeded) after m =
     :data:`PERIODIC_POWER_PERIODS` periods, an estimate from below for
     most x (it converges to ρ(Φ) as m grows).
@@ -469,7 +479,9 @@ def periodic_rate(lifted, steps, P) -> float:
         Pd = P.toarray() if sp.issparse(P) else P
         Phi = periodic_error_map(G, steps, Pd)
         eig = float(np.max(np.abs(np.linalg.eigvals(Phi))))
-        return float(min(eig, _gelfand_bound(Phi)) ** (1.0 / p))
+        if eig >= 1:   # where a defective Φ may have pushed the estimate up, the Gelfand bound caps it
+            eig = min(eig, _gelfand_bound(Phi))
+        return float(eig ** (1.0 / p))
     Ps = P.tocsr() if sp.issparse(P) else np.asarray(P, dtype=float)
     x = np.random.default_rng(0).normal(size=(M, N))
     x /= np.linalg.norm(x)

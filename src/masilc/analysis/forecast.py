@@ -22,6 +22,8 @@ __all__ = ["Forecast", "forecast", "model_base_output"]
 
 #: A forecast stops once max|e| exceeds this multiple of the initial error (it has blown up).
 BLOW_UP = 1e6
+#: Up to this many agents a forecast multiplies by P dense.
+DENSE_P_LIMIT = 64
 
 
 @dataclass(frozen=True)
@@ -118,7 +120,8 @@ def forecast(law, problem, model, iterations: int, *, safeguards=None, state=Non
     y0 = model_base_output(model)
     u0 = np.asarray(problem.u0, dtype=float)
     ref = problem.reference[None, :]
-    P = problem.topology.P_sparse
+    # small graphs: a dense P (a sparse product's overhead dominates a forecast's iteration there)
+    P = problem.topology.P if problem.n_agents <= DENSE_P_LIMIT else problem.topology.P_sparse
     if state is None:
         state = law.init(problem, model, safeguards=safeguards)
     emax, enorm, umax = (np.full(K + 1, np.inf) for _ in range(3))

@@ -50,6 +50,7 @@ from masilc.analysis.convergence import lifted_error_map, momentum_rate, monoton
 from masilc.analysis.forecast import Forecast, forecast
 from masilc.errors import MasilcError
 from masilc.laws.constrained import ConstrainedLaw
+from masilc.laws.linear import LinearLaw
 from masilc.laws.momentum import MomentumLaw, heavy_ball_parameters
 from masilc.laws.optimal import GradientLaw, NormOptimalLaw
 from masilc.laws.polynomial import PolynomialLaw
@@ -223,11 +224,40 @@ def _refine(sc, family, parameter, make, cands) -> list:
     return found
 
 
+def _gain_monotone(scorer, make):
+    """``v -> ‖T(v)‖₂ < 1`` for a family whose operator is v·K (a gain): one product for all v.
+
+    T(v) = I − vB with B = blkdiag(G_j K_j)(P ⊗ I) at v = 1, so
+    I − T(v)ᵀT(v) = v(B + Bᵀ) − v²BᵀB; each v costs one Cholesky factorisation.
+    """
+    from scipy.linalg import cholesky   # here: not needed to load a scenario
+
+    law = make(1.0)
+    B = -lifted_error_map(scorer.G, law.operator(law.init(scorer.problem, scorer.model), 0), scorer.P)
+    B[np.diag_indices(B.shape[0])] += 1.0
+    S, Q = B + B.T, B.T @ B
+
+    def monotone(v):
+        try:
+            cholesky(v * S - v * v * Q, lower=True)
+        except LinAlgError:
+            return False
+        return True
+    return monotone
+
+
 def _monotone_limit(scorer, make, values, increasing=True) -> float | None:
-    """Most aggressive value with ‖T‖₂ < 1, refined by bisection towards the first failing value."""
+    """Most aggressive value with ‖T‖₂ < 1, refined by bisection towards the first failing value.
+
+    ``increasing``: the parameter is a gain (operator v·K), decided by :func:`_gain_monotone`;
+    otherwise (the weight r of norm-optimal ILC) each value builds its own T.
+    """
     def monotone(v):
         law = make(v)
         return _monotone(scorer.G, law.operator(law.init(scorer.problem, scorer.model), 0), scorer.P)
+
+    if increasing and isinstance(make(1.0), LinearLaw) and make(1.0).schedule.constant:
+        monotone = _gain_monotone(scorer, make)  # noqa: F811
 
     order = list(values) if increasing else list(values)[::-1]
     ok, bad = None, None
