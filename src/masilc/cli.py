@@ -188,7 +188,8 @@ def _cmd_run(args) -> int:
     seed = scenario.seed if args.seed is None else args.seed
     keep = _keep_policy(args.keep)
     check(estimate_run(scenario.n_agents, scenario.horizon, scenario.repeats, K,
-                       state=max(a.state_size for a in scenario.agents), keep=keep),
+                       state=max(a.state_size for a in scenario.agents), keep=keep,
+                       needs=getattr(getattr(scenario, "law", None), "needs", "iocp")),
           allow_large=args.allow_large, option="--allow-large")
     from masilc._io import ResultSet
 

@@ -83,19 +83,31 @@ def _dense_map_words(M: int, N: int) -> int:
     return 3 * rows * rows if rows <= _DENSE_MAP_LIMIT else 24 * M * N
 
 
+def _lifted_words(kept, M: int, N: int) -> int:
+    """Floats of the retained Ĝ: whole, a packed band of lag w, or none."""
+    from masilc.identification.nstep import band_length
+
+    if kept == "full":
+        return M * N * N
+    if kept == "none":
+        return 0
+    return M * band_length(int(kept), N)
+
+
 def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bool = True,
                  true_outputs: bool = True, batch_memory: int | None = -1, memory: int | None = -1,
-                 keep="all") -> Estimate:
+                 keep="all", needs: str = "iocp", lifted="auto") -> Estimate:
     """Peak memory and trials of :func:`masilc.run` on the built-in simulator.
 
     Parameters
     ----------
     M, N, Q, K : int
-        Agents, horizon, identification experiments, learning iterations.
+        Agents, horizon, identification experiments (0: an identification
+        passed in), learning iterations.
     state : int
         Largest state size n of an agent.
     analysis : bool
-        Whether the convergence figures are computed (dense T up to 4000 rows).
+        Whether the convergence figures are computed.
     true_outputs : bool
         Whether noise-free outputs of every iteration are kept (simulators).
     batch_memory : int, optional
@@ -106,8 +118,21 @@ def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bo
         beyond half of it; default that of :func:`masilc.run`); None: the full Ĝ.
     keep : "all", "last", "none" or int
         Which iterations' signals the history keeps.
+    needs : "none", "iocp" or "lifted"
+        What the law needs (``law.needs``): a law that needs the lifted
+        matrices keeps the whole Ĝ_j whatever ``memory`` and ``analysis``,
+        and builds its own K_j ``(M, N, N)`` from it.
+    lifted : "auto", "full", "none" or int
+        The ``lifted`` option of :func:`masilc.run` (what of Ĝ the analysis keeps).
+
+    Notes
+    -----
+    The parts follow what :class:`~masilc.running.campaign.Campaign` allocates:
+    Ĝ is kept whole when the law needs it, else (analysis on) as
+    :class:`~masilc.identification.nstep.IdentificationAccumulator` resolves
+    ``lifted`` within ``memory``, else not at all.
     """
-    from masilc.identification.nstep import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, trial_bytes
+    from masilc.identification.nstep import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, _lifted_kept, trial_bytes
 
     batch_memory = DEFAULT_BATCH_MEMORY if batch_memory == -1 else batch_memory
     memory = DEFAULT_MEMORY if memory == -1 else memory
@@ -117,29 +142,39 @@ def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bo
         batch = trials * signal * _WORD
     else:  # whole trials: at least one, however small the budget
         batch = min(trials, max(1, int(batch_memory) // trial_bytes(M, N))) * signal * _WORD
-    if memory is None:
-        lifted = 3 * M * N * N * _WORD
-    elif not analysis:   # the paper's law needs the IOCPs only: no Ĝ is kept
-        lifted = 0
-    else:                # the accumulator holds Ĝ (or its band) in place, within half of ``memory``
-        lifted = min(M * N * N * _WORD, int(memory) // 2)
+    if needs == "lifted":
+        kept = "full"
+    elif not analysis or Q == 0:   # nothing kept, or an identification passed in (already in memory)
+        kept = "none"
+    else:
+        kept = _lifted_kept(lifted, M, N, DEFAULT_MEMORY if memory is None else int(memory))
+    lifted_bytes = (3 * M * N * N if memory is None else _lifted_words(kept, M, N)) * _WORD if Q else 0
     # the single experiments and base outputs are kept when they fit a quarter of ``memory``
     kept_experiments = 2 * Q * signal if memory is None or 16 * Q * signal <= int(memory) // 4 else 5 * signal
     if isinstance(keep, str) and keep in ("last", "none"):
-        kept = 1
+        kept_its = 1
     elif isinstance(keep, int) and not isinstance(keep, bool) and keep >= 1:
-        kept = K // keep + 2
+        kept_its = K // keep + 2
     else:  # "all" (an invalid policy is refused by the campaign)
-        kept = K + 1
+        kept_its = K + 1
+    # a law on the lifted matrices holds K_j (M, N, N); its analysis takes a scaled copy of it
+    law_bytes = M * N * N * _WORD if needs == "lifted" else 2 * signal * _WORD
+    analysis_bytes = 0
+    if analysis and (needs == "lifted" or kept != "none"):
+        # T (dense or its Lanczos vectors), a working copy of a whole Ĝ (measured: 1.1 M·N² floats
+        # at M = 100, N = 400), and the law's operator
+        analysis_bytes = (_dense_map_words(M, N) + (M * N * N if kept == "full" else 0)) * _WORD \
+            + (law_bytes if needs == "lifted" else 0)
     parts = {
         "agents": _sim_words(M, N, state) * _WORD,
         # one batch of identification inputs and outputs, the simulator's copy and the estimate's accumulators
-        "identification trials": 4 * batch + kept_experiments * _WORD,
-        # the identified lifted matrices (or their band within ``memory``)
-        "lifted matrices": lifted,
+        "identification trials": 4 * batch + kept_experiments * _WORD if Q else 0,
+        # the identified lifted matrices (whole, or their packed band within ``memory``)
+        "lifted matrices": lifted_bytes,
+        "law": law_bytes,
         # u, y, xi (and noise-free y) of the kept iterations, one temporary of that size, and summaries
-        "learning history": ((4 if true_outputs else 3) + 1) * kept * signal * _WORD + 4 * (K + 1) * M * _WORD,
-        "analysis": _dense_map_words(M, N) * _WORD if analysis else 0,
+        "learning history": ((4 if true_outputs else 3) + 1) * kept_its * signal * _WORD + 4 * (K + 1) * M * _WORD,
+        "analysis": analysis_bytes,
         "interpreter": _BASELINE,
     }
     return Estimate("run", parts, trials + K)

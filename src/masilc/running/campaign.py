@@ -400,7 +400,9 @@ class Campaign:
     def _begin_learning(self) -> None:
         self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
         lifted = getattr(self.identification, "lifted", None)
-        operator = self.law.analysis_operator(self._state, 0) if hasattr(self.law, "analysis_operator") else None
+        operator = None   # built only for the analysis: it may be an (M, N, N) copy of the law's K_j
+        if self.analysis_enabled and lifted is not None and hasattr(self.law, "analysis_operator"):
+            operator = self.law.analysis_operator(self._state, 0)
         chosen = getattr(self._state, "recommendation", None)  # the law auto: what it chose and why
         self.law_choice = None if chosen is None else {"law": self._state.law.to_dict(), "reason": chosen.reason,
                                                        "notes": list(chosen.notes)}

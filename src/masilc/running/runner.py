@@ -118,7 +118,8 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     state = max(a.state_size for a in plant.agents) if isinstance(plant, MultiAgentSystem) else 1
     check_budget(estimate_run(M, N, 0 if identification is not None else Q, K, state=state, analysis=bool(analysis),
                               true_outputs=isinstance(plant, NoiseFreePlant), batch_memory=batch_memory,
-                              memory=memory, keep=keep), allow_large=allow_large)
+                              memory=memory, keep=keep, needs=getattr(law, "needs", "iocp"), lifted=lifted),
+                 allow_large=allow_large)
     if (plant.n_agents, plant.horizon) != (M, N):
         raise MasilcError(
             f"plant: has M = {plant.n_agents} agents and N = {plant.horizon} samples, "
