@@ -9,10 +9,12 @@ true (noise-free) max_{j,t} |e| that the simulator knows.  Cases:
 ex1     Example 1, noise-free: total trials until max|e| < 1e-3 (target <= 20; paper law: 133).
 ex2     Example 2 (noise std 0.01): true max|e| after at most 200 plant trials in all,
         mean of 5 seeds (target <= 0.005; paper law with delta = 10, Q = 100: 0.0288 after 8,200).
-ex3     Example 3 (noise std 0.02), input_limit = 20: true max|e| at k = 60 (target <= 0.33,
+ex3     Example 3 (noise std 0.02), input_limit = 20, seeds 1..5: true max|e| at k = 60 (target <= 0.33,
         physical limit 0.299), no iteration above the initial error, no input beyond the limit.
 hidden  random stable LTV agents on a random directed graph (seeds 0..9, never tuned on):
-        auto never blows up and never needs more trials than the paper law.
+        auto never blows up and never needs more trials than the paper law; where auto does not reach
+        the tolerance, the least-squares optimum within |u| <= 1e4 on the true model says whether any
+        law with such inputs could.
 """
 
 from __future__ import annotations
@@ -88,27 +90,35 @@ def case_ex2(seeds=(1, 2, 3, 4, 5), budget=200):
         h = run(plant, sc.problem(), law=auto_law(K, None), design=design, iterations=K)
         assert h.identification_trials + h.learning_trials <= budget
         finals.append(float(h.true_error_max[-1].max()))
-        print(f"ex2 seed {seed}: {h.identification_trials} + {h.learning_trials} trials, true max|e| {finals[-1]:.4g}")
+        print(f"ex2 seed {seed}: {h.identification_trials} + {h.learning_trials} trials, true max|e| {finals[-1]:.4g} "
+              f"(measured {float(h.error_max[-1].max()):.4g}); the trial before it: true "
+              f"{float(h.true_error_max[-2].max()):.4g}")
     print(f"ex2: mean true max|e| after {budget} plant trials: {np.mean(finals):.4g} (target <= 0.005; "
           f"paper law 0.0288 after 8,200)")
     print("     " + chosen(h))
     return float(np.mean(finals))
 
 
-def case_ex3():
+def case_ex3(seeds=(1, 2, 3, 4, 5)):
     sc = load_scenario(builtin_scenario_path("example3"))
     limit = 20.0
     K = 60
-    h = run(sc.plant(), sc.problem(), law=auto_law(K, None), design=AutoDesign(delta=float(sc.delta[0])),
-            iterations=K, safeguards=Safeguards(input_limit=limit))
-    e = h.true_error_max.max(axis=1)
-    umax = float(np.abs(h.inputs).max())
-    print(f"ex3: {h.identification_trials} identification + {h.learning_trials} learning trials; true max|e| at "
-          f"k = {h.iterations}: {e[-1]:.4g} (target <= 0.33, physical limit 0.299); peak/initial "
-          f"{e.max() / e[0]:.4g}; iterations above the initial error: {int(np.sum(e[1:] > e[0]))}; "
-          f"max|u| sent while learning {umax:.4g} (limit {limit:g}); stop: {h.metadata['stop_reason']}")
+    rows = []
+    for seed in seeds:
+        h = run(sc.plant(seed), sc.problem(), law=auto_law(K, None), design=AutoDesign(delta=float(sc.delta[0])),
+                iterations=K, safeguards=Safeguards(input_limit=limit))
+        e = h.true_error_max.max(axis=1)
+        umax = float(np.abs(h.inputs).max())
+        rows.append((e[-1], e.max() / e[0], umax))
+        print(f"ex3 seed {seed}: {h.identification_trials} identification + {h.learning_trials} learning trials; true "
+              f"max|e| at k = {h.iterations}: {e[-1]:.4g}; max over k of max|e|/initial {e.max() / e[0]:.6g}; "
+              f"iterations above the initial error: {int(np.sum(e[1:] > e[0]))}; max|u| sent {umax:.4g} "
+              f"(limit {limit:g}); stop: {h.metadata['stop_reason']}")
+    r = np.array(rows)
+    print(f"ex3: true max|e| at k = {K}: mean {r[:, 0].mean():.4g}, worst {r[:, 0].max():.4g} (target <= 0.33, "
+          f"physical limit 0.299); worst max|e|/initial {r[:, 1].max():.6g} (target <= 1); max|u| {r[:, 2].max():.4g}")
     print("     " + chosen(h))
-    return float(e[-1])
+    return float(r[:, 0].max())
 
 
 def hidden_case(seed: int):
@@ -146,6 +156,23 @@ def hidden_case(seed: int):
     return MultiAgentSystem(agents, N), ILCProblem(ref, topo, 0.0)
 
 
+def physical_limit(plant, problem, bound=1e4):
+    """max_j of the least-squares optimum of max|e_j| with |u| <= bound, on the true model (N-step, noise-free)."""
+    from scipy.optimize import lsq_linear
+
+    from masilc.laws.optimal import NormOptimalLaw
+
+    ident = run(plant, problem, law=NormOptimalLaw(), design=NStepDesign(delta=1.0), iterations=0,
+                analysis=False).identification
+    y0 = ident.base_outputs.mean(axis=0)
+    worst = 0.0
+    for j in range(problem.n_agents):
+        r = problem.reference - y0[j] + ident.lifted[j] @ problem.u0[j]
+        x = lsq_linear(ident.lifted[j], r, bounds=(-bound, bound), method="bvls", tol=1e-14).x
+        worst = max(worst, float(np.abs(r - ident.lifted[j] @ x).max()))
+    return worst
+
+
 def case_hidden(seeds=range(10), K=300, tol=1e-3):
     worse = blown = 0
     for seed in seeds:
@@ -156,14 +183,19 @@ def case_hidden(seeds=range(10), K=300, tol=1e-3):
                    analysis=False)
         tp, ta = trials_to(paper, tol), trials_to(auto, tol)
         e_auto = auto.true_error_max.max(axis=1)
+        e_paper = paper.true_error_max.max(axis=1)
         blew = bool(e_auto.max() > e_auto[0] * (1 + 1e-9))
         more = (ta is None and tp is not None) or (ta is not None and tp is not None and ta > tp)
         worse += more
         blown += blew
         print(f"hidden seed {seed}: M = {problem.n_agents}, N = {problem.horizon}, rho(I-P) = "
-              f"{problem.topology.spectral_radius:.3f}; trials to {tol:g}: paper {tp}, auto {ta} "
-              f"({auto.identification_trials} identification); auto peak/initial {e_auto.max() / e_auto[0]:.3g}"
+              f"{problem.topology.spectral_radius:.3f}; total trials to {tol:g}: paper {tp}, auto {ta} "
+              f"({auto.identification_trials} identification); auto peak/initial {e_auto.max() / e_auto[0]:.3g}, "
+              f"final {e_auto[-1]:.3g}, max|u| {np.abs(auto.inputs).max():.3g}; paper peak/initial "
+              f"{e_paper.max() / e_paper[0]:.3g}, max|u| {np.abs(paper.inputs).max():.3g}"
               + ("  MORE TRIALS" if more else "") + ("  ROSE ABOVE INITIAL" if blew else ""))
+        if ta is None:
+            print(f"     least-squares optimum with |u| <= 1e4 on the true model: max|e| {physical_limit(plant, problem):.3g}")
     print(f"hidden: auto rose above its initial error in {blown} of {len(list(seeds))} cases and needed more "
           f"trials than the paper law in {worse}")
     return blown, worse

@@ -6,6 +6,7 @@ import pytest
 from masilc import GaussianNoise, ILCProblem, LTVAgent, MultiAgentSystem, Topology, run
 from masilc.analysis.forecast import forecast
 from masilc.analysis.noise_forecast import noisy_forecast
+from masilc.identification.auto import AutoDesign
 from masilc.identification.comb import CombDesign
 from masilc.laws import (AveragedLaw, GatedLaw, MomentumLaw, NormOptimalLaw, ReciprocalIOCPLaw, Schedule,
                          law_from_dict)
@@ -184,6 +185,24 @@ def test_noise_aware_choice_prefers_averaging_on_example_2():
     hist = run(EX2.plant(3), EX2.problem(), design=CombDesign(spacing=4, delta=10.0), iterations=0, analysis=False)
     choice = noise_aware(ReciprocalIOCPLaw(), EX2.problem(), hist.identification, 100, 0.01, sequences=2)
     finals = {label: f.final for label, _, f in choice.variants}
-    assert isinstance(choice.law, AveragedLaw) and choice.label.startswith("gated, averaged")
+    assert isinstance(choice.law, AveragedLaw) and "averaged" in choice.label
     assert finals[choice.label] == min(finals.values()) < 0.5 * finals["as chosen"]
     assert any("under noise" in n for n in choice.notes)
+
+
+def test_a_residual_at_the_rounding_level_is_not_noise_and_auto_under_noise_does_not_blow_up():
+    from test_ident_hidden import hidden_case
+
+    from masilc.laws import AutoLaw
+    from masilc.laws.noise import is_measurement_noise
+
+    plant, problem = hidden_case(1)
+    ident = _ident(plant, problem)
+    assert not is_measurement_noise(1e-9, problem, ident) and is_measurement_noise(1e-4, problem, ident)
+    choice = noise_aware(ReciprocalIOCPLaw(), problem, ident, 20, 1e-9)
+    assert choice.law == ReciprocalIOCPLaw() and "rounding" in choice.notes[0]
+    noisy = MultiAgentSystem(plant.agents, problem.horizon, noise=GaussianNoise(0.01), rng=2)
+    hist = run(noisy, problem, law=AutoLaw(iterations=30), design=AutoDesign(delta=1.0), iterations=30,
+               analysis=False)
+    e = hist.true_error_max.max(axis=1)
+    assert np.all(np.isfinite(e)) and e[-1] < 0.5 * e[0] and e.max() <= 1.05 * e[0]

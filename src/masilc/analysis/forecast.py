@@ -6,7 +6,12 @@ estimate of a least-squares design replaces ŷ_0 when there is one).
 :func:`forecast` runs the law itself on that model, with the consensus
 error ξ = P(y_d − ŷ) of eq. 3.18, so the same code path serves linear laws
 (where it equals e_{k+1} = T_k e_k of :func:`~masilc.analysis.convergence.predict_errors`),
-projected laws and laws with memory.  No plant trial is spent.
+projected laws and laws with memory (the gate and the iterate averaging of
+:mod:`masilc.laws.gated` and :mod:`masilc.laws.averaged` included).  No
+plant trial is spent.  Under measurement noise,
+:func:`masilc.analysis.noise_forecast.noisy_forecast` runs the law on the
+same model with simulated noise; :func:`prediction_lines` adds its
+figures when the identification estimated noise.
 """
 
 from __future__ import annotations
@@ -203,6 +208,22 @@ def prediction_lines(law, problem, model, iterations: int, *, safeguards=None, t
             k = f.trials_to(tolerance)
             lines.append(f"  predicted learning trials to max |e| <= {tolerance:g}: "
                          + (str(k) if k is not None else f"not within {iterations}"))
+        lines.extend(_noise_lines(law, problem, model, iterations, safeguards))
     for note in notes:
         lines.append(f"  warning: {note}")
     return lines
+
+
+def _noise_lines(law, problem, model, iterations, safeguards) -> list[str]:
+    """Under the measurement noise the identification estimated: the Monte Carlo forecast of the true error."""
+    from masilc.analysis.noise_forecast import noisy_forecast
+    from masilc.laws.noise import SEQUENCES, is_measurement_noise
+    from masilc.laws.recommend import estimated_noise
+
+    chi = estimated_noise(model)
+    if not is_measurement_noise(chi, problem, model):
+        return []
+    f = noisy_forecast(law, problem, model, iterations, chi, sequences=SEQUENCES, safeguards=safeguards)
+    return [f"  under the estimated measurement noise (std {chi:.3g}, {SEQUENCES} simulated sequences): true max |e| "
+            f"{f.final:.4g} +- {f.final_spread:.2g} at k = {iterations}, peak {f.peak_ratio:.4g} x the initial"
+            + ("" if f.never_above_initial else " (rises above the initial error)")]

@@ -8,8 +8,13 @@ matters is the *true* error y_d − ŷ(u) it leaves: the noise floor of a
 constant gain, what averaging removes, the rise a noise-driven first step
 can cause.  :func:`noisy_forecast` runs the law on a few noise sequences
 drawn from a seeded generator and records the model's noise-free error
-of every iteration.  No plant trial is spent; the cost is a few runs of
-the law on the model.
+of every iteration.  With ``model_error`` each sequence also draws the
+plant it runs on, G_j = Ĝ_j + E_j with independent N(0, σ_G²) entries E_j
+where Ĝ_j is nonzero on and below the diagonal (the identification's
+standard error: √(2/Q)·χ̂/δ for the N-step design, Theorem 3), while the
+law keeps using Ĝ_j: a law that only works on the exact model (a near
+inverse of an ill-conditioned Ĝ_j) shows it here.  No plant trial is
+spent; the cost is a few runs of the law on the model.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from masilc._validation import finite_real, positive_int
 from masilc.analysis.forecast import BLOW_UP, model_base_output
 from masilc.errors import MasilcError
 
-__all__ = ["NoisyForecast", "noisy_forecast"]
+__all__ = ["NoisyForecast", "noisy_forecast", "model_standard_error"]
 
 
 @dataclass(frozen=True)
@@ -76,8 +81,16 @@ class NoisyForecast:
                 "never_above_initial": self.never_above_initial, "input_max": float(self.input_max.max())}
 
 
+def model_standard_error(model, noise_std: float) -> np.ndarray:
+    """σ_G per agent and input time ``(M, N)``: √(2/Q)·χ̂/δ_{j,s}, the standard error of Ĝ_j[:, s] (Theorem 3)."""
+    delta = np.asarray(getattr(model, "delta", 1.0), dtype=float)
+    repeats = int(getattr(model, "repeats", 1) or 1)
+    G = np.asarray(model.lifted)
+    return np.broadcast_to(np.sqrt(2.0 / repeats) * noise_std / delta, G.shape[:2]).copy()
+
+
 def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
-                   safeguards=None) -> NoisyForecast:
+                   safeguards=None, model_error=None) -> NoisyForecast:
     """Run ``law`` on the identified model with simulated measurement noise (see the module doc).
 
     Parameters
@@ -96,6 +109,9 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
         Seed of the numpy Generator that draws them (the same seed, the same sequences).
     safeguards : Safeguards, optional
         Handed to ``law.init``.
+    model_error : array_like, shape (M, N), optional
+        σ_G of the entries of column s of Ĝ_j (:func:`model_standard_error`);
+        None: the plant is the model itself.
 
     Returns
     -------
@@ -115,11 +131,16 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
     rng = np.random.default_rng(seed)
     emax, umax = np.full((S, K + 1), np.inf), np.full((S, K + 1), np.inf)
     first = law.init(problem, model, safeguards=safeguards)
+    causal = (np.tril(np.ones(G.shape[1:], dtype=bool))[None] & (G != 0)) if model_error is not None else None
     with np.errstate(over="ignore", invalid="ignore"):
         for i in range(S):
             state, u = first, u0.copy()
+            plant = G
+            if causal is not None:
+                sd = np.broadcast_to(np.asarray(model_error, dtype=float), G.shape[:2])[:, None, :]
+                plant = G + np.where(causal, sd * rng.standard_normal(G.shape), 0.0)
             for k in range(K + 1):
-                y = y0 + np.einsum("jts,js->jt", G, u - u0)
+                y = y0 + np.einsum("jts,js->jt", plant, u - u0)
                 e = ref - y
                 emax[i, k], umax[i, k] = np.abs(e).max(), np.abs(u).max()
                 if k == K or not np.isfinite(emax[i, k]) or emax[i, k] > BLOW_UP * max(emax[i, 0], 1e-300):

@@ -4,10 +4,12 @@ When the identification estimates measurement noise χ̂ > 0 (Theorem 3,
 or the noise rows of a probe), :func:`noise_aware` takes the law that
 :func:`~masilc.laws.recommend.recommend` chose on the noise-free forecast
 and scores a few variants of it on the identified model *with* simulated
-noise of std χ̂ (:func:`~masilc.analysis.noise_forecast.noisy_forecast`,
-a few seeded sequences, no plant trial):
+noise of std χ̂ and a plant drawn within the model's standard error
+(:func:`~masilc.analysis.noise_forecast.noisy_forecast`, a few seeded
+sequences, no plant trial):
 
-* the law as chosen (projected onto the input limit when there is one);
+* the law as chosen (projected onto the input limit when there is one),
+  and the other laws it is given (the fastest safe law of every family);
 * gated (:class:`~masilc.laws.gated.GatedLaw`): each agent holds its input
   while its ξ_j is indistinguishable from noise;
 * gated, with a decreasing gain γ_k = γ/(1 + k/k0) (k0: the predicted
@@ -19,10 +21,20 @@ a few seeded sequences, no plant trial):
   noise-free forecast, q ≈ √(2 ln 2MN) the expected largest of MN
   standard normal samples).
 
-The variant with the smallest mean true max|e| after K iterations among
-those that never rise above the initial error in any sequence is chosen
-(if none is, the one with the smallest peak).  Every number is in the
-returned notes.
+Every law is first scored gated and averaged; the best of them is then
+also scored as it is, gated, and gated with a decreasing gain.  A variant
+is acceptable when its true max|e| never rises above the initial one by
+more than q·χ̂ in any sequence (a rise the measurements, whose largest
+noise sample is about q·χ̂, cannot tell from noise).  The acceptable
+variant with the smallest mean true max|e| after K iterations is chosen,
+except that among those within a factor :data:`CLOSE` of it the one with
+the lowest peak is preferred (if none is acceptable, the one with the
+smallest peak).  Every number is in the returned notes.
+
+A noise std at the rounding level of the outputs (at most
+:data:`ROUNDING` ·√ε times max(|y_d|, |ŷ_0|), what a least-squares
+residual leaves on noise-free data) is not measurement noise: the law is
+then kept as chosen.
 """
 
 from __future__ import annotations
@@ -32,18 +44,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from masilc.analysis.forecast import forecast
-from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast
+from masilc.analysis.forecast import forecast, model_base_output
+from masilc.analysis.noise_forecast import NoisyForecast, model_standard_error, noisy_forecast
 from masilc.errors import MasilcError
 from masilc.laws.averaged import AveragedLaw
 from masilc.laws.base import Law, Schedule
 from masilc.laws.constrained import ConstrainedLaw
 from masilc.laws.gated import GatedLaw
 
-__all__ = ["NoiseChoice", "noise_aware", "averaging_start", "decreasing_gain", "respects_limit", "SEQUENCES"]
+__all__ = ["NoiseChoice", "noise_aware", "is_measurement_noise", "averaging_start", "decreasing_gain", "respects_limit", "SEQUENCES"]
 
 #: Noise sequences per variant in the Monte Carlo scoring.
 SEQUENCES = 3
+#: A noise std below ROUNDING·√ε times the output scale is rounding, not noise.
+ROUNDING = 100.0
+
+
+def is_measurement_noise(noise_std, problem, model) -> bool:
+    """Whether χ̂ is above the rounding level of the outputs (see the module doc)."""
+    if noise_std is None or not noise_std > 0:
+        return False
+    scale = max(float(np.abs(problem.reference).max()), float(np.abs(model_base_output(model)).max()), 1e-300)
+    return bool(noise_std > ROUNDING * np.sqrt(np.finfo(float).eps) * scale)
 
 
 @dataclass(frozen=True)
@@ -120,15 +142,42 @@ def respects_limit(law) -> bool:
     return False
 
 
-def _rank(f: NoisyForecast) -> tuple:
-    if f.never_above_initial:
-        return (0, f.final, 0.0)
+#: Variants whose predicted final errors are within this factor of the best one count as equal;
+#: among them the one with the lowest predicted peak is chosen.
+CLOSE = 1.1
+
+
+def _rank(f: NoisyForecast, allowed_rise: float) -> tuple:
+    """Acceptable (peak within the initial error plus a rise the measurements cannot tell from noise) first."""
+    if f.error_max.max() <= f.initial * (1 + 1e-9) + allowed_rise:
+        return (0, f.final, f.peak_ratio)
     return (1, f.peak_ratio, f.final)
 
 
-def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, input_limit: float | None = None,
-                safeguards=None, sequences: int = SEQUENCES, seed: int = 0) -> NoiseChoice:
+def _best(scored, allowed_rise: float):
+    """The acceptable variant with the smallest final error, preferring the lowest peak among close ones."""
+    ranked = sorted(scored, key=lambda item: _rank(item[2], allowed_rise))
+    top = _rank(ranked[0][2], allowed_rise)
+    if top[0] != 0:
+        return ranked[0]
+    close = [item for item in ranked if _rank(item[2], allowed_rise)[0] == 0 and item[2].final <= CLOSE * top[1]]
+    return min(close, key=lambda item: (item[2].peak_ratio, item[2].final))
+
+
+def _constrained(law: Law, input_limit) -> Law:
+    if input_limit is not None and not respects_limit(law):
+        return ConstrainedLaw(base=law, limit=input_limit)
+    return law
+
+
+def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, alternatives=(),
+                input_limit: float | None = None, safeguards=None, sequences: int = SEQUENCES,
+                seed: int = 0) -> NoiseChoice:
     """Score the noise-aware variants of ``law`` under simulated noise and choose one (see the module doc).
+
+    Two stages: each of ``law`` and ``alternatives`` (e.g. the fastest safe law of
+    every family), gated and averaged, is scored; the best of them is then also
+    scored as it is, gated, and gated with a decreasing gain.
 
     Parameters
     ----------
@@ -141,6 +190,8 @@ def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, 
         K, the learning iterations planned (the budget the averaging uses).
     noise_std : float
         χ̂ > 0, the measurement noise the identification estimated.
+    alternatives : sequence of Law
+        Further laws (predicted safe without noise) to score under noise.
     input_limit : float, optional
         U: variants are projected onto it.
     safeguards : Safeguards, optional
@@ -154,28 +205,47 @@ def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, 
     K = int(iterations)
     if not noise_std > 0:
         raise MasilcError(f"noise-aware choice: needs a noise std > 0, got {noise_std}")
-    plain = law
-    if input_limit is not None and not respects_limit(plain):
-        plain = ConstrainedLaw(base=plain, limit=input_limit)
-    gated = GatedLaw(base=plain, noise_std=float(noise_std))
-    variants = [("as chosen", plain), ("gated", gated)]
-    d = forecast(gated, problem, model, K, safeguards=safeguards).error_max
+    if not is_measurement_noise(noise_std, problem, model):
+        return NoiseChoice(law=law, label="as chosen", variants=(), notes=(
+            f"noise std {noise_std:.3g} estimated: at the rounding level of the outputs, treated as noise-free",))
+    chi = float(noise_std)
+    rise = np.sqrt(2.0 * np.log(2.0 * problem.n_agents * problem.horizon)) * chi   # q χ̂: within the noise
+    bases, seen = [], set()
+    for b in (law, *alternatives):
+        key = repr(b.to_dict())
+        if key not in seen:
+            seen.add(key)
+            bases.append(b)
+    scored, notes, first = [], [], []
+
+    sigma_g = model_standard_error(model, chi)
+
+    def score(label, candidate):
+        f = noisy_forecast(candidate, problem, model, K, chi, sequences=sequences, seed=seed, safeguards=safeguards,
+                           model_error=sigma_g)
+        scored.append((label, candidate, f))
+        notes.append(f"noise std {chi:.3g}, {label}: predicted true max|e| {f.final:.4g} +- {f.final_spread:.2g} "
+                     f"at k = {K} over {sequences} simulated noise sequences, peak {f.peak_ratio:.4g} x the initial")
+        return f
+
+    for i, b in enumerate(bases):   # stage 1: every base law, gated and averaged
+        plain = _constrained(b, input_limit)
+        gated = GatedLaw(base=plain, noise_std=chi)
+        d = forecast(gated, problem, model, K, safeguards=safeguards).error_max
+        name = "as chosen" if i == 0 else b.name
+        if K >= 2 and np.all(np.isfinite(d)):
+            s = averaging_start(d, chi, problem.n_agents * problem.horizon)
+            f = score(f"{name}, gated, averaged over iterates {s}..{K}", AveragedLaw(base=gated, start=s, final=K))
+        else:
+            f = score(f"{name}, gated", gated)
+        first.append((_rank(f, rise), i, plain, gated, d, name))
+    _, _, plain, gated, d, name = min(first, key=lambda item: item[:2])
+    score(name, plain)                # stage 2: the best base as it is, gated, with a decreasing gain
+    score(f"{name}, gated", gated)
     slow = decreasing_gain(plain, d, K)
     if slow is not None:
-        variants.append(("gated, decreasing gain", GatedLaw(base=slow, noise_std=float(noise_std))))
-    notes = []
-    if K >= 2:
-        s = averaging_start(d, float(noise_std), problem.n_agents * problem.horizon)
-        variants.append((f"gated, averaged over iterates {s}..{K}", AveragedLaw(base=gated, start=s, final=K)))
-    scored = []
-    for label, candidate in variants:
-        f = noisy_forecast(candidate, problem, model, K, noise_std, sequences=sequences, seed=seed,
-                           safeguards=safeguards)
-        scored.append((label, candidate, f))
-        notes.append(f"noise std {noise_std:.3g}, {label}: predicted true max|e| {f.final:.4g} +- "
-                     f"{f.final_spread:.2g} at k = {K} over {sequences} simulated noise sequences, peak "
-                     f"{f.peak_ratio:.4g} x the initial")
-    label, chosen, best = min(scored, key=lambda item: _rank(item[2]))
+        score(f"{name}, gated, decreasing gain", GatedLaw(base=slow, noise_std=chi))
+    label, chosen, best = _best(scored, rise)
     notes.append(f"under noise: {label} chosen (predicted true max|e| {best.final:.4g} at k = {K}"
                  + (", never above the initial error" if best.never_above_initial else
                     f", peak {best.peak_ratio:.4g} x the initial") + ")")

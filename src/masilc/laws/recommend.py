@@ -426,7 +426,7 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         from masilc.laws.noise import noise_aware
 
         under_noise = noise_aware(choice, problem, model, iterations, noise, input_limit=input_limit,
-                                  safeguards=safeguards)
+                                  safeguards=safeguards, alternatives=[f.fastest.law for f in out if f.fastest])
         choice = under_noise.law
         notes.extend(under_noise.notes)
     return Recommendation(choice=choice, chosen=chosen, families=tuple(out), tolerance=tolerance,
