@@ -354,3 +354,28 @@ def test_momentum_rate_equals_the_companion_matrix_built_by_hand(ex1):
     for mu in (0.1, 0.4):
         C = np.block([[(1 + mu) * np.eye(n) - W, -mu * np.eye(n)], [np.eye(n), np.zeros((n, n))]])
         assert momentum_rate(G, K, ex1.P, mu) == pytest.approx(np.abs(np.linalg.eigvals(C)).max(), rel=1e-8)
+
+
+@pytest.mark.parametrize("refine", ["auto", "rls"])   # auto: the N-step design asks for no refinement
+def test_adaptive_wrapper_keeps_each_agents_memory_on_the_per_agent_path(ex1, refine):
+    """The refined polynomial law (a complex pair needs ξ_{j,k−1}) per agent equals the vectorised law."""
+    from masilc.laws import AdaptiveLaw
+
+    N = 12
+    topo = Topology(RING_L, RING_S)
+    plant = MultiAgentSystem(ex1.agents, N)
+    problem = ILCProblem(ex1.reference[:N], topo, ex1.u0)
+    ident = identify(plant, ex1.u0)
+    law = AdaptiveLaw(base=PolynomialLaw(base=NormOptimalLaw(weight=1e-4)), refine=refine)
+    state = law.init(problem, ident)
+    agents = [law.agent_state(state, j) for j in range(4)]
+    u = np.full((4, N), ex1.u0)
+    for k in range(6):
+        y = plant.run_trials(u[None])[0]
+        xi = consensus_error(y, problem.reference, topo)
+        u_vec, state = law.step(state, k, u, y, xi)
+        u_ag = np.empty_like(u)
+        for j in range(4):
+            u_ag[j], agents[j] = law.agent_step(agents[j], k, u[j], y[j], xi[j])
+        np.testing.assert_allclose(u_ag, u_vec, rtol=1e-9, atol=1e-11)
+        u = u_vec

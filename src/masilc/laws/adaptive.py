@@ -70,6 +70,7 @@ class AdaptiveState:
     agent: int | None = None
     law: object = None
     recommendation: object = None
+    inner: object = None   # agent j's own state of the wrapped law (its memory of past trials), per-agent path
 
 
 @register_law
@@ -152,8 +153,9 @@ class AdaptiveLaw(Law):
         j = agent_state.agent
         if agent_state.refiner is None:
             law = agent_state.law
-            u_next, _ = law.agent_step(law.agent_state(agent_state.base_state, j), k, u_j, y_j, xi_j)
-            return u_next, agent_state
+            inner = agent_state.inner if agent_state.inner is not None else law.agent_state(agent_state.base_state, j)
+            u_next, inner = law.agent_step(inner, k, u_j, y_j, xi_j)
+            return u_next, replace(agent_state, inner=inner)
         model = agent_state.refiner.model
         # the refiner works per agent; feed agent j's data and keep the others' last values
         U = np.array(agent_state.problem.u0, dtype=float)
@@ -167,8 +169,9 @@ class AdaptiveLaw(Law):
         law = agent_state.law
         base_state = carry_memory(agent_state.base_state,
                                   law.init(agent_state.problem, refiner.model, safeguards=agent_state.safeguards))
-        u_next, _ = law.agent_step(law.agent_state(base_state, j), k, u_j, y_j, xi_j)
-        return u_next, replace(agent_state, refiner=refiner, base_state=base_state)
+        inner = carry_memory(agent_state.inner, law.agent_state(base_state, j))   # keep agent j's memory
+        u_next, inner = law.agent_step(inner, k, u_j, y_j, xi_j)
+        return u_next, replace(agent_state, refiner=refiner, base_state=base_state, inner=inner)
 
     def operator(self, state: AdaptiveState, k: int):
         return state.law.operator(state.base_state, k)
