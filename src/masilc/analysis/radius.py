@@ -71,6 +71,8 @@ LU_ENTRIES = 20_000_000
 POWER_STEPS_NO_LU = 3000
 #: Powers A^k of a signed block are formed while their nonzeros stay within this multiple of A's.
 POWER_NNZ_FACTOR = 16
+#: Relative width beyond which a signed block's interval is narrowed by powers of A.
+WIDE = 1e-3
 #: Default relative width of an interval at which iterations stop.
 RTOL = 1e-12
 
@@ -316,8 +318,10 @@ def block_bounds(A, *, rtol: float = RTOL, warm: dict | None = None, dense_limit
     dense_limit : int, optional
         Largest signed block for the dense routine (default :data:`DENSE_LIMIT`).
     lower : bool
-        Also the lower bound of a signed block (a second Perron problem);
-        without it the lower end is 0.
+        Also the lower bound of a signed block (a second Perron problem)
+        and, when the interval is then wider than :data:`WIDE` (relative),
+        the powers' bounds; without it the lower end is 0 and the upper
+        end is ρ(|A|)'s.
 
     Returns
     -------
@@ -357,7 +361,7 @@ def block_bounds(A, *, rtol: float = RTOL, warm: dict | None = None, dense_limit
         method, steps = "metzler", steps + shifted.iterations
     power, k = A, 1
     rowlen = int(np.diff(A.indptr).max())
-    while k < 8:                                                # ρ(A) <= ρ(|A^k|)^(1/k), tighter as k doubles
+    while lower and upper - low > WIDE * upper and k < 8:     # ρ(A) <= ρ(|A^k|)^(1/k), tighter as k doubles
         power = (power @ power).tocsr()
         k *= 2
         if power.nnz > POWER_NNZ_FACTOR * A.nnz:
