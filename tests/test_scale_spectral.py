@@ -94,10 +94,10 @@ def test_causal_rate_groups_rounding_level_differences():
     M, N = 6, 40
     P = mixed_P(M)
     d = 1.0 + 1e-15 * rng.standard_normal((M, N))          # exact identification up to rounding
-    assert spectral._group_rows(d.T, 1e-12) == [0]
+    assert spectral._group_times(d, 1e-12) == [0]
     assert spectral.causal_rate(d, P) == pytest.approx(reference_rate(d, P), rel=1e-12)
     d[:, 17] = 0.5                                            # a genuinely different time is not merged
-    assert spectral._group_rows(d.T, 1e-12) == [0, 17]
+    assert spectral._group_times(d, 1e-12) == [0, 17]
     assert spectral.causal_rate(d, P) == pytest.approx(reference_rate(d, P), rel=1e-12)
 
 

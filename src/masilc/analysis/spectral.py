@@ -70,17 +70,22 @@ def _lifted(lifted):
     """A dense ``(M, N, N)`` array or a LiftedBand, validated."""
     if isinstance(lifted, _band_type()):
         return lifted
-    if isinstance(lifted, np.ndarray) and lifted.dtype == np.float64 and lifted.ndim == 3:
-        # a float64 stack is validated in place: no copy of a possibly large Ĝ
-        check_shape(lifted, (lifted.shape[0], lifted.shape[1], lifted.shape[1]), "lifted")
-        step = max(1, (1 << 24) // max(1, lifted[0].nbytes))
-        for j0 in range(0, lifted.shape[0], step):
-            if not np.isfinite(lifted[j0:j0 + step]).all():
-                raise MasilcError("lifted: has non-finite entries")
-        return lifted
-    G = as_float_array(lifted, "lifted", ndim=3)
+    G = _float_array(lifted, "lifted", 3)
     check_shape(G, (G.shape[0], G.shape[1], G.shape[1]), "lifted")
     return G
+
+
+def _float_array(x, name: str, ndim):
+    """A float64 ndarray validated in place (no copy of a possibly large array), else converted."""
+    allowed = (ndim,) if isinstance(ndim, int) else ndim
+    if isinstance(x, np.ndarray) and type(x) is np.ndarray and x.dtype == np.float64 and x.ndim in allowed:
+        flat = x.reshape(x.shape[0], -1) if x.ndim > 1 else x[None]
+        step = max(1, (1 << 24) // max(1, flat[0].nbytes))
+        for j0 in range(0, flat.shape[0], step):
+            if not np.isfinite(flat[j0:j0 + step]).all():
+                raise MasilcError(f"{name}: has non-finite entries")
+        return x
+    return as_float_array(x, name, ndim=ndim)
 
 
 def _sparse_P(P):
@@ -210,20 +215,32 @@ def norm2(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | None = Non
     return norm2_bounds(lifted, gains, P, rtol=rtol, dense_limit=dense_limit).upper
 
 
-def _group_rows(d: np.ndarray, rtol: float, recent: int = 8) -> list[int]:
-    """Representatives of the rows of ``d (N, M)``: each row within rtol·max|d| of one.
+def _group_times(d: np.ndarray, rtol: float, passes: int = 8) -> list[int]:
+    """Representative times of ``d (M, N)``: each time t within rtol·max|d| (max over agents) of one.
 
-    A row is compared with the ``recent`` latest representatives only (O(N·recent·M));
-    equal rows (exact or noise-free identification) always share one.
+    At most ``passes`` representatives gather others, each in one contiguous pass over d;
+    every time left after them is its own representative.  Equal columns (exact or
+    noise-free identification) always share one.
     """
-    scale = max(float(np.abs(d).max()), np.finfo(float).tiny)
+    N = d.shape[1]
+    scale = max(float(d.max()), -float(d.min()), np.finfo(float).tiny)
+    free = np.ones(N, dtype=bool)
     reps: list[int] = []
-    for t in range(d.shape[0]):
-        near = reps[-recent:]
-        if near and np.min(np.abs(d[near] - d[t]).max(axis=1)) <= rtol * scale:
-            continue
+    for _ in range(passes):
+        left = np.flatnonzero(free)
+        if not left.size:
+            break
+        t = int(left[0])
+        dist = np.zeros(left.size)
+        whole = left.size == N
+        step = max(1, (1 << 18) // N)                 # agents per chunk: about 2 MB of d
+        for j0 in range(0, d.shape[0], step):
+            block = d[j0:j0 + step] if whole else d[j0:j0 + step, left]
+            np.maximum(dist, np.abs(block - d[j0:j0 + step, t:t + 1]).max(axis=0), out=dist)
+        free[left[dist <= rtol * scale]] = False
+        free[t] = False
         reps.append(t)
-    return reps
+    return sorted(reps + np.flatnonzero(free).tolist())
 
 
 def _components(Ps):
@@ -254,14 +271,13 @@ def causal_rate_bounds(d, P, *, rtol: float = 1e-12):
 
     from masilc.analysis.radius import Bounds, block_bounds, quick_upper
 
-    d = as_float_array(d, "d", ndim=2)
+    d = _float_array(d, "d", 2)
     M, N = d.shape
     Ps = _sparse_P(P)
     check_shape(Ps, (M, M), "P")
     if rtol < 0:
         raise MasilcError(f"rtol: expected >= 0, got {rtol}")
-    rows = d.T                                        # (N, M)
-    reps = _group_rows(rows, rtol)
+    reps = _group_times(d, rtol)
     comps = _components(Ps)
     single = np.array([c[0] for c in comps if c.size == 1], dtype=int)
     cyclic = [c for c in comps if c.size > 1]
@@ -269,7 +285,7 @@ def causal_rate_bounds(d, P, *, rtol: float = 1e-12):
     lo = up = 0.0
     methods, steps = set(), 0
     if single.size:
-        vals = np.abs(1.0 - rows[np.ix_(reps, single)] * pdiag[single])
+        vals = np.abs(1.0 - d[np.ix_(single, reps)] * pdiag[single][:, None])
         lo = up = float(vals.max())
         methods.add("exact")
     with blas_threads():
@@ -278,7 +294,7 @@ def causal_rate_bounds(d, P, *, rtol: float = 1e-12):
             eye = sp.eye_array(c.size, format="csr")
 
             def block(t):
-                return (eye - sp.diags_array(rows[t, c]) @ Pc).tocsr()
+                return (eye - sp.diags_array(d[c, t]) @ Pc).tocsr()
 
             b, state = block_bounds(block(reps[0]), rtol=rtol, dense_limit=DENSE_EIG_LIMIT)
             lo, up = max(lo, b.lower), max(up, b.upper)
