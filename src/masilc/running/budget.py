@@ -161,10 +161,9 @@ def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bo
     law_bytes = M * N * N * _WORD if needs == "lifted" else 2 * signal * _WORD
     analysis_bytes = 0
     if analysis and (needs == "lifted" or kept != "none"):
-        # T (dense or its Lanczos vectors), a working copy of a whole Ĝ (measured: 1.1 M·N² floats
-        # at M = 100, N = 400), and the law's operator
-        analysis_bytes = (_dense_map_words(M, N) + (M * N * N if kept == "full" else 0)) * _WORD \
-            + (law_bytes if needs == "lifted" else 0)
+        # T (dense or its Lanczos vectors; Ĝ is read in place: measured 5 MiB at M = 50, N = 400)
+        # and the law's operator γ K_j, a copy of K_j
+        analysis_bytes = _dense_map_words(M, N) * _WORD + (law_bytes if needs == "lifted" else 0)
     parts = {
         "agents": _sim_words(M, N, state) * _WORD,
         # one batch of identification inputs and outputs, the simulator's copy and the estimate's accumulators
