@@ -205,8 +205,18 @@ def test_signals_at_many_moments(tmp_path, scenario):
     subprocess.run([str(exe), "run", str(scenario), "--out", str(tmp_path / "timing")], check=True,
                    capture_output=True, timeout=120)
     full = time.monotonic() - t0
+    # A signal during the interpreter's own start-up (site, .pth files) reaches Python's default
+    # handler before any masilc code runs, so the moments start after it: twice the slowest of three
+    # bare interpreter start-ups on this machine, now.
+    startup = []
+    for _ in range(3):
+        t1 = time.monotonic()
+        subprocess.run([sys.executable, "-c", "pass"], check=True, timeout=60)
+        startup.append(time.monotonic() - t1)
+    start = 2 * max(startup)
     outcomes = []
-    moments = [0.0, 0.02, 0.05, 0.1, 0.2] + [full * f for f in (0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)]
+    moments = [start + d for d in (0.0, 0.02, 0.05, 0.1, 0.2)]
+    moments += [full * f for f in (0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)]
     for i, delay in enumerate(moments):
         sig = signal.SIGINT if i % 2 == 0 else signal.SIGTERM
         p = subprocess.Popen([str(exe), "run", str(scenario), "--out", str(out), "--seed", str(100 + i)],

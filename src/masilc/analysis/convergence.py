@@ -68,6 +68,11 @@ __all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "asymptotic_rate
 DENSE_MAP_LIMIT = spectral.DENSE_NORM_LIMIT
 #: Squarings of T for the Gelfand bound of a non-causal law.
 GELFAND_SQUARINGS = 10
+#: Up to this many rows (M·N), a dense eigenvalue computation of T (or of a
+#: period map) is affordable: 2000 rows are a 32 MB matrix and a few seconds.
+#: Beyond it the rate of a non-causal law is bounded by ρ(T) <= ‖T‖₂ (Lanczos
+#: on the operator), and heavy-ball's rate is not computed.
+DENSE_EIG_LIMIT = 2000
 
 
 def _checked(lifted, gains, P):
@@ -154,6 +159,10 @@ def asymptotic_rate_bounds(lifted, gains, P):
     if is_causal(G, K):
         # max_t ρ(I − diag(G_j[t,t] K_j[t,t]) P): equal times grouped, strong components of P
         return spectral.causal_rate_bounds(spectral.diagonal_products(G, K), P)
+    if G.shape[0] * G.shape[1] > DENSE_EIG_LIMIT:
+        # no dense (M·N)² map: every induced norm bounds the spectral radius
+        norm = monotonic_norm_bounds(G, K, P)
+        return Bounds(0.0, norm.upper, "norm2 bound")
     T = lifted_error_map(G, K, P)
     eig = float(np.max(np.abs(np.linalg.eigvals(T))))
     v = min(eig, _gelfand_bound(T))
@@ -169,7 +178,17 @@ def momentum_rate(lifted, gains, P, momentum: float) -> float:
     eigenvalue computation of T (half the size of C) gives them.  Where
     that estimate is >= 1 (a defective T perturbs computed eigenvalues
     upwards), it is capped by the Gelfand bound of C, as for a non-causal T.
+
+    Raises
+    ------
+    MasilcError
+        When M·N exceeds :data:`DENSE_EIG_LIMIT` (the dense T would not fit
+        the time and memory of an analysis).
     """
+    G = np.asarray(lifted)
+    if G.ndim == 3 and G.shape[0] * G.shape[1] > DENSE_EIG_LIMIT:
+        raise MasilcError(f"momentum_rate: M*N = {G.shape[0] * G.shape[1]} exceeds {DENSE_EIG_LIMIT}, "
+                          "the size of a dense eigenvalue computation of T")
     T = lifted_error_map(lifted, gains, P)
     mu = float(momentum)
     b = np.linalg.eigvals(T) + mu
@@ -354,7 +373,12 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
         if b.lower < 1 <= b.upper:
             notes.append(f"{label} is only known to lie in [{b.lower:.6g}, {b.upper:.6g}] ({b.method}); "
                          f"the decision uses the upper end")
-    if rate >= 1:
+    if rate >= 1 and intervals["asymptotic_rate"].lower < 1:
+        notes.append(
+            f"convergence is not shown: the upper bound {rate:.4g} of the asymptotic rate rho(T) is >= 1"
+            + (f" although the paper's condition ||I - P|| = {rho:.6g} < 1 holds" if rho < 1 else "")
+        )
+    elif rate >= 1:
         notes.append(
             f"the learning does not converge: the asymptotic rate rho(T) = {rate:.4g} >= 1"
             + (f" although the paper's condition ||I - P|| = {rho:.6g} < 1 holds" if rho < 1 else "")

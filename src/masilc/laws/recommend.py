@@ -46,7 +46,8 @@ import numpy as np
 from numpy.linalg import LinAlgError   # the class scipy.linalg raises
 
 from masilc._threads import blas_threads
-from masilc.analysis.convergence import lifted_error_map, momentum_rate, monotonic_norm, periodic_rate
+from masilc.analysis.convergence import (DENSE_EIG_LIMIT, lifted_error_map, momentum_rate, monotonic_norm,
+                                         monotonic_norm_bounds, periodic_rate)
 from masilc.analysis.forecast import Forecast, forecast
 from masilc.errors import MasilcError
 from masilc.laws.constrained import ConstrainedLaw
@@ -148,10 +149,19 @@ def estimated_noise(model) -> float | None:
     return None
 
 
+def _too_large(G) -> bool:
+    """More rows M·N than a dense (M·N)² error map may have here (:data:`DENSE_EIG_LIMIT`)."""
+    G = np.asarray(G) if not hasattr(G, "shape") else G
+    return G.shape[0] * G.shape[1] > DENSE_EIG_LIMIT
+
+
 def _monotone(G, K, P) -> bool:
     """‖T‖₂ < 1, decided by a Cholesky factorisation of I − TᵀT (cheaper than an SVD)."""
     from scipy.linalg import cholesky   # here: not needed to load a scenario
 
+    if _too_large(G):
+        # no dense (M·N)² map: decide on the upper end of the Lanczos interval of ‖T‖₂
+        return bool(monotonic_norm_bounds(G, K, P).upper < 1.0)
     T = lifted_error_map(G, K, P)
     try:
         cholesky(np.eye(T.shape[0]) - T.T @ T, lower=True)
@@ -256,7 +266,7 @@ def _monotone_limit(scorer, make, values, increasing=True) -> float | None:
         law = make(v)
         return _monotone(scorer.G, law.operator(law.init(scorer.problem, scorer.model), 0), scorer.P)
 
-    if increasing and isinstance(make(1.0), LinearLaw) and make(1.0).schedule.constant:
+    if increasing and isinstance(make(1.0), LinearLaw) and make(1.0).schedule.constant and not _too_large(scorer.G):
         monotone = _gain_monotone(scorer, make)  # noqa: F811
 
     order = list(values) if increasing else list(values)[::-1]
@@ -372,6 +382,11 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
                     continue
                 if not c.safe:   # already refused by the forecast: the recursion's rate cannot save it
                     cands.append(c)
+                    continue
+                if _too_large(G):
+                    notes.append(f"momentum on {base.name}: M*N = {G.shape[0] * G.shape[1]} > {DENSE_EIG_LIMIT}, "
+                                 "the recursion's rate needs a dense eigenvalue computation; not safe")
+                    cands.append(dataclasses.replace(c, safe=False))
                     continue
                 rate = momentum_rate(G, base.operator(base.init(problem, model), 0), sc.P, mu)
                 if rate >= 1:
