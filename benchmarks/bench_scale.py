@@ -204,6 +204,10 @@ def run_child(name: str) -> dict:
 
 
 # ------------------------------------------------------------------ part 1: throughput
+#: Calls of each simulator case timed apart before the median (see :func:`throughput`).
+WARM = 3
+
+
 def throughput(args) -> None:
     import masilc
     from masilc.system import _kernel
@@ -219,12 +223,15 @@ def throughput(args) -> None:
         for plant in ((fast, slow) if B == 1 or not args.quick else (fast,)):
             plant.noise_free_outputs(U[:1])  # warm-up: compile, time-major copy
             times = []
-            for _ in range(args.repeat):
+            # The first WARM calls of a new output size are timed apart: they pay the first
+            # touches of fresh pages (page faults, huge-page compaction), which the trials of a
+            # run pay once; the median is taken over the calls after them.
+            for _ in range(WARM + args.repeat):
                 t0 = time.perf_counter()
                 Y = np.ascontiguousarray(plant.noise_free_outputs(U))   # a (B, M, N) array, as used
                 times.append(time.perf_counter() - t0)
-            med = statistics.median(times)
-            rows.append((plant.backend, B, med, B * M * N / med))
+            med = statistics.median(times[WARM:])
+            rows.append((plant.backend, B, med, B * M * N / med, max(times[:WARM])))
             del Y
         del U
     sub = list(range(args.loop_agents))
@@ -236,10 +243,11 @@ def throughput(args) -> None:
     loop_rate = M * N / t_loop
     say(f"    per-agent Python loop: {loop_rate / 1e6:.3f} M agent-steps/s ({len(sub)} agents, extrapolated to M;"
         f" max |y_loop - y_kernel| = {diff:.1e})")
-    say(f"    {'backend':<8} {'B':>3} {'median s':>10} {'M agent-steps/s':>16} {'x loop':>8}")
-    for backend, B, med, rate in rows:
-        say(f"    {backend:<8} {B:>3} {med:>10.3f} {rate / 1e6:>16.1f} {rate / loop_rate:>8.0f}")
-    one = {bk: r for bk, B, _, r in rows if B == 1}
+    say(f"    {'backend':<8} {'B':>3} {'median s':>10} {'M agent-steps/s':>16} {'x loop':>8} "
+        f"{'first calls, slowest s':>23}")
+    for backend, B, med, rate, cold in rows:
+        say(f"    {backend:<8} {B:>3} {med:>10.3f} {rate / 1e6:>16.1f} {rate / loop_rate:>8.0f} {cold:>23.3f}")
+    one = {bk: r for bk, B, _, r, _ in rows if B == 1}
     if "numba" in one and "numpy" in one:
         say(f"    kernel / numpy path at B = 1: {one['numba'] / one['numpy']:.1f}x")
     say("    goal: >= 100 M agent-steps/s and >= 200x the loop at B = 1; B > 1 never slower per agent-step")
