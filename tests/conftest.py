@@ -114,6 +114,32 @@ def hand_error_map(G, h, P):
     return np.eye(M * N) - blk @ np.kron(P, np.eye(N))
 
 
+def assert_per_agent_equals_vectorised(law, state, plant, reference, topology, u0, iterations, *, rtol, atol):
+    """Run ``law`` both ways on ``plant`` for ``iterations`` trials and compare the inputs each trial.
+
+    The per-agent side gives agent j only its own state, input and output and ξ_j written out as
+    eq. 3.12 (neighbours' output differences plus the pinned leader's error), independently of
+    the library's consensus_error; the vectorised side is ``law.step`` with P e.
+    """
+    from masilc.laws.reciprocal import consensus_error
+
+    M, N = plant.n_agents, plant.horizon
+    agents = [law.agent_state(state, j) for j in range(M)]
+    u = np.full((M, N), u0, dtype=float)
+    u_ag = u.copy()
+    for k in range(iterations):
+        y = plant.run_trials(u[None])[0]
+        u, state = law.step(state, k, u, y, consensus_error(y, reference, topology))
+        y_ag = plant.run_trials(u_ag[None])[0]
+        new = np.empty_like(u_ag)
+        for j in range(M):
+            idx, w = topology.neighbours(j)
+            xi_j = w @ (y_ag[idx] - y_ag[j]) + topology.pinning[j] * (reference - y_ag[j])
+            new[j], agents[j] = law.agent_step(agents[j], k, u_ag[j], y_ag[j], xi_j)
+        u_ag = new
+        np.testing.assert_allclose(u_ag, u, rtol=rtol, atol=atol)
+
+
 @pytest.fixture(scope="session")
 def helpers():
     """The independent reference implementations, as a namespace."""

@@ -5,6 +5,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import assert_per_agent_equals_vectorised
 
 from masilc import ILCProblem, MultiAgentSystem, Topology, identify
 from masilc.analysis.convergence import periodic_error_map, periodic_rate, predict_periodic_errors
@@ -170,20 +171,8 @@ def test_per_agent_path_equals_vectorised_path(ex1, ring):
     ident = identify(plant, ex1.u0)
     for law in (PolynomialLaw(base=NormOptimalLaw(weight=1e-4)), PolynomialLaw(base=PTypeLaw(gain=0.5))):
         state = law.init(problem, ident)
-        agents = [law.agent_state(state, j) for j in range(4)]
-        u = np.full((4, ex1.N), ex1.u0)
-        u_ag = u.copy()
-        for k in range(6):
-            y = plant.run_trials(u[None])[0]
-            u, state = law.step(state, k, u, y, consensus_error(y, ex1.reference, topo))
-            y_ag = plant.run_trials(u_ag[None])[0]
-            new = np.empty_like(u_ag)
-            for j in range(4):
-                idx, w = topo.neighbours(j)
-                xi_j = w @ (y_ag[idx] - y_ag[j]) + topo.pinning[j] * (ex1.reference - y_ag[j])
-                new[j], agents[j] = law.agent_step(agents[j], k, u_ag[j], y_ag[j], xi_j)
-            u_ag = new
-            np.testing.assert_allclose(u_ag, u, rtol=1e-9, atol=1e-11)
+        assert_per_agent_equals_vectorised(law, state, plant, ex1.reference, topo, ex1.u0, 6,
+                                           rtol=1e-9, atol=1e-11)
 
 
 @pytest.mark.parametrize("example", ["ex1", "ring", "uav"])

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from conftest import assert_per_agent_equals_vectorised
 
 from masilc import Campaign, GaussianNoise, ILCProblem, MasilcError, MultiAgentSystem, identify, run
 from masilc.laws import ReciprocalIOCPLaw, Schedule, available_laws, law_from_dict, make_law
-from masilc.laws.reciprocal import consensus_error
 
 
 @pytest.fixture
@@ -68,21 +68,8 @@ def test_paper_law_per_agent_path_equals_vectorised_path(ex1, ex1_plant, problem
     ident = identify(ex1_plant, ex1.u0)
     law = ReciprocalIOCPLaw(gain=0.7, schedule=Schedule("list", values=(1.0, 0.5, 0.9, 0.2)))
     state = law.init(problem, ident)
-    agents = [law.agent_state(state, j) for j in range(4)]
-    u = np.full((4, ex1.N), ex1.u0)
-    u_ag = u.copy()
-    topo = ex1.topology
-    for k in range(4):
-        y = ex1_plant.run_trials(u[None])[0]
-        u, state = law.step(state, k, u, y, consensus_error(y, ex1.reference, topo))
-        y_ag = ex1_plant.run_trials(u_ag[None])[0]
-        new = np.empty_like(u_ag)
-        for j in range(4):
-            idx, w = topo.neighbours(j)
-            xi_j = w @ (y_ag[idx] - y_ag[j]) + topo.pinning[j] * (ex1.reference - y_ag[j])
-            new[j], agents[j] = law.agent_step(agents[j], k, u_ag[j], y_ag[j], xi_j)
-        u_ag = new
-        np.testing.assert_allclose(u_ag, u, rtol=1e-11, atol=1e-12)
+    assert_per_agent_equals_vectorised(law, state, ex1_plant, ex1.reference, ex1.topology, ex1.u0, 4,
+                                       rtol=1e-11, atol=1e-12)
 
 
 def _noisy(ex1, seed=2):

@@ -3,6 +3,7 @@ against the vectorised one, predictions against plant runs, safety properties.""
 
 import numpy as np
 import pytest
+from conftest import assert_per_agent_equals_vectorised
 from scipy.optimize import minimize
 
 from masilc import Campaign, GaussianNoise, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, identify, run
@@ -10,7 +11,6 @@ from masilc.analysis.convergence import asymptotic_rate, lifted_error_map, monot
 from masilc.analysis.forecast import forecast
 from masilc.laws import (AutoLaw, ConstrainedLaw, GradientLaw, MomentumLaw, NormOptimalLaw, PDTypeLaw, PTypeLaw,
                          ReciprocalIOCPLaw, Schedule)
-from masilc.laws.reciprocal import consensus_error
 
 
 def laws_for(limit=None):
@@ -118,20 +118,7 @@ def test_per_agent_path_equals_vectorised_path(law, ex1, ex1_ident, ex1_problem)
     plant = MultiAgentSystem(ex1.agents, ex1.N)
     topo = ex1.topology
     state = law.init(ex1_problem, ex1_ident)
-    agents = [law.agent_state(state, j) for j in range(4)]
-    u = np.full((4, ex1.N), ex1.u0)
-    u_ag = u.copy()
-    for k in range(4):
-        y = plant.run_trials(u[None])[0]
-        u, state = law.step(state, k, u, y, consensus_error(y, ex1.reference, topo))
-        y_ag = plant.run_trials(u_ag[None])[0]
-        new = np.empty_like(u_ag)
-        for j in range(4):
-            idx, w = topo.neighbours(j)
-            xi_j = w @ (y_ag[idx] - y_ag[j]) + topo.pinning[j] * (ex1.reference - y_ag[j])
-            new[j], agents[j] = law.agent_step(agents[j], k, u_ag[j], y_ag[j], xi_j)
-        u_ag = new
-        np.testing.assert_allclose(u_ag, u, rtol=1e-9, atol=1e-11)
+    assert_per_agent_equals_vectorised(law, state, plant, ex1.reference, topo, ex1.u0, 4, rtol=1e-9, atol=1e-11)
 
 
 # ------------------------------------------------------------ predictions against plant runs
