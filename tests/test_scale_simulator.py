@@ -66,10 +66,11 @@ def test_batch_equals_trial_by_trial(backend):
         np.testing.assert_array_equal(plant.noise_free_outputs(U[k]), batch[k])
 
 
-@pytest.mark.parametrize("block, min_agents, steps", [(7, 1, 4), (4, 2, 1), (1, 1, 15), (3, 3, 6), (100, 50, 2)])
-def test_numpy_blocks_equal_one_block(monkeypatch, helpers, block, min_agents, steps):
-    """The numpy path cuts a batch into (trials x agents) blocks and time into chunks;
-    no cut changes a number."""
+@pytest.mark.parametrize("block, min_agents, steps, rows",
+                         [(7, 1, 4, 3), (4, 2, 1, 512), (1, 1, 15, 1), (3, 3, 6, 2), (100, 50, 2, 7)])
+def test_numpy_blocks_equal_one_block(monkeypatch, helpers, block, min_agents, steps, rows):
+    """The numpy path cuts a batch into (trials x agents) blocks, time into chunks and
+    each chunk's copies into pieces of rows; no cut changes a number."""
     from masilc.system import simulator
 
     rng = np.random.default_rng(6)
@@ -82,6 +83,7 @@ def test_numpy_blocks_equal_one_block(monkeypatch, helpers, block, min_agents, s
     monkeypatch.setattr(simulator, "_BLOCK", block)
     monkeypatch.setattr(simulator, "_MIN_AGENTS", min_agents)
     monkeypatch.setattr(simulator, "_STEPS", steps)
+    monkeypatch.setattr(simulator, "_ROWS", rows)
     cut = plant.noise_free_outputs(U)
     assert cut.flags.c_contiguous
     np.testing.assert_array_equal(cut, whole)

@@ -10,8 +10,8 @@ built.  Two backends give the same numbers (to rounding):
   per time step, ``(N, n·n + 2n)`` = A(t), b(t), c(t+1), read in order.
 * ``"numpy"``: the reference and fallback.  It loops over time only; the
   coefficients are time-major, ``(N, n·n + 2n, m)``, so step t reads one
-  contiguous block, and each step is a few in-place ufuncs on ``(B, m)``
-  arrays (every trial and agent of a batch at once, no temporaries).
+  contiguous block, and each step is ``4n`` in-place ufuncs on
+  ``(n, b, m')`` blocks of trials and agents (no temporaries).
 
 ``backend="auto"`` (the default) takes numba when it can be imported.
 """
@@ -39,6 +39,8 @@ _BLOCK = 16384
 _MIN_AGENTS = 1024
 #: Time steps of one input/output chunk of the numpy path.
 _STEPS = 32
+#: Most (trial, agent) rows of one piece of a chunk's gather or scatter.
+_ROWS = 512
 
 
 def _block_shape(B: int, m: int) -> tuple[int, int]:
@@ -85,15 +87,22 @@ class _Group:
         agents while that is at least ``_MIN_AGENTS``, else fewer trials of
         ``_MIN_AGENTS`` agents.  A block's state stays in cache through a
         time step, and each coefficient is read from memory once per block of
-        trials rather than once per trial, so a batch costs per agent-step no
-        more than one trial.  Every output is computed by the same operations
-        in the same order whatever the blocks: the numbers do not depend on
-        them.  The result is C-contiguous ``(B, m, N)``.
+        trials rather than once per trial.  Every output is computed by the
+        same operations in the same order whatever the blocks: the numbers do
+        not depend on them.  The result is C-contiguous ``(B, m, N)``.
+
+        The fresh output array is touched page by page in address order before
+        any block runs (:func:`_touch`).  Left to the strided writes of the
+        time chunks, its first touches (page faults, huge-page zeroing) would
+        fall in the middle of the blocks' work; on this path that made a batch
+        of 16 trials at M = 10⁴, N = 10³ a quarter slower per agent-step
+        (``benchmarks/bench_scale.py``).
         """
         if self._time_major is None:
             self._time_major = np.ascontiguousarray(self.coef.transpose(1, 2, 0))  # (N, nn+2n, m)
         B, m, N = u.shape
         y = np.empty((B, m, N))
+        _touch(y)
         ma, bt = _block_shape(B, m)
         C = self._time_major
         x0 = self.x0.T[:, None, :]                                 # (n, 1, m)
@@ -107,37 +116,51 @@ class _Group:
     def _block(self, C: np.ndarray, x0: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
         """C (N, nn+2n, m'), x0 (n, 1, m'), u (b, m', N) -> y (b, m', N), in place.
 
-        Time runs in chunks of ``_STEPS``; each chunk's inputs and outputs are
-        turned time-major ``(steps, b, m')`` and back in one small copy that
-        stays in cache.
+        One time step, eq. 2.1, for the whole block and all n state components
+        at once: ``x(t+1) = b(t) u(t) + Σ_l A[:, l](t) x_l(t)`` as ``2n + 1``
+        ufuncs on ``(n, b, m')`` arrays, then ``y(t+1) = Σ_i c_i(t+1) x_i(t+1)``
+        summed in the order i = 0, 1, ….  Time runs in chunks of ``_STEPS``;
+        each chunk's inputs are turned time-major ``(steps, b, m')`` and its
+        outputs back, in pieces of at most ``_ROWS`` (trial, agent) rows
+        (at M = 10⁴ that halved the cost of these copies against one copy
+        per chunk).
         """
         n, nn = self.n, self.n * self.n
         B, m, N = u.shape
         x = np.empty((n, B, m))
         x[:] = x0
         xn = np.empty_like(x)
-        tmp = np.empty((B, m))
+        tmp = np.empty_like(x)
         T = min(N, _STEPS)
         ut = np.empty((T, B, m))
         yc = np.empty((T, B, m))
+        piece = max(1, _ROWS // B)                                 # agents of one copy
         for t0 in range(0, N, T):
             steps = min(T, N - t0)
-            ut[:steps] = u[:, :, t0:t0 + steps].transpose(2, 0, 1)
+            for p0 in range(0, m, piece):
+                p = slice(p0, p0 + piece)
+                ut[:steps, :, p] = u[:, p, t0:t0 + steps].transpose(2, 0, 1)
             for s in range(steps):
-                # x(t+1) = A(t) x(t) + b(t) u(t);  y(t+1) = c(t+1) x(t+1)
-                row = C[t0 + s]
-                for i in range(n):
-                    np.multiply(row[nn + i], ut[s], out=xn[i])
-                    for l in range(n):
-                        np.multiply(row[i * n + l], x[l], out=tmp)
-                        xn[i] += tmp
+                row = C[t0 + s]                                    # (nn + 2n, m')
+                np.multiply(row[nn:nn + n, None], ut[s], out=xn)   # b(t) u(t)
+                for l in range(n):
+                    np.multiply(row[l:nn:n, None], x[l], out=tmp)  # A[:, l](t) x_l(t)
+                    xn += tmp
                 x, xn = xn, x
                 yt = yc[s]
                 np.multiply(row[nn + n], x[0], out=yt)
                 for i in range(1, n):
-                    np.multiply(row[nn + n + i], x[i], out=tmp)
-                    yt += tmp
-            y[:, :, t0:t0 + steps] = yc[:steps].transpose(1, 2, 0)
+                    np.multiply(row[nn + n + i], x[i], out=tmp[0])
+                    yt += tmp[0]
+            for p0 in range(0, m, piece):
+                p = slice(p0, p0 + piece)
+                y[:, p, t0:t0 + steps] = yc[:steps, :, p].transpose(1, 2, 0)
+
+
+def _touch(y: np.ndarray) -> None:
+    """Write one element of every 4 KiB page of the C-contiguous ``y``, in
+    address order; the values are overwritten later."""
+    y.reshape(-1)[::512] = 0.0
 
 
 class MultiAgentSystem:
