@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from numbers import Integral, Real
 
 import numpy as np
@@ -82,6 +83,12 @@ def positive_int(value, name: str, *, minimum: int = 1, maximum: int = MAX_COUNT
     return value
 
 
+def _is_masked(value) -> bool:
+    """Whether ``value`` is a numpy masked array (numpy.ma, slow to import, is not imported to tell)."""
+    ma = sys.modules.get("numpy.ma")
+    return ma is not None and isinstance(value, ma.MaskedArray)
+
+
 def as_float_array(value, name: str, *, ndim: int | tuple[int, ...] | None = None,
                    max_magnitude: float | None = None) -> np.ndarray:
     """Convert ``value`` to a finite float64 array, naming ``name`` in errors.
@@ -89,7 +96,7 @@ def as_float_array(value, name: str, *, ndim: int | tuple[int, ...] | None = Non
     Strings, booleans, complex values, objects, ragged nesting and masked
     entries are refused rather than converted.
     """
-    if isinstance(value, np.ma.MaskedArray):
+    if _is_masked(value):
         if np.ma.count_masked(value):
             raise MasilcError(f"{name}: has masked (missing) entries")
         value = value.filled()
@@ -222,7 +229,7 @@ def plant_outputs(value, shape: tuple, *, first_trial: int = 0, what: str = "pla
     """
     shape = tuple(shape)
     trial0 = first_trial if len(shape) == 3 else None
-    if isinstance(value, np.ma.MaskedArray):
+    if _is_masked(value):
         if np.ma.count_masked(value):
             k = np.argwhere(np.ma.getmaskarray(value))[0]
             raise MasilcError(f"{what}: {_where(trial0, tuple(k))}: masked (missing) value")
@@ -276,7 +283,7 @@ def refuse_lossy_outputs(outputs, tail: tuple, *, first_trial: int = 0, what: st
         probe = np.asarray(outputs)
     except (ValueError, TypeError, OverflowError):
         probe = None
-    if probe is not None and probe.dtype.kind in "iuf" and not isinstance(outputs, (list, tuple, np.ma.MaskedArray)):
+    if probe is not None and probe.dtype.kind in "iuf" and not (isinstance(outputs, (list, tuple)) or _is_masked(outputs)):
         return
     if probe is not None and probe.ndim == len(tail):
         shape = tuple(tail)

@@ -53,11 +53,14 @@ Lanczos vector (certain lower bound) give the interval.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from masilc.errors import MasilcError
+
+if TYPE_CHECKING:   # scipy.sparse is imported by the functions that compute (Bounds alone needs none)
+    import scipy.sparse as sp
 
 __all__ = ["Bounds", "DENSE_LIMIT", "LU_ENTRIES", "collatz_wielandt", "perron_bounds", "block_bounds",
            "quick_upper", "radius_bounds", "norm2_bounds", "strong_components"]
@@ -112,6 +115,8 @@ class Bounds:
 
 
 def _csr(A, name: str = "A") -> sp.csr_array:
+    import scipy.sparse as sp
+
     A = sp.csr_array(A, dtype=float) if sp.issparse(A) else sp.csr_array(np.asarray(A, dtype=float))
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
         raise MasilcError(f"{name}: expected a square matrix, got shape {A.shape}")
@@ -156,6 +161,7 @@ def collatz_wielandt(A, x, *, margin: float | None = None) -> tuple[float, float
 
 def _envelope_order(A: sp.csr_array):
     """Reverse Cuthill–McKee order of A's symmetrised pattern and the envelope it gives."""
+    import scipy.sparse as sp
     from scipy.sparse.csgraph import reverse_cuthill_mckee
 
     pattern = sp.csr_array((np.ones(A.nnz), A.indices, A.indptr), shape=A.shape)
@@ -261,6 +267,7 @@ def perron_bounds(A, *, rtol: float = RTOL, x0=None, power_steps: int | None = N
 
 def _noda(A, order, best, note, done, rtol, max_steps) -> int:
     """Noda's inverse iteration in the envelope order; updates ``best`` through ``note``."""
+    import scipy.sparse as sp
     from scipy.sparse.linalg import splu
 
     m = A.shape[0]
@@ -330,6 +337,8 @@ def block_bounds(A, *, rtol: float = RTOL, warm: dict | None = None, dense_limit
         Warm-start vectors for a nearby matrix (None after the dense routine);
         ``state["abs"]`` gives :func:`quick_upper` its certain bound.
     """
+    import scipy.sparse as sp
+
     A = _csr(A)
     m = A.shape[0]
     warm = warm or {}

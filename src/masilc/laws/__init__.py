@@ -15,18 +15,75 @@ limit), :mod:`~masilc.laws.momentum` (heavy-ball acceleration),
 :mod:`~masilc.laws.auto` (the law ``auto``).
 """
 
+import importlib
+import sys
+import types
+from typing import TYPE_CHECKING
+
 from masilc.laws.base import Law, Schedule, available_laws, law_class, law_from_dict, make_law, register_law
-from masilc.laws.reciprocal import ReciprocalIOCPLaw
-from masilc.laws.pd import PDTypeLaw, PTypeLaw
-from masilc.laws.optimal import GradientLaw, NormOptimalLaw
-from masilc.laws.constrained import ConstrainedLaw
-from masilc.laws.momentum import MomentumLaw
-from masilc.laws.polynomial import PolynomialLaw
-from masilc.laws.averaged import AveragedLaw
-from masilc.laws.gated import GatedLaw
-from masilc.laws.auto import AutoLaw
-from masilc.laws.recommend import recommend
-from masilc.laws.adaptive import AdaptiveLaw  # noqa: E402  (registers "adaptive")
+
+# The law classes are imported on first use (PEP 562): loading a scenario imports only
+# the module of its own law; ``from masilc.laws import NormOptimalLaw`` works as usual.
+_LAZY = {
+    "masilc.laws.reciprocal": ("ReciprocalIOCPLaw",),
+    "masilc.laws.pd": ("PTypeLaw", "PDTypeLaw"),
+    "masilc.laws.optimal": ("GradientLaw", "NormOptimalLaw"),
+    "masilc.laws.constrained": ("ConstrainedLaw",),
+    "masilc.laws.momentum": ("MomentumLaw",),
+    "masilc.laws.polynomial": ("PolynomialLaw",),
+    "masilc.laws.averaged": ("AveragedLaw",),
+    "masilc.laws.gated": ("GatedLaw",),
+    "masilc.laws.auto": ("AutoLaw",),
+    "masilc.laws.adaptive": ("AdaptiveLaw",),
+}
+_WHERE = {name: module for module, names in _LAZY.items() for name in names}
+_SUBMODULES = ("base", "linear", "spec", "noise", "recommend", *(m.rsplit(".", 1)[1] for m in _LAZY))
+
+if TYPE_CHECKING:
+    from masilc.laws.adaptive import AdaptiveLaw
+    from masilc.laws.auto import AutoLaw
+    from masilc.laws.averaged import AveragedLaw
+    from masilc.laws.constrained import ConstrainedLaw
+    from masilc.laws.gated import GatedLaw
+    from masilc.laws.momentum import MomentumLaw
+    from masilc.laws.optimal import GradientLaw, NormOptimalLaw
+    from masilc.laws.pd import PDTypeLaw, PTypeLaw
+    from masilc.laws.polynomial import PolynomialLaw
+    from masilc.laws.reciprocal import ReciprocalIOCPLaw
+    from masilc.laws.recommend import recommend
+
+
+def __getattr__(name: str):
+    module = _WHERE.get(name)
+    if module is not None:
+        value = getattr(importlib.import_module(module), name)
+        globals()[name] = value
+        return value
+    if name in _SUBMODULES:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_WHERE) | set(_SUBMODULES))
+
+
+class _LawsPackage(types.ModuleType):
+    """``masilc.laws.recommend`` is the function :func:`masilc.laws.recommend.recommend`,
+    also after its module is imported (the import system would bind the module to the name)."""
+
+    @property
+    def recommend(self):
+        return importlib.import_module("masilc.laws.recommend").recommend
+
+    @recommend.setter
+    def recommend(self, value):
+        if not isinstance(value, types.ModuleType):   # the submodule itself is not bound here
+            raise AttributeError("masilc.laws.recommend is the function of masilc.laws.recommend; "
+                                 "patch it in that module")
+
+
+sys.modules[__name__].__class__ = _LawsPackage
 
 __all__ = ["Law", "Schedule", "available_laws", "law_class", "law_from_dict", "make_law", "register_law",
            "ReciprocalIOCPLaw", "PTypeLaw", "PDTypeLaw", "GradientLaw", "NormOptimalLaw", "ConstrainedLaw",

@@ -34,6 +34,7 @@ Signals follow masilc's convention (``u[j, t]``, t = 0..N−1, and
 from __future__ import annotations
 
 import dataclasses
+import importlib
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -42,13 +43,30 @@ import numpy as np
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
 
-__all__ = ["NEEDS", "Law", "Schedule", "register_law", "law_class", "make_law", "law_from_dict", "available_laws",
+__all__ = ["NEEDS", "BUILTIN_LAWS", "Law", "Schedule", "register_law", "law_class", "make_law", "law_from_dict", "available_laws",
            "model_part"]
 
 #: What a law may need from identification, from least to most.
 NEEDS = ("none", "iocp", "lifted")
 
 _REGISTRY: dict[str, type] = {}
+
+#: The shipped laws by name and the module that defines and registers each; a module is
+#: imported when its law is first asked for, so that loading a scenario imports only its law.
+BUILTIN_LAWS = {
+    "paper": "masilc.laws.reciprocal",
+    "p-type": "masilc.laws.pd",
+    "pd-type": "masilc.laws.pd",
+    "gradient": "masilc.laws.optimal",
+    "norm-optimal": "masilc.laws.optimal",
+    "constrained": "masilc.laws.constrained",
+    "momentum": "masilc.laws.momentum",
+    "polynomial": "masilc.laws.polynomial",
+    "averaged": "masilc.laws.averaged",
+    "gated": "masilc.laws.gated",
+    "auto": "masilc.laws.auto",
+    "adaptive": "masilc.laws.adaptive",
+}
 
 
 # --------------------------------------------------------------------------- schedules
@@ -252,25 +270,23 @@ def register_law(cls: type) -> type:
         raise TypeError(f"{cls.__name__}: a law needs a name and needs in {NEEDS}")
     if cls.name in _REGISTRY and _REGISTRY[cls.name] is not cls:
         raise TypeError(f"law name {cls.name!r} is already registered by {_REGISTRY[cls.name].__name__}")
+    if cls.name in BUILTIN_LAWS and cls.__module__ != BUILTIN_LAWS[cls.name]:
+        raise TypeError(f"law name {cls.name!r} is the shipped law of {BUILTIN_LAWS[cls.name]}")
     _REGISTRY[cls.name] = cls
     return cls
 
 
-def _load_builtin() -> None:
-    import masilc.laws  # noqa: F401  (registers the shipped laws)
-
-
 def available_laws() -> list[str]:
-    """Names of the registered laws."""
-    _load_builtin()
-    return sorted(_REGISTRY)
+    """Names of the registered laws (the shipped ones whether imported yet or not)."""
+    return sorted(set(_REGISTRY) | set(BUILTIN_LAWS))
 
 
 def law_class(name: str) -> type:
-    """The law class registered as ``name``."""
-    _load_builtin()
+    """The law class registered as ``name`` (a shipped law's module is imported here on first use)."""
+    if isinstance(name, str) and name not in _REGISTRY and name in BUILTIN_LAWS:
+        importlib.import_module(BUILTIN_LAWS[name])
     if not isinstance(name, str) or name not in _REGISTRY:
-        raise MasilcError(f"law: unknown kind {name!r} (available: {', '.join(sorted(_REGISTRY))})")
+        raise MasilcError(f"law: unknown kind {name!r} (available: {', '.join(available_laws())})")
     return _REGISTRY[name]
 
 

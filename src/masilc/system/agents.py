@@ -91,6 +91,30 @@ class _TimeSpec:
         return out
 
 
+def discretise(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, method: str = "zoh"):
+    """``(A_d, B_d, C_d)`` of :func:`scipy.signal.cont2discrete` for ``(A, B, C, 0)`` at sample time ``dt``.
+
+    ``A`` is ``(n, n)``, ``B`` ``(n, 1)``, ``C`` ``(1, n)``.  The zero-order hold is
+    computed as cont2discrete computes it, ``exp(dt [[A, B], [0, 0]])`` (eq. 5.9 ->
+    eq. 5.10), with scipy.linalg alone (scipy.signal takes ~0.5 s to import); the other
+    methods go through cont2discrete.
+    """
+    if method == "zoh":
+        from scipy.linalg import expm
+
+        n, m = A.shape[0], B.shape[1]
+        em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
+        ms = expm(dt * em)[:n, :]
+        return ms[:, :n], ms[:, n:], C
+    from scipy.signal import cont2discrete  # imported here: scipy.signal is slow to import
+
+    try:
+        Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method=method)
+    except ValueError as exc:
+        raise MasilcError(f"method: {exc}") from None
+    return Ad, Bd, Cd
+
+
 class LTVAgent:
     """A linear discrete time-varying SISO agent, eq. 2.1.
 
@@ -159,12 +183,7 @@ class LTVAgent:
         B = check_shape(as_float_array(B, "B").reshape(-1), (n,), "B")
         C = check_shape(as_float_array(C, "C").reshape(-1), (n,), "C")
         dt = finite_real(dt, "dt (sample time)", positive=True)
-        from scipy.signal import cont2discrete  # imported here: scipy.signal is slow to import
-
-        try:
-            Ad, Bd, Cd, _, _ = cont2discrete((A, B[:, None], C[None, :], np.zeros((1, 1))), dt, method=method)
-        except ValueError as exc:
-            raise MasilcError(f"method: {exc}") from None
+        Ad, Bd, Cd = discretise(A, B[:, None], C[None, :], dt, method)
         return cls(Ad, Bd.reshape(-1), Cd.reshape(-1), x0=x0)
 
     @classmethod

@@ -43,7 +43,6 @@ from dataclasses import dataclass
 from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
-import scipy.sparse as sp
 
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import AssumptionError, MasilcError
@@ -141,6 +140,8 @@ class PerfectNetwork:
 
 def _reach_union(graphs: Sequence[Topology]) -> list[int]:
     """Agents (0-based) the leader cannot reach in the union of ``graphs``."""
+    import scipy.sparse as sp   # here: a scenario without faults does not need it
+
     M = graphs[0].n_agents
     adj = sum((abs(sp.diags_array(g.laplacian_sparse.diagonal()) - g.laplacian_sparse) for g in graphs),
               sp.csr_array((M, M)))
@@ -309,6 +310,8 @@ class FaultyNetwork:
 
     def __init__(self, graph, *, packet_loss=0.0, leader_loss=None, policy: str = "hold",
                  renormalise: bool = False, dropout=0.0, delay=0, seed: int | None = None):
+        import scipy.sparse as sp   # here: a scenario without faults does not need it
+
         if isinstance(graph, Topology):
             graph = Switching([graph], "cyclic")
         if not isinstance(graph, Switching):

@@ -116,12 +116,9 @@ def statespace_matrices(sys: Any, dt: float | None = None, *, method: str = "zoh
     if sys_dt is None:   # continuous
         if dt is None:
             raise MasilcError(f"{name}: {_describe(sys)} is continuous; give the sample time dt to discretise it")
-        from scipy.signal import cont2discrete  # imported here: scipy.signal is slow to import
+        from masilc.system.agents import discretise
 
-        try:
-            Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method=method)
-        except ValueError as exc:
-            raise MasilcError(f"method: {exc}") from None
+        Ad, Bd, Cd = discretise(A, B, C, dt, method)
         return np.asarray(Ad, float), np.asarray(Bd, float).reshape(-1), np.asarray(Cd, float).reshape(-1)
     if dt is not None and sys_dt > 0 and not np.isclose(dt, sys_dt, rtol=1e-12, atol=0):
         raise MasilcError(f"{name}: {_describe(sys)} is discrete with dt = {sys_dt:g}, but dt = {dt:g} was given")

@@ -15,12 +15,17 @@ from the leader along directed edges.
 
 from __future__ import annotations
 
+import sys
+from typing import TYPE_CHECKING, NamedTuple
+
 import numpy as np
-import scipy.sparse as sp
 
 from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import AssumptionError, MasilcError
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 __all__ = ["Topology"]
 
@@ -28,14 +33,57 @@ __all__ = ["Topology"]
 DENSE_LIMIT = 200
 
 
-def _as_sparse(matrix, name: str) -> sp.csr_array:
-    """A dense or scipy.sparse matrix as a finite CSR float array."""
-    if sp.issparse(matrix):
-        out = sp.csr_array(matrix, dtype=float)
-        if not np.all(np.isfinite(out.data)):
+def _is_sparse(matrix) -> bool:
+    """Whether ``matrix`` is a scipy.sparse array or matrix (without importing scipy.sparse for one that is not)."""
+    sparse = sys.modules.get("scipy.sparse")
+    return sparse is not None and sparse.issparse(matrix)
+
+
+class _CSR(NamedTuple):
+    """A matrix in CSR form without explicit zeros or duplicates, columns ascending in each row."""
+
+    shape: tuple[int, int]
+    data: np.ndarray
+    indices: np.ndarray
+    indptr: np.ndarray
+
+    @property
+    def rows(self) -> np.ndarray:
+        """The row of each stored entry."""
+        return np.repeat(np.arange(self.shape[0]), np.diff(self.indptr))
+
+
+def _as_csr(matrix, name: str) -> _CSR:
+    """A dense or scipy.sparse matrix (or a :class:`_CSR`) as a :class:`_CSR` of finite floats.
+
+    A dense matrix is converted with numpy alone (scipy.sparse is imported where sparse algebra
+    is done); the arrays equal those of ``scipy.sparse.csr_array`` of the same matrix.
+    """
+    if isinstance(matrix, _CSR):
+        return matrix
+    if _is_sparse(matrix):
+        import scipy.sparse as sp
+
+        csr = sp.csr_array(matrix, dtype=float, copy=True)   # sorted and pruned in place below
+        if not np.all(np.isfinite(csr.data)):
             raise MasilcError(f"{name}: non-finite entries")
-        return out
-    return sp.csr_array(as_float_array(matrix, name, ndim=2))
+        csr.sum_duplicates()
+        csr.eliminate_zeros()
+        return _CSR(csr.shape, csr.data, csr.indices.astype(np.intp), csr.indptr.astype(np.intp))
+    dense = as_float_array(matrix, name, ndim=2)
+    rows, cols = np.nonzero(dense)
+    indptr = np.zeros(dense.shape[0] + 1, dtype=np.intp)
+    np.cumsum(np.bincount(rows, minlength=dense.shape[0]), out=indptr[1:])
+    return _CSR(dense.shape, dense[rows, cols], cols.astype(np.intp), indptr)
+
+
+def _row_sums(L: _CSR) -> np.ndarray:
+    """Row sums of ``L``, summed as scipy.sparse's ``sum(axis=1)`` of a CSR array sums them."""
+    out = np.zeros(L.shape[0])
+    nonempty = np.flatnonzero(np.diff(L.indptr))
+    if nonempty.size:
+        out[nonempty] = np.add.reduceat(L.data, L.indptr[nonempty])
+    return out
 
 
 class Topology:
@@ -62,27 +110,28 @@ class Topology:
     """
 
     def __init__(self, laplacian, pinning, *, check_reachable: bool = True):
-        L = _as_sparse(laplacian, "laplacian")
+        L = _as_csr(laplacian, "laplacian")
         M = L.shape[0]
         if L.shape != (M, M) or M < 1:
             raise MasilcError(f"laplacian: expected a square (M, M) matrix, got shape {L.shape}")
         s = check_shape(as_float_array(pinning, "pinning", ndim=1), (M,), "pinning")
         if np.any(s < 0):
             raise MasilcError(f"pinning: s_j must be >= 0, got {s[s < 0][0]} for agent {int(np.argmax(s < 0)) + 1}")
-        off = (L - sp.diags_array(L.diagonal())).tocoo()
-        if np.any(off.data > 0):
-            k = int(np.argmax(off.data > 0))
+        rows = L.rows
+        positive = (L.indices != rows) & (L.data > 0)
+        if np.any(positive):
+            k = int(np.argmax(positive))
             raise MasilcError(
                 f"laplacian: off-diagonal entries must be <= 0 (edge weights >= 0), got "
-                f"{off.data[k]} at row {off.row[k] + 1}, column {off.col[k] + 1}"
+                f"{L.data[k]} at row {rows[k] + 1}, column {L.indices[k] + 1}"
             )
-        rows = np.asarray(L.sum(axis=1)).ravel()
-        scale = max(1.0, float(np.abs(L.data).max()) if L.nnz else 1.0)
-        if np.any(np.abs(rows) > 1e-9 * scale):
-            j = int(np.argmax(np.abs(rows) > 1e-9 * scale))
-            raise MasilcError(f"laplacian: row sums must be zero, row {j + 1} sums to {rows[j]:.6g}")
-        L.eliminate_zeros()
+        sums = _row_sums(L)
+        scale = max(1.0, float(np.abs(L.data).max()) if L.data.size else 1.0)
+        if np.any(np.abs(sums) > 1e-9 * scale):
+            j = int(np.argmax(np.abs(sums) > 1e-9 * scale))
+            raise MasilcError(f"laplacian: row sums must be zero, row {j + 1} sums to {sums[j]:.6g}")
         self._L = L
+        self._L_sparse = None   # scipy.sparse form, built on first use
         self._s = s
         if check_reachable:
             missing = self.unreachable()
@@ -100,16 +149,24 @@ class Topology:
 
         ``L = diag(row sums) - adjacency``; the diagonal of ``adjacency`` must be zero.
         """
-        Adj = _as_sparse(adjacency, "adjacency")
+        Adj = _as_csr(adjacency, "adjacency")
         if Adj.shape[0] != Adj.shape[1]:
             raise MasilcError(f"adjacency: expected a square (M, M) matrix, got shape {Adj.shape}")
         if np.any(Adj.data < 0):
             raise MasilcError(f"adjacency: weights must be >= 0, got {Adj.data[Adj.data < 0][0]}")
-        if np.any(Adj.diagonal() != 0):
-            j = int(np.flatnonzero(Adj.diagonal())[0])
-            raise MasilcError(f"adjacency: the diagonal must be zero (no self-loops), row {j + 1} has {Adj.diagonal()[j]}")
-        deg = np.asarray(Adj.sum(axis=1)).ravel()
-        return cls(sp.diags_array(deg) - Adj, pinning, check_reachable=check_reachable)
+        M, rows = Adj.shape[0], Adj.rows
+        loops = Adj.indices == rows
+        if np.any(loops):
+            k = int(np.argmax(loops))
+            raise MasilcError(f"adjacency: the diagonal must be zero (no self-loops), row {rows[k] + 1} has {Adj.data[k]}")
+        deg = _row_sums(Adj)
+        diagonal = np.flatnonzero(deg)
+        rows, cols = np.concatenate([rows, diagonal]), np.concatenate([Adj.indices, diagonal])
+        order = np.lexsort((cols, rows))   # L = diag(deg) - Adj, columns ascending in each row
+        indptr = np.zeros(M + 1, dtype=np.intp)
+        np.cumsum(np.bincount(rows, minlength=M), out=indptr[1:])
+        L = _CSR(Adj.shape, np.concatenate([-Adj.data, deg[diagonal]])[order], cols[order], indptr)
+        return cls(L, pinning, check_reachable=check_reachable)
 
     @classmethod
     def from_networkx(cls, graph, pinning, *, nodelist=None, weight: str = "weight",
@@ -140,15 +197,25 @@ class Topology:
     def n_agents(self) -> int:
         return self._L.shape[0]
 
+    def _sparse(self) -> "sp.csr_array":
+        """L as a scipy.sparse CSR array (imported and built on first use; not to be modified)."""
+        if self._L_sparse is None:
+            import scipy.sparse as sp
+
+            self._L_sparse = sp.csr_array((self._L.data, self._L.indices, self._L.indptr), shape=self._L.shape)
+        return self._L_sparse
+
     @property
     def laplacian(self) -> np.ndarray:
         """L, dense ``(M, M)``."""
-        return self._L.toarray()
+        out = np.zeros(self._L.shape)
+        out[self._L.rows, self._L.indices] = self._L.data
+        return out
 
     @property
-    def laplacian_sparse(self) -> sp.csr_array:
+    def laplacian_sparse(self) -> "sp.csr_array":
         """L as a CSR sparse array."""
-        return self._L.copy()
+        return self._sparse().copy()
 
     @property
     def pinning(self) -> np.ndarray:
@@ -167,34 +234,40 @@ class Topology:
         return self.laplacian + np.diag(self._s)
 
     @property
-    def P_sparse(self) -> sp.csr_array:
+    def P_sparse(self) -> "sp.csr_array":
         """P = L + S as a CSR sparse array."""
-        return (self._L + sp.diags_array(self._s)).tocsr()
+        import scipy.sparse as sp
+
+        return (self._sparse() + sp.diags_array(self._s)).tocsr()
 
     def neighbours(self, j: int) -> tuple[np.ndarray, np.ndarray]:
         """Indices and weights a_{j,i} of the agents whose outputs agent j receives."""
         if not 0 <= j < self.n_agents:
             raise MasilcError(f"agent index: expected 0..{self.n_agents - 1}, got {j}")
-        row = self._L[[j], :].tocoo()
-        keep = row.col != j
-        return row.col[keep].astype(int), -row.data[keep]
+        row = slice(self._L.indptr[j], self._L.indptr[j + 1])
+        cols, weights = self._L.indices[row], self._L.data[row]
+        keep = cols != j
+        return cols[keep].astype(int), -weights[keep]
 
     # -- Assumption 1 and the convergence figures -----------------------
     def unreachable(self) -> list[int]:
         """Agents (0-based) not reachable from the leader along directed edges."""
-        M = self.n_agents
-        adj = (sp.diags_array(self._L.diagonal()) - self._L).tocoo()  # adj[j, i]: j receives from i
-        rows = np.concatenate([adj.col, np.full(np.count_nonzero(self._s), M)])
-        cols = np.concatenate([adj.row, np.flatnonzero(self._s)])
-        graph = sp.csr_array((np.ones(rows.size), (rows, cols)), shape=(M + 1, M + 1))  # graph[i, j]: i -> j
-        graph.sum_duplicates()
-        indptr, indices = graph.indptr, graph.indices
-        seen = np.zeros(M + 1, bool)     # breadth-first search from the leader (node M)
+        M, L = self.n_agents, self._L
+        edge = L.indices != L.rows                     # L[j, i] != 0, i != j: agent j receives from i
+        pinned = np.flatnonzero(self._s)
+        source = np.concatenate([L.indices[edge], np.full(pinned.size, M)])   # the leader is node M
+        target = np.concatenate([L.rows[edge], pinned])
+        order = np.argsort(source, kind="stable")
+        indptr = np.zeros(M + 2, dtype=np.intp)
+        np.cumsum(np.bincount(source, minlength=M + 1), out=indptr[1:])
+        indices = target[order]
+        seen = np.zeros(M + 1, bool)     # breadth-first search from the leader
         seen[M] = True
         frontier = np.array([M])
         while frontier.size:
             nxt = np.concatenate([indices[indptr[f]:indptr[f + 1]] for f in frontier])
-            nxt = np.unique(nxt[~seen[nxt]])
+            nxt = np.sort(nxt[~seen[nxt]])      # np.unique would import numpy.ma
+            nxt = nxt[np.r_[True, nxt[1:] != nxt[:-1]]] if nxt.size else nxt
             seen[nxt] = True
             frontier = nxt
         return [int(j) for j in np.flatnonzero(~seen[:M])]
@@ -226,6 +299,8 @@ class Topology:
             with blas_threads():
                 v = float(np.linalg.norm(np.eye(self.n_agents) - self.P, 2))
             return Bounds(v, v, "dense")
+        import scipy.sparse as sp
+
         return norm2_bounds(sp.eye_array(self.n_agents) - self.P_sparse, rtol=rtol)
 
     def spectral_radius_bounds(self, *, rtol: float = 1e-12):
@@ -236,6 +311,8 @@ class Topology:
             with blas_threads():
                 v = float(np.max(np.abs(np.linalg.eigvals(np.eye(self.n_agents) - self.P))))
             return Bounds(v, v, "dense")
+        import scipy.sparse as sp
+
         return radius_bounds(sp.eye_array(self.n_agents) - self.P_sparse, rtol=rtol)
 
     def __repr__(self) -> str:
