@@ -53,6 +53,7 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
+from masilc._threads import blas_threads
 from masilc.analysis import spectral
 
 from masilc._validation import as_float_array, check_shape, positive_int
@@ -137,6 +138,7 @@ def asymptotic_rate(lifted, gains, P) -> float:
     return asymptotic_rate_bounds(lifted, gains, P).upper
 
 
+@blas_threads()
 def asymptotic_rate_bounds(lifted, gains, P):
     """``lower <= ρ(T) <= upper`` (see the module doc for the method).
 
@@ -169,6 +171,7 @@ def asymptotic_rate_bounds(lifted, gains, P):
     return Bounds(v, v, "dense+gelfand")
 
 
+@blas_threads()
 def momentum_rate(lifted, gains, P, momentum: float) -> float:
     """ρ of the heavy-ball recursion e_{k+1} = ((1+μ)I − W) e_k − μ e_{k−1}, W = I − T.
 
@@ -204,6 +207,7 @@ def momentum_rate(lifted, gains, P, momentum: float) -> float:
     return min(eig, _gelfand_bound(C))
 
 
+@blas_threads()
 def lifted_error_map(lifted, gains, P) -> np.ndarray:
     """T = I − blkdiag(G_j K_j)(P ⊗ I_N), dense ``(M·N, M·N)``, agent-major."""
     G, K, P = _checked(lifted, gains, P)
@@ -226,6 +230,7 @@ def monotonic_norm_bounds(lifted, gains, P):
     return spectral.norm2_bounds(lifted, gains, P, dense_limit=DENSE_MAP_LIMIT)
 
 
+@blas_threads()
 def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarray:
     """Predicted noise-free errors e_{k+1} = T_k e_k for k = 0..K, ``(K+1, M, N)``.
 
@@ -362,9 +367,10 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
     (0.5, True)
     """
     P = topology.P_sparse   # the kernels take P sparse (a dense M x M P is never needed for causal laws)
-    intervals = {"rho": topology.rho_bounds(), "spectral_radius": topology.spectral_radius_bounds(),
-                 "asymptotic_rate": asymptotic_rate_bounds(lifted, gains, P),
-                 "monotonic_norm": monotonic_norm_bounds(lifted, gains, P)}
+    with blas_threads():
+        intervals = {"rho": topology.rho_bounds(), "spectral_radius": topology.spectral_radius_bounds(),
+                     "asymptotic_rate": asymptotic_rate_bounds(lifted, gains, P),
+                     "monotonic_norm": monotonic_norm_bounds(lifted, gains, P)}
     rho, srad, rate, norm = (intervals[k].upper for k in ("rho", "spectral_radius", "asymptotic_rate",
                                                           "monotonic_norm"))
     notes = []
@@ -435,6 +441,7 @@ def _periodic_step(G, step, P, e, e_prev):
     return e - spectral.lifted_apply(G, d)
 
 
+@blas_threads()
 def predict_periodic_errors(lifted, steps, P, initial_error, iterations: int) -> np.ndarray:
     """Predicted noise-free errors of a periodic law with memory, ``(K+1, M, N)``.
 
@@ -467,6 +474,7 @@ def predict_periodic_errors(lifted, steps, P, initial_error, iterations: int) ->
     return out
 
 
+@blas_threads()
 def periodic_error_map(lifted, steps, P) -> np.ndarray:
     """Φ, the dense ``(M·N, M·N)`` map of one period (agent-major), e_{k+p} = Φ e_k at a period start."""
     steps = _periodic_steps(steps)
@@ -483,6 +491,7 @@ def periodic_error_map(lifted, steps, P) -> np.ndarray:
     return E
 
 
+@blas_threads()
 def periodic_rate(lifted, steps, P) -> float:
     """ρ(Φ)^(1/p): the asymptotic rate per trial of a periodic schedule.
 

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc.errors import MasilcError
 
 __all__ = ["NetworkAnalysis", "network_analysis", "ShiftAnalysis", "shift_analysis"]
@@ -175,6 +176,7 @@ def _graph_moments(net, g: int, r: np.ndarray, second: bool):
     return mean, K
 
 
+@blas_threads()
 def network_analysis(network, *, ratios=None) -> NetworkAnalysis:
     """Convergence figures of a :class:`~masilc.system.network.FaultyNetwork` (module doc).
 
@@ -311,15 +313,21 @@ def shift_analysis(error_map: np.ndarray, free_responses, *, std: float | None =
     for j, Oj in enumerate(O_blocks):
         O[j * N:(j + 1) * N, c:c + Oj.shape[1]] = Oj
         c += Oj.shape[1]
-    if _rho(T) >= 1:
-        raise MasilcError(f"shift analysis: rho(T) = {_rho(T):.4g} >= 1, learning does not converge; no floor exists")
+    if std is not None:
+        from scipy.linalg import solve_discrete_lyapunov   # before the cap: it covers the BLAS this loads
+    with blas_threads():
+        return _shift_floors(T, O, std, bound, max_terms, M, N, solve_discrete_lyapunov if std is not None else None)
+
+
+def _shift_floors(T, O, std, bound, max_terms, M, N, lyapunov) -> ShiftAnalysis:
+    rho = _rho(T)
+    if rho >= 1:
+        raise MasilcError(f"shift analysis: rho(T) = {rho:.4g} >= 1, learning does not converge; no floor exists")
     std_c = std_d = bnd = None
     TI = T - np.eye(M * N)
     if std is not None:
-        from scipy.linalg import solve_discrete_lyapunov
-
         Q = std ** 2 * (O @ O.T)
-        Y = solve_discrete_lyapunov(T, TI @ Q @ TI.T)
+        Y = lyapunov(T, TI @ Q @ TI.T)
         std_d = np.sqrt(np.clip(np.diag(Q), 0, None)).reshape(M, N)
         std_c = np.sqrt(np.clip(np.diag(Q + Y), 0, None)).reshape(M, N)
     if bound is not None:

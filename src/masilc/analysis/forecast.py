@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc._validation import positive_int
 from masilc.errors import MasilcError
 
@@ -101,6 +102,7 @@ def model_base_output(model) -> np.ndarray:
     return np.asarray(base, dtype=float)
 
 
+@blas_threads()
 def forecast(law, problem, model, iterations: int, *, safeguards=None, state=None) -> Forecast:
     """Run ``law`` on the identified model for K iterations (no plant trial).
 

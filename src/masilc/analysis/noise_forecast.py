@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc._validation import finite_real, positive_int
 from masilc.analysis.forecast import BLOW_UP, model_base_output
 from masilc.errors import MasilcError
@@ -89,6 +90,7 @@ def model_standard_error(model, noise_std: float) -> np.ndarray:
     return np.broadcast_to(np.sqrt(2.0 / repeats) * noise_std / delta, G.shape[:2]).copy()
 
 
+@blas_threads()
 def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
                    safeguards=None, model_error=None) -> NoisyForecast:
     """Run ``law`` on the identified model with simulated measurement noise (see the module doc).

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc.analysis.radius import Bounds
 
 __all__ = ["CHUNK_BYTES", "ROUNDING", "MISS_PROBABILITY", "kw_epsilon", "normal_operator", "norm_bounds", "abs_norm_bound"]
@@ -105,6 +106,7 @@ def normal_operator(G, K, Ps):
     return apply
 
 
+@blas_threads()
 def abs_norm_bound(G, K, Ps) -> float:
     """The certain bound √(‖T‖₁ ‖T‖_∞) of the module doc (``inf`` for dense K_j)."""
     if K.ndim != 2:
@@ -148,39 +150,40 @@ def norm_bounds(G, K, Ps, *, rtol: float = 1e-8, max_products: int = 300, seed: 
     from scipy.linalg import eigh_tridiagonal
 
     M, N = G.shape[0], G.shape[1]
-    H = normal_operator(G, K, Ps)
-    v = np.random.default_rng(seed).standard_normal((M, N))
-    v /= np.linalg.norm(v)
-    v_prev = np.zeros_like(v)
-    alpha: list[float] = []
-    beta: list[float] = []
-    lo = 0.0
-    for k in range(1, max(1, max_products) + 1):
-        w = H(v)
-        alpha.append(float(np.vdot(v, w)))
-        w -= alpha[-1] * v
-        if beta:
-            w -= beta[-1] * v_prev
-        b = float(np.linalg.norm(w))
-        if k > 1:
-            vals, vecs = eigh_tridiagonal(np.array(alpha), np.array(beta), select="i",
-                                          select_range=(k - 1, k - 1))
-            theta, s_last = float(vals[0]), float(vecs[-1, 0])
-        else:
-            theta, s_last = alpha[0], 1.0
-        res = b * abs(s_last)
-        lo = max(lo, theta * (1 - ROUNDING))
-        if res <= rtol * abs(theta) or b <= 1e-14 * max(abs(theta), 1e-300):
-            return Bounds(float(np.sqrt(max(lo, 0.0))), float(np.sqrt(max(theta + res, lo, 0.0))),
-                          "lanczos", k)
-        beta.append(b)
-        v_prev, v = v, w / b
-    low = float(np.sqrt(max(lo, 0.0)))
-    cap, method = abs_norm_bound(G, K, Ps), "lanczos+abs"
-    eps = kw_epsilon(M * N, max_products, MISS_PROBABILITY)
-    if eps < 1 and np.sqrt(lo / (1 - eps)) < cap:
-        cap, method = float(np.sqrt(lo / (1 - eps))), "lanczos+kw"
-    return Bounds(low, max(cap, low), method, max_products)
+    with blas_threads():   # after the import: the cap covers the BLAS it loads
+        H = normal_operator(G, K, Ps)
+        v = np.random.default_rng(seed).standard_normal((M, N))
+        v /= np.linalg.norm(v)
+        v_prev = np.zeros_like(v)
+        alpha: list[float] = []
+        beta: list[float] = []
+        lo = 0.0
+        for k in range(1, max(1, max_products) + 1):
+            w = H(v)
+            alpha.append(float(np.vdot(v, w)))
+            w -= alpha[-1] * v
+            if beta:
+                w -= beta[-1] * v_prev
+            b = float(np.linalg.norm(w))
+            if k > 1:
+                vals, vecs = eigh_tridiagonal(np.array(alpha), np.array(beta), select="i",
+                                              select_range=(k - 1, k - 1))
+                theta, s_last = float(vals[0]), float(vecs[-1, 0])
+            else:
+                theta, s_last = alpha[0], 1.0
+            res = b * abs(s_last)
+            lo = max(lo, theta * (1 - ROUNDING))
+            if res <= rtol * abs(theta) or b <= 1e-14 * max(abs(theta), 1e-300):
+                return Bounds(float(np.sqrt(max(lo, 0.0))), float(np.sqrt(max(theta + res, lo, 0.0))),
+                              "lanczos", k)
+            beta.append(b)
+            v_prev, v = v, w / b
+        low = float(np.sqrt(max(lo, 0.0)))
+        cap, method = abs_norm_bound(G, K, Ps), "lanczos+abs"
+        eps = kw_epsilon(M * N, max_products, MISS_PROBABILITY)
+        if eps < 1 and np.sqrt(lo / (1 - eps)) < cap:
+            cap, method = float(np.sqrt(lo / (1 - eps))), "lanczos+kw"
+        return Bounds(low, max(cap, low), method, max_products)
 
 
 def kw_epsilon(n: int, k: int, probability: float) -> float:

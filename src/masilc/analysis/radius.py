@@ -57,6 +57,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc.errors import MasilcError
 
 if TYPE_CHECKING:   # scipy.sparse is imported by the functions that compute (Bounds alone needs none)
@@ -271,34 +272,35 @@ def _noda(A, order, best, note, done, rtol, max_steps) -> int:
     from scipy.sparse.linalg import splu
 
     m = A.shape[0]
-    inv = np.empty(m, dtype=int)
-    inv[order] = np.arange(m)
-    Ap = A[order][:, order].tocsc()
-    I = sp.eye_array(m, format="csc")
-    x = best[2][order]
-    steps = 0
-    for _ in range(max_steps):
-        if done():
-            break
-        up = best[1]
-        sigma = up * (1 + max(1e-3 * rtol, 16 * EPS)) + np.finfo(float).tiny
-        try:
-            lu = splu(sp.csc_array(sigma * I - Ap), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
-        except RuntimeError:           # exactly singular: sigma sits on the root to rounding
-            break
-        steps += 1
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            y = lu.solve(x)
-        top = np.max(y) if y.size else 0.0
-        if not (np.all(np.isfinite(y)) and np.all(y > 0) and top > 0):
-            break
-        x = y / top
-        before = best[1]
-        note(x[inv])
-        if best[1] >= before and not done():   # no progress: rounding floor reached
-            break
-    return steps
+    with blas_threads():
+        inv = np.empty(m, dtype=int)
+        inv[order] = np.arange(m)
+        Ap = A[order][:, order].tocsc()
+        I = sp.eye_array(m, format="csc")
+        x = best[2][order]
+        steps = 0
+        for _ in range(max_steps):
+            if done():
+                break
+            up = best[1]
+            sigma = up * (1 + max(1e-3 * rtol, 16 * EPS)) + np.finfo(float).tiny
+            try:
+                lu = splu(sp.csc_array(sigma * I - Ap), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                          options={"SymmetricMode": True})
+            except RuntimeError:           # exactly singular: sigma sits on the root to rounding
+                break
+            steps += 1
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                y = lu.solve(x)
+            top = np.max(y) if y.size else 0.0
+            if not (np.all(np.isfinite(y)) and np.all(y > 0) and top > 0):
+                break
+            x = y / top
+            before = best[1]
+            note(x[inv])
+            if best[1] >= before and not done():   # no progress: rounding floor reached
+                break
+        return steps
 
 
 def strong_components(A) -> list[np.ndarray]:
@@ -351,8 +353,6 @@ def block_bounds(A, *, rtol: float = RTOL, warm: dict | None = None, dense_limit
         b, x = perron_bounds(A if lo_entry >= 0 else -A, rtol=rtol, x0=warm.get("abs"), order=warm.get("order"))
         return b, {"abs": x, "order": b.order}
     if m <= (DENSE_LIMIT if dense_limit is None else dense_limit):
-        from masilc._threads import blas_threads
-
         with blas_threads():
             v = float(np.max(np.abs(np.linalg.eigvals(A.toarray()))))
         return Bounds(v, v, "dense"), None
@@ -448,8 +448,6 @@ def norm2_bounds(B, *, rtol: float = RTOL, lanczos_steps: int = 300) -> Bounds:
     if B.data.min() >= 0 or B.data.max() <= 0:
         return radius_bounds(abs(H), rtol=rtol).scaled(np.sqrt)
     if B.shape[0] <= DENSE_LIMIT:
-        from masilc._threads import blas_threads
-
         with blas_threads():
             v = float(np.linalg.norm(B.toarray(), 2))
         return Bounds(v, v, "dense")
@@ -457,11 +455,12 @@ def norm2_bounds(B, *, rtol: float = RTOL, lanczos_steps: int = 300) -> Bounds:
     upper = radius_bounds((absB.T @ absB).tocsr(), rtol=rtol)
     from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 
-    v0 = np.random.default_rng(0).standard_normal(B.shape[0])
-    try:
-        _, vec = eigsh(H, k=1, which="LA", v0=v0, maxiter=lanczos_steps, tol=rtol)
-    except ArpackNoConvergence as exc:
-        vec = exc.eigenvectors if exc.eigenvectors.size else v0[:, None]
+    with blas_threads():
+        v0 = np.random.default_rng(0).standard_normal(B.shape[0])
+        try:
+            _, vec = eigsh(H, k=1, which="LA", v0=v0, maxiter=lanczos_steps, tol=rtol)
+        except ArpackNoConvergence as exc:
+            vec = exc.eigenvectors if exc.eigenvectors.size else v0[:, None]
     v = vec[:, 0]
     rq = float(v @ (H @ v)) / float(v @ v) * (1 - _margin(H))
     return Bounds(np.sqrt(max(rq, 0.0)), np.sqrt(upper.upper), "rayleigh+abs", upper.iterations)

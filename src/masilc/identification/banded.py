@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape, positive_int
 from masilc.errors import IdentificationError, MasilcError
 
@@ -161,6 +162,7 @@ class BandedLeastSquares:
             G = G + self.fixed
         return G, theta[..., 0].copy()
 
+    @blas_threads()
     def solve(self, *, what: str = "identification") -> np.ndarray:
         """θ of every agent and row, ``(M, N, w+1)``.
 

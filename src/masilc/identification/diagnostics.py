@@ -27,6 +27,7 @@ import warnings
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc.errors import ConvergenceWarning, IdentificationError
 
 __all__ = ["NoiseProbe", "diagnose", "Z_REFUSE", "Z_WARN"]
@@ -62,6 +63,7 @@ class NoiseProbe:
         return np.sqrt(self.sum_squares / (2.0 * self.count))
 
 
+@blas_threads()
 def _rate(ratio_rows: np.ndarray, P: np.ndarray) -> float:
     eye = np.eye(P.shape[0])
     return float(max(np.max(np.abs(np.linalg.eigvals(eye - r[:, None] * P))) for r in ratio_rows))

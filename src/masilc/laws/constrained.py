@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
 from masilc.laws.base import Law, register_law
@@ -117,8 +118,9 @@ class ConstrainedLaw(Law):
         lower, upper = np.minimum(lower, 0.0), np.maximum(upper, 0.0)  # u_j itself is within ±U
         from scipy.optimize import lsq_linear   # here: scipy.optimize costs ~0.1 s to import
 
-        sol = lsq_linear(A, target, bounds=(lower, upper), method="bvls" if N <= 400 else "trf",
-                         tol=1e-12, lsq_solver="exact")
+        with blas_threads():   # after the import: the cap covers the BLAS it loads
+            sol = lsq_linear(A, target, bounds=(lower, upper), method="bvls" if N <= 400 else "trf",
+                             tol=1e-12, lsq_solver="exact")
         return np.clip(u_j + sol.x, -U, U), agent_state
 
     def step(self, state: ConstrainedState, k: int, u, y, xi):
@@ -126,8 +128,9 @@ class ConstrainedLaw(Law):
             u_free, base = self.base.step(state.base, k, u, y, xi)
             return np.clip(u_free, -state.limit, state.limit), dataclasses.replace(state, base=base)
         out = np.empty_like(np.asarray(u, dtype=float))
-        for j in range(out.shape[0]):
-            out[j], _ = self.agent_step(self.agent_state(state, j), k, u[j], y[j], xi[j])
+        with blas_threads():   # one cap for the M least-squares problems
+            for j in range(out.shape[0]):
+                out[j], _ = self.agent_step(self.agent_state(state, j), k, u[j], y[j], xi[j])
         return out, state
 
     def operator(self, state, k: int):

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.linalg import LinAlgError   # the class scipy.linalg raises
 
+from masilc._threads import blas_threads
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
 from masilc.laws.base import register_law
@@ -52,7 +53,8 @@ class GradientLaw(LinearLaw):
 
     def build(self, problem, part) -> np.ndarray:
         G = part
-        norms = np.linalg.norm(G, 2, axis=(1, 2))
+        with blas_threads():   # one SVD per agent
+            norms = np.linalg.norm(G, 2, axis=(1, 2))
         if np.any(norms == 0):
             raise MasilcError(f"lifted: agent {int(np.argmax(norms == 0)) + 1} has an all-zero identified G_j")
         return np.transpose(G, (0, 2, 1)) / norms[:, None, None] ** 2
@@ -88,11 +90,12 @@ class NormOptimalLaw(LinearLaw):
         M, N, _ = G.shape
         K = np.empty_like(G)
         eye = np.eye(N)
-        for j in range(M):
-            try:
-                factor = cho_factor(G[j].T @ G[j] + self.weight * eye, lower=True)
-            except LinAlgError:
-                raise MasilcError(f"law 'norm-optimal': G_j'G_j + r I is singular for agent {j + 1} "
-                                  f"(r = {self.weight:g}); use a weight r > 0") from None
-            K[j] = cho_solve(factor, G[j].T)
+        with blas_threads():   # one product, Cholesky factorisation and solve per agent
+            for j in range(M):
+                try:
+                    factor = cho_factor(G[j].T @ G[j] + self.weight * eye, lower=True)
+                except LinAlgError:
+                    raise MasilcError(f"law 'norm-optimal': G_j'G_j + r I is singular for agent {j + 1} "
+                                      f"(r = {self.weight:g}); use a weight r > 0") from None
+                K[j] = cho_solve(factor, G[j].T)
         return K

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
 from masilc.laws.base import register_law
@@ -96,7 +97,8 @@ class PTypeLaw(LinearLaw):
             return np.ones((M, N))
         K = np.eye(N) if D is None else D
         if self.filter_pole > 0:
-            K = zero_phase_filter(N, self.filter_pole) @ K
+            with blas_threads():   # two N x N products
+                K = zero_phase_filter(N, self.filter_pole) @ K
         return np.broadcast_to(K, (M, N, N)).copy()
 
 

@@ -74,6 +74,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.laws.base import Law, register_law
@@ -276,6 +277,7 @@ def _cached_schedule(data: bytes, M: int, max_period: int, cluster: float) -> Sp
     return _schedule(np.frombuffer(data, dtype=float).reshape(M, M), max_period, cluster)
 
 
+@blas_threads()   # a dense M x M eigenvalue problem and products of M x M factors
 def _schedule(P: np.ndarray, max_period: int, cluster: float) -> SpectralSchedule:
     lam = _eigenvalues(P)
     groups = _clusters(lam, cluster)

@@ -44,7 +44,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from numpy.linalg import LinAlgError   # the class scipy.linalg raises
-
 from masilc._threads import blas_threads
 from masilc.analysis.convergence import (DENSE_EIG_LIMIT, lifted_error_map, momentum_rate, monotonic_norm,
                                          monotonic_norm_bounds, periodic_rate)
@@ -162,11 +161,12 @@ def _monotone(G, K, P) -> bool:
     if _too_large(G):
         # no dense (M·N)² map: decide on the upper end of the Lanczos interval of ‖T‖₂
         return bool(monotonic_norm_bounds(G, K, P).upper < 1.0)
-    T = lifted_error_map(G, K, P)
-    try:
-        cholesky(np.eye(T.shape[0]) - T.T @ T, lower=True)
-    except LinAlgError:
-        return False
+    with blas_threads():
+        T = lifted_error_map(G, K, P)
+        try:
+            cholesky(np.eye(T.shape[0]) - T.T @ T, lower=True)
+        except LinAlgError:
+            return False
     return True
 
 
@@ -243,15 +243,17 @@ def _gain_monotone(scorer, make):
     from scipy.linalg import cholesky   # here: not needed to load a scenario
 
     law = make(1.0)
-    B = -lifted_error_map(scorer.G, law.operator(law.init(scorer.problem, scorer.model), 0), scorer.P)
-    B[np.diag_indices(B.shape[0])] += 1.0
-    S, Q = B + B.T, B.T @ B
+    with blas_threads():
+        B = -lifted_error_map(scorer.G, law.operator(law.init(scorer.problem, scorer.model), 0), scorer.P)
+        B[np.diag_indices(B.shape[0])] += 1.0
+        S, Q = B + B.T, B.T @ B
 
     def monotone(v):
-        try:
-            cholesky(v * S - v * v * Q, lower=True)
-        except LinAlgError:
-            return False
+        with blas_threads():
+            try:
+                cholesky(v * S - v * v * Q, lower=True)
+            except LinAlgError:
+                return False
         return True
     return monotone
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc._validation import refuse_lossy_outputs, check_shape, finite_real, per_agent_time, positive_int
 from masilc.analysis.convergence import analyze
 from masilc.errors import MasilcError
@@ -398,6 +399,10 @@ class Campaign:
         return ""
 
     def _begin_learning(self) -> None:
+        with blas_threads():   # one BLAS cap for the law's construction and the analysis
+            self._build_law()
+
+    def _build_law(self) -> None:
         self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
         lifted = getattr(self.identification, "lifted", None)
         operator = None   # built only for the analysis: it may be an (M, N, N) copy of the law's K_j

@@ -28,12 +28,20 @@ from pathlib import Path
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc.errors import MasilcError
 
 __all__ = ["SignalStore", "check_keep", "SIGNALS", "STREAM_FORMAT"]
 
 SIGNALS = ("inputs", "outputs", "consensus", "true_outputs")
 STREAM_FORMAT = "masilc-history-stream"
+
+
+def _norm(e: np.ndarray) -> float:
+    """‖e‖₂ on one BLAS thread: beyond 10⁴ entries OpenBLAS splits the dot product over its
+    threads, and with the other core busy that waits for it (~12 ms instead of 0.3 ms at 10⁶)."""
+    with blas_threads():
+        return float(np.linalg.norm(e))
 
 
 def check_keep(keep):
@@ -116,7 +124,7 @@ class SignalStore:
             raise MasilcError(f"store: iteration {k} beyond the K = {self.K} planned")
         e = self.reference[None, :] - y
         self._sum["error_max"].append(np.abs(e).max(axis=1))
-        self._sum["error_norm"].append(float(np.linalg.norm(e)))
+        self._sum["error_norm"].append(_norm(e))
         for name, value in (("inputs", u), ("outputs", y), ("consensus", xi)):
             self._write(name, k, value)
         self.count += 1
@@ -130,7 +138,7 @@ class SignalStore:
             raise MasilcError("store: a noise-free output for an iteration not yet recorded")
         e = self.reference[None, :] - y_true
         self._sum["true_error_max"].append(np.abs(e).max(axis=1))
-        self._sum["true_error_norm"].append(float(np.linalg.norm(e)))
+        self._sum["true_error_norm"].append(_norm(e))
         self._write("true_outputs", k, y_true)
         self._true_count += 1
         self._prune(k)

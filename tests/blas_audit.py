@@ -1,0 +1,128 @@
+"""Run masilc's BLAS-heavy paths in a fresh interpreter and record the BLAS threads every call saw.
+
+Run by tests/test_scale_threads.py as ``python blas_audit.py OUT.json [quick]``.  A
+profile hook sees every call from masilc's own code into numpy.linalg,
+scipy.linalg, scipy.sparse.linalg and scipy.optimize (matrix products, which
+the profiler does not see, run in the same blocks as these calls); for each
+it records the call site (file, enclosing function)
+and the largest thread count of any BLAS library loaded at that moment, as
+threadpoolctl reports it.  A library that loads later starts at 2 threads
+(what OpenBLAS does on a two-core machine), whatever this machine has, so
+that a call escaping the cap shows as 2.
+
+The process must be fresh: the first ``import scipy.linalg`` loads SciPy's
+own OpenBLAS, and a cap opened before that import does not cover it.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import sys
+import warnings
+
+import numpy as np
+from threadpoolctl import ThreadpoolController
+
+SRC = "/masilc/"
+LIBS = ("/numpy/linalg/", "/scipy/linalg/", "/scipy/sparse/linalg/", "/scipy/optimize/",
+        "/scipy/_lib/_util.py")   # the last: SciPy's wrapper around most scipy.linalg functions
+START_THREADS = 2
+
+seen: dict = collections.defaultdict(collections.Counter)
+_known: dict = {"modules": -1, "libs": set(), "limiters": []}
+
+
+def _blas_threads() -> int:
+    return max(c.num_threads for c in ThreadpoolController().lib_controllers if c.user_api == "blas")
+
+
+def _start_new_libraries() -> None:
+    """Libraries loaded since the last look start at START_THREADS (not restored: that is their default)."""
+    if len(sys.modules) == _known["modules"]:
+        return
+    _known["modules"] = len(sys.modules)
+    ctl = ThreadpoolController()
+    new = [c for c in ctl.lib_controllers if c.user_api == "blas" and c.filepath not in _known["libs"]]
+    for c in new:
+        _known["libs"].add(c.filepath)
+        c.set_num_threads(START_THREADS)
+
+
+def _site(frame) -> str | None:
+    name = frame.f_code.co_filename.replace("\\", "/")
+    if SRC not in name or "/tests/" in name:
+        return None
+    return name.rsplit(SRC, 1)[1] + "::" + frame.f_code.co_name
+
+
+def _profile(frame, event, arg):
+    if event == "call":
+        _start_new_libraries()
+        callee = frame.f_code.co_filename.replace("\\", "/")
+        if frame.f_back is not None and any(s in callee for s in LIBS):
+            site = _site(frame.f_back)
+            if site is not None:
+                seen[site][_blas_threads()] += 1
+
+
+def drive(quick: bool) -> None:
+    """The paths: law builds, recommend, analysis (dense and sparse), identification, faults."""
+    import masilc.analysis.convergence as convergence
+    import masilc.analysis.radius as radius
+    import masilc.system.topology as topology
+    from masilc import Topology, make_law, run
+    from masilc.analysis.faults import network_analysis, shift_analysis
+    from masilc.identification.comb import CombDesign
+    from masilc.identification.diagnostics import diagnose
+    from masilc.laws import AutoLaw, NormOptimalLaw
+    from masilc.laws.adaptive import AdaptiveLaw
+    from masilc.scenario import builtin_scenario_path, load_scenario
+    from masilc.system.faults import free_response
+
+    ex1 = load_scenario(builtin_scenario_path("example1"))
+    problem, P = ex1.problem(), ex1.problem().topology.P
+    h = run(ex1.plant(), problem, law=NormOptimalLaw(), iterations=2)
+    if quick:
+        return
+    for kind in ("gradient", "polynomial", "pd-type"):
+        run(ex1.plant(), problem, law=make_law(kind), iterations=2)
+    run(ex1.plant(), problem, law=AutoLaw(iterations=6, limit=20.0), iterations=2)
+    run(ex1.plant(), problem, law=AdaptiveLaw(base=NormOptimalLaw()), design=CombDesign(8, delta=1.0), iterations=2)
+    ex2 = load_scenario(builtin_scenario_path("example2"))
+    run(ex2.plant(), ex2.problem(), law=make_law("paper"), repeats=3, delta=10.0, iterations=1)
+    G, law = h.identification.lifted, NormOptimalLaw()
+    K = law.operator(law.init(problem, h.identification), 0)
+    shift_analysis(convergence.lifted_error_map(G, K, P), free_response(ex1.agents, ex1.horizon), std=0.01, bound=0.01)
+    network_analysis(load_scenario(builtin_scenario_path("example1_packet_loss")).network())
+    convergence.momentum_rate(G, K, P, 0.3)
+    diagnose(h.identification.iocp, np.ones_like(h.identification.iocp), 4, np.full(4, 0.01), 50, P=P, warn=False)
+    # the scalable paths, at small sizes: sparse radius and norm, Lanczos on T^T T, the periodic power method
+    topology.DENSE_LIMIT = 2
+    convergence.DENSE_MAP_LIMIT = convergence.PERIODIC_DENSE_LIMIT = convergence.DENSE_EIG_LIMIT = 100
+    M, dense_limit = 40, radius.DENSE_LIMIT
+    L = np.eye(M) - np.roll(np.eye(M), -1, axis=1)          # a directed cycle: one strong component
+    for weight, limit in ((0.5, 2), (1.2, dense_limit), (1.2, 2)):  # I - P nonnegative; signed: dense, ARPACK
+        radius.DENSE_LIMIT = limit
+        ring = Topology(L * weight, np.eye(M)[0] * 0.5)
+        ring.rho_bounds(), ring.spectral_radius_bounds()
+    convergence.analyze(ring, np.tile(np.tril(np.ones((10, 10))), (M, 1, 1)), np.full((M, 10, 10), 0.01), warn=False)
+    convergence.analyze(problem.topology, G, K, warn=False)
+    convergence.periodic_rate(G, [(K, None), (0.5 * K, None)], P)
+
+
+def main() -> None:
+    out = sys.argv[1]
+    warnings.simplefilter("ignore")
+    _start_new_libraries()
+    sys.setprofile(_profile)
+    try:
+        drive(quick="quick" in sys.argv[2:])
+    finally:
+        sys.setprofile(None)
+    json.dump({site: {str(k): v for k, v in counts.items()} for site, counts in seen.items()}, open(out, "w"),
+              indent=1, sort_keys=True)
+
+
+if __name__ == "__main__":
+    main()
