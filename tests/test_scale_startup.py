@@ -25,10 +25,13 @@ HEAVY = ("scipy.signal", "scipy.stats", "matplotlib", "numba", "dask", "distribu
 SOLVERS = ("scipy.optimize", "scipy.linalg")
 
 #: Imported where they are used, not to load a scenario or check it: scipy.sparse (~0.1 s with
-#: scipy's array-API layer), numpy.ma, and the modules of laws other than the scenario's own.
+#: scipy's array-API layer), numpy.ma, the modules of laws other than the scenario's own, the
+#: identification methods (only their designs are read) and the fault models of a [faults] table.
 LAZY = ("scipy", "scipy.sparse", "numpy.ma", "masilc.analysis.convergence", "masilc.analysis.forecast",
         "masilc.laws.recommend", "masilc.laws.noise",
-        *sorted(set(BUILTIN_LAWS.values()) - {"masilc.laws.reciprocal"}))
+        *sorted(set(BUILTIN_LAWS.values()) - {"masilc.laws.reciprocal"}),
+        "masilc.identification.nstep", "masilc.identification.banded", "masilc.identification.session",
+        "masilc.system.plant", "masilc.system.network", "masilc.system.faults")
 
 
 def heavy_modules_after(code: str, heavy=HEAVY) -> list[str]:

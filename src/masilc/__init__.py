@@ -13,8 +13,9 @@ if _sys.argv and _sys.argv[0].replace("\\", "/").rsplit("/", 1)[-1] in ("masilc"
 
     quiet_startup_interrupts()
 
-import importlib
 from typing import TYPE_CHECKING
+
+from masilc._lazy import lazy_names
 
 # The public names are imported on first use (PEP 562), so that ``import masilc``
 # and ``masilc --version`` stay fast; ``from masilc import X`` works as usual.
@@ -54,18 +55,7 @@ if TYPE_CHECKING:
     from masilc.system.simulator import MultiAgentSystem
     from masilc.system.topology import Topology
 
-
-def __getattr__(name: str):
-    module = _WHERE.get(name)
-    if module is None:
-        raise AttributeError(f"module 'masilc' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_WHERE))
+__getattr__, __dir__ = lazy_names(__name__, _WHERE)
 
 
 from masilc._version import __version__  # noqa: E402

@@ -29,13 +29,15 @@ Validation names the field; a bad table is one :class:`~masilc.scenario.Scenario
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from masilc.errors import AssumptionError, MasilcError
-from masilc.system.faults import Disturbance, FaultyPlant, InitialShift, Saturation
-from masilc.system.network import POLICIES, SWITCHING_RULES, FaultyNetwork, Switching
 from masilc.system.topology import Topology
+
+if TYPE_CHECKING:   # the fault models are imported where a [faults] table is read or applied
+    from masilc.system.network import FaultyNetwork, Switching
 
 __all__ = ["FaultSpec", "parse_faults", "check_report"]
 
@@ -73,6 +75,8 @@ class FaultSpec:
         """``plant`` with the table's plant faults (itself when there are none)."""
         if not self.plant:
             return plant
+        from masilc.system.faults import FaultyPlant
+
         return FaultyPlant(plant, seed=self.seed if seed is None else seed, **self.plant)
 
     @property
@@ -83,6 +87,8 @@ class FaultSpec:
         """The network of the scenario (None when no network fault is set)."""
         if not self.has_network_faults:
             return None
+        from masilc.system.network import FaultyNetwork
+
         graph = self.switching if self.switching is not None else topology
         return FaultyNetwork(graph, seed=self.seed if seed is None else seed, **self.network)
 
@@ -118,6 +124,8 @@ def parse_faults(f, value, *, n_agents: int, horizon: int, default_seed: int | N
     """
     if value is None:
         return None
+    from masilc.system.network import POLICIES, FaultyNetwork
+
     spec = f.table(value, "faults", _FAULTS)
     M, n_horizon = n_agents, horizon
     seed = default_seed if "seed" not in spec else f.integer(spec["seed"], "faults.seed", 0)
@@ -156,6 +164,8 @@ def parse_faults(f, value, *, n_agents: int, horizon: int, default_seed: int | N
 
 
 def _switching(f, value, M: int) -> Switching:
+    from masilc.system.network import SWITCHING_RULES, Switching
+
     sw = f.table(value, "faults.switching", _SWITCHING)
     rule = sw.get("rule", "cyclic")
     if rule not in SWITCHING_RULES:
@@ -205,6 +215,8 @@ def _graph(f, value, M: int, where: str) -> Topology:
 
 
 def _plant_faults(f, spec: dict, N: int) -> dict:
+    from masilc.system.faults import Disturbance, InitialShift, Saturation
+
     out = {}
     if "initial_shift" in spec:
         sh = f.table(spec["initial_shift"], "faults.initial_shift", _SHIFT)

@@ -46,14 +46,16 @@ so the estimate of ĝ(t) has variance between χ²/δ² and Theorem 3's 2χ²/δ
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from masilc._validation import per_agent_time, positive_int
 from masilc.errors import IdentificationError, MasilcError
-from masilc.identification.banded import BandedLeastSquares
-from masilc.identification.result import DesignResult, _as_result
-from masilc.identification.session import FixedSession
+
+if TYPE_CHECKING:   # imported by the methods that estimate: reading a scenario needs none of them
+    from masilc.identification.result import DesignResult
+    from masilc.identification.session import FixedSession
 
 __all__ = ["CombDesign", "RandomDesign", "PerturbationPlan", "check_assumption2"]
 
@@ -106,6 +108,9 @@ class PerturbationPlan:
 
     def estimate(self, outputs, *, zero_tolerance: float = 1e-8) -> DesignResult:
         """The least-squares band from the measured outputs of :meth:`inputs`."""
+        from masilc.identification.banded import BandedLeastSquares
+        from masilc.identification.result import _as_result
+
         Y = np.asarray(outputs, dtype=float)
         if Y.shape != (self.n_trials, *self.u0.shape):
             raise MasilcError(f"outputs: expected shape ({self.n_trials}, {self.u0.shape[0]}, "
@@ -135,6 +140,8 @@ def check_assumption2(iocp, lifted, zero_tolerance: float = 1e-8) -> None:
 
 
 def _session(plan: PerturbationPlan, zero_tolerance: float) -> FixedSession:
+    from masilc.identification.session import FixedSession
+
     lower = plan.u0 - plan.delta if plan.signs.min() < 0 else plan.u0
     envelope = np.maximum(np.abs(lower), np.abs(plan.u0 + plan.delta))
     return FixedSession(plan, lambda Y: plan.estimate(Y, zero_tolerance=zero_tolerance), envelope)

@@ -22,15 +22,17 @@ a design one trial at a time gives the numbers of a batch run.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from masilc._validation import per_agent_time, positive_int
 from masilc.errors import MasilcError
 from masilc.identification.comb import CombDesign, RandomDesign
-from masilc.identification.nstep import IdentificationAccumulator, plan_identification
-from masilc.identification.result import NoIdentification
-from masilc.identification.session import FixedSession
+
+if TYPE_CHECKING:   # imported by the methods that run a design: reading a scenario needs none of them
+    from masilc.identification.nstep import IdentificationAccumulator
+    from masilc.identification.session import FixedSession
 
 __all__ = ["NStepDesign", "NoDesign", "CombDesign", "RandomDesign", "design_from_dict", "run_design", "DESIGNS"]
 
@@ -55,6 +57,8 @@ class NStepDesign:
         """The streaming session (``keep``: ``lifted``, ``keep_experiments``, ``memory`` of
         :class:`~masilc.identification.nstep.IdentificationAccumulator`); the numbers are
         those of :func:`estimate_iocp` on all outputs at once."""
+        from masilc.identification.nstep import IdentificationAccumulator, plan_identification
+
         plan = plan_identification(u0, self.delta, self.repeats)
         return IdentificationAccumulator(plan, zero_tolerance=zero_tolerance, **keep)
 
@@ -72,6 +76,9 @@ class NoDesign:
     method = "none"
 
     def session(self, u0, **_) -> FixedSession:
+        from masilc.identification.result import NoIdentification
+        from masilc.identification.session import FixedSession
+
         u0 = np.asarray(u0, dtype=float)
         M, N = u0.shape
 

@@ -20,6 +20,7 @@ import sys
 import types
 from typing import TYPE_CHECKING
 
+from masilc._lazy import lazy_names
 from masilc.laws.base import Law, Schedule, available_laws, law_class, law_from_dict, make_law, register_law
 
 # The law classes are imported on first use (PEP 562): loading a scenario imports only
@@ -52,20 +53,7 @@ if TYPE_CHECKING:
     from masilc.laws.reciprocal import ReciprocalIOCPLaw
     from masilc.laws.recommend import recommend
 
-
-def __getattr__(name: str):
-    module = _WHERE.get(name)
-    if module is not None:
-        value = getattr(importlib.import_module(module), name)
-        globals()[name] = value
-        return value
-    if name in _SUBMODULES:
-        return importlib.import_module(f"{__name__}.{name}")
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_WHERE) | set(_SUBMODULES))
+__getattr__, __dir__ = lazy_names(__name__, _WHERE, _SUBMODULES)
 
 
 class _LawsPackage(types.ModuleType):
