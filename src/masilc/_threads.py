@@ -17,7 +17,7 @@ phase that makes many of them (building a law, the convergence analysis,
 :func:`masilc.laws.recommend.recommend`) opens one block around the whole
 phase.  Blocks nest: only the outermost one sets the cap (and restores the
 pools when it closes, however the threads that opened blocks interleave);
-an inner block costs about a microsecond.
+an inner block costs a few microseconds (an outermost one ~10-30 µs).
 
 A BLAS library loaded while a block is open (the first ``import
 scipy.linalg`` of a process loads SciPy's own OpenBLAS) would run at its
