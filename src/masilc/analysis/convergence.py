@@ -56,6 +56,7 @@ import scipy.sparse as sp
 from masilc._threads import blas_threads
 from masilc.analysis import spectral
 
+from masilc._batched import matvec, rmatvec
 from masilc._validation import as_float_array, check_shape, positive_int
 from masilc.errors import ConvergenceWarning, MasilcError
 from masilc.system.topology import Topology
@@ -88,11 +89,11 @@ def _checked(lifted, gains, P):
 
 def _apply(K, x):
     """K_j x_j for every agent: diagonal ``(M, N)`` or dense ``(M, N, N)`` operators."""
-    return K * x if K.ndim == 2 else np.einsum("jts,js->jt", K, x)
+    return matvec(K, x)
 
 
 def _apply_T(K, x):
-    return K * x if K.ndim == 2 else np.einsum("jst,js->jt", K, x)
+    return rmatvec(K, x)
 
 
 def _products(G, K):
@@ -224,10 +225,11 @@ def monotonic_norm(lifted, gains, P) -> float:
     return monotonic_norm_bounds(lifted, gains, P).upper
 
 
-def monotonic_norm_bounds(lifted, gains, P):
+def monotonic_norm_bounds(lifted, gains, P, *, stop_above: float | None = None):
     """``lower <= ‖T‖₂ <= upper`` (:func:`masilc.analysis.spectral.norm2_bounds`: one dense SVD for
-    small maps, Lanczos on TᵀT beyond; Ĝ dense or a band, P dense or sparse)."""
-    return spectral.norm2_bounds(lifted, gains, P, dense_limit=DENSE_MAP_LIMIT)
+    small maps, Lanczos on TᵀT beyond; Ĝ dense or a band, P dense or sparse).  ``stop_above``:
+    Lanczos may stop as soon as ‖T‖₂ > stop_above is certain."""
+    return spectral.norm2_bounds(lifted, gains, P, dense_limit=DENSE_MAP_LIMIT, stop_above=stop_above)
 
 
 @blas_threads()

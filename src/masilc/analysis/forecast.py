@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._batched import matvec
 from masilc._threads import blas_threads
 from masilc._validation import positive_int
 from masilc.errors import MasilcError
@@ -135,7 +136,7 @@ def forecast(law, problem, model, iterations: int, *, safeguards=None, state=Non
     u = u0.copy()
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(K + 1):
-            y = y0 + np.einsum("jts,js->jt", G, u - u0)
+            y = y0 + matvec(G, u - u0)
             e = ref - y
             emax[k], enorm[k], umax[k] = np.abs(e).max(), np.linalg.norm(e), np.abs(u).max()
             if k == K or not np.isfinite(emax[k]) or emax[k] > BLOW_UP * max(emax[0], 1e-300):

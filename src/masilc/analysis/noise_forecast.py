@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._batched import matvec
 from masilc._threads import blas_threads
 from masilc._validation import finite_real, positive_int
 from masilc.analysis.forecast import BLOW_UP, model_base_output
@@ -142,7 +143,7 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
                 sd = np.broadcast_to(np.asarray(model_error, dtype=float), G.shape[:2])[:, None, :]
                 plant = G + np.where(causal, sd * rng.standard_normal(G.shape), 0.0)
             for k in range(K + 1):
-                y = y0 + np.einsum("jts,js->jt", plant, u - u0)
+                y = y0 + matvec(plant, u - u0)
                 e = ref - y
                 emax[i, k], umax[i, k] = np.abs(e).max(), np.abs(u).max()
                 if k == K or not np.isfinite(emax[i, k]) or emax[i, k] > BLOW_UP * max(emax[i, 0], 1e-300):

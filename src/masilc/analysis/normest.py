@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from masilc._batched import matvec, rmatvec
 from masilc._threads import blas_threads
 from masilc.analysis.radius import Bounds
 
@@ -75,13 +76,12 @@ def normal_operator(G, K, Ps):
     """
     PT = Ps.T.tocsr()
     M, N = G.shape[0], G.shape[1]
-    diag = K.ndim == 2
 
     def kmul(x):
-        return K * x if diag else np.matmul(K, x[:, :, None])[:, :, 0]
+        return matvec(K, x)
 
     def kmul_t(x):
-        return K * x if diag else np.matmul(x[:, None, :], K)[:, 0, :]
+        return rmatvec(K, x)
 
     if isinstance(G, np.ndarray):
         step = max(1, CHUNK_BYTES // max(1, G[0].nbytes))
@@ -132,7 +132,8 @@ def abs_norm_bound(G, K, Ps) -> float:
     return float(np.sqrt(inf_norm * one_norm))
 
 
-def norm_bounds(G, K, Ps, *, rtol: float = 1e-8, max_products: int = 300, seed: int = 0) -> Bounds:
+def norm_bounds(G, K, Ps, *, rtol: float = 1e-8, max_products: int = 300, seed: int = 0,
+                stop_above: float | None = None) -> Bounds:
     """Bounds on ‖T‖₂ by Lanczos on TᵀT (see the module doc).
 
     Parameters
@@ -146,6 +147,11 @@ def norm_bounds(G, K, Ps, *, rtol: float = 1e-8, max_products: int = 300, seed: 
         Cap on products with TᵀT.
     seed : int
         Seed of the Gaussian start vector.
+    stop_above : float, optional
+        Stop as soon as the lower end exceeds this value (a Ritz value never
+        exceeds λ_max(TᵀT), so ‖T‖₂ > stop_above is then certain); the
+        interval returned is [lower, √(θ + r)] at that product (method
+        ``"lanczos-above"``).  For a yes/no question such as ‖T‖₂ < 1.
     """
     from scipy.linalg import eigh_tridiagonal
 
@@ -176,6 +182,8 @@ def norm_bounds(G, K, Ps, *, rtol: float = 1e-8, max_products: int = 300, seed: 
             if res <= rtol * abs(theta) or b <= 1e-14 * max(abs(theta), 1e-300):
                 return Bounds(float(np.sqrt(max(lo, 0.0))), float(np.sqrt(max(theta + res, lo, 0.0))),
                               "lanczos", k)
+            if stop_above is not None and np.sqrt(max(lo, 0.0)) > stop_above:
+                return Bounds(float(np.sqrt(lo)), float(np.sqrt(max(theta + res, lo))), "lanczos-above", k)
             beta.append(b)
             v_prev, v = v, w / b
         low = float(np.sqrt(max(lo, 0.0)))

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from masilc._batched import matvec, rmatvec
 from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import MasilcError
@@ -123,23 +124,14 @@ def diagonal_products(lifted, gains) -> np.ndarray:
 
 
 def _G_apply(G, x):
-    if isinstance(G, np.ndarray):
-        return np.matmul(G, x[:, :, None])[:, :, 0]
-    return G.matvec(x)
+    return matvec(G, x) if isinstance(G, np.ndarray) else G.matvec(x)
 
 
 def _G_apply_T(G, x):
-    if isinstance(G, np.ndarray):
-        return np.matmul(x[:, None, :], G)[:, 0, :]
-    return G.rmatvec(x)
+    return rmatvec(G, x) if isinstance(G, np.ndarray) else G.rmatvec(x)
 
 
-def _K_apply(K, x):
-    return K * x if K.ndim == 2 else np.matmul(K, x[:, :, None])[:, :, 0]
-
-
-def _K_apply_T(K, x):
-    return K * x if K.ndim == 2 else np.matmul(x[:, None, :], K)[:, 0, :]
+_K_apply, _K_apply_T = matvec, rmatvec
 
 
 def error_map_operator(lifted, gains, P):
@@ -174,7 +166,7 @@ def error_map_operator(lifted, gains, P):
 
 
 def norm2_bounds(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | None = None,
-                 max_products: int = 300):
+                 max_products: int = 300, stop_above: float | None = None):
     """Bounds on ‖T‖₂: one dense SVD up to ``dense_limit`` rows (:data:`DENSE_NORM_LIMIT`, ``[v, v]``),
     else Lanczos on TᵀT with one pass over Ĝ per product (:func:`masilc.analysis.normest.norm_bounds`).
 
@@ -187,6 +179,8 @@ def norm2_bounds(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | Non
         Lanczos stops once its residual on ‖T‖₂² is at most rtol times the estimate.
     max_products : int
         Cap on products with TᵀT; beyond it the upper end is the certain √(‖T‖₁‖T‖_∞).
+    stop_above : float, optional
+        Lanczos only: stop once ‖T‖₂ > stop_above is certain (the lower end passes it).
 
     Returns
     -------
@@ -207,7 +201,7 @@ def norm2_bounds(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | Non
             T = error_map_operator(G, K, Ps).matmat(np.eye(n))
             v = float(np.linalg.norm(T, 2))
             return Bounds(v, v, "dense")
-        return norm_bounds(G, K, Ps, rtol=rtol, max_products=max_products)
+        return norm_bounds(G, K, Ps, rtol=rtol, max_products=max_products, stop_above=stop_above)
 
 
 def norm2(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | None = None) -> float:

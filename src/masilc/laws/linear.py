@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._batched import matvec
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
 from masilc.laws.base import Law, Schedule, model_part
@@ -75,7 +76,7 @@ class LinearLaw(Law):
         g = self.gain_at(k)
         if state.diagonal:
             return u + (g * state.operators) * xi, state
-        return u + g * np.einsum("jts,js->jt", state.operators, xi), state
+        return u + g * matvec(state.operators, xi), state
 
     def agent_state(self, state: LinearState, j: int) -> AgentLinearState:
         return AgentLinearState(operator=state.operators[j])

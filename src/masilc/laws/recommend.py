@@ -50,6 +50,7 @@ from masilc.analysis.convergence import (DENSE_EIG_LIMIT, lifted_error_map, mome
 from masilc.analysis.forecast import Forecast, forecast
 from masilc.errors import MasilcError
 from masilc.laws.constrained import ConstrainedLaw
+from masilc.laws.base import Schedule
 from masilc.laws.linear import LinearLaw
 from masilc.laws.momentum import MomentumLaw, heavy_ball_parameters
 from masilc.laws.optimal import GradientLaw, NormOptimalLaw
@@ -160,7 +161,7 @@ def _monotone(G, K, P) -> bool:
 
     if _too_large(G):
         # no dense (M·N)² map: decide on the upper end of the Lanczos interval of ‖T‖₂
-        return bool(monotonic_norm_bounds(G, K, P).upper < 1.0)
+        return bool(monotonic_norm_bounds(G, K, P, stop_above=1.0).upper < 1.0)
     with blas_threads():
         T = lifted_error_map(G, K, P)
         try:
@@ -177,19 +178,41 @@ class _Scorer:
         self.safeguards = safeguards
         self.G = np.asarray(model.lifted, dtype=float)
         self.P = problem.topology.P
+        self._states: dict = {}     # operator key -> LinearState, oldest first
+        self.builds = 0
+
+    def init(self, law):
+        """``law.init`` on the model, shared by the laws that differ only in gain and schedule.
+
+        A :class:`~masilc.laws.linear.LinearLaw` precomputes K_j at γ = 1, which
+        neither field changes, so a family's grid, its refinement and its
+        monotone limit build K_j once.  The states kept hold at most as many
+        bytes as Ĝ (and at least the newest one).
+        """
+        if not isinstance(law, LinearLaw):
+            return law.init(self.problem, self.model, safeguards=self.safeguards)
+        key = dataclasses.replace(law, gain=1.0, schedule=Schedule())
+        state = self._states.pop(key, None)
+        if state is None:
+            state = law.init(self.problem, self.model, safeguards=self.safeguards)
+            self.builds += 1
+        self._states[key] = state
+        while len(self._states) > 1 and sum(s.operators.nbytes for s in self._states.values()) > self.G.nbytes:
+            del self._states[next(iter(self._states))]
+        return state
 
     def with_norm(self, c: Candidate | None) -> Candidate | None:
         """The candidate with ‖T‖₂ filled in (one SVD), for the ones that are reported."""
         if c is None or c.norm is not None:
             return c
-        op = c.law.operator(c.law.init(self.problem, self.model, safeguards=self.safeguards), 0)
+        op = c.law.operator(self.init(c.law), 0)
         if op is None:
             return c
         return dataclasses.replace(c, norm=float(monotonic_norm(self.G, op, self.P)))
 
     def candidate(self, family, parameter, value, law) -> Candidate | None:
         try:
-            state = law.init(self.problem, self.model, safeguards=self.safeguards)
+            state = self.init(law)
         except MasilcError:
             return None
         f = forecast(law, self.problem, self.model, self.K, safeguards=self.safeguards, state=state)
@@ -244,7 +267,7 @@ def _gain_monotone(scorer, make):
 
     law = make(1.0)
     with blas_threads():
-        B = -lifted_error_map(scorer.G, law.operator(law.init(scorer.problem, scorer.model), 0), scorer.P)
+        B = -lifted_error_map(scorer.G, law.operator(scorer.init(law), 0), scorer.P)
         B[np.diag_indices(B.shape[0])] += 1.0
         S, Q = B + B.T, B.T @ B
 
@@ -266,7 +289,7 @@ def _monotone_limit(scorer, make, values, increasing=True) -> float | None:
     """
     def monotone(v):
         law = make(v)
-        return _monotone(scorer.G, law.operator(law.init(scorer.problem, scorer.model), 0), scorer.P)
+        return _monotone(scorer.G, law.operator(scorer.init(law), 0), scorer.P)
 
     if increasing and isinstance(make(1.0), LinearLaw) and make(1.0).schedule.constant and not _too_large(scorer.G):
         monotone = _gain_monotone(scorer, make)  # noqa: F811
@@ -390,7 +413,7 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
                                  "the recursion's rate needs a dense eigenvalue computation; not safe")
                     cands.append(dataclasses.replace(c, safe=False))
                     continue
-                rate = momentum_rate(G, base.operator(base.init(problem, model), 0), sc.P, mu)
+                rate = momentum_rate(G, base.operator(sc.init(base), 0), sc.P, mu)
                 if rate >= 1:
                     notes.append(f"momentum on {base.name}: recursion rate {rate:.4g} >= 1, not safe")
                     c = dataclasses.replace(c, safe=False)
