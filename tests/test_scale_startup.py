@@ -85,6 +85,9 @@ def test_check_command_imports_nothing_lazy():
     # Example 3's continuous agents are discretised by scipy.linalg's expm, without scipy.signal
     modules = imported_by_command("check", "example3")
     assert sorted(modules & set(LAZY + HEAVY + SOLVERS)) == ["numpy.ma", "scipy", "scipy.linalg"]
+    # a [faults] table with switching graphs and packet loss: its fault models, still no scipy
+    modules = imported_by_command("check", "example1_switching")
+    assert "masilc.system.network" in modules and "scipy" not in modules
 
 
 def test_loading_a_scenario_imports_its_law_only():
@@ -225,6 +228,37 @@ def test_unreachable_agrees_with_a_graph_search():
         g.add_edges_from((M, j) for j in np.flatnonzero(s))
         expected = sorted(set(range(M)) - nx.descendants(g, M))
         assert Topology.from_adjacency(A, s, check_reachable=False).unreachable() == expected
+
+
+def test_network_links_equal_the_scipy_construction():
+    sp = pytest.importorskip("scipy.sparse")
+    from masilc.system.network import FaultyNetwork, Switching
+
+    rng = np.random.default_rng(8)
+    M = 12
+    graphs = []
+    for k in range(3):
+        A = rng.random((M, M)) * (rng.random((M, M)) < 0.2)
+        np.fill_diagonal(A, 0.0)
+        s = np.zeros(M)
+        s[k] = 0.5
+        graphs.append(Topology.from_adjacency(A, s, check_reachable=False))
+    # the union of the links and each graph's weights on it, written with scipy.sparse
+    union = sum((abs(g.laplacian_sparse) for g in graphs), sp.csr_array((M, M))).tocoo()
+    keep = union.row != union.col
+    order = np.lexsort((union.col[keep], union.row[keep]))
+    rows, cols = union.row[keep][order], union.col[keep][order]
+    net = FaultyNetwork(Switching(graphs, "random", probabilities=[0.5, 0.25, 0.25]), packet_loss=0.2, seed=1)
+    assert np.array_equal(net._rows, rows) and np.array_equal(net._cols, cols)
+    for g, w, d in zip(graphs, net._w, net._diag):
+        adj = (sp.diags_array(g.laplacian_sparse.diagonal()) - g.laplacian_sparse).tocsr()
+        assert np.array_equal(w, np.asarray(adj[rows, cols]).ravel())
+        assert np.array_equal(d, g.laplacian_sparse.diagonal() + g.pinning)
+    # the union graph's reachability: the graph search of the union's adjacency
+    union_adj = sum((abs(sp.diags_array(g.laplacian_sparse.diagonal()) - g.laplacian_sparse) for g in graphs),
+                    sp.csr_array((M, M)))
+    expected = Topology.from_adjacency(union_adj, sum(g.pinning for g in graphs), check_reachable=False).unreachable()
+    assert net.switching.unreachable() == expected
 
 
 def test_topology_validation_messages():

@@ -46,7 +46,7 @@ import numpy as np
 
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import AssumptionError, MasilcError
-from masilc.system.topology import Topology
+from masilc.system.topology import Topology, _distinct, unreachable_agents
 
 __all__ = ["Network", "PerfectNetwork", "FaultyNetwork", "Switching", "Inbox", "POLICIES", "SWITCHING_RULES",
            "iteration_rng", "network_to_dict", "network_from_dict"]
@@ -140,13 +140,10 @@ class PerfectNetwork:
 
 def _reach_union(graphs: Sequence[Topology]) -> list[int]:
     """Agents (0-based) the leader cannot reach in the union of ``graphs``."""
-    import scipy.sparse as sp   # here: a scenario without faults does not need it
-
-    M = graphs[0].n_agents
-    adj = sum((abs(sp.diags_array(g.laplacian_sparse.diagonal()) - g.laplacian_sparse) for g in graphs),
-              sp.csr_array((M, M)))
-    s = sum(g.pinning for g in graphs)
-    return Topology.from_adjacency(adj, s, check_reachable=False).unreachable()
+    links = [g._links() for g in graphs]
+    pinned = np.flatnonzero(sum(g.pinning for g in graphs))
+    return unreachable_agents(graphs[0].n_agents, np.concatenate([r for r, _, _ in links]),
+                              np.concatenate([i for _, i, _ in links]), pinned)
 
 
 class Switching:
@@ -310,8 +307,6 @@ class FaultyNetwork:
 
     def __init__(self, graph, *, packet_loss=0.0, leader_loss=None, policy: str = "hold",
                  renormalise: bool = False, dropout=0.0, delay=0, seed: int | None = None):
-        import scipy.sparse as sp   # here: a scenario without faults does not need it
-
         if isinstance(graph, Topology):
             graph = Switching([graph], "cyclic")
         if not isinstance(graph, Switching):
@@ -335,18 +330,18 @@ class FaultyNetwork:
             raise MasilcError(f"delay: expected non-negative whole numbers of trials, got {delay!r}")
         self.delay = np.broadcast_to(d, (M, M)).astype(int) if d.ndim == 0 else check_shape(d.astype(int), (M, M), "delay")
         # the union of the links of every graph: hold memory is kept per (receiver, sender) pair
-        pattern = sum((abs(g.laplacian_sparse) for g in graph.graphs), sp.csr_array((M, M))).tocoo()
-        keep = pattern.row != pattern.col
-        order = np.lexsort((pattern.col[keep], pattern.row[keep]))
-        self._rows = pattern.row[keep][order].astype(int)   # receiver j
-        self._cols = pattern.col[keep][order].astype(int)   # sender i
+        links = [g._links() for g in graph.graphs]
+        union = _distinct(np.concatenate([r * M + i for r, i, _ in links]))   # sorted by receiver, then sender
+        self._rows = (union // M).astype(int)   # receiver j
+        self._cols = (union % M).astype(int)    # sender i
         # per graph: the weight of each union link (0 where the graph has no such link) and the diagonal of P
         self._w = []
         self._diag = []
-        for g in graph.graphs:
-            adj = (sp.diags_array(g.laplacian_sparse.diagonal()) - g.laplacian_sparse).tocsr()
-            self._w.append(np.asarray(adj[self._rows, self._cols]).ravel() if self._rows.size else np.zeros(0))
-            self._diag.append(g.laplacian_sparse.diagonal() + g.pinning)
+        for g, (r, i, w) in zip(graph.graphs, links):
+            weights = np.zeros(union.size)
+            weights[np.searchsorted(union, r * M + i)] = w
+            self._w.append(weights)
+            self._diag.append(g._diagonal() + g.pinning)
         self._pin_loss = self.leader_loss
         self._link_p = self.link_loss[self._rows, self._cols] if self._rows.size else np.zeros(0)
         self._link_d = self.delay[self._rows, self._cols] if self._rows.size else np.zeros(0, int)

@@ -86,6 +86,33 @@ def _row_sums(L: _CSR) -> np.ndarray:
     return out
 
 
+def unreachable_agents(n_agents: int, receivers: np.ndarray, senders: np.ndarray, pinned: np.ndarray) -> list[int]:
+    """Agents (0-based) the leader cannot reach along the links ``senders[k] -> receivers[k]``,
+    the leader sending to the agents ``pinned`` (breadth-first search; Assumption 1)."""
+    M = n_agents
+    source = np.concatenate([senders, np.full(pinned.size, M)]).astype(np.intp)   # the leader is node M
+    target = np.concatenate([receivers, pinned]).astype(np.intp)
+    order = np.argsort(source, kind="stable")
+    indptr = np.zeros(M + 2, dtype=np.intp)
+    np.cumsum(np.bincount(source, minlength=M + 1), out=indptr[1:])
+    indices = target[order]
+    seen = np.zeros(M + 1, bool)
+    seen[M] = True
+    frontier = np.array([M])
+    while frontier.size:
+        nxt = np.concatenate([indices[indptr[f]:indptr[f + 1]] for f in frontier])
+        nxt = _distinct(nxt[~seen[nxt]])
+        seen[nxt] = True
+        frontier = nxt
+    return [int(j) for j in np.flatnonzero(~seen[:M])]
+
+
+def _distinct(values: np.ndarray) -> np.ndarray:
+    """The distinct values, ascending (as np.unique, which would import numpy.ma)."""
+    values = np.sort(values)
+    return values[np.r_[True, values[1:] != values[:-1]]] if values.size else values
+
+
 class Topology:
     """A leader-follower graph of M agents.
 
@@ -252,25 +279,24 @@ class Topology:
     # -- Assumption 1 and the convergence figures -----------------------
     def unreachable(self) -> list[int]:
         """Agents (0-based) not reachable from the leader along directed edges."""
-        M, L = self.n_agents, self._L
-        edge = L.indices != L.rows                     # L[j, i] != 0, i != j: agent j receives from i
-        pinned = np.flatnonzero(self._s)
-        source = np.concatenate([L.indices[edge], np.full(pinned.size, M)])   # the leader is node M
-        target = np.concatenate([L.rows[edge], pinned])
-        order = np.argsort(source, kind="stable")
-        indptr = np.zeros(M + 2, dtype=np.intp)
-        np.cumsum(np.bincount(source, minlength=M + 1), out=indptr[1:])
-        indices = target[order]
-        seen = np.zeros(M + 1, bool)     # breadth-first search from the leader
-        seen[M] = True
-        frontier = np.array([M])
-        while frontier.size:
-            nxt = np.concatenate([indices[indptr[f]:indptr[f + 1]] for f in frontier])
-            nxt = np.sort(nxt[~seen[nxt]])      # np.unique would import numpy.ma
-            nxt = nxt[np.r_[True, nxt[1:] != nxt[:-1]]] if nxt.size else nxt
-            seen[nxt] = True
-            frontier = nxt
-        return [int(j) for j in np.flatnonzero(~seen[:M])]
+        receivers, senders, _ = self._links()
+        return unreachable_agents(self.n_agents, receivers, senders, np.flatnonzero(self._s))
+
+    def _links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Receivers j, senders i and weights a_{j,i} > 0 of every link, row by row, columns ascending."""
+        L = self._L
+        rows = L.rows
+        off = L.indices != rows
+        return rows[off], L.indices[off], -L.data[off]
+
+    def _diagonal(self) -> np.ndarray:
+        """The diagonal of L, ``(M,)``."""
+        L = self._L
+        rows = L.rows
+        on = L.indices == rows
+        out = np.zeros(self.n_agents)
+        out[rows[on]] = L.data[on]
+        return out
 
     @property
     def rho(self) -> float:
