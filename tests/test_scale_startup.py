@@ -88,6 +88,9 @@ def test_check_command_imports_nothing_lazy():
     # a [faults] table with switching graphs and packet loss: its fault models, still no scipy
     modules = imported_by_command("check", "example1_switching")
     assert "masilc.system.network" in modules and "scipy" not in modules
+    # initial shifts: the predicted floor simulates the free response without the compiled kernel
+    modules = imported_by_command("check", "example2_initial_shift")
+    assert "masilc.analysis.faults" in modules and sorted(modules & set(HEAVY)) == []
 
 
 def test_loading_a_scenario_imports_its_law_only():

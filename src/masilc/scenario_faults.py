@@ -300,7 +300,8 @@ def check_report(scenario) -> list[str]:
             lines.append("  initial shifts: the predicted floor is not computed for M*N > 2000")
         else:
             T = lifted_error_map(G, gains, scenario.topology.P)
-            O = free_response(scenario.agents, scenario.horizon)
+            # at most 2000 agent-steps: the numpy path, not the compiled kernel's import and compilation
+            O = free_response(scenario.agents, scenario.horizon, backend="numpy")
             kind = f"std {shift.std:g}" if shift.std is not None else f"bound {shift.bound:g}"
             try:
                 sa = shift_analysis(T, O, std=shift.std if shift.std is not None else None,

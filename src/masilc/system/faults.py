@@ -147,11 +147,12 @@ class Disturbance:
         return {"repeating": rep, "std": self.std, "where": self.where}
 
 
-def free_response(agents, horizon: int) -> list[np.ndarray]:
+def free_response(agents, horizon: int, *, backend: str = "auto") -> list[np.ndarray]:
     """O_j(t) = c_j(t) Φ_j(t, 0) for t = 1..N (eq. 3.15 with u = 0), one ``(N, n_j)`` per agent.
 
-    Computed with the built-in simulator: one batch of agents that start
-    from the unit vectors e_i with zero input.
+    Computed with the built-in simulator (``backend``, see
+    :class:`~masilc.system.simulator.MultiAgentSystem`): one batch of agents
+    that start from the unit vectors e_i with zero input.
     """
     from masilc.system.agents import LTVAgent
     from masilc.system.simulator import MultiAgentSystem
@@ -162,7 +163,7 @@ def free_response(agents, horizon: int) -> list[np.ndarray]:
         n = a.state_size
         sizes.append(n)
         probes += [LTVAgent(A, b, c, x0=np.eye(n)[i]) for i in range(n)]
-    y = MultiAgentSystem(probes, horizon).noise_free_outputs(np.zeros((1, len(probes), horizon)))[0]
+    y = MultiAgentSystem(probes, horizon, backend=backend).noise_free_outputs(np.zeros((1, len(probes), horizon)))[0]
     out, start = [], 0
     for n in sizes:
         out.append(y[start:start + n].T.copy())
