@@ -1,12 +1,11 @@
 """The compiled kernel's on-disk cache: a second process loads what the first compiled.
 
 numba keys its cache index by the function's bytecode and, for a closure,
-by a pickle of its cells; the kernel's jitted functions are closures over
-other jitted functions (``_build`` in system/_kernel.py), whose pickle
-carries a per-process uuid, so every new process misses the cache,
-recompiles (~1-2 s per function) and adds another version to the cache
-folder.  The fix belongs in system/_kernel.py: the jitted functions at
-module level of a module imported on first use (no closure cells).
+by a pickle of its cells, which for a cell holding another jitted function
+carries a per-process uuid: such a kernel misses the cache in every new
+process, recompiles (~1-2 s per function) and adds another version to the
+cache folder.  The kernel's jitted functions are therefore module-level
+functions of system/_kernel_numba.py (no closure cells).
 """
 
 from __future__ import annotations
@@ -46,8 +45,6 @@ def _fresh_process(cache_dir):
     return json.loads(out.stdout.strip().splitlines()[-1]), files
 
 
-@pytest.mark.xfail(strict=True, reason="system/_kernel.py jits closures over jitted functions: the cache key "
-                                       "changes in every process (remove this marker with the fix)")
 def test_a_second_process_loads_the_kernel_from_the_cache(tmp_path):
     first, files = _fresh_process(tmp_path)
     assert first["serial"]["misses"] == 1 and first["parallel"]["misses"] == 1

@@ -7,7 +7,8 @@ A(t) (row-major), b(t) and c(t+1), so every time step reads one
 contiguous record and a trial streams through memory once.
 
 numba is an optional dependency (``masilc[fast]``); :func:`available`
-says whether it can be used, and it is imported only on first use.
+says whether it can be used, and it is imported only on first use, with
+the compiled functions (:mod:`masilc.system._kernel_numba`).
 """
 
 from __future__ import annotations
@@ -39,78 +40,14 @@ def available() -> bool:
 
 
 def _build():
+    """Import the compiled functions (:mod:`masilc.system._kernel_numba`): numba loads them from
+    its on-disk cache, or compiles them on their first call."""
     import numba
 
-    def body(coef, x0, u, y, n, p):
-        # p indexes the flattened (agent, trial) pairs, agent-major.
-        B = u.shape[0]
-        j = p // B
-        k = p - j * B
-        N = u.shape[2]
-        nn = n * n
-        x = np.empty(n)
-        xn = np.empty(n)
-        for i in range(n):
-            x[i] = x0[j, i]
-        cj = coef[j]
-        uk = u[k, j]
-        yk = y[k, j]
-        for t in range(N):
-            row = cj[t]
-            ut = uk[t]
-            acc = 0.0
-            for i in range(n):
-                s = row[nn + i] * ut
-                for l in range(n):
-                    s += row[i * n + l] * x[l]
-                xn[i] = s
-            for i in range(n):
-                x[i] = xn[i]
-                acc += row[nn + n + i] * xn[i]
-            yk[t] = acc
+    from masilc.system import _kernel_numba
 
-    def body3(coef, x0, u, y, p):
-        # n = 3 unrolled: the common case, state in scalars.
-        B = u.shape[0]
-        j = p // B
-        k = p - j * B
-        N = u.shape[2]
-        x0_, x1_, x2_ = x0[j, 0], x0[j, 1], x0[j, 2]
-        cj = coef[j]
-        uk = u[k, j]
-        yk = y[k, j]
-        for t in range(N):
-            r = cj[t]
-            ut = uk[t]
-            a = r[0] * x0_ + r[1] * x1_ + r[2] * x2_ + r[9] * ut
-            b = r[3] * x0_ + r[4] * x1_ + r[5] * x2_ + r[10] * ut
-            c = r[6] * x0_ + r[7] * x1_ + r[8] * x2_ + r[11] * ut
-            x0_, x1_, x2_ = a, b, c
-            yk[t] = r[12] * a + r[13] * b + r[14] * c
-
-    jbody = numba.njit(body, cache=True, fastmath=False, inline="always")
-    jbody3 = numba.njit(body3, cache=True, fastmath=False, inline="always")
-
-    def serial(coef, x0, u, y, n):
-        P = u.shape[0] * u.shape[1]
-        if n == 3:
-            for p in range(P):
-                jbody3(coef, x0, u, y, p)
-        else:
-            for p in range(P):
-                jbody(coef, x0, u, y, n, p)
-
-    def parallel(coef, x0, u, y, n):
-        P = u.shape[0] * u.shape[1]
-        if n == 3:
-            for p in numba.prange(P):
-                jbody3(coef, x0, u, y, p)
-        else:
-            for p in numba.prange(P):
-                jbody(coef, x0, u, y, n, p)
-
-    _STATE["serial"] = numba.njit(serial, cache=True)
-    _STATE["parallel"] = numba.njit(parallel, cache=True, parallel=True)
+    _STATE["serial"] = _kernel_numba.serial
+    _STATE["parallel"] = _kernel_numba.parallel
     _STATE["numba"] = numba
 
 
