@@ -14,12 +14,15 @@ another job, a Dask worker or the numba kernel does to a shared machine):
 4. the per-iteration error norms of the history, M·N = 10^6, 40 iterations;
 5. the cost of entering the cap: the outermost block (threadpoolctl's pools
    set and restored), an inner block, and a first block after an import
-   (the loaded libraries scanned again).
+   (the loaded libraries scanned again);
+6. a run's learning phase with norm-optimal ILC, M = 100, N = 200, K = 10
+   (law construction, analysis and 10 trials; the identification is done
+   before the timing).
 
 Each case runs in one child process per setting, medians of ``--repeat``.
 The machine is shared: the load average is printed at the start and the end.
 
-Run:  .venv/bin/python benchmarks/bench_threads.py [--busy] [--repeat 3] [--cases 1,2,3,4,5]
+Run:  .venv/bin/python benchmarks/bench_threads.py [--busy] [--repeat 3] [--cases 1,2,3,4,5,6]
 """
 
 from __future__ import annotations
@@ -108,12 +111,26 @@ def child(case: int, repeat: int) -> dict:
         outer()
         return {"outer_us": median_time(outer, repeat) / n * 1e6, "inner_us": median_time(inner, repeat) / n * 1e6,
                 "after_import_us": median_time(lambda: [after_import() for _ in range(50)], repeat) / 50 * 1e6}
+    if case == 6:
+        import masilc
+
+        M, N = 100, 200
+        rng = np.random.default_rng(1)
+        agents = [masilc.LTVAgent(np.array([[0.9, 0.1], [0.0, 0.8 + 0.1 * rng.random()]]), np.array([0.0, 1.0]),
+                                  np.array([1.0 + rng.random(), 0.5])) for _ in range(M)]
+        plant = masilc.MultiAgentSystem(agents, horizon=N, backend="numpy")
+        L = 0.5 * (np.eye(M) - np.roll(np.eye(M), 1, axis=1))
+        problem = masilc.ILCProblem(np.sin(np.arange(1, N + 1) * np.pi / 50), masilc.Topology(L, np.eye(M)[0] * 0.5),
+                                    np.zeros((M, N)))
+        ident = masilc.identify(plant, problem.u0)
+        return {"seconds": median_time(lambda: masilc.run(plant, problem, law=NormOptimalLaw(weight=0.01),
+                                                          iterations=10, identification=ident), repeat)}
     raise SystemExit(f"unknown case {case}")
 
 
 NAMES = {1: "norm-optimal build, M = 200, N = 200", 2: "gradient build (SVDs), M = 200, N = 200",
          3: "analyze norm-optimal, M = 6, N = 200 (dense 1200 x 1200)", 4: "history norms, M·N = 1e6, 40 iterations",
-         5: "entering the cap"}
+         5: "entering the cap", 6: "learning phase of a run, norm-optimal, M = 100, N = 200, K = 10"}
 
 
 def run_child(case: int, cap: str, repeat: int) -> dict:
@@ -127,7 +144,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--busy", action="store_true", help="keep one core busy with a Python loop meanwhile")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--cases", default="1,2,3,4,5")
+    ap.add_argument("--cases", default="1,2,3,4,5,6")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child is not None:

@@ -140,12 +140,21 @@ def asymptotic_rate(lifted, gains, P) -> float:
 
 
 @blas_threads()
-def asymptotic_rate_bounds(lifted, gains, P):
+def asymptotic_rate_bounds(lifted, gains, P, *, norm=None):
     """``lower <= ρ(T) <= upper`` (see the module doc for the method).
 
     Causal laws: :func:`masilc.analysis.spectral.causal_rate_bounds` (certain
     intervals, tight for nonnegative blocks).  Non-causal laws: the dense
-    eigenvalue estimate capped by the Gelfand bound, ``[v, v]``.
+    eigenvalue estimate capped by the Gelfand bound, ``[v, v]``; beyond
+    :data:`DENSE_EIG_LIMIT` rows, ``[0, ‖T‖₂]``.
+
+    Parameters
+    ----------
+    lifted, gains, P
+        As for :func:`asymptotic_rate`.
+    norm : masilc.analysis.radius.Bounds, optional
+        :func:`monotonic_norm_bounds` of the same T, if already computed (the
+        bound beyond :data:`DENSE_EIG_LIMIT` then costs no second Lanczos run).
 
     Returns
     -------
@@ -164,7 +173,7 @@ def asymptotic_rate_bounds(lifted, gains, P):
         return spectral.causal_rate_bounds(spectral.diagonal_products(G, K), P)
     if G.shape[0] * G.shape[1] > DENSE_EIG_LIMIT:
         # no dense (M·N)² map: every induced norm bounds the spectral radius
-        norm = monotonic_norm_bounds(G, K, P)
+        norm = monotonic_norm_bounds(G, K, P) if norm is None else norm
         return Bounds(0.0, norm.upper, "norm2 bound")
     T = lifted_error_map(G, K, P)
     eig = float(np.max(np.abs(np.linalg.eigvals(T))))
@@ -370,9 +379,10 @@ def analyze(topology: Topology, lifted, gains, *, warn: bool = True) -> Converge
     """
     P = topology.P_sparse   # the kernels take P sparse (a dense M x M P is never needed for causal laws)
     with blas_threads():
+        norm = monotonic_norm_bounds(lifted, gains, P)   # once: the rate of a large non-causal T is bounded by it
         intervals = {"rho": topology.rho_bounds(), "spectral_radius": topology.spectral_radius_bounds(),
-                     "asymptotic_rate": asymptotic_rate_bounds(lifted, gains, P),
-                     "monotonic_norm": monotonic_norm_bounds(lifted, gains, P)}
+                     "asymptotic_rate": asymptotic_rate_bounds(lifted, gains, P, norm=norm),
+                     "monotonic_norm": norm}
     rho, srad, rate, norm = (intervals[k].upper for k in ("rho", "spectral_radius", "asymptotic_rate",
                                                           "monotonic_norm"))
     notes = []
