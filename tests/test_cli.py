@@ -245,3 +245,18 @@ def test_check_predict_matches_the_run(tmp_path, capsys):
     assert main(["run", "example1", "--out", str(tmp_path)]) == 0
     final = max(json.loads((tmp_path / "summary.json").read_text())["final_error_max"])
     assert predicted == pytest.approx(final, rel=1e-3)
+
+
+def test_check_predict_names_a_blow_up_instead_of_printing_inf(capsys):
+    """Example 3's paper law passes 1e6 x the initial error within a few iterations of the model:
+    check says where the forecast stopped, with the finite value there, and prints no inf."""
+    import re
+
+    from masilc.analysis.forecast import BLOW_UP
+
+    assert main(["check", "example3", "--predict"]) == 0
+    out = capsys.readouterr().out
+    line = next(s for s in out.splitlines() if s.strip().startswith("max |e|:"))
+    assert "inf" not in line and "the forecast stops there" in line
+    first, at, k = re.search(r"max \|e\|: (\S+) at k = 0, (\S+) at k = (\d+):", line).groups()
+    assert float(at) > BLOW_UP * float(first) and 0 < int(k) < 60

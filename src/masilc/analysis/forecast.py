@@ -81,6 +81,16 @@ class Forecast:
         """‖ê_k‖₂ never increases."""
         return bool(np.all(np.diff(self.error_norm) <= 1e-12 * max(self.error_norm[0], 1e-300)))
 
+    @property
+    def blown_up_at(self) -> int | None:
+        """The k at which the forecast stopped because max |ê_k| passed :data:`BLOW_UP` times
+        the initial error (or stopped being finite), else None; entries after it are inf."""
+        finite = np.isfinite(self.error_max)
+        if finite.all():
+            return None
+        last = int(np.argmin(finite)) - 1          # the last finite entry, where the loop broke
+        return max(last, 0)
+
     def trials_to(self, tolerance: float) -> int | None:
         """First k with max |ê_k| <= tolerance (learning trials after iteration 0), or None."""
         hit = np.flatnonzero(self.error_max <= tolerance)
@@ -205,8 +215,15 @@ def prediction_lines(law, problem, model, iterations: int, *, safeguards=None, t
     if lifted is not None:
         f = forecast(law, problem, model, iterations, safeguards=safeguards, state=state)
         pred = f.error_max
-        lines.append(f"  max |e|: {pred[0]:.4g} at k = 0, peak {f.peak:.4g} at k = {int(np.argmax(pred))}, "
-                     f"{pred[-1]:.4g} at k = {iterations}; max |u| {float(f.input_max.max()):.4g}")
+        stop = f.blown_up_at
+        if stop is None:
+            lines.append(f"  max |e|: {pred[0]:.4g} at k = 0, peak {f.peak:.4g} at k = {int(np.argmax(pred))}, "
+                         f"{pred[-1]:.4g} at k = {iterations}; max |u| {float(f.input_max.max()):.4g}")
+        else:
+            umax = f.input_max[np.isfinite(f.input_max)]
+            lines.append(f"  max |e|: {pred[0]:.4g} at k = 0, {pred[stop]:.4g} at k = {stop}: more than "
+                         f"{BLOW_UP:g} x the initial error (the forecast stops there); "
+                         f"max |u| {float(umax.max()) if umax.size else float('inf'):.4g} by then")
         if tolerance is not None:
             k = f.trials_to(tolerance)
             lines.append(f"  predicted learning trials to max |e| <= {tolerance:g}: "
