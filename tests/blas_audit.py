@@ -2,8 +2,9 @@
 
 Run by tests/test_scale_threads.py as ``python blas_audit.py OUT.json [quick]``.  A
 profile hook sees every call from masilc's own code into numpy.linalg,
-scipy.linalg, scipy.sparse.linalg and scipy.optimize (matrix products, which
-the profiler does not see, run in the same blocks as these calls); for each
+scipy.linalg, scipy.sparse.linalg and scipy.optimize, and into masilc._batched
+with a stacked operand (other matrix products, which the profiler does not
+see, run in the same blocks as these calls); for each
 it records the call site (file, enclosing function)
 and the largest thread count of any BLAS library loaded at that moment, as
 threadpoolctl reports it.  A library that loads later starts at 2 threads
@@ -27,6 +28,7 @@ from threadpoolctl import ThreadpoolController
 SRC = "/masilc/"
 LIBS = ("/numpy/linalg/", "/scipy/linalg/", "/scipy/sparse/linalg/", "/scipy/optimize/",
         "/scipy/_lib/_util.py")   # the last: SciPy's wrapper around most scipy.linalg functions
+BATCHED = "/masilc/_batched.py"   # its matvec/rmatvec: np.matmul, one BLAS matrix-vector product per agent
 START_THREADS = 2
 
 seen: dict = collections.defaultdict(collections.Counter)
@@ -60,7 +62,11 @@ def _profile(frame, event, arg):
     if event == "call":
         _start_new_libraries()
         callee = frame.f_code.co_filename.replace("\\", "/")
-        if frame.f_back is not None and any(s in callee for s in LIBS):
+        if callee.endswith(BATCHED) and np.ndim(frame.f_locals.get("A")) != 3:
+            return   # a diagonal operand: an elementwise product, no BLAS
+        if frame.f_code.co_name in ("__new__", "__init__"):
+            return   # making an object (a LinearOperator), no arithmetic
+        if frame.f_back is not None and (any(s in callee for s in LIBS) or callee.endswith(BATCHED)):
             site = _site(frame.f_back)
             if site is not None:
                 seen[site][_blas_threads()] += 1
@@ -70,6 +76,7 @@ def drive(quick: bool) -> None:
     """The paths: law builds, recommend, analysis (dense and sparse), identification, faults."""
     import masilc.analysis.convergence as convergence
     import masilc.analysis.radius as radius
+    import masilc.analysis.spectral as spectral
     import masilc.system.topology as topology
     from masilc import Topology, make_law, run
     from masilc.analysis.faults import network_analysis, shift_analysis
@@ -90,7 +97,7 @@ def drive(quick: bool) -> None:
     run(ex1.plant(), problem, law=AutoLaw(iterations=6, limit=20.0), iterations=2)
     run(ex1.plant(), problem, law=AdaptiveLaw(base=NormOptimalLaw()), design=CombDesign(8, delta=1.0), iterations=2)
     ex2 = load_scenario(builtin_scenario_path("example2"))
-    run(ex2.plant(), ex2.problem(), law=make_law("paper"), repeats=3, delta=10.0, iterations=1)
+    run(ex2.plant(), ex2.problem(), law=AutoLaw(iterations=4), repeats=3, delta=10.0, iterations=1)   # noise-aware
     G, law = h.identification.lifted, NormOptimalLaw()
     K = law.operator(law.init(problem, h.identification), 0)
     shift_analysis(convergence.lifted_error_map(G, K, P), free_response(ex1.agents, ex1.horizon), std=0.01, bound=0.01)
@@ -109,6 +116,8 @@ def drive(quick: bool) -> None:
     convergence.analyze(ring, np.tile(np.tril(np.ones((10, 10))), (M, 1, 1)), np.full((M, 10, 10), 0.01), warn=False)
     convergence.analyze(problem.topology, G, K, warn=False)
     convergence.periodic_rate(G, [(K, None), (0.5 * K, None)], P)
+    T = spectral.error_map_operator(G, K, P)   # T applied by a caller, outside masilc's own blocks
+    T.rmatvec(T.matvec(np.ones(T.shape[0])))
 
 
 def main() -> None:

@@ -37,6 +37,7 @@ TRIVIAL = {
     "reproduce.py::_reproduce_into": "norms along an axis of the Example 1 history: no BLAS",
     "reproduce.py::_explain_example3": "one 80 x 80 solve for the text of the report",
     "system/agents.py::discretise": "the exponential of one (n+1) x (n+1) matrix per agent (zero-order hold)",
+    "analysis/convergence.py::_apply_T": "a private helper with no caller in the package",
 }
 
 
@@ -54,12 +55,13 @@ def _run_audit(tmp_path, *args, cap=None):
 
 
 def _call_sites() -> set[str]:
-    """``file::function`` of every call to np.linalg.* or to a name imported from SCIPY_MODULES."""
+    """``file::function`` of every call to np.linalg.*, to a name imported from SCIPY_MODULES, or to
+    masilc._batched's matrix-vector products (np.matmul)."""
     sites = set()
     for path in sorted(SRC.rglob("*.py")):
         tree = ast.parse(path.read_text(encoding="utf-8"))
         names = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
-                 and node.module in SCIPY_MODULES for a in node.names if a.name[0].islower()}
+                 and node.module in (*SCIPY_MODULES, "masilc._batched") for a in node.names if a.name[0].islower()}
         rel = path.relative_to(SRC).as_posix()
 
         def visit(node, where):

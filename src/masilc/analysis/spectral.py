@@ -156,11 +156,13 @@ def error_map_operator(lifted, gains, P):
 
     def matvec(v):
         e = np.asarray(v, dtype=float).reshape(M, N)
-        return (e - _G_apply(G, _K_apply(K, Ps @ e))).ravel()
+        with blas_threads():   # nested in the analysis' block; a cap of its own when a caller applies T
+            return (e - _G_apply(G, _K_apply(K, Ps @ e))).ravel()
 
     def rmatvec(v):
         w = np.asarray(v, dtype=float).reshape(M, N)
-        return (w - PT @ _K_apply_T(K, _G_apply_T(G, w))).ravel()
+        with blas_threads():
+            return (w - PT @ _K_apply_T(K, _G_apply_T(G, w))).ravel()
 
     return LinearOperator((M * N, M * N), matvec=matvec, rmatvec=rmatvec, dtype=float)
 

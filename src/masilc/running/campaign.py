@@ -416,6 +416,10 @@ class Campaign:
 
     def _advance(self) -> None:
         """One step of the learning loop after iteration k was measured."""
+        with blas_threads():   # the law's update and the history's norms, between two plant trials
+            self._learning_step()
+
+    def _learning_step(self) -> None:
         u, y = self._last
         emax = np.abs(self.problem.reference[None, :] - y).max(axis=1)
         self.last_error_max = emax
