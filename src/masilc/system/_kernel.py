@@ -56,7 +56,7 @@ def set_threads(n: int | None) -> None:
     _STATE["threads"] = n
 
 
-def simulate(coef: np.ndarray, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+def simulate(coef: np.ndarray, x0: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Noise-free outputs of one group of agents.
 
     Parameters
@@ -65,15 +65,18 @@ def simulate(coef: np.ndarray, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         Row t of agent j: A_j(t) row-major, b_j(t), c_j(t+1).
     x0 : ndarray, shape (m, n)
     u : ndarray, shape (B, m, N), C-contiguous
+    out : ndarray, shape (B, m, N), C-contiguous, optional
+        Where to write the outputs (a new array if None).
 
     Returns
     -------
     ndarray, shape (B, m, N)
+        ``out`` when given.
     """
     if "serial" not in _STATE:
         _build()
     n = x0.shape[1]
-    y = np.empty_like(u)
+    y = np.empty_like(u) if out is None else out
     numba = _STATE["numba"]
     threads = _STATE.get("threads")
     work = u.shape[0] * u.shape[1] * u.shape[2]

@@ -74,9 +74,19 @@ class _Group:
         self.contiguous = bool(np.array_equal(index, np.arange(index[0], index[0] + len(index))))
 
     def simulate(self, u: np.ndarray, backend: str) -> np.ndarray:
-        """u (B, m, N) -> noise-free y (B, m, N)."""
+        """u (B, m, N) -> noise-free y (B, m, N).
+
+        On both backends the fresh output array is touched page by page in
+        address order before the kernel runs (:func:`_touch`): left to the
+        kernel's threads, the first touches of a fresh array (page faults,
+        huge-page zeroing) made a trial at M = 10⁴, N = 10³ up to three times
+        slower, depending on the state of the machine's memory.
+        """
         if backend == "numba":
-            return _kernel.simulate(self.coef, self.x0, np.ascontiguousarray(u))
+            u = np.ascontiguousarray(u)
+            y = np.empty(u.shape)
+            _touch(y)
+            return _kernel.simulate(self.coef, self.x0, u, out=y)
         return self.simulate_numpy(u)
 
     def simulate_numpy(self, u: np.ndarray) -> np.ndarray:
@@ -93,10 +103,9 @@ class _Group:
 
         The fresh output array is touched page by page in address order before
         any block runs (:func:`_touch`).  Left to the strided writes of the
-        time chunks, its first touches (page faults, huge-page zeroing) would
-        fall in the middle of the blocks' work; on this path that made a batch
-        of 16 trials at M = 10⁴, N = 10³ a quarter slower per agent-step
-        (``benchmarks/bench_scale.py``).
+        time chunks, its first touches would fall in the middle of the blocks'
+        work; on this path that made a batch of 16 trials at M = 10⁴, N = 10³
+        a quarter slower per agent-step (``benchmarks/bench_scale.py``).
         """
         if self._time_major is None:
             self._time_major = np.ascontiguousarray(self.coef.transpose(1, 2, 0))  # (N, nn+2n, m)
