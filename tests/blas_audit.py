@@ -103,6 +103,7 @@ def drive(quick: bool) -> None:
     shift_analysis(convergence.lifted_error_map(G, K, P), free_response(ex1.agents, ex1.horizon), std=0.01, bound=0.01)
     network_analysis(load_scenario(builtin_scenario_path("example1_packet_loss")).network())
     convergence.momentum_rate(G, K, P, 0.3)
+    convergence.predict_errors(G, K, P, np.ones(G.shape[:2]), 3)
     diagnose(h.identification.iocp, np.ones_like(h.identification.iocp), 4, np.full(4, 0.01), 50, P=P, warn=False)
     # the scalable paths, at small sizes: sparse radius and norm, Lanczos on T^T T, the periodic power method
     topology.DENSE_LIMIT = 2

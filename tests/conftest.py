@@ -60,6 +60,32 @@ def ex1_reference(N=80, period=20.0):
 # Independent implementations of eq. 2.1 and eq. 3.1
 
 
+#: A two-agent scenario of 6 samples, to which a test appends its own tables ([law], ...).
+SMALL_SCENARIO = """
+name = "small"
+horizon = 6
+iterations = 4
+[reference]
+values = [1, 1, 1, 1, 1, 1]
+[topology]
+laplacian = [[0, 0], [-0.5, 0.5]]
+pinning = [0.8, 0]
+[[agents]]
+A = [[0.3]]
+b = [1.0]
+c = [1.0]
+u0 = 0.0
+count = 2
+"""
+
+
+def write_scenario(tmp_path, text) -> str:
+    """Write a scenario's text to ``tmp_path / "s.toml"``; its path as a string."""
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return str(path)
+
+
 def stack_matrices(A_of_t, b_of_t, c_of_t, N):
     """Stack A(t), b(t) for t = 0..N-1 and c(t) for t = 1..N (eq. 2.1's T and T+)."""
     A = np.array([np.asarray(A_of_t(t), float) for t in range(N)])

@@ -5,7 +5,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import assert_per_agent_equals_vectorised
+from conftest import SMALL_SCENARIO, assert_per_agent_equals_vectorised, write_scenario
 
 from masilc import ILCProblem, MultiAgentSystem, Topology, identify
 from masilc.analysis.convergence import periodic_error_map, periodic_rate, predict_periodic_errors
@@ -14,7 +14,6 @@ from masilc.cli import main
 from masilc.laws import NormOptimalLaw, PolynomialLaw, PTypeLaw, law_from_dict
 from masilc.laws.polynomial import spectral_schedule
 from masilc.laws.reciprocal import consensus_error
-from test_laws_spec import SMALL
 
 # a directed ring 1 -> 2 -> 3 -> 4 -> 1 pinned at agent 1: P has complex eigenvalues
 RING_L = np.array([[1.0, 0, 0, -1.0], [-1.0, 1.0, 0, 0], [0, -1.0, 1.0, 0], [0, 0, -1.0, 1.0]])
@@ -264,8 +263,7 @@ def test_serialisation_round_trip():
      "law.kind: law 'polynomial' needs the identified lifted matrices"),
 ])
 def test_bad_polynomial_tables_give_one_line_and_exit_2(tmp_path, capsys, table, message):
-    path = tmp_path / "s.toml"
-    path.write_text(SMALL + table)
+    path = write_scenario(tmp_path, SMALL_SCENARIO + table)
     assert main(["check", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err, err
@@ -274,8 +272,8 @@ def test_bad_polynomial_tables_give_one_line_and_exit_2(tmp_path, capsys, table,
 def test_polynomial_table_builds_the_law_and_runs(tmp_path):
     from masilc.scenario import load_scenario
 
-    path = tmp_path / "s.toml"
-    path.write_text(SMALL + '[law]\nkind = "polynomial"\nbase = "norm-optimal"\nweight = 1e-6\nmax_period = 3\n')
+    path = write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "polynomial"\nbase = "norm-optimal"\n'
+                                    'weight = 1e-6\nmax_period = 3\n')
     assert load_scenario(str(path)).law == PolynomialLaw(base=NormOptimalLaw(weight=1e-6), max_period=3)
     assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 0
 
@@ -325,8 +323,7 @@ def test_checkpoint_resume_keeps_the_previous_consensus_error_of_a_complex_pair(
 
 
 def test_check_predict_prints_the_periodic_rate(tmp_path, capsys):
-    path = tmp_path / "s.toml"
-    path.write_text(SMALL + '[law]\nkind = "polynomial"\nweight = 1e-6\n')
+    path = write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "polynomial"\nweight = 1e-6\n')
     assert main(["check", str(path), "--predict"]) == 0
     out = capsys.readouterr().out
     assert "periodic schedule of 2 trials: rate rho(Phi)^(1/2) =" in out and "converges" in out

@@ -2,38 +2,16 @@
 
 import pytest
 
+from conftest import SMALL_SCENARIO, write_scenario
 from masilc.cli import main
 from masilc.laws import AveragedLaw, GatedLaw, NormOptimalLaw, ReciprocalIOCPLaw
 from masilc.scenario import load_scenario
 
-SMALL = """
-name = "small"
-horizon = 6
-iterations = 4
-[reference]
-values = [1, 1, 1, 1, 1, 1]
-[topology]
-laplacian = [[0, 0], [-0.5, 0.5]]
-pinning = [0.8, 0]
-[[agents]]
-A = [[0.3]]
-b = [1.0]
-c = [1.0]
-u0 = 0.0
-count = 2
-"""
-
-
-def _write(tmp_path, text):
-    path = tmp_path / "s.toml"
-    path.write_text(text)
-    return str(path)
-
 
 def test_wrapper_tables_build_the_laws(tmp_path):
-    s = load_scenario(_write(tmp_path, SMALL + '[law]\nkind = "averaged"\nbase = "paper"\nstart = 1\n'))
+    s = load_scenario(write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "averaged"\nbase = "paper"\nstart = 1\n'))
     assert s.law == AveragedLaw(base=ReciprocalIOCPLaw(), start=1, final=4)   # final: the scenario's iterations
-    s = load_scenario(_write(tmp_path, SMALL + '[law]\nkind = "gated"\nweight = 0.1\nlevel = 0.01\n'
+    s = load_scenario(write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "gated"\nweight = 0.1\nlevel = 0.01\n'
                                                'noise_std = 0.02\n'))
     assert s.law == GatedLaw(base=NormOptimalLaw(weight=0.1), level=0.01, noise_std=0.02)
 
@@ -48,7 +26,7 @@ def test_wrapper_tables_build_the_laws(tmp_path):
     ('[law]\nkind = "gated"\nbase = "averaged"', "law.base: expected an unconstrained linear law kind"),
 ])
 def test_bad_wrapper_tables_give_one_line_and_exit_2(tmp_path, capsys, table, message):
-    path = _write(tmp_path, SMALL + table)
+    path = write_scenario(tmp_path, SMALL_SCENARIO + table)
     assert main(["check", path]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err, err

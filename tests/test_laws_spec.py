@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from conftest import SMALL_SCENARIO, write_scenario
 from masilc import Campaign, GaussianNoise, History, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, run
 from masilc.cli import main
 from masilc.laws import (AutoLaw, AveragedLaw, ConstrainedLaw, GatedLaw, GradientLaw, MomentumLaw, NormOptimalLaw,
@@ -12,29 +13,6 @@ from masilc.laws import (AutoLaw, AveragedLaw, ConstrainedLaw, GatedLaw, Gradien
 from masilc.laws.base import law_from_dict
 from masilc.laws.noise import respects_limit
 from masilc.scenario import builtin_scenario_path, load_scenario
-
-SMALL = """
-name = "small"
-horizon = 6
-iterations = 4
-[reference]
-values = [1, 1, 1, 1, 1, 1]
-[topology]
-laplacian = [[0, 0], [-0.5, 0.5]]
-pinning = [0.8, 0]
-[[agents]]
-A = [[0.3]]
-b = [1.0]
-c = [1.0]
-u0 = 0.0
-count = 2
-"""
-
-
-def _write(tmp_path, text, name="s.toml"):
-    path = tmp_path / name
-    path.write_text(text)
-    return str(path)
 
 
 @pytest.mark.parametrize("table, message", [
@@ -53,7 +31,7 @@ def _write(tmp_path, text, name="s.toml"):
     ('[law]\nkind = "auto"\nfamilies = ["paper", "magic"]', "law: law 'auto' families: unknown family 'magic'"),
 ])
 def test_bad_law_tables_give_one_line_and_exit_2(tmp_path, capsys, table, message):
-    path = _write(tmp_path, SMALL + table)
+    path = write_scenario(tmp_path, SMALL_SCENARIO + table)
     assert main(["check", path]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err, err
@@ -62,17 +40,17 @@ def test_bad_law_tables_give_one_line_and_exit_2(tmp_path, capsys, table, messag
 
 
 def test_law_table_builds_the_law(tmp_path):
-    s = load_scenario(_write(tmp_path, SMALL + '[law]\nkind = "paper"\ngain = 0.5\nschedule = "decreasing"\nk0 = 10\n'))
+    s = load_scenario(write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "paper"\ngain = 0.5\nschedule = "decreasing"\nk0 = 10\n'))
     assert s.law == ReciprocalIOCPLaw(gain=0.5, schedule=Schedule("decreasing", k0=10.0))
-    s = load_scenario(_write(tmp_path, SMALL + '[law]\nkind = "constrained"\nbase = "p-type"\ngain = 2.0\nlimit = 3\n'))
+    s = load_scenario(write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "constrained"\nbase = "p-type"\ngain = 2.0\nlimit = 3\n'))
     assert s.law == ConstrainedLaw(base=PTypeLaw(gain=2.0), limit=3.0)
-    s = load_scenario(_write(tmp_path, "tolerance = 1e-3\n" + SMALL + '[law]\nkind = "auto"\n'))
+    s = load_scenario(write_scenario(tmp_path, "tolerance = 1e-3\n" + SMALL_SCENARIO + '[law]\nkind = "auto"\n'))
     assert s.law == AutoLaw(iterations=4, tolerance=1e-3)
-    assert load_scenario(_write(tmp_path, SMALL)).law == ReciprocalIOCPLaw()
+    assert load_scenario(write_scenario(tmp_path, SMALL_SCENARIO)).law == ReciprocalIOCPLaw()
 
 
 def test_model_free_law_runs_without_identification(tmp_path):
-    path = _write(tmp_path, SMALL + '[law]\nkind = "p-type"\ngain = 0.8\n[identification]\nmethod = "none"\n')
+    path = write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "p-type"\ngain = 0.8\n[identification]\nmethod = "none"\n')
     assert main(["run", path, "--out", str(tmp_path / "o")]) == 0
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["identification_trials"] == 0
@@ -81,7 +59,7 @@ def test_model_free_law_runs_without_identification(tmp_path):
 def test_run_uses_the_law_table_and_check_predict_says_what_auto_chose(tmp_path, capsys):
     text = builtin_scenario_path("example3").read_text().replace("iterations = 60", "iterations = 30")
     text += '\n[law]\nkind = "auto"\n[safety]\ninput_limit = 20.0\n'
-    path = _write(tmp_path, text.replace("repeats = 100", "repeats = 20"))
+    path = write_scenario(tmp_path, text.replace("repeats = 100", "repeats = 20"))
     assert main(["check", path, "--predict"]) == 0
     out = capsys.readouterr().out
     assert "law auto chose" in out and "because:" in out and "predicted never to exceed the initial" in out

@@ -37,7 +37,6 @@ TRIVIAL = {
     "reproduce.py::_reproduce_into": "norms along an axis of the Example 1 history: no BLAS",
     "reproduce.py::_explain_example3": "one 80 x 80 solve for the text of the report",
     "system/agents.py::discretise": "the exponential of one (n+1) x (n+1) matrix per agent (zero-order hold)",
-    "analysis/convergence.py::_apply_T": "a private helper with no caller in the package",
 }
 
 

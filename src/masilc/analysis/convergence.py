@@ -53,11 +53,10 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
+from masilc._batched import matvec
 from masilc._threads import blas_threads
-from masilc.analysis import spectral
-
-from masilc._batched import matvec, rmatvec
 from masilc._validation import as_float_array, check_shape, positive_int
+from masilc.analysis import spectral
 from masilc.errors import ConvergenceWarning, MasilcError
 from masilc.system.topology import Topology
 
@@ -85,15 +84,6 @@ def _checked(lifted, gains, P):
     check_shape(K, (M, N) if K.ndim == 2 else (M, N, N), "gains")
     P = check_shape(as_float_array(P, "P", ndim=2), (M, M), "P")
     return G, K, P
-
-
-def _apply(K, x):
-    """K_j x_j for every agent: diagonal ``(M, N)`` or dense ``(M, N, N)`` operators."""
-    return matvec(K, x)
-
-
-def _apply_T(K, x):
-    return rmatvec(K, x)
 
 
 def _products(G, K):
@@ -279,7 +269,7 @@ def predict_errors(lifted, gains, P, initial_error, iterations: int) -> np.ndarr
             Kk = np.asarray(op(k - 1), dtype=float)
             if Kk.shape not in ((M, N), (M, N, N)):
                 raise MasilcError(f"gains: the operator of update {k - 1} has shape {Kk.shape}")
-            e = e - spectral.lifted_apply(G, _apply(Kk, P @ e))
+            e = e - spectral.lifted_apply(G, matvec(Kk, P @ e))
             out[k] = e
     return out
 
@@ -447,9 +437,9 @@ def _periodic_steps(steps):
 
 def _periodic_step(G, step, P, e, e_prev):
     Kc, Kp = step
-    d = _apply(Kc, P @ e)
+    d = matvec(Kc, P @ e)
     if Kp is not None:
-        d = d + _apply(Kp, P @ e_prev)
+        d = d + matvec(Kp, P @ e_prev)
     return e - spectral.lifted_apply(G, d)
 
 

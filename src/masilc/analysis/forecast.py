@@ -105,6 +105,18 @@ class Forecast:
         return out
 
 
+def model_operands(problem, model, what: str):
+    """What a forecast iterates on: Ĝ ``(M, N, N)``, ŷ_0, u_0 ``(M, N)`` and y_d ``(1, N)``.
+
+    ``what`` names the caller in the error raised when the identification kept no Ĝ.
+    """
+    G = getattr(model, "lifted", None)
+    if G is None:
+        raise MasilcError(f"{what}: needs the identified lifted matrices")
+    return (np.asarray(G, dtype=float), model_base_output(model), np.asarray(problem.u0, dtype=float),
+            problem.reference[None, :])
+
+
 def model_base_output(model) -> np.ndarray:
     """ŷ_0: the base estimate of a least-squares design, else the mean measured base output."""
     base = getattr(model, "base_estimate", None)
@@ -131,13 +143,7 @@ def forecast(law, problem, model, iterations: int, *, safeguards=None, state=Non
         A state from ``law.init`` to reuse.
     """
     K = positive_int(iterations, "iterations K", minimum=0)
-    G = getattr(model, "lifted", None)
-    if G is None:
-        raise MasilcError("forecast: needs the identified lifted matrices")
-    G = np.asarray(G, dtype=float)
-    y0 = model_base_output(model)
-    u0 = np.asarray(problem.u0, dtype=float)
-    ref = problem.reference[None, :]
+    G, y0, u0, ref = model_operands(problem, model, "forecast")
     # small graphs: a dense P (a sparse product's overhead dominates a forecast's iteration there)
     P = problem.topology.P if problem.n_agents <= DENSE_P_LIMIT else problem.topology.P_sparse
     if state is None:

@@ -26,8 +26,7 @@ import numpy as np
 from masilc._batched import matvec
 from masilc._threads import blas_threads
 from masilc._validation import finite_real, positive_int
-from masilc.analysis.forecast import BLOW_UP, model_base_output
-from masilc.errors import MasilcError
+from masilc.analysis.forecast import BLOW_UP, model_operands
 
 __all__ = ["NoisyForecast", "noisy_forecast", "model_standard_error"]
 
@@ -123,13 +122,7 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
     K = positive_int(iterations, "iterations K", minimum=0)
     S = positive_int(sequences, "sequences", minimum=1)
     chi = finite_real(noise_std, "noise_std", nonnegative=True)
-    G = getattr(model, "lifted", None)
-    if G is None:
-        raise MasilcError("noisy forecast: needs the identified lifted matrices")
-    G = np.asarray(G, dtype=float)
-    y0 = model_base_output(model)
-    u0 = np.asarray(problem.u0, dtype=float)
-    ref = problem.reference[None, :]
+    G, y0, u0, ref = model_operands(problem, model, "noisy forecast")
     P = problem.topology.P_sparse
     rng = np.random.default_rng(seed)
     emax, umax = np.full((S, K + 1), np.inf), np.full((S, K + 1), np.inf)

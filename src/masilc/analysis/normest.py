@@ -75,7 +75,7 @@ def normal_operator(G, K, Ps):
     Ps : scipy.sparse CSR matrix, shape (M, M)
     """
     PT = Ps.T.tocsr()
-    M, N = G.shape[0], G.shape[1]
+    M = G.shape[0]
 
     def kmul(x):
         return matvec(K, x)

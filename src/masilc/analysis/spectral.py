@@ -131,7 +131,15 @@ def _G_apply_T(G, x):
     return rmatvec(G, x) if isinstance(G, np.ndarray) else G.rmatvec(x)
 
 
-_K_apply, _K_apply_T = matvec, rmatvec
+def _operands(lifted, gains, P):
+    """Ĝ (dense or a band), K_j ``(M, N)`` or ``(M, N, N)`` and P as CSR, their shapes checked."""
+    G = _lifted(lifted)
+    M, N = G.shape[0], G.shape[1]
+    K = as_float_array(gains, "gains", ndim=(2, 3))
+    check_shape(K, (M, N) if K.ndim == 2 else (M, N, N), "gains")
+    Ps = _sparse_P(P)
+    check_shape(Ps, (M, M), "P")
+    return G, K, Ps
 
 
 def error_map_operator(lifted, gains, P):
@@ -146,25 +154,21 @@ def error_map_operator(lifted, gains, P):
     """
     from scipy.sparse.linalg import LinearOperator
 
-    G = _lifted(lifted)
+    G, K, Ps = _operands(lifted, gains, P)
     M, N = G.shape[0], G.shape[1]
-    K = as_float_array(gains, "gains", ndim=(2, 3))
-    check_shape(K, (M, N) if K.ndim == 2 else (M, N, N), "gains")
-    Ps = _sparse_P(P)
-    check_shape(Ps, (M, M), "P")
     PT = Ps.T.tocsr()
 
-    def matvec(v):
+    def apply(v):
         e = np.asarray(v, dtype=float).reshape(M, N)
         with blas_threads():   # nested in the analysis' block; a cap of its own when a caller applies T
-            return (e - _G_apply(G, _K_apply(K, Ps @ e))).ravel()
+            return (e - _G_apply(G, matvec(K, Ps @ e))).ravel()
 
-    def rmatvec(v):
+    def apply_T(v):
         w = np.asarray(v, dtype=float).reshape(M, N)
         with blas_threads():
-            return (w - PT @ _K_apply_T(K, _G_apply_T(G, w))).ravel()
+            return (w - PT @ rmatvec(K, _G_apply_T(G, w))).ravel()
 
-    return LinearOperator((M * N, M * N), matvec=matvec, rmatvec=rmatvec, dtype=float)
+    return LinearOperator((M * N, M * N), matvec=apply, rmatvec=apply_T, dtype=float)
 
 
 def norm2_bounds(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | None = None,
@@ -191,12 +195,8 @@ def norm2_bounds(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | Non
     from masilc.analysis.normest import norm_bounds
     from masilc.analysis.radius import Bounds
 
-    G = _lifted(lifted)
+    G, K, Ps = _operands(lifted, gains, P)
     M, N = G.shape[0], G.shape[1]
-    K = as_float_array(gains, "gains", ndim=(2, 3))
-    check_shape(K, (M, N) if K.ndim == 2 else (M, N, N), "gains")
-    Ps = _sparse_P(P)
-    check_shape(Ps, (M, M), "P")
     n = M * N
     with blas_threads():
         if n <= (DENSE_NORM_LIMIT if dense_limit is None else dense_limit):
