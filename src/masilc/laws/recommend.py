@@ -179,7 +179,6 @@ class _Scorer:
         self.G = np.asarray(model.lifted, dtype=float)
         self.P = problem.topology.P
         self._states: dict = {}     # operator key -> LinearState, oldest first
-        self.builds = 0
 
     def init(self, law):
         """``law.init`` on the model, shared by the laws that differ only in gain and schedule.
@@ -195,7 +194,6 @@ class _Scorer:
         state = self._states.pop(key, None)
         if state is None:
             state = law.init(self.problem, self.model, safeguards=self.safeguards)
-            self.builds += 1
         self._states[key] = state
         while len(self._states) > 1 and sum(s.operators.nbytes for s in self._states.values()) > self.G.nbytes:
             del self._states[next(iter(self._states))]

@@ -74,23 +74,26 @@ class _Group:
         self.contiguous = bool(np.array_equal(index, np.arange(index[0], index[0] + len(index))))
 
     def simulate(self, u: np.ndarray, backend: str) -> np.ndarray:
-        """u (B, m, N) -> noise-free y (B, m, N).
+        """u (B, m, N) -> noise-free y (B, m, N), C-contiguous.
 
         On both backends the fresh output array is touched page by page in
-        address order before the kernel runs (:func:`_touch`): left to the
-        kernel's threads, the first touches of a fresh array (page faults,
-        huge-page zeroing) made a trial at M = 10⁴, N = 10³ up to three times
-        slower, depending on the state of the machine's memory.
+        address order before the kernel runs (:func:`_touch`).  Left to the
+        kernel, its first touches (page faults, huge-page zeroing) fall in the
+        middle of the work: faulted in by the numba kernel's threads they made
+        a trial at M = 10⁴, N = 10³ up to three times slower, depending on the
+        state of the machine's memory; left to the numpy path's strided
+        writes they made a batch of 16 trials a quarter slower per agent-step
+        (``benchmarks/bench_scale.py``).
         """
+        y = np.empty(u.shape)
+        _touch(y)
         if backend == "numba":
-            u = np.ascontiguousarray(u)
-            y = np.empty(u.shape)
-            _touch(y)
-            return _kernel.simulate(self.coef, self.x0, u, out=y)
-        return self.simulate_numpy(u)
+            return _kernel.simulate(self.coef, self.x0, np.ascontiguousarray(u), out=y)
+        self.simulate_numpy(u, y)
+        return y
 
-    def simulate_numpy(self, u: np.ndarray) -> np.ndarray:
-        """The reference path: a loop over time of in-place ufuncs on ``(b, m')`` blocks.
+    def simulate_numpy(self, u: np.ndarray, y: np.ndarray) -> None:
+        """The reference path, into ``y (B, m, N)``: a loop over time of in-place ufuncs on ``(b, m')`` blocks.
 
         The (trials x agents) plane is cut into blocks of about ``_BLOCK``
         elements (:func:`_block_shape`): all B trials of ``_BLOCK // B``
@@ -99,19 +102,11 @@ class _Group:
         time step, and each coefficient is read from memory once per block of
         trials rather than once per trial.  Every output is computed by the
         same operations in the same order whatever the blocks: the numbers do
-        not depend on them.  The result is C-contiguous ``(B, m, N)``.
-
-        The fresh output array is touched page by page in address order before
-        any block runs (:func:`_touch`).  Left to the strided writes of the
-        time chunks, its first touches would fall in the middle of the blocks'
-        work; on this path that made a batch of 16 trials at M = 10⁴, N = 10³
-        a quarter slower per agent-step (``benchmarks/bench_scale.py``).
+        not depend on them.
         """
         if self._time_major is None:
             self._time_major = np.ascontiguousarray(self.coef.transpose(1, 2, 0))  # (N, nn+2n, m)
         B, m, N = u.shape
-        y = np.empty((B, m, N))
-        _touch(y)
         ma, bt = _block_shape(B, m)
         C = self._time_major
         x0 = self.x0.T[:, None, :]                                 # (n, 1, m)
@@ -120,7 +115,6 @@ class _Group:
             for k0 in range(0, B, bt):
                 k = slice(k0, k0 + bt)
                 self._block(C[:, :, a], x0[:, :, a], u[k, a], y[k, a])
-        return y
 
     def _block(self, C: np.ndarray, x0: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
         """C (N, nn+2n, m'), x0 (n, 1, m'), u (b, m', N) -> y (b, m', N), in place.
