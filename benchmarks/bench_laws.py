@@ -21,7 +21,8 @@ import time
 import numpy as np
 
 import masilc
-from masilc.laws import AutoLaw, ReciprocalIOCPLaw
+from masilc.laws import ReciprocalIOCPLaw
+from masilc.tuning import AutoLaw
 from masilc.scenario import builtin_scenario_path, load_scenario
 
 

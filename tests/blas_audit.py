@@ -82,7 +82,8 @@ def drive(quick: bool) -> None:
     from masilc.analysis.faults import network_analysis, shift_analysis
     from masilc.identification.comb import CombDesign
     from masilc.identification.diagnostics import diagnose
-    from masilc.laws import AutoLaw, NormOptimalLaw
+    from masilc.laws import NormOptimalLaw
+    from masilc.tuning import AutoLaw
     from masilc.laws.adaptive import AdaptiveLaw
     from masilc.scenario import builtin_scenario_path, load_scenario
     from masilc.system.faults import free_response

@@ -282,7 +282,7 @@ def test_polynomial_table_builds_the_law_and_runs(tmp_path):
 
 def test_auto_picks_the_polynomial_law_on_example1_and_the_plant_follows_the_forecast(ex1):
     from masilc import run
-    from masilc.laws import AutoLaw
+    from masilc.tuning import AutoLaw
 
     plant = MultiAgentSystem(ex1.agents, ex1.N)
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)

@@ -9,8 +9,9 @@ from scipy.optimize import minimize
 from masilc import Campaign, GaussianNoise, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, identify, run
 from masilc.analysis.convergence import asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
 from masilc.analysis.forecast import forecast
-from masilc.laws import (AutoLaw, ConstrainedLaw, GradientLaw, MomentumLaw, NormOptimalLaw, PDTypeLaw, PTypeLaw,
+from masilc.laws import (ConstrainedLaw, GradientLaw, MomentumLaw, NormOptimalLaw, PDTypeLaw, PTypeLaw,
                          ReciprocalIOCPLaw, Schedule)
+from masilc.tuning import AutoLaw
 
 
 def laws_for(limit=None):

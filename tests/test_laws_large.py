@@ -8,9 +8,10 @@ import importlib
 from masilc import ILCProblem, MultiAgentSystem, identify
 from masilc.analysis.convergence import asymptotic_rate_bounds
 from masilc.errors import MasilcError
-from masilc.laws import AutoLaw, NormOptimalLaw
+from masilc.laws import NormOptimalLaw
+from masilc.tuning import AutoLaw
 
-recommend_module = importlib.import_module("masilc.laws.recommend")
+recommend_module = importlib.import_module("masilc.tuning.recommendation")
 
 
 @pytest.fixture

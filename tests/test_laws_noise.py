@@ -11,7 +11,7 @@ from masilc.identification.comb import CombDesign
 from masilc.laws import (AveragedLaw, GatedLaw, MomentumLaw, NormOptimalLaw, ReciprocalIOCPLaw, Schedule,
                          law_from_dict)
 from masilc.laws.gated import wake_thresholds
-from masilc.laws.noise import averaging_start, noise_aware
+from masilc.tuning.noise_choice import averaging_start, noise_aware
 from masilc.scenario import builtin_scenario_path, load_scenario
 
 EX2 = load_scenario(builtin_scenario_path("example2"))
@@ -193,8 +193,8 @@ def test_noise_aware_choice_prefers_averaging_on_example_2():
 def test_a_residual_at_the_rounding_level_is_not_noise_and_auto_under_noise_does_not_blow_up():
     from test_ident_hidden import hidden_case
 
-    from masilc.laws import AutoLaw
-    from masilc.laws.noise import is_measurement_noise
+    from masilc.tuning import AutoLaw
+    from masilc.tuning.noise_choice import is_measurement_noise
 
     plant, problem = hidden_case(1)
     ident = _ident(plant, problem)

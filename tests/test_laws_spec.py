@@ -8,11 +8,12 @@ import pytest
 from conftest import SMALL_SCENARIO, write_scenario
 from masilc import Campaign, GaussianNoise, History, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, run
 from masilc.cli import main
-from masilc.laws import (AutoLaw, AveragedLaw, ConstrainedLaw, GatedLaw, GradientLaw, MomentumLaw, NormOptimalLaw,
+from masilc.laws import (AveragedLaw, ConstrainedLaw, GatedLaw, GradientLaw, MomentumLaw, NormOptimalLaw,
                          PDTypeLaw, PolynomialLaw, PTypeLaw, ReciprocalIOCPLaw, Schedule)
 from masilc.laws.base import law_from_dict
-from masilc.laws.noise import respects_limit
+from masilc.laws.constrained import respects_limit
 from masilc.scenario import builtin_scenario_path, load_scenario
+from masilc.tuning import AutoLaw
 
 
 @pytest.mark.parametrize("table, message", [

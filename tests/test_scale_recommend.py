@@ -8,9 +8,9 @@ import scipy.sparse as sp
 from masilc import ILCProblem, MultiAgentSystem, identify
 from masilc.analysis.normest import norm_bounds
 from masilc.laws import PTypeLaw
-from masilc.laws.recommend import recommend
+from masilc.tuning.recommendation import recommend
 
-recommend_module = importlib.import_module("masilc.laws.recommend")
+recommend_module = importlib.import_module("masilc.tuning.recommendation")
 
 
 def _dense_T(G, K, P):

@@ -28,7 +28,7 @@ SOLVERS = ("scipy.optimize", "scipy.linalg")
 #: scipy's array-API layer), numpy.ma, the modules of laws other than the scenario's own, the
 #: identification methods (only their designs are read) and the fault models of a [faults] table.
 LAZY = ("scipy", "scipy.sparse", "numpy.ma", "masilc.analysis.convergence", "masilc.analysis.forecast",
-        "masilc.laws.recommend", "masilc.laws.noise",
+        "masilc.tuning.recommendation", "masilc.tuning.noise_choice", "masilc.tuning.prediction",
         *sorted(set(BUILTIN_LAWS.values()) - {"masilc.laws.reciprocal"}),
         "masilc.identification.nstep", "masilc.identification.banded", "masilc.identification.session",
         "masilc.system.plant", "masilc.system.network", "masilc.system.faults")
@@ -116,9 +116,11 @@ def test_sparse_algebra_still_imports_scipy_sparse():
 
 def test_law_registry_names_the_module_of_every_shipped_law():
     import masilc.laws as laws_package
-    for info in pkgutil.iter_modules(laws_package.__path__):
-        importlib.import_module(f"masilc.laws.{info.name}")
-    shipped = {name: cls for name, cls in _REGISTRY.items() if cls.__module__.startswith("masilc.laws.")}
+    import masilc.tuning as tuning_package
+    for package in (laws_package, tuning_package):
+        for info in pkgutil.iter_modules(package.__path__):
+            importlib.import_module(f"{package.__name__}.{info.name}")
+    shipped = {name: cls for name, cls in _REGISTRY.items() if cls.__module__.startswith(("masilc.laws.", "masilc.tuning."))}
     assert {name: cls.__module__ for name, cls in shipped.items()} == BUILTIN_LAWS
     assert set(available_laws()) >= set(BUILTIN_LAWS) and available_laws() == sorted(available_laws())
     for name, module in BUILTIN_LAWS.items():
@@ -140,18 +142,20 @@ def test_lazy_law_registry_loads_on_first_use():
 
 def test_law_package_names_resolve():
     import masilc.laws as laws_package
-    for name in laws_package.__all__:
-        value = getattr(laws_package, name)
-        assert getattr(value, "__name__", name) == name
+    import masilc.tuning as tuning_package
+    for package in (laws_package, tuning_package):
+        for name in package.__all__:
+            value = getattr(package, name)
+            assert getattr(value, "__name__", name) == name
     assert laws_package.NormOptimalLaw is importlib.import_module("masilc.laws.optimal").NormOptimalLaw
-    assert callable(laws_package.recommend) and laws_package.recommend.__module__ == "masilc.laws.recommend"
+    assert tuning_package.recommend is importlib.import_module("masilc.tuning.recommendation").recommend
     assert laws_package.polynomial is importlib.import_module("masilc.laws.polynomial")
     with pytest.raises(AttributeError):
         laws_package.no_such_law  # noqa: B018
-    # the function keeps its name after its module is imported first, in a fresh interpreter
-    code = ("import sys\nimport masilc.laws.recommend\nimport masilc.laws as L\nfrom masilc.laws import recommend\n"
-            "assert recommend is L.recommend is sys.modules['masilc.laws.recommend'].recommend\n"
-            "from masilc.laws import *\nassert AutoLaw.name == 'auto'\n")
+    # the law 'auto' is registered by the tuning layer, reached through the registry
+    code = ("from masilc.laws import *\nfrom masilc.laws.base import law_class\n"
+            "assert law_class('auto').__module__ == 'masilc.tuning.auto_law'\n"
+            "from masilc.tuning import AutoLaw\nassert law_class('auto') is AutoLaw\n")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 

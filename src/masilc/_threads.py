@@ -14,7 +14,7 @@ How it is used
 Every function that makes a BLAS-heavy call runs it inside
 ``with blas_threads():`` (or is decorated with ``@blas_threads()``), and a
 phase that makes many of them (building a law, the convergence analysis,
-:func:`masilc.laws.recommend.recommend`) opens one block around the whole
+:func:`masilc.tuning.recommendation.recommend`) opens one block around the whole
 phase.  Blocks nest: only the outermost one sets the cap (and restores the
 pools when it closes, however the threads that opened blocks interleave);
 an inner block costs a few microseconds (an outermost one ~10-30 µs).

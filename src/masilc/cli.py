@@ -306,7 +306,7 @@ def _cmd_check(args) -> int:
 
 def _print_prediction(scenario) -> None:
     """Noise-free identification of the simulated agents, then the law's analysis and forecast."""
-    from masilc.analysis.forecast import prediction_lines
+    from masilc.tuning.prediction import prediction_lines
     from masilc.identification import identify
     from masilc.system.simulator import MultiAgentSystem
 

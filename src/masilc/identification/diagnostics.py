@@ -30,7 +30,7 @@ import numpy as np
 from masilc._threads import blas_threads
 from masilc.errors import ConvergenceWarning, IdentificationError
 
-__all__ = ["NoiseProbe", "diagnose", "Z_REFUSE", "Z_WARN"]
+__all__ = ["NoiseProbe", "diagnose", "estimated_noise", "Z_REFUSE", "Z_WARN"]
 
 #: |ĝ| / se below this: the sign of the estimate is not supported (refused).
 Z_REFUSE = 2.0
@@ -61,6 +61,31 @@ class NoiseProbe:
         if self.count == 0:
             return None
         return np.sqrt(self.sum_squares / (2.0 * self.count))
+
+
+def estimated_noise(model) -> float | None:
+    """χ̂, the measurement noise std an identification result reveals, or None.
+
+    From a design's residual standard deviation (``noise_std``) or the N-step
+    single-experiment variance 2χ²/δ² of Theorem 3 (Q > 1):
+    χ̂ = sqrt(mean(variance · δ² / 2)).
+
+    Parameters
+    ----------
+    model : IdentificationResult or DesignResult
+
+    Returns
+    -------
+    float or None
+    """
+    std = getattr(model, "noise_std", None)
+    if std is not None and np.isfinite(std):
+        return float(std)
+    var = getattr(model, "variance", None)
+    delta = getattr(model, "delta", None)
+    if var is not None and delta is not None:
+        return float(np.sqrt(np.mean(np.asarray(var) * np.asarray(delta) ** 2 / 2.0)))
+    return None
 
 
 @blas_threads()

@@ -8,16 +8,13 @@ zero-phase Q-filter), :mod:`~masilc.laws.optimal` (gradient and
 norm-optimal), :mod:`~masilc.laws.constrained` (projection onto the input
 limit), :mod:`~masilc.laws.momentum` (heavy-ball acceleration),
 :mod:`~masilc.laws.polynomial` (step sizes from the spectrum of P),
-:mod:`~masilc.laws.recommend` (gains and laws chosen from data),
 :mod:`~masilc.laws.averaged` (iterate averaging under noise),
-:mod:`~masilc.laws.gated` (the noise-aware first step),
-:mod:`~masilc.laws.noise` (the noise-aware choice) and
-:mod:`~masilc.laws.auto` (the law ``auto``).
+:mod:`~masilc.laws.gated` (the noise-aware first step) and
+:mod:`~masilc.laws.adaptive` (a model refined from every trial).
+Choosing among them (``recommend`` and the law ``auto``) is the layer
+above, :mod:`masilc.tuning`; no module here imports it.
 """
 
-import importlib
-import sys
-import types
 from typing import TYPE_CHECKING
 
 from masilc._lazy import lazy_names
@@ -34,15 +31,13 @@ _LAZY = {
     "masilc.laws.polynomial": ("PolynomialLaw",),
     "masilc.laws.averaged": ("AveragedLaw",),
     "masilc.laws.gated": ("GatedLaw",),
-    "masilc.laws.auto": ("AutoLaw",),
     "masilc.laws.adaptive": ("AdaptiveLaw",),
 }
 _WHERE = {name: module for module, names in _LAZY.items() for name in names}
-_SUBMODULES = ("base", "linear", "spec", "noise", "recommend", *(m.rsplit(".", 1)[1] for m in _LAZY))
+_SUBMODULES = ("base", "linear", "spec", *(m.rsplit(".", 1)[1] for m in _LAZY))
 
 if TYPE_CHECKING:
     from masilc.laws.adaptive import AdaptiveLaw
-    from masilc.laws.auto import AutoLaw
     from masilc.laws.averaged import AveragedLaw
     from masilc.laws.constrained import ConstrainedLaw
     from masilc.laws.gated import GatedLaw
@@ -51,28 +46,10 @@ if TYPE_CHECKING:
     from masilc.laws.pd import PDTypeLaw, PTypeLaw
     from masilc.laws.polynomial import PolynomialLaw
     from masilc.laws.reciprocal import ReciprocalIOCPLaw
-    from masilc.laws.recommend import recommend
 
 __getattr__, __dir__ = lazy_names(__name__, _WHERE, _SUBMODULES)
 
 
-class _LawsPackage(types.ModuleType):
-    """``masilc.laws.recommend`` is the function :func:`masilc.laws.recommend.recommend`,
-    also after its module is imported (the import system would bind the module to the name)."""
-
-    @property
-    def recommend(self):
-        return importlib.import_module("masilc.laws.recommend").recommend
-
-    @recommend.setter
-    def recommend(self, value):
-        if not isinstance(value, types.ModuleType):   # the submodule itself is not bound here
-            raise AttributeError("masilc.laws.recommend is the function of masilc.laws.recommend; "
-                                 "patch it in that module")
-
-
-sys.modules[__name__].__class__ = _LawsPackage
-
 __all__ = ["Law", "Schedule", "available_laws", "law_class", "law_from_dict", "make_law", "register_law",
            "ReciprocalIOCPLaw", "PTypeLaw", "PDTypeLaw", "GradientLaw", "NormOptimalLaw", "ConstrainedLaw",
-           "MomentumLaw", "PolynomialLaw", "AveragedLaw", "GatedLaw", "AutoLaw", "recommend"]
+           "MomentumLaw", "PolynomialLaw", "AveragedLaw", "GatedLaw", "AdaptiveLaw"]

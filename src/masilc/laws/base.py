@@ -64,7 +64,7 @@ BUILTIN_LAWS = {
     "polynomial": "masilc.laws.polynomial",
     "averaged": "masilc.laws.averaged",
     "gated": "masilc.laws.gated",
-    "auto": "masilc.laws.auto",
+    "auto": "masilc.tuning.auto_law",   # the law that chooses a law: the tuning layer above laws/
     "adaptive": "masilc.laws.adaptive",
 }
 

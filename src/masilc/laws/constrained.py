@@ -33,7 +33,7 @@ from masilc.errors import MasilcError
 from masilc.laws.base import Law, register_law
 from masilc.laws.optimal import NormOptimalLaw
 
-__all__ = ["ConstrainedLaw", "ConstrainedState", "AgentConstrainedState"]
+__all__ = ["ConstrainedLaw", "ConstrainedState", "AgentConstrainedState", "respects_limit"]
 
 
 @dataclass(frozen=True)
@@ -139,3 +139,12 @@ class ConstrainedLaw(Law):
     def analysis_operator(self, state: ConstrainedState, k: int):
         """The base law's K_j: the constrained law's operator while no bound is active."""
         return self.base.operator(state.base, k)
+
+
+def respects_limit(law) -> bool:
+    """Whether ``law`` (through its wrappers) projects its inputs onto an input limit."""
+    while isinstance(law, Law):
+        if isinstance(law, ConstrainedLaw):
+            return True
+        law = getattr(law, "base", None)
+    return False

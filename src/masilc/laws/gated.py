@@ -36,6 +36,7 @@ import numpy as np
 
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
+from masilc.identification.diagnostics import estimated_noise
 from masilc.laws.base import Law, register_law
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 
@@ -125,8 +126,6 @@ class GatedLaw(Law):
     def init(self, problem, model, *, safeguards=None) -> GatedState:
         chi = self.noise_std
         if chi is None:
-            from masilc.laws.recommend import estimated_noise
-
             chi = (estimated_noise(model) if model is not None else None) or 0.0
         threshold = wake_thresholds(problem.topology.P, problem.horizon, chi, self.level)
         return GatedState(base=self.base.init(problem, model, safeguards=safeguards), threshold=threshold)

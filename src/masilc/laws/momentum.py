@@ -15,7 +15,7 @@ spectrum of P is real in [a, b], the classical heavy-ball choice
 γ = 4/(√a + √b)², μ = ((√b − √a)/(√b + √a))² gives the rate √μ; with the
 paper's diagonal gains W keeps the LTV coupling and the same μ can
 diverge.  Whether it is safe is decided by the analysis of the
-recursion, never assumed (see :func:`masilc.laws.recommend.recommend`).
+recursion, never assumed (see :func:`masilc.tuning.recommendation.recommend`).
 """
 
 from __future__ import annotations

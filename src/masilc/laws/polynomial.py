@@ -60,7 +60,7 @@ period is q(W) e_0, small but not zero: the schedule is repeated
 (periodic) and converges at the rate ρ(q(W))^{1/p} per trial, decided by
 the analysis on the identified model, never assumed.  The steps 1/λ_min
 are large (1/λ_min ≫ 1 on weakly pinned graphs), so measurement noise in ξ
-is amplified by them within a period; :func:`masilc.laws.recommend.recommend`
+is amplified by them within a period; :func:`masilc.tuning.recommendation.recommend`
 scores the law with the same forecast and safety rules as every other
 family (never above the initial max|e|, never beyond the input limit).
 """

@@ -32,7 +32,7 @@ Measurement noise: where the identification estimates it (the variance of
 Q > 1 repeated experiments, or a design's residual), the chosen law's
 noise-aware variants (gated first step, decreasing gain, iterate
 averaging) are scored on the model under simulated noise of that std and
-the best is run (:mod:`masilc.laws.noise`), so that the noise is averaged
+the best is run (:mod:`masilc.tuning.noise_choice`), so that the noise is averaged
 out after the transient instead of leaving the floor of Theorem 4.
 """
 
@@ -49,6 +49,7 @@ from masilc.analysis.convergence import (DENSE_EIG_LIMIT, lifted_error_map, mome
                                          monotonic_norm_bounds, periodic_rate)
 from masilc.analysis.forecast import Forecast, forecast
 from masilc.errors import MasilcError
+from masilc.identification.diagnostics import estimated_noise
 from masilc.laws.constrained import ConstrainedLaw
 from masilc.laws.base import Schedule
 from masilc.laws.linear import LinearLaw
@@ -57,8 +58,9 @@ from masilc.laws.optimal import GradientLaw, NormOptimalLaw
 from masilc.laws.polynomial import PolynomialLaw
 from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.tuning.noise_choice import noise_aware
 
-__all__ = ["FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "recommend", "estimated_noise"]
+__all__ = ["FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "recommend"]
 
 #: Law families scored by :func:`recommend`, simplest first.
 FAMILIES = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "polynomial")
@@ -123,7 +125,7 @@ class Recommendation:
     noise_std: float | None
     reason: str
     notes: tuple = field(default=())
-    under_noise: object = None   # masilc.laws.noise.NoiseChoice when the identification estimated noise
+    under_noise: object = None   # masilc.tuning.noise_choice.NoiseChoice when the identification estimated noise
 
     def to_dict(self) -> dict:
         return {"choice": self.choice.to_dict(), "chosen": self.chosen.to_dict(), "reason": self.reason,
@@ -131,22 +133,6 @@ class Recommendation:
                 "noise_std": self.noise_std, "families": [f.to_dict() for f in self.families],
                 "notes": list(self.notes),
                 "under_noise": None if self.under_noise is None else self.under_noise.to_dict()}
-
-
-def estimated_noise(model) -> float | None:
-    """χ̂, the measurement noise std the identification reveals, or None.
-
-    From the N-step variance 2χ²/δ² of Theorem 3 (Q > 1) or a design's
-    residual standard deviation.
-    """
-    std = getattr(model, "noise_std", None)
-    if std is not None and np.isfinite(std):
-        return float(std)
-    var = getattr(model, "variance", None)
-    delta = getattr(model, "delta", None)
-    if var is not None and delta is not None:
-        return float(np.sqrt(np.mean(np.asarray(var) * np.asarray(delta) ** 2 / 2.0)))
-    return None
 
 
 def _too_large(G) -> bool:
@@ -460,9 +446,7 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     choice = chosen.law
     noise = estimated_noise(model)
     under_noise = None
-    if noise is not None and noise > 0:   # scored under simulated noise: masilc.laws.noise
-        from masilc.laws.noise import noise_aware
-
+    if noise is not None and noise > 0:   # scored under simulated noise: masilc.tuning.noise_choice
         under_noise = noise_aware(choice, problem, model, iterations, noise, input_limit=input_limit,
                                   safeguards=safeguards, alternatives=[f.fastest.law for f in out if f.fastest])
         choice = under_noise.law

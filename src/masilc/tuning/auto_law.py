@@ -1,6 +1,6 @@
 """The law ``auto``: the law and gain chosen from the identified data, then run.
 
-``init`` calls :func:`masilc.laws.recommend.recommend` on the problem and
+``init`` calls :func:`masilc.tuning.recommendation.recommend` on the problem and
 the identification (no plant trial) and keeps the chosen law and its
 state; ``step``, the per-agent path and ``operator`` are the chosen law's.
 With an input limit (the law's ``limit`` or the safeguards'
@@ -22,9 +22,8 @@ from dataclasses import dataclass
 from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.laws.base import Law, register_law
-from masilc.laws.constrained import ConstrainedLaw
-from masilc.laws.noise import respects_limit
-from masilc.laws.recommend import FAMILIES, recommend
+from masilc.laws.constrained import ConstrainedLaw, respects_limit
+from masilc.tuning.recommendation import FAMILIES, recommend
 
 __all__ = ["AutoLaw", "AutoState"]
 
@@ -52,7 +51,7 @@ class AutoLaw(Law):
     limit : float, optional
         Input limit U; by default the safeguards' input_limit.
     families : tuple of str
-        Law families to choose from (all of :data:`~masilc.laws.recommend.FAMILIES` by default).
+        Law families to choose from (all of :data:`~masilc.tuning.recommendation.FAMILIES` by default).
     """
 
     iterations: int = 100

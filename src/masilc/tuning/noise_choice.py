@@ -2,7 +2,7 @@
 
 When the identification estimates measurement noise χ̂ > 0 (Theorem 3,
 or the noise rows of a probe), :func:`noise_aware` takes the law that
-:func:`~masilc.laws.recommend.recommend` chose on the noise-free forecast
+:func:`~masilc.tuning.recommendation.recommend` chose on the noise-free forecast
 and scores a few variants of it on the identified model *with* simulated
 noise of std χ̂ and a plant drawn within the model's standard error
 (:func:`~masilc.analysis.noise_forecast.noisy_forecast`, a few seeded
@@ -49,10 +49,10 @@ from masilc.analysis.noise_forecast import NoisyForecast, model_standard_error, 
 from masilc.errors import MasilcError
 from masilc.laws.averaged import AveragedLaw
 from masilc.laws.base import Law, Schedule
-from masilc.laws.constrained import ConstrainedLaw
+from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.laws.gated import GatedLaw
 
-__all__ = ["NoiseChoice", "noise_aware", "is_measurement_noise", "averaging_start", "decreasing_gain", "respects_limit", "SEQUENCES"]
+__all__ = ["NoiseChoice", "noise_aware", "is_measurement_noise", "averaging_start", "decreasing_gain", "SEQUENCES"]
 
 #: Noise sequences per variant in the Monte Carlo scoring.
 SEQUENCES = 3
@@ -131,15 +131,6 @@ def decreasing_gain(law: Law, error_max, iterations: int) -> Law | None:
         inner = decreasing_gain(base, d, iterations)
         return None if inner is None else dataclasses.replace(law, base=inner)
     return None
-
-
-def respects_limit(law) -> bool:
-    """Whether ``law`` (through its wrappers) projects its inputs onto an input limit."""
-    while isinstance(law, Law):
-        if isinstance(law, ConstrainedLaw):
-            return True
-        law = getattr(law, "base", None)
-    return False
 
 
 #: Variants whose predicted final errors are within this factor of the best one count as equal;
