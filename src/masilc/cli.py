@@ -171,10 +171,9 @@ def _html_available() -> bool:
 
 
 def _cmd_run(args) -> int:
-    from masilc.identification.spec import refined_law
+    from masilc.experiment import experiment
     from masilc.report_html import write_run_report
     from masilc.results import write_run_outputs
-    from masilc.running.runner import run
     from masilc.scenario import load_scenario
 
     from masilc._validation import positive_int
@@ -200,13 +199,8 @@ def _cmd_run(args) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConvergenceWarning)
             try:
-                law = refined_law(_law_for(scenario, K), scenario.identification)
-                history = run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta,
-                              repeats=scenario.repeats, iterations=K, tolerance=scenario.tolerance,
-                              safeguards=scenario.safeguards, callback=callback,
-                              design=scenario.identification.design, allow_large=args.allow_large, keep=keep,
-                              network=scenario.network(),
-                              metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
+                history = experiment(scenario, iterations=K, seed=seed).run(
+                    callback=callback, keep=keep, allow_large=args.allow_large)
             finally:
                 close()
             html = _html_available()
@@ -230,16 +224,6 @@ def _cmd_run(args) -> int:
           f"{summary['identification_trials']} identification + {summary['learning_trials']} learning trials; "
           f"final max |e| = {final:.4g}; results in {out}")
     return 0
-
-
-def _law_for(scenario, K: int):
-    """The scenario's law; ``auto`` plans for the K actually run."""
-    law = getattr(scenario, "law", None)
-    if getattr(law, "name", None) == "auto" and law.iterations != max(K, 1):
-        import dataclasses
-
-        law = dataclasses.replace(law, iterations=max(K, 1))
-    return law
 
 
 def _keep_policy(text: str):
@@ -272,9 +256,12 @@ def _cmd_check(args) -> int:
     print(f"agents M = {scenario.n_agents}, horizon N = {scenario.horizon}, iterations K = {scenario.iterations}")
     noise = scenario.noise.params()
     print("noise: " + ", ".join(f"{k} = {v}" for k, v in noise.items()) + f", seed = {scenario.seed}")
-    design = scenario.identification.design
+    from masilc.experiment import design_for
+
+    design = design_for(scenario.law, scenario.identification)
     if design.method == "none":
-        print("identification: method none, 0 plant trials")
+        why = "" if scenario.identification.method == "none" else f" (law {scenario.law.name} reads no model)"
+        print(f"identification: method none, 0 plant trials{why}")
     else:
         bound = "at most " if design.method == "auto" else ""
         print(f"identification: method {design.method}, delta in [{scenario.delta.min():g}, {scenario.delta.max():g}], "

@@ -119,22 +119,12 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
 
 
 def _run_one(scenario, law, *, seed, iterations, spec=None):
-    from masilc.identification.design import NoDesign
-    from masilc.identification.spec import refined_law
-
-    spec = scenario.identification if spec is None else spec
-    if getattr(law, "needs", "iocp") == "none":
-        design = NoDesign()
-    else:
-        design = spec.design
-        law = refined_law(law, spec)
-    from masilc.running.campaign import Campaign
+    from masilc.experiment import experiment
     from masilc.system.plant import run_trials
 
-    plant = scenario.plant(seed)
-    camp = Campaign(scenario.problem(), law=law, design=design, iterations=iterations,
-                    safeguards=scenario.safeguards, analysis=False, network=scenario.network(),
-                    metadata={"scenario": scenario.name, "seed": seed})
+    exp = experiment(scenario, law, iterations=iterations, seed=seed, identification=spec)
+    plant = exp.plant()
+    camp = exp.campaign(stop_at_tolerance=False, analysis=False)
     while not camp.done:
         camp.record(run_trials(plant, camp.pending_inputs()))
     hist = camp.history(run_trials(plant, camp.inputs_so_far(), noise_free=True))

@@ -22,6 +22,7 @@ from masilc.analysis.convergence import predict_errors
 from masilc.identification import identify
 from masilc.plotting import plot_iocp_curves, plot_outputs, plot_tracking_error
 from masilc.report_html import html_available, write_reproduce_report
+from masilc.experiment import paper_experiment
 from masilc.results import write_json, write_run_outputs
 from masilc._io import atomic_write
 from masilc.running.runner import run
@@ -57,9 +58,7 @@ def _run(sc: Scenario, out: Path, progress: bool, iterations: int | None = None,
 
         bar = tqdm(total=K + 1, desc=sc.name, leave=False)
         callback = lambda k, emax: bar.update(1)  # noqa: E731
-    hist = run(sc.plant() if plant is None else plant, sc.problem(), delta=sc.delta, repeats=sc.repeats,
-               iterations=K, tolerance=sc.tolerance, callback=callback,
-               metadata={"scenario": sc.name, "seed": sc.seed})
+    hist = paper_experiment(sc, iterations=K).run(callback=callback, plant=plant)
     if progress:
         bar.close()
     write_run_outputs(hist, out / sc.name, name=sc.name, output_iterations=(5, None), publish=False)
@@ -310,7 +309,7 @@ def _explain_example3(sc: Scenario, hist) -> dict:
     # The same learning loop run much longer: on the agents without noise, and with the scenario's noise.
     clean = MultiAgentSystem(sc.agents, sc.horizon)
     ec = run(clean, sc.problem(), iterations=LONG_RUN, analysis=False).error_max.max(axis=1)
-    noisy = run(sc.plant(), sc.problem(), delta=sc.delta, repeats=sc.repeats, iterations=LONG_RUN, analysis=False)
+    noisy = paper_experiment(sc, iterations=LONG_RUN).run(stop_at_tolerance=False, analysis=False)
     en = noisy.true_error_max.max(axis=1)
 
     def first(mask):

@@ -79,19 +79,9 @@ def _with_fault(scenario, fault: str, level: float):
 
 
 def _run(scenario, law, *, seed, iterations):
-    from masilc.identification.design import NoDesign
-    from masilc.identification.spec import refined_law
-    from masilc.running.runner import run
+    from masilc.experiment import experiment
 
-    spec = scenario.identification
-    if getattr(law, "needs", "iocp") == "none":
-        design = NoDesign()
-    else:
-        design = spec.design
-        law = refined_law(law, spec)
-    return run(scenario.plant(seed), scenario.problem(), law=law, design=design, iterations=iterations,
-               safeguards=scenario.safeguards, analysis=False, network=scenario.network(),
-               metadata={"scenario": scenario.name, "seed": seed})
+    return experiment(scenario, law, iterations=iterations, seed=seed).run(stop_at_tolerance=False, analysis=False)
 
 
 def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iterations: int | None = None,

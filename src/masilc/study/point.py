@@ -15,18 +15,9 @@ __all__ = ["run_point", "run_scenario", "point_row"]
 
 def run_scenario(scenario, seed=None, iterations=None, callback=None):
     """The run of ``masilc run SCENARIO [--seed S] [--iterations K]``: returns its History."""
-    from masilc.identification.spec import refined_law
-    from masilc.running.runner import run
+    from masilc.experiment import experiment
 
-    K = scenario.iterations if iterations is None else iterations
-    seed = scenario.seed if seed is None else seed
-    from masilc.cli import _law_for   # the law exactly as masilc run builds it
-
-    law = refined_law(_law_for(scenario, K), scenario.identification)
-    return run(scenario.plant(seed), scenario.problem(), law=law, delta=scenario.delta, repeats=scenario.repeats,
-               iterations=K, tolerance=scenario.tolerance, safeguards=scenario.safeguards, callback=callback,
-               design=scenario.identification.design, network=scenario.network(),
-               metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
+    return experiment(scenario, iterations=iterations, seed=seed).run(callback=callback)
 
 
 def _finite(x) -> float | None:
@@ -59,6 +50,8 @@ def point_row(scenario, history, seconds: float) -> dict:
         a = history.analysis
         row.update(rho=_finite(a.rho), spectral_radius=_finite(a.spectral_radius),
                    asymptotic_rate=_finite(a.asymptotic_rate), monotonic_norm=_finite(a.monotonic_norm))
+    else:   # no identified data (a model-free law): the graph's figures still hold
+        row.update(rho=_finite(scenario.topology.rho), spectral_radius=_finite(scenario.topology.spectral_radius))
     return row
 
 

@@ -1,0 +1,194 @@
+"""From a scenario to a run: the one assembly every command uses.
+
+``masilc run``, ``sweep`` (each point), ``compare``, ``robustness`` and
+``reproduce`` all turn a scenario (:class:`~masilc.scenario.Scenario`)
+into a run here, so that one scenario gives one run whichever command
+asks for it.  An :class:`Experiment` holds what a run is made of:
+
+- the law for the K iterations actually run: the scenario's ``[law]``
+  (the paper's law, eq. 3.14, when there is none) or a law given by the
+  caller; a scenario's ``auto`` law plans for that K (a law given by the
+  caller is used as it was built);
+- the law wrapped for the online refinement the ``[identification]``
+  table asks for (``refine``; :func:`masilc.identification.spec.refined_law`);
+- the identification design, by one rule: **a law that reads no model
+  (``needs = "none"``, e.g. ``p-type``) runs no identification**; the
+  ``[identification]`` table serves the laws that need a model.  Such a
+  law spends no plant trial on a model it never reads, in every command
+  alike;
+- the safeguards of ``[safety]``, the network of ``[faults]``, the plant
+  with its noise seed and the run's metadata.
+
+:meth:`Experiment.run` drives it through :func:`masilc.running.runner.run`;
+:meth:`Experiment.campaign` gives the :class:`~masilc.running.campaign.Campaign`
+for callers that feed trials themselves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from masilc._validation import positive_int
+from masilc.errors import MasilcError
+from masilc.identification.design import NoDesign
+from masilc.identification.spec import IdentificationSpec, refined_law
+from masilc.running.arguments import check_law
+from masilc.running.campaign import Campaign
+from masilc.running.runner import run
+from masilc.running.safety import Safeguards
+
+__all__ = ["Experiment", "experiment", "paper_experiment", "scenario_law", "design_for"]
+
+
+def scenario_law(scenario, iterations: int):
+    """The scenario's ``[law]`` for K = ``iterations`` learning updates.
+
+    ``auto`` plans for the K actually run (at least 1), which may differ
+    from the file's ``iterations`` (``--iterations``, a swept value).
+    None stands for the paper's law.
+    """
+    law = scenario.law
+    if getattr(law, "name", None) == "auto" and law.iterations != max(iterations, 1):
+        law = dataclasses.replace(law, iterations=max(iterations, 1))
+    return law
+
+
+def design_for(law, spec: IdentificationSpec | None):
+    """The identification design a run of ``law`` uses under ``spec`` (module doc: the one rule).
+
+    Returns :class:`~masilc.identification.design.NoDesign` for a law that
+    reads no model (``needs = "none"``), else ``spec.design`` (None without
+    a spec: the paper's N-step design with the scenario's δ and Q).
+    """
+    if law is not None and getattr(law, "needs", "iocp") == "none":
+        return NoDesign()
+    return None if spec is None else spec.design
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A scenario assembled into a run (:func:`experiment` makes it).
+
+    Attributes
+    ----------
+    scenario : Scenario
+    law : Law
+        As it runs: planned for ``iterations`` and wrapped for the refinement.
+    design : object
+        The identification design (:mod:`masilc.identification.design`).
+    iterations : int
+        K >= 0 learning updates.
+    seed : int or None
+        The noise seed of the plant (None: the plant's own default).
+    metadata : dict
+        What the run's history records about where it came from.
+    """
+
+    scenario: object
+    law: object
+    design: object
+    iterations: int
+    seed: int | None
+    metadata: dict
+
+    @property
+    def problem(self):
+        """The :class:`~masilc.running.problem.ILCProblem` (reference, topology, u0)."""
+        return self.scenario.problem()
+
+    @property
+    def safeguards(self) -> Safeguards:
+        """The ``[safety]`` limits."""
+        return self.scenario.safeguards
+
+    def plant(self):
+        """A fresh simulated plant with the run's noise seed (and the ``[faults]`` plant faults)."""
+        return self.scenario.plant(self.seed)
+
+    def network(self):
+        """A fresh ``[faults]`` network (None: ξ = P e exactly)."""
+        return self.scenario.network()
+
+    def run(self, *, stop_at_tolerance: bool = True, analysis: bool = True, callback=None, keep="all",
+            allow_large: bool = False, stream=None, retries: int = 0, plant=None):
+        """Run it on a fresh plant (or ``plant``) and return the :class:`~masilc.running.history.History`.
+
+        Parameters
+        ----------
+        stop_at_tolerance : bool
+            Stop once the measured max|e| reaches the scenario's ``tolerance``
+            (``masilc run``, a sweep's point); False runs all K updates
+            (``compare`` and ``robustness`` measure trials to tolerance instead).
+        analysis, callback, keep, allow_large, stream, retries
+            As for :func:`masilc.running.runner.run`.
+        plant : Plant, optional
+            Instead of :meth:`plant` (e.g. the noise-free agents).
+        """
+        sc = self.scenario
+        return run(self.plant() if plant is None else plant, self.problem, law=self.law, delta=sc.delta,
+                   repeats=sc.repeats, iterations=self.iterations,
+                   tolerance=sc.tolerance if stop_at_tolerance else None, safeguards=self.safeguards,
+                   analysis=analysis, callback=callback, metadata=self.metadata, design=self.design, keep=keep,
+                   stream=stream, allow_large=allow_large, network=self.network(), retries=retries)
+
+    def campaign(self, *, stop_at_tolerance: bool = True, analysis: bool = True, **options) -> Campaign:
+        """The :class:`~masilc.running.campaign.Campaign` of this run, for a caller that feeds it trials.
+
+        ``options`` go to the Campaign (``checkpoint``, ``keep``, ``stream``, ...).
+        """
+        sc = self.scenario
+        return Campaign(self.problem, law=self.law, delta=sc.delta, repeats=sc.repeats,
+                        iterations=self.iterations, tolerance=sc.tolerance if stop_at_tolerance else None,
+                        safeguards=self.safeguards, analysis=analysis, metadata=self.metadata,
+                        design=self.design, network=self.network(), **options)
+
+
+def experiment(scenario, law=None, *, iterations: int | None = None, seed: int | None = None,
+               identification: IdentificationSpec | None = None) -> Experiment:
+    """Assemble the run of ``scenario`` (module doc).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    law : Law, optional
+        Run this law instead of the scenario's ``[law]`` (``compare``,
+        ``robustness``); it is used as built (an ``auto`` law keeps its K).
+    iterations : int, optional
+        K (default: the scenario's).
+    seed : int, optional
+        Noise seed (default: the scenario's).
+    identification : IdentificationSpec, optional
+        Instead of the scenario's ``[identification]`` table.
+
+    Returns
+    -------
+    Experiment
+    """
+    K = scenario.iterations if iterations is None else positive_int(iterations, "iterations K", minimum=0)
+    if law is None:
+        law = scenario_law(scenario, K)
+    else:
+        check_law(law)
+    spec = scenario.identification if identification is None else identification
+    if spec is not None and not isinstance(spec, IdentificationSpec):
+        raise MasilcError(f"identification: expected an IdentificationSpec, got {type(spec).__name__}")
+    design = design_for(law, spec)
+    law = refined_law(law, spec)
+    seed = scenario.seed if seed is None else seed
+    return Experiment(scenario=scenario, law=law, design=design, iterations=K, seed=seed,
+                      metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
+
+
+def paper_experiment(scenario, *, iterations: int | None = None) -> Experiment:
+    """The paper's method as printed, on the scenario's plant (``masilc reproduce``).
+
+    N-step identification (eq. 3.6, Theorem 3) with the scenario's δ and Q,
+    the law eq. 3.14 / 4.16 with γ = 1, no online refinement, no safeguard
+    and no fault, whatever the file's ``[law]``, ``[identification]``,
+    ``[safety]`` and ``[faults]`` say; the scenario's noise and seed.
+    """
+    K = scenario.iterations if iterations is None else positive_int(iterations, "iterations K", minimum=0)
+    faithful = dataclasses.replace(scenario, law=None, identification=None, safeguards=Safeguards(), faults=None)
+    return Experiment(scenario=faithful, law=refined_law(None, None), design=None, iterations=K,
+                      seed=scenario.seed, metadata={"scenario": scenario.name, "seed": scenario.seed})
