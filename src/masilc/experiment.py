@@ -34,8 +34,6 @@ from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign
 from masilc.identification.spec import IdentificationSpec, refined_law
 from masilc.running.arguments import check_law
-from masilc.running.campaign import Campaign
-from masilc.running.runner import run
 from masilc.running.safety import Safeguards
 
 __all__ = ["Experiment", "experiment", "paper_experiment", "scenario_law", "design_for"]
@@ -125,6 +123,8 @@ class Experiment:
         plant : Plant, optional
             Instead of :meth:`plant` (e.g. the noise-free agents).
         """
+        from masilc.running.runner import run   # not at import: check reads design_for (0.11 s saved)
+
         sc = self.scenario
         return run(self.plant() if plant is None else plant, self.problem, law=self.law, delta=sc.delta,
                    repeats=sc.repeats, iterations=self.iterations,
@@ -132,11 +132,13 @@ class Experiment:
                    analysis=analysis, callback=callback, metadata=self.metadata, design=self.design, keep=keep,
                    stream=stream, allow_large=allow_large, network=self.network(), retries=retries)
 
-    def campaign(self, *, stop_at_tolerance: bool = True, analysis: bool = True, **options) -> Campaign:
+    def campaign(self, *, stop_at_tolerance: bool = True, analysis: bool = True, **options):
         """The :class:`~masilc.running.campaign.Campaign` of this run, for a caller that feeds it trials.
 
         ``options`` go to the Campaign (``checkpoint``, ``keep``, ``stream``, ...).
         """
+        from masilc.running.campaign import Campaign   # not at import: check reads design_for (0.11 s saved)
+
         sc = self.scenario
         return Campaign(self.problem, law=self.law, delta=sc.delta, repeats=sc.repeats,
                         iterations=self.iterations, tolerance=sc.tolerance if stop_at_tolerance else None,
