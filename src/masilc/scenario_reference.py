@@ -94,10 +94,11 @@ FIELDS: dict[str, tuple] = {
     "safety.error_limit": ("number > 0", "none", "Stop learning when the measured max |e| exceeds it."),
     # [law]
     "law": ("table", "the paper's law", "The learning law and its parameters (masilc.laws.spec)."),
-    "law.kind": ('"paper" | "p-type" | "pd-type" | "gradient" | "norm-optimal" | "constrained" | "momentum" | "auto"',
+    "law.kind": ('"paper" | "p-type" | "pd-type" | "gradient" | "norm-optimal" | "constrained" | "momentum" | "max-norm" | "auto"',
                  '"paper"', "The law: the paper's (eq. 3.14 at gain 1), model-free P/PD-type, gradient or "
                             "norm-optimal on the identified G_j, a projected (constrained) or heavy-ball (momentum) "
-                            "law around a base law, or auto (law and gain chosen from the identified data)."),
+                            "law around a base law, max-norm (each update minimises the predicted max |e| within the limit, "
+                            "an LP on G_j), or auto (law and gain chosen from the identified data)."),
     "law.gain": ("number > 0", "1", "gamma: the gain of the linear law (or of the base law)."),
     "law.schedule": ('"constant" | "decreasing" | list of K numbers >= 0', '"constant"',
                      "Gain schedule: gamma_k = gamma, gamma / (1 + k/k0)^power, or gamma times the k-th value."),

@@ -9,7 +9,8 @@ norm-optimal), :mod:`~masilc.laws.constrained` (projection onto the input
 limit), :mod:`~masilc.laws.momentum` (heavy-ball acceleration),
 :mod:`~masilc.laws.polynomial` (step sizes from the spectrum of P),
 :mod:`~masilc.laws.averaged` (iterate averaging under noise),
-:mod:`~masilc.laws.gated` (the noise-aware first step) and
+:mod:`~masilc.laws.gated` (the noise-aware first step),
+:mod:`~masilc.laws.maxnorm` (each update minimises the predicted max_t |e|, an LP) and
 :mod:`~masilc.laws.adaptive` (a model refined from every trial).
 Choosing among them (``recommend`` and the law ``auto``) is the layer
 above, :mod:`masilc.tuning`; no module here imports it.
@@ -32,6 +33,7 @@ _LAZY = {
     "masilc.laws.averaged": ("AveragedLaw",),
     "masilc.laws.gated": ("GatedLaw",),
     "masilc.laws.adaptive": ("AdaptiveLaw",),
+    "masilc.laws.maxnorm": ("MaxNormLaw",),
 }
 _WHERE = {name: module for module, names in _LAZY.items() for name in names}
 _SUBMODULES = ("base", "linear", "spec", *(m.rsplit(".", 1)[1] for m in _LAZY))
@@ -41,6 +43,7 @@ if TYPE_CHECKING:
     from masilc.laws.averaged import AveragedLaw
     from masilc.laws.constrained import ConstrainedLaw
     from masilc.laws.gated import GatedLaw
+    from masilc.laws.maxnorm import MaxNormLaw
     from masilc.laws.momentum import MomentumLaw
     from masilc.laws.optimal import GradientLaw, NormOptimalLaw
     from masilc.laws.pd import PDTypeLaw, PTypeLaw
@@ -52,4 +55,5 @@ __getattr__, __dir__ = lazy_names(__name__, _WHERE, _SUBMODULES)
 
 __all__ = ["Law", "Schedule", "available_laws", "law_class", "law_from_dict", "make_law", "register_law",
            "ReciprocalIOCPLaw", "PTypeLaw", "PDTypeLaw", "GradientLaw", "NormOptimalLaw", "ConstrainedLaw",
-           "MomentumLaw", "PolynomialLaw", "AveragedLaw", "GatedLaw", "AdaptiveLaw"]
+           "MomentumLaw", "PolynomialLaw", "AveragedLaw", "GatedLaw", "AdaptiveLaw",
+           "MaxNormLaw"]

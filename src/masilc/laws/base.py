@@ -66,6 +66,7 @@ BUILTIN_LAWS = {
     "gated": "masilc.laws.gated",
     "auto": "masilc.tuning.auto_law",   # the law that chooses a law: the tuning layer above laws/
     "adaptive": "masilc.laws.adaptive",
+    "max-norm": "masilc.laws.maxnorm",
 }
 
 

@@ -4,16 +4,16 @@
 
     [law]
     kind = "paper"         # paper | p-type | pd-type | gradient | norm-optimal | constrained | momentum | polynomial
-                           # | averaged | gated | auto
+                           # | averaged | gated | max-norm | auto
     gain = 1.0             # γ > 0 (paper, p-type, pd-type, gradient, norm-optimal)
     schedule = "constant"  # "constant" | "decreasing" | [K numbers >= 0], one per learning update
     k0 = 30.0              # decreasing: γ_k = γ / (1 + k/k0)^power
     power = 1.0
-    weight = 0.01          # norm-optimal: r >= 0
+    weight = 0.01          # norm-optimal: r >= 0; max-norm: r >= 0 of the l1 term (default 1e-4)
     filter_pole = 0.0      # p-type, pd-type: zero-phase Q-filter pole in [0, 1)
     d_gain = 0.5           # pd-type: D gain relative to the P gain
     base = "norm-optimal"  # constrained, momentum, polynomial, averaged, gated: the inner law (its keys here)
-    limit = 20.0           # constrained, auto: input limit U (default: [safety] input_limit)
+    limit = 20.0           # constrained, max-norm, auto: input limit U (default: [safety] input_limit)
     momentum = 0.3         # momentum: μ in [0, 1)
     max_period = 12        # polynomial: longest period (trials) of steps 1/λ_i(P); beyond it Chebyshev nodes
     cluster = 1e-3         # polynomial: eigenvalues of P closer than cluster·ρ(P) share a step
@@ -51,6 +51,7 @@ LAW_KEYS = {
     "polynomial": {"base", "max_period", "cluster"},
     "averaged": {"base", "start", "final"},
     "gated": {"base", "level", "noise_std"},
+    "max-norm": _LINEAR | {"weight", "limit"},
     "auto": {"tolerance", "limit", "families"},
 }
 _WRAPPERS = {"constrained", "momentum", "polynomial", "averaged", "gated"}
@@ -167,6 +168,8 @@ def _linear(kind, table, iterations, error, number) -> Law:
         if a >= 1:
             raise error("law.filter_pole", f"must be in [0, 1), got {a}")
         params["filter_pole"] = a
+    if "limit" in table and "limit" in LAW_KEYS[kind]:
+        params["limit"] = number(table["limit"], "law.limit", positive=True)
     params["schedule"] = _schedule(table, iterations, error, number)
     return _make(kind, error, **params)
 
