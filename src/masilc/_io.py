@@ -7,6 +7,8 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
+from masilc import _locks
+
 
 def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
     """Write ``path`` by calling ``write(fileobj)`` on a temporary file, then renaming it.
@@ -21,9 +23,7 @@ def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # as an ordinary open() would create it
+        os.chmod(tmp, 0o666 & ~_umask())  # as an ordinary open() would create it
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -34,27 +34,55 @@ def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
     return path
 
 
+def _umask() -> int:
+    """The process's umask (read by setting it and putting it back)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
 # -- result sets ---------------------------------------------------------------------------------
 
 MANIFEST = ".masilc-results.json"
-_RENAME_EXCHANGE = 2
+_RENAME_EXCHANGE = 2     # Linux renameat2 flag
+_RENAME_SWAP = 2         # macOS renamex_np flag
+#: Whether :meth:`ResultSet.publish` may swap the old and the new set in one call
+#: (Linux ``renameat2``, macOS ``renamex_np``); the tests set it to False to run the fallback.
+EXCHANGE = True
 
 
 def _exchange(a: Path, b: Path) -> bool:
-    """Swap two paths atomically (Linux ``renameat2(RENAME_EXCHANGE)``); False if not supported."""
+    """Swap two paths atomically; False where the OS or the file system cannot.
+
+    Linux: ``renameat2(RENAME_EXCHANGE)`` (3.15+; not on every file system).
+    macOS: ``renamex_np(RENAME_SWAP)`` (10.12+; APFS and HFS+).  Elsewhere
+    (Windows) False, and :meth:`ResultSet.publish` renames in two steps.
+    """
+    import sys
+
+    if not EXCHANGE or not (sys.platform.startswith("linux") or sys.platform == "darwin"):
+        return False
     try:
         import ctypes
 
         libc = ctypes.CDLL(None, use_errno=True)
-        fn = libc.renameat2
-    except (OSError, AttributeError):
+        if sys.platform == "darwin":
+            fn = libc.renamex_np
+            fn.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint]
+            call = lambda: fn(os.fsencode(a), os.fsencode(b), _RENAME_SWAP)   # noqa: E731
+        else:
+            fn = libc.renameat2
+            fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+            at_fdcwd = -100
+            call = lambda: fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE)  # noqa: E731
+    except (OSError, AttributeError, TypeError):
         return False
-    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
-    at_fdcwd = -100
-    if fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+    if call() == 0:
         return True
     err = ctypes.get_errno()
-    if err in (38, 22, 95):  # ENOSYS, EINVAL, EOPNOTSUPP: this file system cannot exchange
+    import errno
+
+    if err in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP, errno.ENOTSUP):  # this file system cannot swap
         return False
     raise OSError(err, os.strerror(err), str(b))
 
@@ -74,7 +102,9 @@ class ResultSet:
     is writing; a staging folder left by a killed run is removed).  On
     :meth:`publish` the staging folder becomes the target with one rename, or,
     if the target exists, with one atomic exchange (``renameat2``) followed
-    by removing the old set.  On any error, Ctrl-C or SIGTERM before that,
+    by removing the old set (where no exchange exists, as on Windows or some
+    file systems, the old set is renamed aside first: for a moment the
+    target is missing, never half-written).  On any error, Ctrl-C or SIGTERM before that,
     the staging folder is removed and the target is as it was.
 
     The target must be new, an empty folder, or a folder of masilc results
@@ -92,7 +122,7 @@ class ResultSet:
         self.target = Path(target)
         self.option = option
         self.staging = self.target.parent / f".{self.target.name}.masilc-partial"
-        self._lock_fd: int | None = None
+        self._lock: _locks.FileLockHeld | None = None
         self.files: list[str] = []
 
     # -- claiming ------------------------------------------------------------
@@ -124,53 +154,72 @@ class ResultSet:
 
     def claim(self) -> "ResultSet":
         """Check the target and take the staging folder (before any computation)."""
-        import fcntl
-
         self._check_target()
+        if not _locks.FLOCK:
+            return self._claim_beside()
         for _ in range(3):
             try:
                 fresh = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".claim", dir=self.target.parent))
-                fd = os.open(fresh / ".lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+                os.chmod(fresh, 0o777 & ~_umask())     # the folder published: as mkdir would make it
+                lock = _locks.try_lock(fresh / ".lock", blocking=True)
             except OSError as exc:
                 raise self._error(f"cannot write beside it in {self.target.parent} ({exc.strerror})") from None
-            fcntl.flock(fd, fcntl.LOCK_EX)
+            assert lock is not None
             try:
                 os.rename(fresh, self.staging)        # fails if another staging folder is there
             except OSError:
-                os.close(fd)
+                lock.release()
                 _remove_tree(fresh)
                 if self._stale():
                     continue
                 raise self._error("another masilc run is writing this folder; wait for it or pick another "
                                   "--out") from None
-            self._lock_fd = fd
+            self._lock = lock
             return self
         raise self._error("cannot take the staging folder beside it")
 
+    def _claim_beside(self) -> "ResultSet":
+        """Without ``flock`` (Windows): the lock is a file beside the staging folder, ``.NAME.masilc-lock``.
+
+        A folder holding an open file cannot be renamed there, so the lock
+        cannot live inside the staging folder; a staging folder found while
+        the lock is free was left by a run that is gone, and is removed.
+        """
+        try:
+            lock = _locks.try_lock(self.target.parent / f".{self.target.name}.masilc-lock")
+        except OSError as exc:
+            raise self._error(f"cannot write beside it in {self.target.parent} ({exc.strerror})") from None
+        if lock is None:
+            raise self._error("another masilc run is writing this folder; wait for it or pick another --out")
+        try:
+            if self.staging.exists() or self.staging.is_symlink():
+                _remove_tree(self.staging)
+            self.staging.mkdir()
+        except OSError as exc:
+            lock.release(remove=True)
+            raise self._error(f"cannot write beside it in {self.target.parent} ({exc.strerror})") from None
+        self._lock = lock
+        return self
+
     def _stale(self) -> bool:
         """Remove a staging folder whose run is gone (its lock is free); True if removed."""
-        import fcntl
-
-        try:
-            fd = os.open(self.staging / ".lock", os.O_RDWR | getattr(os, "O_CLOEXEC", 0))
-        except FileNotFoundError:
+        if not (self.staging / ".lock").exists():
             _remove_tree(self.staging) if self.staging.exists() else None
             return True
+        try:
+            lock = _locks.try_lock(self.staging / ".lock")
         except OSError:
             return False
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
+        if lock is None:
             return False
         _remove_tree(self.staging)
-        os.close(fd)
+        lock.release()
         return True
 
     # -- writing ---------------------------------------------------------------
     def path(self, name: str) -> Path:
         """Where to write the file ``name`` of the set (inside the staging folder)."""
-        if self._lock_fd is None:
+        if self._lock is None:
             raise self._error("the result set is not claimed")
         return self.staging / name
 
@@ -224,14 +273,14 @@ class ResultSet:
 
     def release(self) -> None:
         """Drop the staging folder (if still there) and the lock."""
-        if self._lock_fd is not None:
+        if self._lock is not None:
             if self.staging.exists():
                 _remove_tree(self.staging)
-            os.close(self._lock_fd)
-            self._lock_fd = None
+            self._lock.release(remove=not _locks.FLOCK)   # the lock file beside the target goes too
+            self._lock = None
 
     def __enter__(self) -> "ResultSet":
-        if self._lock_fd is None:
+        if self._lock is None:
             self.claim()
         return self
 

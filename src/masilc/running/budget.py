@@ -16,7 +16,10 @@ better go on.
 from __future__ import annotations
 
 import os
-import resource
+try:
+    import resource
+except ImportError:  # Windows: no rlimits
+    resource = None
 from dataclasses import dataclass, field
 
 from masilc.errors import MasilcError
@@ -204,6 +207,9 @@ def estimate_scenario(M: int, N: int, groups: list[int]) -> Estimate:
 
 
 def _meminfo_available() -> int | None:
+    """Available RAM: Linux's MemAvailable, else the OS's figure (:func:`_os_available`)."""
+    if not os.path.exists("/proc/meminfo"):
+        return _os_available()
     try:
         with open("/proc/meminfo", encoding="ascii") as fh:
             for line in fh:
@@ -214,7 +220,35 @@ def _meminfo_available() -> int | None:
     return None
 
 
+def _os_available() -> int | None:
+    """Free RAM where there is no /proc: ``sysconf`` (the BSDs, some macOS builds) or
+    ``GlobalMemoryStatusEx`` (Windows); None if the OS tells nothing (the budget is then not checked)."""
+    import sys
+
+    if sys.platform == "win32":
+        import ctypes
+
+        class _Status(ctypes.Structure):
+            _fields_ = [("dwLength", ctypes.c_ulong), ("dwMemoryLoad", ctypes.c_ulong),
+                        ("ullTotalPhys", ctypes.c_ulonglong), ("ullAvailPhys", ctypes.c_ulonglong),
+                        ("ullTotalPageFile", ctypes.c_ulonglong), ("ullAvailPageFile", ctypes.c_ulonglong),
+                        ("ullTotalVirtual", ctypes.c_ulonglong), ("ullAvailVirtual", ctypes.c_ulonglong),
+                        ("ullAvailExtendedVirtual", ctypes.c_ulonglong)]
+
+        status = _Status()
+        status.dwLength = ctypes.sizeof(_Status)
+        if ctypes.windll.kernel32.GlobalMemoryStatusEx(ctypes.byref(status)):  # type: ignore[attr-defined]
+            return int(status.ullAvailPhys)
+        return None
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def _address_space_left() -> int | None:
+    if resource is None:
+        return None
     soft, _ = resource.getrlimit(resource.RLIMIT_AS)
     if soft == resource.RLIM_INFINITY:
         return None

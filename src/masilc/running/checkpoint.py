@@ -5,7 +5,8 @@ A checkpoint is a folder::
     setup.masilc           the problem and the settings, written once
     trial_000000.masilc    the measured outputs of each recorded trial
     ...
-    .lock                  held (``flock``) by the process that uses the folder
+    .lock                  held by the process that uses the folder (masilc._locks: flock, or
+                           filelock where there is no flock)
 
 Every file is *sealed*: ``MAGIC + run id + payload + sha256``, where the
 payload is an ``.npy``/``.npz`` image and the digest covers all that comes
@@ -28,17 +29,16 @@ is a :class:`~masilc.errors.MasilcError` naming the file.
 
 from __future__ import annotations
 
-import fcntl
 import hashlib
 import io
 import json
-import os
 import uuid
 from pathlib import Path
 
 import numpy as np
 
 from masilc._io import atomic_write
+from masilc._locks import FileLockHeld, try_lock
 from masilc.errors import MasilcError
 
 __all__ = ["CheckpointFolder", "CheckpointError", "FORMAT"]
@@ -129,9 +129,9 @@ class CheckpointFolder:
         sha256 (hex) of the setup file: the problem and the settings.
     """
 
-    def __init__(self, folder: Path, lock_fd: int, meta: dict, arrays: dict, fingerprint: str):
+    def __init__(self, folder: Path, lock_fd: FileLockHeld, meta: dict, arrays: dict, fingerprint: str):
         self.folder = folder
-        self._lock_fd: int | None = lock_fd
+        self._lock_fd: FileLockHeld | None = lock_fd
         self.meta = meta
         self.arrays = arrays
         self.run_id = meta["run_id"]
@@ -139,18 +139,15 @@ class CheckpointFolder:
 
     # -- opening ---------------------------------------------------------
     @staticmethod
-    def _lock(folder: Path) -> int:
+    def _lock(folder: Path) -> FileLockHeld:
         try:
-            fd = os.open(folder / LOCK, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            lock = try_lock(folder / LOCK)
         except OSError as exc:
             raise CheckpointError(f"{folder / LOCK}: cannot create the lock file ({exc.strerror})") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
+        if lock is None:
             raise CheckpointError(f"{folder}: checkpoint folder is in use by another campaign "
-                                  "(close it, or wait until it is done)") from None
-        return fd
+                                  "(close it, or wait until it is done)")
+        return lock
 
     @staticmethod
     def _clean_temporaries(folder: Path) -> None:
@@ -186,7 +183,7 @@ class CheckpointFolder:
             data = _seal(meta["run_id"], SETUP, payload)
             _write(folder / SETUP, data)
         except BaseException:
-            os.close(fd)
+            fd.release()
             raise
         return cls(folder, fd, meta, dict(arrays), hashlib.sha256(data).hexdigest())
 
@@ -214,7 +211,7 @@ class CheckpointFolder:
                 raise CheckpointError(f"{path}: not a masilc campaign setup of version {VERSION}")
             fingerprint = hashlib.sha256(path.read_bytes()).hexdigest()
         except BaseException:
-            os.close(fd)
+            fd.release()
             raise
         return cls(folder, fd, meta, arrays, fingerprint)
 
@@ -260,7 +257,7 @@ class CheckpointFolder:
     def close(self) -> None:
         """Release the folder's lock (the files stay)."""
         if self._lock_fd is not None:
-            os.close(self._lock_fd)
+            self._lock_fd.release()
             self._lock_fd = None
 
     def __del__(self):
