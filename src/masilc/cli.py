@@ -18,7 +18,7 @@ from masilc import __version__
 from masilc._text import printable
 from masilc.errors import AssumptionError, ConvergenceWarning, MasilcError
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -62,7 +62,8 @@ def _say(kind: str, message) -> None:
     print(f"masilc: {kind}: {printable(message, 500)}", file=sys.stderr)
 
 
-def _build_parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of the ``masilc`` command, with every subcommand (the CLI reference is generated from it)."""
     p = _Parser(prog="masilc", description="Distributed data-driven ILC of multi-agent systems "
                                            "with unknown input-output coupled parameters.")
     p.add_argument("--version", action="version", version=f"masilc {__version__}")
@@ -132,16 +133,42 @@ def _build_parser() -> argparse.ArgumentParser:
                         description="Run the paper's three examples from the shipped scenarios and write "
                                     "Figures 2-10 and report.md into DIR.")
     rp.add_argument("--out", required=True, metavar="DIR")
+
+    sub.add_parser("scenarios", help="list the shipped scenarios, one line each",
+                   description="List the scenario files shipped with masilc (usable by name wherever a "
+                               "SCENARIO is asked for), each with its description.")
     return p
 
 
+_build_parser = build_parser
+
+
 def _scenario_path(arg: str) -> Path:
-    from masilc.scenario import builtin_scenario_path, builtin_scenarios
+    """A scenario file, or the shipped scenario of that name; a name that is neither gets a suggestion."""
+    from masilc.scenario import ScenarioError, builtin_scenario_path, builtin_scenarios
 
     path = Path(arg)
-    if not path.exists() and arg in builtin_scenarios():
+    if path.exists() or path.is_symlink():
+        return path
+    shipped = builtin_scenarios()
+    if arg in shipped:
         return builtin_scenario_path(arg)
-    return path
+    import difflib
+
+    close = difflib.get_close_matches(path.stem if path.suffix == ".toml" else arg, shipped, n=2, cutoff=0.6)
+    hint = f"; did you mean {' or '.join(close)}?" if close else ""
+    raise ScenarioError(f"{arg}: no such file, and no shipped scenario of that name{hint} "
+                        "(masilc scenarios lists them)")
+
+
+def _cmd_scenarios(args) -> int:
+    from masilc.scenario import builtin_scenario_descriptions
+
+    shipped = builtin_scenario_descriptions()
+    width = max(map(len, shipped))
+    for name, text in shipped.items():
+        print(f"{name:<{width}}  {printable(text, 200)}")
+    return 0
 
 
 def _progress(total: int, desc: str):
@@ -254,8 +281,7 @@ def _cmd_check(args) -> int:
     rho, srad = topo.rho, topo.spectral_radius
     print(f"scenario: {scenario.name} ({printable(scenario.source)})")
     print(f"agents M = {scenario.n_agents}, horizon N = {scenario.horizon}, iterations K = {scenario.iterations}")
-    noise = scenario.noise.params()
-    print("noise: " + ", ".join(f"{k} = {v}" for k, v in noise.items()) + f", seed = {scenario.seed}")
+    print(f"noise: {_noise_text(scenario)}")
     from masilc.experiment import design_for
 
     design = design_for(scenario.law, scenario.identification)
@@ -291,6 +317,17 @@ def _cmd_check(args) -> int:
     return 0
 
 
+def _noise_text(scenario) -> str:
+    """The noise model in words: "none", or its kind and figures with the seed ("drawn afresh" without one)."""
+    params = dict(scenario.noise.params())
+    kind = params.pop("kind")
+    if kind == "none":
+        return "none"
+    figures = ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}" for k, v in params.items())
+    seed = f"seed {scenario.seed}" if scenario.seed is not None else "no seed (drawn afresh at every run)"
+    return f"{kind}, {figures}, {seed}" if figures else f"{kind}, {seed}"
+
+
 def _print_prediction(scenario) -> None:
     """Noise-free identification of the simulated agents, then the law's analysis and forecast."""
     from masilc.tuning.prediction import prediction_lines
@@ -311,7 +348,9 @@ def _print_auto_identification(scenario) -> None:
 
     ident = run_design(scenario.identification.design, scenario.plant(), scenario.u0)
     d = ident.details
-    print(f"identification auto (on the simulated agents, noise seed {scenario.seed}): {d['design']}, "
+    seed = "no noise" if scenario.noise.params()["kind"] == "none" else \
+        f"noise seed {scenario.seed}" if scenario.seed is not None else "noise drawn afresh"
+    print(f"identification auto (on the simulated agents, {seed}): {d['design']}, "
           f"{ident.trials} plant trials instead of {scenario.horizon + 1}, band w = {d['bandwidth']}, "
           f"online refinement: {d['refine']}")
     print(f"  why: {d['reason']}")
@@ -459,17 +498,18 @@ def main(argv: list[str] | None = None) -> int:
     previous_hook = sys.unraisablehook
     sys.unraisablehook = _quiet_unraisable(previous_hook)
     try:
-        parser = _build_parser()
+        parser = build_parser()
         try:
             args = parser.parse_args(argv)
         except SystemExit as exc:  # --help, --version, or argparse's one-line error
             return exc.code if isinstance(exc.code, int) else 2
         if args.command is None:
-            _say("error", "a command is required: run, check, compare, robustness, sweep or reproduce (see masilc --help)")
+            _say("error", "a command is required: run, check, compare, robustness, sweep, reproduce or scenarios "
+                          "(see masilc --help)")
             return 2
         handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce,
                    "compare": _cmd_compare, "sweep": _cmd_sweep,
-                   "robustness": _cmd_robustness}[args.command]
+                   "robustness": _cmd_robustness, "scenarios": _cmd_scenarios}[args.command]
         return handler(args)
     except BaseException as exc:
         if _signalled:   # a library may turn the interrupt into an error of its own: the cause is the signal

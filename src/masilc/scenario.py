@@ -43,7 +43,8 @@ from masilc.scenario_faults import FaultSpec, parse_faults
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "builtin_scenarios", "builtin_scenario_path"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "builtin_scenarios", "builtin_scenario_path",
+           "builtin_scenario_descriptions"]
 
 _TOP = {"name", "description", "horizon", "iterations", "tolerance", "reference", "topology", "agents",
         "noise", "identification", "safety", "faults", "law"}
@@ -61,7 +62,7 @@ class ScenarioError(MasilcError):
     """A scenario file is malformed; the message names the file and the field."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Scenario:
     """A validated scenario: agents, graph, task, noise and identification settings.
 
@@ -117,6 +118,27 @@ class Scenario:
     def n_agents(self) -> int:
         return len(self.agents)
 
+    def __repr__(self) -> str:
+        return (f"<Scenario {self.name!r}: M = {self.n_agents}, N = {self.horizon}, K = {self.iterations}, "
+                f"law {getattr(self.law, 'name', 'paper')}, noise {self.noise.params()['kind']}>")
+
+    def _repr_html_(self) -> str:
+        from masilc._html import html_table
+
+        design = self.identification.design if self.identification is not None else None
+        rows: list[tuple[str, object]] = [
+            ("description", self.description or "-"),
+            ("agents M, horizon N, iterations K", f"{self.n_agents}, {self.horizon}, {self.iterations}"),
+            ("noise", ", ".join(f"{k} {v}" for k, v in self.noise.params().items())),
+            ("identification", "-" if design is None else f"{design.method}, "
+                                                           f"{design.n_trials(self.horizon)} plant trials"),
+            ("law", self.law.describe() if hasattr(self.law, "describe") else "paper"),
+            ("tolerance", self.tolerance),
+            ("faults", "none" if self.faults is None else "yes ([faults] table)"),
+            ("source", self.source),
+        ]
+        return html_table(f"masilc Scenario {self.name}", rows)
+
     def plant(self, seed: int | None = None) -> MultiAgentSystem:
         """The simulated plant; ``seed`` overrides the file's noise seed.
 
@@ -139,6 +161,16 @@ def builtin_scenarios() -> list[str]:
     """Names of the scenario files shipped with masilc."""
     return sorted(p.name[:-5] for p in resources.files("masilc").joinpath("scenarios").iterdir()
                   if p.name.endswith(".toml"))
+
+
+def builtin_scenario_descriptions() -> dict[str, str]:
+    """``name -> description`` of every shipped scenario (its ``description`` key, else its ``name``)."""
+    out = {}
+    for name in builtin_scenarios():
+        with open(builtin_scenario_path(name), "rb") as fh:
+            data = tomllib.load(fh)
+        out[name] = str(data.get("description") or data.get("name") or name)
+    return out
 
 
 def builtin_scenario_path(name: str) -> Path:
@@ -182,7 +214,9 @@ def _read_text(path: Path) -> str:
     """
     rule = f"a scenario is a regular TOML file of at most {MAX_SCENARIO_BYTES // 2**20} MiB"
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        # O_NONBLOCK and O_CLOEXEC are POSIX, O_BINARY Windows: each where it exists
+        flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_BINARY", 0)
+        fd = os.open(path, flags)
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such file") from None
     except OSError as exc:

@@ -216,7 +216,8 @@ class Law:
 
     def describe(self) -> str:
         """One line: the kind and its parameters."""
-        params = ", ".join(f"{k} = {_short(v)}" for k, v in self.to_dict().items() if k != "kind")
+        params = ", ".join(f"{k} = {_short(v)}" for k, v in self.to_dict().items()
+                           if k != "kind" and v is not None)     # None: not set, the default applies
         return self.name + (f" ({params})" if params else "")
 
     # -- serialisation ---------------------------------------------------
@@ -254,10 +255,21 @@ class Law:
 
 
 def _short(value) -> str:
+    """A parameter as a reader writes it: names joined with /, long number lists as a count and range."""
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{k}: {_short(v)}" for k, v in value.items()) + "}"
-    if isinstance(value, list) and len(value) > 4:
-        return f"[{len(value)} values]"
+        inner = ", ".join(_short(v) if k == "values" else f"{k} {_short(v)}" for k, v in value.items()
+                          if k != "kind" and v is not None)
+        head = str(value.get("kind", ""))
+        return f"{head} ({inner})" if head and inner else head or inner
+    if isinstance(value, (list, tuple)):
+        if all(isinstance(v, str) for v in value):
+            return " / ".join(value) if value else "none"
+        if len(value) > 4:
+            nums = [float(v) for v in value]
+            return f"{len(value)} values in [{min(nums):.4g}, {max(nums):.4g}]"
+        return ", ".join(_short(v) for v in value)
+    if isinstance(value, bool):
+        return "yes" if value else "no"
     if isinstance(value, float):
         return f"{value:.4g}"
     return str(value)
