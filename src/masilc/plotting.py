@@ -1,15 +1,22 @@
-"""All of masilc's figures (matplotlib, no pyplot state; PNG files written atomically)."""
+"""All of masilc's figures (matplotlib, no pyplot state; PNG files written atomically).
+
+Each ``plot_*`` function writes a PNG and returns its path when given a
+``path``; without one (``path=None``) it returns the matplotlib
+:class:`~matplotlib.figure.Figure`, which a notebook shows inline.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from masilc._io import atomic_write
-from masilc.running.history import History
+
+if TYPE_CHECKING:   # only read: the figures take any object with History's attributes
+    from masilc.running.history import History
 
 __all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_identified_iocp", "plot_cost_curves",
            "save_figure"]
@@ -18,6 +25,11 @@ __all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_iden
 def save_figure(fig: Figure, path) -> Path:
     """Save ``fig`` as PNG at ``path`` atomically."""
     return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=120, bbox_inches="tight"))
+
+
+def _finish(fig: Figure, path) -> Path | Figure:
+    """The PNG's path when ``path`` is given, else the figure itself."""
+    return fig if path is None else save_figure(fig, path)
 
 
 #: Up to this many agents every agent gets a line and a legend entry; above
@@ -38,8 +50,8 @@ def _spread(ax, x, values, label: str, color="C0"):
     ax.plot(x, values[worst], color=color, ls=":", label=f"{label}: worst, {_agent_label(worst)}")
 
 
-def plot_tracking_error(history: History, path, *, title: str = "Tracking error of each agent",
-                        log: bool = True) -> Path:
+def plot_tracking_error(history: History, path=None, *, title: str = "Tracking error of each agent",
+                        log: bool = True) -> Path | Figure:
     """max_t |e_{j,k}(t)| against iteration k for each agent (Figures 2, 6, 9).
 
     Measured errors are solid; noise-free errors, when the plant gives them, dashed.
@@ -65,10 +77,11 @@ def plot_tracking_error(history: History, path, *, title: str = "Tracking error 
     ax.set_title(title + (" (dashed: noise-free)" if true is not None and not np.array_equal(true, history.error_max) else ""))
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    return save_figure(fig, path)
+    return _finish(fig, path)
 
 
-def plot_outputs(history: History, iterations: Sequence[int], path, *, title: str = "Outputs of the agents") -> Path:
+def plot_outputs(history: History, iterations: Sequence[int], path=None, *,
+                 title: str = "Outputs of the agents") -> Path | Figure:
     """Measured outputs of every agent against y_d at the given iterations (Figures 3, 7, 10)."""
     kept = [int(k) for k in getattr(history, "kept_iterations", range(history.outputs.shape[0]))]
     pos = {k: i for i, k in enumerate(kept)}   # a keep policy may hold the signals of some iterations only
@@ -89,11 +102,11 @@ def plot_outputs(history: History, iterations: Sequence[int], path, *, title: st
         ax.set_ylabel("y")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize="small")
-    return save_figure(fig, path)
+    return _finish(fig, path)
 
 
-def plot_iocp_curves(curves: Mapping[str, np.ndarray], path, *, title: str, ylabel: str,
-                     log: bool = False, references: Mapping[str, np.ndarray] | None = None) -> Path:
+def plot_iocp_curves(curves: Mapping[str, np.ndarray], path=None, *, title: str, ylabel: str,
+                     log: bool = False, references: Mapping[str, np.ndarray] | None = None) -> Path | Figure:
     """One line per labelled curve over t = 0..N-1 (Figures 4, 5, 8); optional dotted reference lines."""
     fig = Figure(figsize=(6.4, 4.0))
     ax = fig.subplots()
@@ -108,10 +121,10 @@ def plot_iocp_curves(curves: Mapping[str, np.ndarray], path, *, title: str, ylab
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    return save_figure(fig, path)
+    return _finish(fig, path)
 
 
-def plot_identified_iocp(history: History, path) -> Path:
+def plot_identified_iocp(history: History, path=None) -> Path | Figure:
     """The identified IOCPs ĝ_j(t) of every agent, with ±2 standard errors when Q > 1."""
     ident = history.identification
     fig = Figure(figsize=(6.4, 4.0))
@@ -130,10 +143,11 @@ def plot_identified_iocp(history: History, path) -> Path:
     ax.set_title(f"Identified IOCPs (Q = {ident.repeats}, {ident.trials} trials)")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    return save_figure(fig, path)
+    return _finish(fig, path)
 
 
-def plot_cost_curves(curves: Mapping[str, tuple], path, *, title: str, tolerance: float | None = None) -> Path:
+def plot_cost_curves(curves: Mapping[str, tuple], path=None, *, title: str,
+                     tolerance: float | None = None) -> Path | Figure:
     """True max|e| against cumulative plant trials, one line per law, log scale (``masilc compare``).
 
     ``curves`` maps a label to ``(trials, error_max)``: the plant trials spent
@@ -153,4 +167,4 @@ def plot_cost_curves(curves: Mapping[str, tuple], path, *, title: str, tolerance
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="small")
-    return save_figure(fig, path)
+    return _finish(fig, path)

@@ -280,7 +280,7 @@ def trials_to_tolerance(error_max, tolerance: float) -> int | None:
     return int(hit[0]) if hit.size else None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class ConvergenceAnalysis:
     """Convergence figures of a learning law on a plant (see the module doc).
 
@@ -307,6 +307,31 @@ class ConvergenceAnalysis:
     monotonic_norm: float
     warnings: tuple[str, ...] = field(default=())
     bounds: dict = field(default_factory=dict, compare=False)
+
+    def _rows(self) -> list[tuple[str, object]]:
+        def verdict(value: float, yes: str, no: str) -> str:
+            return f"{value:.4g} ({yes if value < 1 else no})"
+
+        rows: list[tuple[str, object]] = [
+            ("rho = ||I - P||_2 (paper, Theorem 2)", verdict(self.rho, "< 1: holds", ">= 1: fails")),
+            ("spectral radius of I - P", self.spectral_radius),
+            ("asymptotic rate rho(T)", verdict(self.asymptotic_rate, "converges", "does not converge")),
+            ("||T||_2", verdict(self.monotonic_norm, "monotone", "not monotone")),
+        ]
+        rows += [("warning", w) for w in self.warnings]
+        return rows
+
+    def __repr__(self) -> str:
+        return (f"<ConvergenceAnalysis: rho {self.rho:.4g}, spectral radius {self.spectral_radius:.4g}, "
+                f"rate {self.asymptotic_rate:.4g} ({'converges' if self.converges else 'does not converge'}), "
+                f"||T||_2 {self.monotonic_norm:.4g} ({'monotone' if self.monotone else 'not monotone'})"
+                + (f", {len(self.warnings)} warning{'s' if len(self.warnings) > 1 else ''}" if self.warnings else "")
+                + ">")
+
+    def _repr_html_(self) -> str:
+        from masilc._html import html_table
+
+        return html_table("masilc ConvergenceAnalysis", self._rows())
 
     @property
     def paper_condition(self) -> bool:

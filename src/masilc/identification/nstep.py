@@ -617,8 +617,9 @@ def identify(plant: Plant, u0, delta=1.0, repeats: int = 1, *, zero_tolerance: f
     ----------
     plant : Plant
         Seen only through ``run_trials``.
-    u0 : array_like
-        Base input: scalar, ``(N,)`` or ``(M, N)``.
+    u0 : array_like or ILCProblem
+        Base input: scalar, ``(N,)`` or ``(M, N)``; or the problem, whose
+        ``u0`` is then the base input (as :func:`masilc.run` uses it).
     delta : float or array_like
         δ > 0: scalar, ``(N,)`` or ``(M, N)``.
     repeats : int
@@ -636,6 +637,11 @@ def identify(plant: Plant, u0, delta=1.0, repeats: int = 1, *, zero_tolerance: f
     >>> identify(plant, u0=0.1).iocp
     array([[1., 1., 1., 1.]])
     """
+    if hasattr(u0, "u0") and hasattr(u0, "topology"):   # an ILCProblem: its base input is identified around
+        u0 = u0.u0
+    elif not isinstance(u0, (int, float, np.number, list, tuple, np.ndarray)):
+        raise MasilcError(f"u0: expected the base input (a number, N numbers or an (M, N) array) or an "
+                          f"ILCProblem, got a {type(u0).__name__}")
     plan = plan_identification(u0, delta, repeats, n_agents=plant.n_agents, horizon=plant.horizon)
     if plan.u0.shape != (plant.n_agents, plant.horizon):
         raise MasilcError(f"u0: expected shape ({plant.n_agents}, {plant.horizon}), got {plan.u0.shape}")

@@ -26,7 +26,7 @@ FORMAT = "masilc-history"
 FORMAT_VERSION = 2   # 2: with the sha256 of its arrays (running/npzfile.py)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class History:
     """Everything a run produced.  Iteration 0 is the trial with u0.
 
@@ -119,6 +119,134 @@ class History:
             return self.summary.get("true_error_max")
         e = self.true_errors
         return None if e is None else np.abs(e).max(axis=2)
+
+    # -- display ---------------------------------------------------------
+    def _headline(self) -> list[tuple[str, object]]:
+        """The figures a reader looks at first: sizes, trials, final errors, stop reason."""
+        M, N = self.error_max.shape[1], self.reference.shape[0]
+        final = float(self.error_max[-1].max())
+        true = self.true_error_max
+        rows: list[tuple[str, object]] = [
+            ("agents M, horizon N, iterations K", f"{M}, {N}, {self.iterations}"),
+            ("plant trials", f"{self.identification_trials} identification + {self.learning_trials} learning"),
+            ("final max |e| (measured)", final),
+        ]
+        if true is not None:
+            rows.append(("final max |e| (noise-free)", float(true[-1].max())))
+        law = self.metadata.get("law")
+        if isinstance(law, dict):
+            law = law.get("kind")
+        if law:
+            rows.append(("law", str(law)))
+        if self.analysis is not None:
+            rows.append(("asymptotic rate, ||T||_2", f"{self.analysis.asymptotic_rate:.4g}, "
+                                                      f"{self.analysis.monotonic_norm:.4g}"))
+        rows.append(("stop", str(self.metadata.get("stop_reason", "-"))))
+        return rows
+
+    def __repr__(self) -> str:
+        from masilc._html import figure
+
+        M, N = self.error_max.shape[1], self.reference.shape[0]
+        true = self.true_error_max
+        noise_free = "" if true is None else f" (noise-free {figure(float(true[-1].max()))})"
+        name = self.metadata.get("scenario") or self.metadata.get("name")
+        return (f"<History{' ' + repr(name) if name else ''}: M = {M}, N = {N}, K = {self.iterations}; "
+                f"{self.identification_trials} identification + {self.learning_trials} learning trials; "
+                f"final max|e| {figure(float(self.error_max[-1].max()))}{noise_free}; "
+                f"stop {self.metadata.get('stop_reason', '-')}>")
+
+    def _repr_html_(self) -> str:
+        from masilc._html import html_table
+
+        name = self.metadata.get("scenario") or self.metadata.get("name") or ""
+        return html_table(f"masilc History {name}".strip(), self._headline())
+
+    def plot(self, kind: str = "error", *, iterations=None, log: bool = True):
+        """A matplotlib Figure of this run (shown inline in a notebook).
+
+        Parameters
+        ----------
+        kind : {"error", "outputs", "iocp"}
+            ``"error"``: max_t |e_{j,k}(t)| against k per agent (noise-free
+            dashed); ``"outputs"``: y_{j,k}(t) against y_d(t) at ``iterations``
+            (default: 0 and the last kept); ``"iocp"``: the identified ĝ_j(t)
+            with ±2 standard errors.
+        iterations : sequence of int, optional
+            For ``"outputs"``.
+        log : bool
+            For ``"error"``: log scale.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        # imported here: matplotlib costs ~0.3 s at start-up, and History is read by commands that draw nothing
+        from masilc import plotting
+
+        if kind == "error":
+            return plotting.plot_tracking_error(self, log=log)
+        if kind == "outputs":
+            kept = self.kept_iterations
+            its = [int(kept[0]), int(kept[-1])] if iterations is None else [int(k) for k in iterations]
+            return plotting.plot_outputs(self, its)
+        if kind == "iocp":
+            if self.identification.iocp is None:
+                raise MasilcError("plot: kind 'iocp' needs an identification; this run identified nothing")
+            return plotting.plot_identified_iocp(self)
+        raise MasilcError(f"plot: kind must be 'error', 'outputs' or 'iocp', got {kind!r}")
+
+    # -- tables ----------------------------------------------------------
+    def to_dataframe(self):
+        """A tidy table: one row per (iteration k, agent j), with the measured and noise-free max |e|.
+
+        Columns ``iteration``, ``agent`` (1-based), ``error_max`` and, when the
+        plant gave noise-free outputs, ``true_error_max``; (K+1)·M rows.
+        Needs pandas (``pip install 'masilc[tables]'``).
+
+        Returns
+        -------
+        pandas.DataFrame
+        """
+        pd = _optional("pandas", "to_dataframe")
+        emax = self.error_max
+        kk, M = emax.shape
+        data = {"iteration": np.repeat(np.arange(kk), M), "agent": np.tile(np.arange(1, M + 1), kk),
+                "error_max": emax.reshape(-1)}
+        true = self.true_error_max
+        if true is not None:
+            data["true_error_max"] = np.asarray(true).reshape(-1)
+        return pd.DataFrame(data)
+
+    def to_xarray(self):
+        """The signals as an :class:`xarray.Dataset` with dimensions (iteration, agent, t).
+
+        Variables ``input`` u, ``output`` y (measured), ``true_output`` (if
+        any), ``error`` e = y_d − y, ``consensus`` ξ on the kept iterations;
+        ``reference`` y_d over t; ``error_max`` (and ``true_error_max``) over
+        every iteration (dimension ``k``).  Coordinates: ``iteration`` (the
+        kept k), ``k`` = 0..K, ``agent`` = 1..M, ``t`` = 1..N (outputs; input
+        u(t) is stored at t − 1, as in eq. 2.1).  Needs xarray
+        (``pip install 'masilc[tables]'``).
+
+        Returns
+        -------
+        xarray.Dataset
+        """
+        xr = _optional("xarray", "to_xarray")
+        kk, M, N = self.inputs.shape
+        dims = ("iteration", "agent", "t")
+        data = {"input": (dims, np.asarray(self.inputs)), "output": (dims, np.asarray(self.outputs)),
+                "error": (dims, np.asarray(self.errors)), "consensus": (dims, np.asarray(self.consensus)),
+                "reference": (("t",), self.reference), "error_max": (("k", "agent"), self.error_max)}
+        if self.true_outputs is not None:
+            data["true_output"] = (dims, np.asarray(self.true_outputs))
+        if self.true_error_max is not None:
+            data["true_error_max"] = (("k", "agent"), np.asarray(self.true_error_max))
+        coords = {"iteration": self.kept_iterations, "k": np.arange(self.iterations + 1),
+                  "agent": np.arange(1, M + 1), "t": np.arange(1, N + 1)}
+        attrs = {"identification_trials": self.identification_trials, "learning_trials": self.learning_trials}
+        return xr.Dataset(data, coords=coords, attrs=attrs)
 
     # -- persistence ----------------------------------------------------
     def save(self, path) -> None:
@@ -256,6 +384,16 @@ class History:
             elif not same(a, b):
                 return False
         return True
+
+
+def _optional(module: str, method: str):
+    """Import an optional dependency or say which extra installs it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MasilcError(f"History.{method} needs {module} (pip install 'masilc[tables]')") from None
 
 
 def _check_consistent(h: History, path) -> None:

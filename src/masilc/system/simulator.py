@@ -224,6 +224,15 @@ class MultiAgentSystem:
     def n_agents(self) -> int:
         return len(self._agents)
 
+    def __repr__(self) -> str:
+        sizes = sorted({a.state_size for a in self._agents})
+        states = ", ".join(map(str, sizes))
+        noise = self.noise.params()
+        figures = ", ".join(f"{k} {v:g}" for k, v in noise.items() if k != "kind" and isinstance(v, float))
+        noise_text = noise["kind"] + (f" ({figures})" if figures else "")
+        return (f"<MultiAgentSystem: M = {self.n_agents} agents (state size{'s' if len(sizes) > 1 else ''} "
+                f"{states}), N = {self._n}, noise {noise_text}, backend {self.backend}>")
+
     @property
     def backend(self) -> str:
         """The kernel in use: "numba" or "numpy"."""
