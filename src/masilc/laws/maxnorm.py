@@ -5,7 +5,7 @@ minimise a 2-norm, whose optimum under an input limit can leave a larger
 peak than necessary.  Here agent j, from its own identified lifted matrix
 Ĝ_j (eq. 3.1) and its consensus error ξ_j (eq. 3.12), takes the input
 change that minimises the largest entry of the predicted residual, with
-its inputs kept within ±U:
+its inputs kept within ±U::
 
     Δu_j = argmin_Δ  max_t |γ_k ξ_j(t) − (Ĝ_j Δ)(t)|  +  c_j ‖Δ‖₁
            subject to  |u_j(t) + Δ(t)| <= U,
@@ -16,7 +16,7 @@ changes that reach the smallest peak (there are many), the least
 aggressive one, and keeps an ill-conditioned Ĝ_j from being inverted
 (for r·κ_∞(Ĝ_j) < 1 and no active bound the update is γ_k Ĝ_j⁻¹ ξ_j, the
 paper's law with the whole lifted matrix as gain).  With Δ = p − q,
-p, q >= 0, it is the linear programme
+p, q >= 0, it is the linear programme::
 
     minimise   s + c_j Σ (p + q)
     subject to  Ĝ_j (p − q) − s·1 <= γ_k ξ_j,   −Ĝ_j (p − q) − s·1 <= −γ_k ξ_j,
