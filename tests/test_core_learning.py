@@ -136,7 +136,7 @@ def test_uav_noise_free_follows_T_with_transient_growth(uav, helpers):
 
     plant = MultiAgentSystem([uav.agent] * 4, uav.N)
     with pytest.warns(ConvergenceWarning, match="not be monotone"):
-        h = run(plant, ILCProblem(uav.reference, uav.topology, uav.u0), iterations=60)
+        h = run(plant, ILCProblem(uav.reference, uav.topology, uav.u0), iterations=60, supervision=False)
     G = np.array([uav.G1] * 4)
     T = helpers.hand_error_map(G, 1.0 / np.einsum("jtt->jt", G), uav.topology.P)
     e = (uav.reference[None, :] - h.outputs[0]).ravel()

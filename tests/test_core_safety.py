@@ -33,7 +33,7 @@ def test_input_limit_stops_before_sending(uav, uav_problem):
     limit = 100.0
     plant, sent = recording_plant(MultiAgentSystem([uav.agent] * 4, uav.N))
     with pytest.warns(ConvergenceWarning, match="not be monotone"):
-        hist = run(plant, uav_problem, iterations=60, safeguards=Safeguards(input_limit=limit))
+        hist = run(plant, uav_problem, iterations=60, safeguards=Safeguards(input_limit=limit), supervision=False)
     assert hist.metadata["stop_reason"] == "input_limit"
     assert "exceeds input_limit 100" in hist.metadata["stop_detail"]
     assert max(sent) <= limit
@@ -42,14 +42,14 @@ def test_input_limit_stops_before_sending(uav, uav_problem):
     assert len(sent) == hist.identification_trials + hist.learning_trials
     # the update that was refused really exceeds the limit: recompute it from the last row
     unguarded = run(MultiAgentSystem([uav.agent] * 4, uav.N), uav_problem, iterations=hist.iterations + 1,
-                    analysis=False)
+                    analysis=False, supervision=False)
     np.testing.assert_allclose(unguarded.inputs[: hist.iterations + 1], hist.inputs)
     assert np.abs(unguarded.inputs[hist.iterations + 1]).max() > limit
 
 
 def test_error_limit_stops_a_diverging_run(uav, uav_problem):
     hist = run(MultiAgentSystem([uav.agent] * 4, uav.N), uav_problem, iterations=60, analysis=False,
-               safeguards=Safeguards(error_limit=10.0))
+               safeguards=Safeguards(error_limit=10.0), supervision=False)
     e = hist.error_max.max(axis=1)
     assert hist.metadata["stop_reason"] == "error_limit"
     assert e[-1] > 10.0 and np.all(e[:-1] <= 10.0)

@@ -9,7 +9,7 @@ from masilc.system.network import FaultyNetwork, Switching
 
 from conftest import EX1_L, EX1_S
 
-SETTINGS = dict(delta=5.0, repeats=2, iterations=15)
+SETTINGS = dict(delta=5.0, repeats=2, iterations=15, supervision=False)   # the law's own path, unwatched
 
 
 def plant(ex1, seed=5):

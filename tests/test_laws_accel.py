@@ -293,7 +293,8 @@ def test_auto_picks_the_polynomial_law_on_example1_and_the_plant_follows_the_for
     assert rec.chosen.family == "polynomial" and isinstance(state.law, PolynomialLaw)
     fams = {f.family: f.fastest for f in rec.families if f.fastest is not None}
     assert all(rec.chosen.trials <= c.trials for c in fams.values() if c.trials is not None)
-    h = run(plant, problem, law=law, identification=ident, iterations=12, tolerance=1e-3, analysis=False)
+    h = run(plant, problem, law=law, identification=ident, iterations=12, tolerance=1e-3, analysis=False,
+            supervision=False)   # the law as forecast, unwatched
     e = h.true_error_max.max(axis=1)
     assert e.max() <= e[0] * (1 + 1e-9)                      # never above the initial error on the plant
     assert h.learning_trials - 1 == rec.chosen.trials == np.flatnonzero(e <= 1e-3)[0]

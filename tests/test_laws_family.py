@@ -138,7 +138,7 @@ def test_predict_errors_equals_a_noise_free_plant_run(example, request):
     ident = identify(plant, problem.u0)
     K = 12
     for law in laws_for(limit=5.0):
-        h = run(plant, problem, law=law, identification=ident, iterations=K, analysis=False)
+        h = run(plant, problem, law=law, identification=ident, iterations=K, analysis=False, supervision=False)
         e_run = h.true_errors
         state = law.init(problem, ident)
         if law.operator(state, 0) is not None:

@@ -71,9 +71,11 @@ def beyond_the_paper(scenarios: dict, out_dir, *, progress=None) -> tuple[list[s
         auto = IdentificationSpec(method="auto", design=AutoDesign(delta=sc.delta), delta=sc.delta, repeats=1,
                                   refine=None)
         specs = {label: auto for label, _ in laws if not label.startswith("paper")}
+        unwatched = {label: False for label, _ in laws if label.startswith("paper")}   # the paper's method as printed
         folder = out / f"beyond_{name}"
         limit = f", input_limit = {settings['input_limit']:g}" if settings["input_limit"] else ""
         result = compare(sc, laws, folder, iterations=K, tolerance=tol, identification=specs, progress=progress,
+                         supervision=unwatched,
                          title=f"{name}: {K} learning iterations{limit}")
         numbers[name] = {k: v for k, v in result.items()}
         for row in numbers[name]["laws"]:

@@ -243,7 +243,7 @@ def _cmd_run(args) -> int:
     for message in dict.fromkeys(str(w.message) for w in caught):
         _say("warning", message)
     meta = history.metadata
-    if meta["stop_reason"] in ("input_limit", "error_limit", "non_finite_input"):
+    if meta["stop_reason"] in ("input_limit", "error_limit", "non_finite_input", "diverging", "supervision"):
         print(f"masilc: warning: learning stopped after iteration {history.iterations}: {meta['stop_detail']}",
               file=sys.stderr)
     final = max(summary["final_error_max"])

@@ -118,11 +118,11 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
     }
 
 
-def _run_one(scenario, law, *, seed, iterations, spec=None):
+def _run_one(scenario, law, *, seed, iterations, spec=None, supervision=None):
     from masilc.experiment import experiment
     from masilc.system.plant import run_trials
 
-    exp = experiment(scenario, law, iterations=iterations, seed=seed, identification=spec)
+    exp = experiment(scenario, law, iterations=iterations, seed=seed, identification=spec, supervision=supervision)
     plant = exp.plant()
     camp = exp.campaign(stop_at_tolerance=False, analysis=False)
     while not camp.done:
@@ -136,7 +136,7 @@ def _run_one(scenario, law, *, seed, iterations, spec=None):
 
 def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int | None = None,
             tolerance: float | None = None, progress=None, identification: dict | None = None,
-            title: str | None = None) -> dict:
+            title: str | None = None, supervision: dict | None = None) -> dict:
     """Run each law on the scenario's plant and write the comparison files.
 
     Parameters
@@ -158,6 +158,9 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
         to use instead of the scenario's.
     title : str, optional
         Heading of ``comparison.md``.
+    supervision : dict, optional
+        Per law name, a :class:`~masilc.running.supervision.Supervision` (or
+        False) instead of the scenario's ``[supervision]``.
 
     Returns
     -------
@@ -179,7 +182,8 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
             warnings.simplefilter("ignore", ConvergenceWarning)
             try:
                 hist = _run_one(scenario, law, seed=seed, iterations=K,
-                                spec=(identification or {}).get(name))
+                                spec=(identification or {}).get(name),
+                                supervision=(supervision or {}).get(name))
             except MasilcError as exc:
                 rows.append({"law": name, "kind": law.name, "failed": str(exc), "stop_reason": "failed"})
                 continue

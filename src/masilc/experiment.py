@@ -16,8 +16,10 @@ asks for it.  An :class:`Experiment` holds what a run is made of:
   ``[identification]`` table serves the laws that need a model.  Such a
   law spends no plant trial on a model it never reads, in every command
   alike;
-- the safeguards of ``[safety]``, the network of ``[faults]``, the plant
-  with its noise seed and the run's metadata.
+- the safeguards of ``[safety]``, the supervisor of ``[supervision]``
+  (:mod:`masilc.running.supervision`; on unless the table or the caller
+  turns it off), the network of ``[faults]``, the plant with its noise seed
+  and the run's metadata.
 
 :meth:`Experiment.run` drives it through :func:`masilc.running.runner.run`;
 :meth:`Experiment.campaign` gives the :class:`~masilc.running.campaign.Campaign`
@@ -35,6 +37,7 @@ from masilc.identification.design import NoDesign
 from masilc.identification.spec import IdentificationSpec, refined_law
 from masilc.running.arguments import check_law
 from masilc.running.safety import Safeguards
+from masilc.running.supervision import Supervision, as_supervision
 
 __all__ = ["Experiment", "experiment", "paper_experiment", "scenario_law", "design_for"]
 
@@ -81,6 +84,8 @@ class Experiment:
         The noise seed of the plant (None: the plant's own default).
     metadata : dict
         What the run's history records about where it came from.
+    supervision : Supervision
+        The supervisor's settings (``[supervision]``, or the caller's).
     """
 
     scenario: object
@@ -89,6 +94,7 @@ class Experiment:
     iterations: int
     seed: int | None
     metadata: dict
+    supervision: Supervision = Supervision()
 
     @property
     def problem(self):
@@ -130,7 +136,8 @@ class Experiment:
                    repeats=sc.repeats, iterations=self.iterations,
                    tolerance=sc.tolerance if stop_at_tolerance else None, safeguards=self.safeguards,
                    analysis=analysis, callback=callback, metadata=self.metadata, design=self.design, keep=keep,
-                   stream=stream, allow_large=allow_large, network=self.network(), retries=retries)
+                   stream=stream, allow_large=allow_large, network=self.network(), retries=retries,
+                   supervision=self.supervision)
 
     def campaign(self, *, stop_at_tolerance: bool = True, analysis: bool = True, **options):
         """The :class:`~masilc.running.campaign.Campaign` of this run, for a caller that feeds it trials.
@@ -143,11 +150,11 @@ class Experiment:
         return Campaign(self.problem, law=self.law, delta=sc.delta, repeats=sc.repeats,
                         iterations=self.iterations, tolerance=sc.tolerance if stop_at_tolerance else None,
                         safeguards=self.safeguards, analysis=analysis, metadata=self.metadata,
-                        design=self.design, network=self.network(), **options)
+                        design=self.design, network=self.network(), supervision=self.supervision, **options)
 
 
 def experiment(scenario, law=None, *, iterations: int | None = None, seed: int | None = None,
-               identification: IdentificationSpec | None = None) -> Experiment:
+               identification: IdentificationSpec | None = None, supervision=None) -> Experiment:
     """Assemble the run of ``scenario`` (module doc).
 
     Parameters
@@ -162,6 +169,8 @@ def experiment(scenario, law=None, *, iterations: int | None = None, seed: int |
         Noise seed (default: the scenario's).
     identification : IdentificationSpec, optional
         Instead of the scenario's ``[identification]`` table.
+    supervision : Supervision, dict or bool, optional
+        Instead of the scenario's ``[supervision]`` table (False: unwatched).
 
     Returns
     -------
@@ -178,19 +187,22 @@ def experiment(scenario, law=None, *, iterations: int | None = None, seed: int |
     design = design_for(law, spec)
     law = refined_law(law, spec)
     seed = scenario.seed if seed is None else seed
+    watch = getattr(scenario, "supervision", Supervision()) if supervision is None else as_supervision(supervision)
     return Experiment(scenario=scenario, law=law, design=design, iterations=K, seed=seed,
-                      metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
+                      metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed},
+                      supervision=watch)
 
 
 def paper_experiment(scenario, *, iterations: int | None = None) -> Experiment:
     """The paper's method as printed, on the scenario's plant (``masilc reproduce``).
 
     N-step identification (eq. 3.6, Theorem 3) with the scenario's δ and Q,
-    the law eq. 3.14 / 4.16 with γ = 1, no online refinement, no safeguard
-    and no fault, whatever the file's ``[law]``, ``[identification]``,
-    ``[safety]`` and ``[faults]`` say; the scenario's noise and seed.
+    the law eq. 3.14 / 4.16 with γ = 1, no online refinement, no safeguard,
+    no supervision and no fault, whatever the file's ``[law]``, ``[identification]``,
+    ``[safety]``, ``[supervision]`` and ``[faults]`` say; the scenario's noise and seed.
     """
     K = scenario.iterations if iterations is None else positive_int(iterations, "iterations K", minimum=0)
     faithful = dataclasses.replace(scenario, law=None, identification=None, safeguards=Safeguards(), faults=None)
     return Experiment(scenario=faithful, law=refined_law(None, None), design=None, iterations=K,
-                      seed=scenario.seed, metadata={"scenario": scenario.name, "seed": scenario.seed})
+                      seed=scenario.seed, metadata={"scenario": scenario.name, "seed": scenario.seed},
+                      supervision=Supervision.off())

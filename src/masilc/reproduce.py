@@ -308,7 +308,7 @@ def _explain_example3(sc: Scenario, hist) -> dict:
     tiny = np.flatnonzero(pred < 1e-3)
     # The same learning loop run much longer: on the agents without noise, and with the scenario's noise.
     clean = MultiAgentSystem(sc.agents, sc.horizon)
-    ec = run(clean, sc.problem(), iterations=LONG_RUN, analysis=False).error_max.max(axis=1)
+    ec = run(clean, sc.problem(), iterations=LONG_RUN, analysis=False, supervision=False).error_max.max(axis=1)
     noisy = paper_experiment(sc, iterations=LONG_RUN).run(stop_at_tolerance=False, analysis=False)
     en = noisy.true_error_max.max(axis=1)
 

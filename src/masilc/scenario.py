@@ -39,6 +39,7 @@ from masilc.system.noise import NoiseModel, make_noise
 from masilc.running.budget import check, estimate_scenario
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
+from masilc.running.supervision import Supervision
 from masilc.scenario_faults import FaultSpec, parse_faults
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
@@ -47,13 +48,15 @@ __all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "buil
            "builtin_scenario_descriptions"]
 
 _TOP = {"name", "description", "horizon", "iterations", "tolerance", "reference", "topology", "agents",
-        "noise", "identification", "safety", "faults", "law"}
+        "noise", "identification", "safety", "faults", "law", "supervision"}
 _REFERENCE = {"expr", "values"}
 _TOPOLOGY = {"laplacian", "adjacency", "pinning"}
 _AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous"}
 _CONTINUOUS = {"A", "B", "C", "dt", "method"}
 _NOISE = {"kind", "std", "bound", "seed"}
 _SAFETY = {"input_limit", "error_limit"}
+_SUPERVISION = {"enabled", "rise", "floor", "miss", "false_alarm", "max_halvings", "actions", "stop_ratio",
+                "conservative_gain", "max_escalations", "precheck"}
 #: Largest scenario file read (a reference of 100,000 values takes about 2 MiB).
 MAX_SCENARIO_BYTES = 16 * 2**20
 
@@ -91,6 +94,9 @@ class Scenario:
         (:mod:`masilc.identification.spec`).
     law : Law
         The ``[law]`` table (:mod:`masilc.laws.spec`); the paper's law by default.
+    supervision : Supervision
+        The ``[supervision]`` table (:mod:`masilc.running.supervision`): on with
+        its defaults unless ``enabled = false``.
     source : str
         Where the scenario came from.
     """
@@ -113,6 +119,7 @@ class Scenario:
     faults: FaultSpec | None = None
     identification: IdentificationSpec | None = None
     law: object = None
+    supervision: Supervision = Supervision()
 
     @property
     def n_agents(self) -> int:
@@ -370,10 +377,35 @@ def parse_scenario(data: dict, *, source: str = "<scenario>", check_reachable: b
     faults = parse_faults(f, data.get("faults"), n_agents=M, horizon=N, default_seed=seed)
     law = parse_law(data.get("law"), iterations=K, tolerance=tolerance, error=f.error, number=f.number,
                     identification_method=ident.method)
-    return Scenario(faults=faults, safeguards=Safeguards(**limits), name=name, horizon=N, iterations=K, reference=reference, topology=topology,
+    supervision = _supervision(f, data.get("supervision", {}))
+    return Scenario(supervision=supervision, faults=faults, safeguards=Safeguards(**limits), name=name, horizon=N, iterations=K, reference=reference, topology=topology,
                     agents=tuple(agents), u0=u0, noise=noise, seed=seed, delta=delta, repeats=repeats,
                     tolerance=tolerance, source=source, description=description, identification=ident,
                     law=law)
+
+
+def _supervision(f: _Fields, value) -> Supervision:
+    table = dict(f.table(value, "supervision", _SUPERVISION))
+    for key in ("enabled", "precheck"):
+        if key in table and not isinstance(table[key], bool):
+            raise f.error(f"supervision.{key}", f"expected true or false, got {_kind(table[key])}")
+    for key in ("rise", "floor", "miss", "false_alarm", "stop_ratio", "conservative_gain"):
+        if key in table:
+            table[key] = f.number(table[key], f"supervision.{key}")
+    for key in ("max_halvings", "max_escalations"):
+        if key in table:
+            table[key] = f.integer(table[key], f"supervision.{key}", 0, 60)
+    if "actions" in table:
+        actions = table["actions"]
+        if not isinstance(actions, list) or not all(isinstance(a, str) for a in actions):
+            raise f.error("supervision.actions", f"expected a list of strings, got {_kind(actions)}")
+        table["actions"] = tuple(actions)
+    try:
+        return Supervision(**table)
+    except MasilcError as exc:   # the settings' own checks name the key: "supervision <key>: ..."
+        message = str(exc)
+        key = message.split(":", 1)[0].replace("supervision ", "")
+        raise f.error(f"supervision.{key}", message.split(":", 1)[1].strip()) from None
 
 
 def _size_before_building(f: _Fields, data: dict, N: int, allow_large: bool) -> None:

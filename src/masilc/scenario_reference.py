@@ -92,6 +92,31 @@ FIELDS: dict[str, tuple] = {
     # [safety]
     "safety.input_limit": ("number > 0", "none", "Never send |u| > input_limit to the plant."),
     "safety.error_limit": ("number > 0", "none", "Stop learning when the measured max |e| exceeds it."),
+    # [supervision]
+    "supervision": ("table", "on, defaults below",
+                    "The supervisor that checks every learning step against the trial it produced "
+                    "(masilc.running.supervision)."),
+    "supervision.enabled": ("boolean", "true", "false runs the law unwatched (the paper's method as printed)."),
+    "supervision.rise": ("number >= 0", "0.5",
+                         "A trial is worse when max|xi| > (1 + rise) x the best trial's + twice the noise band "
+                         "+ floor x the initial max|xi|; it is then taken back."),
+    "supervision.floor": ("number >= 0", "0.001", "Changes of max|xi| below floor x its initial value are not "
+                                                  "judged (the laws' own transients near convergence)."),
+    "supervision.miss": ("number > 0", "0.5", "The model's prediction missed when the measured output change "
+                                             "differs from G_j du_j by more than miss x its size (beyond the noise)."),
+    "supervision.false_alarm": ("number in (0, 0.5)", "0.001", "Probability that noise alone crosses a band."),
+    "supervision.max_halvings": ("integer 0..60", "5", "Step halvings in a row (line search) before the next action."),
+    "supervision.actions": ('list of "halve", "conservative", "stop"', '["halve", "conservative", "stop"]',
+                            "What to do, in order, when a step fails: halve it from the best input, hand over to "
+                            "gradient ILC at a smaller gain, stop."),
+    "supervision.stop_ratio": ("number > 1", "10",
+                               "Stop when max|xi| passes stop_ratio x the initial one (plus the noise band) "
+                               "and the line search is exhausted."),
+    "supervision.conservative_gain": ("number in (0, 1)", "0.5",
+                                      "Gain of the conservative law, and its factor per further escalation."),
+    "supervision.max_escalations": ("integer 0..60", "3", "Conservative hand-overs at most, each at a smaller gain."),
+    "supervision.precheck": ("boolean", "true", "With an identified G_j, halve a step before it is sent while the "
+                                                "model predicts it worse than the best trial."),
     # [law]
     "law": ("table", "the paper's law", "The learning law and its parameters (masilc.laws.spec)."),
     "law.kind": ('"paper" | "p-type" | "pd-type" | "gradient" | "norm-optimal" | "constrained" | "momentum" | "max-norm" | "auto"',

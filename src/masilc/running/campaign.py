@@ -45,6 +45,7 @@ from masilc.running import failures as _failures
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
 from masilc.running.store import SignalStore
+from masilc.running.supervision import Supervisor, as_supervision
 from masilc.system.topology import Topology
 
 __all__ = ["Campaign"]
@@ -83,6 +84,11 @@ class Campaign:
         reference) -> (xi, record)`` (:mod:`masilc.system.network`); by
         default ξ = P e.  An agent the record lists as ``dropped`` keeps its
         input; the records go to the history's metadata (``network_faults``).
+    supervision : Supervision, dict or bool, optional
+        The supervisor of every learning step (:mod:`masilc.running.supervision`):
+        on with its defaults when None or True, off with False or
+        ``Supervision(enabled=False)``.  Its decisions go to the history's
+        metadata (``supervision``).
     checkpoint : path, optional
         A new (or empty) folder; the campaign is saved there after every
         recorded trial (needs a registered law, rebuilt from its ``to_dict``
@@ -93,7 +99,7 @@ class Campaign:
                  tolerance: float | None = None, safeguards: Safeguards | None = None,
                  identification: IdentificationResult | None = None, analysis: bool = True,
                  metadata: dict | None = None, checkpoint=None, design=None, keep="all", stream=None,
-                 lifted="auto", memory: int = DEFAULT_MEMORY, network=None):
+                 lifted="auto", memory: int = DEFAULT_MEMORY, network=None, supervision=None):
         if not isinstance(problem, ILCProblem):
             raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
         check_law(law), check_identification(identification), check_metadata(metadata)
@@ -105,6 +111,8 @@ class Campaign:
         if not isinstance(self.guard, Safeguards):
             raise MasilcError(f"safeguards: expected a Safeguards, got {type(self.guard).__name__}")
         self.analysis_enabled = bool(analysis)
+        self.supervision = as_supervision(supervision)
+        self._supervisor: Supervisor | None = None
         self.metadata = dict(metadata or {})
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
         if hasattr(self.law, "check_updates"):
@@ -144,7 +152,9 @@ class Campaign:
                                   f"identified {needs}, but identification method 'none' identifies nothing")
             if isinstance(self._design, NStepDesign):
                 # keep the lifted matrices only when the law or the analysis uses them
-                kept = "full" if needs == "lifted" else (lifted if self.analysis_enabled else "none")
+                # (the supervisor predicts each step's effect with them too)
+                watched = self.analysis_enabled or self.supervision.enabled
+                kept = "full" if needs == "lifted" else (lifted if watched else "none")
                 self._session = self._design.session(problem.u0, lifted=kept, memory=memory)
             else:
                 self._session = self._design.session(problem.u0)
@@ -404,6 +414,9 @@ class Campaign:
 
     def _build_law(self) -> None:
         self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
+        if self.supervision.enabled:
+            self._supervisor = Supervisor(self.supervision, self.problem, self.identification, self.law, self._state,
+                                          self.guard)
         lifted = getattr(self.identification, "lifted", None)
         operator = None   # built only for the analysis: it may be an (M, N, N) copy of the law's K_j
         if self.analysis_enabled and lifted is not None and hasattr(self.law, "analysis_operator"):
@@ -438,7 +451,14 @@ class Campaign:
         elif detail := self.guard.error_violation(float(emax.max())):
             self.stop_reason, self.stop_detail = "error_limit", detail
         else:
-            u_next, self._state = self.law.step(self._state, k, u, y, xi)
+            if self._supervisor is None:
+                u_next, self._state = self.law.step(self._state, k, u, y, xi)
+            else:   # the supervisor takes the law's step, or takes the trial back (running/supervision.py)
+                u_next, stop = self._supervisor.after_trial(k, u, y, xi)
+                self._state = self._supervisor.user_state
+                if stop is not None:
+                    self.stop_reason, self.stop_detail = stop
+                    return
             if faults and faults.get("dropped"):  # an agent that missed the trial keeps its input
                 u_next = np.array(u_next, dtype=float)
                 u_next[faults["dropped"]] = u[faults["dropped"]]
@@ -483,6 +503,8 @@ class Campaign:
                 "safeguards": self.guard.to_dict(), "stop_reason": self.stop_reason or "running",
                 "stop_detail": self.stop_detail}
         meta["keep"] = self._store.keep
+        meta["supervision"] = (self._supervisor.record() if self._supervisor is not None
+                               else {"enabled": self.supervision.enabled})
         if self.failures:
             meta["failed_attempts"] = list(self.failures)
         if self.network is not None:
@@ -522,7 +544,8 @@ class Campaign:
         design = self._design.to_dict()
         meta = {"law": self.law.to_dict(), "design": design, "repeats": design.get("repeats", 1),
                 "iterations": self.iterations, "tolerance": self.tolerance, "safeguards": self.guard.to_dict(),
-                "analysis": self.analysis_enabled, "metadata": self.metadata}
+                "analysis": self.analysis_enabled, "metadata": self.metadata,
+                "supervision": self.supervision.to_dict()}
         if self.network is not None:
             meta["network"] = _network_setup(self.network)
         delta = per_agent_time(getattr(self._design, "delta", 1.0), p.n_agents, p.horizon, "delta")
@@ -568,7 +591,8 @@ class Campaign:
             camp = cls(problem, law=law, design=design,
                        iterations=meta["iterations"], tolerance=meta["tolerance"],
                        safeguards=Safeguards(**meta["safeguards"]), analysis=meta["analysis"],
-                       metadata=meta["metadata"], network=_network_restore(meta.get("network")))
+                       metadata=meta["metadata"], network=_network_restore(meta.get("network")),
+                       supervision=meta.get("supervision", False))   # a folder from before supervision ran without
             n = ckpt.count()
             shape = (problem.n_agents, problem.horizon)
             for i in range(n):

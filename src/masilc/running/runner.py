@@ -24,6 +24,7 @@ from masilc.identification import IdentificationResult
 from masilc.system.plant import NoiseFreePlant, Plant, run_trials
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
+from masilc.running.supervision import as_supervision
 
 __all__ = ["ILCProblem", "run"]
 
@@ -34,7 +35,7 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         callback: Callable[[int, np.ndarray], None] | None = None, metadata: dict | None = None,
         design=None, keep="all", stream=None, lifted="auto", memory: int = DEFAULT_MEMORY,
         batch_memory: int = DEFAULT_BATCH_MEMORY,
-        allow_large: bool = False, network=None, retries: int = 0) -> History:
+        allow_large: bool = False, network=None, retries: int = 0, supervision=None) -> History:
     """Identify the IOCPs, then learn for up to K iterations.
 
     Parameters
@@ -90,6 +91,10 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         :class:`~masilc.system.network.FaultyNetwork`); ξ = P e by default.
     retries : int
         Further attempts at a failed trial (see :meth:`Campaign.drive`).
+    supervision : Supervision, dict or bool, optional
+        The supervisor that checks every learning step against its trial
+        (:mod:`masilc.running.supervision`); on by default, off with False.
+        It may also stop a run: "diverging", "supervision".
 
     Examples
     --------
@@ -116,7 +121,9 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
     from masilc.system.simulator import MultiAgentSystem
 
     state = max(a.state_size for a in plant.agents) if isinstance(plant, MultiAgentSystem) else 1
-    check_budget(estimate_run(M, N, 0 if identification is not None else Q, K, state=state, analysis=bool(analysis),
+    watched = as_supervision(supervision).enabled   # the supervisor keeps Ĝ_j as the analysis does
+    check_budget(estimate_run(M, N, 0 if identification is not None else Q, K, state=state,
+                              analysis=bool(analysis) or watched,
                               true_outputs=isinstance(plant, NoiseFreePlant), batch_memory=batch_memory,
                               memory=memory, keep=keep, needs=getattr(law, "needs", "iocp"), lifted=lifted),
                  allow_large=allow_large)
@@ -127,7 +134,8 @@ def run(plant: Plant, problem: ILCProblem, *, law=None, delta=1.0, repeats: int 
         )
     camp = Campaign(problem, law=law, delta=delta, repeats=repeats, iterations=iterations, tolerance=tolerance,
                     safeguards=safeguards, identification=identification, analysis=analysis, metadata=metadata,
-                    design=design, keep=keep, stream=stream, lifted=lifted, memory=memory, network=network)
+                    design=design, keep=keep, stream=stream, lifted=lifted, memory=memory, network=network,
+                    supervision=supervision)
     # Identification trials go in batches of as many as fit batch_memory (any design's pending
     # trials at once when it cannot be cut); after them, iteration k = camp.iteration is measured,
     # one trial per pass.  A simulator's noise-free outputs are recorded as the run goes.

@@ -1,0 +1,621 @@
+"""Supervision of a learning law: every step is checked against the trial it produced.
+
+A law trusts its model (or, model-free, its gain).  On a plant that is not
+the model (nonlinear agents, a noisy identification, drift, a fault) a
+step can make the error worse, and a law left alone can run away.  The
+:class:`Supervisor` wraps the ``step`` of *any* law (model-based or
+model-free) and, after every learning trial k, compares what was measured
+
+* with the best trial so far: the step from the anchor a (the trial the
+  step was taken from) is **worse** when
+
+      m_k > (1 + rise) · m_best + 2 β + floor · m_0,      m_k = max_j max_t |ξ_{j,k}(t)|,
+
+  with ξ_k = P e_k the consensus error of eq. 3.18 that every agent has;
+* with what the model predicted (laws with an identified lifted Ĝ_j of
+  eq. 3.1): between two trials Δy_j ≈ Ĝ_j Δu_j (eq. 3.1 and 4.2,
+  ``e_{k+1} ≈ e_a − Ĝ Δu``), so the prediction **missed** when
+
+      μ_k = max_j  max(0, ‖Δy_j − Ĝ_j Δu_j‖₂ − b_j) / ‖Ĝ_j Δu_j‖₂  >  miss;
+
+  a missed prediction on a trial that is not better than the best (within
+  2β + floor · m_0) is a failed step too.
+
+The noise bands come from the noise the identification measured
+(χ̂_j of :mod:`masilc.identification.diagnostics`, or the residual noise of
+a least-squares design; 0 when the trials could not show any):
+
+* β = z · max_j χ̂_{ξ,j}, with χ̂_{ξ,j}² = Σ_i P_ji² χ̂_i² the variance of
+  ξ_j(t) and z = sqrt(2 ln(2MN/α)): by the union (max-of-Gaussians) bound
+  P(max over the MN samples of |noise| > zχ) <= α, so a measured m_k lies
+  within β of its noise-free value with probability >= 1 − α, and two
+  measurements within 2β;
+* b_j = χ̂_j · sqrt(2 · q), q = N + 2 sqrt(N x) + 2x, x = ln(M/α): the
+  2-norm of the noise of a difference of two trials (variance 2χ̂_j² per
+  sample) stays below b_j with probability >= 1 − α/M per agent (the
+  Laurent–Massart bound on a χ²_N quantile).
+
+Decisions, in the order of ``actions`` (:class:`Supervision`):
+
+``"halve"``
+    a worse trial is taken back: the next input is the best input so far
+    plus half the previous step (a line search in the trial domain), at
+    most ``max_halvings`` times in a row; a missed prediction on a trial
+    that is not worse keeps the trial but halves the step for the next
+    ones (a trust region); a trial that is not worse and was predicted
+    doubles the step back, up to the law's own.
+``"conservative"``
+    when the line search is exhausted: from the best input, a more
+    conservative law takes over: gradient ILC (:class:`~masilc.laws.optimal.GradientLaw`)
+    with gain ``conservative_gain`` when the identification kept Ĝ_j,
+    otherwise the same law with its step times ``conservative_gain``;
+    each further escalation multiplies the gain by ``conservative_gain``.
+``"stop"``
+    the run stops with reason ``"supervision"`` and says why.
+
+Whatever the actions, a trial whose m_k passes ``stop_ratio · m_0 + 2β``
+stops the run at once (reason ``"diverging"``), limit or no limit; an
+input that is not finite is never sent (reason ``"non_finite_input"``),
+and one beyond ``input_limit`` is pulled back toward the best input by
+halving the step before it is sent (no trial spent; reason
+``"input_limit"`` if ``max_halvings`` halvings do not suffice).
+
+Every trial is a learning trial of the campaign (counted in
+``learning_trials``), the taken-back ones included; the record
+(:meth:`Supervisor.record`) lists the decisions, e.g. ``"k = 17: max|ξ|
+1.3 against best 0.2 (k = 15) + band 0.01; back to k = 15's input, step
+halved to 0.5"``.  The supervisor's state is a function of the recorded
+trials alone, so a campaign resumed from its checkpoint (which replays
+them) takes exactly the same decisions.
+
+Distributed form
+----------------
+Per agent j, from its own data only:
+
+* its error measure ``agent_error(ξ_j) = max_t |ξ_j(t)|``;
+* its prediction miss ``agent_miss(Ĝ_j, Δu_j, Δy_j, b_j)`` (its own Ĝ_j,
+  u_j and y_j);
+* its bands (:func:`error_band`, :func:`prediction_band`: its χ̂_j, its row
+  of P and its neighbours' χ̂_i, known once after identification).
+
+The measure is taken on the nominal ξ_j = Σ_i P_ji e_i of the trial (eq.
+3.12), from the neighbours' outputs of *this* trial: over a lossy network
+(:mod:`masilc.system.network`) the law may learn from what arrived, but a
+lost or held output would make the measure lie (a missing leader link
+makes ξ_j look small), so the neighbours' outputs are resent before the
+decision, which is taken between trials.
+
+Shared along the graph, per trial: **two numbers**, the max-consensus of
+the error measures (m_k) and of the misses (μ_k), which reach every agent
+within the graph's diameter of message rounds; once after identification,
+the max-consensus of the ξ bands (β).  With the same two numbers every
+agent takes the same decision (:meth:`Supervisor.decide`), and applies it
+to its own row: the best input u_{best,j}, the step Δu_j and the scale
+are per agent.  The ``predicted`` number in a decision's text (max|ξ̂|,
+ξ̂ = ξ_a − P Ĝ Δu) is a diagnostic of the centralised run; no decision uses it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from masilc._batched import matvec
+from masilc._validation import finite_real, positive_int
+from masilc.errors import MasilcError
+from masilc.laws.base import make_law
+
+__all__ = ["Supervision", "Supervisor", "Decision", "ACTIONS", "agent_error", "agent_miss", "error_band",
+           "prediction_band", "noise_std_of"]
+
+#: What the supervisor may do when a step fails, in a user-chosen order.
+ACTIONS = ("halve", "conservative", "stop")
+
+
+@dataclass(frozen=True)
+class Supervision:
+    """Settings of the supervisor (the ``[supervision]`` table of a scenario).
+
+    Parameters
+    ----------
+    enabled : bool
+        False runs the law as it is, unwatched (the paper's method as printed).
+    rise : float
+        >= 0: a trial is worse when m_k > (1 + rise) m_best + 2β + floor · m_0.
+    floor : float
+        >= 0: changes of max|ξ| below floor × its initial value are not judged
+        (a resolution: the laws' own transients near convergence are left alone).
+    miss : float
+        > 0: the prediction missed when μ_k > miss (relative to ‖Ĝ_j Δu_j‖).
+    false_alarm : float
+        α in (0, 0.5): the probability that noise alone crosses a band.
+    max_halvings : int
+        >= 0: step halvings in a row before the next action.
+    actions : tuple of str
+        The order of :data:`ACTIONS` to take when a step fails; the line
+        search is ``"halve"``.  Without ``"stop"`` the last action repeats.
+    stop_ratio : float
+        > 1: stop once m_k > stop_ratio · m_0 + 2β.
+    conservative_gain : float
+        In (0, 1): the gain of the conservative law, and its factor per escalation.
+    max_escalations : int
+        >= 0: conservative hand-overs at most (each at a smaller gain).
+    precheck : bool
+        With an identified Ĝ: halve a step before it is sent while the model
+        predicts it worse than the best trial (no trial spent).
+
+    Examples
+    --------
+    >>> Supervision().enabled, Supervision.off().enabled
+    (True, False)
+    >>> Supervision.from_dict({"max_halvings": 3}).max_halvings
+    3
+    """
+
+    enabled: bool = True
+    rise: float = 0.5
+    floor: float = 1e-3
+    miss: float = 0.5
+    false_alarm: float = 1e-3
+    max_halvings: int = 5
+    actions: tuple = ("halve", "conservative", "stop")
+    stop_ratio: float = 10.0
+    conservative_gain: float = 0.5
+    max_escalations: int = 3
+    precheck: bool = True
+
+    def __post_init__(self):
+        for key in ("enabled", "precheck"):
+            value = getattr(self, key)
+            if not isinstance(value, (bool, np.bool_)):
+                raise MasilcError(f"supervision {key}: expected true or false, got {value!r}")
+            object.__setattr__(self, key, bool(value))
+        object.__setattr__(self, "rise", finite_real(self.rise, "supervision rise", nonnegative=True))
+        object.__setattr__(self, "floor", finite_real(self.floor, "supervision floor", nonnegative=True))
+        object.__setattr__(self, "miss", finite_real(self.miss, "supervision miss", positive=True))
+        alpha = finite_real(self.false_alarm, "supervision false_alarm", positive=True)
+        if not alpha < 0.5:
+            raise MasilcError(f"supervision false_alarm: must be in (0, 0.5), got {alpha:g}")
+        object.__setattr__(self, "false_alarm", alpha)
+        object.__setattr__(self, "max_halvings", positive_int(self.max_halvings, "supervision max_halvings",
+                                                              minimum=0, maximum=60))
+        actions = self.actions
+        if isinstance(actions, str) or not isinstance(actions, (list, tuple)) or not actions:
+            raise MasilcError(f"supervision actions: expected a non-empty list of {', '.join(ACTIONS)}, "
+                              f"got {actions!r}")
+        for a in actions:
+            if a not in ACTIONS:
+                raise MasilcError(f"supervision actions: unknown action {a!r} (expected {', '.join(ACTIONS)})")
+        if len(set(actions)) != len(actions):
+            raise MasilcError(f"supervision actions: each action at most once, got {list(actions)}")
+        object.__setattr__(self, "actions", tuple(actions))
+        object.__setattr__(self, "max_escalations", positive_int(self.max_escalations, "supervision max_escalations",
+                                                                 minimum=0, maximum=60))
+        ratio = finite_real(self.stop_ratio, "supervision stop_ratio", positive=True)
+        if not ratio > 1:
+            raise MasilcError(f"supervision stop_ratio: must be > 1, got {ratio:g}")
+        object.__setattr__(self, "stop_ratio", ratio)
+        gain = finite_real(self.conservative_gain, "supervision conservative_gain", positive=True)
+        if not gain < 1:
+            raise MasilcError(f"supervision conservative_gain: must be in (0, 1), got {gain:g}")
+        object.__setattr__(self, "conservative_gain", gain)
+
+    @classmethod
+    def off(cls) -> "Supervision":
+        """Supervision disabled."""
+        return cls(enabled=False)
+
+    def to_dict(self) -> dict:
+        return {"enabled": self.enabled, "rise": self.rise, "floor": self.floor, "miss": self.miss, "false_alarm": self.false_alarm,
+                "max_halvings": self.max_halvings, "actions": list(self.actions), "stop_ratio": self.stop_ratio,
+                "conservative_gain": self.conservative_gain, "max_escalations": self.max_escalations,
+                "precheck": self.precheck}
+
+    @classmethod
+    def from_dict(cls, data) -> "Supervision":
+        """From a table (unknown keys refused) or an existing Supervision; a bool switches it on or off."""
+        if isinstance(data, Supervision):
+            return data
+        if data is None:
+            return cls()
+        if isinstance(data, bool):
+            return cls(enabled=data)
+        if not isinstance(data, dict):
+            raise MasilcError(f"supervision: expected a table, true or false, got {type(data).__name__}")
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise MasilcError(f"supervision.{unknown[0]}: unknown key (allowed: {', '.join(sorted(known))})")
+        data = dict(data)
+        if isinstance(data.get("actions"), list):
+            data["actions"] = tuple(data["actions"])
+        return cls(**data)
+
+
+def as_supervision(value) -> Supervision:
+    """``supervision=`` of a campaign or run: None (on, defaults), a bool, a dict or a Supervision."""
+    return Supervision.from_dict(value)
+
+
+# --------------------------------------------------------------------------- per-agent quantities
+
+def agent_error(xi_j) -> float:
+    """Agent j's error measure: max_t |ξ_j(t)| of its consensus error ``(N,)`` (eq. 3.12)."""
+    return float(np.max(np.abs(xi_j), initial=0.0))
+
+
+def agent_miss(predicted_dy_j, dy_j, band_j: float) -> float:
+    """Agent j's prediction miss: max(0, ‖Δy_j − Ĝ_jΔu_j‖₂ − b_j) / ‖Ĝ_jΔu_j‖₂.
+
+    ``predicted_dy_j`` is Ĝ_j Δu_j ``(N,)``, ``dy_j`` the measured change of
+    its output between the anchor trial and this one ``(N,)``.  0 when the
+    step predicted no change and none beyond the band was measured; inf when
+    it predicted none and one was measured.
+    """
+    resid = float(np.linalg.norm(np.asarray(dy_j) - np.asarray(predicted_dy_j)))
+    excess = max(0.0, resid - band_j)
+    scale = float(np.linalg.norm(predicted_dy_j))
+    if excess == 0.0:
+        return 0.0
+    return excess / scale if scale > 0 else math.inf
+
+
+def error_band(P, noise_std, horizon: int, false_alarm: float) -> np.ndarray:
+    """β_j = z · χ̂_{ξ,j} per agent ``(M,)``: the noise band of max_t |ξ_j(t)|.
+
+    χ̂_{ξ,j}² = Σ_i P_ji² χ̂_i² (row j of P = L + S and the neighbours' noise),
+    z = sqrt(2 ln(2MN/α)) (union bound over the M·N samples).  The band of
+    the shared measure is β = max_j β_j.
+    """
+    P = np.asarray(P, dtype=float)
+    M = P.shape[0]
+    sigma = np.asarray(noise_std, dtype=float)
+    z = math.sqrt(2.0 * math.log(2.0 * M * horizon / false_alarm))
+    return z * np.sqrt((P ** 2) @ sigma ** 2)
+
+
+def prediction_band(noise_std, horizon: int, false_alarm: float) -> np.ndarray:
+    """b_j per agent ``(M,)``: a bound on ‖ω_{j,k} − ω_{j,a}‖₂, the noise of a difference of two trials.
+
+    b_j = χ̂_j sqrt(2q) with q = N + 2 sqrt(N x) + 2x, x = ln(M/α) (Laurent and
+    Massart's bound on the χ²_N quantile at 1 − α/M).
+    """
+    sigma = np.asarray(noise_std, dtype=float)
+    x = math.log(sigma.shape[0] / false_alarm)
+    q = horizon + 2.0 * math.sqrt(horizon * x) + 2.0 * x
+    return sigma * math.sqrt(2.0 * q)
+
+
+def noise_std_of(identification, n_agents: int) -> tuple[np.ndarray, str]:
+    """χ̂_j per agent ``(M,)`` as the identification measured it, and where it came from.
+
+    The N-step design's pre-perturbation samples (``diagnostics["noise_std"]``),
+    a least-squares design's residual noise (``noise_std``), or zeros when the
+    trials could not show the noise (said in the second value).
+    """
+    diag = getattr(identification, "diagnostics", None) or {}
+    chi = diag.get("noise_std") if isinstance(diag, dict) else None
+    if chi is not None:
+        return np.broadcast_to(np.asarray(chi, dtype=float), (n_agents,)).copy(), "identification trials"
+    chi = getattr(identification, "noise_std", None)
+    if chi is not None and np.all(np.isfinite(chi)):
+        return np.broadcast_to(np.asarray(chi, dtype=float), (n_agents,)).copy(), "identification residuals"
+    return np.zeros(n_agents), "none measured (bands 0)"
+
+
+# --------------------------------------------------------------------------- the supervisor
+
+@dataclass(frozen=True)
+class Decision:
+    """One decision of the supervisor after trial k.
+
+    ``action`` is "reject", "miss", "escalate", "input", "stop"; ``text`` is
+    the line shown to the user.
+    """
+
+    k: int
+    action: str
+    measured: float
+    best: float
+    best_k: int
+    band: float
+    scale: float
+    predicted: float | None = None
+    miss: float | None = None
+    text: str = ""
+
+    def to_dict(self) -> dict:
+        return {"k": self.k, "action": self.action, "measured": self.measured, "best": self.best,
+                "best_k": self.best_k, "band": self.band, "scale": self.scale, "predicted": self.predicted,
+                "miss": self.miss, "text": self.text}
+
+
+@dataclass
+class _Point:
+    """A trial the supervisor may step from: u, y, the ξ the law received, its measure and the nominal ξ = P e
+    behind it, the law's step from it."""
+
+    k: int
+    u: np.ndarray
+    y: np.ndarray
+    xi: np.ndarray
+    measure: float
+    nominal: np.ndarray
+    du: np.ndarray | None = None
+    state: object = None
+
+
+@dataclass
+class _Law:
+    """The law now in charge (the user's, or a conservative one), its state and step factor."""
+
+    law: object
+    state: object
+    factor: float = 1.0
+    label: str = ""
+    escalations: int = 0
+
+
+class Supervisor:
+    """Watches every learning step of a law (see the module doc).
+
+    Parameters
+    ----------
+    settings : Supervision
+    problem : ILCProblem
+    identification : IdentificationResult or None
+    law : Law
+        The user's law.
+    state : object
+        Its state from ``law.init``.
+    safeguards : Safeguards
+
+    Attributes
+    ----------
+    decisions : list of Decision
+    rejected, missed : int
+        Trials taken back; trials kept whose prediction missed.
+    band : float
+        β, the noise band of the shared measure m_k.
+    """
+
+    def __init__(self, settings: Supervision, problem, identification, law, state, safeguards):
+        self.settings = settings
+        self.problem = problem
+        self.identification = identification
+        self.law = law
+        self.guard = safeguards
+        M, N = problem.n_agents, problem.horizon
+        P = problem.topology.laplacian + np.diag(problem.topology.pinning)
+        self._P = np.asarray(P.toarray() if hasattr(P, "toarray") else P, dtype=float)
+        self.noise_std, self.noise_source = noise_std_of(identification, M)
+        self.band = float(np.max(error_band(self._P, self.noise_std, N, settings.false_alarm), initial=0.0))
+        self.prediction_bands = prediction_band(self.noise_std, N, settings.false_alarm)
+        self.decisions: list[Decision] = []
+        self.scale = 1.0          # the line search's factor on the law's step
+        self.halvings = 0         # halvings in a row since the last kept trial
+        self.rejected = 0
+        self.missed = 0
+        self.initial: float | None = None
+        self.best: _Point | None = None
+        self.anchor: _Point | None = None   # the point the step now on the plant was taken from
+        self._action = 0                     # index into settings.actions of the next failure action
+        self._base_label = f"law {getattr(law, 'name', type(law).__name__)!r}"
+        self.active = _Law(law, state, 1.0, self._base_label)
+        self.user_state = state              # the user's law's latest state (what Campaign.law_state shows)
+
+    # -- the model's prediction ---------------------------------------------
+    def _model_at(self, point: "_Point"):
+        """The lifted Ĝ the step from ``point`` was computed on: a refined one (adaptive law) or the identified one."""
+        model = getattr(getattr(point.state, "refiner", None), "model", None)
+        lifted = getattr(model, "lifted", None)
+        return lifted if lifted is not None else getattr(self.identification, "lifted", None)
+
+    def _prediction(self, point: "_Point"):
+        """(predicted max|ξ̂|, shared miss μ_k) of the step that produced ``point``; (None, None) without a model."""
+        a = self.anchor
+        G = None if a is None else self._model_at(a)
+        if G is None:
+            return None, None
+        du = point.u - a.u
+        dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+        dy = point.y - a.y
+        misses = [agent_miss(dy_hat[j], dy[j], self.prediction_bands[j]) for j in range(dy.shape[0])]
+        xi_hat = a.nominal - self._P @ dy_hat   # ξ̂ = P(e_a − Ĝ Δu): a diagnostic of the centralised run
+        return float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))
+
+    # -- after each trial --------------------------------------------------
+    def after_trial(self, k: int, u, y, xi):
+        """Decide after learning trial k (inputs u, outputs y, consensus error ξ, all ``(M, N)``).
+
+        Returns ``(u_next, stop)``: the next input ``(M, N)``, or None with
+        ``stop = (reason, detail)``.
+        """
+        y = np.array(y, dtype=float)
+        nominal = self._P @ (self.problem.reference[None, :] - y)   # ξ = P e of the whole trial (eq. 3.12)
+        point = _Point(k, np.array(u, dtype=float), y, np.array(xi, dtype=float),
+                       max(agent_error(row) for row in nominal), nominal)   # the max-consensus of the agents' measures
+        if self.best is None:    # the first learning trial (u0)
+            self.initial = point.measure
+            return self._step_from(point, kept=True)
+        return self.decide(point, *self._prediction(point))
+
+    def decide(self, point: "_Point", predicted, miss):
+        """The decision from the two shared numbers, m_k (``point.measure``) and μ_k (``miss``)."""
+        s, best, m, k = self.settings, self.best, point.measure, point.k
+        missed = miss is not None and miss > s.miss
+        slack = 2 * self.band + s.floor * self.initial
+        if (not math.isfinite(m) or m > (1.0 + s.rise) * best.measure + slack
+                or (missed and m > best.measure + slack)):
+            self.rejected += 1
+            what = f"k = {k}: max|ξ| {m:.3g} against best {best.measure:.3g} (k = {best.k}) + band {2 * self.band:.3g}"
+            if predicted is not None:
+                what += f", {predicted:.3g} predicted" + (f" (miss {miss:.3g})" if missed else "")
+            limit = s.stop_ratio * self.initial + 2 * self.band
+            searching = "halve" in s.actions and self.halvings < s.max_halvings
+            if not math.isfinite(m) or (m > limit and not searching):
+                text = (f"{what}: past {s.stop_ratio:g} × the initial {self.initial:.3g} plus twice the noise band "
+                        f"after the line search; stopped, the best input is k = {best.k}'s")
+                self._note(k, "stop", m, predicted, miss, text)
+                return None, ("diverging", text)
+            return self._fail(k, m, what, predicted, miss)
+        if m <= best.measure:   # progress: the line search and the escalation start afresh
+            self.halvings = 0
+            self._action = 0
+        if missed:
+            self.missed += 1
+            if "halve" in s.actions:
+                self.scale = max(self.scale / 2.0, 2.0 ** -s.max_halvings)
+            self._note(k, "miss", m, predicted, miss,
+                       f"k = {k}: max|ξ| {m:.3g} against {predicted:.3g} predicted (miss {miss:.3g} > {s.miss:g}); "
+                       f"trial kept, step scale {self.scale:.3g}")
+        else:
+            self.scale = min(1.0, 2.0 * self.scale)
+        return self._step_from(point, kept=True)
+
+    def _fail(self, k: int, measured: float, what: str, predicted, miss, *, sent: bool = True):
+        """A failed step (a worse trial, or one the model predicts worse): the next action, from the best point."""
+        s = self.settings
+        action_name = "reject" if sent else "predicted"
+        while self._action < len(s.actions):
+            action = s.actions[self._action]
+            if action == "halve" and self.halvings < s.max_halvings:
+                self.halvings += 1
+                self.scale /= 2.0
+                self._note(k, action_name, measured, predicted, miss,
+                           f"{what}; back to k = {self.best.k}'s input, step halved to {self.scale:.3g}")
+                return self._step_from(self.best, kept=False)
+            if action == "conservative" and self.active.escalations < s.max_escalations:
+                recompute = self._escalate()
+                self.halvings = 0
+                self.scale = 1.0
+                self._note(k, "escalate", measured, predicted, miss,
+                           f"{what}; back to k = {self.best.k}'s input, {self.active.label} takes over")
+                if "halve" in s.actions:
+                    self._action = s.actions.index("halve")
+                return self._step_from(self.best, kept=False, recompute=recompute)
+            if action == "stop":
+                text = f"{what}; line search and escalations exhausted: stopped, the best input is k = {self.best.k}'s"
+                self._note(k, "stop", measured, predicted, miss, text)
+                return None, ("supervision", text)
+            self._action += 1
+        # no "stop" in the order: keep stepping from the best input at the smallest step, the trial decides
+        self._note(k, action_name, measured, predicted, miss,
+                   f"{what}; back to k = {self.best.k}'s input at step {self.scale:.3g}")
+        return self._step_from(self.best, kept=False, precheck=False)
+
+    def _escalate(self) -> bool:
+        """Hand over to a more conservative law; True when its step from the best point must be computed."""
+        act = self.active
+        level = act.escalations + 1
+        gain = self.settings.conservative_gain ** level
+        if getattr(self.identification, "lifted", None) is not None:
+            law = make_law("gradient", gain=gain)
+            try:
+                state = law.init(self.problem, self.identification, safeguards=self.guard)
+            except MasilcError:   # e.g. an agent whose identified G_j is all zero
+                state = None
+            if state is not None:
+                self.active = _Law(law, state, 1.0, f"gradient ILC (gain {gain:.3g})", level)
+                return True
+        # no lifted model: the law in charge with a smaller step (the best point's step scaled, not recomputed)
+        factor = act.factor * self.settings.conservative_gain
+        self.best.du = self.best.du * self.settings.conservative_gain
+        self.active = _Law(act.law, self.best.state, factor, f"{self._base_label} with its step × {factor:.3g}", level)
+        return False
+
+    def _step_from(self, point: "_Point", *, kept: bool, recompute: bool = False, precheck: bool = True):
+        """The next input from ``point``: the law's step from it (computed once per point and law) times the
+        scale; checked before it is sent."""
+        act = self.active
+        if kept or recompute:
+            u_next, state = act.law.step(act.state, point.k, point.u, point.y, point.xi)
+            with np.errstate(invalid="ignore", over="ignore"):
+                point.du = act.factor * (np.asarray(u_next, dtype=float) - point.u)
+            point.state = state
+            if act.law is self.law:
+                self.user_state = state
+        if kept and (self.best is None or point.measure <= self.best.measure):
+            self.best = point
+        self.anchor = point
+        act.state = point.state
+        if not np.all(np.isfinite(point.du)):
+            j, t = np.argwhere(~np.isfinite(point.du))[0]
+            text = f"k = {point.k}: the update gave a non-finite input at agent {j + 1}, t = {t}; not sent"
+            self._note(point.k, "stop", point.measure, None, None, text)
+            return None, ("non_finite_input", text)
+        candidate = point.u + self.scale * point.du
+        halved = 0
+        while (detail := self.guard.input_violation(candidate)) and halved < self.settings.max_halvings:
+            halved += 1
+            self.scale /= 2.0
+            candidate = point.u + self.scale * point.du
+        if detail:
+            text = f"k = {point.k}: {detail} after {halved} step halvings; not sent"
+            self._note(point.k, "stop", point.measure, None, None, text)
+            return None, ("input_limit", detail)
+        if halved:
+            self._note(point.k, "input", point.measure, None, None,
+                       f"k = {point.k}: the step would pass input_limit {self.guard.input_limit:g}; "
+                       f"step halved {halved} time(s) to {self.scale:.3g}")
+        if precheck and self.settings.precheck and "halve" in self.settings.actions:
+            return self._precheck(point, candidate)
+        return candidate, None
+
+    def _precheck(self, point: "_Point", candidate: np.ndarray):
+        """Halve the step before it is sent while the model predicts it worse than the best trial.
+
+        ξ̂ = ξ_point − P Ĝ (u − u_point) (eq. 3.1, 3.18): no trial is spent.  When
+        the line search's halvings are used up and the model still predicts a
+        worse trial, the next action is taken without sending it.
+        """
+        G = self._model_at(point) if self.active.law is self.law else getattr(self.identification, "lifted", None)
+        if G is None:
+            return candidate, None
+        s = self.settings
+        bound = (1.0 + s.rise) * self.best.measure + 2 * self.band + s.floor * self.initial
+
+        def predicted(u):
+            du = u - point.u
+            dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+            return float(np.max(np.abs(point.nominal - self._P @ dy_hat), initial=0.0))
+
+        first = m_hat = predicted(candidate)
+        halved = 0
+        while m_hat > bound and self.halvings < s.max_halvings:
+            self.halvings += 1
+            halved += 1
+            self.scale /= 2.0
+            candidate = point.u + self.scale * point.du
+            m_hat = predicted(candidate)
+        what = (f"k = {point.k}: the model predicts max|ξ| {first:.3g} for the step against best "
+                f"{self.best.measure:.3g} (k = {self.best.k})")
+        if m_hat > bound:
+            return self._fail(point.k, point.measure, what + f", still {m_hat:.3g} at step {self.scale:.3g}",
+                              first, None, sent=False)
+        if halved:
+            self._note(point.k, "predicted", point.measure, first, None,
+                       f"{what}; step halved {halved} time(s) to {self.scale:.3g} before it was sent "
+                       f"({m_hat:.3g} predicted)")
+        return candidate, None
+
+    def _note(self, k, action, measured, predicted, miss, text) -> None:
+        best = self.best
+        self.decisions.append(Decision(k=int(k), action=action, measured=float(measured),
+                                       best=float(best.measure) if best else float(measured),
+                                       best_k=int(best.k) if best else int(k), band=self.band, scale=self.scale,
+                                       predicted=predicted, miss=miss, text=text))
+
+    # -- what the history keeps -------------------------------------------
+    def record(self) -> dict:
+        """JSON-able: settings, bands, counts, best trial and the decisions."""
+        return {"enabled": True, "settings": self.settings.to_dict(), "band": self.band,
+                "noise_std": self.noise_std.tolist(), "noise_source": self.noise_source,
+                "model_prediction": getattr(self.identification, "lifted", None) is not None, "rejected_trials": self.rejected,
+                "missed_predictions": self.missed,
+                "best_iteration": None if self.best is None else self.best.k,
+                "best_error": None if self.best is None else self.best.measure,
+                "law_now": None if self.active is None else self.active.label,
+                "decisions": [d.to_dict() for d in self.decisions]}
