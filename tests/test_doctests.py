@@ -7,7 +7,7 @@ import warnings
 import pytest
 
 MODULES = ["system.agents", "analysis.convergence", "running.campaign", "running.safety", "formula", "identification.nstep",
-           "laws.reciprocal", "report_html", "system.plant", "running.runner", "system.simulator", "system.topology"]
+           "laws.reciprocal", "report_html", "reports", "reports.blocks", "reports.figures", "system.plant", "running.runner", "system.simulator", "system.topology"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -106,7 +106,7 @@ def test_failures_while_writing_leave_the_folder_as_before(tmp_path, scenario, c
                 return real(path, write, binary=binary)
 
             for mod in ("masilc._io", "masilc.results", "masilc.plotting", "masilc.running.history",
-                        "masilc.report_html"):
+                        "masilc.report_html", "masilc.reports.page"):
                 if mod in sys.modules and hasattr(sys.modules[mod], "atomic_write"):
                     monkeypatch.setattr(sys.modules[mod], "atomic_write", failing)
             ok, detail = judge(["run", scenario, "--out", out], capsys, watch=tmp_path, expect=str(out))

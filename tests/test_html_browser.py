@@ -99,11 +99,11 @@ def test_reproduce_report_renders_in_chromium(browser, reproduced):
     page, errors, figs, blocked = open_report(browser, path)
     assert errors == []
     assert blocked == []                                   # nothing but the file itself was requested
-    # Every figure of the page drew: three per example (analysis, errors, outputs), and one per
-    # "beyond the paper" comparison.
+    # Every figure of the page drew: the paper's Figures 2-10, one per "beyond the paper" comparison,
+    # and five per example's run in detail (errors, e(t), u(t), outputs, convergence figures).
     n_divs = page.evaluate("document.querySelectorAll('div.figure').length")
     beyond = [n for n in report["numbers"].get("beyond_the_paper", {}) if (out / f"beyond_{n}" / "comparison.json").exists()]
-    assert n_divs == len(figs) == 9 + len(beyond)
+    assert n_divs == len(figs) == 9 + len(beyond) + 5 * 3
     for f in figs:
         assert f["paths"] > 0 or f["canvases"] > 0, f
         assert f["width"] > 100 and f["height"] > 100, f
@@ -127,19 +127,19 @@ def test_run_report_slider_changes_iteration(browser, tmp_path):
     out = tmp_path / "run"
     assert main(["run", "example1", "--out", str(out), "--iterations", "6"]) == 0
     page, errors, figs, _ = open_report(browser, out / "report.html")
-    assert errors == [] and len(figs) == 3
+    assert errors == [] and len(figs) == 5      # error per iteration, e(t), u(t), outputs, convergence figures
     assert all(f["paths"] > 0 for f in figs)
-    title = lambda: page.evaluate("() => { const d = document.querySelectorAll('.js-plotly-plot')[2];"  # noqa: E731
+    title = lambda: page.evaluate("() => { const d = document.querySelectorAll('.js-plotly-plot')[3];"  # noqa: E731
                                   " return d.layout.title.text; }")
     assert title().endswith("iteration 6")
     # Move the slider to iteration 2 through plotly's own API, with the step's own arguments, as a click does.
-    page.evaluate("() => { const d = document.querySelectorAll('.js-plotly-plot')[2];"
+    page.evaluate("() => { const d = document.querySelectorAll('.js-plotly-plot')[3];"
                   " const s = d.layout.sliders[0].steps[2]; return Plotly[s.method](d, ...s.args); }")
-    page.wait_for_function("() => document.querySelectorAll('.js-plotly-plot')[2].layout.title.text"
+    page.wait_for_function("() => document.querySelectorAll('.js-plotly-plot')[3].layout.title.text"
                            ".endsWith('iteration 2')", timeout=10000)
-    shown = page.evaluate("() => document.querySelectorAll('.js-plotly-plot')[2]._fullData"
+    shown = page.evaluate("() => document.querySelectorAll('.js-plotly-plot')[3]._fullData"
                           ".map(t => [t.name, Array.from(t.y)])")  # the values plotly decoded and drew
-    assert [name for name, _ in shown] == ["leader y_d"] + [f"Agent {j}" for j in range(1, 5)]
+    assert [name for name, _ in shown] == ["leader y<sub>d</sub>"] + [f"Agent {j}" for j in range(1, 5)]
     hist = masilc.History.load(out / "history.npz")
     for j in range(4):     # the plotted values are the outputs of iteration 2 (float32 in the page)
         np.testing.assert_allclose(shown[1 + j][1], hist.outputs[2, j], rtol=1e-6)
@@ -166,5 +166,6 @@ def test_compare_report_renders(browser, tmp_path):
         assert float(row[col]) == pytest.approx(law["error_max_final_true"], rel=1e-5)
         assert int(row[header.index("ident. trials")]) == law["identification_trials"]
     traces = page.evaluate("() => document.querySelector('.js-plotly-plot')._fullData.map(t => [t.name, t.x.length])")
-    assert traces == [[r["law"], len(r["curve"]["trials"])] for r in result["laws"]]
+    assert traces[:-1] == [[r["law"], len(r["curve"]["trials"])] for r in result["laws"]]
+    assert traces[-1][0] == f"tolerance {result['tolerance']:g}"      # the tolerance line
     page.context.close()

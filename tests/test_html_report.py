@@ -29,10 +29,14 @@ def runs():
 
 
 def figure_json(part: rh.Part) -> dict:
-    """The data and layout passed to Plotly.newPlot in a figure part."""
-    m = re.search(r"Plotly\.newPlot\(\s*\"[^\"]+\",\s*(\[.*?\]),\s*(\{.*?\}),\s*\{\"displaylogo\"", part.html, re.S)
+    """The data and layout a figure part hands to Plotly.newPlot (its JSON block)."""
+    m = re.search(r'<script type="application/json" data-figure="[^"]+">(.*?)</script>', part.html, re.S)
     assert m, part.html[:500]
-    return {"data": json.loads(m.group(1)), "layout": json.loads(m.group(2))}
+    return json.loads(m.group(1))
+
+
+def n_figures(text: str) -> int:
+    return len(re.findall(r'<script type="application/json" data-figure=', text))
 
 
 def decode(arr) -> np.ndarray:
@@ -72,7 +76,9 @@ def test_outputs_slider_offers_every_iteration_and_draws_the_last(runs):
 
 
 def test_many_iterations_are_thinned_with_first_and_last():
-    ks = rh._chosen_iterations(1000)
+    from masilc.reports.figures import chosen_iterations
+
+    ks = chosen_iterations(1000)
     assert len(ks) == rh.MAX_OUTPUT_ITERATIONS and ks[0] == 0 and ks[-1] == 1000
 
 
@@ -82,6 +88,7 @@ def test_text_is_escaped():
                                                            "verdict": "agrees"}])], include_plotlyjs=False)
     assert "<script>x" not in page and "&lt;script&gt;x&lt;/script&gt;" in page
     assert "<td>&amp;</td><td>&lt;</td>" in page and "<title>&lt;b&gt;t&lt;/b&gt;</title>" in page
+    assert "default-src 'none'" in __import__("html").unescape(page)   # the policy, as the browser reads it
 
 
 def test_comparison_report(runs, tmp_path):
@@ -90,7 +97,7 @@ def test_comparison_report(runs, tmp_path):
              "final max |e|": float(h.error_max[-1].max()), "extra": [1, 2]} for k, h in hs.items()]
     path = rh.write_comparison_report(tmp_path / "report.html", "Q study", rows, hs)
     text = path.read_text()
-    assert text.count("Plotly.newPlot") == 2 and text.count("<script>") >= 1
+    assert n_figures(text) == 2 and text.count("<script>") >= 1
     assert "<th>extra</th>" not in text                           # only scalar columns by default
     assert f"<td>{runs[3].identification_trials}</td>" in text
     f = rh.comparison_figure(hs, against="trials")
@@ -105,7 +112,7 @@ def test_markdown_tables_become_html_tables():
     html = "".join(p.html for p in parts)
     assert "<td>1</td>" not in html
     assert "<th>x | y</th><th>z</th>" in html and "<td>&lt;i&gt;</td><td>3</td>" in html
-    assert "<p>Text <code>code</code> bold.</p>" in html and "<h2>S</h2>" in html
+    assert "<p>Text <code>code</code> bold.</p>" in html and '<h2 id="s-s">S</h2>' in html
     html_all = "".join(p.html for p in rh.markdown_parts(md, skip_tables=0))
     assert "<td>1</td><td>2</td>" in html_all
 
@@ -120,7 +127,7 @@ def test_robustness_report(tmp_path):
     result = {"scenario": "s", "seed": 1, "iterations": 10, "tolerance": 0.001, "laws": ["a", "b"],
               "sweeps": {"packet_loss": [0.0, 0.1, 0.3], "initial_shift": [0.0, 0.05]}, "rows": rows}
     text = rh.write_robustness_report(tmp_path / "report.html", result).read_text()
-    assert text.count("Plotly.newPlot") == 4
+    assert n_figures(text) == 4
     assert text.count("<td>never</td>") == sum(r["trials_to_tolerance"] is None for r in rows)
     f = rh.curves_figure({"a": ([0.0, 0.1, 0.3], [1.0, np.nan, 3.0])}, title="t", x_title="x", y_title="y", log=False)
     assert np.isnan(np.asarray(f.data[0].y, float)[1])
@@ -134,6 +141,7 @@ def test_robustness_command_writes_the_report(tmp_path):
                  "--iterations", "3", "--out", str(out)]) == 0
     result = json.loads((out / "robustness.json").read_text())
     text = (out / "report.html").read_text()
-    assert text.count("Plotly.newPlot") == 2 * len(result["sweeps"])
+    assert n_figures(text) == 2 * len(result["sweeps"]) - sum(  # no trials panel where no run reached the tolerance
+        all(r["trials_to_tolerance"] is None for r in result["rows"] if r["fault"] == f) for f in result["sweeps"])
     for r in result["rows"]:
         assert f"<td>{r['error_max_final_true']:.6g}</td>" in text

@@ -47,7 +47,7 @@ def test_sdist_and_wheel_contents(dist):
     (sdist,) = dist.glob("masilc-*.tar.gz")
     assert wheel.name.startswith(f"masilc-{masilc.__version__}-")
     names = zipfile.ZipFile(wheel).namelist()
-    for member in ("masilc/py.typed", "masilc/scenarios/example1.toml", "masilc/report_html.py", "masilc/_version.py"):
+    for member in ("masilc/py.typed", "masilc/scenarios/example1.toml", "masilc/report_html.py", "masilc/reports/templates/page.html", "masilc/_version.py"):
         assert member in names, member
     meta = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith(".dist-info/METADATA"))).decode()
     assert f"Version: {masilc.__version__}" in meta

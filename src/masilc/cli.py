@@ -188,7 +188,7 @@ def _progress(total: int, desc: str):
 
 def _html_available() -> bool:
     """Whether report.html can be written; if not, say why on stderr."""
-    from masilc.report_html import html_available
+    from masilc.reports import html_available
 
     if html_available():
         return True
@@ -199,7 +199,7 @@ def _html_available() -> bool:
 
 def _cmd_run(args) -> int:
     from masilc.experiment import experiment
-    from masilc.report_html import write_run_report
+    from masilc.reports import write_run_report
     from masilc.results import write_run_outputs
     from masilc.scenario import load_scenario
 
@@ -408,7 +408,7 @@ def _cmd_robustness(args) -> int:
     out = Path(args.out)
 
     def report(path, result):
-        from masilc.report_html import write_robustness_report
+        from masilc.reports import write_robustness_report
 
         write_robustness_report(path, result)
 
@@ -434,7 +434,7 @@ def _cmd_compare(args) -> int:
     out = Path(args.out)
 
     def report(path, result):
-        from masilc.report_html import write_compare_report
+        from masilc.reports import write_compare_report
 
         write_compare_report(path, result)
 

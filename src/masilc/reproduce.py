@@ -21,7 +21,7 @@ from scipy.signal import BadCoefficients, ss2zpk
 from masilc.analysis.convergence import predict_errors
 from masilc.identification import identify
 from masilc.plotting import plot_iocp_curves, plot_outputs, plot_tracking_error
-from masilc.report_html import html_available, write_reproduce_report
+from masilc.reports import html_available, write_reproduce_report
 from masilc.experiment import paper_experiment
 from masilc.results import write_json, write_run_outputs
 from masilc._io import atomic_write

@@ -5,8 +5,16 @@ For every fault intensity of a sweep (packet loss on every link: 0, 10,
 every chosen law, the scenario runs from scratch (identification included,
 on a plant with the fault, the same noise seed for all) and the table
 records the true (noise-free) max|e| at the last iteration, its floor
-(the median over the last ten iterations), and the plant trials spent
-until the true max|e| first reaches the tolerance (None: never).  Faults
+(the lowest true max|e| over the last ten iterations: at most the final
+value, and equal to it while the error still falls), and the plant trials
+spent until the true max|e| first reaches the tolerance (None: never).
+A run that fails (e.g. an identification the fault has made unusable) is
+a row with ``error``, its reason, shown as failed in every output.
+
+The tolerance is the one given, else the scenario's, else 1 % of
+max |y_d| (:data:`RELATIVE_TOLERANCE`): a fixed 1e-3 would say nothing of
+a reference of another size (the paper's Example 1 with its law at
+K = 40 ends at 3.9e-3 = 0.35 % of max |y_d| without any fault).  Faults
 other than the swept one keep the scenario's ``[faults]`` values; the
 packet-loss sweep keeps the scenario's policy (``hold`` if it has none).
 
@@ -27,7 +35,14 @@ import numpy as np
 from masilc._io import atomic_write
 from masilc.errors import ConvergenceWarning, MasilcError
 
-__all__ = ["SWEEPS", "robustness", "robustness_markdown", "parse_sweeps"]
+__all__ = ["SWEEPS", "RELATIVE_TOLERANCE", "FLOOR_WINDOW", "robustness", "robustness_markdown", "parse_sweeps",
+           "default_tolerance"]
+
+#: Default tolerance, as a fraction of max |y_d|, when neither the command nor the scenario sets one.
+RELATIVE_TOLERANCE = 0.01
+
+#: Iterations over which the floor of the true error is taken.
+FLOOR_WINDOW = 10
 
 #: The default intensities of each sweep.
 SWEEPS = {"packet_loss": (0.0, 0.1, 0.2, 0.3), "initial_shift": (0.0, 0.01, 0.05)}
@@ -55,6 +70,18 @@ def parse_sweeps(text: str | None) -> dict:
             vals = SWEEPS[name]
         out[name] = vals
     return out
+
+
+def default_tolerance(scenario, tolerance: float | None = None) -> tuple[float, str]:
+    """(tolerance, why): the given one, the scenario's, or :data:`RELATIVE_TOLERANCE` of max |y_d|."""
+    if tolerance is not None:
+        return float(tolerance), "given with --tolerance"
+    if scenario.tolerance is not None:
+        return float(scenario.tolerance), "the scenario's tolerance"
+    peak = float(np.max(np.abs(scenario.reference)))
+    if not peak > 0:
+        return 1e-3, "1e-3 (y_d is zero)"
+    return RELATIVE_TOLERANCE * peak, f"{100 * RELATIVE_TOLERANCE:g} % of max |y_d| = {peak:.4g}"
 
 
 def _with_fault(scenario, fault: str, level: float):
@@ -96,7 +123,8 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
     sweeps : dict, optional
         {fault: levels}; :data:`SWEEPS` by default.
     iterations, seed, tolerance : optional
-        Override the scenario's K, noise seed and tolerance (default 1e-3).
+        Override the scenario's K, noise seed and tolerance (default:
+        :func:`default_tolerance`).
     progress : callable, optional
         ``progress(text)`` before each run.
     """
@@ -104,7 +132,7 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
 
     sweeps = dict(SWEEPS) if sweeps is None else sweeps
     K = scenario.iterations if iterations is None else iterations
-    tol = tolerance if tolerance is not None else (scenario.tolerance if scenario.tolerance is not None else 1e-3)
+    tol, tol_reason = default_tolerance(scenario, tolerance)
     seed = scenario.seed if seed is None else seed
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -130,12 +158,12 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
                 true = hist.true_error_max.max(axis=1)
                 rows.append({"fault": fault, "level": float(level), "law": label,
                              "error_max_final_true": row["error_max_final_true"],
-                             "error_floor_true": float(np.median(true[-min(10, true.size):])),
+                             "error_floor_true": float(np.min(true[-min(FLOOR_WINDOW, true.size):])),
                              "trials_to_tolerance": row["trials_to_tolerance"],
                              "identification_trials": row["identification_trials"],
                              "iterations": row["iterations"], "stop_reason": row["stop_reason"]})
     result = {"scenario": scenario.name, "source": scenario.source, "seed": seed, "iterations": K,
-              "tolerance": tol, "laws": [label for label, _ in laws],
+              "tolerance": tol, "tolerance_reason": tol_reason, "laws": [label for label, _ in laws],
               "sweeps": {k: [float(v) for v in vals] for k, vals in sweeps.items()}, "rows": rows}
     out.mkdir(parents=True, exist_ok=True)
     text = json.dumps(result, indent=1, allow_nan=False)
@@ -158,11 +186,13 @@ def robustness_markdown(result: dict) -> str:
     """The table of a :func:`robustness` result as Markdown."""
     lines = [f"# Robustness of {result['scenario']}", "",
              f"K = {result['iterations']} learning iterations, noise seed {result['seed']}, tolerance "
-             f"{result['tolerance']:g} on the true (noise-free) max|e|; trials include identification.", ""]
+             f"{result['tolerance']:.4g} on the true (noise-free) max|e|"
+             + (f" ({result['tolerance_reason']})" if result.get("tolerance_reason") else "")
+             + "; trials include identification.", ""]
     for fault in result["sweeps"]:
         unit = "probability per link and trial" if fault == "packet_loss" else "std per state and trial"
         lines += [f"## {fault} ({unit})", "",
-                  "| level | law | final true max abs e | floor (median, last 10) | trials to tolerance |",
+                  "| level | law | final true max abs e | floor (lowest of last 10) | trials to tolerance |",
                   "|---|---|---|---|---|"]
         for r in result["rows"]:
             if r["fault"] == fault:
@@ -176,30 +206,48 @@ def robustness_markdown(result: dict) -> str:
 
 
 def _figure(result: dict, path) -> None:
+    """Per fault: final true error and trials to tolerance against the intensity, failed points marked."""
     from matplotlib.figure import Figure
 
     from masilc.plotting import save_figure
 
     faults = list(result["sweeps"])
-    fig = Figure(figsize=(10.0, 3.6 * len(faults)))
+    fig = Figure(figsize=(10.0, 3.8 * len(faults)), layout="constrained")
     axes = fig.subplots(len(faults), 2, squeeze=False)
+    tol = result["tolerance"]
     for row, fault in enumerate(faults):
         ax_e, ax_t = axes[row]
+        reached = False
         for i, law in enumerate(result["laws"]):
             pts = [r for r in result["rows"] if r["fault"] == fault and r["law"] == law]
-            x = [r["level"] for r in pts]
-            finals = [np.nan if r["error_max_final_true"] is None else r["error_max_final_true"] for r in pts]
+            good = [r for r in pts if not r.get("error")]
+            x = [r["level"] for r in good]
+            finals = [np.nan if r["error_max_final_true"] is None else r["error_max_final_true"] for r in good]
             ax_e.plot(x, finals, marker="o", color=f"C{i}", label=law)
-            trials = [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"] for r in pts]
+            trials = [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"] for r in good]
+            reached |= any(np.isfinite(trials))
             ax_t.plot(x, trials, marker="o", color=f"C{i}", label=law)
+            bad = [r["level"] for r in pts if r.get("error")]
+            if bad:
+                ax_e.plot(bad, [0.02] * len(bad), "x", color="C3", ms=10, mew=2,
+                          transform=ax_e.get_xaxis_transform(), label=f"{law}: failed")
         ax_e.set_yscale("log")
-        ax_e.axhline(result["tolerance"], color="k", ls=":", lw=1)
-        ax_e.set_xlabel(fault)
+        ax_e.axhline(tol, color="k", ls=":", lw=1, label=f"tolerance {tol:.3g}")
+        ax_e.set_xlabel(f"{fault} intensity")
         ax_e.set_ylabel("final true max|e|")
-        ax_t.set_xlabel(fault)
-        ax_t.set_ylabel(f"plant trials to max|e| <= {result['tolerance']:g}")
+        ax_e.set_title(f"{fault}: error at K", fontsize="medium")
+        ax_t.set_xlabel(f"{fault} intensity")
+        ax_t.set_ylabel("plant trials to tolerance")
+        ax_t.set_title(f"{fault}: trials until max|e| <= {tol:.3g}", fontsize="medium")
+        if not reached:
+            ax_t.text(0.5, 0.5, f"no run reached the tolerance\nwithin K = {result['iterations']} iterations",
+                      ha="center", va="center", transform=ax_t.transAxes, color="0.3")
+            ax_t.set_yticks([])
         for ax in (ax_e, ax_t):
             ax.grid(True, alpha=0.3)
-            ax.legend(fontsize="small")
-    fig.suptitle(f"Robustness of {result['scenario']} (missing points: tolerance never reached)")
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize="small")
+    n_failed = sum(bool(r.get("error")) for r in result["rows"])
+    note = f"; x: {n_failed} failed run(s), reasons in robustness.md" if n_failed else ""
+    fig.suptitle(f"Robustness, K = {result['iterations']}{note}")
     save_figure(fig, path)

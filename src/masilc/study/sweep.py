@@ -28,11 +28,12 @@ from masilc.errors import MasilcError
 from masilc.study.point import run_point
 from masilc.study.spec import Study, point_id
 
-__all__ = ["SweepResult", "sweep", "read_table", "TABLE", "CSV", "FIGURE"]
+__all__ = ["SweepResult", "sweep", "read_table", "write_report", "TABLE", "CSV", "FIGURE", "REPORT"]
 
 TABLE = "results.parquet"
 CSV = "results.csv"
 FIGURE = "figure.png"
+REPORT = "report.html"
 
 
 @dataclass(frozen=True)
@@ -190,8 +191,22 @@ def sweep(study: Study, out, *, scheduler: str | None = None, workers: int | Non
     if figure and any(r.get("status") == "ok" for r in rows):
         fig = out / FIGURE
         plot_study(study, rows, fig)
+    if figure and rows:
+        write_report(study, rows, out / REPORT)
     return SweepResult(rows=rows, ran=len(todo), skipped=skipped, failed=failed, seconds=time.perf_counter() - t0,
                        table=out / TABLE, csv=out / CSV, figure=fig)
+
+
+def write_report(study: Study, rows: list[dict], path) -> bool:
+    """``report.html`` of the study (:func:`masilc.reports.write_sweep_report`) when plotly is installed."""
+    from masilc.reports import html_available, write_sweep_report
+
+    if not html_available():
+        return False
+    info = {"name": study.name, "keys": list(study.keys), "figure_x": study.figure_x, "figure_y": study.figure_y,
+            "base": str(study.base_path), "points": study.n_points}
+    write_sweep_report(path, info, rows)
+    return True
 
 
 def plot_study(study: Study, rows: list[dict], path) -> None:

@@ -1,0 +1,229 @@
+"""The page of one run (``masilc run``), and the parts that describe a run on any page.
+
+The page leads with the verdict: the final true (noise-free) and measured
+max|e|, every plant trial (identification included), the law and why it
+was chosen (when recorded), how the run stopped, the decisions taken
+while running (supervision, when recorded) and the warnings.  Then the
+figures: the error per iteration (log scale), e(t), u(t) (with the input
+limit) and the outputs against y_d per agent, at an iteration chosen with
+a slider, and the convergence figures of the identified data.  The
+settings come last, one clean row each.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from masilc.reports.blocks import Part, bullets, format_value, heading, paragraph, table, verdict_box
+from masilc.reports.figures import analysis_figure, error_figure, signal_figure
+from masilc.reports.page import figure, write_page
+
+__all__ = ["run_parts", "run_verdict", "settings_rows", "decision_lines", "write_run_report"]
+
+#: Stop reasons that mean the run did not do what was asked.
+BAD_STOPS = ("input_limit", "error_limit", "non_finite_input", "diverging", "failed")
+
+
+def _final(values) -> float | None:
+    if values is None:
+        return None
+    arr = np.asarray(values, dtype=float)
+    return float(arr[-1].max()) if arr.size else None
+
+
+def _law_text(meta: Mapping[str, Any]) -> str | None:
+    params = meta.get("law_params")
+    law = meta.get("law")
+    if isinstance(params, Mapping):
+        rest = {k: v for k, v in params.items() if k != "kind"}
+        inner = format_value(rest) if rest else ""
+        return f"{law} ({inner})" if inner and law else (str(law) if law else inner or None)
+    return None if law is None else str(law)
+
+
+def _reason(value: Any) -> str | None:
+    """A recorded law choice or identification reason as one line."""
+    if value is None or value == "":
+        return None
+    if isinstance(value, Mapping):
+        reason = value.get("reason") or value.get("text")
+        rest = {k: v for k, v in value.items() if k not in ("reason", "text")}
+        return "; ".join(x for x in (str(reason) if reason else "", format_value(rest) if rest else "") if x)
+    return str(value)
+
+
+def decision_lines(meta: Mapping[str, Any]) -> list[str]:
+    """Decisions recorded while running: ``metadata["supervision"]["decisions"]`` or ``metadata["decisions"]``.
+
+    Each decision is a string or a mapping with ``k`` and ``text`` (or
+    ``action``); other shapes are printed as ``key = value`` pairs.
+    """
+    found: list = []
+    sup = meta.get("supervision")
+    if isinstance(sup, Mapping):
+        found += list(sup.get("decisions") or [])
+    found += list(meta.get("decisions") or [])
+    lines = []
+    for d in found:
+        if isinstance(d, Mapping):
+            what = d.get("text") or d.get("action") or format_value({k: v for k, v in d.items() if k != "k"})
+            lines.append(f"iteration {d['k']}: {what}" if d.get("k") is not None else str(what))
+        else:
+            lines.append(str(d))
+    return lines
+
+
+def run_verdict(summary: Mapping[str, Any], *, name: str, warnings: Sequence[str] = ()) -> Part:
+    """The verdict box of a run from its ``summary.json`` data."""
+    meta = summary.get("metadata") or {}
+    true = _final(summary.get("true_error_max"))
+    measured = _final(summary.get("error_max"))
+    first = summary.get("true_error_max") or summary.get("error_max")
+    initial = float(np.asarray(first[0], dtype=float).max()) if first else None
+    ident, learn = summary.get("identification_trials"), summary.get("learning_trials")
+    total = (ident or 0) + (learn or 0)
+    stop = summary.get("stop_reason") or meta.get("stop_reason") or "completed"
+    tol = meta.get("tolerance")
+    shown = true if true is not None else measured
+    kind = "true" if true is not None else "measured"
+    headline = (f"{name}: max|e| {format_value(initial)} → {format_value(shown)} ({kind}) after "
+                f"{summary.get('iterations')} iterations and {total:,} plant trials")
+    if stop != "completed":
+        headline += f"; stopped: {stop}"
+    reached = None if tol is None or shown is None else shown <= tol
+    ok = False if stop in BAD_STOPS else (reached if reached is not None else None)
+    facts = [
+        ("final max|e|, true (noise-free)", true),
+        ("final max|e|, measured", measured),
+        ("max|e| at iteration 0", initial),
+        ("tolerance", None if tol is None else f"{format_value(tol)} ({'reached' if reached else 'not reached'})"),
+        ("plant trials", f"{total:,} = {ident or 0:,} identification + {learn or 0:,} learning"),
+        ("law", _law_text(meta)),
+        ("law chosen because", _reason(meta.get("law_choice"))),
+        ("identification", summary.get("identification_method")),
+        ("identification chosen because", _reason((summary.get("identification_details") or {}).get("reason"))),
+        ("stopped", f"{stop}" + (f": {meta['stop_detail']}" if meta.get("stop_detail") else "")),
+    ]
+    sup = meta.get("supervision")
+    if isinstance(sup, Mapping) and sup.get("enabled"):
+        facts.append(("supervision", f"{sup.get('rejected_trials', 0)} trials rejected; law now "
+                                     f"{sup.get('law_now') or '—'}"))
+    deploy = meta.get("deploy") or summary.get("deploy")
+    if isinstance(deploy, Mapping):
+        facts.append(("deployment", format_value(deploy)))
+    warns = list(warnings) + [str(w) for w in (summary.get("warnings") or [])]
+    notes = (summary.get("identification_diagnostics") or {}).get("notes") or []
+    warns += [str(n) for n in notes]
+    return verdict_box(headline, facts, warnings=list(dict.fromkeys(warns)), decisions=decision_lines(meta), ok=ok)
+
+
+#: Settings rows of a run: (label, where to find it in summary.json).
+_SETTINGS = [
+    ("scenario", ("name",)), ("source file", ("metadata", "source")), ("agents M", ("agents",)),
+    ("horizon N", ("horizon",)), ("iterations K run", ("iterations",)),
+    ("iterations K asked", ("iterations_requested",)), ("noise seed", ("metadata", "seed")),
+    ("law", None), ("identification", ("identification_method",)), ("δ (identification step)", ("delta",)),
+    ("Q (repeats)", ("repeats",)), ("tolerance", ("metadata", "tolerance")),
+    ("input limit", ("metadata", "safeguards", "input_limit")),
+    ("error limit", ("metadata", "safeguards", "error_limit")), ("signals kept", ("metadata", "keep")),
+]
+
+
+def _dig(data: Mapping[str, Any], path) -> Any:
+    for key in path:
+        if not isinstance(data, Mapping) or key not in data:
+            return None
+        data = data[key]
+    return data
+
+
+def settings_rows(summary: Mapping[str, Any]) -> list[dict]:
+    """The settings of a run, one row each, no duplicates, no empty rows, numbers printed for reading."""
+    meta = summary.get("metadata") or {}
+    rows, seen = [], set()
+    for label, path in _SETTINGS:
+        value = _law_text(meta) if path is None else _dig(summary, path)
+        if value is None or value == "" or value == []:
+            continue
+        if label == "iterations K asked" and value == summary.get("iterations"):
+            continue
+        rows.append({"setting": label, "value": format_value(value)})
+        seen.add(path[-1] if path else "law")
+    skip = seen | {"law", "law_params", "law_choice", "stop_reason", "stop_detail", "iterations_requested",
+                   "identification_method", "delta_max", "safeguards", "supervision", "decisions", "deploy",
+                   "scenario", "source", "seed", "repeats", "tolerance", "keep"}
+    for k, v in meta.items():   # the rest of the metadata: scalars and short lists only, once each
+        if k in skip or v is None or v == "" or isinstance(v, Mapping):
+            continue
+        rows.append({"setting": str(k), "value": format_value(v)})
+    return rows
+
+
+def _input_limit(summary: Mapping[str, Any]) -> float | None:
+    v = _dig(summary, ("metadata", "safeguards", "input_limit"))
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
+def run_parts(history, *, name: str, summary: Mapping[str, Any] | None = None, level: int = 2,
+              output_iterations: Sequence[int] | None = None, lead: bool = True) -> list[Part]:
+    """The parts that describe one run: verdict, figures, analysis, settings.
+
+    Parameters
+    ----------
+    history : History
+    name : str
+        User text (escaped).
+    summary : dict, optional
+        The run's ``summary.json`` data (:func:`masilc.results.summarize`);
+        computed when not given.
+    level : int
+        Heading level of the run's sections.
+    output_iterations : sequence of int, optional
+        Iterations offered by the sliders (default: up to 41, evenly spaced).
+    lead : bool
+        Open with the verdict box.
+    """
+    from masilc.results import summarize
+
+    s = summarize(history, name=name) if summary is None else summary
+    parts: list[Part] = []
+    if level > 2:
+        parts.append(heading(name, level - 1))
+    if lead:
+        parts.append(run_verdict(s, name=name))
+    parts += [heading(f"{name}: error per iteration", level),
+              figure(error_figure(history, title=f"{name}: max |e| over t, per iteration"),
+                     caption="Log scale. Solid: measured; dashed: true (noise-free), when they differ."),
+              heading(f"{name}: signals over the trial", level),
+              paragraph("Choose the iteration with the slider under each figure."),
+              figure(signal_figure(history, "errors", output_iterations, title=f"{name}: e(t)")),
+              figure(signal_figure(history, "inputs", output_iterations, title=f"{name}: u(t)",
+                                   limit=_input_limit(s))),
+              figure(signal_figure(history, "outputs", output_iterations, title=f"{name}: outputs against y_d"))]
+    if history.analysis is not None:
+        a = history.analysis.to_dict()
+        parts += [heading(f"{name}: convergence figures from the identified data", level),
+                  figure(analysis_figure(a, title=f"{name}: convergence figures"),
+                         caption="Learning converges when ρ(T) < 1 and is monotone in the 2-norm when ‖T‖₂ < 1; "
+                                 "each bar is labelled with its margin to 1."),
+                  table([{"figure": k, "value": v} for k, v in a.items() if k not in ("warnings", "bounds")],
+                        ["figure", "value"], css_class="analysis")]
+        bounds = a.get("bounds")
+        if isinstance(bounds, Mapping) and bounds:
+            parts.append(table([{"figure": k, "interval": format_value(v)} for k, v in bounds.items()],
+                               ["figure", "interval"], caption="Certified intervals", css_class="analysis"))
+        warns = list(a.get("warnings", ()))
+        parts.append(bullets(warns, css_class="warnings") if warns else paragraph("No warnings from the analysis."))
+    parts += [heading(f"{name}: settings", level),
+              table(settings_rows(s), ["setting", "value"], css_class="settings")]
+    return parts
+
+
+def write_run_report(history, path, *, name: str, summary: Mapping[str, Any] | None = None,
+                     plotlyjs: str = "inline") -> Path:
+    """``report.html`` of one run (``masilc run``): verdict, figures, analysis, settings."""
+    return write_page(path, f"masilc run: {name}", run_parts(history, name=name, summary=summary),
+                      plotlyjs=plotlyjs)
