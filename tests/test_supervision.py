@@ -295,3 +295,32 @@ def test_decisions_reach_summary_json(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     sup = summary["metadata"]["supervision"]
     assert sup["enabled"] and sup["settings"] == Supervision().to_dict() and isinstance(sup["decisions"], list)
+
+
+# ------------------------------------------------------------------ compare table and report
+
+def test_compare_table_shows_what_the_supervisor_did(tmp_path):
+    from masilc.compare import compare
+    from masilc.laws.base import make_law
+    from masilc.scenario import builtin_scenario_path, load_scenario
+
+    sc = load_scenario(builtin_scenario_path("example3"))      # the UAVs, whose error grows under the paper's law
+    laws = [("paper", make_law("paper")), ("paper unwatched", make_law("paper"))]
+    result = compare(sc, laws, tmp_path, iterations=8, supervision={"paper unwatched": False})
+    watched, plain = result["laws"]
+    assert plain["taken_back"] is None and plain["supervision"] == "off"
+    assert watched["taken_back"] is not None and watched["supervision_decisions"]
+    assert watched["peak_ratio"] <= 1 + Supervision().rise < 10 < plain["peak_ratio"]   # true errors, noise-free
+    md = (tmp_path / "comparison.md").read_text()
+    assert "| taken back |" in md and "- paper, supervision on:" in md
+    assert watched["supervision_decisions"][0] in md
+
+
+def test_run_report_lists_the_decisions(tmp_path, ex1, ex1_plant):
+    from masilc.reports.run_page import write_run_report
+
+    problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
+    hist = run(scaled_trial_plant(ex1_plant, ex1.N + 5), problem, iterations=8, analysis=False)
+    text = hist.metadata["supervision"]["decisions"][0]["text"]
+    page = write_run_report(hist, tmp_path / "report.html", name="fault").read_text()
+    assert "step halved to 0.5" in text and text.replace("'", "&#x27;") in page

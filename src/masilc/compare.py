@@ -13,7 +13,9 @@ identification method and trials, the learning trials, the total plant
 trials until the true (noise-free) max|e| first reaches the tolerance,
 max|e| at the last iteration (true and measured), the peak/initial ratio
 of the true max|e|, the largest input sent while learning, whether the
-true ‖e_k‖₂ never rose, and why the run stopped.  One figure
+true ‖e_k‖₂ never rose, why the run stopped, and how many trials the
+supervisor took back (:mod:`masilc.running.supervision`; its decisions are
+listed under the table and kept in ``comparison.json``).  One figure
 (``comparison.png``): true max|e| against cumulative plant trials, log scale.
 """
 
@@ -26,6 +28,7 @@ import numpy as np
 
 from masilc._io import atomic_write
 from masilc.errors import ConvergenceWarning, MasilcError
+from masilc.running.supervision import decision_lines, summary_text
 
 __all__ = ["compare", "parse_law_list", "law_row", "cumulative_trials"]
 
@@ -112,6 +115,9 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
         "monotone": monotone,
         "stop_reason": meta.get("stop_reason"),
         "stop_detail": meta.get("stop_detail", ""),
+        "supervision": summary_text(meta.get("supervision")),
+        "taken_back": (meta.get("supervision") or {}).get("rejected_trials"),
+        "supervision_decisions": decision_lines(meta.get("supervision")),
         "identification_reason": (getattr(ident, "details", None) or {}).get("reason"),
         "law_choice": meta.get("law_choice"),
         "curve": {"trials": cum.tolist(), "true_error_max": emax.tolist()},
@@ -222,17 +228,17 @@ def comparison_markdown(result: dict) -> str:
         f"every plant trial counted, identification included. Errors are max_j,t |e|; \"true\" is noise-free.",
         "",
         f"| law | identification | ident. trials | learning trials | total trials to max\\|e\\| <= {tol:g} | "
-        "max\\|e\\| at K, true | max\\|e\\| at K, measured | peak / initial | max\\|u\\| | monotone | stop |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "max\\|e\\| at K, true | max\\|e\\| at K, measured | peak / initial | max\\|u\\| | monotone | stop | taken back |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["laws"]:
         if "failed" in r:
-            lines.append(f"| {r['law']} | — | — | — | — | — | — | — | — | — | failed: {r['failed']} |")
+            lines.append(f"| {r['law']} | — | — | — | — | — | — | — | — | — | failed: {r['failed']} | — |")
             continue
         cells = [r["law"], r["identification_method"], r["identification_trials"], r["learning_trials"],
                  r["trials_to_tolerance"] if r["trials_to_tolerance"] is not None else "not reached",
                  r["error_max_final_true"], r["error_max_final_measured"], r["peak_ratio"], r["input_max"],
-                 r["monotone"], r["stop_reason"]]
+                 r["monotone"], r["stop_reason"], "off" if r.get("taken_back") is None else r["taken_back"]]
         lines.append("| " + " | ".join(_fmt(c).replace("|", "\\|") for c in cells) + " |")
     lines += [""]
     for r in result["laws"]:
@@ -242,5 +248,9 @@ def comparison_markdown(result: dict) -> str:
             lines.append(f"- {r['law']}, law: {r['law_choice']}")
         if r.get("stop_detail"):
             lines.append(f"- {r['law']}, stopped: {r['stop_detail']}")
+        if r.get("supervision") and r["supervision"] != "off":
+            lines.append(f"- {r['law']}, supervision {r['supervision']}")
+            lines += [f"  - {text}" for text in decision_lines({"enabled": True, "decisions": [
+                {"text": t} for t in r.get("supervision_decisions", [])]}, limit=5)]
     lines += ["", "Figure: `comparison.png` (true max|e| against cumulative plant trials, log scale).", ""]
     return "\n".join(lines)

@@ -27,6 +27,7 @@ COMPARE_COLUMNS = {
     "learning_trials": "learning trials", "trials_to_tolerance": "total trials to tolerance",
     "error_max_final_true": "max|e| at K, true", "error_max_final_measured": "max|e| at K, measured",
     "peak_ratio": "peak / initial", "input_max": "max|u|", "monotone": "monotone", "stop_reason": "stop",
+    "taken_back": "taken back",
 }
 
 
@@ -81,6 +82,8 @@ def _table_rows(result: Mapping[str, Any]) -> tuple[list[dict], list[str]]:
         row = {label: r.get(key) for key, label in COMPARE_COLUMNS.items()}
         if row["total trials to tolerance"] is None:
             row["total trials to tolerance"] = "not reached"
+        if row["taken back"] is None:   # trials the supervisor took back; None: it was off
+            row["taken back"] = "off"
         rows.append(row)
         classes.append("")
     return rows, classes

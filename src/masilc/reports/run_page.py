@@ -24,7 +24,7 @@ from masilc.reports.page import figure, write_page
 __all__ = ["run_parts", "run_verdict", "settings_rows", "decision_lines", "write_run_report"]
 
 #: Stop reasons that mean the run did not do what was asked.
-BAD_STOPS = ("input_limit", "error_limit", "non_finite_input", "diverging", "failed")
+BAD_STOPS = ("input_limit", "error_limit", "non_finite_input", "diverging", "supervision", "failed")
 
 
 def _final(values) -> float | None:

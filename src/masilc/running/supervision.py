@@ -108,7 +108,7 @@ from masilc.errors import MasilcError
 from masilc.laws.base import make_law
 
 __all__ = ["Supervision", "Supervisor", "Decision", "ACTIONS", "agent_error", "agent_miss", "error_band",
-           "prediction_band", "noise_std_of"]
+           "prediction_band", "noise_std_of", "summary_text", "decision_lines"]
 
 #: What the supervisor may do when a step fails, in a user-chosen order.
 ACTIONS = ("halve", "conservative", "stop")
@@ -619,3 +619,40 @@ class Supervisor:
                 "best_error": None if self.best is None else self.best.measure,
                 "law_now": None if self.active is None else self.active.label,
                 "decisions": [d.to_dict() for d in self.decisions]}
+
+
+# --------------------------------------------------------------------------- what reports show
+
+def summary_text(record) -> str:
+    """One line on a run's supervision from its record (``history.metadata["supervision"]``).
+
+    Examples
+    --------
+    >>> summary_text({"enabled": False})
+    'off'
+    """
+    if not record or not record.get("enabled"):
+        return "off"
+    decisions = record.get("decisions", [])
+    counts = {}
+    for d in decisions:
+        counts[d["action"]] = counts.get(d["action"], 0) + 1
+    parts = [f"{record.get('rejected_trials', 0)} trial(s) taken back"]
+    if record.get("missed_predictions"):
+        parts.append(f"{record['missed_predictions']} missed prediction(s) kept")
+    if counts.get("predicted"):
+        parts.append(f"{counts['predicted']} step(s) halved before sending")
+    if counts.get("escalate"):
+        parts.append(f"{counts['escalate']} hand-over(s), now {record.get('law_now')}")
+    if record.get("best_iteration") is not None:
+        parts.append(f"best trial k = {record['best_iteration']}")
+    return "on: " + ", ".join(parts)
+
+
+def decision_lines(record, limit: int | None = None) -> list[str]:
+    """The decisions' texts, the first ``limit`` of them (and how many more) when given."""
+    texts = [d["text"] for d in (record or {}).get("decisions", [])]
+    if limit is not None and len(texts) > limit:
+        return texts[:limit] + [f"... and {len(texts) - limit} more (history.metadata['supervision'])"]
+    return texts
+
