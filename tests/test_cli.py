@@ -23,8 +23,11 @@ def test_every_shipped_scenario_runs(tmp_path, capsys, name):
     assert main(["run", str(builtin_scenario_path(name)), "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     M, N, K = summary["agents"], summary["horizon"], summary["iterations"]
-    assert (M, N) == (4, {"example1": 80, "example2": 80, "example3": 20}.get(name, 80))
-    assert K == {"example1": 40, "example2": 40, "example3": 60}.get(name, 80)  # the fault scenarios: K = 80
+    assert (M, N) == (4, {"example1": 80, "example2": 80, "example3": 20, "robot_arms": 100}.get(name, 80))
+    if name in ("example1_saturating", "robot_arms"):   # nonlinear agents: stopped by tolerance or safety
+        assert K <= {"example1_saturating": 200, "robot_arms": 50}[name]
+    else:
+        assert K == {"example1": 40, "example2": 40, "example3": 60}.get(name, 80)  # the fault scenarios: K = 80
     for key in ("name", "rho", "spectral_radius", "asymptotic_rate", "monotonic_norm", "identification_trials",
                 "iocp", "error_max", "true_error_max", "final_error_max"):
         assert key in summary, key

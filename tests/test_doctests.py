@@ -8,6 +8,7 @@ import pytest
 
 MODULES = ["system.agents", "analysis.convergence", "running.campaign", "running.safety", "running.supervision", "formula", "identification.nstep",
            "laws.reciprocal", "report_html", "reports", "reports.blocks", "reports.figures", "system.plant", "running.runner", "system.simulator", "system.topology"]
+MODULES += ["system.nonlinear", "system.nonlinear_formula"]
 
 
 @pytest.mark.parametrize("name", MODULES)

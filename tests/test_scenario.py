@@ -34,8 +34,8 @@ def write(tmp_path, text, name="s.toml"):
 
 
 def test_builtin_scenarios_are_the_three_examples():
-    assert builtin_scenarios() == ["example1", "example1_packet_loss", "example1_switching", "example2",
-                                   "example2_initial_shift", "example3"]
+    assert builtin_scenarios() == ["example1", "example1_packet_loss", "example1_saturating", "example1_switching",
+                                   "example2", "example2_initial_shift", "example3", "robot_arms"]
 
 
 def test_example1_matches_the_paper_equations():

@@ -21,6 +21,7 @@ from masilc._lazy import lazy_names
 # and ``masilc --version`` stay fast; ``from masilc import X`` works as usual.
 _LAZY = {
     "masilc.system.agents": ("LTVAgent",),
+    "masilc.system.nonlinear": ("NonlinearAgent",),
     "masilc.running.campaign": ("Campaign",),
     "masilc.analysis.convergence": ("ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors"),
     "masilc.errors": ("AssumptionError", "ConvergenceWarning", "IdentificationError", "MasilcError"),
@@ -40,6 +41,7 @@ _WHERE = {name: module for module, names in _LAZY.items() for name in names}
 
 if TYPE_CHECKING:
     from masilc.system.agents import LTVAgent
+    from masilc.system.nonlinear import NonlinearAgent
     from masilc.running.campaign import Campaign
     from masilc.analysis.convergence import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
     from masilc.errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
@@ -61,7 +63,7 @@ __getattr__, __dir__ = lazy_names(__name__, _WHERE)
 from masilc._version import __version__  # noqa: E402
 
 __all__ = [
-    "LTVAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Campaign",
+    "LTVAgent", "NonlinearAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Campaign",
     "identify", "plan_identification", "estimate_iocp", "IdentificationPlan", "IdentificationResult",
     "Law", "Schedule", "make_law", "law_from_dict", "available_laws",
     "ReciprocalIOCPLaw", "consensus_error", "agent_consensus_error", "agent_update",

@@ -281,6 +281,10 @@ def _cmd_check(args) -> int:
     rho, srad = topo.rho, topo.spectral_radius
     print(f"scenario: {scenario.name} ({printable(scenario.source)})")
     print(f"agents M = {scenario.n_agents}, horizon N = {scenario.horizon}, iterations K = {scenario.iterations}")
+    nonlinear = sum(not hasattr(a, "lifted") for a in scenario.agents)
+    if nonlinear:
+        print(f"nonlinear agents: {nonlinear} of {scenario.n_agents}; no true model to check against: identification "
+              "measures the linearisation of the trials around the base input")
     print(f"noise: {_noise_text(scenario)}")
     from masilc.experiment import design_for
 
@@ -336,7 +340,8 @@ def _print_prediction(scenario) -> None:
 
     clean = MultiAgentSystem(scenario.agents, scenario.horizon)
     ident = identify(clean, scenario.u0, scenario.delta)
-    print(f"prediction (noise-free identification of the simulated agents, {ident.trials} trials):")
+    linearised = "; nonlinear agents: their linearisation around u0" if not clean.linear else ""
+    print(f"prediction (noise-free identification of the simulated agents, {ident.trials} trials{linearised}):")
     for line in prediction_lines(scenario.law, scenario.problem(), ident, scenario.iterations,
                                  safeguards=scenario.safeguards, tolerance=scenario.tolerance):
         print(line)

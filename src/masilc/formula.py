@@ -10,24 +10,31 @@ Allowed: numbers (int and float literals), the names ``t``, ``pi`` and ``e``,
 binary ``+ - * / **``, unary ``+ -``, parentheses, and one-argument calls of
 ``abs cos exp log sin sqrt tan tanh``. Everything else is refused with a
 :class:`FormulaError`.
+
+A formula may also be given other variables than ``t`` (``Formula(text,
+variables=("t", "x1", "u"))``, as the nonlinear agents of scenario files
+are): it is then evaluated with :meth:`Formula.evaluate` on a mapping of
+arrays, and :meth:`Formula.render` writes it as a Python expression of
+whitelisted operations only (for code generation, see
+:mod:`masilc.system.nonlinear_formula`).
 """
 
 from __future__ import annotations
 
 import ast
 import math
-from typing import Callable
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from masilc.errors import MasilcError
 
-__all__ = ["FormulaError", "Formula", "evaluate", "evaluate_entry"]
+__all__ = ["FormulaError", "Formula", "evaluate", "evaluate_entry", "FUNCTIONS"]
 
 MAX_LENGTH = 1000
 MAX_DEPTH = 50
 
-_NAMES = {"t": None, "pi": np.float64(np.pi), "e": np.float64(np.e)}
+_CONSTANTS = {"pi": np.float64(np.pi), "e": np.float64(np.e)}
 _FUNCTIONS = {
     "abs": np.abs, "cos": np.cos, "exp": np.exp, "log": np.log,
     "sin": np.sin, "sqrt": np.sqrt, "tan": np.tan, "tanh": np.tanh,
@@ -37,6 +44,10 @@ _BINARY = {
     ast.Div: np.true_divide, ast.Pow: np.power,
 }
 _UNARY = {ast.UAdd: np.positive, ast.USub: np.negative}
+_BINARY_SYMBOLS = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/"}
+_UNARY_SYMBOLS = {ast.UAdd: "+", ast.USub: "-"}
+#: The function names a formula may call (the keys of the whitelist).
+FUNCTIONS = tuple(sorted(_FUNCTIONS))
 _OP_SYMBOLS = {
     ast.FloorDiv: "//", ast.Mod: "%", ast.MatMult: "@", ast.LShift: "<<",
     ast.RShift: ">>", ast.BitOr: "|", ast.BitXor: "^", ast.BitAnd: "&",
@@ -54,7 +65,7 @@ _NODE_NAMES = {
     ast.JoinedStr: "an f-string", ast.Starred: "starred arguments",
 }
 
-_Node = Callable[[np.ndarray], np.ndarray]
+_Node = Callable[[dict], np.ndarray]
 
 
 class FormulaError(MasilcError):
@@ -74,7 +85,7 @@ def _as_times(t) -> np.ndarray:
 
 
 class Formula:
-    """A parsed, validated formula in ``t``.
+    """A parsed, validated formula in ``t`` (or in other named variables).
 
     Immutable; parse once, evaluate many times.
 
@@ -82,13 +93,18 @@ class Formula:
     ----------
     text : str
         The formula, e.g. ``"1.1*sin(pi*t/20) + 0.25*cos(pi*t/20)"``.
+    variables : sequence of str, optional
+        The names the formula may use besides ``pi`` and ``e`` (default:
+        ``t`` alone).  Each must be an identifier other than ``pi``, ``e``
+        and the function names.
 
     Raises
     ------
     FormulaError
         If `text` is not a string, is empty or too long (more than 1000
         characters), does not parse, nests more than 50 levels deep, or uses
-        anything outside the allowed grammar.
+        anything outside the allowed grammar (a name not in `variables`
+        included).
 
     Examples
     --------
@@ -98,14 +114,25 @@ class Formula:
     array([-0.033 ,  0.2005,  0.2321])
     >>> Formula("2")(np.zeros(2))
     array([2., 2.])
+    >>> g = Formula("x1 + 0.5*u", variables=("x1", "u"))
+    >>> g.evaluate({"x1": np.array([1.0, 2.0]), "u": 2.0})
+    array([2., 3.])
+    >>> g.names
+    ('x1', 'u')
     """
 
-    __slots__ = ("_text", "_root")
+    __slots__ = ("_text", "_root", "_tree", "_variables", "_names")
 
-    def __init__(self, text: str):
+    def __init__(self, text: str, variables: Sequence[str] = ("t",)):
         if not isinstance(text, str):
             raise FormulaError(f"formula must be a string, got {type(text).__name__}")
         object.__setattr__(self, "_text", text)
+        variables = tuple(variables)
+        for v in variables:
+            if not isinstance(v, str) or not v.isidentifier() or v in _CONSTANTS or v in _FUNCTIONS:
+                raise FormulaError(f"variable name {v!r}: expected an identifier other than "
+                                   f"pi, e and {', '.join(FUNCTIONS)}")
+        object.__setattr__(self, "_variables", variables)
         if not text.strip():
             raise self._error("is empty")
         if len(text) > MAX_LENGTH:
@@ -116,11 +143,14 @@ class Formula:
             raise self._error(f"syntax error: {exc.msg}") from None
         except (RecursionError, MemoryError, ValueError) as exc:
             raise self._error(f"cannot be parsed ({exc or type(exc).__name__})") from None
+        used: dict[str, None] = {}
         try:
-            root = self._build(tree.body, 1)
+            root = self._build(tree.body, 1, used)
         except RecursionError:
             raise self._error(f"is nested too deeply (more than {MAX_DEPTH} levels)") from None
         object.__setattr__(self, "_root", root)
+        object.__setattr__(self, "_tree", tree.body)
+        object.__setattr__(self, "_names", tuple(used))
 
     def __setattr__(self, name, value):
         raise AttributeError("Formula objects are immutable")
@@ -130,47 +160,54 @@ class Formula:
         """The formula text as given."""
         return self._text
 
+    @property
+    def variables(self) -> tuple[str, ...]:
+        """The variables the formula may use."""
+        return self._variables
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The variables it does use, in order of first appearance."""
+        return self._names
+
     def _error(self, message: str) -> FormulaError:
         return FormulaError(f"formula {_shorten(self._text)!r}: {message}")
 
-    def _build(self, node: ast.AST, depth: int) -> _Node:
-        """Check `node` against the whitelist and return a numpy evaluator."""
+    def _build(self, node: ast.AST, depth: int, used: dict) -> _Node:
+        """Check `node` against the whitelist and return a numpy evaluator of an environment dict."""
         if depth > MAX_DEPTH:
             raise self._error(f"is nested too deeply (more than {MAX_DEPTH} levels)")
         if isinstance(node, ast.Constant):
-            value = node.value
-            if type(value) not in (int, float):
-                raise self._error(f"{type(value).__name__} literal "
-                                  f"{_shorten(repr(value), 20)} is not allowed "
-                                  f"(only int and float numbers)")
-            try:
-                number = np.float64(value)
-            except OverflowError:
-                number = np.float64(math.inf)
-            return lambda t: number
+            number = _literal(node, self._error)
+            return lambda env: number
         if isinstance(node, ast.Name):
-            if node.id not in _NAMES:
-                raise self._error(f"name {node.id!r} is not allowed (allowed: t, pi, e)")
-            constant = _NAMES[node.id]
-            return (lambda t: t) if constant is None else (lambda t: constant)
+            if node.id in _CONSTANTS:
+                constant = _CONSTANTS[node.id]
+                return lambda env: constant
+            if node.id not in self._variables:
+                raise self._error(f"name {node.id!r} is not allowed "
+                                  f"(allowed: {', '.join(self._variables + tuple(_CONSTANTS))})")
+            name = node.id
+            used[name] = None
+            return lambda env: env[name]
         if isinstance(node, (ast.BinOp, ast.UnaryOp)) and type(node.op) in _OP_SYMBOLS:
             raise self._error(f"operator {_OP_SYMBOLS[type(node.op)]!r} is not allowed "
                               f"(allowed: + - * / ** and unary + -)")
         if isinstance(node, ast.BinOp):
             op = _BINARY[type(node.op)]
-            left = self._build(node.left, depth + 1)
-            right = self._build(node.right, depth + 1)
-            return lambda t: op(left(t), right(t))
+            left = self._build(node.left, depth + 1, used)
+            right = self._build(node.right, depth + 1, used)
+            return lambda env: op(left(env), right(env))
         if isinstance(node, ast.UnaryOp):
             uop = _UNARY[type(node.op)]
-            operand = self._build(node.operand, depth + 1)
-            return lambda t: uop(operand(t))
+            operand = self._build(node.operand, depth + 1, used)
+            return lambda env: uop(operand(env))
         if isinstance(node, ast.Call):
-            return self._build_call(node, depth)
+            return self._build_call(node, depth, used)
         what = _NODE_NAMES.get(type(node), f"syntax {type(node).__name__!r}")
         raise self._error(f"{what} is not allowed")
 
-    def _build_call(self, node: ast.Call, depth: int) -> _Node:
+    def _build_call(self, node: ast.Call, depth: int, used: dict) -> _Node:
         if isinstance(node.func, ast.Attribute):
             raise self._error("attribute access is not allowed")
         if not isinstance(node.func, ast.Name):
@@ -187,20 +224,24 @@ class Formula:
             raise self._error(f"function {name!r} takes exactly one argument "
                               f"(got {len(node.args)})")
         func = _FUNCTIONS[name]
-        arg = self._build(node.args[0], depth + 1)
-        return lambda t: func(arg(t))
+        arg = self._build(node.args[0], depth + 1, used)
+        return lambda env: func(arg(env))
 
     def __call__(self, t) -> np.ndarray:
         """Evaluate at `t` (scalar or array-like); return a float64 array shaped like `t`.
+
+        Only for a formula in ``t`` alone (the default `variables`).
 
         Raises
         ------
         FormulaError
             If `t` is not real-valued or the formula gives inf or nan anywhere.
         """
+        if self._variables != ("t",):
+            raise self._error(f"has the variables {', '.join(self._variables)}: evaluate it with evaluate()")
         times = _as_times(t)
         with np.errstate(all="ignore"):
-            values = self._root(times)
+            values = self._root({"t": times})
         result = np.array(np.broadcast_to(values, times.shape), dtype=np.float64)
         bad = np.flatnonzero(~np.isfinite(result))
         if bad.size:
@@ -209,14 +250,92 @@ class Formula:
                               f"at t = {times.flat[i]:.10g}")
         return result
 
+    def evaluate(self, env: Mapping[str, object]) -> np.ndarray:
+        """The values for the variables in `env` (numbers or float arrays that broadcast together).
+
+        Floating-point exceptions are silent here (a log of a negative
+        number gives nan): the caller checks finiteness where it knows
+        what to report.
+
+        Raises
+        ------
+        FormulaError
+            If a variable the formula uses is missing from `env`.
+        """
+        missing = [v for v in self._names if v not in env]
+        if missing:
+            raise self._error(f"no value for {', '.join(missing)}")
+        with np.errstate(all="ignore"):
+            return np.asarray(self._root(env), dtype=np.float64)
+
+    def render(self, names: Mapping[str, str], functions: str = "_f_") -> str:
+        """The formula as a fully parenthesised Python expression, for code generation.
+
+        Only what the whitelist allowed appears: float literals
+        (``repr`` of a finite float, or the name ``_INF`` for a literal that
+        overflows), the target names ``names[v]`` of the variables, the
+        constants as float literals, the operators ``+ - * /`` and unary
+        ``+ -``, ``**`` as a call of ``{functions}pow(a, b)``, and each
+        function ``f`` as a call of ``{functions}f(...)``.
+
+        Parameters
+        ----------
+        names : mapping of str to str
+            The identifier to write for each variable the formula uses.
+        functions : str
+            Prefix of the function names in the generated expression.
+        """
+        for v in self._names:
+            target = names.get(v)
+            if not isinstance(target, str) or not target.isidentifier():
+                raise self._error(f"render: no identifier given for {v!r}")
+        return _render(self._tree, names, functions)
+
     def __repr__(self) -> str:
-        return f"Formula({self._text!r})"
+        if self._variables == ("t",):
+            return f"Formula({self._text!r})"
+        return f"Formula({self._text!r}, variables={self._variables!r})"
 
     def __eq__(self, other):
-        return self._text == other._text if isinstance(other, Formula) else NotImplemented
+        if not isinstance(other, Formula):
+            return NotImplemented
+        return self._text == other._text and self._variables == other._variables
 
     def __hash__(self):
-        return hash((Formula, self._text))
+        return hash((Formula, self._text, self._variables))
+
+
+def _literal(node: ast.Constant, error) -> np.float64:
+    """A whitelisted number literal as float64 (an int too large for a float is inf)."""
+    value = node.value
+    if type(value) not in (int, float):
+        raise error(f"{type(value).__name__} literal {_shorten(repr(value), 20)} is not allowed "
+                    f"(only int and float numbers)")
+    try:
+        return np.float64(value)
+    except OverflowError:
+        return np.float64(math.inf)
+
+
+def _render(node: ast.AST, names: Mapping[str, str], prefix: str) -> str:
+    """Python source of a tree that :meth:`Formula._build` accepted."""
+    if isinstance(node, ast.Constant):
+        number = float(_literal(node, FormulaError))
+        return "_INF" if math.isinf(number) else repr(number)
+    if isinstance(node, ast.Name):
+        if node.id in _CONSTANTS:
+            return repr(float(_CONSTANTS[node.id]))
+        return names[node.id]
+    if isinstance(node, ast.BinOp):
+        left, right = _render(node.left, names, prefix), _render(node.right, names, prefix)
+        if isinstance(node.op, ast.Pow):
+            return f"{prefix}pow({left}, {right})"
+        return f"({left} {_BINARY_SYMBOLS[type(node.op)]} {right})"
+    if isinstance(node, ast.UnaryOp):
+        return f"({_UNARY_SYMBOLS[type(node.op)]}{_render(node.operand, names, prefix)})"
+    if isinstance(node, ast.Call):
+        return f"{prefix}{node.func.id}({_render(node.args[0], names, prefix)})"
+    raise FormulaError(f"cannot render {type(node).__name__}")   # unreachable: the tree was checked
 
 
 def evaluate(text: str, t) -> np.ndarray:

@@ -12,6 +12,7 @@ Layout (see the README for a full example)::
     [topology]         laplacian = [[...]] | adjacency = [[...]];  pinning = [...]
     [[agents]]         A, b, c (entries: numbers or formulas in t), x0, u0, count
                        | continuous = {A, B, C, dt, method}
+                       | nonlinear = {x | dx, y, dt, substeps, params}  (formulas in t, x1..xn, u, ...)
     [noise]            kind, std, bound, seed
     [identification]   method, delta, repeats, ... (see masilc.identification.spec)
     [safety]           input_limit, error_limit
@@ -41,6 +42,8 @@ from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards
 from masilc.running.supervision import Supervision
 from masilc.scenario_faults import FaultSpec, parse_faults
+from masilc.system.nonlinear import NonlinearAgent
+from masilc.system.nonlinear_formula import FormulaDynamics
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
@@ -51,8 +54,9 @@ _TOP = {"name", "description", "horizon", "iterations", "tolerance", "reference"
         "noise", "identification", "safety", "faults", "law", "supervision"}
 _REFERENCE = {"expr", "values"}
 _TOPOLOGY = {"laplacian", "adjacency", "pinning"}
-_AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous"}
+_AGENT = {"A", "b", "c", "x0", "u0", "count", "continuous", "nonlinear"}
 _CONTINUOUS = {"A", "B", "C", "dt", "method"}
+_NONLINEAR = {"x", "dx", "y", "dt", "substeps", "params"}
 _NOISE = {"kind", "std", "bound", "seed"}
 _SAFETY = {"input_limit", "error_limit"}
 _SUPERVISION = {"enabled", "rise", "floor", "miss", "false_alarm", "max_halvings", "actions", "stop_ratio",
@@ -421,6 +425,9 @@ def _size_before_building(f: _Fields, data: dict, N: int, allow_large: bool) -> 
         raw = spec.get("A")
         if "continuous" in spec:
             raw = f.table(spec["continuous"], f"{where}.continuous", _CONTINUOUS).get("A")
+        if "nonlinear" in spec:
+            nl = f.table(spec["nonlinear"], f"{where}.nonlinear", _NONLINEAR)
+            raw = nl.get("x", nl.get("dx"))
         groups.append(len(raw) if isinstance(raw, list) else 1)
     if M > MAX_COUNT:
         raise f.error("agents", f"{describe(M)} agents in all, more than {MAX_COUNT}")
@@ -454,7 +461,12 @@ def _agents(f: _Fields, value, N: int):
         where = f"agents[{g}]"
         spec = f.table(spec, where, _AGENT)
         count = f.integer(spec.get("count", 1), f"{where}.count", 1)
-        if "continuous" in spec:
+        if "nonlinear" in spec:
+            extra = sorted({"A", "b", "c", "continuous"} & set(spec))
+            if extra:
+                raise f.error(f"{where}.{extra[0]}", "give one of A, b, c, continuous or nonlinear, not several")
+            agent = _nonlinear(f, spec["nonlinear"], f"{where}.nonlinear", spec.get("x0"))
+        elif "continuous" in spec:
             extra = sorted({"A", "b", "c"} & set(spec))
             if extra:
                 raise f.error(f"{where}.{extra[0]}", "give either A, b, c or continuous, not both")
@@ -462,7 +474,7 @@ def _agents(f: _Fields, value, N: int):
         else:
             for key in ("A", "b", "c"):
                 if key not in spec:
-                    raise f.error(f"{where}.{key}", "required key is missing (or give continuous)")
+                    raise f.error(f"{where}.{key}", "required key is missing (or give continuous or nonlinear)")
             A_raw = f.matrix(spec["A"], f"{where}.A")
             n = len(A_raw)
             f.matrix(spec["A"], f"{where}.A", n, n)
@@ -508,6 +520,40 @@ def _continuous(f: _Fields, value, where: str, x0):
         raise f.error(f"{where}.method", f"expected one of {', '.join(allowed)}, got {method!r}")
     x0 = None if x0 is None else f.numbers(x0, where.replace(".continuous", ".x0"), n)
     return LTVAgent.from_continuous(mats["A"], mats["B"], mats["C"], dt, x0=x0, method=method)
+
+
+def _nonlinear(f: _Fields, value, where: str, x0):
+    """A :class:`~masilc.system.nonlinear.NonlinearAgent` from formulas (:mod:`masilc.system.nonlinear_formula`)."""
+    spec = f.table(value, where, _NONLINEAR)
+    if ("x" in spec) == ("dx" in spec):
+        raise f.error(where, "give exactly one of x (discrete update x(t+1)) or dx (continuous derivative dx/dt)")
+    key = "x" if "x" in spec else "dx"
+    rows = spec[key]
+    if isinstance(rows, str):
+        rows = [rows]
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, str) for r in rows):
+        raise f.error(f"{where}.{key}", f"expected a list of formula strings, one per state, got {_kind(rows)}")
+    if len(rows) > 1000:
+        raise f.error(f"{where}.{key}", f"{len(rows)} states, at most 1000")
+    if "y" not in spec:
+        raise f.error(f"{where}.y", "required key is missing (the output formula, e.g. y = \"x1\")")
+    if not isinstance(spec["y"], str):
+        raise f.error(f"{where}.y", f"expected a formula string, got {_kind(spec['y'])}")
+    dt = None if "dt" not in spec else f.number(spec["dt"], f"{where}.dt", positive=True)
+    if key == "dx" and dt is None:
+        raise f.error(f"{where}.dt", "required key is missing (dx is integrated over the sample time dt)")
+    if "substeps" in spec and key == "x":
+        raise f.error(f"{where}.substeps", "only for dx (the integrator's steps per sample)")
+    substeps = f.integer(spec.get("substeps", 4), f"{where}.substeps", 1, 10_000)
+    params_raw = f.table(spec.get("params", {}), f"{where}.params", set(spec.get("params", {})))
+    params = {name: f.number(v, f"{where}.params.{name}") for name, v in params_raw.items()}
+    n = len(rows)
+    x0 = np.zeros(n) if x0 is None else f.numbers(x0, where.replace(".nonlinear", ".x0"), n)
+    try:
+        kind = FormulaDynamics(spec["y"], **{key: rows}, param_names=tuple(params), dt=dt, substeps=substeps)
+        return NonlinearAgent.from_dynamics(kind, x0, params)
+    except MasilcError as exc:
+        raise f.error(where, printable(str(exc).removeprefix("nonlinear: "))) from None
 
 
 def _topology(f: _Fields, value, M: int, check_reachable: bool) -> Topology:

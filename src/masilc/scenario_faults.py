@@ -294,9 +294,14 @@ def check_report(scenario) -> list[str]:
         from masilc.analysis.convergence import lifted_error_map
         from masilc.system.faults import free_response
 
-        G = np.stack([a.lifted(scenario.horizon) for a in scenario.agents])
-        gains = 1.0 / np.stack([a.iocp(scenario.horizon) for a in scenario.agents])
-        if scenario.n_agents * scenario.horizon > 2000:
+        linear = all(hasattr(a, "lifted") for a in scenario.agents)
+        if linear:
+            G = np.stack([a.lifted(scenario.horizon) for a in scenario.agents])
+            gains = 1.0 / np.stack([a.iocp(scenario.horizon) for a in scenario.agents])
+        if not linear:
+            lines.append("  initial shifts: the predicted floor needs the true LTV model; not computed for "
+                         "nonlinear agents")
+        elif scenario.n_agents * scenario.horizon > 2000:
             lines.append("  initial shifts: the predicted floor is not computed for M*N > 2000")
         else:
             T = lifted_error_map(G, gains, scenario.topology.P)

@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-__all__ = ["available", "simulate", "set_threads", "PARALLEL_MIN_WORK"]
+__all__ = ["available", "simulate", "set_threads", "usable_threads", "PARALLEL_MIN_WORK"]
 
 #: Below this many agent-steps (m·B·N) a call runs on one thread.
 PARALLEL_MIN_WORK = 200_000
@@ -54,6 +54,14 @@ def _build():
 def set_threads(n: int | None) -> None:
     """Use at most ``n`` threads in the kernel (None: numba's default)."""
     _STATE["threads"] = n
+
+
+def usable_threads() -> int:
+    """Threads a compiled kernel may use: numba's count, capped by :func:`set_threads`."""
+    import numba
+
+    threads = _STATE.get("threads")
+    return numba.config.NUMBA_NUM_THREADS if threads is None else min(threads, numba.config.NUMBA_NUM_THREADS)
 
 
 def simulate(coef: np.ndarray, x0: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:

@@ -220,6 +220,9 @@ class FaultyPlant:
             agents = getattr(plant, "agents", None)
             if agents is None:
                 raise MasilcError("initial_shift: needs a plant that exposes its LTV agents (a MultiAgentSystem)")
+            if getattr(plant, "linear", True) is False:
+                raise MasilcError("initial_shift: shifts are added through the free response of LTV agents "
+                                  "(eq. 3.15); the plant has nonlinear agents")
             self._O = free_response(agents, plant.horizon)
             self._sizes = [O.shape[1] for O in self._O]
         self.trials_run = 0

@@ -14,6 +14,12 @@ built.  Two backends give the same numbers (to rounding):
   ``(n, b, m')`` blocks of trials and agents (no temporaries).
 
 ``backend="auto"`` (the default) takes numba when it can be imported.
+
+Nonlinear agents (:class:`~masilc.system.nonlinear.NonlinearAgent`) mix
+with LTV ones: agents of one kind (the same dynamics) form one group whose
+trials advance together, one vectorised call of ``f`` and ``h`` per time
+step; agents given by formulas (scenario files) run a compiled kernel
+instead when numba is installed (:mod:`masilc.system.nonlinear_formula`).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from masilc._validation import positive_int
 from masilc.system import _kernel
 from masilc.system.agents import LTVAgent
 from masilc.errors import MasilcError
+from masilc.system.nonlinear import NonlinearAgent
 from masilc.system.noise import NoiseModel, NoNoise
 
 __all__ = ["MultiAgentSystem", "BACKENDS"]
@@ -160,6 +167,29 @@ class _Group:
                 y[:, p, t0:t0 + steps] = yc[:steps, :, p].transpose(1, 2, 0)
 
 
+class _NonlinearGroup:
+    """Nonlinear agents of one kind: initial states ``x0 (m, n)`` and parameters ``{name: (m,)}``."""
+
+    def __init__(self, index: np.ndarray, agents: Sequence[NonlinearAgent]):
+        self.index = index
+        self.dynamics = agents[0].dynamics
+        self.x0 = np.ascontiguousarray(np.stack([a.x0 for a in agents]))
+        self.params = {k: np.array([a.params[k] for a in agents]) for k in self.dynamics.param_names}
+        self.contiguous = bool(np.array_equal(index, np.arange(index[0], index[0] + len(index))))
+
+    def simulate(self, u: np.ndarray, backend: str) -> np.ndarray:
+        """u (B, m, N) -> noise-free y (B, m, N); ``backend`` is the system's setting ("auto", "numba", "numpy")."""
+        y = np.empty(u.shape)
+        _touch(y)
+        u = np.ascontiguousarray(u)
+        kernel = getattr(self.dynamics, "compiled", None)
+        if kernel is not None and backend != "numpy" and _kernel.available():
+            if kernel(self.x0, self.params, u, y, force=backend == "numba"):
+                return y
+        self.dynamics.simulate(self.x0, self.params, u, y)
+        return y
+
+
 def _touch(y: np.ndarray) -> None:
     """Write one element of every 4 KiB page of the C-contiguous ``y``, in
     address order; the values are overwritten later."""
@@ -171,8 +201,8 @@ class MultiAgentSystem:
 
     Parameters
     ----------
-    agents : sequence of LTVAgent
-        The agents; state sizes may differ.
+    agents : sequence of LTVAgent or NonlinearAgent
+        The agents; state sizes may differ, and LTV and nonlinear agents may mix.
     horizon : int
         N, the number of samples of one trial.
     noise : NoiseModel, optional
@@ -197,8 +227,8 @@ class MultiAgentSystem:
         if not agents:
             raise MasilcError("agents: at least one agent is required")
         for j, a in enumerate(agents):
-            if not isinstance(a, LTVAgent):
-                raise MasilcError(f"agents[{j}]: expected an LTVAgent, got {type(a).__name__}")
+            if not isinstance(a, (LTVAgent, NonlinearAgent)):
+                raise MasilcError(f"agents[{j}]: expected an LTVAgent or a NonlinearAgent, got {type(a).__name__}")
         self._n = positive_int(horizon, "horizon N")
         self._agents = tuple(agents)
         if noise is None:
@@ -214,11 +244,17 @@ class MultiAgentSystem:
         if backend == "numba" and not _kernel.available():
             raise MasilcError("backend: 'numba' needs numba (pip install 'masilc[fast]')")
         self._backend = backend
-        sizes = np.array([a.state_size for a in agents])
-        self._groups = []
-        for n in np.unique(sizes):
+        linear = np.array([isinstance(a, LTVAgent) for a in agents])
+        sizes = np.array([a.state_size if lin else -1 for a, lin in zip(agents, linear)])
+        self._groups: list = []
+        for n in np.unique(sizes[linear]):
             idx = np.flatnonzero(sizes == n)
             self._groups.append(_Group(idx, [agents[i] for i in idx], self._n))
+        kinds: dict = {}
+        for j in np.flatnonzero(~linear):
+            kinds.setdefault(agents[j].dynamics.key, []).append(j)
+        for idx in kinds.values():
+            self._groups.append(_NonlinearGroup(np.array(idx), [agents[i] for i in idx]))
 
     @property
     def n_agents(self) -> int:
@@ -245,8 +281,13 @@ class MultiAgentSystem:
         return self._n
 
     @property
-    def agents(self) -> tuple[LTVAgent, ...]:
+    def agents(self) -> tuple[LTVAgent | NonlinearAgent, ...]:
         return self._agents
+
+    @property
+    def linear(self) -> bool:
+        """True if every agent is linear (LTV): the true lifted matrices and IOCPs exist."""
+        return all(isinstance(a, LTVAgent) for a in self._agents)
 
     def noise_free_outputs(self, inputs: np.ndarray) -> np.ndarray:
         """Outputs of eq. 2.1 for inputs ``(B, M, N)`` (or ``(M, N)``)."""
@@ -258,12 +299,13 @@ class MultiAgentSystem:
             raise MasilcError(f"inputs: expected shape (B, {self.n_agents}, {self._n}), got {np.shape(inputs)}")
         backend = self.backend
         if len(self._groups) == 1:
-            y = self._groups[0].simulate(u, backend)
+            g = self._groups[0]
+            y = g.simulate(u, backend if isinstance(g, _Group) else self._backend)
         else:
             y = np.empty_like(u)
             for g in self._groups:
                 sl = slice(g.index[0], g.index[-1] + 1) if g.contiguous else g.index
-                y[:, sl] = g.simulate(u[:, sl], backend)
+                y[:, sl] = g.simulate(u[:, sl], backend if isinstance(g, _Group) else self._backend)
         return y[0] if single else y
 
     def run_trials(self, inputs: np.ndarray) -> np.ndarray:
@@ -274,10 +316,18 @@ class MultiAgentSystem:
         return y + self.noise.sample(self.rng, y.shape)
 
     # Analysis only: the learning code never calls these.
+    def _require_linear(self, what: str) -> None:
+        for j, a in enumerate(self._agents):
+            if not isinstance(a, LTVAgent):
+                raise MasilcError(f"{what}: agent {j + 1} is nonlinear and has no true {what}; "
+                                  "its lifted matrix is the linearisation that identification measures")
+
     def lifted(self) -> np.ndarray:
-        """True lifted matrices ``G_j`` of eq. 3.1, ``(M, N, N)``."""
+        """True lifted matrices ``G_j`` of eq. 3.1, ``(M, N, N)`` (LTV agents only)."""
+        self._require_linear("lifted matrix")
         return np.stack([a.lifted(self._n) for a in self._agents])
 
     def iocp(self) -> np.ndarray:
-        """True IOCPs ``c_j(t+1) b_j(t)``, ``(M, N)``."""
+        """True IOCPs ``c_j(t+1) b_j(t)``, ``(M, N)`` (LTV agents only)."""
+        self._require_linear("IOCPs")
         return np.stack([a.iocp(self._n) for a in self._agents])

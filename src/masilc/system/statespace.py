@@ -16,6 +16,10 @@ eq. 5.9 -> eq. 5.10).  Only SISO models without direct feedthrough fit
 eq. 2.1 (the IOCP is ``c(t+1) b(t)``, not ``D``); anything else is refused
 with a :class:`~masilc.errors.MasilcError` naming what is wrong.
 
+:func:`nlsys_agent_functions` does the same for python-control's
+nonlinear systems (``control.nlsys``), the functions of a
+:class:`~masilc.system.nonlinear.NonlinearAgent`.
+
 python-control is not imported here: models are recognised by their
 attributes, so masilc runs without it.
 """
@@ -29,7 +33,7 @@ import numpy as np
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
 
-__all__ = ["statespace_matrices", "statespace_stacks"]
+__all__ = ["statespace_matrices", "statespace_stacks", "nlsys_agent_functions"]
 
 
 def _is_scipy(sys: Any) -> bool:
@@ -148,3 +152,140 @@ def statespace_stacks(models: Sequence[Any], dt: float | None = None, *,
     b = np.array([m[1] for m in mats[:-1]])
     c = np.array([m[2] for m in mats[1:]])
     return A, b, c
+
+
+def _nlsys_call(fn, n_out: int, what: str, vectorised: bool):
+    """``fn(τ, x, u, params)`` of python-control on masilc's batches ``x (n, *batch)``, ``u batch``.
+
+    A vectorised function gets ``x`` as ``(n, P)`` and ``u`` as ``(1, P)``
+    (P = the batch size) in one call; otherwise it is called once per
+    trial and agent with ``x (n,)`` and ``u (1,)``, as python-control
+    calls it.
+    """
+    def call(tau, x, u, params):
+        shape = x.shape[1:]
+        P = int(np.prod(shape))
+        X = x.reshape(x.shape[0], P)
+        U = np.broadcast_to(u, shape).reshape(1, P)
+        if vectorised:
+            out = np.asarray(fn(tau, X, U, params), dtype=float).reshape(n_out, P)
+        else:
+            out = np.empty((n_out, P))
+            for p in range(P):
+                out[:, p] = np.asarray(fn(tau, X[:, p].copy(), U[:, p].copy(), params), dtype=float).reshape(-1)
+        return out.reshape(n_out, *shape)[0] if what == "outfcn" else out.reshape(n_out, *shape)
+    return call
+
+
+def _vectorises(fn, n: int, n_out: int, params: dict, t0: float) -> bool:
+    """True if ``fn`` applied to a batch (n, P) gives, column by column, what it gives per point."""
+    rng = np.random.default_rng(12345)
+    X = rng.uniform(-1.0, 1.0, (n, 3))
+    U = rng.uniform(-1.0, 1.0, (1, 3))
+    try:
+        with np.errstate(all="ignore"):
+            batch = np.asarray(fn(t0, X, U, params), dtype=float)
+            if batch.size != n_out * 3:
+                return False
+            batch = batch.reshape(n_out, 3)
+            single = np.stack([np.asarray(fn(t0, X[:, p].copy(), U[:, p].copy(), params), dtype=float).reshape(-1)
+                               for p in range(3)], axis=1)
+    except Exception:   # any failure on a batch means: call it point by point
+        return False
+    return single.shape == batch.shape and bool(np.allclose(batch, single, rtol=1e-12, atol=1e-300, equal_nan=True))
+
+
+def nlsys_agent_functions(sys: Any, dt: float | None = None, *, params=None):
+    """``(F, h, n, dt, continuous)`` of a python-control ``NonlinearIOSystem`` for a
+    :class:`~masilc.system.nonlinear.NonlinearAgent`.
+
+    Parameters
+    ----------
+    sys : control.NonlinearIOSystem
+        SISO (one input, one output) with an output that does not depend on
+        the input (no direct feedthrough, as eq. 2.1).  ``updfcn(t, x, u,
+        params)`` and ``outfcn(t, x, u, params)`` are called with the
+        system's ``params`` updated by ``params``.
+    dt : float, optional
+        Sample time.  A discrete system (``sys.dt`` > 0 or True) is used as it
+        is: ``x(t+1) = updfcn(t·dt, x(t), u(t))``, time in the system's units
+        (``t`` itself when ``sys.dt`` is True); ``dt`` must agree with its
+        own.  A continuous system (``sys.dt == 0``) needs ``dt``: its
+        ``updfcn`` is the right-hand side ``dx/dτ`` integrated over each
+        sample with the input held (:func:`masilc.system.nonlinear.rk4_hold`).
+
+    Returns
+    -------
+    F : callable
+        ``F(τ, x, u)`` on batches (``x (n, *batch)``): the next state of a
+        discrete system, the derivative of a continuous one.
+    h : callable
+        ``h(t, x)``: the output at sample ``t`` (time ``t·dt``).
+    n : int
+    dt : float
+        The sample time (1.0 for a discrete system with ``dt = True``).
+    continuous : bool
+
+    Notes
+    -----
+    Functions written with elementwise numpy operations on ``x[i]`` and
+    ``u[0]`` are called once per time step for all trials and agents (a
+    probe on three random points checks that a batch call gives what
+    point-by-point calls give); any other function is called point by
+    point, which is correct but slower.
+    """
+    if type(sys).__module__.split(".")[0] != "control" or not hasattr(sys, "updfcn"):
+        raise MasilcError(f"sys: expected a python-control NonlinearIOSystem (control.nlsys), "
+                          f"got {type(sys).__name__}")
+    if sys.ninputs != 1 or sys.noutputs != 1:
+        raise MasilcError(f"sys: masilc agents are SISO (eq. 2.1) but {_describe(sys)} has {sys.ninputs} input(s) "
+                          f"and {sys.noutputs} output(s)")
+    n = int(sys.nstates)
+    if n < 1:
+        raise MasilcError(f"sys: {_describe(sys)} has no states; eq. 2.1 needs at least one")
+    p = dict(getattr(sys, "params", {}) or {})
+    if params is not None:
+        p.update(dict(params))
+    raw = sys.dt
+    if raw is None:
+        raise MasilcError(f"sys: {_describe(sys)} has an unspecified timebase (dt = None); "
+                          "set dt = 0 (continuous) or the sample time")
+    continuous = raw is not True and float(raw) == 0.0
+    if dt is not None:
+        dt = finite_real(dt, "dt (sample time)", positive=True)
+    if continuous:
+        if dt is None:
+            raise MasilcError(f"sys: {_describe(sys)} is continuous; give the sample time dt to integrate it")
+        sample = dt
+    else:
+        sample = 1.0 if raw is True else float(raw)
+        if dt is not None and raw is not True and not np.isclose(dt, sample, rtol=1e-12, atol=0):
+            raise MasilcError(f"sys: {_describe(sys)} is discrete with dt = {sample:g}, but dt = {dt:g} was given")
+    outfcn = sys.outfcn
+    if outfcn is None:
+        def outfcn(t, x, u, params):
+            return x[:1]
+    # the output must not depend on the input (y(t) = h(t, x(t)), eq. 2.1)
+    rng = np.random.default_rng(54321)
+    xp = rng.uniform(-1.0, 1.0, n)
+    try:
+        with np.errstate(all="ignore"):
+            y0 = np.asarray(outfcn(0.0, xp, np.zeros(1), p), dtype=float).reshape(-1)
+            y1 = np.asarray(outfcn(0.0, xp, np.ones(1), p), dtype=float).reshape(-1)
+    except Exception as exc:
+        raise MasilcError(f"sys: calling its output function failed: {type(exc).__name__}: {exc}") from None
+    if not np.array_equal(y0, y1, equal_nan=True):
+        raise MasilcError(f"sys: the output of {_describe(sys)} depends on the input (direct feedthrough), "
+                          "which is not part of eq. 2.1 (y(t) = h(t, x(t)))")
+    upd = _nlsys_call(sys.updfcn, n, "updfcn", _vectorises(sys.updfcn, n, n, p, 0.0))
+    out = _nlsys_call(outfcn, 1, "outfcn", _vectorises(outfcn, n, 1, p, 0.0))
+    if continuous:
+        def F(tau, x, u):
+            return upd(tau, x, u, p)
+    else:
+        def F(t, x, u):
+            return upd(t * sample, x, u, p)
+
+    def h(t, x):
+        return out(t * sample, x, np.zeros(x.shape[1:]), p)
+    return F, h, n, sample, continuous

@@ -1,0 +1,111 @@
+#!/usr/bin/env python
+"""Speed of nonlinear agents against the LTV kernel (a script to run by hand, not a test).
+
+One trial of M agents over N samples with n = 3 states (default M = 1000,
+N = 200), timed as the median of ``--repeat`` calls after two warm-up calls:
+
+* LTV: Example 1's agents (eqs. 5.1-5.4) in the built-in simulator, on the
+  numba kernel and on the numpy path;
+* formulas: the same agents with the saturating actuator 2*tanh(u/2) as a
+  ``[[agents]] nonlinear`` kind (one parameter per agent), on its compiled
+  numba kernel and its numpy version; the kernel's one-time compilation is
+  timed apart;
+* Python functions: the same dynamics as a :class:`masilc.NonlinearAgent`
+  with numpy functions ``f`` and ``h`` (one call per time step for all agents);
+* continuous: the robot arm of ``robot_arms`` (n = 2, RK4 with 4 substeps)
+  as formulas on the numba kernel.
+
+The target of issue 15 is a nonlinear trial within 10x the LTV kernel's
+time at the same sizes.  The machine is shared: the load average is
+printed at the start and the end.
+
+Run:  .venv/bin/python benchmarks/bench_nonlinear.py [--agents 1000] [--horizon 200] [--trials 1] [--repeat 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+from masilc import LTVAgent, MultiAgentSystem, NonlinearAgent
+from masilc.system import _kernel
+from masilc.system.nonlinear_formula import FormulaDynamics
+
+
+def timed(fn, repeat: int) -> float:
+    for _ in range(2):
+        fn()
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--agents", type=int, default=1000)
+    ap.add_argument("--horizon", type=int, default=200)
+    ap.add_argument("--trials", type=int, default=1, help="trials per call (B)")
+    ap.add_argument("--repeat", type=int, default=7)
+    args = ap.parse_args()
+    M, N, B = args.agents, args.horizon, args.trials
+    print(f"load average at start: {os.getloadavg()}")
+    print(f"M = {M}, N = {N}, B = {B}, numba: {_kernel.available()}")
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(B, M, N))
+    ks = 84.0 + 10.0 * rng.random(M)
+
+    def A(t):
+        return [[1, 0.009, 0], [0, 1, 0.009], [-0.054, -0.2711, 0.237 - 0.27 * np.exp(-2 * t)]]
+    ltv = [LTVAgent(A, [0, 0, 0.009], lambda t, k=k: [6, 30, k + 30 * np.exp(-2 * t)]) for k in ks]
+    kind = FormulaDynamics("6*x1 + 30*x2 + (k + 30*exp(-2*t))*x3",
+                           x=["x1 + 0.009*x2", "x2 + 0.009*x3",
+                              "-0.054*x1 - 0.2711*x2 + (0.237 - 0.27*exp(-2*t))*x3 + 0.009*2*tanh(u/2)"],
+                           param_names=["k"])
+    formula = [NonlinearAgent.from_dynamics(kind, [0, 0, 0], {"k": k}) for k in ks]
+
+    def f(t, x, u, p):
+        return [x[0] + 0.009 * x[1], x[1] + 0.009 * x[2],
+                -0.054 * x[0] - 0.2711 * x[1] + (0.237 - 0.27 * np.exp(-2 * t)) * x[2] + 0.009 * 2 * np.tanh(u / 2)]
+
+    def h(t, x, p):
+        return 6 * x[0] + 30 * x[1] + (p["k"] + 30 * np.exp(-2 * t)) * x[2]
+    python = [NonlinearAgent(f, h, [0, 0, 0], params={"k": k}) for k in ks]
+    arm = FormulaDynamics("x1", dx=["x2", "(u - b*x2 - fc*tanh(x2/0.01) - m*9.81*l*sin(x1))/(m*l**2 + Jm)"],
+                          param_names=["m", "l", "Jm", "b", "fc"], dt=0.01, substeps=4)
+    arms = [NonlinearAgent.from_dynamics(arm, [0, 0], {"m": 0.8 + 0.4 * rng.random(), "l": 0.3, "Jm": 0.01,
+                                                       "b": 0.05, "fc": 0.1}) for _ in range(M)]
+    rows = []
+    backends = ["numba", "numpy"] if _kernel.available() else ["numpy"]
+    for backend in backends:
+        plant = MultiAgentSystem(ltv, N, backend=backend)
+        rows.append((f"LTV, {backend}", timed(lambda: plant.run_trials(u), args.repeat)))
+    ref = rows[0][1]
+    for backend in backends:
+        plant = MultiAgentSystem(formula, N, backend=backend)
+        if backend == "numba":
+            t0 = time.perf_counter()
+            plant.run_trials(u)
+            print(f"formula kernel: first call (compilation) {time.perf_counter() - t0:.2f} s")
+        rows.append((f"formulas (saturating), {backend}", timed(lambda: plant.run_trials(u), args.repeat)))
+    plant = MultiAgentSystem(python, N)
+    rows.append(("Python functions (saturating), numpy", timed(lambda: plant.run_trials(u), args.repeat)))
+    if _kernel.available():
+        plant = MultiAgentSystem(arms, N, backend="numba")
+        plant.run_trials(u)
+        rows.append(("robot arm (n = 2, RK4 x 4), numba", timed(lambda: plant.run_trials(u), args.repeat)))
+    print(f"{'case':<40}{'ms per call':>12}{'x LTV ' + rows[0][0].split(', ')[1]:>16}")
+    for name, sec in rows:
+        print(f"{name:<40}{sec * 1e3:>12.2f}{sec / ref:>16.2f}")
+    print(f"load average at end: {os.getloadavg()}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

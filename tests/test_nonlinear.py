@@ -1,0 +1,347 @@
+"""Nonlinear agents: the simulator against independent loops and python-control, LTV agents
+written as nonlinear ones, scenario tables and the relative-degree refusal."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from masilc import LTVAgent, MultiAgentSystem, Topology
+from masilc.cli import main
+from masilc.errors import IdentificationError, MasilcError
+from masilc.identification import identify
+from masilc.system.nonlinear import NonlinearAgent
+from masilc.system.nonlinear_formula import FormulaDynamics
+from masilc.system import _kernel
+
+from conftest import EX1_B, EX1_L, EX1_S, ex1_A, ex1_c, ex1_reference
+
+RNG = np.random.default_rng(20261217)
+
+
+# ---------------------------------------------------------------- independent scalar loops
+
+def loop_discrete(step, out, x0, u):
+    """y(t+1) = out(t+1, x(t+1)), x(t+1) = step(t, x(t), u(t)), in plain Python floats."""
+    x = [float(v) for v in x0]
+    y = []
+    for t, ut in enumerate(u):
+        x = step(t, x, float(ut))
+        y.append(out(t + 1, x))
+    return np.array(y)
+
+
+def loop_rk4(rhs, out, x0, u, dt, substeps):
+    """Zero-order-hold RK4 in plain Python floats: rhs(tau_seconds, x, u) -> dx."""
+    h = dt / substeps
+    x = [float(v) for v in x0]
+    y = []
+    for t, ut in enumerate(u):
+        for s in range(substeps):
+            tau = t * dt + s * h
+            k1 = rhs(tau, x, ut)
+            k2 = rhs(tau + h / 2, [a + h / 2 * b for a, b in zip(x, k1)], ut)
+            k3 = rhs(tau + h / 2, [a + h / 2 * b for a, b in zip(x, k2)], ut)
+            k4 = rhs(tau + h, [a + h * b for a, b in zip(x, k3)], ut)
+            x = [a + h / 6 * (p + 2 * q + 2 * r + s_) for a, p, q, r, s_ in zip(x, k1, k2, k3, k4)]
+        y.append(out(t + 1, x))
+    return np.array(y)
+
+
+def bilinear_step(t, x, u):
+    return [x[0] + 0.1 * x[1], 0.9 * x[1] + 0.1 * math.sin(x[0]) + 0.5 * u * (1 + 0.2 * x[1])]
+
+
+def arm_rhs(p):
+    def rhs(tau, x, u):
+        return [x[1], (u - p["m"] * 9.81 * p["l"] * math.sin(x[0]) - p["b"] * x[1] - p["fc"] * math.tanh(x[1] / 0.05))
+                / (p["m"] * p["l"] ** 2)]
+    return rhs
+
+
+ARM_DX = ["x2", "(u - m*9.81*l*sin(x1) - b*x2 - fc*tanh(x2/0.05))/(m*l**2)"]
+
+
+# ---------------------------------------------------------------- simulation
+
+def test_function_agents_equal_a_per_step_loop_mixed_with_ltv():
+    """Two kinds (with parameters) and an LTV agent in one system, batched, against scalar loops."""
+    def f(t, x, u, p):
+        return [x[0] + 0.1 * x[1], 0.9 * x[1] + 0.1 * np.sin(x[0]) + p["g"] * u * (1 + 0.2 * x[1])]
+
+    def h(t, x, p):
+        return x[0] + 0.01 * t * x[1]
+
+    gains = [0.5, 0.7, 0.3]
+    nl = [NonlinearAgent(f, h, x0=[0.1 * j, -0.2], params={"g": g}) for j, g in enumerate(gains)]
+    arm_p = {"m": 1.0, "l": 0.5, "b": 0.2, "fc": 0.3}
+    arm = NonlinearAgent.from_continuous(
+        lambda tau, x, u, p: [x[1], (u - p["m"] * 9.81 * p["l"] * np.sin(x[0]) - p["b"] * x[1]
+                                     - p["fc"] * np.tanh(x[1] / 0.05)) / (p["m"] * p["l"] ** 2)],
+        lambda t, x, p: x[0], x0=[0.2, 0.0], dt=0.02, substeps=3, params=arm_p)
+    lin = LTVAgent([[0.5, 0.1], [0.0, 0.7]], [0.0, 1.0], [1.0, 0.2])
+    agents = [nl[0], lin, arm, nl[1], nl[2]]
+    N, B = 30, 3
+    u = RNG.normal(size=(B, len(agents), N))
+    y = MultiAgentSystem(agents, N).run_trials(u)
+    for k in range(B):
+        for j, g in zip((0, 3, 4), gains):
+            step = lambda t, x, ut, g=g: [x[0] + 0.1 * x[1], 0.9 * x[1] + 0.1 * math.sin(x[0]) + g * ut * (1 + 0.2 * x[1])]
+            want = loop_discrete(step, lambda t, x: x[0] + 0.01 * t * x[1], agents[j].x0, u[k, j])
+            np.testing.assert_allclose(y[k, j], want, rtol=1e-13, atol=1e-14)
+        want = loop_rk4(arm_rhs(arm_p), lambda t, x: x[0], [0.2, 0.0], u[k, 2], 0.02, 3)
+        np.testing.assert_allclose(y[k, 2], want, rtol=1e-12, atol=1e-14)
+        x = np.zeros(2)
+        for t in range(N):
+            x = np.array([[0.5, 0.1], [0.0, 0.7]]) @ x + np.array([0.0, 1.0]) * u[k, 1, t]
+            assert abs(y[k, 1, t] - (x[0] + 0.2 * x[1])) < 1e-13
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_formula_agents_equal_a_per_step_loop(backend):
+    if backend == "numba" and not _kernel.available():
+        pytest.skip("numba is not installed")   # the test extra installs it: CI runs both
+    disc = FormulaDynamics("x1 + 0.01*t*x2", x=["x1 + 0.1*x2", "0.9*x2 + 0.1*sin(x1) + g*u*(1 + 0.2*x2)"],
+                           param_names=["g"])
+    cont = FormulaDynamics("x1", dx=ARM_DX, param_names=["m", "l", "b", "fc"], dt=0.02, substeps=3)
+    params = [{"m": 1.0, "l": 0.5, "b": 0.2, "fc": 0.3}, {"m": 1.3, "l": 0.4, "b": 0.1, "fc": 0.5}]
+    agents = [NonlinearAgent.from_dynamics(disc, [0.1, -0.2], {"g": 0.5}),
+              NonlinearAgent.from_dynamics(cont, [0.2, 0.0], params[0]),
+              NonlinearAgent.from_dynamics(disc, [0.0, 0.3], {"g": 0.8}),
+              NonlinearAgent.from_dynamics(cont, [-0.1, 0.1], params[1])]
+    N, B = 25, 2
+    u = RNG.normal(size=(B, 4, N))
+    y = MultiAgentSystem(agents, N, backend=backend).run_trials(u)
+    for k in range(B):
+        for j, g in ((0, 0.5), (2, 0.8)):
+            step = lambda t, x, ut, g=g: [x[0] + 0.1 * x[1], 0.9 * x[1] + 0.1 * math.sin(x[0]) + g * ut * (1 + 0.2 * x[1])]
+            np.testing.assert_allclose(y[k, j], loop_discrete(step, lambda t, x: x[0] + 0.01 * t * x[1],
+                                                              agents[j].x0, u[k, j]), rtol=1e-13, atol=1e-14)
+        for j, p in ((1, params[0]), (3, params[1])):
+            np.testing.assert_allclose(y[k, j], loop_rk4(arm_rhs(p), lambda t, x: x[0], agents[j].x0, u[k, j],
+                                                         0.02, 3), rtol=1e-12, atol=1e-14)
+
+
+def test_diverging_agent_is_reported_at_the_trial_boundary():
+    kind = FormulaDynamics("x1", x=["x1*x1 + u"])
+    plant = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0])] * 2, 40)
+    u = np.ones((1, 2, 40))
+    assert not np.all(np.isfinite(plant.noise_free_outputs(u)))      # the simulator itself does not raise
+    from masilc.system.plant import run_trials
+    with pytest.raises(MasilcError, match="non-finite"):
+        run_trials(plant, u)
+
+
+def test_nonlinear_system_has_no_true_lifted_matrix():
+    kind = FormulaDynamics("x1", x=["0.5*x1 + tanh(u)"])
+    plant = MultiAgentSystem([LTVAgent([[0.5]], [1.0], [1.0]), NonlinearAgent.from_dynamics(kind, [0.0])], 5)
+    assert not plant.linear
+    with pytest.raises(MasilcError, match="agent 2 is nonlinear"):
+        plant.lifted()
+    with pytest.raises(MasilcError, match="agent 2 is nonlinear"):
+        plant.iocp()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"f": lambda t, x, u: [x[0]], "h": lambda t, x: x[0], "x0": [0.0, 0.0]}, "1 state components, expected n = 2"),
+    ({"f": lambda t, x, u: x, "h": lambda t, x: x, "x0": [0.0, 0.0]}, "h: returned shape"),
+    ({"f": lambda t, x, u: np.log(x - 1.0), "h": lambda t, x: x[0], "x0": [0.0]}, "not finite"),
+    ({"f": lambda t, x, u: 1 / 0, "h": lambda t, x: x[0], "x0": [0.0]}, "ZeroDivisionError"),
+    ({"f": 3.0, "h": lambda t, x: x[0], "x0": [0.0]}, "f: expected a callable"),
+    ({"f": lambda t, x, u: x, "h": lambda t, x: x[0], "x0": [np.nan]}, "x0"),
+])
+def test_bad_functions_are_refused_where_the_agent_is_made(kwargs, match):
+    with pytest.raises(MasilcError, match=match):
+        NonlinearAgent(**kwargs)
+
+
+# ---------------------------------------------------------------- python-control
+
+control = pytest.importorskip("control")
+
+
+def _pendulum(t, x, u, params):
+    a = params.get("a", 1.0)
+    return np.array([x[1], -a * np.sin(x[0]) - 0.5 * x[1] + u[0]])
+
+
+def test_discrete_nlsys_equals_input_output_response():
+    sysd = control.nlsys(lambda t, x, u, p: np.array([x[0] + 0.1 * x[1], x[1] - 0.1 * np.sin(x[0]) + 0.1 * u[0] * (1 + x[1])]),
+                         lambda t, x, u, p: x[0] + 0.5 * x[1] ** 2, inputs=1, outputs=1, states=2, dt=0.1)
+    agent = NonlinearAgent.from_nlsys(sysd, x0=[0.2, 0.1])
+    N = 40
+    u = np.sin(0.3 * np.arange(N))
+    resp = control.input_output_response(sysd, T=np.arange(N + 1) * 0.1, U=np.r_[u, 0.0], X0=[0.2, 0.1])
+    np.testing.assert_allclose(agent.simulate(u), resp.outputs[1:], rtol=1e-13, atol=1e-14)
+
+
+def test_continuous_nlsys_equals_input_output_response():
+    """python-control integrates each held interval with DOP853 at rtol = atol = 1e-12; masilc's RK4 with
+    h = dt/substeps has a global error O(h⁴): about 5e-10 at h = 0.005 here, so 1e-8 leaves a margin of 20 and
+    still fails an integrator of order 3 or a wrong hold; halving h must divide the error by about 16."""
+    sysc = control.nlsys(_pendulum, lambda t, x, u, p: x[0], inputs=1, outputs=1, states=2, params={"a": 9.81}, dt=0)
+    dt, N = 0.05, 40
+    u = np.sin(0.3 * np.arange(N))
+    x = np.array([0.3, 0.0])
+    ref = []
+    for k in range(N):
+        r = control.input_output_response(sysc, T=[0.0, dt], U=[u[k], u[k]], X0=x, solve_ivp_method="DOP853",
+                                          solve_ivp_kwargs={"rtol": 1e-12, "atol": 1e-12})
+        x = r.states[:, -1]
+        ref.append(r.outputs[-1])
+    ref = np.array(ref)
+    err10 = np.abs(NonlinearAgent.from_nlsys(sysc, dt, x0=[0.3, 0.0], substeps=10).simulate(u) - ref).max()
+    err20 = np.abs(NonlinearAgent.from_nlsys(sysc, dt, x0=[0.3, 0.0], substeps=20).simulate(u) - ref).max()
+    assert err10 < 1e-8
+    assert 8 < err10 / err20 < 32                                           # fourth order
+
+
+def test_nlsys_refusals():
+    mimo = control.nlsys(lambda t, x, u, p: x, None, inputs=2, outputs=2, states=2, dt=1)
+    with pytest.raises(MasilcError, match="SISO"):
+        NonlinearAgent.from_nlsys(mimo)
+    feed = control.nlsys(lambda t, x, u, p: x, lambda t, x, u, p: x[0] + u[0], inputs=1, outputs=1, states=1, dt=1)
+    with pytest.raises(MasilcError, match="feedthrough"):
+        NonlinearAgent.from_nlsys(feed)
+    cont = control.nlsys(_pendulum, lambda t, x, u, p: x[0], inputs=1, outputs=1, states=2, dt=0)
+    with pytest.raises(MasilcError, match="give the sample time dt"):
+        NonlinearAgent.from_nlsys(cont)
+
+
+# ---------------------------------------------------------------- LTV agents as nonlinear agents
+
+def _ex1_as_nonlinear(j):
+    c = [ex1_c(j, t) for t in range(0, 81)]
+    Ats = [ex1_A(t) for t in range(80)]
+
+    def f(t, x, u):
+        return np.einsum("ij,j...->i...", Ats[t], x) + EX1_B[:, None, None] * u
+
+    def h(t, x):
+        return np.einsum("i,i...->...", c[t], x)
+    return NonlinearAgent(f, h, x0=np.zeros(3))
+
+
+def test_example1_written_as_nonlinear_agents_gives_the_ltv_results():
+    from masilc import ILCProblem, run
+
+    N = 80
+    ltv = [LTVAgent(ex1_A, EX1_B, lambda t, j=j: ex1_c(j, t)) for j in range(4)]
+    nl = [_ex1_as_nonlinear(j) for j in range(4)]
+    lin_plant, nl_plant = MultiAgentSystem(ltv, N), MultiAgentSystem(nl, N)
+    u = RNG.normal(size=(3, 4, N))
+    np.testing.assert_allclose(nl_plant.run_trials(u), lin_plant.run_trials(u), rtol=0, atol=1e-12)
+    u0 = np.zeros((4, N))
+    a, b = identify(lin_plant, u0, 1.0), identify(nl_plant, u0, 1.0)
+    np.testing.assert_allclose(b.iocp, a.iocp, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.lifted, a.lifted, rtol=0, atol=1e-12)
+    problem = ILCProblem(ex1_reference(N), Topology(EX1_L, EX1_S), u0)
+    ha = run(lin_plant, problem, iterations=8)
+    hb = run(nl_plant, problem, iterations=8)
+    np.testing.assert_allclose(hb.error_max, ha.error_max, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(hb.inputs, ha.inputs, rtol=0, atol=1e-12)
+    assert hb.true_outputs is not None
+    assert ha.error_max[-1].max() < 0.5 * ha.error_max[0].max()        # it did learn
+
+
+def test_relative_degree_two_is_refused_by_identification():
+    """y = x1 with x1(t+1) = x1 + 0.1 x2, x2(t+1) = x2 + 0.1 u: ∂y(t+1)/∂u(t) = 0 (the first Markov parameter)."""
+    kind = FormulaDynamics("x1", x=["x1 + 0.1*x2 + 0.1*sin(x2)", "x2 + 0.1*u"])
+    plant = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0, 0.0])] * 2, 10)
+    with pytest.raises(IdentificationError):
+        identify(plant, np.zeros((2, 10)), 1.0)
+
+
+# ---------------------------------------------------------------- scenario files
+
+SCENARIO = """
+name = "nl"
+horizon = 20
+iterations = 3
+[reference]
+expr = "0.5*sin(pi*t/10)"
+[topology]
+adjacency = [[0, 0], [1, 0]]
+pinning = [1, 0]
+[[agents]]
+count = 2
+x0 = [0.0, 0.0]
+nonlinear = { x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"], y = "x1 + k*x2", params = { k = 0.5 } }
+"""
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_scenario_nonlinear_agents_run_and_equal_the_python_agent(tmp_path):
+    from masilc.scenario import load_scenario
+
+    sc = load_scenario(_write(tmp_path, SCENARIO))
+    u = RNG.normal(size=(2, 2, 20))
+    step = lambda t, x, ut: [0.9 * x[0] + 0.1 * x[1], 0.8 * x[1] + 2 * math.tanh(ut / 2)]
+    want = loop_discrete(step, lambda t, x: x[0] + 0.5 * x[1], [0.0, 0.0], u[1, 0])
+    np.testing.assert_allclose(sc.plant().run_trials(u)[1, 0], want, rtol=1e-13, atol=1e-14)
+    assert main(["run", _write(tmp_path, SCENARIO), "--out", str(tmp_path / "out")]) == 0
+    assert main(["check", _write(tmp_path, SCENARIO), "--predict"]) == 0
+
+
+@pytest.mark.parametrize("old, new, match", [
+    ('y = "x1 + k*x2", ', "", "nonlinear.y: required key is missing"),
+    ("x0 = [0.0, 0.0]", "x0 = [0.0]", "x0: expected 2 numbers"),
+    ('"x1 + k*x2"', '"x1 + q*x2"', "name 'q' is not allowed"),
+    ('"x1 + k*x2"', '"x1 + u"', "name 'u' is not allowed"),
+    ('"x1 + k*x2"', '"x3"', "name 'x3' is not allowed"),
+    ('"0.9*x1 + 0.1*x2"', '"0.9*x1 +"', "syntax error"),
+    ('"0.9*x1 + 0.1*x2"', "\"__import__('os').system('id')\"", "attribute access is not allowed"),
+    ('"0.9*x1 + 0.1*x2"', '"log(x1)"', "not finite"),
+    ('"0.9*x1 + 0.1*x2"', '"x1 + 1e400"', "not finite"),
+    ('x = [', 'dx = [', "nonlinear.dt: required key is missing"),
+    ('params = { k = 0.5 }', 'params = { u = 0.5 }', "reserved"),
+    ('params = { k = 0.5 }', 'params = { k = "a" }', "params.k: expected a number"),
+    ('params = { k = 0.5 }', 'params = { k = 0.5 }, dx = ["x2"]', "exactly one of x"),
+    ('params = { k = 0.5 }', 'params = { k = 0.5 }, substeps = 3', "substeps: only for dx"),
+    ('x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"]', 'x = "x1"', "x0: expected 1 numbers"),
+    ('x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"]', "x = [1, 2]", "expected a list of formula strings"),
+    ('nonlinear = {', 'A = [[1.0]]\nnonlinear = {', "not several"),
+    ('params = { k = 0.5 }', 'params = { k = 0.5 }, w = 1', "nonlinear.w: unknown key"),
+])
+@pytest.mark.parametrize("command", ["check", "run"])
+def test_bad_nonlinear_tables_exit_2_with_one_line(tmp_path, capsys, old, new, match, command):
+    assert old in SCENARIO
+    path = _write(tmp_path, SCENARIO.replace(old, new, 1))
+    args = [command, path] + (["--out", str(tmp_path / "out")] if command == "run" else [])
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "Traceback" not in err
+    import re
+    assert re.search(match, err), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_relative_degree_two_scenario_exits_2(tmp_path, capsys):
+    text = SCENARIO.replace('x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"], y = "x1 + k*x2"',
+                            'x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"], y = "x1 + 0*k"')
+    assert main(["run", _write(tmp_path, text), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "IOCP" in err or "Assumption 2" in err, err
+
+
+def test_shipped_saturating_example_reaches_the_tolerance_in_the_trials_measured_in_issue_15(tmp_path):
+    """Issue 15 measured the paper's law on Example 1's agents with the actuator 2*tanh(u/2): 1e-3 in 177
+    trials in all (81 identification + 96 learning); the shipped scenario is that plant (run unwatched, as
+    the paper's method is printed)."""
+    from masilc.scenario import builtin_scenario_path
+
+    out = tmp_path / "sat"
+    text = builtin_scenario_path("example1_saturating").read_text() + "\n[supervision]\nenabled = false\n"
+    assert main(["run", _write(tmp_path, text), "--out", str(out)]) == 0
+    import json
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["identification_trials"] + summary["learning_trials"] == 177
+    assert max(summary["final_error_max"]) <= 1e-3
