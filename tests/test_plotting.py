@@ -21,3 +21,22 @@ def test_run_figures(tmp_path, M):
             pixels = np.asarray(img.convert("L"))
             assert pixels.std() > 5        # something is drawn, not a blank canvas
     assert summary["agents"] == M and len(summary["error_max"]) == 7
+
+
+def test_cost_curves_have_a_log_trials_axis_with_plain_ticks():
+    """comparison.png: an 8,100-trial identification and a 41-trial law both readable, ticks 100, 1,000."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from masilc.plotting import plot_cost_curves
+
+    curves = {"paper": (8100 + np.arange(41), np.geomspace(1.0, 1e-3, 41)),
+              "p-type": (1 + np.arange(41), np.geomspace(1.0, 1e-1, 41))}
+    fig = plot_cost_curves(curves, None, title="t", tolerance=1e-3)
+    ax = fig.axes[0]
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
+    FigureCanvasAgg(fig).draw()
+    labels = [t.get_text() for t in ax.get_xticklabels() if t.get_text()]
+    assert {"10", "100", "1,000"} <= set(labels), labels        # plain integers, no 10^k and no SI prefixes
+    lo, hi = ax.get_xlim()
+    share = np.log(41 / 1) / np.log(hi / lo)                   # the cheap law's part of the axis width
+    assert share > 0.3, share                                   # on a linear axis it would be 41 / 8141 = 0.5 %

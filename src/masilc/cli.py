@@ -171,19 +171,35 @@ def _cmd_scenarios(args) -> int:
     return 0
 
 
-def _progress(total: int, desc: str):
-    """A tqdm bar on a terminal, nothing otherwise; returns (callback, close)."""
+def _progress(total: int, desc: str, identification: int = 0):
+    """A tqdm bar of plant trials on a terminal, nothing otherwise; returns (callback, close).
+
+    ``total`` learning iterations follow ``identification`` trials.  The bar
+    names the phase; it moves after each batch of trials the run sends (the
+    identification's trials go in few large batches: splitting them would
+    change the numbers' rounding), and per iteration while learning.
+    """
     if not sys.stderr.isatty():
         return None, lambda: None
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=desc, unit="it", file=sys.stderr, leave=False)
+    phase = f"{desc}: identification, {identification:,} plant trials" if identification else f"{desc}: learning"
+    bar = tqdm(total=identification + total, desc=phase, unit="trial", file=sys.stderr, leave=False)
 
     def callback(k, emax):
+        if k == 0 and identification:
+            bar.set_description(f"{desc}: learning")
+        bar.n = min(identification + k + 1, bar.total)
         bar.set_postfix(error=f"{float(emax.max()):.3g}")
-        bar.update(1)
+        bar.refresh()
 
     return callback, bar.close
+
+
+def _status(text: str) -> None:
+    """One progress line on stderr, on a terminal only."""
+    if sys.stderr.isatty():
+        print(f"masilc: {printable(text, 300)}", file=sys.stderr, flush=True)
 
 
 def _html_available() -> bool:
@@ -222,11 +238,12 @@ def _cmd_run(args) -> int:
     out = Path(args.out)
     rs = ResultSet(out, option="--out").claim()   # writable, and ours, before computing
     try:
-        callback, close = _progress(K + 1, scenario.name)
+        exp = experiment(scenario, iterations=K, seed=seed)
+        callback, close = _progress(K + 1, scenario.name, identification=exp.design.n_trials(scenario.horizon))
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConvergenceWarning)
             try:
-                history = experiment(scenario, iterations=K, seed=seed).run(
+                history = exp.run(
                     callback=callback, keep=keep, allow_large=args.allow_large)
             finally:
                 close()
@@ -315,6 +332,8 @@ def _cmd_check(args) -> int:
         for line in check_report(scenario):
             print(line)
     if args.predict:
+        _status(f"predicting: noise-free identification of the simulated agents ({scenario.horizon + 1} trials), "
+                "then the forecast of the law")
         _print_prediction(scenario)
         if scenario.identification.design.method == "auto":
             _print_auto_identification(scenario)

@@ -158,7 +158,7 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
     tolerance : float, optional
         For "trials to tolerance" (default: the scenario's tolerance, else 1e-3).
     progress : callable, optional
-        ``progress(name)`` before each law.
+        ``progress(text)`` before each law: ``"[i/n] name"``.
     identification : dict, optional
         Per law name, an :class:`~masilc.identification.spec.IdentificationSpec`
         to use instead of the scenario's.
@@ -181,9 +181,9 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
     tol = tolerance if tolerance is not None else (scenario.tolerance if scenario.tolerance else 1e-3)
     out = Path(out_dir)
     rows = []
-    for name, law in laws:
+    for i, (name, law) in enumerate(laws, 1):
         if progress is not None:
-            progress(name)
+            progress(f"[{i}/{len(laws)}] {name}")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             try:

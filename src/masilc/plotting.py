@@ -19,12 +19,21 @@ if TYPE_CHECKING:   # only read: the figures take any object with History's attr
     from masilc.running.history import History
 
 __all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_identified_iocp", "plot_cost_curves",
-           "save_figure"]
+           "save_figure", "plain_log_ticks"]
 
 
 def save_figure(fig: Figure, path) -> Path:
     """Save ``fig`` as PNG at ``path`` atomically."""
     return atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=120, bbox_inches="tight"))
+
+
+def plain_log_ticks(axis) -> None:
+    """Tick labels of a log axis of counts as plain integers (100, 1,000, 10,000), minor ticks unlabelled."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    axis.set_major_locator(LogLocator(base=10))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}" if v >= 1 else f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
 
 
 def _finish(fig: Figure, path) -> Path | Figure:
@@ -148,11 +157,14 @@ def plot_identified_iocp(history: History, path=None) -> Path | Figure:
 
 def plot_cost_curves(curves: Mapping[str, tuple], path=None, *, title: str,
                      tolerance: float | None = None) -> Path | Figure:
-    """True max|e| against cumulative plant trials, one line per law, log scale (``masilc compare``).
+    """True max|e| against cumulative plant trials, one line per law, log scales (``masilc compare``).
 
     ``curves`` maps a label to ``(trials, error_max)``: the plant trials spent
     when each iteration was measured (identification included) and the
-    noise-free max_{j,t} |e| of that iteration.
+    noise-free max_{j,t} |e| of that iteration.  The trials axis is
+    logarithmic, so that an identification of thousands of trials and a
+    model-free law's few trials are both readable; its ticks are plain
+    integers (100, 1,000, 10,000).
     """
     fig = Figure(figsize=(7.0, 4.4))
     ax = fig.subplots()
@@ -162,7 +174,9 @@ def plot_cost_curves(curves: Mapping[str, tuple], path=None, *, title: str,
     if tolerance is not None:
         ax.axhline(tolerance, color="k", ls=":", lw=1, label=f"tolerance {tolerance:g}")
     ax.set_yscale("log")
-    ax.set_xlabel("cumulative plant trials (identification included)")
+    ax.set_xscale("log")
+    plain_log_ticks(ax.xaxis)
+    ax.set_xlabel("cumulative plant trials (identification included), log scale")
     ax.set_ylabel(r"true $\max_{j,t} |e_{j,k}(t)|$")
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)

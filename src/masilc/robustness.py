@@ -126,7 +126,7 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
         Override the scenario's K, noise seed and tolerance (default:
         :func:`default_tolerance`).
     progress : callable, optional
-        ``progress(text)`` before each run.
+        ``progress(text)`` before each run: ``"[i/n] fault = level, law"``.
     """
     from masilc.compare import law_row
 
@@ -138,12 +138,13 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
     if out.exists() and not out.is_dir():
         raise MasilcError(f"--out: {out} exists and is not a directory")
     rows = []
+    n_runs = sum(len(levels) for levels in sweeps.values()) * len(laws)
     for fault, levels in sweeps.items():
         for level in levels:
             sc = _with_fault(scenario, fault, float(level))
             for label, law in laws:
                 if progress is not None:
-                    progress(f"{fault} = {level:g}, {label}")
+                    progress(f"[{len(rows) + 1}/{n_runs}] {fault} = {level:g}, {label}")
                 try:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore", ConvergenceWarning)

@@ -244,27 +244,28 @@ def outputs_figure(history, iterations: Sequence[int] | None = None, *, title: s
 
 
 def analysis_figure(analysis: Mapping[str, Any], *, title: str = "Convergence figures from the identified data"):
-    """Horizontal bars of ρ = ‖I − P‖₂, ρ(I − P), ρ(T) and ‖T‖₂, each labelled with its margin to 1.
+    """ρ = ‖I − P‖₂, ρ(I − P), ρ(T) and ‖T‖₂ as their distance from 1, |1 − value|, on a log axis.
 
     Learning converges when ρ(T) < 1 (Theorem 2) and is monotone in the
-    2-norm when ‖T‖₂ < 1; a bar's label gives the value and 1 − value,
-    so 0.94 against 0.95 is read as margins 0.06 and 0.05.
+    2-norm when ‖T‖₂ < 1.  On a 0-1 axis 0.94 and 0.95 look alike; as
+    margins, 0.06 and 0.05, on a log axis, they do not.  Green bars are
+    below 1 (the margin left), red bars at or above 1 (by how much it is
+    exceeded); each bar is labelled with the value itself.
     """
     go = _go()
     names = {"rho": "ρ = ‖I − P‖<sub>2</sub> (paper)", "spectral_radius": "ρ(I − P)",
              "asymptotic_rate": "ρ(T), asymptotic rate", "monotonic_norm": "‖T‖<sub>2</sub>"}
     keys = [k for k in names if isinstance(analysis.get(k), (int, float)) and np.isfinite(analysis[k])]
     vals = [float(analysis[k]) for k in keys]
+    margins = [max(abs(1.0 - v), 1e-16) for v in vals]
     colors = ["#2ca02c" if v < 1 else "#d62728" for v in vals]
-    labels = [f"{v:.4g} (1 − value = {1 - v:.3g})" for v in vals]
-    fig = go.Figure(go.Bar(y=[names[k] for k in keys], x=vals, orientation="h", marker_color=colors,
-                           text=labels, textposition="inside", insidetextanchor="start",
-                           hovertemplate="%{y}: %{x:.6g}<extra></extra>"))
-    fig.add_vline(x=1.0, line_dash="dash", line_color="black")
-    top = max(vals + [1.0]) * 1.08
-    _layout(fig, title=plot_text(title), x_title="value (learning converges below 1)", y_title="", height=300,
-            showlegend=False)
-    fig.update_layout(xaxis={"range": [0, top]}, yaxis={"autorange": "reversed"}, margin={"l": 150})
+    labels = [f"{v:.4g}: {1 - v:.2g} below 1" if v < 1 else f"{v:.4g}: ≥ 1 by {v - 1:.2g}" for v in vals]
+    fig = go.Figure(go.Bar(y=[names[k] for k in keys], x=margins, orientation="h", marker_color=colors,
+                           text=labels, textposition="auto", customdata=vals,
+                           hovertemplate="%{y} = %{customdata:.6g}<br>|1 − value| = %{x:.3g}<extra></extra>"))
+    _layout(fig, title=plot_text(title), x_title="|1 − value|: margin to 1 (green) or excess over 1 (red), log scale",
+            y_title="", height=300, showlegend=False)
+    fig.update_layout(xaxis=_log_axis(), yaxis={"autorange": "reversed", "automargin": True})
     return fig
 
 

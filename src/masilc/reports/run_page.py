@@ -207,8 +207,8 @@ def run_parts(history, *, name: str, summary: Mapping[str, Any] | None = None, l
         a = history.analysis.to_dict()
         parts += [heading(f"{name}: convergence figures from the identified data", level),
                   figure(analysis_figure(a, title=f"{name}: convergence figures"),
-                         caption="Learning converges when ρ(T) < 1 and is monotone in the 2-norm when ‖T‖₂ < 1; "
-                                 "each bar is labelled with its margin to 1."),
+                         caption="Learning converges when ρ(T) < 1 and is monotone in the 2-norm when ‖T‖₂ < 1. "
+                                 "Each bar is the distance from 1 (log scale), labelled with the value."),
                   table([{"figure": k, "value": v} for k, v in a.items() if k not in ("warnings", "bounds")],
                         ["figure", "value"], css_class="analysis")]
         bounds = a.get("bounds")
