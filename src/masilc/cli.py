@@ -129,6 +129,42 @@ def build_parser() -> argparse.ArgumentParser:
     rb.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
     rb.add_argument("--tolerance", type=float, metavar="TOL", help="default: the file's tolerance, else 1e-3")
 
+    ag = sub.add_parser("agent", help="run one agent of a scenario as its own process, over Zenoh (masilc[deploy])",
+                        description="Run agent J alone: its plant, identification, law and checkpoint; it "
+                                    "exchanges outputs with its neighbours over Zenoh.")
+    ag.add_argument("scenario", metavar="SCENARIO")
+    ag.add_argument("--agent", required=True, type=int, metavar="J", help="the agent, 1..M")
+    ag.add_argument("--out", required=True, metavar="DIR", help="its folder (checkpoint and results); "
+                    "an existing one is resumed")
+    ag.add_argument("--listen", action="append", metavar="ENDPOINT",
+                    help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447+J-1, loopback only)")
+    ag.add_argument("--connect", action="append", metavar="ENDPOINT",
+                    help="endpoint of a neighbour or router (default: the neighbours' default endpoints)")
+    ag.add_argument("--plant", metavar="MODULE:FUNCTION",
+                    help="the agent's own plant, a function u_j (N,) -> y_j (N,) (default: its simulator)")
+    ag.add_argument("--run-id", metavar="ID", help="the run's id, the same for every agent "
+                    "(default: from the scenario, seed and K)")
+    ag.add_argument("--config", metavar="ZENOH_CONFIG", help="Zenoh JSON5 configuration (TLS, "
+                    "authentication, router, access control)")
+    ag.add_argument("--deadline", type=float, metavar="SECONDS", help="wait at most this long for the "
+                    "neighbours' outputs of an iteration; a later one counts as lost ([faults] policy)")
+    ag.add_argument("--timeout", type=float, default=600.0, metavar="SECONDS",
+                    help="without --deadline, give up after waiting this long (default 600)")
+    ag.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
+    ag.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    dp = sub.add_parser("deploy", help="run every agent as its own process on this machine, over Zenoh, "
+                        "and merge their results", description="Launch the M agents of a scenario as "
+                        "processes (Zenoh peers on loopback) and write the usual result set.")
+    dp.add_argument("scenario", metavar="SCENARIO")
+    dp.add_argument("--out", required=True, metavar="DIR")
+    dp.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
+    dp.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    dp.add_argument("--deadline", type=float, metavar="SECONDS",
+                    help="each agent's wait for its neighbours per iteration (default: wait)")
+    dp.add_argument("--timeout", type=float, default=600.0, metavar="SECONDS",
+                    help="without --deadline, an agent gives up after waiting this long (default 600)")
+    dp.add_argument("--restarts", type=int, default=3, metavar="R",
+                    help="agents killed by a signal are restarted from their checkpoint, R times in all")
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
                         description="Run the paper's three examples from the shipped scenarios and write "
                                     "Figures 2-10 and report.md into DIR.")
@@ -491,6 +527,63 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _cmd_agent(args) -> int:
+    from masilc.deploy.launch import run_agent
+
+    facts = run_agent(_scenario_path(args.scenario), args.agent, args.out, listen=args.listen,
+                      connect=args.connect, plant=args.plant, run_id=args.run_id, config=args.config,
+                      deadline=args.deadline, timeout=args.timeout, iterations=args.iterations, seed=args.seed)
+    m = facts["messages"]
+    print(f"agent {args.agent}: {facts['iterations']} iterations ({facts['stop_reason']}), "
+          f"{facts['plant_trials']} plant trials; messages sent {m['sent']}, received {m['received']}, "
+          f"ignored {sum(m['ignored'].values())}; results in {args.out}")
+    return 0
+
+
+def _cmd_deploy(args) -> int:
+    from masilc._io import ResultSet
+    from masilc.deploy.launch import deploy
+    from masilc.deploy.merge import deploy_facts, merge_history, read_agent
+    from masilc.report_html import write_run_report
+    from masilc.results import write_run_outputs
+
+    if args.restarts < 0:
+        raise MasilcError(f"--restarts: must be >= 0, got {args.restarts}")
+    out = Path(args.out)
+    path = _scenario_path(args.scenario)
+    rs = ResultSet(out, option="--out").claim()
+    try:
+        scenario, law, K, seed, folders, restarts = deploy(
+            path, rs.path("agents"), iterations=args.iterations, seed=args.seed, deadline=args.deadline,
+            timeout=args.timeout, restarts=args.restarts)
+        agents = [read_agent(f) for f in folders]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ConvergenceWarning)
+            history, check = merge_history(scenario, law, agents, iterations=K, seed=seed,
+                                           network=scenario.network())
+        history.metadata["deploy"] = {**deploy_facts(agents, check), "restarts": restarts}
+        html = _html_available()
+
+        def also(folder, summary):
+            if html:
+                write_run_report(history, folder / "report.html", name=scenario.name, summary=summary)
+            _raise_if_signalled()
+
+        summary = write_run_outputs(history, out, name=scenario.name, result_set=rs, also=also)
+    finally:
+        rs.release()
+    for message in dict.fromkeys(str(w.message) for w in caught):
+        _say("warning", message)
+    d = history.metadata["deploy"]
+    final = max(summary["final_error_max"])
+    print(f"{scenario.name}: deployed as {summary['agents']} processes, K = {summary['iterations']}, "
+          f"{summary['identification_trials']} identification + {summary['learning_trials']} learning trials; "
+          f"messages sent {d['messages_sent']}, received {d['messages_received']}, "
+          f"ignored {sum(d['ignored'].values())}; restarts {restarts}; final max |e| = {final:.4g}; "
+          f"results in {out}")
+    return 0
+
+
 def _cmd_reproduce(args) -> int:
     from masilc.reproduce import reproduce
 
@@ -528,12 +621,13 @@ def main(argv: list[str] | None = None) -> int:
         except SystemExit as exc:  # --help, --version, or argparse's one-line error
             return exc.code if isinstance(exc.code, int) else 2
         if args.command is None:
-            _say("error", "a command is required: run, check, compare, robustness, sweep, reproduce or scenarios "
-                          "(see masilc --help)")
+            _say("error", "a command is required: run, check, compare, robustness, sweep, reproduce, scenarios, "
+                          "agent or deploy (see masilc --help)")
             return 2
         handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce,
                    "compare": _cmd_compare, "sweep": _cmd_sweep,
-                   "robustness": _cmd_robustness, "scenarios": _cmd_scenarios}[args.command]
+                   "robustness": _cmd_robustness, "scenarios": _cmd_scenarios,
+                   "agent": _cmd_agent, "deploy": _cmd_deploy}[args.command]
         return handler(args)
     except BaseException as exc:
         if _signalled:   # a library may turn the interrupt into an error of its own: the cause is the signal

@@ -356,6 +356,16 @@ class FaultyNetwork:
         return self.switching.graphs
 
     @property
+    def links(self) -> tuple[np.ndarray, np.ndarray]:
+        """The links of the union of the graphs, ``(receivers, senders)``, each ``(L,)`` int,
+        sorted by receiver, then sender (the order of ``missed`` in :meth:`consensus`)."""
+        return self._rows.copy(), self._cols.copy()
+
+    def link_weights(self, graph: int) -> np.ndarray:
+        """The weight a_{j,i} of each link of :attr:`links` in graph ``graph`` (0 where it has none)."""
+        return self._w[int(graph)].copy()
+
+    @property
     def max_delay(self) -> int:
         return int(self.delay.max()) if self.delay.size else 0
 
@@ -394,10 +404,13 @@ class FaultyNetwork:
         return {"link_fail": link_fail, "leader_fail": leader_fail, "dropped": dropped, "graph": graph}
 
     # -- consensus ---------------------------------------------------------
-    def consensus(self, k, outputs, reference):
+    def consensus(self, k, outputs, reference, *, missed=None):
         """ξ_k ``(M, N)`` from what each agent received at iteration k, and the record.
 
         Must be called for k = 0, 1, 2, ... in order (k = 0 starts afresh).
+        ``missed`` (bool, one entry per link of :attr:`links`) marks transmissions
+        that really failed (a deployed agent's message that missed its deadline):
+        they are handled by the policy exactly as the drawn losses are.
         """
         k = int(k)
         if k == 0:
@@ -436,6 +449,10 @@ class FaultyNetwork:
             sent_dropped[sel] = self._past[-1 - lag_value][1][cols[sel]]
         receiver_on = ~dropped[rows]
         arrives = active & avail & ~sent_dropped & ~ev["link_fail"] & receiver_on
+        if missed is not None:
+            missed = np.asarray(missed, dtype=bool)
+            check_shape(missed, (rows.size,), "missed")
+            arrives &= ~missed
         pinned = s > 0
         ref_arrives = pinned & ~ev["leader_fail"] & ~dropped
 

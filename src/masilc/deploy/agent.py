@@ -1,0 +1,310 @@
+"""One agent of a deployed run: identify, then learn trial by trial with its neighbours.
+
+:class:`DeployedAgent` is what ``masilc agent`` runs.  It holds agent j's
+plant, its identification session, its law state and its checkpoint
+folder, and talks to its neighbours only through an
+:class:`~masilc.deploy.transport.AgentLink`.  Learning iteration k
+(k = 0 is the base input u0, whose output is the first identification
+experiment's base trial, as in :class:`~masilc.running.campaign.Campaign`):
+
+1. measure y_{j,k} (a plant trial of u_{j,k}; for k = 0 the base trial);
+2. publish y_{j,k} under ``masilc/<run-id>/<k>/<j>``;
+3. wait for the in-neighbours' y_{i,k} that the loss pattern lets through,
+   until the deadline; a message that misses it is handled by the
+   ``[faults]`` policy (hold the last value received on that link, or
+   drop the link for this iteration), exactly as a drawn loss;
+4. ξ_{j,k}: row j of the scenario's network model
+   (:meth:`~masilc.system.network.FaultyNetwork.consensus`) from what
+   arrived: without a loss that is (P e_k)_j of eq. 3.18, bit for bit;
+5. u_{j,k+1} = the law's per-agent update (``agent_step``, eq. 3.14 for
+   the paper's law) unless k = K or a safeguard stops it.
+
+Nothing central takes part: agent j starts trial k + 1 once it has its
+in-neighbours' trial k.
+
+Checkpoint: after every identification trial its output, and for every
+learning iteration first the measurement, then what was received, each a
+sealed file (:class:`~masilc.running.checkpoint.CheckpointFolder`).  A
+restarted agent replays them: no trial is run twice, the noise stream and
+the hold memory are where they were, and a measurement already published
+is published again (neighbours that had it count it as a duplicate).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from masilc._io import atomic_write
+from masilc._threads import blas_threads
+from masilc.deploy.transport import AgentLink
+from masilc.errors import MasilcError
+from masilc.identification.design import NStepDesign
+from masilc.identification.nstep import DEFAULT_MEMORY
+from masilc.running.checkpoint import CheckpointError, CheckpointFolder
+
+__all__ = ["DeployedAgent", "CHECKPOINT", "RESULT_JSON", "RESULT_NPZ"]
+
+CHECKPOINT = "checkpoint"
+RESULT_JSON = "agent.json"
+RESULT_NPZ = "agent.npz"
+KIND = "masilc-deployed-agent"
+
+
+class DeployedAgent:
+    """Agent j of a deployed run.
+
+    Parameters
+    ----------
+    view : AgentView
+        Its part of the scenario (:func:`masilc.deploy.local.agent_view`).
+    plant : SimulatedAgentPlant or FunctionAgentPlant
+    iterations : int
+        K.
+    run_id : str
+    fingerprint : str
+        Of the scenario, seed and K (a checkpoint of another run is refused).
+    out : path
+        Its own folder: ``checkpoint/``, then ``agent.json`` and ``agent.npz``.
+    link_config : zenoh.Config
+    deadline : float or None
+        Seconds to wait for the in-neighbours' messages of an iteration after
+        publishing one's own; a message later than that counts as lost.
+        None: wait (up to ``timeout``).
+    timeout : float
+        Without a deadline, the longest wait before giving up with an error.
+    """
+
+    def __init__(self, view, plant, *, iterations: int, run_id: str, fingerprint: str, out, link_config,
+                 deadline: float | None = None, timeout: float = 600.0, keep_experiments: bool | None = None):
+        self.view = view
+        self.plant = plant
+        self.K = int(iterations)
+        self.run_id = run_id
+        self.fingerprint = fingerprint
+        self.out = Path(out)
+        self.link_config = link_config
+        self.deadline = deadline
+        self.timeout = float(timeout)
+        self.keep_experiments = keep_experiments
+        N = view.horizon
+        q = len(view.senders)
+        self._width = max(N, q + 2)
+        self._slot = {i: n for n, i in enumerate(view.senders)}
+        self.waits: list[float] = []
+        self.compute: list[float] = []
+        self.records: list[dict] = []
+        self.stop_reason = "running"
+        self.stop_detail = ""
+        self.resumed_from = 0
+
+    # -- checkpoint --------------------------------------------------------
+    def _open_checkpoint(self) -> CheckpointFolder:
+        folder = self.out / CHECKPOINT
+        meta = {"kind": KIND, "deploy_run": self.run_id, "agent": self.view.index, "fingerprint": self.fingerprint,
+                "iterations": self.K, "senders": list(self.view.senders), "simulated": bool(self.plant.simulated)}
+        if (folder / "setup.masilc").exists():
+            ckpt = CheckpointFolder.open(folder)
+            got = ckpt.meta
+            if got.get("kind") != KIND:
+                ckpt.close()
+                raise CheckpointError(f"{folder}: not the checkpoint of a deployed agent")
+            if got.get("deploy_run") != self.run_id:
+                ckpt.close()
+                raise CheckpointError(f"{folder}: holds run {got.get('deploy_run')!r}, not run {self.run_id!r} "
+                                      "(give its --run-id, or a new --out)")
+            for key in ("agent", "fingerprint", "iterations", "senders", "simulated"):
+                if got.get(key) != meta[key]:
+                    ckpt.close()
+                    raise CheckpointError(f"{folder}: was written for another {key} "
+                                          f"({got.get(key)!r}, now {meta[key]!r}); use a new --out")
+            return ckpt
+        return CheckpointFolder.create(folder, meta, {"reference": self.view.reference, "u0": self.view.u0})
+
+    # -- the run -------------------------------------------------------------
+    def run(self) -> dict:
+        """Identify, learn, write ``agent.json`` and ``agent.npz``; the facts of the run."""
+        view, N = self.view, self.view.horizon
+        j = view.index
+        ckpt = self._open_checkpoint()
+        link = None
+        try:
+            saved = ckpt.count()
+            self.resumed_from = saved
+            index = 0
+            # -- identification on its own plant --------------------------
+            design = view.design
+            if isinstance(design, NStepDesign):
+                kept = "full" if view.law.needs == "lifted" else "none"
+                keep = self.keep_experiments
+                if keep is None:   # as the centralised run decides it for all M agents
+                    keep = 16 * design.repeats * view.n_agents * N <= DEFAULT_MEMORY // 4
+                session = design.session(view.u0[None], lifted=kept, keep_experiments=keep)
+            else:
+                session = design.session(view.u0[None])
+            ident_outputs = []
+            while not session.done:
+                if index < saved:
+                    y = ckpt.read_trial(index, (1, N))[0]
+                    self.plant.skip(1)
+                else:
+                    y, _ = self.plant.run(session.next_input()[0])
+                    ckpt.write_trial(index, y[None])
+                index += 1
+                ident_outputs.append(y)
+                session.record(y[None, None])
+            ident = session.result()
+            with blas_threads():
+                state = view.law.init(view.problem, ident, safeguards=view.safeguards)
+                agent_state = view.law.agent_state(state, 0)
+            link = AgentLink(self.run_id, j, view.senders, self.link_config, N)
+            net = view.network
+            rows, cols = net.links
+            mine = np.flatnonzero(rows == j)
+            u = view.u0.copy()
+            inputs, outputs, true, xis = [], [], [], []
+            base_from_ident = isinstance(design, NStepDesign)
+            for k in range(self.K + 1):
+                # 1. measure
+                if index < saved:
+                    meas = ckpt.read_trial(index, (2, N))
+                    y, y_true = meas[0], (meas[1] if self.plant.simulated else None)
+                    if not (k == 0 and base_from_ident):
+                        self.plant.skip(1)
+                else:
+                    if k == 0 and base_from_ident:
+                        y = ident.base_outputs[0, 0]
+                        y_true = self.plant.noise_free(u) if self.plant.simulated else None
+                    else:
+                        y, y_true = self.plant.run(u)
+                    ckpt.write_trial(index, np.stack([y, np.zeros(N) if y_true is None else y_true]))
+                index += 1
+                # 2-3. publish, then what arrived (from the checkpoint when replaying)
+                ev = net.draw(k)
+                active = net.link_weights(ev["graph"]) > 0
+                pattern_lost = ev["link_fail"] | ev["dropped"][cols] | ev["dropped"][j]
+                wanted = [int(cols[l]) for l in mine if active[l] and not pattern_lost[l]]
+                lost_by_pattern = [int(cols[l]) for l in mine if active[l] and pattern_lost[l]]
+                if index < saved:
+                    rec = ckpt.read_trial(index, (len(view.senders) + 1, self._width))
+                    link.keep(k, y)
+                    got = {i: rec[self._slot[i], :N] for i in view.senders if rec[-1, self._slot[i]] == 1.0}
+                    neighbour_stopped = rec[-1, len(view.senders)] == 1.0
+                    waited = 0.0
+                else:
+                    link.publish(k, y)
+                    link.drop_at_reception(k, lost_by_pattern)
+                    start = time.monotonic()
+                    limit = self.timeout if self.deadline is None else self.deadline
+                    got, stops = link.collect(k, wanted, start + limit)
+                    waited = time.monotonic() - start
+                    absent = [i for i in wanted if i not in got and i not in stops]
+                    if absent and self.deadline is None:
+                        raise MasilcError(f"agent {j + 1}: no message from agent(s) "
+                                          + ", ".join(str(i + 1) for i in absent)
+                                          + f" for iteration {k} within {self.timeout:g} s")
+                    neighbour_stopped = bool(stops)
+                    rec = np.zeros((len(view.senders) + 1, self._width))
+                    for i, values in got.items():
+                        rec[self._slot[i], :N] = values
+                        rec[-1, self._slot[i]] = 1.0
+                    rec[-1, len(view.senders)] = float(neighbour_stopped)
+                    ckpt.write_trial(index, rec)
+                index += 1
+                self.waits.append(waited)
+                # 4. ξ_j from what arrived
+                t0 = time.perf_counter()
+                Y = np.zeros((view.n_agents, N))
+                Y[j] = y
+                for i, values in got.items():
+                    Y[i] = values
+                missed = np.zeros(rows.size, bool)
+                for l in mine:
+                    if active[l] and not pattern_lost[l] and int(cols[l]) not in got:
+                        missed[l] = True
+                xi_all, record = net.consensus(k, Y, view.reference, missed=missed)
+                xi = xi_all[j].copy()
+                self.records.append(_own_record(record, j, k, missed, rows, cols))
+                inputs.append(u.copy())
+                outputs.append(y)
+                true.append(y_true)
+                xis.append(xi)
+                # 5. update
+                if k == self.K:
+                    self.stop_reason = "completed"
+                elif neighbour_stopped:
+                    self.stop_reason, self.stop_detail = "neighbour_stopped", f"an in-neighbour stopped before iteration {k}"
+                else:
+                    with blas_threads():
+                        u_next, agent_state = view.law.agent_step(agent_state, k, u, y, xi)
+                    u_next = np.asarray(u_next, dtype=float)
+                    if j in record.get("dropped", []):
+                        u_next = u.copy()     # an agent that missed the trial keeps its input
+                    if not np.all(np.isfinite(u_next)):
+                        t = int(np.argwhere(~np.isfinite(u_next))[0][0])
+                        self.stop_reason = "non_finite_input"
+                        self.stop_detail = f"the update gave input {u_next[t]} at agent {j + 1}, t = {t}"
+                    elif detail := view.safeguards.input_violation(_row_as(u_next, j, view.n_agents)):
+                        self.stop_reason, self.stop_detail = "input_limit", detail
+                    else:
+                        u = u_next
+                self.compute.append(time.perf_counter() - t0)
+                if self.stop_reason != "running":
+                    if self.stop_reason != "completed":
+                        link.publish_stop(k)
+                    break
+            ckpt.close()
+            facts = self._facts(link, ident, len(ident_outputs), len(inputs))
+            self._write_results(facts, np.array(ident_outputs).reshape(-1, N), inputs, outputs, true, xis)
+            late = link.finish(self.view.receivers, time.monotonic() + self.timeout)
+            if late:
+                facts["unfinished_receivers"] = late
+            return facts
+        finally:
+            ckpt.close()
+            if link is not None:
+                link.close()
+
+    def _facts(self, link, ident, ident_trials: int, iterations: int) -> dict:
+        base_from_ident = isinstance(self.view.design, NStepDesign)
+        learning = iterations - (1 if base_from_ident else 0)
+        return {"run_id": self.run_id, "agent": self.view.index, "fingerprint": self.fingerprint,
+                "stop_reason": self.stop_reason, "stop_detail": self.stop_detail,
+                "iterations": iterations - 1, "identification_trials": ident_trials, "learning_trials": learning,
+                "plant_trials": self.plant.trials, "resumed_from_record": self.resumed_from,
+                "messages": link.counts(), "wait_seconds": self.waits, "compute_seconds": self.compute,
+                "network_records": self.records, "simulated": bool(self.plant.simulated)}
+
+    def _write_results(self, facts, ident_outputs, inputs, outputs, true, xis) -> None:
+        arrays = {"identification_outputs": ident_outputs, "inputs": np.array(inputs), "outputs": np.array(outputs),
+                  "consensus": np.array(xis)}
+        if all(t is not None for t in true):
+            arrays["true_outputs"] = np.array(true)
+
+        def write_npz(fh):
+            np.savez(fh, **arrays)
+
+        atomic_write(self.out / RESULT_NPZ, write_npz)
+        text = json.dumps(facts, indent=1, allow_nan=False)
+        atomic_write(self.out / RESULT_JSON, lambda fh: fh.write(text + "\n"), binary=False)
+
+
+def _row_as(u_j: np.ndarray, j: int, M: int) -> np.ndarray:
+    """u_j as row j of an (M, N) array of zeros, so that a safeguard message names agent j + 1."""
+    out = np.zeros((M, u_j.shape[0]))
+    out[j] = u_j
+    return out
+
+
+def _own_record(record: dict, j: int, k: int, missed: np.ndarray, rows, cols) -> dict:
+    """The part of a network record about receiver j, with the links that missed the deadline."""
+    own = {"k": k, "graph": record.get("graph", 0),
+           "lost": [l for l in record.get("lost", []) if l[0] == j],
+           "held": [l for l in record.get("held", []) if l[0] == j],
+           "leader_lost": [a for a in record.get("leader_lost", []) if a == j],
+           "dropped": [a for a in record.get("dropped", []) if a == j],
+           "late": [[j, int(cols[l])] for l in np.flatnonzero(missed)]}
+    return own

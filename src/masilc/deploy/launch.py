@@ -1,0 +1,216 @@
+"""``masilc agent`` (one agent's process) and ``masilc deploy`` (all of them on this machine).
+
+:func:`run_agent` builds agent J's view of the scenario, its plant and its
+Zenoh session and runs it (:class:`~masilc.deploy.agent.DeployedAgent`).
+
+:func:`deploy` is the coordinator of a run on one machine: it checks the
+scenario for every agent, picks free loopback ports, starts the M agent
+processes (Zenoh peers on ``tcp/127.0.0.1:PORT``, each connected to its
+neighbours), restarts an agent that was killed (it resumes from its own
+checkpoint), and once all have finished merges their results into the
+usual result set.  It never computes an agent's update: it starts and
+stops processes and gathers what they wrote.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from masilc.deploy.agent import DeployedAgent
+from masilc.deploy.endpoints import default_endpoint, parse_endpoint, session_config
+from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view, load_entry_point
+from masilc.deploy.wire import check_run_id
+from masilc.errors import MasilcError
+
+__all__ = ["run_agent", "deploy", "fingerprint", "default_run_id", "PIDS"]
+
+#: The coordinator's list of agent processes, in its working folder (for tests and operators).
+PIDS = "agents.json"
+
+
+def fingerprint(path: Path, *, seed, iterations: int) -> str:
+    """sha256 of the scenario file's bytes, the seed and K: what a checkpoint must match."""
+    h = hashlib.sha256(Path(path).read_bytes())
+    h.update(json.dumps([seed, int(iterations)]).encode())
+    return h.hexdigest()
+
+
+def default_run_id(scenario, fp: str) -> str:
+    """``<scenario name>-<12 hex digits of the fingerprint>``: the same for every agent of a run."""
+    name = "".join(c if c.isalnum() or c in "_.-" else "-" for c in scenario.name)[:40] or "run"
+    return f"{name}-{fp[:12]}"
+
+
+def _settings(scenario_path, *, iterations, seed):
+    from masilc.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path)
+    K = scenario.iterations if iterations is None else int(iterations)
+    if K < 0:
+        raise MasilcError(f"--iterations: must be >= 0, got {K}")
+    if seed is not None and not 0 <= seed <= 2**63 - 1:
+        raise MasilcError(f"--seed: must be >= 0, got {seed}")
+    seed = scenario.seed if seed is None else seed
+    return scenario, K, seed
+
+
+def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plant=None, run_id=None,
+              config=None, deadline=None, timeout: float = 600.0, iterations=None, seed=None) -> dict:
+    """Run agent ``agent`` (1-based) of the scenario; the facts it wrote to ``out/agent.json``."""
+    scenario, K, seed = _settings(scenario_path, iterations=iterations, seed=seed)
+    M = scenario.n_agents
+    if isinstance(agent, bool) or not isinstance(agent, int) or not 1 <= agent <= M:
+        raise MasilcError(f"--agent: {scenario.name} has agents 1..{M}, got {agent}")
+    j = agent - 1
+    view = agent_view(scenario, j)
+    if deadline is not None and not (deadline > 0 and deadline < 1e6):
+        raise MasilcError(f"--deadline: expected seconds > 0, got {deadline}")
+    if not (timeout > 0 and timeout < 1e7):
+        raise MasilcError(f"--timeout: expected seconds > 0, got {timeout}")
+    listen = [parse_endpoint(e, "--listen") for e in (listen or ([] if config else [default_endpoint(j)]))]
+    if connect is None:
+        connect = [] if config else [default_endpoint(i) for i in sorted(set(view.senders) | set(view.receivers))]
+    connect = [parse_endpoint(e, "--connect") for e in connect]
+    fp = fingerprint(scenario_path, seed=seed, iterations=K)
+    run_id = default_run_id(scenario, fp) if run_id is None else check_run_id(run_id)
+    if plant is not None:
+        the_plant = FunctionAgentPlant(load_entry_point(plant), j, scenario.horizon, name=plant)
+    else:
+        the_plant = SimulatedAgentPlant(scenario.agents[j], j, M, scenario.horizon, scenario.noise, seed)
+    cfg = session_config(listen, connect, config)
+    out = Path(out)
+    _check_out(out)
+    runner = DeployedAgent(view, the_plant, iterations=K, run_id=run_id, fingerprint=fp, out=out,
+                           link_config=cfg, deadline=deadline, timeout=timeout)
+    return runner.run()
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise MasilcError(f"--out: {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise MasilcError(f"--out: cannot create {out} ({exc.strerror})") from None
+
+
+def _free_ports(count: int) -> list[int]:
+    """``count`` distinct free TCP ports on 127.0.0.1 (held open together while chosen)."""
+    socks = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=None, timeout: float = 600.0,
+           restarts: int = 3, run_id=None, quiet: bool = True):
+    """Run every agent of the scenario as its own process on this machine; return
+    ``(scenario, law, K, seed, agent folders, restarts made)`` once all have finished.
+
+    ``work`` holds one folder per agent (``agent_J``, with its checkpoint,
+    its ``agent.json``/``agent.npz`` and its ``stderr.txt``) and ``agents.json``
+    (the processes' ids).  An agent killed by a signal is started again (at
+    most ``restarts`` times in all) and resumes from its checkpoint; an agent
+    that fails stops the run with its own one-line error.
+    """
+    scenario, K, seed = _settings(scenario_path, iterations=iterations, seed=seed)
+    M = scenario.n_agents
+    views = [agent_view(scenario, j) for j in range(M)]     # refuse before starting anything
+    fp = fingerprint(scenario_path, seed=seed, iterations=K)
+    run_id = default_run_id(scenario, fp) if run_id is None else check_run_id(run_id)
+    ports = _free_ports(M)
+    endpoints = [f"tcp/127.0.0.1:{p}" for p in ports]
+    work = Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    commands = []
+    for j, view in enumerate(views):
+        cmd = [sys.executable, "-m", "masilc", "agent", str(scenario_path), "--agent", str(j + 1),
+               "--out", str(work / f"agent_{j + 1}"), "--listen", endpoints[j], "--run-id", run_id,
+               "--iterations", str(K), "--timeout", repr(float(timeout))]
+        for i in sorted(set(view.senders) | set(view.receivers)):
+            cmd += ["--connect", endpoints[i]]
+        if seed is not None:
+            cmd += ["--seed", str(seed)]
+        if deadline is not None:
+            cmd += ["--deadline", repr(float(deadline))]
+        commands.append(cmd)
+    procs: list[subprocess.Popen | None] = [None] * M
+    logs = []
+    made = 0
+
+    def start(j):
+        folder = work / f"agent_{j + 1}"
+        folder.mkdir(exist_ok=True)
+        err = open(folder / "stderr.txt", "ab")
+        logs.append(err)
+        procs[j] = subprocess.Popen(commands[j], stdout=subprocess.DEVNULL, stderr=err,
+                                    env={**os.environ, "MASILC_BLAS_THREADS": os.environ.get("MASILC_BLAS_THREADS", "1")})
+
+    def write_pids():
+        text = json.dumps({"run_id": run_id, "endpoints": endpoints,
+                           "pids": [None if p is None else p.pid for p in procs]})
+        tmp = work / (PIDS + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(work / PIDS)
+
+    try:
+        for j in range(M):
+            start(j)
+        write_pids()
+        end = time.monotonic() + timeout * 2 + 60
+        running = set(range(M))
+        while running:
+            if time.monotonic() > end:
+                raise MasilcError(f"deploy: the agents did not finish within {timeout * 2 + 60:g} s")
+            for j in sorted(running):
+                code = procs[j].poll()
+                if code is None:
+                    continue
+                if code == 0:
+                    running.discard(j)
+                elif code < 0 and made < restarts:      # killed by a signal: resume from its checkpoint
+                    made += 1
+                    start(j)
+                    write_pids()
+                else:
+                    raise MasilcError(f"agent {j + 1}: " + _last_line(work / f"agent_{j + 1}" / "stderr.txt", code))
+            time.sleep(0.02)
+    finally:
+        for p in procs:
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            if p is not None:
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        for fh in logs:
+            fh.close()
+    law = views[0].law
+    return scenario, law, K, seed, [work / f"agent_{j + 1}" for j in range(M)], made
+
+
+def _last_line(path: Path, code: int) -> str:
+    try:
+        lines = [l for l in path.read_text(errors="replace").splitlines() if l.strip()]
+    except OSError:
+        lines = []
+    if lines:
+        return lines[-1].removeprefix("masilc: error: ")
+    return f"exited with status {code}"

@@ -1,0 +1,265 @@
+"""What one deployed agent holds: its part of a scenario, and the checks that it can run alone.
+
+:func:`agent_view` cuts agent j's part out of a :class:`~masilc.scenario.Scenario`:
+
+* its plant: for a simulated scenario the simulator of agent j alone
+  (:class:`SimulatedAgentPlant`); for hardware a user function
+  ``u_j (N,) -> y_j (N,)`` (:class:`FunctionAgentPlant`, ``--plant MODULE:FUNCTION``);
+* its identification design (run on its own plant) and its law, initialised
+  on a one-agent problem from its own identified ĝ_j or Ĝ_j only;
+* the graph, to know its in-neighbours and their weights a_{j,i}, and its
+  pinning s_j; the faults' network model (its loss pattern) if any.
+
+y_d is in the scenario file every agent reads.  A pinned agent uses it in
+its leader term s_j (y_d − y_j).  To compute exactly the consensus error of
+the centralised run, ξ_j = Σ_i P_{j,i} e_i with e_i = y_d − y_i (eq. 3.18,
+row j), every agent forms its neighbours' errors from their outputs and
+y_d; for an agent with s_j = 0 the row sums of P vanish, so y_d cancels
+and only enters through rounding (see ``docs/deploy.rst``).
+
+A law runs distributed when its initialisation for agent j needs nothing
+but agent j's own identified data (:data:`DISTRIBUTED`); the others are
+refused with the reason (:data:`NOT_DISTRIBUTED`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from masilc._validation import refuse_lossy_outputs
+from masilc.errors import MasilcError
+from masilc.identification.design import NoDesign, NStepDesign
+from masilc.laws.base import Law
+from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.running.problem import ILCProblem
+from masilc.system.network import FaultyNetwork
+from masilc.system.noise import NoNoise
+from masilc.system.simulator import MultiAgentSystem
+from masilc.system.topology import Topology
+
+__all__ = ["AgentView", "agent_view", "check_distributed", "DISTRIBUTED", "NOT_DISTRIBUTED",
+           "SimulatedAgentPlant", "FunctionAgentPlant", "load_entry_point", "scenario_fingerprint"]
+
+#: Laws whose per-agent state is built from agent j's own identified data alone.
+DISTRIBUTED = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "averaged")
+#: Laws that cannot run distributed yet, and why.
+NOT_DISTRIBUTED = {
+    "auto": "its choice scores every family on every agent's identified model at once (a design-time "
+            "choice over all agents' data)",
+    "polynomial": "its step sizes come from the eigenvalues of the whole P = L + S (a design-time schedule "
+                  "over the whole graph)",
+    "gated": "its wake-up thresholds come from the noise estimated over all agents' identification",
+    "adaptive": "its online refinement has not been checked against the centralised run per agent",
+}
+
+
+def check_distributed(law) -> None:
+    """Refuse (MasilcError) a law that cannot run on one agent alone, with the reason."""
+    name = getattr(law, "name", type(law).__name__)
+    if name in NOT_DISTRIBUTED:
+        raise MasilcError(f"law {name!r} cannot run distributed: {NOT_DISTRIBUTED[name]}")
+    if name not in DISTRIBUTED:
+        raise MasilcError(f"law {name!r} cannot run distributed: it is not one of masilc's distributed laws "
+                          f"({', '.join(DISTRIBUTED)})")
+    for f in dataclasses.fields(law):
+        inner = getattr(law, f.name)
+        if isinstance(inner, Law):
+            check_distributed(inner)
+
+
+def scenario_fingerprint(scenario, *, seed, iterations: int) -> str:
+    """sha256 of what defines a deployed run: the scenario's text, the seed and K."""
+    h = hashlib.sha256()
+    h.update(scenario.source.encode() if isinstance(scenario.source, str) else b"")
+    h.update(repr((getattr(scenario, "_text_digest", None), seed, int(iterations))).encode())
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- plants
+
+class SimulatedAgentPlant:
+    """Agent j's simulator alone, with the measurement noise the centralised simulator gives it.
+
+    The centralised :class:`~masilc.system.simulator.MultiAgentSystem` draws
+    the noise of a batch of B trials as one ``(B, M, N)`` array from one
+    generator; for Gaussian and uniform noise a draw of B trials equals B
+    draws of one, so drawing ``(1, M, N)`` per trial and keeping row j gives
+    agent j exactly its noise of the centralised run (the other rows are
+    thrown away: M·N random numbers per trial).
+
+    Parameters
+    ----------
+    agent : LTVAgent
+    index, n_agents, horizon : int
+        j (0-based), M, N.
+    noise : NoiseModel
+    seed : int or None
+    """
+
+    simulated = True
+
+    def __init__(self, agent, index: int, n_agents: int, horizon: int, noise, seed):
+        self._system = MultiAgentSystem([agent], horizon)
+        self.index, self.n_agents, self.horizon = int(index), int(n_agents), int(horizon)
+        self.noise = noise
+        self._rng = np.random.default_rng(seed)
+        self.trials = 0
+
+    def noise_free(self, u: np.ndarray) -> np.ndarray:
+        """y_j of u_j ``(N,)`` without noise."""
+        return self._system.noise_free_outputs(np.asarray(u, dtype=float)[None, None, :])[0, 0]
+
+    def _noise(self) -> np.ndarray | None:
+        if isinstance(self.noise, NoNoise):
+            return None
+        return self.noise.sample(self._rng, (1, self.n_agents, self.horizon))[0, self.index]
+
+    def skip(self, trials: int) -> None:
+        """Advance the noise as ``trials`` trials would (resuming after trials already recorded)."""
+        for _ in range(int(trials)):
+            self._noise()
+        self.trials += int(trials)
+
+    def run(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """One trial: measured y_j ``(N,)`` and the noise-free one."""
+        y = self.noise_free(u)
+        w = self._noise()
+        self.trials += 1
+        return (y if w is None else y + w), y
+
+
+class FunctionAgentPlant:
+    """Agent j's plant as a user function ``f(u_j (N,)) -> y_j (N,)`` (hardware, one trial per call)."""
+
+    simulated = False
+
+    def __init__(self, function, index: int, horizon: int, name: str = "plant"):
+        if not callable(function):
+            raise MasilcError(f"--plant: {name} is not callable")
+        self._f, self.index, self.horizon, self.name = function, int(index), int(horizon), name
+        self.trials = 0
+
+    def skip(self, trials: int) -> None:
+        self.trials += int(trials)
+
+    def run(self, u: np.ndarray) -> tuple[np.ndarray, None]:
+        try:
+            y = self._f(np.array(u, dtype=float))
+        except Exception as exc:
+            raise MasilcError(f"--plant {self.name}: trial {self.trials} raised {type(exc).__name__}: {exc}") from None
+        refuse_lossy_outputs(y, (self.horizon,), first_trial=self.trials, what=f"--plant {self.name} outputs")
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.horizon,) or not np.all(np.isfinite(y)):
+            raise MasilcError(f"--plant {self.name}: trial {self.trials}: expected {self.horizon} finite outputs, "
+                              f"got shape {y.shape}")
+        self.trials += 1
+        return y, None
+
+
+def load_entry_point(text: str):
+    """The function named by ``MODULE:FUNCTION`` (imported now), or a clear error."""
+    if not isinstance(text, str) or text.count(":") != 1 or not all(text.split(":")):
+        raise MasilcError(f"--plant: expected MODULE:FUNCTION, got {text!r}")
+    module, name = text.split(":")
+    try:
+        mod = importlib.import_module(module)
+    except Exception as exc:   # ImportError, or the module's own error while importing
+        raise MasilcError(f"--plant: cannot import {module!r} ({type(exc).__name__}: {exc})") from None
+    function = getattr(mod, name, None)
+    if not callable(function):
+        raise MasilcError(f"--plant: {module!r} has no function {name!r}")
+    return function
+
+
+# --------------------------------------------------------------------------- the view
+
+@dataclass(frozen=True)
+class AgentView:
+    """Agent j's part of a scenario.
+
+    Attributes
+    ----------
+    index : int
+        j, 0-based.
+    n_agents, horizon : int
+    reference : ndarray, shape (N,)
+    u0 : ndarray, shape (N,)
+    pinning : float
+        s_j.
+    senders : tuple of int
+        In-neighbours over every graph the agent may use.
+    receivers : tuple of int
+        Out-neighbours (the agents that use its outputs).
+    problem : ILCProblem
+        The one-agent problem its law is initialised on.
+    law : Law
+    design : NStepDesign or NoDesign
+    safeguards : Safeguards
+    network : FaultyNetwork
+        The scenario's network faults (their loss pattern), or a lossless
+        one; it computes ξ_j from what agent j received.
+    """
+
+    index: int
+    n_agents: int
+    horizon: int
+    reference: np.ndarray
+    u0: np.ndarray
+    pinning: float
+    senders: tuple
+    receivers: tuple
+    problem: ILCProblem
+    law: object
+    design: object
+    safeguards: object
+    network: FaultyNetwork
+
+
+def agent_view(scenario, index, *, network_policy: str | None = None) -> AgentView:
+    """Agent ``index``'s (0-based) view of ``scenario``, after checking that it can run distributed."""
+    M, N = scenario.n_agents, scenario.horizon
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < M:
+        raise MasilcError(f"--agent: {scenario.name} has agents 1..{M}, got {index + 1 if isinstance(index, int) else index}")
+    j = int(index)
+    law = ReciprocalIOCPLaw() if scenario.law is None else scenario.law
+    check_distributed(law)
+    spec = scenario.identification
+    if spec is not None and spec.refine not in (None, "none"):
+        raise MasilcError(f"identification refine = {spec.refine!r} cannot run distributed: "
+                          f"{NOT_DISTRIBUTED['adaptive']}")
+    design = spec.design if spec is not None else NStepDesign(delta=scenario.delta, repeats=scenario.repeats)
+    if not isinstance(design, (NStepDesign, NoDesign)):
+        raise MasilcError(f"identification method {getattr(design, 'method', '?')!r} cannot run distributed yet "
+                          "(use n-step or none)")
+    if scenario.tolerance is not None:
+        raise MasilcError("tolerance cannot be used in a deployed run: stopping once max |e| over all agents "
+                          "is small needs every agent's error in the learning loop")
+    if scenario.safeguards.error_limit is not None:
+        raise MasilcError("safety.error_limit cannot be used in a deployed run: stopping when max |e| over all "
+                          "agents is large needs every agent's error in the learning loop")
+    faults = scenario.faults
+    if faults is not None and faults.plant:
+        raise MasilcError("[faults] plant faults (" + ", ".join(sorted(faults.plant)) + ") are simulated "
+                          "inside one plant; a deployed agent's plant is its own")
+    net = scenario.network()
+    if net is not None and faults.seed is None:
+        raise MasilcError("[faults] needs a seed in a deployed run: every agent draws the same loss pattern "
+                          "from it")
+    if net is not None and net.max_delay:
+        raise MasilcError("[faults] delay cannot be deployed: a deployed network's delays are the real ones")
+    if net is None:
+        net = FaultyNetwork(scenario.topology, packet_loss=0.0, policy=network_policy or "hold", seed=0)
+    rows, cols = net.links
+    senders = tuple(sorted(set(int(i) for i in cols[rows == j])))
+    receivers = tuple(sorted(set(int(r) for r in rows[cols == j])))
+    u0 = np.asarray(scenario.problem().u0[j], dtype=float)
+    s = float(scenario.topology.pinning[j])
+    local = ILCProblem(scenario.reference, Topology([[0.0]], [1.0]), u0[None, :])
+    return AgentView(index=j, n_agents=M, horizon=N, reference=np.asarray(scenario.reference, dtype=float),
+                     u0=u0, pinning=s, senders=senders, receivers=receivers, problem=local, law=law, design=design,
+                     safeguards=scenario.safeguards, network=net)

@@ -1,0 +1,288 @@
+"""One agent's Zenoh session: publish its outputs, collect its in-neighbours'.
+
+:class:`AgentLink` holds agent j's session.  It
+
+* publishes y_{j,k} with :meth:`publish` (a ``put`` under
+  ``masilc/<run-id>/<k>/<j>``) and answers queries for any message it has
+  published (a queryable on its own keys), so a neighbour that started
+  late or was restarted gets what it missed;
+* subscribes to its in-neighbours' keys only, ``masilc/*/*/<i>`` for each
+  in-neighbour i (Zenoh delivers nothing else: a non-neighbour's key is
+  never accepted), and keeps each message until it is consumed;
+* counts and ignores, by class, what it cannot use (see :data:`IGNORED`).
+
+:meth:`collect` waits for the messages of iteration k from a set of
+senders until a deadline, asking the senders' queryables for what has not
+come after a short while, and returns what arrived.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from masilc.deploy import wire
+from masilc.errors import MasilcError
+
+__all__ = ["AgentLink", "IGNORED"]
+
+#: Classes of messages counted and ignored: ``duplicate`` (a second message for the same
+#: sender and iteration), ``stale`` (an iteration already consumed), ``other_run`` (another
+#: run id), ``foreign`` (a header naming a sender that is not the key's, or not an
+#: in-neighbour), ``unparseable`` (not a masilc message), ``pattern`` (dropped at reception by
+#: the [faults] loss pattern).
+IGNORED = ("duplicate", "stale", "other_run", "foreign", "unparseable", "pattern")
+#: Seconds without a message before a sender's queryable is asked, and between two asks.
+ASK_AFTER = 0.05
+ASK_EVERY = 0.25
+
+
+class AgentLink:
+    """Agent ``agent``'s messaging over a Zenoh session.
+
+    Parameters
+    ----------
+    run_id : str
+    agent : int
+        j, 0-based.
+    senders : sequence of int
+        Its in-neighbours (over every graph it may use).
+    config : zenoh.Config
+        From :func:`masilc.deploy.endpoints.session_config`.
+    horizon : int
+        N: the length of every output message.
+    """
+
+    def __init__(self, run_id: str, agent: int, senders, config, horizon: int):
+        import zenoh
+
+        self.run_id = wire.check_run_id(run_id)
+        self.agent = int(agent)
+        self.senders = frozenset(int(i) for i in senders)
+        self.horizon = int(horizon)
+        self._cond = threading.Condition()
+        self._inbox: dict[tuple[int, int], np.ndarray] = {}
+        self._stops: dict[int, int] = {}          # sender -> the iteration after which it stopped
+        self._consumed: dict[int, int] = {}       # sender -> last iteration consumed from it
+        self._seen: set[tuple[int, int]] = set()  # (k, sender) of every output accepted
+        self._dropping: set[tuple[int, int]] = set()   # (k, sender) to drop at reception
+        self._published: dict[int, bytes] = {}   # k -> my message (served to queries)
+        self._stop_message: bytes | None = None
+        self._done_message: bytes | None = None
+        self._done: set[int] = set()              # out-neighbours that said they are done
+        self.ignored = dict.fromkeys(IGNORED, 0)
+        self.received = 0
+        self.sent = 0
+        self.asked = 0
+        try:
+            self._session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise MasilcError(f"agent {self.agent + 1}: cannot open the Zenoh session ({_first_line(exc)})") from None
+        self._subscribers = [self._session.declare_subscriber(f"masilc/*/*/{i}", self._on_sample)
+                             for i in sorted(self.senders)]
+        self._queryable = self._session.declare_queryable(wire.run_keys(self.run_id, self.agent), self._on_query)
+
+    # -- receiving -------------------------------------------------------
+    def _on_sample(self, sample) -> None:
+        try:
+            self._accept(sample.payload.to_bytes(), str(sample.key_expr))
+        except Exception:   # never let a bad message reach Zenoh's thread
+            with self._cond:
+                self.ignored["unparseable"] += 1
+
+    def _accept(self, data: bytes, key: str) -> None:
+        parts = key.split("/")
+        with self._cond:
+            if len(parts) == 4 and parts[1] != self.run_id:
+                self.ignored["other_run"] += 1
+                return
+            try:
+                msg = wire.decode(data)
+            except wire.WireError:
+                self.ignored["unparseable"] += 1
+                return
+            if msg.run != self.run_id:
+                self.ignored["other_run"] += 1
+                return
+            if msg.kind == "done":
+                if key == wire.message_key(msg):
+                    self._done.add(msg.agent)
+                    self._cond.notify_all()
+                return
+            if key != wire.message_key(msg) or msg.agent not in self.senders:
+                self.ignored["foreign"] += 1
+                return
+            if msg.kind == "stop":
+                if msg.agent in self._stops:
+                    self.ignored["duplicate"] += 1
+                else:
+                    self._stops[msg.agent] = msg.k
+                    self._cond.notify_all()
+                return
+            if msg.values.size != self.horizon:
+                self.ignored["unparseable"] += 1
+                return
+            slot = (msg.k, msg.agent)
+            if slot in self._seen:
+                self.ignored["duplicate"] += 1
+            elif msg.k <= self._consumed.get(msg.agent, -1):
+                self.ignored["stale"] += 1     # too late: that iteration is over
+            elif slot in self._dropping:
+                self.ignored["pattern"] += 1
+                self._dropping.discard(slot)
+                self._seen.add(slot)
+            else:
+                self._inbox[slot] = msg.values
+                self._seen.add(slot)
+                self.received += 1
+                self._cond.notify_all()
+
+    def drop_at_reception(self, k: int, senders) -> None:
+        """Messages of iteration k from ``senders`` are dropped when they come (the loss pattern)."""
+        with self._cond:
+            for i in senders:
+                slot = (int(k), int(i))
+                if self._inbox.pop(slot, None) is not None:
+                    self.received -= 1
+                    self.ignored["pattern"] += 1
+                else:
+                    self._dropping.add(slot)
+
+    def collect(self, k: int, senders, deadline: float) -> tuple[dict[int, np.ndarray], dict[int, int]]:
+        """Wait until every sender's message of iteration k has come, or until ``deadline``
+        (``time.monotonic()`` seconds).
+
+        Returns ``(outputs, stops)``: the outputs that came, by sender, and the
+        senders that stopped before iteration k (sender -> its last iteration).
+        Everything of iteration k and earlier from these senders counts as consumed.
+        """
+        k = int(k)
+        wanted = {int(i) for i in senders}
+        start = time.monotonic()
+        next_ask = start + ASK_AFTER
+        with self._cond:
+            while True:
+                missing = [i for i in wanted if (k, i) not in self._inbox and self._stops.get(i, k) >= k]
+                now = time.monotonic()
+                if not missing or now >= deadline:
+                    break
+                if now >= next_ask:
+                    self._cond.release()
+                    try:
+                        self._ask(k, missing)
+                    finally:
+                        self._cond.acquire()
+                    next_ask = time.monotonic() + ASK_EVERY
+                    continue
+                self._cond.wait(min(deadline, next_ask) - now)
+            got = {i: self._inbox.pop((k, i)) for i in wanted if (k, i) in self._inbox}
+            stops = {i: s for i, s in self._stops.items() if i in wanted and s < k}
+            for i in wanted:
+                self._consumed[i] = max(self._consumed.get(i, -1), k)
+            for slot in [s for s in self._inbox if s[0] <= k and s[1] in wanted]:
+                del self._inbox[slot]
+                self.ignored["stale"] += 1
+            self._dropping = {s for s in self._dropping if s[0] > k}
+        return got, stops
+
+    def _ask(self, k: int, senders) -> None:
+        """Ask the senders' queryables for their messages of iteration k (and their stop)."""
+        for i in senders:
+            self.asked += 1
+            for key in (wire.output_key(self.run_id, k, i), wire.stop_key(self.run_id, i)):
+                try:
+                    for reply in self._session.get(key, timeout=ASK_EVERY):
+                        if reply.ok is not None:
+                            self._accept(reply.ok.payload.to_bytes(), str(reply.ok.key_expr))
+                except Exception:   # a failed query is a message that has not come yet
+                    continue
+
+    # -- sending ---------------------------------------------------------
+    def publish(self, k: int, values: np.ndarray) -> None:
+        """Publish y_{j,k} (and keep it for queries)."""
+        data = wire.encode(wire.Message(self.run_id, int(k), self.agent, "output", np.asarray(values, float)))
+        with self._cond:
+            self._published[int(k)] = data
+        self._session.put(wire.output_key(self.run_id, k, self.agent), data)
+        self.sent += 1
+
+    def keep(self, k: int, values: np.ndarray) -> None:
+        """Serve y_{j,k} to queries without publishing it again (after a restart)."""
+        data = wire.encode(wire.Message(self.run_id, int(k), self.agent, "output", np.asarray(values, float)))
+        with self._cond:
+            self._published[int(k)] = data
+
+    def publish_stop(self, k: int) -> None:
+        """Say that this agent sends nothing after iteration k."""
+        data = wire.encode(wire.Message(self.run_id, int(k), self.agent, "stop", np.zeros(0)))
+        with self._cond:
+            self._stop_message = data
+        self._session.put(wire.stop_key(self.run_id, self.agent), data)
+        self.sent += 1
+
+    def finish(self, receivers, deadline: float) -> list[int]:
+        """Say "done", then keep serving queries until every agent of ``receivers`` (the
+        out-neighbours) has said it is done too, or until ``deadline``; the ones not heard from."""
+        data = wire.encode(wire.Message(self.run_id, 0, self.agent, "done", np.zeros(0)))
+        with self._cond:
+            self._done_message = data
+        self._session.put(f"masilc/{self.run_id}/done/{self.agent}", data)
+        waiting = {int(i) for i in receivers}
+        subs = [self._session.declare_subscriber(f"masilc/{self.run_id}/done/{i}", self._on_sample)
+                for i in sorted(waiting - self.senders)]
+        try:
+            while True:
+                with self._cond:
+                    left = waiting - self._done
+                    if not left or time.monotonic() >= deadline:
+                        return sorted(left)
+                    self._cond.wait(min(ASK_EVERY, max(0.0, deadline - time.monotonic())))
+                for i in sorted(left):
+                    try:
+                        for reply in self._session.get(f"masilc/{self.run_id}/done/{i}", timeout=ASK_EVERY):
+                            if reply.ok is not None:
+                                self._accept(reply.ok.payload.to_bytes(), str(reply.ok.key_expr))
+                    except Exception:
+                        continue
+        finally:
+            for sub in subs:
+                sub.undeclare()
+
+    def _on_query(self, query) -> None:
+        try:
+            parts = str(query.key_expr).split("/")
+            if len(parts) != 4:
+                return
+            with self._cond:
+                if parts[2] in ("stop", "done"):
+                    data = self._stop_message if parts[2] == "stop" else self._done_message
+                    key = f"masilc/{self.run_id}/{parts[2]}/{self.agent}"
+                elif parts[2].isdigit():
+                    data, key = self._published.get(int(parts[2])), wire.output_key(self.run_id, int(parts[2]), self.agent)
+                else:
+                    return
+            if data is not None:
+                query.reply(key, data)
+        except Exception:   # a query that cannot be answered is left unanswered
+            return
+
+    def counts(self) -> dict:
+        """Messages sent, received and ignored (by class), and queries made."""
+        with self._cond:
+            return {"sent": self.sent, "received": self.received, "asked": self.asked, "ignored": dict(self.ignored)}
+
+    def close(self) -> None:
+        try:
+            self._queryable.undeclare()
+            for s in self._subscribers:
+                s.undeclare()
+            self._session.close()
+        except Exception:
+            pass
+
+
+def _first_line(exc) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__

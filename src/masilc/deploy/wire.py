@@ -1,0 +1,138 @@
+"""The messages deployed agents exchange, and their key expressions.
+
+Each learning iteration k, agent j publishes its measured output
+y_{j,k} ``(N,)`` (what its out-neighbours need for ξ, eq. 3.12) under the
+key ``masilc/<run-id>/<k>/<j>`` (j 0-based, as arrays are).  A message is
+bytes::
+
+    MAGIC  header (UTF-8 JSON, one line)  "\\n"  payload (N float64, little-endian)
+
+with the header ``{"run": run id, "k": k, "agent": j, "kind": "output" | "stop" | "done",
+"n": N}``.  ``kind = "stop"`` (payload empty, key ``masilc/<run-id>/stop/<j>``)
+says that agent j stopped after iteration k (its safeguards, or a stop it
+received) and will send no output from iteration k + 1 on; ``kind = "done"``
+(key ``masilc/<run-id>/done/<j>``) that agent j has finished and needs
+nothing more from its in-neighbours.  :func:`decode` refuses anything else by
+raising :class:`WireError`; a receiver counts and ignores what it refuses.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from masilc.errors import MasilcError
+
+__all__ = ["Message", "WireError", "encode", "decode", "output_key", "stop_key", "message_key", "run_keys", "check_run_id", "KINDS"]
+
+MAGIC = b"masilc-msg-1\n"
+KINDS = ("output", "stop", "done")
+#: A run id: what may stand in one chunk of a key expression.
+_RUN_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}\Z")
+_MAX_HEADER = 512
+
+
+class WireError(MasilcError):
+    """A message that does not parse as a masilc message."""
+
+
+@dataclass(frozen=True)
+class Message:
+    """One agent's message of one iteration.
+
+    Attributes
+    ----------
+    run : str
+    k : int
+        The learning iteration (0 = the base trial u0).
+    agent : int
+        The sender, 0-based.
+    kind : str
+        "output", "stop" or "done".
+    values : ndarray, shape (N,)
+        y_{agent,k} (empty for a stop or done).
+    """
+
+    run: str
+    k: int
+    agent: int
+    kind: str
+    values: np.ndarray
+
+
+def check_run_id(run_id) -> str:
+    """A run id usable as one chunk of a Zenoh key: 1..64 of ``A-Z a-z 0-9 _ . -``."""
+    if not isinstance(run_id, str) or not _RUN_ID.match(run_id):
+        raise MasilcError(f"--run-id: expected 1 to 64 letters, digits, '_', '.' or '-', got {run_id!r}")
+    return run_id
+
+
+def output_key(run_id: str, k: int, agent: int) -> str:
+    """``masilc/<run-id>/<k>/<agent>``."""
+    return f"masilc/{run_id}/{int(k)}/{int(agent)}"
+
+
+def stop_key(run_id: str, agent: int) -> str:
+    """``masilc/<run-id>/stop/<agent>``."""
+    return f"masilc/{run_id}/stop/{int(agent)}"
+
+
+def message_key(message: "Message") -> str:
+    """The key ``message`` is published under."""
+    if message.kind in ("stop", "done"):
+        return f"masilc/{message.run}/{message.kind}/{int(message.agent)}"
+    return output_key(message.run, message.k, message.agent)
+
+
+def run_keys(run_id: str, agent: int | None = None) -> str:
+    """The key expression of every message of a run (of one sender with ``agent``)."""
+    return f"masilc/{run_id}/*/{'*' if agent is None else int(agent)}"
+
+
+def encode(message: Message) -> bytes:
+    """The bytes of ``message``."""
+    values = np.ascontiguousarray(message.values, dtype="<f8")
+    header = {"run": message.run, "k": int(message.k), "agent": int(message.agent), "kind": message.kind,
+              "n": int(values.size)}
+    return MAGIC + json.dumps(header, separators=(",", ":")).encode() + b"\n" + values.tobytes()
+
+
+def decode(data: bytes, key: str | None = None) -> Message:
+    """The message in ``data``; ``key``, if given, must be the message's own key.
+
+    Raises
+    ------
+    WireError
+        Bad magic, header or payload, non-finite values, or a key that does not match.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError(f"message: expected bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if not data.startswith(MAGIC):
+        raise WireError("message: not a masilc message (bad magic)")
+    end = data.find(b"\n", len(MAGIC), len(MAGIC) + _MAX_HEADER)
+    if end < 0:
+        raise WireError("message: header missing or too long")
+    try:
+        header = json.loads(data[len(MAGIC):end].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        raise WireError("message: the header is not JSON") from None
+    if not isinstance(header, dict) or set(header) != {"run", "k", "agent", "kind", "n"}:
+        raise WireError("message: the header lacks or adds fields")
+    run, k, agent, kind, n = (header[f] for f in ("run", "k", "agent", "kind", "n"))
+    ints_ok = all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**31 for v in (k, agent, n))
+    if not (isinstance(run, str) and _RUN_ID.match(run) and ints_ok and kind in KINDS):
+        raise WireError("message: a header field has the wrong type or range")
+    payload = data[end + 1:]
+    if len(payload) != 8 * n or (kind != "output" and n):
+        raise WireError(f"message: {len(payload)} payload bytes for n = {n}")
+    values = np.frombuffer(payload, dtype="<f8").astype(float)
+    if not np.all(np.isfinite(values)):
+        raise WireError("message: non-finite values")
+    msg = Message(run, k, agent, kind, values)
+    if key is not None and key != message_key(msg):
+        raise WireError(f"message: sent under {key!r} but says {message_key(msg)!r}")
+    return msg

@@ -1,0 +1,226 @@
+"""Deployed runtime, in one process: messages, endpoints, the per-agent law path, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from conftest import SMALL_SCENARIO, write_scenario
+from masilc.cli import main
+from masilc.deploy import wire
+from masilc.deploy.endpoints import parse_endpoint
+from masilc.deploy.local import DISTRIBUTED, SimulatedAgentPlant, agent_view, check_distributed
+from masilc.errors import MasilcError
+from masilc.identification.design import NStepDesign
+from masilc.laws.base import make_law
+from masilc.laws.reciprocal import consensus_error
+from masilc.running.problem import ILCProblem
+from masilc.scenario import builtin_scenario_path, load_scenario
+from masilc.system.network import FaultyNetwork
+from masilc.system.topology import Topology
+
+pytest.importorskip("zenoh")
+
+
+# -- messages ------------------------------------------------------------------
+
+def test_message_round_trip_and_refusals():
+    values = np.array([1.5, -2.0, 3e-300])
+    msg = wire.Message("run-1", 7, 2, "output", values)
+    data = wire.encode(msg)
+    back = wire.decode(data, "masilc/run-1/7/2")
+    assert (back.run, back.k, back.agent, back.kind) == ("run-1", 7, 2, "output")
+    assert np.array_equal(back.values, values)
+    with pytest.raises(wire.WireError, match="sent under"):
+        wire.decode(data, "masilc/run-1/7/3")          # a key that is not the header's sender
+    with pytest.raises(wire.WireError, match="magic"):
+        wire.decode(b"hello")
+    with pytest.raises(wire.WireError, match="payload"):
+        wire.decode(data[:-1])
+    nan = wire.encode(wire.Message("run-1", 0, 0, "output", np.array([np.nan])))
+    with pytest.raises(wire.WireError, match="non-finite"):
+        wire.decode(nan)
+    forged = data.replace(b'"k":7', b'"k":true')
+    with pytest.raises(wire.WireError, match="wrong type"):
+        wire.decode(forged)
+    stop = wire.decode(wire.encode(wire.Message("r", 3, 1, "stop", np.zeros(0))), "masilc/r/stop/1")
+    assert stop.kind == "stop" and stop.values.size == 0
+
+
+@pytest.mark.parametrize("text, ok", [("tcp/127.0.0.1:7447", True), ("tls/robot-2.lab:7447", True),
+                                      ("udp/[::1]:80", True), ("unixsock-stream/tmp/s", True),
+                                      ("tcp/127.0.0.1:abc", False), ("tcp/127.0.0.1", False),
+                                      ("http/1.2.3.4:80", False), ("127.0.0.1:7447", False),
+                                      ("tcp/[zz]:1", False), ("tcp/127.0.0.1:70000", False)])
+def test_endpoints(text, ok):
+    if ok:
+        assert parse_endpoint(text) == text
+    else:
+        with pytest.raises(MasilcError, match="--listen"):
+            parse_endpoint(text)
+
+
+def test_run_id_must_fit_one_key_chunk():
+    assert wire.check_run_id("ex1_run-3.b") == "ex1_run-3.b"
+    for bad in ("", "a/b", "a*", "x" * 65, "run id"):
+        with pytest.raises(MasilcError, match="--run-id"):
+            wire.check_run_id(bad)
+
+
+# -- what one agent holds ----------------------------------------------------------
+
+@pytest.mark.parametrize("kind, params", [("paper", {}), ("p-type", {"gain": 0.5}), ("pd-type", {"gain": 0.5}),
+                                          ("gradient", {}), ("norm-optimal", {"weight": 0.01}),
+                                          ("constrained", {"limit": 20.0}), ("momentum", {"momentum": 0.3}),
+                                          ("averaged", {"start": 3, "final": 8})])
+def test_one_agent_law_equals_the_vectorised_law_bit_for_bit(kind, params):
+    """A deployed agent initialises its law on a one-agent problem from its own identification and
+    runs agent_step; the centralised run initialises on all agents and runs step.  Same bits."""
+    assert kind in DISTRIBUTED
+    s = load_scenario(builtin_scenario_path("example1"))
+    plant, problem, M = s.plant(), s.problem(), s.n_agents
+    law = make_law(kind, **params)
+    lifted = "full" if law.needs == "lifted" else "none"
+    design = NStepDesign(delta=s.delta, repeats=1)
+    everyone = design.session(problem.u0, lifted=lifted)
+    Y = plant.run_trials(everyone.pending())
+    everyone.record(Y)
+    state = law.init(problem, everyone.result())
+    agents = []
+    for j in range(M):
+        own = design.session(problem.u0[j][None], lifted=lifted)
+        own.record(Y[:, j:j + 1])
+        alone = ILCProblem(s.reference, Topology([[0.0]], [1.0]), problem.u0[j][None])
+        agents.append(law.agent_state(law.init(alone, own.result()), 0))
+    u = problem.u0.copy()
+    for k in range(8):
+        y = plant.run_trials(u[None])[0]
+        xi = consensus_error(y, s.reference, s.topology)
+        u_next, state = law.step(state, k, u, y, xi)
+        mine = np.empty_like(u)
+        for j in range(M):
+            mine[j], agents[j] = law.agent_step(agents[j], k, u[j], y[j], xi[j])
+        assert np.array_equal(mine, u_next), f"{kind}: iteration {k}"
+        u = u_next
+    assert not np.array_equal(u, problem.u0)   # it did learn
+
+
+def test_row_of_the_network_model_is_the_centralised_consensus_bit_for_bit():
+    """ξ_j from agent j's own output and its in-neighbours' only (the other rows zero) equals row j of P e."""
+    s = load_scenario(builtin_scenario_path("example1"))
+    rng = np.random.default_rng(4)
+    y = rng.normal(size=(4, 80))
+    xi = consensus_error(y, s.reference, s.topology)
+    for j in range(4):
+        view = agent_view(s, j)
+        Y = np.zeros_like(y)
+        Y[[j, *view.senders]] = y[[j, *view.senders]]
+        net = FaultyNetwork(s.topology, packet_loss=0.0, seed=0)
+        mine, record = net.consensus(0, Y, s.reference)
+        assert np.array_equal(mine[j], xi[j]) and record["lost"] == []
+
+
+def test_network_model_handles_a_missed_message_as_a_drawn_loss(tmp_path):
+    topo = Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0])
+    y = np.array([[1.0, 2.0], [0.5, 0.25]])
+    ref = np.array([1.0, 1.0])
+    for policy in ("hold", "drop"):
+        net = FaultyNetwork(topo, packet_loss=0.0, policy=policy, seed=0)
+        rows, cols = net.links
+        assert rows.tolist() == [1] and cols.tolist() == [0]
+        net.consensus(0, y, ref)
+        later = np.array([[3.0, 3.0], [0.5, 0.25]])
+        xi, record = net.consensus(1, later, ref, missed=[True])
+        assert record["lost"] == [[1, 0]]
+        # hold: agent 2 uses agent 1's output of iteration 0; drop: it has nothing, ξ_2 = 0
+        expected = 0.5 * (y[0] - later[1]) if policy == "hold" else np.zeros(2)
+        np.testing.assert_allclose(xi[1], expected, rtol=1e-15, atol=0)
+
+
+def test_simulated_agent_draws_its_row_of_the_centralised_noise():
+    s = load_scenario(builtin_scenario_path("example2"))
+    plant = s.plant()
+    U = np.tile(s.problem().u0, (5, 1, 1)) + np.arange(5)[:, None, None] * 0.01
+    Y = np.concatenate([plant.run_trials(U[:2]), plant.run_trials(U[2:])])   # batches as the runner cuts them
+    for j in range(s.n_agents):
+        mine = SimulatedAgentPlant(s.agents[j], j, s.n_agents, s.horizon, s.noise, s.seed)
+        mine.skip(1)
+        rows = [mine.run(U[b, j])[0] for b in range(1, 5)]
+        assert np.array_equal(np.array(rows), Y[1:, j])
+
+
+@pytest.mark.parametrize("kind, reason", [("auto", "every agent's identified model"),
+                                          ("polynomial", "eigenvalues of the whole P"),
+                                          ("gated", "noise estimated over all agents")])
+def test_laws_that_cannot_run_distributed_are_refused_with_the_reason(kind, reason, tmp_path, capsys):
+    with pytest.raises(MasilcError, match=reason):
+        check_distributed(make_law(kind))
+    path = write_scenario(tmp_path, SMALL_SCENARIO + f'[law]\nkind = "{kind}"\n')
+    assert main(["deploy", path, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "cannot run distributed" in err and reason in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_wrapper_around_a_central_law_is_refused():
+    law = dataclasses.replace(make_law("averaged"), base=make_law("polynomial"))
+    with pytest.raises(MasilcError, match="polynomial"):
+        check_distributed(law)
+
+
+# -- bad deployment input: one line, exit 2 ------------------------------------------
+
+@pytest.mark.parametrize("extra, message", [
+    (["--agent", "3"], "--agent: small has agents 1..2, got 3"),
+    (["--agent", "0"], "--agent: small has agents 1..2, got 0"),
+    (["--agent", "1", "--plant", "no_such_module_xyz:trial"], "--plant: cannot import 'no_such_module_xyz'"),
+    (["--agent", "1", "--plant", "json:no_such_function"], "--plant: 'json' has no function 'no_such_function'"),
+    (["--agent", "1", "--plant", "justaname"], "--plant: expected MODULE:FUNCTION"),
+    (["--agent", "1", "--listen", "tcp/127.0.0.1:abc"], "--listen: 'tcp/127.0.0.1:abc': expected HOST:PORT"),
+    (["--agent", "1", "--connect", "tcp/not a host:1"], "--connect: 'tcp/not a host:1'"),
+    (["--agent", "1", "--run-id", "a/b"], "--run-id: expected"),
+    (["--agent", "1", "--deadline", "-1"], "--deadline: expected seconds > 0"),
+])
+def test_bad_agent_input_is_one_line_and_exit_2(tmp_path, capsys, extra, message):
+    path = write_scenario(tmp_path, SMALL_SCENARIO)
+    assert main(["agent", path, "--out", str(tmp_path / "a"), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+
+
+ALONE = """
+name = "alone"
+horizon = 4
+iterations = 3
+[reference]
+values = [1, 1, 1, 1]
+[topology]
+laplacian = [[0]]
+pinning = [1.0]
+[[agents]]
+A = [[0.5]]
+b = [1.0]
+c = [1.0]
+u0 = 0.0
+"""
+
+
+def test_a_checkpoint_of_another_run_is_refused(tmp_path, capsys):
+    """An agent with no neighbours runs alone; its folder then belongs to its run id."""
+    path = write_scenario(tmp_path, ALONE)
+    out = tmp_path / "a1"
+    assert main(["agent", path, "--agent", "1", "--out", str(out), "--run-id", "first",
+                 "--listen", "tcp/127.0.0.1:0"]) == 0
+    capsys.readouterr()
+    assert main(["agent", path, "--agent", "1", "--out", str(out), "--run-id", "second",
+                 "--listen", "tcp/127.0.0.1:0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds run 'first', not run 'second'" in err, err
+    # the same run again resumes: every trial is in the checkpoint, none is run again
+    assert main(["agent", path, "--agent", "1", "--out", str(out), "--run-id", "first",
+                 "--listen", "tcp/127.0.0.1:0"]) == 0
+    import json
+    facts = json.loads((out / "agent.json").read_text())
+    assert facts["resumed_from_record"] == 5 + 2 * 4 and facts["plant_trials"] == 5 + 3
