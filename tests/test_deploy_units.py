@@ -224,3 +224,19 @@ def test_a_checkpoint_of_another_run_is_refused(tmp_path, capsys):
     import json
     facts = json.loads((out / "agent.json").read_text())
     assert facts["resumed_from_record"] == 5 + 2 * 4 and facts["plant_trials"] == 5 + 3
+
+
+def test_a_zenoh_configuration_file_is_read_and_a_bad_one_refused(tmp_path, capsys):
+    path = write_scenario(tmp_path, ALONE)
+    good = tmp_path / "peer.json5"
+    good.write_text('{ mode: "peer", listen: { endpoints: ["tcp/127.0.0.1:0"] }, '
+                    'scouting: { multicast: { enabled: false } } }')
+    assert main(["agent", path, "--agent", "1", "--out", str(tmp_path / "a"), "--config", str(good)]) == 0
+    capsys.readouterr()
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: ")
+    assert main(["agent", path, "--agent", "1", "--out", str(tmp_path / "b"), "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--config" in err and "not a valid Zenoh configuration" in err, err
+    assert main(["agent", path, "--agent", "1", "--out", str(tmp_path / "c"), "--config", str(tmp_path)]) == 2
+    assert "--config" in capsys.readouterr().err
