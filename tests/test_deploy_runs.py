@@ -69,16 +69,12 @@ def assert_same_run(run_dir, deploy_dir):
 
 def centralised(path, out: Path) -> Path:
     """The scenario's centralised run (what ``masilc run`` computes), as summary.json and history.npz."""
-    from masilc.identification.spec import refined_law
+    from masilc.experiment import experiment
     from masilc.results import summarize, write_json
-    from masilc.running.runner import run
     from masilc.scenario import load_scenario
 
     s = load_scenario(path)
-    history = run(s.plant(s.seed), s.problem(), law=refined_law(s.law, s.identification), delta=s.delta,
-                  repeats=s.repeats, iterations=s.iterations, tolerance=s.tolerance, safeguards=s.safeguards,
-                  design=s.identification.design, network=s.network(),
-                  metadata={"scenario": s.name, "source": s.source, "seed": s.seed})
+    history = experiment(s).run()
     out.mkdir()
     history.save(out / "history.npz")
     summary = summarize(history, name=s.name)

@@ -13,6 +13,7 @@ from masilc.deploy import wire
 from masilc.deploy.endpoints import parse_endpoint
 from masilc.deploy.local import DISTRIBUTED, SimulatedAgentPlant, agent_view, check_distributed
 from masilc.errors import MasilcError
+from masilc.experiment import experiment
 from masilc.identification.design import NStepDesign
 from masilc.laws.base import make_law
 from masilc.laws.reciprocal import consensus_error
@@ -114,7 +115,7 @@ def test_row_of_the_network_model_is_the_centralised_consensus_bit_for_bit():
     y = rng.normal(size=(4, 80))
     xi = consensus_error(y, s.reference, s.topology)
     for j in range(4):
-        view = agent_view(s, j)
+        view = agent_view(experiment(s), j)
         Y = np.zeros_like(y)
         Y[[j, *view.senders]] = y[[j, *view.senders]]
         net = FaultyNetwork(s.topology, packet_loss=0.0, seed=0)

@@ -553,14 +553,13 @@ def _cmd_deploy(args) -> int:
     path = _scenario_path(args.scenario)
     rs = ResultSet(out, option="--out").claim()
     try:
-        scenario, law, K, seed, folders, restarts = deploy(
-            path, rs.path("agents"), iterations=args.iterations, seed=args.seed, deadline=args.deadline,
-            timeout=args.timeout, restarts=args.restarts)
+        exp, folders, restarts = deploy(path, rs.path("agents"), iterations=args.iterations, seed=args.seed,
+                                        deadline=args.deadline, timeout=args.timeout, restarts=args.restarts)
+        scenario = exp.scenario
         agents = [read_agent(f) for f in folders]
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConvergenceWarning)
-            history, check = merge_history(scenario, law, agents, iterations=K, seed=seed,
-                                           network=scenario.network())
+            history, check = merge_history(exp, agents)
         history.metadata["deploy"] = {**deploy_facts(agents, check), "restarts": restarts}
         html = _html_available()
 

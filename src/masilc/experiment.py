@@ -142,15 +142,17 @@ class Experiment:
     def campaign(self, *, stop_at_tolerance: bool = True, analysis: bool = True, **options):
         """The :class:`~masilc.running.campaign.Campaign` of this run, for a caller that feeds it trials.
 
-        ``options`` go to the Campaign (``checkpoint``, ``keep``, ``stream``, ...).
+        ``options`` go to the Campaign (``checkpoint``, ``keep``, ``stream``, ...; ``network``
+        instead of the ``[faults]`` one, e.g. the replay of a deployed run's).
         """
         from masilc.running.campaign import Campaign   # not at import: check reads design_for (0.11 s saved)
 
         sc = self.scenario
+        options.setdefault("network", self.network())
         return Campaign(self.problem, law=self.law, delta=sc.delta, repeats=sc.repeats,
                         iterations=self.iterations, tolerance=sc.tolerance if stop_at_tolerance else None,
                         safeguards=self.safeguards, analysis=analysis, metadata=self.metadata,
-                        design=self.design, network=self.network(), supervision=self.supervision, **options)
+                        design=self.design, supervision=self.supervision, **options)
 
 
 def experiment(scenario, law=None, *, iterations: int | None = None, seed: int | None = None,

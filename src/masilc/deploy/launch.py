@@ -50,27 +50,27 @@ def default_run_id(scenario, fp: str) -> str:
 
 
 def _settings(scenario_path, *, iterations, seed):
+    """The run of the scenario file (:func:`masilc.experiment.experiment`), --iterations and --seed checked."""
+    from masilc.experiment import experiment
     from masilc.scenario import load_scenario
 
-    scenario = load_scenario(scenario_path)
-    K = scenario.iterations if iterations is None else int(iterations)
-    if K < 0:
-        raise MasilcError(f"--iterations: must be >= 0, got {K}")
+    if iterations is not None and iterations < 0:
+        raise MasilcError(f"--iterations: must be >= 0, got {iterations}")
     if seed is not None and not 0 <= seed <= 2**63 - 1:
         raise MasilcError(f"--seed: must be >= 0, got {seed}")
-    seed = scenario.seed if seed is None else seed
-    return scenario, K, seed
+    return experiment(load_scenario(scenario_path), iterations=iterations, seed=seed)
 
 
 def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plant=None, run_id=None,
               config=None, deadline=None, timeout: float = 600.0, iterations=None, seed=None) -> dict:
     """Run agent ``agent`` (1-based) of the scenario; the facts it wrote to ``out/agent.json``."""
-    scenario, K, seed = _settings(scenario_path, iterations=iterations, seed=seed)
+    exp = _settings(scenario_path, iterations=iterations, seed=seed)
+    scenario, K, seed = exp.scenario, exp.iterations, exp.seed
     M = scenario.n_agents
     if isinstance(agent, bool) or not isinstance(agent, int) or not 1 <= agent <= M:
         raise MasilcError(f"--agent: {scenario.name} has agents 1..{M}, got {agent}")
     j = agent - 1
-    view = agent_view(scenario, j)
+    view = agent_view(exp, j)
     if deadline is not None and not (deadline > 0 and deadline < 1e6):
         raise MasilcError(f"--deadline: expected seconds > 0, got {deadline}")
     if not (timeout > 0 and timeout < 1e7):
@@ -119,7 +119,7 @@ def _free_ports(count: int) -> list[int]:
 def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=None, timeout: float = 600.0,
            restarts: int = 3, run_id=None, quiet: bool = True):
     """Run every agent of the scenario as its own process on this machine; return
-    ``(scenario, law, K, seed, agent folders, restarts made)`` once all have finished.
+    ``(experiment, agent folders, restarts made)`` once all have finished.
 
     ``work`` holds one folder per agent (``agent_J``, with its checkpoint,
     its ``agent.json``/``agent.npz`` and its ``stderr.txt``) and ``agents.json``
@@ -127,9 +127,10 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
     most ``restarts`` times in all) and resumes from its checkpoint; an agent
     that fails stops the run with its own one-line error.
     """
-    scenario, K, seed = _settings(scenario_path, iterations=iterations, seed=seed)
+    exp = _settings(scenario_path, iterations=iterations, seed=seed)
+    scenario, K, seed = exp.scenario, exp.iterations, exp.seed
     M = scenario.n_agents
-    views = [agent_view(scenario, j) for j in range(M)]     # refuse before starting anything
+    views = [agent_view(exp, j) for j in range(M)]     # refuse before starting anything
     fp = fingerprint(scenario_path, seed=seed, iterations=K)
     run_id = default_run_id(scenario, fp) if run_id is None else check_run_id(run_id)
     ports = _free_ports(M)
@@ -202,8 +203,7 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
                     p.wait()
         for fh in logs:
             fh.close()
-    law = views[0].law
-    return scenario, law, K, seed, [work / f"agent_{j + 1}" for j in range(M)], made
+    return exp, [work / f"agent_{j + 1}" for j in range(M)], made
 
 
 def _last_line(path: Path, code: int) -> str:

@@ -1,6 +1,7 @@
 """What one deployed agent holds: its part of a scenario, and the checks that it can run alone.
 
-:func:`agent_view` cuts agent j's part out of a :class:`~masilc.scenario.Scenario`:
+:func:`agent_view` cuts agent j's part out of a scenario's run
+(:class:`~masilc.experiment.Experiment`, the assembly every command uses):
 
 * its plant: for a simulated scenario the simulator of agent j alone
   (:class:`SimulatedAgentPlant`); for hardware a user function
@@ -25,7 +26,6 @@ refused with the reason (:data:`NOT_DISTRIBUTED`).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import importlib
 from dataclasses import dataclass
 
@@ -35,7 +35,6 @@ from masilc._validation import refuse_lossy_outputs
 from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign, NStepDesign
 from masilc.laws.base import Law
-from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.running.problem import ILCProblem
 from masilc.system.network import FaultyNetwork
 from masilc.system.noise import NoNoise
@@ -43,7 +42,7 @@ from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
 __all__ = ["AgentView", "agent_view", "check_distributed", "DISTRIBUTED", "NOT_DISTRIBUTED",
-           "SimulatedAgentPlant", "FunctionAgentPlant", "load_entry_point", "scenario_fingerprint"]
+           "SimulatedAgentPlant", "FunctionAgentPlant", "load_entry_point"]
 
 #: Laws whose per-agent state is built from agent j's own identified data alone.
 DISTRIBUTED = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "averaged")
@@ -70,14 +69,6 @@ def check_distributed(law) -> None:
         inner = getattr(law, f.name)
         if isinstance(inner, Law):
             check_distributed(inner)
-
-
-def scenario_fingerprint(scenario, *, seed, iterations: int) -> str:
-    """sha256 of what defines a deployed run: the scenario's text, the seed and K."""
-    h = hashlib.sha256()
-    h.update(scenario.source.encode() if isinstance(scenario.source, str) else b"")
-    h.update(repr((getattr(scenario, "_text_digest", None), seed, int(iterations))).encode())
-    return h.hexdigest()
 
 
 # --------------------------------------------------------------------------- plants
@@ -220,46 +211,44 @@ class AgentView:
     network: FaultyNetwork
 
 
-def agent_view(scenario, index, *, network_policy: str | None = None) -> AgentView:
-    """Agent ``index``'s (0-based) view of ``scenario``, after checking that it can run distributed."""
+def agent_view(exp, index) -> AgentView:
+    """Agent ``index``'s (0-based) view of the run ``exp`` (:func:`masilc.experiment.experiment`),
+    after checking that it can run distributed."""
+    scenario = exp.scenario
     M, N = scenario.n_agents, scenario.horizon
     if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < M:
         raise MasilcError(f"--agent: {scenario.name} has agents 1..{M}, got {index + 1 if isinstance(index, int) else index}")
     j = int(index)
-    law = ReciprocalIOCPLaw() if scenario.law is None else scenario.law
+    law = exp.law
     check_distributed(law)
-    spec = scenario.identification
-    if spec is not None and spec.refine not in (None, "none"):
-        raise MasilcError(f"identification refine = {spec.refine!r} cannot run distributed: "
-                          f"{NOT_DISTRIBUTED['adaptive']}")
-    design = spec.design if spec is not None else NStepDesign(delta=scenario.delta, repeats=scenario.repeats)
+    design = exp.design if exp.design is not None else NStepDesign(delta=scenario.delta, repeats=scenario.repeats)
     if not isinstance(design, (NStepDesign, NoDesign)):
         raise MasilcError(f"identification method {getattr(design, 'method', '?')!r} cannot run distributed yet "
                           "(use n-step or none)")
     if scenario.tolerance is not None:
         raise MasilcError("tolerance cannot be used in a deployed run: stopping once max |e| over all agents "
                           "is small needs every agent's error in the learning loop")
-    if scenario.safeguards.error_limit is not None:
+    if exp.safeguards.error_limit is not None:
         raise MasilcError("safety.error_limit cannot be used in a deployed run: stopping when max |e| over all "
                           "agents is large needs every agent's error in the learning loop")
     faults = scenario.faults
     if faults is not None and faults.plant:
         raise MasilcError("[faults] plant faults (" + ", ".join(sorted(faults.plant)) + ") are simulated "
                           "inside one plant; a deployed agent's plant is its own")
-    net = scenario.network()
+    net = exp.network()
     if net is not None and faults.seed is None:
         raise MasilcError("[faults] needs a seed in a deployed run: every agent draws the same loss pattern "
                           "from it")
     if net is not None and net.max_delay:
         raise MasilcError("[faults] delay cannot be deployed: a deployed network's delays are the real ones")
     if net is None:
-        net = FaultyNetwork(scenario.topology, packet_loss=0.0, policy=network_policy or "hold", seed=0)
+        net = FaultyNetwork(scenario.topology, packet_loss=0.0, policy="hold", seed=0)
     rows, cols = net.links
     senders = tuple(sorted(set(int(i) for i in cols[rows == j])))
     receivers = tuple(sorted(set(int(r) for r in rows[cols == j])))
-    u0 = np.asarray(scenario.problem().u0[j], dtype=float)
+    u0 = np.asarray(exp.problem.u0[j], dtype=float)
     s = float(scenario.topology.pinning[j])
     local = ILCProblem(scenario.reference, Topology([[0.0]], [1.0]), u0[None, :])
     return AgentView(index=j, n_agents=M, horizon=N, reference=np.asarray(scenario.reference, dtype=float),
                      u0=u0, pinning=s, senders=senders, receivers=receivers, problem=local, law=law, design=design,
-                     safeguards=scenario.safeguards, network=net)
+                     safeguards=exp.safeguards, network=net)

@@ -3,7 +3,8 @@
 After the run (never during it) the coordinator reads every agent's
 ``agent.json`` and ``agent.npz`` and replays the measured outputs through
 the same :class:`~masilc.running.campaign.Campaign` that ``masilc run``
-uses, with the ξ the agents computed: the identification, the analysis,
+uses (:meth:`masilc.experiment.Experiment.campaign`), with the ξ the agents
+computed when messages were lost: the identification, the analysis,
 the metadata and the summary are then those of ``masilc run``'s result
 set.  The inputs the agents applied are checked against the ones the
 campaign proposes; they agree bit for bit when every agent ran its law's
@@ -21,7 +22,6 @@ import numpy as np
 
 from masilc.deploy.agent import RESULT_JSON, RESULT_NPZ
 from masilc.errors import MasilcError
-from masilc.running.campaign import Campaign
 
 __all__ = ["read_agent", "merge_history", "deploy_facts"]
 
@@ -54,10 +54,11 @@ class _Replay:
         return self.net.to_dict()
 
 
-def merge_history(scenario, law, agents: list[tuple[dict, dict]], *, iterations: int, seed, network=None):
-    """The run's History from the agents' (facts, arrays), in agent order, and the largest
-    difference between the applied inputs and the ones the campaign proposes."""
-    M = scenario.n_agents
+def merge_history(exp, agents: list[tuple[dict, dict]]):
+    """The History of the run ``exp`` (:class:`~masilc.experiment.Experiment`) from the agents'
+    (facts, arrays), in agent order, and how far the applied inputs and the agents' ξ are from
+    what the campaign computes (``input_mismatch``, ``consensus_mismatch``)."""
+    M = exp.scenario.n_agents
     if len(agents) != M:
         raise MasilcError(f"merge: {len(agents)} agent results for {M} agents")
     run_ids = {f["run_id"] for f, _ in agents}
@@ -74,14 +75,11 @@ def merge_history(scenario, law, agents: list[tuple[dict, dict]], *, iterations:
     true = None
     if all("true_outputs" in a for _, a in agents):
         true = np.stack([a["true_outputs"][:count] for _, a in agents], axis=1)
-    replay = None
-    if network is not None:
+    replay = network = exp.network()
+    if network is not None:   # the faults as the agents met them (drawn losses and missed deadlines)
         records = [_merge_records([f["network_records"][k] for f, _ in agents]) for k in range(count)]
         replay = _Replay(XI, records, network)
-    spec = scenario.identification
-    camp = Campaign(scenario.problem(), law=law, delta=scenario.delta, repeats=scenario.repeats,
-                    iterations=iterations, safeguards=scenario.safeguards, design=spec.design if spec else None,
-                    network=replay, metadata={"scenario": scenario.name, "source": scenario.source, "seed": seed})
+    camp = exp.campaign(network=replay)
     if ident.shape[0]:
         camp.record(ident)     # iteration 0 is the first experiment's base trial
     mismatch = 0.0
