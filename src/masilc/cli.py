@@ -574,6 +574,9 @@ def _cmd_deploy(args) -> int:
     for message in dict.fromkeys(str(w.message) for w in caught):
         _say("warning", message)
     d = history.metadata["deploy"]
+    if "would have acted" in d.get("supervision", ""):
+        _say("warning", "the deployed agents learn unsupervised; masilc run's supervisor would have acted on "
+                        "these trials, so the numbers differ from masilc run's (see docs/deploy.rst)")
     final = max(summary["final_error_max"])
     print(f"{scenario.name}: deployed as {summary['agents']} processes, K = {summary['iterations']}, "
           f"{summary['identification_trials']} identification + {summary['learning_trials']} learning trials; "

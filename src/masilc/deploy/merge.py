@@ -10,6 +10,13 @@ set.  The inputs the agents applied are checked against the ones the
 campaign proposes; they agree bit for bit when every agent ran its law's
 per-agent path exactly as the vectorised one computes it (``mismatch`` is
 then 0), and the history always holds the inputs the agents applied.
+
+Agents run their laws unsupervised (the distributed form of
+:mod:`masilc.running.supervision` needs two max-consensus numbers per
+trial, not built here).  The replay runs the scenario's supervisor: when it
+takes no action on these trials the result set is ``masilc run``'s; when it
+would have acted, the replay is redone unwatched and the summary says so
+(``metadata["deploy"]["supervision"]``).
 """
 
 from __future__ import annotations
@@ -79,6 +86,20 @@ def merge_history(exp, agents: list[tuple[dict, dict]]):
     if network is not None:   # the faults as the agents met them (drawn losses and missed deadlines)
         records = [_merge_records([f["network_records"][k] for f, _ in agents]) for k in range(count)]
         replay = _Replay(XI, records, network)
+    history, check = _replay(exp, replay, ident, U, Y, XI, true, count)
+    watched = getattr(exp, "supervision", None)
+    if watched is not None and watched.enabled:
+        if check["input_mismatch"] or check["consensus_mismatch"]:
+            # the centralised supervisor would have acted; the agents ran their laws unwatched
+            history, check = _replay(dataclasses.replace(exp, supervision=watched.off()), replay, ident, U, Y,
+                                     XI, true, count)
+            check["supervision"] = "not deployed: masilc run's supervisor would have acted on these trials"
+        else:
+            check["supervision"] = "not deployed: masilc run's supervisor takes no action on these trials"
+    return history, check
+
+
+def _replay(exp, replay, ident, U, Y, XI, true, count):
     camp = exp.campaign(network=replay)
     if ident.shape[0]:
         camp.record(ident)     # iteration 0 is the first experiment's base trial
