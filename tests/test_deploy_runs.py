@@ -142,7 +142,7 @@ def test_stale_foreign_and_unparseable_messages_are_counted_and_ignored(tmp_path
     from masilc.deploy import wire
     from masilc.deploy.endpoints import session_config
 
-    path = write_scenario(tmp_path, NOISY)
+    path = write_scenario(tmp_path, NOISY.replace("iterations = 80", "iterations = 150"))
     out = tmp_path / "dep"
     p = start(processes, ["deploy", path, "--out", str(out), "--timeout", "60"])
     work = staging(out)
@@ -151,17 +151,18 @@ def test_stale_foreign_and_unparseable_messages_are_counted_and_ignored(tmp_path
     run = info["run_id"]
     ckpt = work / "agent_2" / "checkpoint"
     wait_for(lambda: ckpt.is_dir() and len(list(ckpt.glob("trial_*"))) >= 7 + 2 * 10, 90, "10 iterations of agent 2")
+    values = np.ones(6)
+    hostile = [(f"masilc/{run}/0/0", wire.encode(wire.Message(run, 0, 0, "output", values))),   # iteration 0 again
+               (f"masilc/{run}/1/0", wire.encode(wire.Message(run, 1, 1, "output", values))),   # header: agent 1
+               (f"masilc/{run}/2/0", b"not a masilc message"),
+               ("masilc/another-run/500/0", wire.encode(wire.Message("another-run", 500, 0, "output", values)))]
     intruder = zenoh.open(session_config([], [info["endpoints"][1]]))
     try:
-        time.sleep(0.5)
-        values = np.ones(6)
-        old = wire.encode(wire.Message(run, 0, 0, "output", values))
-        intruder.put(f"masilc/{run}/0/0", old)                                    # iteration 0 again
-        intruder.put(f"masilc/{run}/1/0", wire.encode(wire.Message(run, 1, 1, "output", values)))  # header: agent 1
-        intruder.put(f"masilc/{run}/2/0", b"not a masilc message")
-        other = wire.encode(wire.Message("another-run", 500, 0, "output", values))
-        intruder.put("masilc/another-run/500/0", other)
-        time.sleep(0.5)
+        end = time.monotonic() + 60
+        while p.poll() is None and time.monotonic() < end:   # until the run is over
+            for key, data in hostile:
+                intruder.put(key, data)
+            time.sleep(0.1)
     finally:
         intruder.close()
     finish(p)
