@@ -62,6 +62,17 @@ def _say(kind: str, message) -> None:
     print(f"masilc: {kind}: {printable(message, 500)}", file=sys.stderr)
 
 
+_warned: set[str] = set()   # warning messages already shown by this command
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """A Python warning (ours, numpy's, matplotlib's, ...) as one ``masilc: warning:`` line, each text once."""
+    text = str(message).strip() or category.__name__
+    if text not in _warned:
+        _warned.add(text)
+        _say("warning", text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser of the ``masilc`` command, with every subcommand (the CLI reference is generated from it)."""
     p = _Parser(prog="masilc", description="Distributed data-driven ILC of multi-agent systems "
@@ -293,8 +304,8 @@ def _cmd_run(args) -> int:
             summary = write_run_outputs(history, out, name=scenario.name, result_set=rs, also=also)
     finally:
         rs.release()
-    for message in dict.fromkeys(str(w.message) for w in caught):
-        _say("warning", message)
+    for w in caught:
+        _show_warning(w.message, w.category, w.filename, w.lineno)
     meta = history.metadata
     if meta["stop_reason"] in ("input_limit", "error_limit", "non_finite_input", "diverging", "supervision"):
         print(f"masilc: warning: learning stopped after iteration {history.iterations}: {meta['stop_detail']}",
@@ -410,9 +421,10 @@ def _print_auto_identification(scenario) -> None:
     d = ident.details
     seed = "no noise" if scenario.noise.params()["kind"] == "none" else \
         f"noise seed {scenario.seed}" if scenario.seed is not None else "noise drawn afresh"
+    full = scenario.horizon + 1
+    cost = f"instead of N + 1 = {full}" if ident.trials < full else "(N + 1, as the paper's design)"
     print(f"identification auto (on the simulated agents, {seed}): {d['design']}, "
-          f"{ident.trials} plant trials instead of {scenario.horizon + 1}, band w = {d['bandwidth']}, "
-          f"online refinement: {d['refine']}")
+          f"{ident.trials} plant trials {cost}, band w = {d['bandwidth']}, online refinement: {d['refine']}")
     print(f"  why: {d['reason']}")
 
 
@@ -614,8 +626,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:  # not the main thread: signals stay as they are
         previous = previous_int = None
     _signalled.clear()
+    _warned.clear()
     previous_hook = sys.unraisablehook
     sys.unraisablehook = _quiet_unraisable(previous_hook)
+    previous_show = warnings.showwarning
+    warnings.showwarning = _show_warning
     try:
         parser = build_parser()
         try:
@@ -649,6 +664,7 @@ def main(argv: list[str] | None = None) -> int:
         raise
     finally:
         sys.unraisablehook = previous_hook
+        warnings.showwarning = previous_show
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
             signal.signal(signal.SIGINT, previous_int)

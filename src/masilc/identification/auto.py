@@ -42,6 +42,7 @@ from masilc._validation import per_agent_time
 from masilc.errors import MasilcError
 from masilc.identification.banded import BandedLeastSquares
 from masilc.identification.comb import CombDesign, check_assumption2
+from masilc.identification.session import stalled_error
 from masilc.identification.nstep import estimate_iocp, plan_identification
 from masilc.identification.result import DesignResult, _as_result
 
@@ -205,6 +206,8 @@ class AutoSession:
     def next_input(self) -> np.ndarray:
         if self.done:
             raise MasilcError("identification is complete; no further identification trials")
+        if self.pending_count() == 0:
+            raise stalled_error("auto", self._stage)
         return self._planned[len(self._outputs)].copy()
 
     def pending(self) -> np.ndarray:
@@ -230,6 +233,8 @@ class AutoSession:
         M, N = self.u0.shape
         if self._stage == "probe":
             self._decide()
+            if self.pending_count() == 0:   # N = 1: the probe is the whole N-step design
+                self._advance()
         elif self._stage == "comb":
             w = self._facts["bandwidth"]
             est = BandedLeastSquares(self.u0, w, fixed=self._tail)

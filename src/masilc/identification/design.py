@@ -125,7 +125,11 @@ def run_design(design, plant, u0, *, zero_tolerance: float = 1e-8):
     from masilc.system.plant import run_trials
 
     u0 = per_agent_time(u0, plant.n_agents, plant.horizon, "u0")
+    from masilc.identification.session import stalled_error
+
     session = design.session(u0, zero_tolerance=zero_tolerance)
     while not session.done:
+        if session.pending_count() == 0:
+            raise stalled_error(design.method)
         session.record(run_trials(plant, session.pending()))
     return session.result()

@@ -6,7 +6,19 @@ import numpy as np
 
 from masilc.errors import MasilcError
 
-__all__ = ["FixedSession"]
+__all__ = ["FixedSession", "stalled_error"]
+
+
+def stalled_error(method: str, stage: str = "") -> MasilcError:
+    """The error of a session that is not done but plans no further trial.
+
+    Every design must either plan a trial or be done after each record; a
+    session in neither state would make a campaign loop without end, so it
+    is reported instead, naming the design (and its stage).
+    """
+    where = f" (stage {stage!r})" if stage else ""
+    return MasilcError(f"identification: design {method!r}{where} is not done but plans no further trial; "
+                       "this is a defect of the design, please report it")
 
 
 class FixedSession:

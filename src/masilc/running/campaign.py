@@ -37,6 +37,7 @@ from masilc.identification import IdentificationResult
 from masilc.identification.design import NStepDesign, design_from_dict
 from masilc.identification.nstep import DEFAULT_MEMORY, IdentificationAccumulator
 from masilc.identification.result import method_of
+from masilc.identification.session import stalled_error
 from masilc.laws.base import law_class, law_from_dict
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
 from masilc.running.arguments import check_identification, check_law, check_metadata
@@ -198,6 +199,8 @@ class Campaign:
         none when done."""
         M, N = self.problem.n_agents, self.problem.horizon
         if self.phase == "identification":
+            if self._session.pending_count() == 0:   # neither done nor planning: a loop without end
+                raise stalled_error(self._design.method)
             if max_trials is not None and isinstance(self._session, IdentificationAccumulator):
                 return self._session.pending(max_trials)
             return self._session.pending()
