@@ -71,6 +71,12 @@ def finite_real(value, name: str, *, positive: bool = False, nonnegative: bool =
     return out
 
 
+def finite_or_none(value) -> float | None:
+    """``value`` as a float for a result file, or None when it is beyond the float range (JSON holds no inf)."""
+    x = float(value)
+    return x if math.isfinite(x) else None
+
+
 def positive_int(value, name: str, *, minimum: int = 1, maximum: int = MAX_COUNT) -> int:
     """An integer count such as N, Q or K in ``[minimum, maximum]``."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, Integral):

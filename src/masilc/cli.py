@@ -310,7 +310,7 @@ def _cmd_run(args) -> int:
     if meta["stop_reason"] in ("input_limit", "error_limit", "non_finite_input", "diverging", "supervision"):
         print(f"masilc: warning: learning stopped after iteration {history.iterations}: {meta['stop_detail']}",
               file=sys.stderr)
-    final = max(summary["final_error_max"])
+    final = max((v if v is not None else float("inf")) for v in summary["final_error_max"])
     print(f"{scenario.name}: M = {summary['agents']}, N = {summary['horizon']}, K = {summary['iterations']}, "
           f"{summary['identification_trials']} identification + {summary['learning_trials']} learning trials; "
           f"final max |e| = {final:.4g}; results in {out}")
@@ -445,6 +445,11 @@ def _scenario_and_iterations(args):
     return scenario, K
 
 
+def _g(x) -> str:
+    """A result number for a summary line (None: beyond the float range)."""
+    return "beyond the float range" if x is None else f"{x:.3g}"
+
+
 def _publish_study(out: Path, compute, write_report):
     """Claim ``--out``, run ``compute(folder, progress)`` into its staging folder, add report.html when
     plotly is installed (``write_report(path, result)``), and publish the files as one set.
@@ -493,7 +498,7 @@ def _cmd_robustness(args) -> int:
         if r.get("error"):
             print(f"  {r['fault']} = {r['level']:g}, {r['law']}: failed: {r['error']}")
             continue
-        print(f"  {r['fault']} = {r['level']:g}, {r['law']}: final true max|e| = {r['error_max_final_true']:.3g}, "
+        print(f"  {r['fault']} = {r['level']:g}, {r['law']}: final true max|e| = {_g(r['error_max_final_true'])}, "
               f"trials to tolerance: {r['trials_to_tolerance'] if r['trials_to_tolerance'] is not None else 'never'}")
     return 0
 
@@ -521,7 +526,7 @@ def _cmd_compare(args) -> int:
         reach = r["trials_to_tolerance"]
         print(f"  {r['law']}: {r['identification_trials']} identification + {r['learning_trials']} learning trials; "
               f"tolerance {result['tolerance']:g} " + (f"after {reach} trials" if reach is not None else "not reached")
-              + f"; true max|e| at K {r['error_max_final_true']:.3g}; {r['stop_reason']}")
+              + f"; true max|e| at K {_g(r['error_max_final_true'])}; {r['stop_reason']}")
     return 0
 
 

@@ -21,12 +21,17 @@ listed under the table and kept in ``comparison.json``).  One figure
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import re
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from masilc._io import atomic_write
+from masilc._text import printable
+from masilc._validation import MAX_MAGNITUDE, describe, finite_or_none
 from masilc.errors import ConvergenceWarning, MasilcError
 from masilc.running.supervision import decision_lines, summary_text
 
@@ -36,14 +41,59 @@ __all__ = ["compare", "parse_law_list", "law_row", "cumulative_trials"]
 MONOTONE_SLACK = 1e-9
 
 
+def _law_value(item: str, key: str, text: str, numeric: bool = False):
+    """One ``name=value`` of ``--laws``, typed: an integer, a number, a law kind, a ``+``-list, or a string.
+
+    Numbers are held to the scenario file's rule: finite and at most
+    :data:`~masilc._validation.MAX_MAGNITUDE` in magnitude; ``numeric``: the
+    parameter is a number (its field is annotated ``float`` or ``int``).
+    """
+    from masilc.laws.base import available_laws
+
+    where = f"--laws: {printable(item, 60)}: {key}"
+    if not text:
+        raise MasilcError(f"{where}: no value after '='")
+    if "+" in text and not text.lstrip("+-").replace(".", "", 1).replace("e", "", 1).isdigit():
+        return [_law_value(item, key, part, numeric) for part in text.split("+")]
+    number = None
+    if _INTEGER.fullmatch(text):
+        if len(text.lstrip("+-")) > 101:
+            raise MasilcError(f"{where}: {describe(text)} is beyond the magnitude limit {MAX_MAGNITUDE:g}")
+        number = int(text)
+    else:
+        try:
+            number = float(text)
+        except ValueError:
+            pass
+    if number is None:
+        if key == "base" and text in available_laws():
+            return {"kind": text}          # an inner law, built by the registry
+        if numeric:
+            raise MasilcError(f"--laws: {item.split(':')[0]}:{key} expects a number, got {describe(text)}")
+        return text
+    if not math.isfinite(number):
+        raise MasilcError(f"{where}: expected a finite number, got {describe(text)}")
+    if abs(number) > MAX_MAGNITUDE:
+        raise MasilcError(f"{where}: {describe(text)} is beyond the magnitude limit {MAX_MAGNITUDE:g}")
+    return number
+
+
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+
+
 def parse_law_list(text: str, *, iterations: int, tolerance: float | None) -> list:
-    """Laws from ``"paper,p-type:gain=2,norm-optimal:weight=0.01,auto"``.
+    """Laws from ``"paper,p-type:gain=2,norm-optimal:weight=0.01,averaged:start=5,auto"``.
 
     Each item is a registered law kind, optionally followed by
-    ``:name=value`` numeric parameters.  ``auto`` gets the run's
-    iterations and tolerance.
+    ``:name=value`` parameters of that law: an integer (``start=5``), a
+    number (finite, at most 1e100 in magnitude, as in a scenario file), a
+    law kind for ``base``, a list joined by ``+``
+    (``auto:families=paper+norm-optimal``) or a string.  A parameter given
+    twice is refused.  ``auto`` gets the run's iterations and tolerance,
+    and ``averaged`` runs its average at the run's last iteration
+    (``final``), unless they are given.
     """
-    from masilc.laws.base import available_laws, make_law
+    from masilc.laws.base import available_laws, law_class, make_law
 
     if not isinstance(text, str) or not text.strip():
         raise MasilcError("--laws: give a comma-separated list of laws, e.g. paper,p-type,auto")
@@ -55,22 +105,29 @@ def parse_law_list(text: str, *, iterations: int, tolerance: float | None) -> li
         kind, *params = item.split(":")
         if kind not in available_laws():
             raise MasilcError(f"--laws: unknown law {kind!r} (available: {', '.join(available_laws())})")
+        fields = {f.name: str(f.type) for f in dataclasses.fields(law_class(kind))}
         kwargs = {}
         for p in params:
             key, sep, value = p.partition("=")
             if not sep or not key:
                 raise MasilcError(f"--laws: expected name=value after {kind!r}, got {p!r}")
-            try:
-                kwargs[key] = float(value)
-            except ValueError:
-                raise MasilcError(f"--laws: {kind}:{key} expects a number, got {value!r}") from None
+            if key in kwargs:
+                raise MasilcError(f"--laws: {printable(item, 60)}: {key} is given twice")
+            kwargs[key] = _law_value(item, key, value, fields.get(key) in ("float", "int"))
         if kind == "auto":
             kwargs.setdefault("iterations", iterations)
             if tolerance is not None:
                 kwargs.setdefault("tolerance", tolerance)
-            if "iterations" in kwargs:
-                kwargs["iterations"] = int(kwargs["iterations"])
-        laws.append((item, make_law(kind, **kwargs)))
+        if kind == "averaged":   # as in a [law] table: the average runs at the last iteration
+            kwargs.setdefault("final", max(int(iterations), 1))
+        try:
+            law = make_law(kind, **kwargs)
+        except MasilcError as exc:
+            raise MasilcError(f"--laws: {printable(item, 60)}: {exc}") from None
+        except (TypeError, ValueError, AttributeError, OverflowError) as exc:  # a value of the wrong kind
+            raise MasilcError(f"--laws: {printable(item, 60)}: a parameter has the wrong type or value "
+                              f"({printable(exc, 120)})") from None
+        laws.append((item, law))
     names = [n for n, _ in laws]
     if len(set(names)) != len(names):
         raise MasilcError(f"--laws: a law is listed twice in {text!r}")
@@ -107,11 +164,11 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
         "total_trials": int(ident.trials + history.learning_trials),
         "trials_to_tolerance": int(cum[reached[0]]) if reached.size else None,
         "iterations": int(history.iterations),
-        "error_max_final_true": float(emax[-1]),
-        "error_max_final_measured": float(measured[-1]),
-        "error_max_initial_true": float(emax[0]),
-        "peak_ratio": float(emax.max() / emax[0]) if emax[0] > 0 else None,
-        "input_max": float(np.abs(history.inputs).max()),
+        "error_max_final_true": finite_or_none(emax[-1]),
+        "error_max_final_measured": finite_or_none(measured[-1]),
+        "error_max_initial_true": finite_or_none(emax[0]),
+        "peak_ratio": finite_or_none(emax.max() / emax[0]) if emax[0] > 0 else None,
+        "input_max": finite_or_none(np.abs(history.inputs).max()),
         "monotone": monotone,
         "stop_reason": meta.get("stop_reason"),
         "stop_detail": meta.get("stop_detail", ""),
@@ -120,7 +177,7 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
         "supervision_decisions": decision_lines(meta.get("supervision")),
         "identification_reason": (getattr(ident, "details", None) or {}).get("reason"),
         "law_choice": meta.get("law_choice"),
-        "curve": {"trials": cum.tolist(), "true_error_max": emax.tolist()},
+        "curve": {"trials": cum.tolist(), "true_error_max": [finite_or_none(v) for v in emax]},
     }
 
 
@@ -173,7 +230,7 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
     dict
         The content of ``comparison.json``.
     """
-    from masilc.plotting import plot_cost_curves
+    from masilc.plotting import draw, plain, plot_cost_curves
     from masilc.results import write_json
 
     K = scenario.iterations if iterations is None else int(iterations)
@@ -194,17 +251,26 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
                 rows.append({"law": name, "kind": law.name, "failed": str(exc), "stop_reason": "failed"})
                 continue
         rows.append(law_row(name, hist, tol))
+    if rows and all("failed" in r for r in rows):
+        raise MasilcError(f"compare: every law failed, nothing to compare ({rows[0]['law']}: {rows[0]['failed']})")
     result = {"scenario": scenario.name, "title": title or f"Comparison of learning laws: {scenario.name}",
               "source": scenario.source, "seed": seed, "iterations": K,
               "tolerance": tol, "safeguards": scenario.safeguards.to_dict(), "laws": rows}
     out.mkdir(parents=True, exist_ok=True)
-    write_json(result, out / "comparison.json")
-    text = comparison_markdown(result)
-    atomic_write(out / "comparison.md", lambda fh: fh.write(text), binary=False)
-    curves = {r["law"]: (np.array(r["curve"]["trials"]), np.array(r["curve"]["true_error_max"]))
+
+    def write_tables():
+        write_json(result, out / "comparison.json")
+        text = comparison_markdown(result)
+        atomic_write(out / "comparison.md", lambda fh: fh.write(text), binary=False)
+
+    write_tables()   # the results first; the figure cannot cost them
+    curves = {plain(r["law"]): (np.array(r["curve"]["trials"]), np.array(r["curve"]["true_error_max"]))
               for r in rows if "curve" in r}
-    plot_cost_curves(curves, out / "comparison.png", tolerance=tol,
-                     title=f"{scenario.name}: true max|e| against plant trials (identification included)")
+    note = draw(plot_cost_curves, out / "comparison.png", curves, tolerance=tol,
+                title=f"{plain(scenario.name)}: true max|e| against plant trials (identification included)")
+    if note is not None:
+        result["figure_notes"] = [note]
+        write_tables()
     return result
 
 
@@ -252,5 +318,7 @@ def comparison_markdown(result: dict) -> str:
             lines.append(f"- {r['law']}, supervision {r['supervision']}")
             lines += [f"  - {text}" for text in decision_lines({"enabled": True, "decisions": [
                 {"text": t} for t in r.get("supervision_decisions", [])]}, limit=5)]
-    lines += ["", "Figure: `comparison.png` (true max|e| against cumulative plant trials, log scale).", ""]
+    notes = result.get("figure_notes")
+    lines += ["", "Figure: " + ("; ".join(notes) + "." if notes else
+                                "`comparison.png` (true max|e| against cumulative plant trials, log scale)."), ""]
     return "\n".join(lines)

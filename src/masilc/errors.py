@@ -7,7 +7,7 @@ so callers can catch either.
 
 from __future__ import annotations
 
-__all__ = ["MasilcError", "AssumptionError", "IdentificationError", "ConvergenceWarning"]
+__all__ = ["MasilcError", "AssumptionError", "IdentificationError", "ConvergenceWarning", "FigureWarning"]
 
 
 class MasilcError(ValueError):
@@ -28,3 +28,7 @@ class IdentificationError(AssumptionError):
 
 class ConvergenceWarning(UserWarning):
     """Learning will not behave as the paper's condition suggests (e.g. not monotone)."""
+
+
+class FigureWarning(UserWarning):
+    """A figure could not be drawn; the results it would show are written all the same."""

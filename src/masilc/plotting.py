@@ -3,23 +3,37 @@
 Each ``plot_*`` function writes a PNG and returns its path when given a
 ``path``; without one (``path=None``) it returns the matplotlib
 :class:`~matplotlib.figure.Figure`, which a notebook shows inline.
+
+Figures come after the results they show: :func:`draw` runs a figure
+function and, if the figure cannot be drawn, warns (:class:`FigureWarning`,
+one ``masilc: warning:`` line at the command line) and returns the note
+that the result files carry instead of the figure.  User strings enter a
+figure through :func:`plain` (a ``$`` is a dollar sign, never mathtext),
+and values go through :func:`drawable` (non-finite values and magnitudes
+beyond :data:`DRAWABLE`, whose axis span overflows matplotlib's tick
+locators, are left out of the line).
 """
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from masilc._io import atomic_write
+from masilc.errors import FigureWarning
 
 if TYPE_CHECKING:   # only read: the figures take any object with History's attributes
     from masilc.running.history import History
 
 __all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_identified_iocp", "plot_cost_curves",
-           "save_figure", "plain_log_ticks"]
+           "save_figure", "plain_log_ticks", "draw", "plain", "drawable", "DRAWABLE"]
+
+#: Largest magnitude drawn on an axis (a span near the float maximum overflows the tick locators).
+DRAWABLE = 1e300
 
 
 def save_figure(fig: Figure, path) -> Path:
@@ -41,6 +55,40 @@ def _finish(fig: Figure, path) -> Path | Figure:
     return fig if path is None else save_figure(fig, path)
 
 
+def plain(text) -> str:
+    """A user string (a scenario name, a law label) as literal text in a figure: ``$`` escaped."""
+    return str(text).replace("$", r"\$")
+
+
+def drawable(values) -> np.ndarray:
+    """``values`` as floats with non-finite entries and |v| > :data:`DRAWABLE` set to NaN (not drawn)."""
+    a = np.array(values, dtype=float)
+    with np.errstate(invalid="ignore"):
+        a[~(np.abs(a) <= DRAWABLE)] = np.nan
+    return a
+
+
+def draw(figure: Callable[..., object], path, *args, **kwargs) -> str | None:
+    """Draw ``figure(*args, path, **kwargs)``; return None, or the note saying why it was not drawn.
+
+    A figure that cannot be drawn never costs the results: the failure
+    becomes a :class:`FigureWarning` and the returned one-line note
+    (``"<file> was not drawn: <reason>"``) for the result files.  Only a
+    ``MemoryError`` or an interrupt goes through.
+    """
+    try:
+        figure(*args, path, **kwargs)
+    except (MemoryError, KeyboardInterrupt):
+        raise
+    except Exception as exc:   # any failure inside matplotlib: the data are kept, the figure is not
+        reason = " ".join(str(exc).split()) or type(exc).__name__
+        note = f"{Path(path).name} was not drawn: {type(exc).__name__}: {reason[:300]}"
+        Path(path).unlink(missing_ok=True)
+        warnings.warn(note, FigureWarning, stacklevel=2)
+        return note
+    return None
+
+
 #: Up to this many agents every agent gets a line and a legend entry; above
 #: it, plots show the spread over agents (min-max band, median, worst agent).
 MAX_AGENT_LINES = 10
@@ -51,11 +99,15 @@ def _agent_label(j: int) -> str:
 
 
 def _spread(ax, x, values, label: str, color="C0"):
-    """values (M, len(x)): min-max band, median and the worst agent."""
-    worst = int(np.argmax(np.abs(values).max(axis=1)))
-    ax.fill_between(x, values.min(axis=0), values.max(axis=0), color=color, alpha=0.25,
+    """values (M, len(x)): min-max band, median and the worst agent (NaN entries, not drawable, skipped)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # an all-NaN column is simply not drawn
+        peak = np.nanmax(np.abs(values), axis=1)
+        worst = int(np.argmax(np.where(np.isnan(peak), -np.inf, peak)))
+        low, high, mid = np.nanmin(values, axis=0), np.nanmax(values, axis=0), np.nanmedian(values, axis=0)
+    ax.fill_between(x, low, high, color=color, alpha=0.25,
                     label=f"{label}: min-max over {values.shape[0]} agents")
-    ax.plot(x, np.median(values, axis=0), color=color, label=f"{label}: median")
+    ax.plot(x, mid, color=color, label=f"{label}: median")
     ax.plot(x, values[worst], color=color, ls=":", label=f"{label}: worst, {_agent_label(worst)}")
 
 
@@ -70,15 +122,15 @@ def plot_tracking_error(history: History, path=None, *, title: str = "Tracking e
     k = np.arange(history.iterations + 1)
     true = history.true_error_max
     if history.inputs.shape[1] > MAX_AGENT_LINES:
-        _spread(ax, k, history.error_max.T, "measured")
+        _spread(ax, k, drawable(history.error_max.T), "measured")
         if true is not None and not np.array_equal(true, history.error_max):
-            ax.plot(k, true.max(axis=1), "k--", alpha=0.7, label="noise-free, worst agent")
+            ax.plot(k, drawable(true.max(axis=1)), "k--", alpha=0.7, label="noise-free, worst agent")
         true = None
     else:
         for j in range(history.inputs.shape[1]):
-            line, = ax.plot(k, history.error_max[:, j], label=_agent_label(j))
+            line, = ax.plot(k, drawable(history.error_max[:, j]), label=_agent_label(j))
             if true is not None and not np.array_equal(true, history.error_max):
-                ax.plot(k, true[:, j], "--", color=line.get_color(), alpha=0.7)
+                ax.plot(k, drawable(true[:, j]), "--", color=line.get_color(), alpha=0.7)
     if log:
         ax.set_yscale("log")
     ax.set_xlabel("iteration k")
@@ -101,10 +153,10 @@ def plot_outputs(history: History, iterations: Sequence[int], path=None, *,
     for n, (ax, k) in enumerate(zip(axes, iterations)):
         ax.plot(t, history.reference, "k-", lw=2, label="leader $y_d$")
         if history.outputs.shape[1] > MAX_AGENT_LINES:
-            _spread(ax, t, history.outputs[pos[k]], "outputs")
+            _spread(ax, t, drawable(history.outputs[pos[k]]), "outputs")
         else:
             for j in range(history.outputs.shape[1]):
-                ax.plot(t, history.outputs[pos[k], j], "--", label=_agent_label(j))
+                ax.plot(t, drawable(history.outputs[pos[k], j]), "--", label=_agent_label(j))
         prefix = f"({chr(ord('a') + n)}) " if len(iterations) > 1 else ""
         ax.set_title(f"{prefix}{title}, iteration {k}")
         ax.set_xlabel("t")
@@ -169,7 +221,7 @@ def plot_cost_curves(curves: Mapping[str, tuple], path=None, *, title: str,
     fig = Figure(figsize=(7.0, 4.4))
     ax = fig.subplots()
     for label, (trials, emax) in curves.items():
-        emax = np.asarray(emax, dtype=float)
+        emax = drawable(emax)
         ax.plot(trials, np.where(emax > 0, emax, np.nan), marker=".", ms=3, label=label)
     if tolerance is not None:
         ax.axhline(tolerance, color="k", ls=":", lw=1, label=f"tolerance {tolerance:g}")

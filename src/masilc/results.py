@@ -14,13 +14,19 @@ import numpy as np
 from masilc._io import ResultSet, atomic_write
 from masilc.errors import MasilcError
 from masilc.running.history import History
-from masilc.plotting import plot_identified_iocp, plot_outputs, plot_tracking_error
+from masilc.plotting import draw, plain, plot_identified_iocp, plot_outputs, plot_tracking_error
 
 __all__ = ["summarize", "write_json", "write_run_outputs"]
 
 
 def _rows(arr) -> list | None:
-    return None if arr is None else np.asarray(arr, dtype=float).tolist()
+    """Nested lists of floats; a value beyond the float range (a diverged run) is None, as JSON has no inf."""
+    if arr is None:
+        return None
+    a = np.asarray(arr, dtype=float)
+    if np.all(np.isfinite(a)):
+        return a.tolist()
+    return np.where(np.isfinite(a), a, None).tolist()
 
 
 def summarize(history: History, *, name: str) -> dict:
@@ -107,17 +113,29 @@ def write_run_outputs(history: History, out_dir, *, name: str, output_iterations
 
 
 def _write_files(history: History, out: Path, name: str, output_iterations) -> dict:
+    """The data first (history.npz), then each figure through :func:`masilc.plotting.draw` (one that
+    cannot be drawn is left out and noted in ``summary["figure_notes"]``), then summary.json."""
     summary = summarize(history, name=name)
     history.save(out / "history.npz")
-    plot_tracking_error(history, out / "tracking_error.png", title=f"{name}: tracking error")
+    files = ["summary.json", "history.npz"]
+    notes = []
+
+    def figure(plot, file, *args, **kwargs):
+        note = draw(plot, out / file, *args, **kwargs)
+        if note is None:
+            files.append(file)
+        else:
+            notes.append(note)
+
+    figure(plot_tracking_error, "tracking_error.png", history, title=f"{plain(name)}: tracking error")
     kept = set(int(k) for k in history.kept_iterations)
     ks = sorted({history.iterations if k is None else min(k, history.iterations) for k in output_iterations} & kept) \
         or [int(max(kept))]
-    plot_outputs(history, ks, out / "outputs.png", title=name)
-    files = ["summary.json", "history.npz", "tracking_error.png", "outputs.png"]
+    figure(plot_outputs, "outputs.png", history, ks, title=plain(name))
     if history.identification.iocp is not None:
-        plot_identified_iocp(history, out / "iocp.png")
-        files.append("iocp.png")
+        figure(plot_identified_iocp, "iocp.png", history)
     summary["files"] = files
+    if notes:
+        summary["figure_notes"] = notes
     write_json(summary, out / "summary.json")
     return summary

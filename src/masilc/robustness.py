@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from masilc._io import atomic_write
+from masilc._validation import finite_or_none
 from masilc.errors import ConvergenceWarning, MasilcError
 
 __all__ = ["SWEEPS", "RELATIVE_TOLERANCE", "FLOOR_WINDOW", "robustness", "robustness_markdown", "parse_sweeps",
@@ -129,6 +130,7 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
         ``progress(text)`` before each run: ``"[i/n] fault = level, law"``.
     """
     from masilc.compare import law_row
+    from masilc.plotting import draw
 
     sweeps = dict(SWEEPS) if sweeps is None else sweeps
     K = scenario.iterations if iterations is None else iterations
@@ -159,19 +161,29 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
                 true = hist.true_error_max.max(axis=1)
                 rows.append({"fault": fault, "level": float(level), "law": label,
                              "error_max_final_true": row["error_max_final_true"],
-                             "error_floor_true": float(np.min(true[-min(FLOOR_WINDOW, true.size):])),
+                             "error_floor_true": finite_or_none(np.min(true[-min(FLOOR_WINDOW, true.size):])),
                              "trials_to_tolerance": row["trials_to_tolerance"],
                              "identification_trials": row["identification_trials"],
                              "iterations": row["iterations"], "stop_reason": row["stop_reason"]})
+    if rows and all(r.get("error") for r in rows):
+        raise MasilcError(f"robustness: every run failed, nothing to compare ({rows[0]['fault']} = "
+                          f"{rows[0]['level']:g}, {rows[0]['law']}: {rows[0]['error']})")
     result = {"scenario": scenario.name, "source": scenario.source, "seed": seed, "iterations": K,
               "tolerance": tol, "tolerance_reason": tol_reason, "laws": [label for label, _ in laws],
               "sweeps": {k: [float(v) for v in vals] for k, vals in sweeps.items()}, "rows": rows}
     out.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(result, indent=1, allow_nan=False)
-    atomic_write(out / "robustness.json", lambda fh: fh.write(text.encode("utf-8")))
-    md = robustness_markdown(result)
-    atomic_write(out / "robustness.md", lambda fh: fh.write(md.encode("utf-8")))
-    _figure(result, out / "robustness.png")
+
+    def write_tables():
+        text = json.dumps(result, indent=1, allow_nan=False)
+        atomic_write(out / "robustness.json", lambda fh: fh.write(text.encode("utf-8")))
+        md = robustness_markdown(result)
+        atomic_write(out / "robustness.md", lambda fh: fh.write(md.encode("utf-8")))
+
+    write_tables()   # the results first; the figure cannot cost them
+    note = draw(_figure, out / "robustness.png", result)
+    if note is not None:
+        result["figure_notes"] = [note]
+        write_tables()
     return result
 
 
@@ -203,6 +215,7 @@ def robustness_markdown(result: dict) -> str:
         lines.append("")
         lines += [f"- {r['fault']} = {r['level']:g}, {r['law']} failed: {r['error']}"
                   for r in result["rows"] if r["fault"] == fault and r.get("error")]
+    lines += [f"Figure: {note}." for note in result.get("figure_notes", ())]
     return "\n".join(lines)
 
 
@@ -210,7 +223,7 @@ def _figure(result: dict, path) -> None:
     """Per fault: final true error and trials to tolerance against the intensity, failed points marked."""
     from matplotlib.figure import Figure
 
-    from masilc.plotting import save_figure
+    from masilc.plotting import drawable, plain, save_figure
 
     faults = list(result["sweeps"])
     fig = Figure(figsize=(10.0, 3.8 * len(faults)), layout="constrained")
@@ -224,14 +237,14 @@ def _figure(result: dict, path) -> None:
             good = [r for r in pts if not r.get("error")]
             x = [r["level"] for r in good]
             finals = [np.nan if r["error_max_final_true"] is None else r["error_max_final_true"] for r in good]
-            ax_e.plot(x, finals, marker="o", color=f"C{i}", label=law)
+            ax_e.plot(x, drawable(finals), marker="o", color=f"C{i}", label=plain(law))
             trials = [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"] for r in good]
             reached |= any(np.isfinite(trials))
-            ax_t.plot(x, trials, marker="o", color=f"C{i}", label=law)
+            ax_t.plot(x, trials, marker="o", color=f"C{i}", label=plain(law))
             bad = [r["level"] for r in pts if r.get("error")]
             if bad:
                 ax_e.plot(bad, [0.02] * len(bad), "x", color="C3", ms=10, mew=2,
-                          transform=ax_e.get_xaxis_transform(), label=f"{law}: failed")
+                          transform=ax_e.get_xaxis_transform(), label=f"{plain(law)}: failed")
         ax_e.set_yscale("log")
         ax_e.axhline(tol, color="k", ls=":", lw=1, label=f"tolerance {tol:.3g}")
         ax_e.set_xlabel(f"{fault} intensity")

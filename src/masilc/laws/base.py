@@ -251,7 +251,10 @@ class Law:
             elif isinstance(value, list):
                 value = tuple(value)
             kwargs[key] = value
-        return cls(**kwargs)
+        try:
+            return cls(**kwargs)
+        except TypeError as exc:   # a value of the wrong kind (a number for a list, ...)
+            raise MasilcError(f"law {cls.name!r}: a parameter has the wrong type ({exc})") from None
 
 
 def _short(value) -> str:
