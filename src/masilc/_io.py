@@ -109,7 +109,9 @@ class ResultSet:
 
     The target must be new, an empty folder, or a folder of masilc results
     (it holds the manifest :data:`MANIFEST` listing the files with their
-    sha256); anything else is refused, so no unrelated file is ever replaced.
+    sha256) holding nothing else: a file the manifest does not list, or
+    whose sha256 has changed since, is refused by name, so no file masilc
+    did not write, or that was edited since, is ever replaced.
 
     Parameters
     ----------
@@ -139,6 +141,8 @@ class ResultSet:
             entries = [p.name for p in t.iterdir()]
             if entries and MANIFEST not in entries:
                 raise self._error("is not empty and holds no masilc results; pick a new or empty folder")
+            if entries:
+                self._verify(t)
             if not os.access(t, os.W_OK | os.X_OK):
                 raise self._error("is not writable")
         parent = t.parent
@@ -151,6 +155,42 @@ class ResultSet:
             raise self._error(f"its parent {parent} is not a directory")
         if not os.access(parent, os.W_OK | os.X_OK):
             raise self._error(f"cannot write in its parent folder {parent} (permission denied)")
+
+    def _verify(self, t: Path) -> None:
+        """Refuse to replace a folder holding anything its manifest does not account for.
+
+        Every file under ``t`` must be listed in the manifest with the sha256
+        it had when masilc wrote it; a file added since (a user's notes, a
+        sweep's table) or edited since is named, and the folder is left alone.
+        Files listed but gone since are no reason to refuse.
+        """
+        import hashlib
+        import json
+
+        try:
+            data = json.loads((t / MANIFEST).read_text(encoding="utf-8"))
+            listed = data["files"]
+            if not isinstance(listed, dict):
+                raise TypeError
+        except (OSError, ValueError, KeyError, TypeError):
+            raise self._error(f"its {MANIFEST} is unreadable, so what it holds cannot be checked; "
+                              "pick a new or empty folder") from None
+        for p in sorted(t.rglob("*")):
+            if p.is_dir() and not p.is_symlink():
+                continue
+            name = str(p.relative_to(t))
+            if name in (MANIFEST, ".lock"):
+                continue
+            if name not in listed or p.is_symlink() or not p.is_file():
+                raise self._error(f"holds {name}, which is not one of the masilc results it holds; "
+                                  "move it away or pick another folder")
+            digest = hashlib.sha256()
+            with open(p, "rb") as fh:
+                for block in iter(lambda: fh.read(1 << 20), b""):
+                    digest.update(block)
+            if digest.hexdigest() != listed[name]:
+                raise self._error(f"{name} was changed after masilc wrote it; move it away or pick "
+                                  "another folder")
 
     def claim(self) -> "ResultSet":
         """Check the target and take the staging folder (before any computation)."""

@@ -73,12 +73,13 @@ def draw(figure: Callable[..., object], path, *args, **kwargs) -> str | None:
 
     A figure that cannot be drawn never costs the results: the failure
     becomes a :class:`FigureWarning` and the returned one-line note
-    (``"<file> was not drawn: <reason>"``) for the result files.  Only a
-    ``MemoryError`` or an interrupt goes through.
+    (``"<file> was not drawn: <reason>"``) for the result files.  A
+    ``MemoryError`` and an ``OSError`` (the file cannot be written: disk
+    full, permissions) go through, as for any other result file.
     """
     try:
         figure(*args, path, **kwargs)
-    except (MemoryError, KeyboardInterrupt):
+    except (MemoryError, OSError):   # no memory, or the file cannot be written: the result set's business
         raise
     except Exception as exc:   # any failure inside matplotlib: the data are kept, the figure is not
         reason = " ".join(str(exc).split()) or type(exc).__name__
