@@ -10,6 +10,11 @@ N = 200), timed as the median of ``--repeat`` calls after two warm-up calls:
   ``[[agents]] nonlinear`` kind (one parameter per agent), on its compiled
   numba kernel and its numpy version; the kernel's one-time compilation is
   timed apart;
+* formulas without a transcendental function of the state or input per
+  step: Example 1 with the bilinear term 2*x2*u (the functions of t alone are
+  tabulated once per call, see :mod:`masilc.system.nonlinear_formula`);
+* a loop of one scalar ``tanh`` per agent-step alone: the floor of the
+  saturating case's kernel on this machine;
 * Python functions: the same dynamics as a :class:`masilc.NonlinearAgent`
   with numpy functions ``f`` and ``h`` (one call per time step for all agents);
 * continuous: the robot arm of ``robot_arms`` (n = 2, RK4 with 4 substeps)
@@ -69,6 +74,11 @@ def main() -> int:
                               "-0.054*x1 - 0.2711*x2 + (0.237 - 0.27*exp(-2*t))*x3 + 0.009*2*tanh(u/2)"],
                            param_names=["k"])
     formula = [NonlinearAgent.from_dynamics(kind, [0, 0, 0], {"k": k}) for k in ks]
+    bil = FormulaDynamics("6*x1 + 30*x2 + (k + 30*exp(-2*t))*x3",
+                          x=["x1 + 0.009*x2", "x2 + 0.009*x3",
+                             "-0.054*x1 - 0.2711*x2 + (0.237 - 0.27*exp(-2*t))*x3 + 0.009*u + 2*x2*u"],
+                          param_names=["k"])
+    bilinear = [NonlinearAgent.from_dynamics(bil, [0, 0, 0], {"k": k}) for k in ks]
 
     def f(t, x, u, p):
         return [x[0] + 0.009 * x[1], x[1] + 0.009 * x[2],
@@ -94,12 +104,27 @@ def main() -> int:
             plant.run_trials(u)
             print(f"formula kernel: first call (compilation) {time.perf_counter() - t0:.2f} s")
         rows.append((f"formulas (saturating), {backend}", timed(lambda: plant.run_trials(u), args.repeat)))
+    if _kernel.available():
+        plant = MultiAgentSystem(bilinear, N, backend="numba")
+        plant.run_trials(u)
+        rows.append(("formulas (bilinear), numba", timed(lambda: plant.run_trials(u), args.repeat)))
     plant = MultiAgentSystem(python, N)
     rows.append(("Python functions (saturating), numpy", timed(lambda: plant.run_trials(u), args.repeat)))
     if _kernel.available():
         plant = MultiAgentSystem(arms, N, backend="numba")
         plant.run_trials(u)
         rows.append(("robot arm (n = 2, RK4 x 4), numba", timed(lambda: plant.run_trials(u), args.repeat)))
+    if _kernel.available():
+        import numba
+
+        @numba.njit
+        def tanh_sum(x):
+            acc = 0.0
+            for i in range(x.size):
+                acc += np.tanh(x[i])
+            return acc
+        z = rng.normal(size=B * M * N)
+        rows.append(("(one scalar tanh per agent-step alone)", timed(lambda: tanh_sum(z), args.repeat)))
     print(f"{'case':<40}{'ms per call':>12}{'x LTV ' + rows[0][0].split(', ')[1]:>16}")
     for name, sec in rows:
         print(f"{name:<40}{sec * 1e3:>12.2f}{sec / ref:>16.2f}")

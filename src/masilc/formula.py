@@ -268,7 +268,8 @@ class Formula:
         with np.errstate(all="ignore"):
             return np.asarray(self._root(env), dtype=np.float64)
 
-    def render(self, names: Mapping[str, str], functions: str = "_f_") -> str:
+    def render(self, names: Mapping[str, str], functions: str = "_f_",
+               hoist: Callable[[str, frozenset], str | None] | None = None) -> str:
         """The formula as a fully parenthesised Python expression, for code generation.
 
         Only what the whitelist allowed appears: float literals
@@ -284,12 +285,22 @@ class Formula:
             The identifier to write for each variable the formula uses.
         functions : str
             Prefix of the function names in the generated expression.
+        hoist : callable, optional
+            ``hoist(source, uses)`` is offered every largest subexpression
+            that calls a function or takes a power, with the set of variables
+            it uses; it returns an expression to write instead (e.g. a table
+            look-up computed once outside a loop) or None to keep it.
+
+        Examples
+        --------
+        >>> Formula("x1*exp(-2*t)", variables=("t", "x1")).render({"t": "v_t", "x1": "v_x1"})
+        '(v_x1 * _f_exp(((-2.0) * v_t)))'
         """
         for v in self._names:
             target = names.get(v)
             if not isinstance(target, str) or not target.isidentifier():
                 raise self._error(f"render: no identifier given for {v!r}")
-        return _render(self._tree, names, functions)
+        return _render(self._tree, names, functions, hoist)
 
     def __repr__(self) -> str:
         if self._variables == ("t",):
@@ -317,8 +328,28 @@ def _literal(node: ast.Constant, error) -> np.float64:
         return np.float64(math.inf)
 
 
-def _render(node: ast.AST, names: Mapping[str, str], prefix: str) -> str:
+def _uses(node: ast.AST) -> tuple[frozenset, bool]:
+    """The variables a checked tree uses, and whether it calls a function or takes a power."""
+    if isinstance(node, ast.Name):
+        return (frozenset() if node.id in _CONSTANTS else frozenset([node.id])), False
+    if isinstance(node, ast.BinOp):
+        (a, ca), (b, cb) = _uses(node.left), _uses(node.right)
+        return a | b, ca or cb or isinstance(node.op, ast.Pow)
+    if isinstance(node, ast.UnaryOp):
+        return _uses(node.operand)
+    if isinstance(node, ast.Call):
+        return _uses(node.args[0])[0], True
+    return frozenset(), False
+
+
+def _render(node: ast.AST, names: Mapping[str, str], prefix: str, hoist=None) -> str:
     """Python source of a tree that :meth:`Formula._build` accepted."""
+    if hoist is not None and not isinstance(node, (ast.Constant, ast.Name)):
+        uses, costly = _uses(node)
+        if costly:
+            lifted = hoist(_render(node, names, prefix), uses)
+            if lifted is not None:
+                return lifted
     if isinstance(node, ast.Constant):
         number = float(_literal(node, FormulaError))
         return "_INF" if math.isinf(number) else repr(number)
@@ -327,14 +358,14 @@ def _render(node: ast.AST, names: Mapping[str, str], prefix: str) -> str:
             return repr(float(_CONSTANTS[node.id]))
         return names[node.id]
     if isinstance(node, ast.BinOp):
-        left, right = _render(node.left, names, prefix), _render(node.right, names, prefix)
+        left, right = _render(node.left, names, prefix, hoist), _render(node.right, names, prefix, hoist)
         if isinstance(node.op, ast.Pow):
             return f"{prefix}pow({left}, {right})"
         return f"({left} {_BINARY_SYMBOLS[type(node.op)]} {right})"
     if isinstance(node, ast.UnaryOp):
-        return f"({_UNARY_SYMBOLS[type(node.op)]}{_render(node.operand, names, prefix)})"
+        return f"({_UNARY_SYMBOLS[type(node.op)]}{_render(node.operand, names, prefix, hoist)})"
     if isinstance(node, ast.Call):
-        return f"{prefix}{node.func.id}({_render(node.args[0], names, prefix)})"
+        return f"{prefix}{node.func.id}({_render(node.args[0], names, prefix, hoist)})"
     raise FormulaError(f"cannot render {type(node).__name__}")   # unreachable: the tree was checked
 
 

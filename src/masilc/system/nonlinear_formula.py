@@ -190,10 +190,10 @@ class FormulaDynamics(Dynamics):
         self._x = [self._formula(r, common[:1 + n] + ("u",) + common[1 + n:], f"{'dx' if self.continuous else 'x'}[{i}]")
                    for i, r in enumerate(rows)]
         self._y = self._formula(y, common, "y")
-        self._source_numpy, self._source_numba = self._sources()
+        self._source_prepare, self._source_numpy, self._source_numba = self._sources()
         ns = _namespace()
-        exec(compile(self._source_numpy, "<masilc nonlinear formulas>", "exec"), ns)   # noqa: S102 - generated
-        self._numpy = ns["simulate"]
+        exec(compile(self._source_prepare + self._source_numpy, "<masilc nonlinear formulas>", "exec"), ns)  # noqa: S102
+        self._prepare, self._numpy = ns["prepare"], ns["simulate"]
 
     @staticmethod
     def _formula(text, variables, where):
@@ -215,11 +215,33 @@ class FormulaDynamics(Dynamics):
         names.update({p: f"p_{p}" for p in self.param_names})
         return names
 
-    def _body(self) -> list[str]:
-        """Statements of one time step ``it``; state in ``s_1..s_n``, output expression last."""
+    def _hoister(self, tables: dict, constants: dict, index: str):
+        """The ``hoist`` of :meth:`Formula.render` at a time whose grid index is ``index``:
+        functions of t alone become rows of a table over the time grid, functions of the
+        parameters alone per-agent constants, both computed once per call outside the loops."""
+        params = frozenset(self.param_names) | {"dt"}
+
+        def hoist(source: str, uses: frozenset):
+            if "t" in uses and uses <= {"t", "dt"}:
+                h = tables.setdefault(source, len(tables))
+                return f"tab[{h}, {index}]"
+            if uses <= params:
+                return f"c_{constants.setdefault(source, len(constants))}"
+            return None
+        return hoist
+
+    def _body(self, tables: dict, constants: dict) -> list[str]:
+        """Statements of one time step ``it``; state in ``s_1..s_n``, output expression last.
+
+        The time grid of the tables has ``R`` points per sample: R = 1 for a
+        discrete update, R = 2·substeps for the Runge-Kutta stages
+        (``t = it + j/R``)."""
         names = self._names()
         n = self.n
-        xs = [f.render(names) for f in self._x]
+
+        def rows(index: str) -> list[str]:
+            hoist = self._hoister(tables, constants, index)
+            return [f.render(names, hoist=hoist) for f in self._x]
         lines = []
 
         def bind(t_expr: str, states: list[str]):
@@ -228,23 +250,30 @@ class FormulaDynamics(Dynamics):
                 lines.append(f"v_x{i + 1} = {states[i]}")
 
         if not self.continuous:
+            xs = rows("it")
             bind("it * 1.0", [f"s_{i + 1}" for i in range(n)])
             for i in range(n):
                 lines.append(f"n_{i + 1} = {xs[i]}")
             for i in range(n):
                 lines.append(f"s_{i + 1} = n_{i + 1}")
+            y_index = "it + 1"
         else:
             S = self.substeps
+            R = 2 * S
             hh = repr(self.dt / S)
             half = repr(0.5 * (self.dt / S))
             sixth = repr((self.dt / S) / 6.0)
             lines.append(f"for q in range({S}):")
             body = []
-            stages = (("a", f"it + q / {float(S)!r}", [f"s_{i + 1}" for i in range(n)]),
-                      ("b", f"it + (q + 0.5) / {float(S)!r}", [f"s_{i + 1} + {half} * a_{i + 1}" for i in range(n)]),
-                      ("c", f"it + (q + 0.5) / {float(S)!r}", [f"s_{i + 1} + {half} * b_{i + 1}" for i in range(n)]),
-                      ("d", f"it + (q + 1.0) / {float(S)!r}", [f"s_{i + 1} + {hh} * c_{i + 1}" for i in range(n)]))
-            for k, t_expr, states in stages:
+            stages = (("a", f"it + q / {float(S)!r}", f"it * {R} + 2 * q", [f"s_{i + 1}" for i in range(n)]),
+                      ("b", f"it + (q + 0.5) / {float(S)!r}", f"it * {R} + 2 * q + 1",
+                       [f"s_{i + 1} + {half} * a_{i + 1}" for i in range(n)]),
+                      ("c", f"it + (q + 0.5) / {float(S)!r}", f"it * {R} + 2 * q + 1",
+                       [f"s_{i + 1} + {half} * b_{i + 1}" for i in range(n)]),
+                      ("d", f"it + (q + 1.0) / {float(S)!r}", f"it * {R} + 2 * q + 2",
+                       [f"s_{i + 1} + {hh} * c_{i + 1}" for i in range(n)]))
+            for k, t_expr, index, states in stages:
+                xs = rows(index)
                 body.append(f"v_t = {t_expr}")
                 for i in range(n):
                     body.append(f"v_x{i + 1} = {states[i]}")
@@ -254,33 +283,52 @@ class FormulaDynamics(Dynamics):
                 j = i + 1
                 body.append(f"s_{j} = s_{j} + {sixth} * (a_{j} + 2.0 * b_{j} + 2.0 * c_{j} + d_{j})")
             lines += ["    " + b for b in body]
+            y_index = f"(it + 1) * {R}"
         bind("it + 1.0", [f"s_{i + 1}" for i in range(self.n)])
-        lines.append(f"OUT = {self._y.render(names)}")
+        lines.append(f"OUT = {self._y.render(names, hoist=self._hoister(tables, constants, y_index))}")
         return lines
 
-    def _sources(self) -> tuple[str, str]:
-        body = self._body()
+    @property
+    def grid(self) -> int:
+        """Points per sample of the time grid of the hoisted tables."""
+        return 2 * self.substeps if self.continuous else 1
+
+    def _sources(self) -> tuple[str, str, str]:
+        """Python source of the table and constant preparation, the numpy simulation and the numba kernel."""
+        tables: dict[str, int] = {}
+        constants: dict[str, int] = {}
+        body = self._body(tables, constants)
         dt = repr(self.dt) if self.dt is not None else "0.0"
         params = [f"p_{p} = pv[{i}]" for i, p in enumerate(self.param_names)]
+        # the functions of t alone over the grid t = g // R + (g % R) / R, and of the parameters alone
+        prep = ["def prepare(pv, m, N):", f"    R = {self.grid}", f"    v_dt = {dt}",
+                "    g = np.arange(N * R + 1)", "    v_t = (g // R) + (g % R) / R",
+                f"    tab = np.empty(({len(tables)}, N * R + 1))", f"    cst = np.empty(({len(constants)}, m))"]
+        prep += ["    " + p for p in params]
+        prep += [f"    tab[{h}] = {src}" for src, h in tables.items()]
+        prep += [f"    cst[{c}] = {src}" for src, c in constants.items()]
+        prep += ["    return tab, cst"]
         # numpy: time outermost, arrays (B, m)
-        npy = ["def simulate(x0, pv, u, y):",
+        npy = ["def simulate(x0, pv, tab, cst, u, y):",
                "    B = u.shape[0]", "    m = u.shape[1]", "    N = u.shape[2]",
                f"    v_dt = {dt}"]
         npy += [f"    s_{i + 1} = np.broadcast_to(x0[:, {i}], (B, m))" for i in range(self.n)]
         npy += ["    " + p for p in params]
+        npy += [f"    c_{c} = cst[{c}]" for c in constants.values()]
         npy += ["    for it in range(N):", "        v_u = u[:, :, it]"]
         npy += ["        " + b.replace("OUT = ", "y[:, :, it] = ") for b in body]
         # numba: (trial, agent) pairs outermost, scalars
-        nb = ["def simulate(x0, pv, u, y):",
+        nb = ["def simulate(x0, pv, tab, cst, u, y):",
               "    B = u.shape[0]", "    m = u.shape[1]", "    N = u.shape[2]",
               f"    v_dt = {dt}",
               "    for pair in prange(B * m):",
               "        j = pair // B", "        k = pair - j * B"]
         nb += [f"        s_{i + 1} = x0[j, {i}]" for i in range(self.n)]
         nb += [f"        p_{p} = pv[{i}][j]" for i, p in enumerate(self.param_names)]
+        nb += [f"        c_{c} = cst[{c}, j]" for c in constants.values()]
         nb += ["        for it in range(N):", "            v_u = u[k, j, it]"]
         nb += ["            " + b.replace("OUT = ", "y[k, j, it] = ") for b in body]
-        return "\n".join(npy) + "\n", "\n".join(nb) + "\n"
+        return "\n".join(prep) + "\n", "\n".join(npy) + "\n", "\n".join(nb) + "\n"
 
     # -- simulation -------------------------------------------------------------
     def _pv(self, params: Mapping[str, np.ndarray], m: int) -> tuple:
@@ -289,7 +337,8 @@ class FormulaDynamics(Dynamics):
 
     def simulate(self, x0, params, u, y):
         with np.errstate(all="ignore"):
-            self._numpy(x0, self._pv(params, u.shape[1]), u, y)
+            pv = self._pv(params, u.shape[1])
+            self._numpy(x0, pv, *self._prepare(pv, u.shape[1], u.shape[2]), u, y)
 
     def _env(self, t: float, x: np.ndarray, params) -> dict:
         env = {"t": t, **{f"x{i + 1}": x[i] for i in range(self.n)}, **dict(params)}
@@ -325,5 +374,8 @@ class FormulaDynamics(Dynamics):
         import numba
 
         numba.set_num_threads(max(1, _kernel.usable_threads()))
-        fn(x0, self._pv(params, m), u, y)
+        pv = self._pv(params, m)
+        with np.errstate(all="ignore"):
+            tab, cst = self._prepare(pv, m, N)
+        fn(x0, pv, tab, cst, u, y)
         return True
