@@ -19,6 +19,7 @@ from masilc.system import _kernel
 from conftest import EX1_B, EX1_L, EX1_S, ex1_A, ex1_c, ex1_reference
 
 RNG = np.random.default_rng(20261217)
+pytestmark = pytest.mark.filterwarnings("ignore::masilc.errors.ConvergenceWarning")
 
 
 # ---------------------------------------------------------------- independent scalar loops
@@ -246,6 +247,41 @@ def test_example1_written_as_nonlinear_agents_gives_the_ltv_results():
     assert ha.error_max[-1].max() < 0.5 * ha.error_max[0].max()        # it did learn
 
 
+def test_identified_lifted_matrix_is_the_linearisation_around_the_base_input():
+    """Example 1's agent 1 with the bilinear term 2*x2*u: the N-step estimate with a small delta equals the
+    Jacobian dy/du at u0, computed here by the forward sensitivity recursion of the analytic derivatives."""
+    N, u0 = 15, 0.3 + 0.1 * np.sin(np.arange(15))
+    kind = FormulaDynamics("6*x1 + 30*x2 + (84 + 30*exp(-2*t))*x3",
+                           x=["x1 + 0.009*x2", "x2 + 0.009*x3",
+                              "-0.0540*x1 - 0.2711*x2 + (0.237 - 0.27*exp(-2*t))*x3 + 0.009*u + 2*x2*u"])
+    plant = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0, 0.0, 0.0])], N)
+    G_hat = identify(plant, u0[None], 1e-6).lifted[0]
+    # states along u0, then the sensitivities S[:, s] = dx(t)/du(s)
+    x = np.zeros(3)
+    J = np.zeros((N, N))
+    S = np.zeros((3, N))
+    for t in range(N):
+        Fx = np.array([[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711 + 2 * u0[t], 0.237 - 0.27 * np.exp(-2 * t)]])
+        Fu = np.array([0.0, 0.0, 0.009 + 2 * x[1]])
+        S = Fx @ S
+        S[:, t] += Fu
+        x = np.array([x[0] + 0.009 * x[1], x[1] + 0.009 * x[2],
+                      -0.0540 * x[0] - 0.2711 * x[1] + (0.237 - 0.27 * np.exp(-2 * t)) * x[2] + 0.009 * u0[t]
+                      + 2 * x[1] * u0[t]])
+        J[t] = np.array([6, 30, 84 + 30 * np.exp(-2 * (t + 1))]) @ S
+    assert np.abs(np.diag(J)).min() > 0.1
+    np.testing.assert_allclose(G_hat, J, rtol=0, atol=1e-5 * np.abs(J).max())
+    # one perturbed sample moves x2 only after it, so the bilinear term stays linear in it: delta = 1 is exact too
+    np.testing.assert_allclose(identify(plant, u0[None], 1.0).lifted[0], J, rtol=0, atol=1e-12)
+    # through the actuator 2*tanh(u/2) a large delta measures a secant, not the derivative
+    sat = FormulaDynamics("x1", x=["0.5*x1 + 2*tanh(u/2)"])
+    plant = MultiAgentSystem([NonlinearAgent.from_dynamics(sat, [0.0])], N)
+    slope = 1 / np.cosh(u0 / 2) ** 2                            # d/du 2 tanh(u/2)
+    np.testing.assert_allclose(np.diag(identify(plant, u0[None], 1e-6).lifted[0]), slope, rtol=1e-5)
+    secant = (2 * np.tanh((u0 + 1) / 2) - 2 * np.tanh(u0 / 2))
+    np.testing.assert_allclose(np.diag(identify(plant, u0[None], 1.0).lifted[0]), secant, rtol=1e-12)
+
+
 def test_relative_degree_two_is_refused_by_identification():
     """y = x1 with x1(t+1) = x1 + 0.1 x2, x2(t+1) = x2 + 0.1 u: ∂y(t+1)/∂u(t) = 0 (the first Markov parameter)."""
     kind = FormulaDynamics("x1", x=["x1 + 0.1*x2 + 0.1*sin(x2)", "x2 + 0.1*u"])
@@ -345,3 +381,67 @@ def test_shipped_saturating_example_reaches_the_tolerance_in_the_trials_measured
     summary = json.loads((out / "summary.json").read_text())
     assert summary["identification_trials"] + summary["learning_trials"] == 177
     assert max(summary["final_error_max"]) <= 1e-3
+
+
+# ---------------------------------------------------------------- the rest of masilc, unchanged
+
+NOISY = SCENARIO.replace('iterations = 3', 'iterations = 4') + """
+[noise]
+kind = "gaussian"
+std = 0.001
+seed = 5
+"""
+
+
+def test_campaign_resume_with_nonlinear_agents_is_exact(tmp_path):
+    from masilc import Campaign, run
+    from masilc.scenario import load_scenario
+
+    sc = load_scenario(_write(tmp_path, NOISY))
+    settings = {"delta": 0.5, "iterations": 4}
+    reference = run(sc.plant(), sc.problem(), **settings)
+    plant = sc.plant()
+    camp = Campaign(sc.problem(), checkpoint=tmp_path / "camp", **settings)
+    for _ in range(23):                                    # past identification (21 trials), into learning
+        camp.record(plant.run_trials(camp.next_input()[None])[0])
+    del camp
+    camp = Campaign.resume(tmp_path / "camp")
+    assert camp.trials == 23
+    while not camp.done:
+        camp.record(plant.run_trials(camp.next_input()[None])[0])
+    h = camp.history()
+    np.testing.assert_array_equal(h.inputs, reference.inputs)
+    np.testing.assert_array_equal(h.outputs, reference.outputs)
+
+
+def test_plant_faults_wrap_nonlinear_agents_and_initial_shifts_are_refused(tmp_path, capsys):
+    from masilc.scenario import load_scenario
+
+    text = SCENARIO + "\n[faults]\nseed = 1\nsaturation = { limit = 0.3 }\n"
+    sc = load_scenario(_write(tmp_path, text))
+    u = np.full((1, 2, 20), 2.0)
+    clipped = np.full((1, 2, 20), 0.3)
+    np.testing.assert_array_equal(sc.plant().run_trials(u), MultiAgentSystem(sc.agents, 20).run_trials(clipped))
+    text = SCENARIO + "\n[faults]\nseed = 1\ninitial_shift = { std = 0.01 }\n"
+    path = _write(tmp_path, text)
+    assert main(["check", path]) == 0
+    assert "not computed for nonlinear agents" in capsys.readouterr().out
+    assert main(["run", path, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "initial_shift" in err and "nonlinear" in err, err
+
+
+def test_compare_and_a_sweep_point_run_nonlinear_agents(tmp_path, capsys):
+    import json
+    import tomllib
+
+    from masilc.study.point import run_point
+
+    path = _write(tmp_path, NOISY)
+    assert main(["compare", path, "--laws", "paper,gradient", "--out", str(tmp_path / "cmp")]) == 0
+    result = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert [r["law"] for r in result["laws"]] == ["paper", "gradient"]
+    row = run_point(tomllib.loads(NOISY), path, {"seed": 3})
+    assert row["status"] == "ok", row["error"]
+    assert row["iocp_max_abs_error"] is None                 # no true IOCPs to compare with
+    assert row["identification_trials"] == 21

@@ -544,7 +544,7 @@ def _nonlinear(f: _Fields, value, where: str, x0):
         raise f.error(f"{where}.dt", "required key is missing (dx is integrated over the sample time dt)")
     if "substeps" in spec and key == "x":
         raise f.error(f"{where}.substeps", "only for dx (the integrator's steps per sample)")
-    substeps = f.integer(spec.get("substeps", 4), f"{where}.substeps", 1, 10_000)
+    substeps = f.integer(spec.get("substeps", 4), f"{where}.substeps", 1, 1000)
     params_raw = f.table(spec.get("params", {}), f"{where}.params", set(spec.get("params", {})))
     params = {name: f.number(v, f"{where}.params.{name}") for name, v in params_raw.items()}
     n = len(rows)

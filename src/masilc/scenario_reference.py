@@ -75,7 +75,7 @@ FIELDS: dict[str, tuple] = {
     "agents[].nonlinear.y": ("formula", REQUIRED, "The output y(t) = h(t, x) in t, x1..xn, dt, params (not u)."),
     "agents[].nonlinear.dt": ("number > 0", "none (required with dx)",
                               "Sample time in seconds; a variable of the formulas when given."),
-    "agents[].nonlinear.substeps": ("integer >= 1", "4", "RK4 steps per sample interval (dx only)."),
+    "agents[].nonlinear.substeps": ("integer 1..1000", "4", "RK4 steps per sample interval (dx only)."),
     "agents[].nonlinear.params": ("table of numbers", "none",
                                   "Named parameters of the formulas (identifiers other than t, u, dt, x1, x2, ..., "
                                   "pi, e and the function names); agents that differ only in them are simulated "

@@ -182,7 +182,7 @@ class FormulaDynamics(Dynamics):
         if self.continuous and dt is None:
             raise MasilcError("nonlinear: dx (continuous dynamics) needs the sample time dt")
         self.dt = None if dt is None else finite_real(dt, "nonlinear: dt (sample time)", positive=True)
-        self.substeps = positive_int(substeps, "nonlinear: substeps", maximum=10_000) if self.continuous else 1
+        self.substeps = positive_int(substeps, "nonlinear: substeps", maximum=1000) if self.continuous else 1
         states = tuple(f"x{i + 1}" for i in range(n))
         common = ("t",) + states + (("dt",) if self.dt is not None else ()) + names
         self.x_text = tuple(rows)
@@ -215,14 +215,16 @@ class FormulaDynamics(Dynamics):
         names.update({p: f"p_{p}" for p in self.param_names})
         return names
 
-    def _hoister(self, tables: dict, constants: dict, index: str):
+    def _hoister(self, tables: dict, constants: dict, index: str | None):
         """The ``hoist`` of :meth:`Formula.render` at a time whose grid index is ``index``:
-        functions of t alone become rows of a table over the time grid, functions of the
-        parameters alone per-agent constants, both computed once per call outside the loops."""
+        functions of t alone become rows of a table over the samples (discrete updates; the
+        table has the size of an LTV agent's coefficients), functions of the parameters alone
+        per-agent constants, both computed once per call outside the loops."""
         params = frozenset(self.param_names) | {"dt"}
 
         def hoist(source: str, uses: frozenset):
-            if "t" in uses and uses <= {"t", "dt"}:
+            # tables over the samples only (a grid over Runge-Kutta stages would be 2·substeps times larger)
+            if "t" in uses and uses <= {"t", "dt"} and index is not None:
                 h = tables.setdefault(source, len(tables))
                 return f"tab[{h}, {index}]"
             if uses <= params:
@@ -231,15 +233,11 @@ class FormulaDynamics(Dynamics):
         return hoist
 
     def _body(self, tables: dict, constants: dict) -> list[str]:
-        """Statements of one time step ``it``; state in ``s_1..s_n``, output expression last.
-
-        The time grid of the tables has ``R`` points per sample: R = 1 for a
-        discrete update, R = 2·substeps for the Runge-Kutta stages
-        (``t = it + j/R``)."""
+        """Statements of one time step ``it``; state in ``s_1..s_n``, output expression last."""
         names = self._names()
         n = self.n
 
-        def rows(index: str) -> list[str]:
+        def rows(index: str | None) -> list[str]:
             hoist = self._hoister(tables, constants, index)
             return [f.render(names, hoist=hoist) for f in self._x]
         lines = []
@@ -259,21 +257,17 @@ class FormulaDynamics(Dynamics):
             y_index = "it + 1"
         else:
             S = self.substeps
-            R = 2 * S
             hh = repr(self.dt / S)
             half = repr(0.5 * (self.dt / S))
             sixth = repr((self.dt / S) / 6.0)
             lines.append(f"for q in range({S}):")
             body = []
-            stages = (("a", f"it + q / {float(S)!r}", f"it * {R} + 2 * q", [f"s_{i + 1}" for i in range(n)]),
-                      ("b", f"it + (q + 0.5) / {float(S)!r}", f"it * {R} + 2 * q + 1",
-                       [f"s_{i + 1} + {half} * a_{i + 1}" for i in range(n)]),
-                      ("c", f"it + (q + 0.5) / {float(S)!r}", f"it * {R} + 2 * q + 1",
-                       [f"s_{i + 1} + {half} * b_{i + 1}" for i in range(n)]),
-                      ("d", f"it + (q + 1.0) / {float(S)!r}", f"it * {R} + 2 * q + 2",
-                       [f"s_{i + 1} + {hh} * c_{i + 1}" for i in range(n)]))
-            for k, t_expr, index, states in stages:
-                xs = rows(index)
+            stages = (("a", f"it + q / {float(S)!r}", [f"s_{i + 1}" for i in range(n)]),
+                      ("b", f"it + (q + 0.5) / {float(S)!r}", [f"s_{i + 1} + {half} * a_{i + 1}" for i in range(n)]),
+                      ("c", f"it + (q + 0.5) / {float(S)!r}", [f"s_{i + 1} + {half} * b_{i + 1}" for i in range(n)]),
+                      ("d", f"it + (q + 1.0) / {float(S)!r}", [f"s_{i + 1} + {hh} * c_{i + 1}" for i in range(n)]))
+            xs = rows(None)        # functions of t inside a sample are evaluated where they are needed
+            for k, t_expr, states in stages:
                 body.append(f"v_t = {t_expr}")
                 for i in range(n):
                     body.append(f"v_x{i + 1} = {states[i]}")
@@ -283,15 +277,10 @@ class FormulaDynamics(Dynamics):
                 j = i + 1
                 body.append(f"s_{j} = s_{j} + {sixth} * (a_{j} + 2.0 * b_{j} + 2.0 * c_{j} + d_{j})")
             lines += ["    " + b for b in body]
-            y_index = f"(it + 1) * {R}"
+            y_index = "it + 1"
         bind("it + 1.0", [f"s_{i + 1}" for i in range(self.n)])
         lines.append(f"OUT = {self._y.render(names, hoist=self._hoister(tables, constants, y_index))}")
         return lines
-
-    @property
-    def grid(self) -> int:
-        """Points per sample of the time grid of the hoisted tables."""
-        return 2 * self.substeps if self.continuous else 1
 
     def _sources(self) -> tuple[str, str, str]:
         """Python source of the table and constant preparation, the numpy simulation and the numba kernel."""
@@ -300,10 +289,9 @@ class FormulaDynamics(Dynamics):
         body = self._body(tables, constants)
         dt = repr(self.dt) if self.dt is not None else "0.0"
         params = [f"p_{p} = pv[{i}]" for i, p in enumerate(self.param_names)]
-        # the functions of t alone over the grid t = g // R + (g % R) / R, and of the parameters alone
-        prep = ["def prepare(pv, m, N):", f"    R = {self.grid}", f"    v_dt = {dt}",
-                "    g = np.arange(N * R + 1)", "    v_t = (g // R) + (g % R) / R",
-                f"    tab = np.empty(({len(tables)}, N * R + 1))", f"    cst = np.empty(({len(constants)}, m))"]
+        # the functions of t alone at t = 0..N, and of the parameters alone
+        prep = ["def prepare(pv, m, N):", f"    v_dt = {dt}", "    v_t = np.arange(N + 1) * 1.0",
+                f"    tab = np.empty(({len(tables)}, N + 1))", f"    cst = np.empty(({len(constants)}, m))"]
         prep += ["    " + p for p in params]
         prep += [f"    tab[{h}] = {src}" for src, h in tables.items()]
         prep += [f"    cst[{c}] = {src}" for src, c in constants.items()]
