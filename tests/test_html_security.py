@@ -156,3 +156,26 @@ def test_hostile_strings_stay_text(browser, pages, kind):
         assert "<span style=" in got["svgText"] and "link</a>" in got["svgText"]   # plotly shows it as text too
         assert got["width"] <= width, f"{kind}: page is {got['width']} px wide at {width} px"
         context.close()
+
+
+def test_pages_sharing_one_plotly_file_work_offline(browser, history, tmp_path):
+    """plotlyjs="file": two pages, one plotly.min.js beside them, drawn offline under the same policy."""
+    paths = [reports.write_page(tmp_path / f"p{i}.html", f"page {i}",
+                                reports.run_parts(history, name=f"run {i}"), plotlyjs="file") for i in (1, 2)]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p1.html", "p2.html", reports.PLOTLYJS_FILE]
+    assert all(p.stat().st_size < 1_000_000 for p in paths)      # the 4.8 MB library is not inlined
+    lib = (tmp_path / reports.PLOTLYJS_FILE).resolve().as_uri()
+    for path in paths:
+        context = browser.new_context(viewport={"width": 390, "height": 844}, offline=True)
+        page = context.new_page()
+        url, requests = path.resolve().as_uri(), []
+        page.route("**/*", lambda r: r.continue_() if r.request.url in (url, lib) else (requests.append(r.request.url),
+                                                                                      r.abort()))
+        page.add_init_script("window.__violations = []; document.addEventListener('securitypolicyviolation',"
+                             " e => window.__violations.push(e.violatedDirective + ' ' + e.blockedURI));")
+        page.goto(url, wait_until="load")
+        page.wait_for_function("document.querySelectorAll('.js-plotly-plot').length >= "
+                               "document.querySelectorAll('div.figure .plot').length", timeout=30000)
+        got = page.evaluate(INSPECT)
+        assert requests == [] and got["violations"] == [] and got["figures"] == got["drawn"] > 0
+        context.close()

@@ -231,16 +231,17 @@ def _figure(result: dict, path) -> None:
     tol = result["tolerance"]
     for row, fault in enumerate(faults):
         ax_e, ax_t = axes[row]
-        reached = False
+        mine = [r for r in result["rows"] if r["fault"] == fault]
+        reached = any(r["trials_to_tolerance"] is not None for r in mine if not r.get("error"))
         for i, law in enumerate(result["laws"]):
-            pts = [r for r in result["rows"] if r["fault"] == fault and r["law"] == law]
+            pts = [r for r in mine if r["law"] == law]
             good = [r for r in pts if not r.get("error")]
             x = [r["level"] for r in good]
             finals = [np.nan if r["error_max_final_true"] is None else r["error_max_final_true"] for r in good]
             ax_e.plot(x, drawable(finals), marker="o", color=f"C{i}", label=plain(law))
-            trials = [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"] for r in good]
-            reached |= any(np.isfinite(trials))
-            ax_t.plot(x, trials, marker="o", color=f"C{i}", label=plain(law))
+            if reached:
+                trials = [np.nan if r["trials_to_tolerance"] is None else r["trials_to_tolerance"] for r in good]
+                ax_t.plot(x, trials, marker="o", color=f"C{i}", label=plain(law))
             bad = [r["level"] for r in pts if r.get("error")]
             if bad:
                 ax_e.plot(bad, [0.02] * len(bad), "x", color="C3", ms=10, mew=2,
@@ -254,6 +255,8 @@ def _figure(result: dict, path) -> None:
         ax_t.set_ylabel("plant trials to tolerance")
         ax_t.set_title(f"{fault}: trials until max|e| <= {tol:.3g}", fontsize="medium")
         if not reached:
+            levels = result["sweeps"][fault]
+            ax_t.set_xlim(ax_e.get_xlim() if len(levels) > 1 else (min(levels) - 0.5, max(levels) + 0.5))
             ax_t.text(0.5, 0.5, f"no run reached the tolerance\nwithin K = {result['iterations']} iterations",
                       ha="center", va="center", transform=ax_t.transAxes, color="0.3")
             ax_t.set_yticks([])

@@ -17,7 +17,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from masilc.reports.blocks import Part, claims_table, contents, heading, paragraph, verdict_box
+from masilc.reports.blocks import Part, claims_table, contents, format_value, heading, paragraph, verdict_box
 from masilc.reports.compare_page import compare_curves
 from masilc.reports.figures import TRIALS_LABEL, WORST_ERROR_LABEL, curves_figure, error_figure, iocp_figure, signal_figure
 from masilc.reports.markdown import markdown_parts
@@ -35,17 +35,26 @@ _RUN_FIGURES = [(2, "example1", "errors", None), (3, "example1", "outputs", (5, 
 _IOCP_FIGURES = [(4, "example2", "error"), (5, "example2", "variance"), (8, "example3", "error")]
 
 
-def reproduce_verdict(report: Mapping[str, Any]) -> Part:
-    """The verdict box: claims borne out, the ones that are not, trials of each example."""
+def reproduce_verdict(report: Mapping[str, Any], histories: Mapping[str, Any] | None = None) -> Part:
+    """The verdict box: claims borne out, the ones that are not, each example's final error and trials."""
     claims = list(report.get("claims", []))
     agree = [c for c in claims if c.get("verdict") == "agrees"]
     headline = f"{len(agree)} of {len(claims)} claims of the paper agree with the values measured here"
     numbers = report.get("numbers", {})
     facts = []
-    for name in ("example1", "example2", "example3"):
-        n = numbers.get(name) or {}
-        if "identification_trials" in n:
-            facts.append((f"{name}: identification trials", n["identification_trials"]))
+    for name, h in (histories or {}).items():
+        true = h.true_error_max
+        measured = float(np.asarray(h.error_max)[-1].max())
+        final = (f"true {format_value(float(np.asarray(true)[-1].max()))}, measured {format_value(measured)}"
+                 if true is not None else f"measured {format_value(measured)}")
+        facts.append((f"{name}: max|e| at K = {h.iterations}", final))
+        facts.append((f"{name}: plant trials", f"{h.identification_trials + h.learning_trials:,} = "
+                                              f"{h.identification_trials:,} identification + {h.learning_trials:,} learning"))
+    if not histories:
+        for name in ("example1", "example2", "example3"):
+            n = numbers.get(name) or {}
+            if "identification_trials" in n:
+                facts.append((f"{name}: identification trials", n["identification_trials"]))
     warns = [f"{c['claim']}: {c['verdict']} ({c.get('measured', '')})" for c in claims if c.get("verdict") != "agrees"]
     return verdict_box(headline, facts, warnings=warns, ok=len(agree) == len(claims) if claims else None)
 
@@ -137,5 +146,5 @@ def write_reproduce_report(path, report: Mapping[str, Any], markdown: str, histo
     body.append(heading("The learning runs in detail"))
     for name, hist in histories.items():
         body += run_parts(hist, name=name, level=4)
-    parts = [reproduce_verdict(report), contents(body)] + body
+    parts = [reproduce_verdict(report, histories), contents(body)] + body
     return write_page(path, "masilc: the paper's Section 5, reproduced", parts, plotlyjs=plotlyjs)
