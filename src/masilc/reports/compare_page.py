@@ -67,6 +67,7 @@ def compare_verdict(result: Mapping[str, Any]) -> Part:
                    f"{best.get('identification_trials', 0):,} identification + {best.get('learning_trials', 0):,} learning"),
                   (f"{best['law']}: law chosen because", best.get("law_choice"))]
     warns = [f"{r['law']} failed: {r['failed']}" for r in failed]
+    warns += [str(n) for n in result.get("figure_notes") or []]     # PNG figures that could not be drawn
     warns += [f"{r['law']} stopped: {r.get('stop_reason')}" + (f" ({r['stop_detail']})" if r.get("stop_detail") else "")
               for r in ok if r.get("stop_reason") not in (None, "completed", "tolerance")]
     return verdict_box(headline, facts, warnings=warns, ok=good if not failed or good is not True else None)

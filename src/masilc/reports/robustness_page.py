@@ -53,6 +53,7 @@ def robustness_verdict(result: Mapping[str, Any]):
     headline = f"{len(rows)} runs: {n_ok} ran" + (f", {len(failed)} failed" if failed else "")
     headline += "; the tolerance was reached" if reached_any else "; no run reached the tolerance"
     warns = [f"{r['fault']} = {format_value(r['level'])}, {r['law']} failed: {r['error']}" for r in failed]
+    warns += [str(n) for n in result.get("figure_notes") or []]     # PNG figures that could not be drawn
     ok = False if n_ok == 0 else (None if failed or not reached_any else True)
     return verdict_box(headline, facts, warnings=warns, ok=ok)
 

@@ -117,6 +117,7 @@ def run_verdict(summary: Mapping[str, Any], *, name: str, warnings: Sequence[str
     warns = list(warnings) + [str(w) for w in (summary.get("warnings") or [])]
     notes = (summary.get("identification_diagnostics") or {}).get("notes") or []
     warns += [str(n) for n in notes]
+    warns += [str(n) for n in summary.get("figure_notes") or []]     # PNG figures that could not be drawn
     return verdict_box(headline, facts, warnings=list(dict.fromkeys(warns)), decisions=decision_lines(meta), ok=ok)
 
 
