@@ -145,3 +145,37 @@ def test_robustness_command_writes_the_report(tmp_path):
         all(r["trials_to_tolerance"] is None for r in result["rows"] if r["fault"] == f) for f in result["sweeps"])
     for r in result["rows"]:
         assert f"<td>{r['error_max_final_true']:.6g}</td>" in text
+
+
+def test_run_page_leads_with_the_verdict(runs, tmp_path):
+    """The verdict box comes first and states what the history says: final errors, trials, law, reasons."""
+    import html as html_mod
+
+    from masilc.results import summarize
+
+    h = runs[3]
+    s = summarize(h, name="grp")
+    s["metadata"] = dict(s["metadata"], law_choice={"law": {"kind": "paper", "gain": 0.5}, "reason": "because R",
+                                                   "notes": ["note N"]},
+                         supervision={"enabled": True, "rejected_trials": 1, "law_now": "gradient",
+                                      "decisions": [{"k": 3, "action": "take back", "text": "trial 3 was worse"}]},
+                         deploy={"messages_sent": 120, "messages_received": 118, "ignored": {"stale": 2},
+                                 "agents": [{"agent": 1, "plant_trials": 9, "messages": {"sent": 10, "received": 9}}]})
+    text = rh.write_run_report(h, tmp_path / "r.html", name="grp", summary=s).read_text()
+    body = text[text.index("<main>"):]
+    assert body.index('id="verdict"') < body.index('class="figure"') < body.index('class="settings"')
+    verdict = html_mod.unescape(re.sub(r"<[^>]+>", "|", body[:body.index("</section>")]))
+    true_final = float(h.true_error_max[-1].max())
+    measured_final = float(h.error_max[-1].max())
+    assert f"{true_final:.4g}" in verdict and f"{measured_final:.4g}" in verdict
+    total = h.identification_trials + h.learning_trials
+    assert f"{total:,} = {h.identification_trials:,} identification + {h.learning_trials:,} learning" in verdict
+    assert "paper (gain = 0.5)" in verdict and "because R" in verdict and "law choice: note N" in verdict
+    assert "iteration 3: trial 3 was worse" in verdict and "1 trials rejected; running at the end: gradient" in verdict
+    assert "messages sent 120, received 118; ignored stale 2; 1 agent processes" in verdict
+    # Settings: each once, no empty metadata rows, no Python reprs.
+    settings = re.findall(r"<tr><td>([^<]*)</td><td>([^<]*)</td></tr>", text[text.index('class="settings"'):])
+    names = [n for n, _ in settings]
+    assert len(names) == len(set(names)) and all(v.strip() for _, v in settings)
+    assert not any("{" in v or "[" in v for _, v in settings)
+    assert n_figures(text) == 5

@@ -249,7 +249,7 @@ def _figure(result: dict, path) -> None:
         ax_e.set_yscale("log")
         ax_e.axhline(tol, color="k", ls=":", lw=1, label=f"tolerance {tol:.3g}")
         ax_e.set_xlabel(f"{fault} intensity")
-        ax_e.set_ylabel("final true max|e|")
+        ax_e.set_ylabel(r"true $\max_{j,t}|e_{j,K}(t)|$ at the last iteration")
         ax_e.set_title(f"{fault}: error at K", fontsize="medium")
         ax_t.set_xlabel(f"{fault} intensity")
         ax_t.set_ylabel("plant trials to tolerance")

@@ -45,14 +45,45 @@ def _law_text(meta: Mapping[str, Any]) -> str | None:
 
 
 def _reason(value: Any) -> str | None:
-    """A recorded law choice or identification reason as one line."""
+    """A recorded law choice or identification reason as one line (a mapping's ``reason`` or ``text``)."""
     if value is None or value == "":
         return None
     if isinstance(value, Mapping):
         reason = value.get("reason") or value.get("text")
-        rest = {k: v for k, v in value.items() if k not in ("reason", "text")}
-        return "; ".join(x for x in (str(reason) if reason else "", format_value(rest) if rest else "") if x)
+        return None if not reason else str(reason)
     return str(value)
+
+
+def _choice_facts(choice: Any) -> tuple[list[tuple[str, Any]], list[str]]:
+    """Facts and notes of ``metadata["law_choice"]``: a string, or ``{"law": {...}, "reason", "notes"}``."""
+    if not isinstance(choice, Mapping):
+        return [("law chosen because", _reason(choice))], []
+    law = choice.get("law")
+    chosen = None
+    if isinstance(law, Mapping):
+        rest = {k: v for k, v in law.items() if k != "kind"}
+        chosen = f"{law.get('kind', '')} ({format_value(rest)})" if rest else str(law.get("kind", ""))
+    facts = [("law chosen", chosen), ("law chosen because", _reason(choice))]
+    band = choice.get("band") or choice.get("model_error")
+    if band is not None:
+        facts.append(("model-error band", format_value(band)))
+    return facts, [str(n) for n in choice.get("notes") or []]
+
+
+def _deploy_fact(deploy: Mapping[str, Any]) -> str:
+    """Message counts of a deployed run (``metadata["deploy"]``) in one line."""
+    parts = []
+    if "messages_sent" in deploy or "messages_received" in deploy:
+        parts.append(f"messages sent {format_value(deploy.get('messages_sent'))}, received "
+                     f"{format_value(deploy.get('messages_received'))}")
+    ignored = deploy.get("ignored")
+    if isinstance(ignored, Mapping) and any(ignored.values()):
+        parts.append("ignored " + ", ".join(f"{k} {format_value(v)}" for k, v in ignored.items() if v))
+    if isinstance(deploy.get("agents"), list):
+        parts.append(f"{len(deploy['agents'])} agent processes")
+    if deploy.get("restarts"):
+        parts.append(f"restarts {format_value(deploy['restarts'])}")
+    return "; ".join(parts) or format_value({k: v for k, v in deploy.items() if not isinstance(v, (list, Mapping))})
 
 
 def decision_lines(meta: Mapping[str, Any]) -> list[str]:
@@ -79,6 +110,7 @@ def decision_lines(meta: Mapping[str, Any]) -> list[str]:
 def run_verdict(summary: Mapping[str, Any], *, name: str, warnings: Sequence[str] = ()) -> Part:
     """The verdict box of a run from its ``summary.json`` data."""
     meta = summary.get("metadata") or {}
+    choice_facts, choice_notes = _choice_facts(meta.get("law_choice"))
     true = _final(summary.get("true_error_max"))
     measured = _final(summary.get("error_max"))
     first = summary.get("true_error_max") or summary.get("error_max")
@@ -102,23 +134,24 @@ def run_verdict(summary: Mapping[str, Any], *, name: str, warnings: Sequence[str
         ("tolerance", None if tol is None else f"{format_value(tol)} ({'reached' if reached else 'not reached'})"),
         ("plant trials", f"{total:,} = {ident or 0:,} identification + {learn or 0:,} learning"),
         ("law", _law_text(meta)),
-        ("law chosen because", _reason(meta.get("law_choice"))),
+        *choice_facts,
         ("identification", summary.get("identification_method")),
         ("identification chosen because", _reason((summary.get("identification_details") or {}).get("reason"))),
         ("stopped", f"{stop}" + (f": {meta['stop_detail']}" if meta.get("stop_detail") else "")),
     ]
     sup = meta.get("supervision")
     if isinstance(sup, Mapping) and sup.get("enabled"):
-        facts.append(("supervision", f"{sup.get('rejected_trials', 0)} trials rejected; law now "
+        facts.append(("supervision", f"{sup.get('rejected_trials', 0)} trials rejected; running at the end: "
                                      f"{sup.get('law_now') or '—'}"))
     deploy = meta.get("deploy") or summary.get("deploy")
     if isinstance(deploy, Mapping):
-        facts.append(("deployment", format_value(deploy)))
+        facts.append(("deployment", _deploy_fact(deploy)))
     warns = list(warnings) + [str(w) for w in (summary.get("warnings") or [])]
     notes = (summary.get("identification_diagnostics") or {}).get("notes") or []
     warns += [str(n) for n in notes]
     warns += [str(n) for n in summary.get("figure_notes") or []]     # PNG figures that could not be drawn
-    return verdict_box(headline, facts, warnings=list(dict.fromkeys(warns)), decisions=decision_lines(meta), ok=ok)
+    return verdict_box(headline, facts, warnings=list(dict.fromkeys(warns)),
+                       decisions=[f"law choice: {n}" for n in choice_notes] + decision_lines(meta), ok=ok)
 
 
 #: Settings rows of a run: (label, where to find it in summary.json).
@@ -218,6 +251,14 @@ def run_parts(history, *, name: str, summary: Mapping[str, Any] | None = None, l
                                ["figure", "interval"], caption="Certified intervals", css_class="analysis"))
         warns = list(a.get("warnings", ()))
         parts.append(bullets(warns, css_class="warnings") if warns else paragraph("No warnings from the analysis."))
+    deploy = (s.get("metadata") or {}).get("deploy")
+    if isinstance(deploy, Mapping) and isinstance(deploy.get("agents"), list) and deploy["agents"]:
+        rows = [{"agent": a.get("agent"), "plant trials": a.get("plant_trials"),
+                 "messages sent": (a.get("messages") or {}).get("sent"),
+                 "messages received": (a.get("messages") or {}).get("received"),
+                 "waiting (s)": a.get("wait_seconds_total"), "computing (s)": a.get("compute_seconds_total"),
+                 "stop": a.get("stop_reason")} for a in deploy["agents"] if isinstance(a, Mapping)]
+        parts += [heading(f"{name}: deployed agents", level), table(rows)]
     parts += [heading(f"{name}: settings", level),
               table(settings_rows(s), ["setting", "value"], css_class="settings")]
     return parts
