@@ -81,7 +81,7 @@ def test_simulator_input_checks():
     agent = LTVAgent(A=[[0.5]], b=[1.0], c=[1.0])
     with pytest.raises(MasilcError, match="agents: at least one agent is required"):
         MultiAgentSystem([], horizon=3)
-    with pytest.raises(MasilcError, match=r"agents\[1\]: expected an LTVAgent, got str"):
+    with pytest.raises(MasilcError, match=r"agents\[1\]: expected an LTVAgent or a NonlinearAgent, got str"):
         MultiAgentSystem([agent, "x"], horizon=3)
     with pytest.raises(MasilcError, match="noise: expected a NoiseModel"):
         MultiAgentSystem([agent], horizon=3, noise=0.1)
