@@ -144,7 +144,7 @@ def test_noise_free_growth_is_held_at_or_below_the_initial_error(uav):
     assert hist.metadata["stop_reason"] == "completed"
 
 
-def test_a_plant_that_answers_the_wrong_way_is_stopped_with_a_reason(ex1, ex1_plant):
+def test_a_plant_that_answers_the_wrong_way_is_stopped_or_identified_again(ex1, ex1_plant):
     """After identification the plant's response to input changes flips sign: every step makes things worse."""
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
     base = ex1_plant.run_trials(np.full((1, 4, ex1.N), ex1.u0))[0]
@@ -155,15 +155,25 @@ def test_a_plant_that_answers_the_wrong_way_is_stopped_with_a_reason(ex1, ex1_pl
 
     plain = run(TrialPlant(respond, 4, ex1.N), problem, iterations=40, analysis=False, supervision=False)
     assert plain.error_max[-1].max() > 1e3 * plain.error_max[0].max()
+    # without re-identification: line search, escalations, then a stop with the reason
     plant = TrialPlant(respond, 4, ex1.N)
-    hist = run(plant, problem, iterations=200, analysis=False)
+    hist = run(plant, problem, iterations=200, analysis=False, supervision={"actions": ["halve", "conservative", "stop"]})
     meta = hist.metadata
     assert meta["stop_reason"] == "supervision" and hist.iterations < 60
     assert "exhausted" in meta["stop_detail"]
     sup = meta["supervision"]
-    assert sup["best_iteration"] == 0 and any(d["action"] == "escalate" for d in sup["decisions"])
+    assert np.array_equal(hist.inputs[sup["best_iteration"]], hist.inputs[0])   # u0 (or u0 measured again)
+    assert any(d["action"] == "escalate" for d in sup["decisions"])
+    assert any(d["action"] == "remeasured" for d in sup["decisions"])
     m = measure(ex1.P, ex1.reference, hist.outputs)
     assert m.max() <= Supervision().stop_ratio * m[0]
+    assert len(plant.sent) == hist.identification_trials + hist.learning_trials
+    # with it (the default): the model identified again around the best input describes the flipped plant
+    plant = TrialPlant(respond, 4, ex1.N)
+    hist = run(plant, problem, iterations=200, analysis=False)
+    sup = hist.metadata["supervision"]
+    assert sup["reidentifications"] >= 1 and sup["reidentification_trials"] == sup["reidentifications"] * (ex1.N + 1)
+    assert hist.error_max[-1].max() < 1e-3 * hist.error_max[0].max()
     assert len(plant.sent) == hist.identification_trials + hist.learning_trials
 
 
@@ -232,8 +242,8 @@ def test_resume_mid_supervision_gives_the_same_decisions_and_numbers(tmp_path, e
 # ------------------------------------------------------------------ drift
 
 def test_drift_refinement_with_forgetting_and_supervision_keep_the_error_down(ex1):
-    """The agents' input gain drifts by 1 % per trial (y = y_free + (1 + 0.01 i)(y(u) − y_free), 2.5 × after 150
-    trials; faster than real drift, to keep the test short): the identified model goes stale."""
+    """The agents' input gain drifts by 1 % per 10 trials (y = y_free + (1 + 0.001 i)(y(u) − y_free)): RLS
+    refinement with forgetting alone runs away once its model lags; supervised, it stays near its floor."""
     from masilc.laws.adaptive import AdaptiveLaw
     from masilc.laws.base import make_law
     from conftest import ex1_reference
@@ -244,17 +254,16 @@ def test_drift_refinement_with_forgetting_and_supervision_keep_the_error_down(ex
     free = sim.run_trials(np.zeros((1, 4, N)))[0]
 
     def plant():
-        return TrialPlant(lambda i, u: free + (1.0 + 0.01 * i) * (sim.run_trials(u[None])[0] - free), 4, N)
+        return TrialPlant(lambda i, u: free + (1.0 + 0.001 * i) * (sim.run_trials(u[None])[0] - free), 4, N)
 
-    stale = run(plant(), problem, iterations=K, analysis=False, supervision=False)
-    e = stale.error_max.max(axis=1)
-    assert e.max() > 1e6 * e[0]        # the paper's law on the stale model runs away
     law = AdaptiveLaw(base=make_law("paper"), refine="rls", forgetting=0.9)
+    alone = run(plant(), problem, law=law, iterations=K, analysis=False, supervision=False)
+    e = alone.error_max.max(axis=1)
+    assert e.max() > 10 * e[0]
     p = plant()
     hist = run(p, problem, law=law, iterations=K, analysis=False)
-    e = hist.error_max.max(axis=1)
-    rise = Supervision().rise
-    assert e.max() <= (1 + rise) * e[0] * (1 + 1e-9) and e[-1] < 0.1 * e[0]
+    e = hist.error_max.max(axis=1)     # the plant has no noise: measured = true
+    assert e.max() <= (1 + Supervision().rise) * e[0] and e[-1] < 0.05 * e[0]
     assert hist.metadata["stop_reason"] == "completed"
     assert len(p.sent) == hist.identification_trials + hist.learning_trials
 
@@ -324,3 +333,62 @@ def test_run_report_lists_the_decisions(tmp_path, ex1, ex1_plant):
     text = hist.metadata["supervision"]["decisions"][0]["text"]
     page = write_run_report(hist, tmp_path / "report.html", name="fault").read_text()
     assert "step halved to 0.5" in text and text.replace("'", "&#x27;") in page
+
+
+# ------------------------------------------------------------------ the nonlinear example (robot arms)
+
+def test_robot_arms_equal_a_per_step_loop():
+    """The batched arms against a plain loop over arms and samples (semi-implicit Euler, module doc)."""
+    from masilc.beyond_nonlinear import RobotArms
+
+    arms = RobotArms(12, dt=0.05)
+    U = np.random.default_rng(1).normal(size=(2, 4, 12))
+    Y = arms.run_trials(U)
+    for b in range(2):
+        for j in range(4):
+            th = w = 0.0
+            for t in range(12):
+                tau = U[b, j, t] - arms.b[j] * w - arms.c[j] * math.tanh(w / 0.05) - arms.mgl[j] * math.sin(th)
+                w += 0.05 * tau / arms.J[j]
+                th += 0.05 * w
+                assert Y[b, j, t] == pytest.approx(th, rel=1e-12, abs=1e-15)
+    with pytest.raises(MasilcError, match="non-finite"):
+        arms.run_trials(np.full((1, 4, 12), np.nan))
+
+
+def test_supervision_holds_the_nonlinear_arms_where_the_unwatched_law_runs_away():
+    from masilc.beyond_nonlinear import RobotArms, arms_problem
+
+    N, K = 30, 25
+    problem = arms_problem(N)
+    plain = run(RobotArms(N), problem, iterations=K, analysis=False, supervision=False)
+    watched = run(RobotArms(N), problem, iterations=K, analysis=False)
+    e_plain, e = plain.true_error_max.max(axis=1), watched.true_error_max.max(axis=1)
+    assert e_plain.max() > 1e3 * e_plain[0]
+    assert np.all(np.isfinite(watched.inputs)) and e.min() < e[0]
+    m = measure(problem.topology.P, problem.reference, watched.true_outputs)
+    kept = np.minimum.accumulate(m)
+    assert m.max() <= Supervision().stop_ratio * m[0] and kept[-1] < m[0]
+
+
+def test_reidentification_around_the_best_input_is_a_newton_step_on_the_arms():
+    """Norm-optimal ILC on the arms: its model (identified at u0 = 0) stops predicting; identified again
+    around the best input, the law goes on much further; every perturbation trial is a counted learning trial."""
+    from masilc.beyond_nonlinear import RobotArms, arms_problem
+    from masilc.laws.base import make_law
+
+    N, K = 20, 150
+    problem = arms_problem(N)
+    stale = run(RobotArms(N), problem, law=make_law("norm-optimal"), iterations=K, analysis=False,
+                supervision={"actions": ["halve", "conservative", "stop"]})
+    arms = RobotArms(N)
+    sent = []
+    plant = TrialPlant(lambda i, u: sent.append(1) or arms.run_trials(u[None])[0], 4, N)
+    hist = run(plant, problem, law=make_law("norm-optimal"), iterations=K, analysis=False)
+    sup = hist.metadata["supervision"]
+    assert sup["reidentifications"] >= 1 and sup["reidentification_trials"] == sup["reidentifications"] * (N + 1)
+    assert any("identified around" in d["text"] for d in sup["decisions"])
+    e_stale, e = stale.true_error_max.max(axis=1), hist.error_max.max(axis=1)   # the arms have no noise
+    assert stale.metadata["supervision"]["reidentifications"] == 0
+    assert e.min() < 0.5 * e_stale.min()
+    assert len(sent) == hist.identification_trials + hist.learning_trials == (N + 1) + K

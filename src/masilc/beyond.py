@@ -5,9 +5,12 @@ method exactly as the faithful reproduction does (N-step identification
 with the scenario's δ and Q, law eq. 3.14/4.16) beside ``auto`` (method
 ``auto`` identification, law ``auto``, online refinement as auto decides)
 and the other laws masilc ships, all on the same plant and noise seed,
-every plant trial counted.  Example 3 runs with ``input_limit = 20`` (so
-that the identification's u0 + δ = 10.03 fits).  The faithful results
-above it are untouched.
+every plant trial counted; the paper's rows run unwatched, as printed,
+the others with masilc's supervision (:mod:`masilc.running.supervision`).
+Example 3 runs with ``input_limit = 20`` (so that the identification's
+u0 + δ = 10.03 fits).  Then a nonlinear example, four robot arms
+(:mod:`masilc.beyond_nonlinear`): the paper's method, ``auto`` unwatched
+and ``auto`` supervised.  The faithful results above it are untouched.
 """
 
 from __future__ import annotations
@@ -84,4 +87,7 @@ def beyond_the_paper(scenarios: dict, out_dir, *, progress=None) -> tuple[list[s
         lines += ["##" + table[0]] + table[1:-2]
         lines += [f"Figure: `beyond_{name}/comparison.png`.", ""]
         figures.append(f"beyond_{name}/comparison.png")
-    return lines, numbers, figures
+    from masilc.beyond_nonlinear import nonlinear_example   # here: the arms' module is only needed at this point
+
+    arm_lines, numbers["robot_arms"], arm_figures = nonlinear_example(out, progress=progress)
+    return lines + arm_lines, numbers, figures + arm_figures

@@ -230,9 +230,6 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
     dict
         The content of ``comparison.json``.
     """
-    from masilc.plotting import draw, plain, plot_cost_curves
-    from masilc.results import write_json
-
     K = scenario.iterations if iterations is None else int(iterations)
     seed = scenario.seed if seed is None else seed
     tol = tolerance if tolerance is not None else (scenario.tolerance if scenario.tolerance else 1e-3)
@@ -256,6 +253,16 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
     result = {"scenario": scenario.name, "title": title or f"Comparison of learning laws: {scenario.name}",
               "source": scenario.source, "seed": seed, "iterations": K,
               "tolerance": tol, "safeguards": scenario.safeguards.to_dict(), "laws": rows}
+    write_comparison(result, out)
+    return result
+
+
+def write_comparison(result: dict, out_dir) -> None:
+    """Write ``comparison.json``, ``comparison.md`` and ``comparison.png`` of a result shaped as :func:`compare`'s."""
+    from masilc.plotting import draw, plain, plot_cost_curves
+    from masilc.results import write_json
+
+    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
 
     def write_tables():
@@ -265,13 +272,12 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
 
     write_tables()   # the results first; the figure cannot cost them
     curves = {plain(r["law"]): (np.array(r["curve"]["trials"]), np.array(r["curve"]["true_error_max"]))
-              for r in rows if "curve" in r}
-    note = draw(plot_cost_curves, out / "comparison.png", curves, tolerance=tol,
-                title=f"{plain(scenario.name)}: true max|e| against plant trials (identification included)")
+              for r in result["laws"] if "curve" in r}
+    note = draw(plot_cost_curves, out / "comparison.png", curves, tolerance=result["tolerance"],
+                title=f"{plain(result['scenario'])}: true max|e| against plant trials (identification included)")
     if note is not None:
         result["figure_notes"] = [note]
         write_tables()
-    return result
 
 
 def _fmt(x) -> str:

@@ -60,7 +60,8 @@ _NONLINEAR = {"x", "dx", "y", "dt", "substeps", "params"}
 _NOISE = {"kind", "std", "bound", "seed"}
 _SAFETY = {"input_limit", "error_limit"}
 _SUPERVISION = {"enabled", "rise", "floor", "miss", "false_alarm", "max_halvings", "actions", "stop_ratio",
-                "conservative_gain", "max_escalations", "precheck"}
+                "conservative_gain", "max_escalations", "max_reidentifications",
+                "precheck"}
 #: Largest scenario file read (a reference of 100,000 values takes about 2 MiB).
 MAX_SCENARIO_BYTES = 16 * 2**20
 
@@ -396,9 +397,9 @@ def _supervision(f: _Fields, value) -> Supervision:
     for key in ("rise", "floor", "miss", "false_alarm", "stop_ratio", "conservative_gain"):
         if key in table:
             table[key] = f.number(table[key], f"supervision.{key}")
-    for key in ("max_halvings", "max_escalations"):
+    for key, most in (("max_halvings", 60), ("max_escalations", 60), ("max_reidentifications", 1000)):
         if key in table:
-            table[key] = f.integer(table[key], f"supervision.{key}", 0, 60)
+            table[key] = f.integer(table[key], f"supervision.{key}", 0, most)
     if "actions" in table:
         actions = table["actions"]
         if not isinstance(actions, list) or not all(isinstance(a, str) for a in actions):

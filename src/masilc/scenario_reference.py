@@ -121,15 +121,18 @@ FIELDS: dict[str, tuple] = {
                                              "differs from G_j du_j by more than miss x its size (beyond the noise)."),
     "supervision.false_alarm": ("number in (0, 0.5)", "0.001", "Probability that noise alone crosses a band."),
     "supervision.max_halvings": ("integer 0..60", "5", "Step halvings in a row (line search) before the next action."),
-    "supervision.actions": ('list of "halve", "conservative", "stop"', '["halve", "conservative", "stop"]',
-                            "What to do, in order, when a step fails: halve it from the best input, hand over to "
-                            "gradient ILC at a smaller gain, stop."),
+    "supervision.actions": ('list of "halve", "reidentify", "conservative", "stop"',
+                            '["halve", "reidentify", "conservative", "stop"]',
+                            "What to do, in order, when a step fails: halve it from the best input; when the model "
+                            "stopped predicting, identify again around the best input (the run's design); hand "
+                            "over to gradient ILC at a smaller gain; stop."),
     "supervision.stop_ratio": ("number > 1", "10",
                                "Stop when max|xi| passes stop_ratio x the initial one (plus the noise band) "
                                "and the line search is exhausted."),
     "supervision.conservative_gain": ("number in (0, 1)", "0.5",
                                       "Gain of the conservative law, and its factor per further escalation."),
     "supervision.max_escalations": ("integer 0..60", "3", "Conservative hand-overs at most, each at a smaller gain."),
+    "supervision.max_reidentifications": ("integer 0..1000", "3", "Local re-identifications at most."),
     "supervision.precheck": ("boolean", "true", "With an identified G_j, halve a step before it is sent while the "
                                                 "model predicts it worse than the best trial."),
     # [law]

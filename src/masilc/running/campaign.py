@@ -419,7 +419,7 @@ class Campaign:
         self._state = self.law.init(self.problem, self.identification, safeguards=self.guard)
         if self.supervision.enabled:
             self._supervisor = Supervisor(self.supervision, self.problem, self.identification, self.law, self._state,
-                                          self.guard)
+                                          self.guard, design=self._design, iterations=self.iterations)
         lifted = getattr(self.identification, "lifted", None)
         operator = None   # built only for the analysis: it may be an (M, N, N) copy of the law's K_j
         if self.analysis_enabled and lifted is not None and hasattr(self.law, "analysis_operator"):

@@ -43,7 +43,21 @@ Decisions, in the order of ``actions`` (:class:`Supervision`):
     most ``max_halvings`` times in a row; a missed prediction on a trial
     that is not worse keeps the trial but halves the step for the next
     ones (a trust region); a trial that is not worse and was predicted
-    doubles the step back, up to the law's own.
+    doubles the step back, up to the law's own.  When the halvings are used
+    up, the best input is first sent once more: a plant that drifted, or a
+    best trial that was lucky noise, makes the old best a stale yardstick;
+    if the new measurement is worse beyond the band, it becomes the best and
+    the line search starts again from it.
+``"reidentify"``
+    when the line search is exhausted and the model's predictions missed
+    since the last progress, or after :data:`MISSES_TO_REIDENTIFY` missed
+    predictions in a row (the model stopped describing the plant, e.g. a
+    nonlinear one away from where it was identified), when the trials left
+    are at least twice what the design costs: the run's own
+    identification design is run again around the best input (its trials
+    are learning trials of the run, marked in the decisions), and the law
+    is rebuilt on the new model with the best input as its base: a
+    Newton-type ILC for nonlinear plants.  At most ``max_reidentifications``.
 ``"conservative"``
     when the line search is exhausted: from the best input, a more
     conservative law takes over: gradient ILC (:class:`~masilc.laws.optimal.GradientLaw`)
@@ -106,12 +120,16 @@ from masilc._batched import matvec
 from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.laws.base import make_law
+from masilc.running.problem import ILCProblem
 
 __all__ = ["Supervision", "Supervisor", "Decision", "ACTIONS", "agent_error", "agent_miss", "error_band",
            "prediction_band", "noise_std_of", "summary_text", "decision_lines"]
 
+#: Missed predictions in a row (on kept trials) after which the model is identified again.
+MISSES_TO_REIDENTIFY = 3
+
 #: What the supervisor may do when a step fails, in a user-chosen order.
-ACTIONS = ("halve", "conservative", "stop")
+ACTIONS = ("halve", "reidentify", "conservative", "stop")
 
 
 @dataclass(frozen=True)
@@ -142,6 +160,8 @@ class Supervision:
         In (0, 1): the gain of the conservative law, and its factor per escalation.
     max_escalations : int
         >= 0: conservative hand-overs at most (each at a smaller gain).
+    max_reidentifications : int
+        >= 0: local re-identifications at most.
     precheck : bool
         With an identified Ĝ: halve a step before it is sent while the model
         predicts it worse than the best trial (no trial spent).
@@ -160,10 +180,11 @@ class Supervision:
     miss: float = 0.5
     false_alarm: float = 1e-3
     max_halvings: int = 5
-    actions: tuple = ("halve", "conservative", "stop")
+    actions: tuple = ("halve", "reidentify", "conservative", "stop")
     stop_ratio: float = 10.0
     conservative_gain: float = 0.5
     max_escalations: int = 3
+    max_reidentifications: int = 3
     precheck: bool = True
 
     def __post_init__(self):
@@ -193,6 +214,8 @@ class Supervision:
         object.__setattr__(self, "actions", tuple(actions))
         object.__setattr__(self, "max_escalations", positive_int(self.max_escalations, "supervision max_escalations",
                                                                  minimum=0, maximum=60))
+        object.__setattr__(self, "max_reidentifications", positive_int(
+            self.max_reidentifications, "supervision max_reidentifications", minimum=0, maximum=1000))
         ratio = finite_real(self.stop_ratio, "supervision stop_ratio", positive=True)
         if not ratio > 1:
             raise MasilcError(f"supervision stop_ratio: must be > 1, got {ratio:g}")
@@ -211,6 +234,7 @@ class Supervision:
         return {"enabled": self.enabled, "rise": self.rise, "floor": self.floor, "miss": self.miss, "false_alarm": self.false_alarm,
                 "max_halvings": self.max_halvings, "actions": list(self.actions), "stop_ratio": self.stop_ratio,
                 "conservative_gain": self.conservative_gain, "max_escalations": self.max_escalations,
+                "max_reidentifications": self.max_reidentifications,
                 "precheck": self.precheck}
 
     @classmethod
@@ -371,6 +395,12 @@ class Supervisor:
     state : object
         Its state from ``law.init``.
     safeguards : Safeguards
+    design : object, optional
+        The run's identification design (:mod:`masilc.identification.design`),
+        run again around the best input by the ``"reidentify"`` action.
+    iterations : int, optional
+        K, the run's learning trials: a re-identification is run only when it
+        leaves at least as many learning trials as it costs.
 
     Attributes
     ----------
@@ -381,7 +411,8 @@ class Supervisor:
         β, the noise band of the shared measure m_k.
     """
 
-    def __init__(self, settings: Supervision, problem, identification, law, state, safeguards):
+    def __init__(self, settings: Supervision, problem, identification, law, state, safeguards, design=None,
+                 iterations: int | None = None):
         self.settings = settings
         self.problem = problem
         self.identification = identification
@@ -405,6 +436,16 @@ class Supervisor:
         self._base_label = f"law {getattr(law, 'name', type(law).__name__)!r}"
         self.active = _Law(law, state, 1.0, self._base_label)
         self.user_state = state              # the user's law's latest state (what Campaign.law_state shows)
+        self._design = design
+        self._iterations = iterations
+        self._session = None                 # a local re-identification in progress
+        self._session_start = 0
+        self.reidentified = 0                # local re-identifications completed
+        self.reidentification_trials = 0
+        self._remeasuring = False            # the next trial is the best input again
+        self._best_fresh = False             # the best input was measured again since the last progress
+        self._missed_since_progress = False
+        self._misses_in_row = 0
 
     # -- the model's prediction ---------------------------------------------
     def _model_at(self, point: "_Point"):
@@ -440,6 +481,10 @@ class Supervisor:
         if self.best is None:    # the first learning trial (u0)
             self.initial = point.measure
             return self._step_from(point, kept=True)
+        if self._session is not None:   # a perturbation trial of the local re-identification
+            return self._reidentifying(point)
+        if self._remeasuring:           # the best input sent again
+            return self._remeasured(point)
         return self.decide(point, *self._prediction(point))
 
     def decide(self, point: "_Point", predicted, miss):
@@ -464,14 +509,25 @@ class Supervisor:
         if m <= best.measure:   # progress: the line search and the escalation start afresh
             self.halvings = 0
             self._action = 0
+            self._missed_since_progress = False
+            self._best_fresh = False
         if missed:
+            self._missed_since_progress = True
             self.missed += 1
+            self._misses_in_row += 1
+            before = self.scale
             if "halve" in s.actions:
                 self.scale = max(self.scale / 2.0, 2.0 ** -s.max_halvings)
-            self._note(k, "miss", m, predicted, miss,
-                       f"k = {k}: max|ξ| {m:.3g} against {predicted:.3g} predicted (miss {miss:.3g} > {s.miss:g}); "
-                       f"trial kept, step scale {self.scale:.3g}")
+            what = f"k = {k}: max|ξ| {m:.3g} against {predicted:.3g} predicted (miss {miss:.3g} > {s.miss:g})"
+            if (self._misses_in_row >= MISSES_TO_REIDENTIFY and "reidentify" in s.actions
+                    and self._can_reidentify(k)):
+                self._step_from(point, kept=True, precheck=False)   # the trial is kept: it may be the best
+                return self._start_reidentification(k, m, what + f", {self._misses_in_row} in a row; trial kept",
+                                                    predicted, miss)
+            if self.scale != before or self._misses_in_row == 1:
+                self._note(k, "miss", m, predicted, miss, f"{what}; trial kept, step scale {self.scale:.3g}")
         else:
+            self._misses_in_row = 0
             self.scale = min(1.0, 2.0 * self.scale)
         return self._step_from(point, kept=True)
 
@@ -479,6 +535,8 @@ class Supervisor:
         """A failed step (a worse trial, or one the model predicts worse): the next action, from the best point."""
         s = self.settings
         action_name = "reject" if sent else "predicted"
+        if miss is not None and miss > s.miss:
+            self._missed_since_progress = True
         while self._action < len(s.actions):
             action = s.actions[self._action]
             if action == "halve" and self.halvings < s.max_halvings:
@@ -487,6 +545,15 @@ class Supervisor:
                 self._note(k, action_name, measured, predicted, miss,
                            f"{what}; back to k = {self.best.k}'s input, step halved to {self.scale:.3g}")
                 return self._step_from(self.best, kept=False)
+            if action == "halve" and sent and not self._best_fresh:
+                # before anything costlier: is the best trial still what it was (drift, or a lucky noisy trial)?
+                self._remeasuring = True
+                self._note(k, "remeasure", measured, predicted, miss,
+                           f"{what}; line search exhausted: k = {self.best.k}'s input sent again, to measure it anew")
+                return self.best.u.copy(), None
+            if action == "reidentify" and self._can_reidentify(k):
+                self._action += 1
+                return self._start_reidentification(k, measured, what, predicted, miss)
             if action == "conservative" and self.active.escalations < s.max_escalations:
                 recompute = self._escalate()
                 self.halvings = 0
@@ -505,6 +572,74 @@ class Supervisor:
         self._note(k, action_name, measured, predicted, miss,
                    f"{what}; back to k = {self.best.k}'s input at step {self.scale:.3g}")
         return self._step_from(self.best, kept=False, precheck=False)
+
+    def _remeasured(self, point: "_Point"):
+        """The best input measured again: that trial is the new best, and the search starts afresh if it aged."""
+        s = self.settings
+        self._remeasuring = False
+        self._best_fresh = True
+        old = self.best
+        aged = point.measure > (1.0 + s.rise) * old.measure + 2 * self.band + s.floor * self.initial
+        self.best = point
+        if aged:   # the plant moved (or the old measurement was lucky): the rejections judged against a stale best
+            self.halvings, self._action, self.scale = 0, 0, 1.0
+            self._best_fresh = False
+        self._note(point.k, "remeasured", point.measure, None, None,
+                   f"k = {point.k}: k = {old.k}'s input measured again: max|ξ| {point.measure:.3g} (was {old.measure:.3g})"
+                   + ("; it aged: the line search starts again from here" if aged else "; confirmed"))
+        return self._step_from(point, kept=True)
+
+    # -- local re-identification ------------------------------------------
+    def _can_reidentify(self, k: int) -> bool:
+        design = self._design
+        if (design is None or getattr(design, "method", "none") == "none" or not self._missed_since_progress
+                or self.reidentified >= self.settings.max_reidentifications):
+            return False
+        if self._iterations is not None and 2 * design.n_trials(self.problem.horizon) > self._iterations - k:
+            return False   # it would leave fewer learning trials than it costs
+        return self.guard.input_violation(self._new_session().envelope()) is None
+
+    def _new_session(self):
+        if getattr(self._design, "method", None) == "n-step":
+            return self._design.session(self.best.u, lifted="full")
+        return self._design.session(self.best.u)
+
+    def _start_reidentification(self, k, measured, what, predicted, miss):
+        """Run the design again around the best input; its trials come one by one."""
+        self._session = self._new_session()
+        self._session_start = k + 1
+        n = self._design.n_trials(self.problem.horizon)
+        self._note(k, "reidentify", measured, predicted, miss,
+                   f"{what}; the model stopped predicting: identification ({self._design.method}, up to {n} trials) "
+                   f"around k = {self.best.k}'s input, from k = {k + 1}")
+        return self._session.pending()[0].copy(), None
+
+    def _reidentifying(self, point: "_Point"):
+        """Record one perturbation trial; at the end rebuild the law on the new model around the best input."""
+        self.reidentification_trials += 1
+        self._session.record(point.y[None])
+        if not self._session.done:
+            return self._session.pending()[0].copy(), None
+        session, self._session = self._session, None
+        first = self._session_start
+        try:
+            model = session.result()
+            problem = ILCProblem(self.problem.reference, self.problem.topology, self.best.u)
+            state = self.law.init(problem, model, safeguards=self.guard)
+        except MasilcError as exc:
+            what = f"k = {first}..{point.k}: the identification around k = {self.best.k}'s input failed ({exc})"
+            self._missed_since_progress = False       # next time, not again
+            return self._fail(point.k, point.measure, what, None, None)
+        self.reidentified += 1
+        self.identification = model
+        self.active = _Law(self.law, state, 1.0, self._base_label + f" on the model identified at k = {first}")
+        self.halvings, self.scale = 0, 1.0
+        self._missed_since_progress = False
+        self._misses_in_row = 0
+        self._note(point.k, "reidentified", point.measure, None, None,
+                   f"k = {first}..{point.k}: identified around k = {self.best.k}'s input "
+                   f"({point.k - first + 1} trials); the law steps from there on the new model")
+        return self._step_from(self.best, kept=False, recompute=True)
 
     def _escalate(self) -> bool:
         """Hand over to a more conservative law; True when its step from the best point must be computed."""
@@ -618,6 +753,7 @@ class Supervisor:
                 "best_iteration": None if self.best is None else self.best.k,
                 "best_error": None if self.best is None else self.best.measure,
                 "law_now": None if self.active is None else self.active.label,
+                "reidentifications": self.reidentified, "reidentification_trials": self.reidentification_trials,
                 "decisions": [d.to_dict() for d in self.decisions]}
 
 
