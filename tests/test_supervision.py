@@ -214,22 +214,33 @@ def test_an_input_beyond_the_limit_is_never_sent(uav):
 
 # ------------------------------------------------------------------ checkpoint / resume
 
-def test_resume_mid_supervision_gives_the_same_decisions_and_numbers(tmp_path, ex1, ex1_plant):
+@pytest.mark.parametrize("case", ["faults", "flipped"])
+def test_resume_mid_supervision_gives_the_same_decisions_and_numbers(tmp_path, ex1, ex1_plant, case):
+    """Cut mid-line-search (three faulty trials) or mid-re-identification (a plant that flips after identification)."""
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
+    base = ex1_plant.run_trials(np.full((1, 4, ex1.N), ex1.u0))[0]
     faults = {ex1.N + 3, ex1.N + 4, ex1.N + 9}     # learning trials k = 3, 4 and 9
 
     def respond(i, u):
         y = ex1_plant.run_trials(u[None])[0]
+        if case == "flipped":
+            return y if i <= ex1.N else 2 * base - y
         return 3.0 * y if i in faults else y
 
     def drive(camp, until=None):
         while not camp.done and (until is None or camp.trials < until):
             camp.record(respond(camp.trials, camp.next_input()))
 
-    whole = Campaign(problem, iterations=14, checkpoint=tmp_path / "a")
+    K = 14 if case == "faults" else 200   # re-identification needs twice its N + 1 trials left
+    whole = Campaign(problem, iterations=K, checkpoint=tmp_path / "a")
     drive(whole)
-    part = Campaign(problem, iterations=14, checkpoint=tmp_path / "b")
-    drive(part, until=ex1.N + 1 + 5)          # stop between the two halvings and the later fault
+    started = [d["k"] for d in whole.history().metadata["supervision"]["decisions"] if d["action"] == "reidentify"]
+    assert (case == "flipped") == bool(started)
+    cut = ex1.N + 1 + (5 if case == "faults" else started[0] + 10)
+    part = Campaign(problem, iterations=K, checkpoint=tmp_path / "b")
+    drive(part, until=cut)
+    if case == "flipped":
+        assert part._supervisor._session is not None       # cut in the middle of the re-identification
     part.close()
     resumed = Campaign.resume(tmp_path / "b")
     drive(resumed)
