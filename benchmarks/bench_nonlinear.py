@@ -25,6 +25,7 @@ time at the same sizes.  The machine is shared: the load average is
 printed at the start and the end.
 
 Run:  .venv/bin/python benchmarks/bench_nonlinear.py [--agents 1000] [--horizon 200] [--trials 1] [--repeat 7]
+      [--threads 1]
 """
 
 from __future__ import annotations
@@ -58,10 +59,14 @@ def main() -> int:
     ap.add_argument("--horizon", type=int, default=200)
     ap.add_argument("--trials", type=int, default=1, help="trials per call (B)")
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="threads of the compiled kernels (default: numba's; 1 is steadier on a busy machine)")
     args = ap.parse_args()
+    if args.threads is not None:
+        _kernel.set_threads(args.threads)
     M, N, B = args.agents, args.horizon, args.trials
     print(f"load average at start: {os.getloadavg()}")
-    print(f"M = {M}, N = {N}, B = {B}, numba: {_kernel.available()}")
+    print(f"M = {M}, N = {N}, B = {B}, numba: {_kernel.available()}, kernel threads: {args.threads or 'default'}")
     rng = np.random.default_rng(0)
     u = rng.normal(size=(B, M, N))
     ks = 84.0 + 10.0 * rng.random(M)
@@ -102,7 +107,8 @@ def main() -> int:
         if backend == "numba":
             t0 = time.perf_counter()
             plant.run_trials(u)
-            print(f"formula kernel: first call (compilation) {time.perf_counter() - t0:.2f} s")
+            print(f"formula kernel: first call (compilation, or loading numba's on-disk cache) "
+                  f"{time.perf_counter() - t0:.2f} s")
         rows.append((f"formulas (saturating), {backend}", timed(lambda: plant.run_trials(u), args.repeat)))
     if _kernel.available():
         plant = MultiAgentSystem(bilinear, N, backend="numba")

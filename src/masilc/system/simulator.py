@@ -266,8 +266,10 @@ class MultiAgentSystem:
         noise = self.noise.params()
         figures = ", ".join(f"{k} {v:g}" for k, v in noise.items() if k != "kind" and isinstance(v, float))
         noise_text = noise["kind"] + (f" ({figures})" if figures else "")
+        nonlinear = sum(isinstance(a, NonlinearAgent) for a in self._agents)
+        kinds = f", {nonlinear} nonlinear" if nonlinear else ""
         return (f"<MultiAgentSystem: M = {self.n_agents} agents (state size{'s' if len(sizes) > 1 else ''} "
-                f"{states}), N = {self._n}, noise {noise_text}, backend {self.backend}>")
+                f"{states}{kinds}), N = {self._n}, noise {noise_text}, backend {self.backend}>")
 
     @property
     def backend(self) -> str:
