@@ -368,19 +368,18 @@ def test_relative_degree_two_scenario_exits_2(tmp_path, capsys):
     assert "IOCP" in err or "Assumption 2" in err, err
 
 
-def test_shipped_saturating_example_reaches_the_tolerance_in_the_trials_measured_in_issue_15(tmp_path):
+def test_shipped_saturating_example_reaches_the_tolerance_in_the_trials_measured_in_issue_15():
     """Issue 15 measured the paper's law on Example 1's agents with the actuator 2*tanh(u/2): 1e-3 in 177
-    trials in all (81 identification + 96 learning); the shipped scenario is that plant (run unwatched, as
-    the paper's method is printed)."""
-    from masilc.scenario import builtin_scenario_path
+    trials in all (81 identification + 96 learning); the shipped scenario is that plant, run here by the
+    paper's method as printed (no supervision, no safeguard)."""
+    from masilc.experiment import paper_experiment
+    from masilc.scenario import builtin_scenario_path, load_scenario
 
-    out = tmp_path / "sat"
-    text = builtin_scenario_path("example1_saturating").read_text() + "\n[supervision]\nenabled = false\n"
-    assert main(["run", _write(tmp_path, text), "--out", str(out)]) == 0
-    import json
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["identification_trials"] + summary["learning_trials"] == 177
-    assert max(summary["final_error_max"]) <= 1e-3
+    sc = load_scenario(builtin_scenario_path("example1_saturating"))
+    h = paper_experiment(sc).run(analysis=False)
+    assert h.identification.trials + h.learning_trials == 177
+    assert h.error_max[-1].max() <= 1e-3 < h.error_max[-2].max()
+    assert h.true_error_max[-1].max() <= 1e-3
 
 
 # ---------------------------------------------------------------- the rest of masilc, unchanged
@@ -445,3 +444,61 @@ def test_compare_and_a_sweep_point_run_nonlinear_agents(tmp_path, capsys):
     assert row["status"] == "ok", row["error"]
     assert row["iocp_max_abs_error"] is None                 # no true IOCPs to compare with
     assert row["identification_trials"] == 21
+
+
+HOSTILE = [
+    ("9**9**9**9**9", "not finite"),                       # a power tower: float powers, refused at once
+    ("x1" + "*x1" * 40, None),                             # long, 40 levels deep: legal, runs
+    ("-(" * 60 + "x1" + ")" * 60, "nested too deeply"),
+    ("x1 + " + "1" * 1200, "too long"),
+    ("().__class__.__bases__[0]", "subscripting is not allowed"),
+    ("x1.real", "attribute access is not allowed"),
+    ("__import__('os').system('touch pwned')", "attribute access is not allowed"),
+    ("open('/etc/passwd')", "function 'open' is not allowed"),
+    ("lambda: x1", "a lambda is not allowed"),
+    ("u if x1 else 0", "a conditional expression is not allowed"),
+    ("__builtins__", "name '__builtins__' is not allowed"),
+    ("np", "name 'np' is not allowed"),
+    ("_f_sin(x1)", "function '_f_sin' is not allowed"),
+    ("v_x1", "name 'v_x1' is not allowed"),
+    ("x1; x2", "syntax error"),
+    ("x1 # comment", None),
+    ("'x1'", "str literal"),
+]
+
+
+@pytest.mark.parametrize("formula, match", HOSTILE)
+def test_hostile_formulas_in_a_nonlinear_table(tmp_path, capsys, monkeypatch, formula, match):
+    import re
+    import time
+
+    monkeypatch.chdir(tmp_path)
+    assert '"' not in formula and "\\" not in formula
+    text = SCENARIO.replace('"0.9*x1 + 0.1*x2"', '"' + formula + '"', 1)
+    path = _write(tmp_path, text)
+    t0 = time.perf_counter()
+    rc = main(["check", path])
+    assert time.perf_counter() - t0 < 5.0
+    err = capsys.readouterr().err.strip()
+    assert not (tmp_path / "pwned").exists()
+    if match is None:
+        assert rc == 0, err
+        return
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert re.search(re.escape(match), err), err
+
+
+@pytest.mark.parametrize("params, match", [
+    ("{ _secret = 1.0 }", "underscore"),
+    ("{ lambda = 1.0 }", "expected an identifier"),
+    ("{ x1 = 1.0 }", "reserved"),
+    ("{ sin = 1.0 }", "reserved"),
+    ("{ k = 1e400 }", "params.k"),
+    ("{ k = true }", "params.k"),
+])
+def test_bad_parameter_names_and_values(tmp_path, capsys, params, match):
+    path = _write(tmp_path, SCENARIO.replace("{ k = 0.5 }", params))
+    assert main(["check", path]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and match in err, err

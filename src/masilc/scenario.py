@@ -534,8 +534,6 @@ def _nonlinear(f: _Fields, value, where: str, x0):
         rows = [rows]
     if not isinstance(rows, list) or not rows or not all(isinstance(r, str) for r in rows):
         raise f.error(f"{where}.{key}", f"expected a list of formula strings, one per state, got {_kind(rows)}")
-    if len(rows) > 1000:
-        raise f.error(f"{where}.{key}", f"{len(rows)} states, at most 1000")
     if "y" not in spec:
         raise f.error(f"{where}.y", "required key is missing (the output formula, e.g. y = \"x1\")")
     if not isinstance(spec["y"], str):

@@ -68,8 +68,10 @@ FIELDS: dict[str, tuple] = {
     "agents[].nonlinear": ("table", "—", "A nonlinear agent x(t+1) = f(t, x, u), y(t) = h(t, x) given by formulas in "
                                          "t, x1..xn, u, dt and the named params (the safe formula grammar), instead "
                                          "of A, b, c; see the nonlinear agents guide."),
-    "agents[].nonlinear.x": ("list of n formulas", "—", "x_i(t+1) for i = 1..n (discrete update). Give x or dx."),
-    "agents[].nonlinear.dx": ("list of n formulas", "—",
+    "agents[].nonlinear.x": ("list of n <= 100 formulas", "—",
+                             "x_i(t+1) for i = 1..n (discrete update). Give x or dx. At most 20,000 characters of "
+                             "formulas in all."),
+    "agents[].nonlinear.dx": ("list of n <= 100 formulas", "—",
                               "dx_i/dτ (continuous; τ in seconds, t = τ/dt in samples), integrated over each sample "
                               "with the input held by fixed-step RK4. Give x or dx."),
     "agents[].nonlinear.y": ("formula", REQUIRED, "The output y(t) = h(t, x) in t, x1..xn, dt, params (not u)."),
@@ -77,8 +79,8 @@ FIELDS: dict[str, tuple] = {
                               "Sample time in seconds; a variable of the formulas when given."),
     "agents[].nonlinear.substeps": ("integer 1..1000", "4", "RK4 steps per sample interval (dx only)."),
     "agents[].nonlinear.params": ("table of numbers", "none",
-                                  "Named parameters of the formulas (identifiers other than t, u, dt, x1, x2, ..., "
-                                  "pi, e and the function names); agents that differ only in them are simulated "
+                                  "Named parameters of the formulas (identifiers not starting with _, other than "
+                                  "t, u, dt, x1, x2, ..., pi, e and the function names); agents that differ only in them are simulated "
                                   "together."),
     # [noise]
     "noise.kind": ('"none" | "gaussian" | "uniform" | "truncated-gaussian"', '"none"', "Noise distribution."),

@@ -57,10 +57,14 @@ from masilc.formula import FUNCTIONS, Formula, FormulaError
 from masilc.system import _kernel
 from masilc.system.nonlinear import Dynamics, as_state, rk4_hold
 
-__all__ = ["FormulaDynamics", "COMPILED_MIN_WORK", "RESERVED", "cache_dir"]
+__all__ = ["FormulaDynamics", "COMPILED_MIN_WORK", "RESERVED", "MAX_STATES", "MAX_TEXT", "cache_dir"]
 
 #: Fewest agent-steps (B·m·N·substeps) of a call that runs the compiled kernel on ``backend="auto"``.
 COMPILED_MIN_WORK = 200_000
+#: Most states of an agent given by formulas, and most characters of its formulas in all (the
+#: generated source grows with both; a Runge-Kutta step writes each derivative four times).
+MAX_STATES = 100
+MAX_TEXT = 20_000
 #: Names a parameter may not take.
 RESERVED = ("t", "u", "dt", "pi", "e") + FUNCTIONS
 
@@ -169,10 +173,16 @@ class FormulaDynamics(Dynamics):
             raise MasilcError(f"nonlinear: {'dx' if self.continuous else 'x'}: expected one formula per state, "
                               "got none")
         self.n = n = len(rows)
+        if n > MAX_STATES:
+            raise MasilcError(f"nonlinear: {n} states, at most {MAX_STATES} for an agent given by formulas")
+        total = sum(len(r) for r in rows if isinstance(r, str)) + (len(y) if isinstance(y, str) else 0)
+        if total > MAX_TEXT:
+            raise MasilcError(f"nonlinear: the formulas have {total} characters in all, at most {MAX_TEXT}")
         names = tuple(param_names)
         for p in names:
-            if not isinstance(p, str) or not p.isidentifier() or keyword.iskeyword(p):
-                raise MasilcError(f"nonlinear: parameter name {p!r}: expected an identifier")
+            if not isinstance(p, str) or not p.isidentifier() or keyword.iskeyword(p) or p.startswith("_"):
+                raise MasilcError(f"nonlinear: parameter name {p!r}: expected an identifier that does not start "
+                                  "with an underscore")
             if p in RESERVED or (p.startswith("x") and p[1:].isdigit()):
                 raise MasilcError(f"nonlinear: parameter name {p!r} is reserved (t, u, dt, x1, x2, ..., pi, e and "
                                   "the function names)")
