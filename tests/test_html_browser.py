@@ -114,6 +114,10 @@ def test_reproduce_report_renders_in_chromium(browser, reproduced):
         assert row[0] == claim["claim"]
         assert row[2] == claim["measured"]
         assert row[3] == claim["verdict"]
+    page.set_viewport_size({"width": 390, "height": 844})     # a phone: nothing scrolls sideways
+    page.wait_for_timeout(500)
+    assert page.evaluate("document.documentElement.scrollWidth") <= 390
+    page.set_viewport_size({"width": 1200, "height": 900})
     shot = out / "report_screenshot.png"
     page.screenshot(path=str(shot), full_page=False)
     assert shot.read_bytes()[:4] == b"\x89PNG"
@@ -144,6 +148,9 @@ def test_run_report_slider_changes_iteration(browser, tmp_path):
     for j in range(4):     # the plotted values are the outputs of iteration 2 (float32 in the page)
         np.testing.assert_allclose(shown[1 + j][1], hist.outputs[2, j], rtol=1e-6)
     assert html.escape("example1") in page.content()
+    page.set_viewport_size({"width": 390, "height": 844})     # a phone: nothing scrolls sideways
+    page.wait_for_timeout(500)
+    assert page.evaluate("document.documentElement.scrollWidth") <= 390
     page.context.close()
 
 

@@ -255,7 +255,7 @@ def _html_available() -> bool:
 
     if html_available():
         return True
-    print("masilc: note: report.html not written: plotly is not installed (pip install 'masilc[html]')",
+    print("masilc: note: report.html not written: plotly and jinja2 are needed (pip install 'masilc[html]')",
           file=sys.stderr)
     return False
 
@@ -561,7 +561,7 @@ def _cmd_deploy(args) -> int:
     from masilc._io import ResultSet
     from masilc.deploy.launch import deploy
     from masilc.deploy.merge import deploy_facts, merge_history, read_agent
-    from masilc.report_html import write_run_report
+    from masilc.reports import write_run_report
     from masilc.results import write_run_outputs
 
     if args.restarts < 0:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import html
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
 __all__ = ["Part", "esc", "format_value", "heading", "paragraph", "table", "claims_table", "bullets",
@@ -45,7 +45,6 @@ class Part:
     anchor: str | None = None
     title: str = ""
     level: int = 0
-    meta: Mapping[str, Any] = field(default_factory=dict, compare=False)
 
 
 def esc(text: Any) -> str:

@@ -16,7 +16,7 @@ from typing import Any, Mapping, Sequence
 from masilc.reports.blocks import Part, bullets, format_value, heading, paragraph, table, verdict_box
 from masilc.reports.figures import TRIALS_LABEL, WORST_ERROR_LABEL, comparison_figure, curves_figure
 from masilc.reports.page import figure, write_page
-from masilc.reports.run_page import run_parts
+from masilc.reports.run_page import choice_reason, run_parts
 
 __all__ = ["COMPARE_COLUMNS", "compare_curves", "compare_verdict", "write_compare_report",
            "write_comparison_report"]
@@ -65,7 +65,7 @@ def compare_verdict(result: Mapping[str, Any]) -> Part:
                   (f"{best['law']}: max|e| at K, measured", best.get("error_max_final_measured")),
                   (f"{best['law']}: plant trials", f"{best.get('total_trials', 0):,} = "
                    f"{best.get('identification_trials', 0):,} identification + {best.get('learning_trials', 0):,} learning"),
-                  (f"{best['law']}: law chosen because", best.get("law_choice"))]
+                  (f"{best['law']}: law chosen because", choice_reason(best.get("law_choice")))]
     warns = [f"{r['law']} failed: {r['failed']}" for r in failed]
     warns += [str(n) for n in result.get("figure_notes") or []]     # PNG figures that could not be drawn
     warns += [f"{r['law']} stopped: {r.get('stop_reason')}" + (f" ({r['stop_detail']})" if r.get("stop_detail") else "")
@@ -124,8 +124,8 @@ def write_compare_report(path, result: Mapping[str, Any], *, plotlyjs: str = "in
     for r in result.get("laws", []):
         if r.get("identification_reason"):
             notes.append(f"{r['law']}, identification: {r['identification_reason']}")
-        if r.get("law_choice"):
-            notes.append(f"{r['law']}, law chosen because: {r['law_choice']}")
+        if choice_reason(r.get("law_choice")):
+            notes.append(f"{r['law']}, law chosen because: {choice_reason(r['law_choice'])}")
         if r.get("stop_detail"):
             notes.append(f"{r['law']}, stopped: {r['stop_detail']}")
     if notes:

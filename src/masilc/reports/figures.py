@@ -23,7 +23,7 @@ import numpy as np
 from masilc.errors import MasilcError
 
 __all__ = ["plot_text", "error_figure", "signal_figure", "outputs_figure", "analysis_figure",
-           "comparison_figure", "curves_figure", "bar_figure", "MAX_AGENT_TRACES", "MAX_OUTPUT_ITERATIONS",
+           "comparison_figure", "curves_figure", "MAX_AGENT_TRACES", "MAX_OUTPUT_ITERATIONS",
            "ERROR_LABEL", "WORST_ERROR_LABEL", "TRIALS_LABEL", "chosen_iterations", "sweep_layout", "PALETTE",
            "iocp_figure"]
 
@@ -335,22 +335,6 @@ def curves_figure(curves: Mapping[str, tuple[Any, Any]], *, title: str, x_title:
         fig.update_layout(yaxis2={"overlaying": "y", "range": [0, 1], "visible": False, "fixedrange": True})
     if log_x:
         fig.update_layout(xaxis={"type": "log", "exponentformat": "none"})
-    return fig
-
-
-def bar_figure(labels: Sequence[str], values: Sequence[float | None], *, title: str, x_title: str,
-               log: bool = True, notes: Sequence[str] | None = None):
-    """One horizontal bar per label (user text, escaped); a missing value is an empty bar with its note."""
-    go = _go()
-    vals = [np.nan if v is None else float(v) for v in values]
-    text = [plot_text(n) if n else "" for n in (notes or [""] * len(vals))]
-    fig = go.Figure(go.Bar(y=[plot_text(lb) for lb in labels], x=vals, orientation="h", text=text,
-                           textposition="auto", hovertemplate="%{x:.4g}<extra></extra>", marker_color=PALETTE[0]))
-    _layout(fig, title=title, x_title=x_title, y_title="", height=max(260, 60 + 28 * len(vals)),
-            showlegend=False)
-    fig.update_layout(yaxis={"autorange": "reversed", "automargin": True})
-    if log:
-        fig.update_layout(xaxis=_log_axis())
     return fig
 
 

@@ -21,7 +21,7 @@ from masilc.reports.blocks import Part, bullets, format_value, heading, paragrap
 from masilc.reports.figures import analysis_figure, error_figure, signal_figure
 from masilc.reports.page import figure, write_page
 
-__all__ = ["run_parts", "run_verdict", "settings_rows", "decision_lines", "write_run_report"]
+__all__ = ["run_parts", "run_verdict", "settings_rows", "decision_lines", "choice_reason", "write_run_report"]
 
 #: Stop reasons that mean the run did not do what was asked.
 BAD_STOPS = ("input_limit", "error_limit", "non_finite_input", "diverging", "supervision", "failed")
@@ -44,7 +44,7 @@ def _law_text(meta: Mapping[str, Any]) -> str | None:
     return None if law is None else str(law)
 
 
-def _reason(value: Any) -> str | None:
+def choice_reason(value: Any) -> str | None:
     """A recorded law choice or identification reason as one line (a mapping's ``reason`` or ``text``)."""
     if value is None or value == "":
         return None
@@ -57,13 +57,13 @@ def _reason(value: Any) -> str | None:
 def _choice_facts(choice: Any) -> tuple[list[tuple[str, Any]], list[str]]:
     """Facts and notes of ``metadata["law_choice"]``: a string, or ``{"law": {...}, "reason", "notes"}``."""
     if not isinstance(choice, Mapping):
-        return [("law chosen because", _reason(choice))], []
+        return [("law chosen because", choice_reason(choice))], []
     law = choice.get("law")
     chosen = None
     if isinstance(law, Mapping):
         rest = {k: v for k, v in law.items() if k != "kind"}
         chosen = f"{law.get('kind', '')} ({format_value(rest)})" if rest else str(law.get("kind", ""))
-    facts = [("law chosen", chosen), ("law chosen because", _reason(choice))]
+    facts = [("law chosen", chosen), ("law chosen because", choice_reason(choice))]
     band = choice.get("band") or choice.get("model_error")
     if band is not None:
         facts.append(("model-error band", format_value(band)))
@@ -136,7 +136,7 @@ def run_verdict(summary: Mapping[str, Any], *, name: str, warnings: Sequence[str
         ("law", _law_text(meta)),
         *choice_facts,
         ("identification", summary.get("identification_method")),
-        ("identification chosen because", _reason((summary.get("identification_details") or {}).get("reason"))),
+        ("identification chosen because", choice_reason((summary.get("identification_details") or {}).get("reason"))),
         ("stopped", f"{stop}" + (f": {meta['stop_detail']}" if meta.get("stop_detail") else "")),
     ]
     sup = meta.get("supervision")
