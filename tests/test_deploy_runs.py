@@ -234,3 +234,29 @@ def test_a_message_past_its_deadline_is_handled_by_the_fault_policy(tmp_path, pr
             source, got = y1[k], k
         np.testing.assert_allclose(xi[k], 0.5 * ((ref - y[k]) - (ref - source)), rtol=1e-12, atol=1e-14)
     assert facts["messages"]["ignored"]["stale"] >= 1      # the late output, when it finally came
+
+
+LOSSY = SMALL_SCENARIO.replace("iterations = 4", "iterations = 25").replace(
+    "laplacian = [[0, 0], [-0.5, 0.5]]", "laplacian = [[0.5, -0.5], [-0.5, 0.5]]") + """
+[faults]
+packet_loss = 0.3
+policy = "hold"
+seed = 2
+[supervision]
+enabled = false
+"""
+
+
+def test_a_loss_pattern_injected_at_reception_gives_the_simulated_packet_loss(tmp_path):
+    """30 % of the messages (and of y_d to the pinned agent) dropped where they are received, from
+    the [faults] seed: the numbers of the centralised run with the same [faults] table."""
+    path = write_scenario(tmp_path, LOSSY)
+    assert main(["deploy", path, "--out", str(tmp_path / "dep"), "--timeout", "60"]) == 0
+    central = centralised(path, tmp_path / "run")
+    summary = assert_same_run(central, tmp_path / "dep")
+    faults = summary["metadata"]["network_faults"]
+    lost = sum(len(r["lost"]) for r in faults)
+    assert lost >= 3 and sum(len(r["leader_lost"]) for r in faults) >= 1     # the pattern did drop some
+    assert faults == json.loads((central / "summary.json").read_text())["metadata"]["network_faults"]
+    ignored = summary["metadata"]["deploy"]["ignored"]
+    assert ignored["pattern"] <= lost      # a dropped output is counted when it comes

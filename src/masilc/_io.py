@@ -10,11 +10,14 @@ from typing import Callable
 from masilc import _locks
 
 
-def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
+def atomic_write(path, write: Callable, *, binary: bool = True, sync: bool = True) -> Path:
     """Write ``path`` by calling ``write(fileobj)`` on a temporary file, then renaming it.
 
     The temporary file lives in the same folder, so the final ``os.replace``
     is atomic; on any error it is removed and ``path`` is left untouched.
+    With ``sync`` (default) the data reach the disk before the rename (they
+    survive a power cut); without, a killed process still leaves the old
+    file or the whole new one.
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -22,7 +25,8 @@ def atomic_write(path, write: Callable, *, binary: bool = True) -> Path:
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as fh:
             write(fh)
             fh.flush()
-            os.fsync(fh.fileno())
+            if sync:
+                os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())  # as an ordinary open() would create it
         os.replace(tmp, path)
     except BaseException:

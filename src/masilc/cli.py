@@ -163,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="without --deadline, give up after waiting this long (default 600)")
     ag.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
     ag.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    ag.add_argument("--no-sync", action="store_true", help="do not force checkpoint files to the disk (a killed "
+                    "agent still resumes; a power cut may lose them)")
     dp = sub.add_parser("deploy", help="run every agent as its own process on this machine, over Zenoh, "
                         "and merge their results", description="Launch the M agents of a scenario as "
                         "processes (Zenoh peers on loopback) and write the usual result set.")
@@ -176,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="without --deadline, an agent gives up after waiting this long (default 600)")
     dp.add_argument("--restarts", type=int, default=3, metavar="R",
                     help="agents killed by a signal are restarted from their checkpoint, R times in all")
+    dp.add_argument("--no-sync", action="store_true", help="the agents do not force checkpoint files to the disk")
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
                         description="Run the paper's three examples from the shipped scenarios and write "
                                     "Figures 2-10 and report.md into DIR.")
@@ -549,7 +552,8 @@ def _cmd_agent(args) -> int:
 
     facts = run_agent(_scenario_path(args.scenario), args.agent, args.out, listen=args.listen,
                       connect=args.connect, plant=args.plant, run_id=args.run_id, config=args.config,
-                      deadline=args.deadline, timeout=args.timeout, iterations=args.iterations, seed=args.seed)
+                      deadline=args.deadline, timeout=args.timeout, iterations=args.iterations, seed=args.seed,
+                      sync=not args.no_sync)
     m = facts["messages"]
     print(f"agent {args.agent}: {facts['iterations']} iterations ({facts['stop_reason']}), "
           f"{facts['plant_trials']} plant trials; messages sent {m['sent']}, received {m['received']}, "
@@ -571,7 +575,8 @@ def _cmd_deploy(args) -> int:
     rs = ResultSet(out, option="--out").claim()
     try:
         exp, folders, restarts = deploy(path, rs.path("agents"), iterations=args.iterations, seed=args.seed,
-                                        deadline=args.deadline, timeout=args.timeout, restarts=args.restarts)
+                                        deadline=args.deadline, timeout=args.timeout, restarts=args.restarts,
+                                        sync=not args.no_sync)
         scenario = exp.scenario
         agents = [read_agent(f) for f in folders]
         with warnings.catch_warnings(record=True) as caught:

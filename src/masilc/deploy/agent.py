@@ -24,7 +24,10 @@ in-neighbours' trial k.
 
 Checkpoint: after every identification trial its output, and for every
 learning iteration first the measurement, then what was received, each a
-sealed file (:class:`~masilc.running.checkpoint.CheckpointFolder`).  A
+sealed file (:class:`~masilc.running.checkpoint.CheckpointFolder`),
+forced to the disk before the agent goes on (``sync=False``: written
+atomically but not forced; a killed process still loses nothing, a power
+cut may).  A
 restarted agent replays them: no trial is run twice, the noise stream and
 the hold memory are where they were, and a measurement already published
 is published again (neighbours that had it count it as a duplicate).
@@ -76,10 +79,15 @@ class DeployedAgent:
         None: wait (up to ``timeout``).
     timeout : float
         Without a deadline, the longest wait before giving up with an error.
+    keep_experiments : bool, optional
+        As the centralised identification decides it for M agents (by default).
+    sync : bool
+        Force every checkpoint file to the disk before going on.
     """
 
     def __init__(self, view, plant, *, iterations: int, run_id: str, fingerprint: str, out, link_config,
-                 deadline: float | None = None, timeout: float = 600.0, keep_experiments: bool | None = None):
+                 deadline: float | None = None, timeout: float = 600.0, keep_experiments: bool | None = None,
+                 sync: bool = True):
         self.view = view
         self.plant = plant
         self.K = int(iterations)
@@ -90,12 +98,16 @@ class DeployedAgent:
         self.deadline = deadline
         self.timeout = float(timeout)
         self.keep_experiments = keep_experiments
+        self.sync = bool(sync)
         N = view.horizon
         q = len(view.senders)
         self._width = max(N, q + 2)
         self._slot = {i: n for n, i in enumerate(view.senders)}
         self.waits: list[float] = []
         self.compute: list[float] = []
+        self.trial_time: list[float] = []       # the plant trial of each iteration
+        self.saving: list[float] = []           # its checkpoint files
+        self.iteration_time: list[float] = []   # the whole iteration, wall clock
         self.records: list[dict] = []
         self.stop_reason = "running"
         self.stop_detail = ""
@@ -152,7 +164,7 @@ class DeployedAgent:
                     self.plant.skip(1)
                 else:
                     y, _ = self.plant.run(session.next_input()[0])
-                    ckpt.write_trial(index, y[None])
+                    ckpt.write_trial(index, y[None], sync=self.sync)
                 index += 1
                 ident_outputs.append(y)
                 session.record(y[None, None])
@@ -160,14 +172,18 @@ class DeployedAgent:
             with blas_threads():
                 state = view.law.init(view.problem, ident, safeguards=view.safeguards)
                 agent_state = view.law.agent_state(state, 0)
-            link = AgentLink(self.run_id, j, view.senders, self.link_config, N)
+            link = AgentLink(self.run_id, j, view.senders, self.link_config, N, receivers=view.receivers)
             net = view.network
+            for graph in net.graphs:   # P's sparse form (and scipy.sparse) before the first iteration's clock
+                graph.P_sparse
             rows, cols = net.links
             mine = np.flatnonzero(rows == j)
             u = view.u0.copy()
             inputs, outputs, true, xis = [], [], [], []
             base_from_ident = isinstance(design, NStepDesign)
             for k in range(self.K + 1):
+                began = time.perf_counter()
+                trial_s = save_s = 0.0
                 # 1. measure
                 if index < saved:
                     meas = ckpt.read_trial(index, (2, N))
@@ -175,12 +191,15 @@ class DeployedAgent:
                     if not (k == 0 and base_from_ident):
                         self.plant.skip(1)
                 else:
+                    t0 = time.perf_counter()
                     if k == 0 and base_from_ident:
                         y = ident.base_outputs[0, 0]
                         y_true = self.plant.noise_free(u) if self.plant.simulated else None
                     else:
                         y, y_true = self.plant.run(u)
-                    ckpt.write_trial(index, np.stack([y, np.zeros(N) if y_true is None else y_true]))
+                    t1 = time.perf_counter()
+                    ckpt.write_trial(index, np.stack([y, np.zeros(N) if y_true is None else y_true]), sync=self.sync)
+                    trial_s, save_s = t1 - t0, time.perf_counter() - t1
                 index += 1
                 # 2-3. publish, then what arrived (from the checkpoint when replaying)
                 ev = net.draw(k)
@@ -212,7 +231,9 @@ class DeployedAgent:
                         rec[self._slot[i], :N] = values
                         rec[-1, self._slot[i]] = 1.0
                     rec[-1, len(view.senders)] = float(neighbour_stopped)
-                    ckpt.write_trial(index, rec)
+                    t1 = time.perf_counter()
+                    ckpt.write_trial(index, rec, sync=self.sync)
+                    save_s += time.perf_counter() - t1
                 index += 1
                 self.waits.append(waited)
                 # 4. ξ_j from what arrived
@@ -252,6 +273,9 @@ class DeployedAgent:
                     else:
                         u = u_next
                 self.compute.append(time.perf_counter() - t0)
+                self.trial_time.append(trial_s)
+                self.saving.append(save_s)
+                self.iteration_time.append(time.perf_counter() - began)
                 if self.stop_reason != "running":
                     if self.stop_reason != "completed":
                         link.publish_stop(k)
@@ -259,7 +283,7 @@ class DeployedAgent:
             ckpt.close()
             facts = self._facts(link, ident, len(ident_outputs), len(inputs))
             self._write_results(facts, np.array(ident_outputs).reshape(-1, N), inputs, outputs, true, xis)
-            late = link.finish(self.view.receivers, time.monotonic() + self.timeout)
+            late = link.finish(time.monotonic() + self.timeout)
             if late:
                 facts["unfinished_receivers"] = late
             return facts
@@ -276,6 +300,8 @@ class DeployedAgent:
                 "iterations": iterations - 1, "identification_trials": ident_trials, "learning_trials": learning,
                 "plant_trials": self.plant.trials, "resumed_from_record": self.resumed_from,
                 "messages": link.counts(), "wait_seconds": self.waits, "compute_seconds": self.compute,
+                "trial_seconds": self.trial_time, "checkpoint_seconds": self.saving,
+                "iteration_seconds": self.iteration_time,
                 "network_records": self.records, "simulated": bool(self.plant.simulated)}
 
     def _write_results(self, facts, ident_outputs, inputs, outputs, true, xis) -> None:

@@ -62,7 +62,8 @@ def _settings(scenario_path, *, iterations, seed):
 
 
 def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plant=None, run_id=None,
-              config=None, deadline=None, timeout: float = 600.0, iterations=None, seed=None) -> dict:
+              config=None, deadline=None, timeout: float = 600.0, iterations=None, seed=None,
+              sync: bool = True) -> dict:
     """Run agent ``agent`` (1-based) of the scenario; the facts it wrote to ``out/agent.json``."""
     exp = _settings(scenario_path, iterations=iterations, seed=seed)
     scenario, K, seed = exp.scenario, exp.iterations, exp.seed
@@ -89,7 +90,7 @@ def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plan
     out = Path(out)
     _check_out(out)
     runner = DeployedAgent(view, the_plant, iterations=K, run_id=run_id, fingerprint=fp, out=out,
-                           link_config=cfg, deadline=deadline, timeout=timeout)
+                           link_config=cfg, deadline=deadline, timeout=timeout, sync=sync)
     return runner.run()
 
 
@@ -117,7 +118,7 @@ def _free_ports(count: int) -> list[int]:
 
 
 def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=None, timeout: float = 600.0,
-           restarts: int = 3, run_id=None, quiet: bool = True):
+           restarts: int = 3, run_id=None, sync: bool = True):
     """Run every agent of the scenario as its own process on this machine; return
     ``(experiment, agent folders, restarts made)`` once all have finished.
 
@@ -148,6 +149,8 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
             cmd += ["--seed", str(seed)]
         if deadline is not None:
             cmd += ["--deadline", repr(float(deadline))]
+        if not sync:
+            cmd += ["--no-sync"]
         commands.append(cmd)
     procs: list[subprocess.Popen | None] = [None] * M
     logs = []

@@ -136,11 +136,19 @@ def deploy_facts(agents: list[tuple[dict, dict]], check: dict) -> dict:
     for facts, _ in agents:
         waits = np.asarray(facts["wait_seconds"], dtype=float)
         compute = np.asarray(facts["compute_seconds"], dtype=float)
+        whole = np.asarray(facts.get("iteration_seconds", []), dtype=float)
+        trial = np.asarray(facts.get("trial_seconds", []), dtype=float)
+        saving = np.asarray(facts.get("checkpoint_seconds", []), dtype=float)
         per.append({"agent": facts["agent"] + 1, "stop_reason": facts["stop_reason"],
                     "plant_trials": facts["plant_trials"], "identification_trials": facts["identification_trials"],
                     "learning_trials": facts["learning_trials"], "messages": facts["messages"],
                     "wait_seconds_total": float(waits.sum()), "wait_seconds_max": float(waits.max(initial=0.0)),
                     "compute_seconds_total": float(compute.sum()),
+                    # per iteration: the whole of it, and what is not the plant trial or the law's step
+                    # (publishing, waiting for the neighbours, the checkpoint files)
+                    "iteration_seconds_mean": float(whole.mean()) if whole.size else None,
+                    "overhead_seconds_mean": float((whole - trial - compute).mean()) if whole.size else None,
+                    "checkpoint_seconds_mean": float(saving.mean()) if saving.size else None,
                     "resumed_from_record": facts["resumed_from_record"],
                     "late": sum(len(r.get("late", [])) for r in facts["network_records"])})
     ignored: dict[str, int] = {}

@@ -53,9 +53,11 @@ class AgentLink:
         From :func:`masilc.deploy.endpoints.session_config`.
     horizon : int
         N: the length of every output message.
+    receivers : sequence of int
+        Its out-neighbours, whose "done" it waits for before it leaves (:meth:`finish`).
     """
 
-    def __init__(self, run_id: str, agent: int, senders, config, horizon: int):
+    def __init__(self, run_id: str, agent: int, senders, config, horizon: int, receivers=()):
         import zenoh
 
         self.run_id = wire.check_run_id(run_id)
@@ -83,6 +85,10 @@ class AgentLink:
         self._subscribers = [self._session.declare_subscriber(f"masilc/*/*/{i}", self._on_sample)
                              for i in sorted(self.senders)]
         self._queryable = self._session.declare_queryable(wire.run_keys(self.run_id, self.agent), self._on_query)
+        self.receivers = frozenset(int(i) for i in receivers)
+        # declared now, not at the end: an out-neighbour's "done" may come long before this agent's
+        self._subscribers += [self._session.declare_subscriber(f"masilc/{self.run_id}/done/{i}", self._on_sample)
+                              for i in sorted(self.receivers - self.senders)]
 
     # -- receiving -------------------------------------------------------
     def _on_sample(self, sample) -> None:
@@ -222,33 +228,31 @@ class AgentLink:
         self._session.put(wire.stop_key(self.run_id, self.agent), data)
         self.sent += 1
 
-    def finish(self, receivers, deadline: float) -> list[int]:
-        """Say "done", then keep serving queries until every agent of ``receivers`` (the
-        out-neighbours) has said it is done too, or until ``deadline``; the ones not heard from."""
+    def finish(self, deadline: float) -> list[int]:
+        """Say "done", then keep serving queries until every out-neighbour has said it is done
+        too, or until ``deadline``; the ones not heard from."""
         data = wire.encode(wire.Message(self.run_id, 0, self.agent, "done", np.zeros(0)))
         with self._cond:
             self._done_message = data
         self._session.put(f"masilc/{self.run_id}/done/{self.agent}", data)
-        waiting = {int(i) for i in receivers}
-        subs = [self._session.declare_subscriber(f"masilc/{self.run_id}/done/{i}", self._on_sample)
-                for i in sorted(waiting - self.senders)]
-        try:
-            while True:
-                with self._cond:
-                    left = waiting - self._done
-                    if not left or time.monotonic() >= deadline:
-                        return sorted(left)
-                    self._cond.wait(min(ASK_EVERY, max(0.0, deadline - time.monotonic())))
-                for i in sorted(left):
-                    try:
-                        for reply in self._session.get(f"masilc/{self.run_id}/done/{i}", timeout=ASK_EVERY):
-                            if reply.ok is not None:
-                                self._accept(reply.ok.payload.to_bytes(), str(reply.ok.key_expr))
-                    except Exception:
-                        continue
-        finally:
-            for sub in subs:
-                sub.undeclare()
+        next_ask = time.monotonic() + ASK_AFTER
+        while True:
+            with self._cond:
+                left = self.receivers - self._done
+                now = time.monotonic()
+                if not left or now >= deadline:
+                    return sorted(left)
+                if now < next_ask:
+                    self._cond.wait(min(next_ask, deadline) - now)
+                    continue
+            for i in sorted(left):
+                try:
+                    for reply in self._session.get(f"masilc/{self.run_id}/done/{i}", timeout=ASK_EVERY):
+                        if reply.ok is not None:
+                            self._accept(reply.ok.payload.to_bytes(), str(reply.ok.key_expr))
+                except Exception:
+                    continue
+            next_ask = time.monotonic() + ASK_EVERY
 
     def _on_query(self, query) -> None:
         try:

@@ -240,10 +240,12 @@ class CheckpointFolder:
             raise CheckpointError(f"{path}: expected finite float64 outputs of shape {tuple(shape)}")
         return y
 
-    def write_trial(self, index: int, outputs: np.ndarray) -> None:
-        """Seal and write the outputs of trial ``index`` atomically."""
+    def write_trial(self, index: int, outputs: np.ndarray, *, sync: bool = True) -> None:
+        """Seal and write the outputs of trial ``index`` atomically (``sync``: to the disk
+        before the rename, see :func:`masilc._io.atomic_write`)."""
         self._require_open()
-        _write(self.folder / trial_name(index), _seal(self.run_id, self._trial_context(index), _npy_bytes(outputs)))
+        _write(self.folder / trial_name(index), _seal(self.run_id, self._trial_context(index), _npy_bytes(outputs)),
+               sync=sync)
 
     # -- closing ---------------------------------------------------------
     @property
@@ -264,8 +266,8 @@ class CheckpointFolder:
         self.close()
 
 
-def _write(path: Path, data: bytes) -> None:
+def _write(path: Path, data: bytes, sync: bool = True) -> None:
     try:
-        atomic_write(path, lambda fh: fh.write(data))
+        atomic_write(path, lambda fh: fh.write(data), sync=sync)
     except OSError as exc:
         raise CheckpointError(f"{path}: cannot write ({exc.strerror})") from None
