@@ -115,7 +115,8 @@ def browser():
 INSPECT = """() => {
   const links = Array.from(document.querySelectorAll('a')).filter(a => !a.closest('nav.toc')
       || !(a.getAttribute('href') || '').startsWith('#s-'));
-  const styled = Array.from(document.querySelectorAll('*')).filter(e => (e.getAttribute('style') || '').includes('url('));
+  const styled = Array.from(document.querySelectorAll('*')).filter(e => (e.getAttribute('style') || '').includes('url(')
+      || (e.tagName === 'SPAN' && e.hasAttribute('style')));
   const svgText = Array.from(document.querySelectorAll('.js-plotly-plot svg text')).map(t => t.textContent).join('\\n');
   return {links: links.map(a => a.outerHTML), styled: styled.map(e => e.outerHTML.slice(0, 200)),
           images: document.querySelectorAll('img, image').length,

@@ -38,7 +38,7 @@ MAX_OUTPUT_ITERATIONS = 41
 #: Axis labels in plotly's HTML subset (constant text, no user strings).
 ERROR_LABEL = "max<sub>t</sub> |e<sub>j,k</sub>(t)|"
 WORST_ERROR_LABEL = "max<sub>j,t</sub> |e<sub>j,k</sub>(t)|"
-TRIALS_LABEL = "cumulative plant trials (identification included)"
+TRIALS_LABEL = "plant trials (identification included)"
 
 PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
            "#bcbd22", "#17becf"]

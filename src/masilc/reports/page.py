@@ -61,7 +61,9 @@ h3{font-size:1.08em;margin:1.3em 0 .3em}
 .subtitle{color:#555;margin:0 0 .8em}
 .scroll{max-width:100%;overflow-x:auto;margin:.5em 0 1.2em}
 table{border-collapse:collapse;font-size:.9em}
-th,td{border:1px solid #ccc;padding:.3em .5em;vertical-align:top;text-align:left}
+th,td{border:1px solid #ccc;padding:.3em .5em;vertical-align:top;text-align:left;overflow-wrap:normal;word-break:normal;min-width:4.5em;max-width:32em}
+td.measured,table.claims td{min-width:8em}
+table.settings td,table.analysis td{overflow-wrap:anywhere;min-width:0}
 th{background:#f3f3f3}
 caption{text-align:left;color:#555;font-size:.92em;padding:.2em 0}
 tr.failed td{background:#fbe3e1}
