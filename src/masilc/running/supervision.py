@@ -40,18 +40,20 @@ Decisions, in the order of ``actions`` (:class:`Supervision`):
 ``"halve"``
     a worse trial is taken back: the next input is the best input so far
     plus half the previous step (a line search in the trial domain), at
-    most ``max_halvings`` times in a row; a missed prediction on a trial
-    that is not worse keeps the trial but halves the step for the next
-    ones (a trust region); a trial that is not worse and was predicted
-    doubles the step back, up to the law's own.  When the halvings are used
-    up, the best input is first sent once more: a plant that drifted, or a
-    best trial that was lucky noise, makes the old best a stale yardstick;
-    if the new measurement is worse beyond the band, it becomes the best and
-    the line search starts again from it.
+    most ``max_halvings`` times in a row.  A trial that is not worse but
+    delivered less than half the decrease the model promised is kept, and
+    while no trial improves on the best the step is halved for the next
+    ones (a trust region); a trial that improves, or was predicted, doubles
+    the step back, up to the law's own.  When the halvings are used up, the
+    best input is first sent once more: a plant that drifted, or a best
+    trial that was lucky noise, makes the old best a stale yardstick; if the
+    new measurement is worse beyond the band, it becomes the best and the
+    line search starts again from it.
 ``"reidentify"``
     when the line search is exhausted and the model's predictions missed
     since the last progress, or after :data:`MISSES_TO_REIDENTIFY` missed
-    predictions in a row (the model stopped describing the plant, e.g. a
+    predictions in a row that each delivered less than half the decrease the
+    model promised (the model stopped describing the plant, e.g. a
     nonlinear one away from where it was identified), when the trials left
     are at least twice what the design costs: the run's own
     identification design is run again around the best input (its trials
@@ -506,17 +508,22 @@ class Supervisor:
                 self._note(k, "stop", m, predicted, miss, text)
                 return None, ("diverging", text)
             return self._fail(k, m, what, predicted, miss)
-        if m <= best.measure:   # progress: the line search and the escalation start afresh
+        progress = m <= best.measure
+        if progress:   # the line search and the escalation start afresh
             self.halvings = 0
             self._action = 0
             self._missed_since_progress = False
             self._best_fresh = False
+        # the model over-promised: the prediction missed and less than half the predicted decrease came
+        anchor = self.anchor.measure
+        promised = missed and (anchor - m) < 0.5 * (anchor - predicted)
         if missed:
-            self._missed_since_progress = True
             self.missed += 1
+        if promised:
+            self._missed_since_progress = True
             self._misses_in_row += 1
             before = self.scale
-            if "halve" in s.actions:
+            if "halve" in s.actions and not progress:   # a trust region: smaller steps while nothing improves
                 self.scale = max(self.scale / 2.0, 2.0 ** -s.max_halvings)
             what = f"k = {k}: max|ξ| {m:.3g} against {predicted:.3g} predicted (miss {miss:.3g} > {s.miss:g})"
             if (self._misses_in_row >= MISSES_TO_REIDENTIFY and "reidentify" in s.actions
