@@ -63,6 +63,15 @@ def arm_rhs(p):
 
 
 ARM_DX = ["x2", "(u - m*9.81*l*sin(x1) - b*x2 - fc*tanh(x2/0.05))/(m*l**2)"]
+#: with an actuator limit (a function of u alone) and two functions of the parameters alone
+ARM_DX_LIMITED = ["x2", "(2*tanh(u/2) - m*9.81*l*sin(x1) - b*x2 - fc*tanh(x2/0.05))/(m*l**2) - exp(-b)*x2"]
+
+
+def arm_limited_rhs(p):
+    def rhs(tau, x, u):
+        return [x[1], (2 * math.tanh(u / 2) - p["m"] * 9.81 * p["l"] * math.sin(x[0]) - p["b"] * x[1]
+                       - p["fc"] * math.tanh(x[1] / 0.05)) / (p["m"] * p["l"] ** 2) - math.exp(-p["b"]) * x[1]]
+    return rhs
 
 
 # ---------------------------------------------------------------- simulation
@@ -104,9 +113,10 @@ def test_function_agents_equal_a_per_step_loop_mixed_with_ltv():
 def test_formula_agents_equal_a_per_step_loop(backend):
     if backend == "numba" and not _kernel.available():
         pytest.skip("numba is not installed")   # the test extra installs it: CI runs both
-    disc = FormulaDynamics("x1 + 0.01*t*x2", x=["x1 + 0.1*x2", "0.9*x2 + 0.1*sin(x1) + g*u*(1 + 0.2*x2)"],
+    disc = FormulaDynamics("x1 + 0.01*t*x2 + 0*sqrt(g)",
+                           x=["x1 + 0.1*x2", "0.9*x2 + 0.1*sin(x1) + g*tanh(u)*(1 + 0.2*x2)*exp(-t/50)"],
                            param_names=["g"])
-    cont = FormulaDynamics("x1", dx=ARM_DX, param_names=["m", "l", "b", "fc"], dt=0.02, substeps=3)
+    cont = FormulaDynamics("x1", dx=ARM_DX_LIMITED, param_names=["m", "l", "b", "fc"], dt=0.02, substeps=3)
     params = [{"m": 1.0, "l": 0.5, "b": 0.2, "fc": 0.3}, {"m": 1.3, "l": 0.4, "b": 0.1, "fc": 0.5}]
     agents = [NonlinearAgent.from_dynamics(disc, [0.1, -0.2], {"g": 0.5}),
               NonlinearAgent.from_dynamics(cont, [0.2, 0.0], params[0]),
@@ -117,12 +127,13 @@ def test_formula_agents_equal_a_per_step_loop(backend):
     y = MultiAgentSystem(agents, N, backend=backend).run_trials(u)
     for k in range(B):
         for j, g in ((0, 0.5), (2, 0.8)):
-            step = lambda t, x, ut, g=g: [x[0] + 0.1 * x[1], 0.9 * x[1] + 0.1 * math.sin(x[0]) + g * ut * (1 + 0.2 * x[1])]
+            step = lambda t, x, ut, g=g: [x[0] + 0.1 * x[1], 0.9 * x[1] + 0.1 * math.sin(x[0])
+                                          + g * math.tanh(ut) * (1 + 0.2 * x[1]) * math.exp(-t / 50)]
             np.testing.assert_allclose(y[k, j], loop_discrete(step, lambda t, x: x[0] + 0.01 * t * x[1],
                                                               agents[j].x0, u[k, j]), rtol=1e-13, atol=1e-14)
         for j, p in ((1, params[0]), (3, params[1])):
-            np.testing.assert_allclose(y[k, j], loop_rk4(arm_rhs(p), lambda t, x: x[0], agents[j].x0, u[k, j],
-                                                         0.02, 3), rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(y[k, j], loop_rk4(arm_limited_rhs(p), lambda t, x: x[0], agents[j].x0,
+                                                         u[k, j], 0.02, 3), rtol=1e-12, atol=1e-14)
 
 
 def test_diverging_agent_is_reported_at_the_trial_boundary():

@@ -225,30 +225,39 @@ class FormulaDynamics(Dynamics):
         names.update({p: f"p_{p}" for p in self.param_names})
         return names
 
-    def _hoister(self, tables: dict, constants: dict, index: str | None):
-        """The ``hoist`` of :meth:`Formula.render` at a time whose grid index is ``index``:
-        functions of t alone become rows of a table over the samples (discrete updates; the
-        table has the size of an LTV agent's coefficients), functions of the parameters alone
-        per-agent constants, both computed once per call outside the loops."""
+    def _hoister(self, tables: dict, constants: dict, inputs: dict, index: str | None):
+        """The ``hoist`` of :meth:`Formula.render` at a time whose sample index is ``index``
+        (None inside a Runge-Kutta step, where t varies):
+
+        * functions of t alone become rows of a table over the samples (discrete updates;
+          the table has the size of an LTV agent's coefficients);
+        * functions of the parameters alone become per-agent constants;
+        * functions of the input that do not depend on the state (an actuator's
+          ``tanh(u)``) become a sequence per trial and agent, computed in a pass of its
+          own before the recursion, where the calls do not wait on each other.
+
+        All are computed once per call outside the recursion over time."""
         params = frozenset(self.param_names) | {"dt"}
+        timed = params | {"t"} if index is not None else params
 
         def hoist(source: str, uses: frozenset):
-            # tables over the samples only (a grid over Runge-Kutta stages would be 2·substeps times larger)
             if "t" in uses and uses <= {"t", "dt"} and index is not None:
                 h = tables.setdefault(source, len(tables))
                 return f"tab[{h}, {index}]"
             if uses <= params:
-                return f"c_{constants.setdefault(source, len(constants))}"
+                return f"cst_{constants.setdefault(source, len(constants))}"
+            if "u" in uses and uses <= timed | {"u"}:
+                return f"w_{inputs.setdefault(source, len(inputs))}[IT]"
             return None
         return hoist
 
-    def _body(self, tables: dict, constants: dict) -> list[str]:
+    def _body(self, tables: dict, constants: dict, inputs: dict) -> list[str]:
         """Statements of one time step ``it``; state in ``s_1..s_n``, output expression last."""
         names = self._names()
         n = self.n
 
         def rows(index: str | None) -> list[str]:
-            hoist = self._hoister(tables, constants, index)
+            hoist = self._hoister(tables, constants, inputs, index)
             return [f.render(names, hoist=hoist) for f in self._x]
         lines = []
 
@@ -289,14 +298,15 @@ class FormulaDynamics(Dynamics):
             lines += ["    " + b for b in body]
             y_index = "it + 1"
         bind("it + 1.0", [f"s_{i + 1}" for i in range(self.n)])
-        lines.append(f"OUT = {self._y.render(names, hoist=self._hoister(tables, constants, y_index))}")
+        lines.append(f"OUT = {self._y.render(names, hoist=self._hoister(tables, constants, inputs, y_index))}")
         return lines
 
     def _sources(self) -> tuple[str, str, str]:
         """Python source of the table and constant preparation, the numpy simulation and the numba kernel."""
         tables: dict[str, int] = {}
         constants: dict[str, int] = {}
-        body = self._body(tables, constants)
+        inputs: dict[str, int] = {}
+        body = self._body(tables, constants, inputs)
         dt = repr(self.dt) if self.dt is not None else "0.0"
         params = [f"p_{p} = pv[{i}]" for i, p in enumerate(self.param_names)]
         # the functions of t alone at t = 0..N, and of the parameters alone
@@ -312,9 +322,16 @@ class FormulaDynamics(Dynamics):
                f"    v_dt = {dt}"]
         npy += [f"    s_{i + 1} = np.broadcast_to(x0[:, {i}], (B, m))" for i in range(self.n)]
         npy += ["    " + p for p in params]
-        npy += [f"    c_{c} = cst[{c}]" for c in constants.values()]
+        npy += [f"    cst_{c} = cst[{c}]" for c in constants.values()]
+        if inputs:   # over the whole batch (B, m, N) at once: parameters as (m, 1), t as (N,)
+            npy += ["    v_u = u", "    v_t = np.arange(N) * 1.0"]
+            npy += [f"    p_{p} = pv[{i}][:, None]" for i, p in enumerate(self.param_names)]
+            npy += [f"    cst_{c} = cst[{c}][:, None]" for c in constants.values()]
+            npy += [f"    w_{h} = np.broadcast_to({src}, (B, m, N))" for src, h in inputs.items()]
+            npy += ["    " + p for p in params]
+            npy += [f"    cst_{c} = cst[{c}]" for c in constants.values()]
         npy += ["    for it in range(N):", "        v_u = u[:, :, it]"]
-        npy += ["        " + b.replace("OUT = ", "y[:, :, it] = ") for b in body]
+        npy += ["        " + b.replace("OUT = ", "y[:, :, it] = ").replace("[IT]", "[:, :, it]") for b in body]
         # numba: (trial, agent) pairs outermost, scalars
         nb = ["def simulate(x0, pv, tab, cst, u, y):",
               "    B = u.shape[0]", "    m = u.shape[1]", "    N = u.shape[2]",
@@ -323,9 +340,13 @@ class FormulaDynamics(Dynamics):
               "        j = pair // B", "        k = pair - j * B"]
         nb += [f"        s_{i + 1} = x0[j, {i}]" for i in range(self.n)]
         nb += [f"        p_{p} = pv[{i}][j]" for i, p in enumerate(self.param_names)]
-        nb += [f"        c_{c} = cst[{c}, j]" for c in constants.values()]
+        nb += [f"        cst_{c} = cst[{c}, j]" for c in constants.values()]
+        if inputs:
+            nb += [f"        w_{h} = np.empty(N)" for h in inputs.values()]
+            nb += ["        for it in range(N):", "            v_u = u[k, j, it]", "            v_t = it * 1.0"]
+            nb += [f"            w_{h}[it] = {src}" for src, h in inputs.items()]
         nb += ["        for it in range(N):", "            v_u = u[k, j, it]"]
-        nb += ["            " + b.replace("OUT = ", "y[k, j, it] = ") for b in body]
+        nb += ["            " + b.replace("OUT = ", "y[k, j, it] = ").replace("[IT]", "[it]") for b in body]
         return "\n".join(prep) + "\n", "\n".join(npy) + "\n", "\n".join(nb) + "\n"
 
     # -- simulation -------------------------------------------------------------
