@@ -71,3 +71,57 @@ def test_compare_and_robustness_exit_2_and_publish_nothing_when_every_law_failed
     outcomes.append(("partial", "failed" in rows[0] and "failed" not in rows[1], ""))
     record("14 exit status", len(outcomes), sum(o[1] for o in outcomes))
     assert [o for o in outcomes if not o[1]] == []
+
+
+def _feed(camp, plant, stop_after=None):
+    """Drive ``camp`` as masilc.run does, with noise-free outputs; stop after ``stop_after`` trials."""
+    from masilc.system.plant import run_trials
+
+    n = 0
+    while not camp.done and (stop_after is None or n < stop_after):
+        phase = camp.phase
+        U = camp.pending_inputs(1)
+        camp.record(run_trials(plant, U))
+        n += 1
+        if phase == "learning":
+            camp.record_noise_free(run_trials(plant, U, noise_free=True))
+        elif camp.phase != "identification":
+            camp.record_noise_free(run_trials(plant, camp.problem.u0[None], noise_free=True))
+
+
+def test_noise_free_outputs_are_checkpointed_and_survive_a_resume(tmp_path):
+    from masilc.running.campaign import Campaign
+    from masilc.scenario import load_scenario
+
+    sc = load_scenario(write_scenario(tmp_path, SMALL_SCENARIO + '[noise]\nkind = "gaussian"\nstd = 0.01\nseed = 4\n'))
+    whole = Campaign(sc.problem(), iterations=6)
+    _feed(whole, sc.plant())
+    expected = whole.history().true_error_max
+
+    camp = Campaign(sc.problem(), iterations=6, checkpoint=tmp_path / "ck")
+    plant = sc.plant()
+    _feed(camp, plant, stop_after=7 + 3)   # identification (N + 1 = 7) and three learning trials
+    camp.close()
+    resumed = Campaign.resume(tmp_path / "ck")
+    _feed(resumed, plant)
+    got = resumed.history().true_error_max
+    outcomes = [got is not None and got.shape == expected.shape and np.array_equal(got, expected)]
+    # a folder without them (as written before they were kept) refuses later ones instead of misfiling them
+    for p in (tmp_path / "ck").glob("true_*.masilc"):
+        p.unlink()
+    (tmp_path / "ck2").mkdir()
+    camp = Campaign(sc.problem(), iterations=6, checkpoint=tmp_path / "ck3")
+    _feed(camp, sc.plant(), stop_after=9)
+    camp.close()
+    for p in (tmp_path / "ck3").glob("true_*.masilc"):
+        p.unlink()
+    old = Campaign.resume(tmp_path / "ck3")
+    from masilc.errors import MasilcError
+
+    try:
+        old.record_noise_free(np.zeros((1, 2, 6)))
+        outcomes.append(False)
+    except MasilcError as exc:
+        outcomes.append("cannot be filed under their iterations" in str(exc))
+    record("7 persistence", len(outcomes), sum(outcomes))
+    assert all(outcomes), outcomes

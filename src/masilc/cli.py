@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, metavar="N", help="workers of the embedded cluster (default: cores)")
     sw.add_argument("--retry-failed", action="store_true", help="run the points recorded as failed again")
     rb = sub.add_parser("robustness", help="sweep a fault intensity for each law: final error and trials to tolerance",
-                        description="For packet loss on every link (0, 10, 20, 30 %%) and an initial-state shift "
+                        description="For packet loss on every link (0, 10, 20, 30 %) and an initial-state shift "
                                     "(std 0, 0.01, 0.05), run each law of --laws on SCENARIO and write "
                                     "robustness.json, robustness.md and robustness.png into DIR.")
     rb.add_argument("scenario", metavar="SCENARIO")
@@ -535,15 +535,21 @@ def _cmd_compare(args) -> int:
 
 def _cmd_sweep(args) -> int:
     from masilc.study.spec import load_study
-    from masilc.study.sweep import sweep
+    from masilc.study.sweep import TABLE, check_options, sweep
 
-    if args.workers is not None and args.workers < 1:
-        raise MasilcError(f"--workers: expected an integer >= 1, got {args.workers}")
+    check_options(args.scheduler, args.workers)
     study = load_study(args.study)
+    _interrupt_note[:] = [f"the points finished so far are kept in {Path(args.out) / TABLE}; "
+                          "run the same sweep again to resume"]
     res = sweep(study, args.out, scheduler=args.scheduler, workers=args.workers, retry_failed=args.retry_failed)
+    stale = f", {res.stale} stale (run from another base) run again" if res.stale else ""
     print(f"{study.name}: {study.n_points} points, {res.ran} run now in {res.seconds:.1f} s "
-          f"({res.failed} failed), {res.skipped} already in the table; results in {res.table} and {res.csv}"
+          f"({res.failed} failed{stale}), {res.skipped} already in the table; results in {res.table} and {res.csv}"
           + (f", figure {res.figure}" if res.figure else ""))
+    if res.all_failed:
+        first = next(r for r in res.rows if r.get("status") != "ok" and r.get("error"))
+        raise MasilcError(f"every point of the study failed; the reasons are in {res.table} "
+                          f"(first: {first['error']})")
     return 0
 
 
@@ -637,6 +643,7 @@ def main(argv: list[str] | None = None) -> int:
         previous = previous_int = None
     _signalled.clear()
     _warned.clear()
+    _interrupt_note.clear()
     previous_hook = sys.unraisablehook
     sys.unraisablehook = _quiet_unraisable(previous_hook)
     previous_show = warnings.showwarning
@@ -680,11 +687,15 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signal.SIGINT, previous_int)
 
 
+_interrupt_note: list[str] = []   # what an interrupted command leaves, when not "no partial results"
+
+
 def _interrupted(signum: int) -> int:
+    left = _interrupt_note[0] if _interrupt_note else "no partial results are left"
     if signum == signal.SIGTERM:
-        _say("error", "terminated (SIGTERM); no partial results are left")
+        _say("error", f"terminated (SIGTERM); {left}")
         return 143
-    _say("error", "interrupted; no partial results are left")
+    _say("error", f"interrupted; {left}")
     return 130
 
 

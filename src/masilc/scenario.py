@@ -47,8 +47,8 @@ from masilc.system.nonlinear_formula import FormulaDynamics
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
-__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "builtin_scenarios", "builtin_scenario_path",
-           "builtin_scenario_descriptions"]
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "parse_scenario", "read_toml", "builtin_scenarios",
+           "builtin_scenario_path", "builtin_scenario_descriptions"]
 
 _TOP = {"name", "description", "horizon", "iterations", "tolerance", "reference", "topology", "agents",
         "noise", "identification", "safety", "faults", "law", "supervision"}
@@ -205,16 +205,38 @@ def load_scenario(path, *, check_reachable: bool = True, allow_large: bool = Fal
         For an unreadable file, bad TOML or any invalid field.
     """
     path = Path(path)
-    text = _read_text(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: invalid TOML: {exc}") from None
-    except RecursionError:
-        raise ScenarioError(f"{path}: invalid TOML: arrays or tables nested too deeply") from None
-    except ValueError as exc:  # e.g. an integer literal of more than 4300 digits
-        raise ScenarioError(f"{path}: invalid TOML: a value cannot be held ({printable(exc, 80)})") from None
+    data = read_toml(path)
     return parse_scenario(data, source=str(path), check_reachable=check_reachable, allow_large=allow_large)
+
+
+def read_toml(path, error: type[MasilcError] | None = None) -> dict:
+    """The content of a TOML file read as a scenario file is (study files too).
+
+    A regular file of at most ``MAX_SCENARIO_BYTES`` in UTF-8; TOML nested
+    too deeply for the parser, or holding a value Python cannot hold (an
+    integer of more than 4300 digits), is refused like any bad TOML.
+
+    Raises
+    ------
+    ScenarioError, or ``error`` when given (a subclass of MasilcError)
+        Naming the file.
+    """
+    path = Path(path)
+    try:
+        text = _read_text(path)
+    except ScenarioError as exc:
+        if error is None:
+            raise
+        raise error(str(exc)) from None
+    error = ScenarioError if error is None else error
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{path}: invalid TOML: arrays or tables nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer literal of more than 4300 digits
+        raise error(f"{path}: invalid TOML: a value cannot be held ({printable(exc, 80)})") from None
 
 
 def _read_text(path: Path) -> str:

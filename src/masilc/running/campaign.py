@@ -131,6 +131,7 @@ class Campaign:
         self._session = None
         self._ident_count = 0
         self._unsaved: list[np.ndarray] = []   # recorded trials not yet in the checkpoint folder
+        self._true_gap = False   # resumed without the noise-free outputs of the iterations replayed
         self.identification = identification
         self.analysis = None
         self._state = None
@@ -292,10 +293,26 @@ class Campaign:
 
     def record_noise_free(self, outputs) -> None:
         """Record the noise-free outputs ``(B, M, N)`` of the next B learning iterations
-        that have none yet (a simulator knows them: :func:`masilc.run` passes them)."""
+        that have none yet (a simulator knows them: :func:`masilc.run` passes them).
+
+        They are checkpointed with the trials, so a resumed campaign keeps
+        them.  A campaign resumed from a folder without them (written before
+        they were kept) refuses further ones: they would be filed under the
+        wrong iterations.
+        """
         Y = np.asarray(outputs, dtype=float)
-        for y in (Y[None] if Y.ndim == 2 else Y):
+        Y = Y[None] if Y.ndim == 2 else Y
+        M, N = self.problem.n_agents, self.problem.horizon
+        if Y.ndim != 3 or Y.shape[1:] != (M, N):
+            raise MasilcError(f"noise-free outputs: expected shape ({M}, {N}) or (B, {M}, {N}), got {np.shape(outputs)}")
+        if self._true_gap:
+            raise MasilcError("noise-free outputs: this campaign was resumed from a checkpoint that holds none for "
+                              f"iterations 0..{self._store.count - 1}; later ones cannot be filed under their iterations")
+        for y in Y:
+            index = self._store.true_count
             self._store.append_true(y)
+            if self._ckpt is not None:
+                self._ckpt.write_noise_free(index, y)
 
     # -- failed trials and applied inputs (running/failures.py) ---------
     def _attempts(self, trial: int) -> int:
@@ -600,6 +617,10 @@ class Campaign:
             shape = (problem.n_agents, problem.horizon)
             for i in range(n):
                 camp._record(ckpt.read_trial(i, shape))
+            n_true = ckpt.count_noise_free()
+            for i in range(min(n_true, camp._store.count)):
+                camp._store.append_true(ckpt.read_noise_free(i, shape))
+            camp._true_gap = n_true == 0 and camp._store.count > 0
         except (KeyError, TypeError) as exc:  # a sealed setup that lacks a setting: another version
             ckpt.close()
             raise MasilcError(f"{ckpt.folder / 'setup.masilc'}: incomplete campaign setup ({exc})") from None

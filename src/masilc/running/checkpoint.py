@@ -41,7 +41,7 @@ from masilc._io import atomic_write
 from masilc._locks import FileLockHeld, try_lock
 from masilc.errors import MasilcError
 
-__all__ = ["CheckpointFolder", "CheckpointError", "FORMAT"]
+__all__ = ["noise_free_name", "CheckpointFolder", "CheckpointError", "FORMAT"]
 
 FORMAT = "masilc-campaign"
 VERSION = 2
@@ -56,6 +56,11 @@ MAX_FILE_BYTES = 1 << 34
 
 class CheckpointError(MasilcError):
     """A checkpoint folder or file is unusable; the message names it."""
+
+
+def noise_free_name(index: int) -> str:
+    """File of the noise-free outputs of learning iteration ``index`` (a simulator's, :meth:`Campaign.record_noise_free`)."""
+    return f"true_{index:06d}.masilc"
 
 
 def trial_name(index: int) -> str:
@@ -246,6 +251,46 @@ class CheckpointFolder:
         self._require_open()
         _write(self.folder / trial_name(index), _seal(self.run_id, self._trial_context(index), _npy_bytes(outputs)),
                sync=sync)
+
+    # -- noise-free outputs of learning iterations -------------------------
+    def _true_context(self, index: int) -> str:
+        return f"{self.run_id}/{self.fingerprint}/{noise_free_name(index)}"
+
+    def count_noise_free(self) -> int:
+        """Number of noise-free records, numbered 0..count-1 without gaps."""
+        names = sorted(p.name for p in self.folder.glob("true_*.masilc"))
+        for i, name in enumerate(names):
+            if name != noise_free_name(i):
+                raise CheckpointError(f"{self.folder}: the noise-free outputs of iteration {i} are missing "
+                                      f"from the checkpoint (found {name})")
+        return len(names)
+
+    def read_noise_free(self, index: int, shape: tuple[int, int]) -> np.ndarray:
+        """The noise-free outputs ``(M, N)`` of learning iteration ``index``, checked."""
+        path = self.folder / noise_free_name(index)
+        _, payload = _unseal(path, self._true_context(index), self.run_id)
+        try:
+            y = np.load(io.BytesIO(payload), allow_pickle=False)
+        except Exception as exc:
+            raise CheckpointError(f"{path}: not a noise-free record ({type(exc).__name__})") from None
+        if not isinstance(y, np.ndarray) or y.dtype != np.float64 or y.shape != tuple(shape):
+            raise CheckpointError(f"{path}: expected float64 outputs of shape {tuple(shape)}")
+        return y
+
+    def write_noise_free(self, index: int, outputs: np.ndarray) -> None:
+        """Seal and write the noise-free outputs of learning iteration ``index`` atomically.
+
+        They may come after the last trial closed the folder (a simulator gives them after the trial):
+        the lock is then taken again for this write."""
+        data = _seal(self.run_id, self._true_context(index), _npy_bytes(np.asarray(outputs, dtype=np.float64)))
+        if self._lock_fd is not None:
+            _write(self.folder / noise_free_name(index), data)
+            return
+        held = self._lock(self.folder)
+        try:
+            _write(self.folder / noise_free_name(index), data)
+        finally:
+            held.release()
 
     # -- closing ---------------------------------------------------------
     @property

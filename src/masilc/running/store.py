@@ -144,6 +144,11 @@ class SignalStore:
         self._prune(k)
 
     @property
+    def true_count(self) -> int:
+        """Iterations (from 0) whose noise-free outputs are recorded."""
+        return self._true_count
+
+    @property
     def has_true(self) -> bool:
         return self._true_count > 0 and self._true_count == self.count
 

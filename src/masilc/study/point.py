@@ -38,6 +38,7 @@ def point_row(scenario, history, seconds: float) -> dict:
         "iocp_max_abs_error": None,
         "rho": None, "spectral_radius": None, "asymptotic_rate": None, "monotonic_norm": None,
         "iterations": int(history.iterations),
+        "iterations_run": int(history.iterations),
         "identification_trials": int(ident.trials),
         "learning_trials": int(history.learning_trials),
         "stop_reason": str(history.metadata.get("stop_reason", "")),
@@ -86,6 +87,8 @@ def run_point(base_data: dict, base_source: str, point: dict, *, threads: int | 
             warnings.simplefilter("ignore", ConvergenceWarning)
             history = run_scenario(scenario, seed=run.get("seed"))
         row.update(point_row(scenario, history, time.perf_counter() - t0))
+        if "iterations" in point:   # the swept value names the point; iterations_run is what ran
+            row["iterations"] = point["iterations"]
     except MasilcError as exc:
         row.update(status="error", error=f"{type(exc).__name__}: {exc}", seconds=time.perf_counter() - t0)
     except Exception as exc:  # a point's failure is recorded, the study goes on

@@ -39,10 +39,12 @@ _FIGURE = {"x", "y"}
 RUN_KEYS = ("seed",)
 #: Most points one study may have.
 MAX_POINTS = 1_000_000
+#: Grid checks beyond which validation shows a progress bar on a terminal.
+PROGRESS_AFTER = 200
 #: The summary figures of a point (columns of the results table besides the settings).
 SUMMARY_FIGURES = ("final_error_max", "final_true_error_max", "initial_error_max", "best_error_max",
                    "iocp_max_abs_error", "rho", "spectral_radius", "asymptotic_rate", "monotonic_norm",
-                   "iterations", "identification_trials", "learning_trials", "seconds")
+                   "iterations", "iterations_run", "identification_trials", "learning_trials", "seconds")
 
 
 class StudyError(MasilcError):
@@ -83,6 +85,15 @@ class Study:
         for v in self.values:
             n *= len(v)
         return n
+
+    @property
+    def fingerprint(self) -> str:
+        """sha256 of the base scenario's content (its TOML as canonical JSON): the rows of a results
+        table computed from another base carry another fingerprint and are stale."""
+        import hashlib
+
+        text = json.dumps(self.base_data, sort_keys=True, separators=(",", ":"), default=str)
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
     def points(self):
         """Each point as a dict {key: value}, in grid order."""
@@ -173,7 +184,7 @@ def _base_path(err, base, study_path: Path) -> Path:
 
 def parse_study(data: dict, study_path: Path, *, validate: bool = True) -> Study:
     """Validate a study given as a dict (as :mod:`tomllib` returns it)."""
-    from masilc.scenario import ScenarioError, _read_text, parse_scenario
+    from masilc.scenario import ScenarioError, parse_scenario, read_toml
 
     src = str(study_path)
 
@@ -187,9 +198,9 @@ def parse_study(data: dict, study_path: Path, *, validate: bool = True) -> Study
         raise err("base", "required key is missing")
     base_path = _base_path(err, data["base"], study_path)
     try:
-        base_data = tomllib.loads(_read_text(base_path))
-    except tomllib.TOMLDecodeError as exc:
-        raise err("base", f"{base_path}: invalid TOML: {exc}") from None
+        base_data = read_toml(base_path)
+    except MasilcError as exc:
+        raise err("base", str(exc)) from None
     grid = data.get("grid")
     if not isinstance(grid, dict):
         raise err("grid", "required table is missing" if grid is None else f"expected a table, got {_kind(grid)}")
@@ -225,31 +236,73 @@ def parse_study(data: dict, study_path: Path, *, validate: bool = True) -> Study
     study = Study(name=name, base_path=base_path, base_data=base_data, keys=keys, values=values,
                   figure_x=fx, figure_y=fy, source=src)
     if validate:
-        # every value of every key, with the other keys at their first value: a bad key or value is a
-        # study-file error before any point runs (runtime failures of a point are recorded instead)
-        first = {k: v[0] for k, v in zip(keys, values)}
-        for k, vals in zip(keys, values):
-            if k in RUN_KEYS:
-                continue
-            for v in vals:
-                point = dict(first, **{k: v})
-                try:
-                    scen, _ = apply_overrides(base_data, point)
-                    parse_scenario(scen, source=f"{base_path} with {k} = {v!r}")
-                except ScenarioError as exc:
-                    raise err(f"grid.{k}", str(exc)) from None
-                except MasilcError as exc:
-                    raise err(f"grid.{k}", str(exc)) from None
+        _validate(study, err, ranges={k for k in keys if isinstance(grid[k], dict)})
     return study
+
+
+def _validate(study: Study, err, *, ranges: set) -> None:
+    """Every value of every key, with the other keys at their first value (the base itself when the
+    grid only holds run settings such as ``seed``): a bad key or value, or a bad base, is a study-file
+    error before any point runs; runtime failures of a point are recorded in the table instead.
+
+    A ``{ range = [first, last] }`` key is checked at its two ends: every integer field of a scenario is
+    held to an interval, so the values between them pass when both ends do.  A list's values are each
+    checked once.  Over :data:`PROGRESS_AFTER` checks show a progress bar on a terminal.
+    """
+    import sys
+
+    from masilc.scenario import parse_scenario
+
+    first = {k: v[0] for k, v in zip(study.keys, study.values)}
+    checks = [] if any(k not in RUN_KEYS for k in study.keys) else [(None, None)]   # the base alone
+    for k, vals in zip(study.keys, study.values):
+        if k in RUN_KEYS:
+            continue
+        checks += [(k, v) for v in _to_check(vals, k in ranges)]
+    bar = None
+    if len(checks) > PROGRESS_AFTER and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(checks), desc="validating the grid", unit="pt", file=sys.stderr, leave=False)
+    try:
+        for k, v in checks:
+            point = first if k is None else dict(first, **{k: v})
+            where = "base" if k is None else f"grid.{k}"
+            what = "the grid's run settings" if k is None else f"{k} = {v!r}"
+            try:
+                scen, _ = apply_overrides(study.base_data, point)
+                parse_scenario(scen, source=f"{study.base_path} with {what}")
+            except MasilcError as exc:
+                raise err(where, str(exc)) from None
+            except RecursionError:
+                raise err(where, "nested too deeply") from None
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _hashable(v):
+    return json.dumps(v, sort_keys=True) if isinstance(v, (list, dict)) else (type(v).__name__, v)
+
+
+def _to_check(vals, is_range: bool) -> list:
+    """The values of a key to check: both ends of a range, or each distinct value once, in order."""
+    if is_range:
+        return [vals[0]] + ([vals[-1]] if len(vals) > 1 else [])
+    seen, out = set(), []
+    for v in vals:
+        h = _hashable(v)
+        if h not in seen:
+            seen.add(h)
+            out.append(v)
+    return out
 
 
 def load_study(path, *, validate: bool = True) -> Study:
     """Read and validate a study TOML file."""
-    from masilc.scenario import _read_text
+    from masilc.scenario import read_toml
 
     path = Path(path)
-    try:
-        data = tomllib.loads(_read_text(path))
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyError(f"{path}: invalid TOML: {exc}") from None
-    return parse_study(data, path, validate=validate)
+    return parse_study(read_toml(path, StudyError), path, validate=validate)

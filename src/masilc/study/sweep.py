@@ -46,6 +46,12 @@ class SweepResult:
         Every row of the table (earlier ones and this run's).
     ran, skipped, failed : int
         Points run now, points found in the table, failed points among those run now.
+    stale : int
+        Rows of the table run from another base (their points ran again).
+    notes : tuple of str
+        Why a figure or the report was not drawn.
+    all_failed : bool
+        Every point of the grid failed (the table says why).
     seconds : float
         Wall time of the points run now (cluster start included).
     table, csv, figure : Path
@@ -59,6 +65,9 @@ class SweepResult:
     table: Path
     csv: Path
     figure: Path | None
+    stale: int = 0
+    notes: tuple = ()
+    all_failed: bool = False
 
 
 def _need(module: str):
@@ -69,23 +78,38 @@ def _need(module: str):
 
 
 def read_table(path) -> list[dict]:
-    """The rows of a results table (``results.parquet``)."""
+    """The rows of a results table (``results.parquet``); a table without the ``point`` and
+    ``status`` columns of a sweep is refused (it is not a masilc study's table)."""
     pq = _need("pyarrow.parquet")
     try:
-        return pq.read_table(path).to_pylist()
+        table = pq.read_table(path)
     except (OSError, ValueError) as exc:
         raise MasilcError(f"{path}: not a readable results table ({exc})") from None
+    missing = [c for c in ("point", "status") if c not in table.column_names]
+    if missing:
+        raise MasilcError(f"{path}: not a masilc study's results table (no {' or '.join(repr(c) for c in missing)} "
+                          "column); pick another --out")
+    rows = table.to_pylist()
+    if any(not isinstance(r.get("point"), str) for r in rows):
+        raise MasilcError(f"{path}: not a masilc study's results table (a row without its point); pick another --out")
+    return rows
 
 
 def _column_values(rows, col):
+    """One column as values of one Arrow type: numbers (ints with floats as floats), or, for a
+    column that mixes kinds (strings and numbers, lists, booleans and numbers), each value as its JSON
+    text, so that no value is lost and the ``point`` column keeps the exact settings."""
     vals = [r.get(col) for r in rows]
-    nums = [v for v in vals if v is not None]
-    if nums and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in nums) \
-            and any(isinstance(v, float) for v in nums):
-        return [None if v is None else float(v) for v in vals]
-    if any(isinstance(v, (list, dict)) for v in nums):
-        return [None if v is None else json.dumps(v) for v in vals]
-    return vals
+    present = [v for v in vals if v is not None]
+    kinds = {"number" if isinstance(v, (int, float)) and not isinstance(v, bool) else type(v).__name__
+             for v in present}
+    if kinds == {"number"}:
+        if any(isinstance(v, float) for v in present) or any(abs(v) >= 2**63 for v in present):
+            return [None if v is None else float(v) for v in vals]
+        return vals
+    if len(kinds) == 1 and kinds <= {"str", "bool"}:
+        return vals
+    return [None if v is None else json.dumps(v, default=str) for v in vals]
 
 
 def _write_table(rows: list[dict], out: Path) -> None:
@@ -100,6 +124,33 @@ def _write_table(rows: list[dict], out: Path) -> None:
     atomic_write(out / CSV, lambda fh: pcsv.write_csv(table, fh))
 
 
+#: Schemes of a scheduler address Dask can connect to.
+SCHEMES = ("tcp", "tls", "ucx", "inproc", "ws", "wss")
+
+
+def max_workers() -> int:
+    """Most workers of an embedded cluster: four processes per core."""
+    return 4 * (os.cpu_count() or 1)
+
+
+def check_options(scheduler, workers) -> None:
+    """``--scheduler`` and ``--workers`` checked before anything is created or started."""
+    if workers is not None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise MasilcError(f"--workers: expected an integer >= 1, got {workers!r}")
+        if workers > max_workers():
+            raise MasilcError(f"--workers: at most {max_workers()} (four processes per core on this machine), "
+                              f"got {workers}")
+        if scheduler is not None:
+            raise MasilcError("--workers: only for the embedded cluster; a --scheduler has its own workers")
+    if scheduler is not None:
+        if not isinstance(scheduler, str) or "://" not in scheduler:
+            raise MasilcError(f"--scheduler: expected an address such as tcp://host:8786, got {scheduler!r}")
+        scheme = scheduler.split("://", 1)[0]
+        if scheme not in SCHEMES:
+            raise MasilcError(f"--scheduler: unknown protocol {scheme!r} (Dask speaks {', '.join(SCHEMES)})")
+
+
 def _client(scheduler, workers):
     distributed = _need("dask.distributed")
     import logging
@@ -107,46 +158,152 @@ def _client(scheduler, workers):
     if scheduler is not None:
         try:
             return distributed.Client(scheduler, timeout="20s"), None
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise MasilcError(f"--scheduler: cannot reach {scheduler} ({exc})") from None
+        except Exception as exc:   # refused, timed out, or a protocol that needs what is not installed or set
+            why = " ".join(str(exc).split())[:200] or type(exc).__name__
+            raise MasilcError(f"--scheduler: cannot connect to {scheduler} ({type(exc).__name__}: {why})") from None
     n = workers or os.cpu_count() or 1
     cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                       silence_logs=logging.ERROR, env={"OMP_NUM_THREADS": "1",
+                                       silence_logs=logging.CRITICAL, env={"OMP_NUM_THREADS": "1",
                                                                         "OPENBLAS_NUM_THREADS": "1",
                                                                         "MKL_NUM_THREADS": "1",
                                                                         "NUMBA_NUM_THREADS": "1"})
     return distributed.Client(cluster), cluster
 
 
+class _Folder:
+    """A sweep's ``--out``: created if needed and locked for this sweep alone.
+
+    The lock (``.masilc-sweep.lock``, an ``flock`` held while the sweep runs)
+    refuses a second sweep into the same folder at once.  A folder holding a
+    masilc result set (the manifest of run, compare, ...) is refused, so that
+    neither set is spoilt.  If the sweep fails before it wrote anything, a
+    folder it created is removed again.
+    """
+
+    LOCK = ".masilc-sweep.lock"
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.created = False
+        self._fd = None
+
+    def __enter__(self) -> "_Folder":
+        import fcntl
+
+        from masilc._io import MANIFEST
+
+        out = self.out
+        if out.exists() or out.is_symlink():
+            if not out.is_dir():
+                raise MasilcError(f"--out: {out} exists and is not a directory")
+            if (out / MANIFEST).exists():
+                raise MasilcError(f"--out: {out} holds the results of another masilc command ({MANIFEST}); "
+                                  "pick another folder for the study")
+        else:
+            try:
+                out.mkdir(parents=True)
+            except OSError as exc:
+                raise MasilcError(f"--out: {out}: cannot create it ({exc.strerror})") from None
+            self.created = True
+        try:
+            self._fd = os.open(out / self.LOCK, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+        except OSError as exc:
+            self._undo()
+            raise MasilcError(f"--out: {out}: cannot write in it ({exc.strerror})") from None
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self._fd)
+            self._fd = None
+            raise MasilcError(f"--out: another masilc sweep is writing {out}; wait for it to finish or pick "
+                              "another folder") from None
+        return self
+
+    def _undo(self) -> None:
+        if self.created:
+            try:
+                (self.out / self.LOCK).unlink(missing_ok=True)
+                self.out.rmdir()      # only if empty: nothing written
+            except OSError:
+                pass
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if self._fd is not None:
+            (self.out / self.LOCK).unlink(missing_ok=True)
+            os.close(self._fd)
+            self._fd = None
+        if kind is not None and self.created and not any(self.out.iterdir()):
+            self._undo()
+
+
+def _quiet_shutdown():
+    """Dask's own loggers silenced while a cluster and its client close (a heartbeat that meets a
+    closed comm logs a traceback although every point has finished)."""
+    import contextlib
+    import logging
+
+    @contextlib.contextmanager
+    def quiet():
+        names = ("distributed", "tornado", "asyncio")
+        loggers = [logging.getLogger(n) for n in names]
+        levels = [lg.level for lg in loggers]
+        for lg in loggers:
+            lg.setLevel(logging.CRITICAL + 1)
+        try:
+            yield
+        finally:
+            for lg, level in zip(loggers, levels):
+                lg.setLevel(level)
+
+    return quiet()
+
+
 def sweep(study: Study, out, *, scheduler: str | None = None, workers: int | None = None,
           retry_failed: bool = False, progress: bool | None = None, figure: bool = True) -> SweepResult:
     """Run every point of ``study`` not yet in ``out/results.parquet``.
+
+    Each row records the fingerprint of the base scenario it ran from
+    (``base``, :attr:`Study.fingerprint`).  On a resume, a row of a point of
+    the grid whose fingerprint differs (the base was edited, or another base
+    file given) is stale: the point runs again and its row is replaced.  Rows
+    of points that are not in the grid are kept in the table but take no part
+    in the counts or the figure.
 
     Parameters
     ----------
     study : Study
     out : path
-        The study's folder (created).
+        The study's folder (created; locked while the sweep runs, so a second
+        sweep into it is refused).
     scheduler : str, optional
         Address of a running Dask scheduler (``tcp://host:8786``); by default
         an embedded LocalCluster.
     workers : int, optional
-        Workers of the embedded cluster (default: the number of cores).
+        Workers of the embedded cluster (default: the number of cores; at most
+        :func:`max_workers`).
     retry_failed : bool
         Run the points whose row has ``status = "error"`` again.
     progress : bool, optional
         A progress bar on stderr (default: when stderr is a terminal).
     figure : bool
-        Write ``figure.png`` (the study's ``[figure]`` y against x, spread over seeds).
+        Write ``figure.png`` (the study's ``[figure]`` y against x, spread over seeds)
+        and ``report.html``; one that cannot be drawn is a warning and a note
+        (``SweepResult.notes``), never a lost table.
     """
-    if workers is not None and (not isinstance(workers, int) or workers < 1):
-        raise MasilcError(f"--workers: expected an integer >= 1, got {workers!r}")
+    check_options(scheduler, workers)
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise MasilcError(f"--out: {out} exists and is not a directory")
-    out.mkdir(parents=True, exist_ok=True)
+    with _Folder(out):
+        return _sweep(study, out, scheduler, workers, retry_failed, progress, figure)
+
+
+def _sweep(study, out, scheduler, workers, retry_failed, progress, figure) -> SweepResult:
+    from masilc.plotting import draw
+
+    fingerprint = study.fingerprint
     rows = read_table(out / TABLE) if (out / TABLE).exists() else []
-    keep = [r for r in rows if not (retry_failed and r.get("status") != "ok")]
+    grid = {point_id(p) for p in study.points()}
+    stale = [r for r in rows if r["point"] in grid and r.get("base") != fingerprint]
+    keep = [r for r in rows if r not in stale and not (retry_failed and r["point"] in grid and r.get("status") != "ok")]
     done = {r["point"] for r in keep}
     todo = [p for p in study.points() if point_id(p) not in done]
     skipped = study.n_points - len(todo)
@@ -170,6 +327,7 @@ def sweep(study: Study, out, *, scheduler: str | None = None, workers: int | Non
                 except Exception as exc:  # the worker died or the task could not run
                     p = futures[fut]
                     row = {"point": point_id(p), **p, "status": "error", "error": f"{type(exc).__name__}: {exc}"}
+                row["base"] = fingerprint
                 failed += row.get("status") != "ok"
                 rows.append(row)
                 bar.update(1)
@@ -182,19 +340,27 @@ def sweep(study: Study, out, *, scheduler: str | None = None, workers: int | Non
             bar.close()
             if rows:
                 _write_table(rows, out)
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            with _quiet_shutdown():
+                client.close()
+                if cluster is not None:
+                    cluster.close()
     elif rows:
         _write_table(rows, out)
-    fig = None
-    if figure and any(r.get("status") == "ok" for r in rows):
-        fig = out / FIGURE
-        plot_study(study, rows, fig)
-    if figure and rows:
-        write_report(study, rows, out / REPORT)
+    current = [r for r in rows if r["point"] in grid]
+    fig, notes = None, []
+    if figure and any(r.get("status") == "ok" for r in current):
+        note = draw(plot_study, out / FIGURE, study, current)
+        if note is None:
+            fig = out / FIGURE
+        else:
+            notes.append(note)
+    if figure and current:
+        note = draw(lambda st, rs, path: write_report(st, rs, path), out / REPORT, study, current)
+        if note is not None:
+            notes.append(note)
     return SweepResult(rows=rows, ran=len(todo), skipped=skipped, failed=failed, seconds=time.perf_counter() - t0,
-                       table=out / TABLE, csv=out / CSV, figure=fig)
+                       table=out / TABLE, csv=out / CSV, figure=fig, stale=len(stale), notes=tuple(notes),
+                       all_failed=bool(current) and all(r.get("status") != "ok" for r in current))
 
 
 def write_report(study: Study, rows: list[dict], path) -> bool:
@@ -215,9 +381,15 @@ def plot_study(study: Study, rows: list[dict], path) -> None:
     import numpy as np
     from matplotlib.figure import Figure
 
+    from masilc.plotting import drawable, plain
+
     x, y = study.figure_x, study.figure_y
     others = [k for k in study.keys if k not in (x, "seed")]
-    ok = [r for r in rows if r.get("status") == "ok" and r.get(y) is not None and r.get("point")]
+    ok = []
+    for r in rows:   # the settings from the point's JSON: exact, whatever type the table column got
+        if r.get("status") == "ok" and isinstance(r.get(y), (int, float)) and np.isfinite(r[y]) and r.get("point"):
+            settings = json.loads(r["point"])
+            ok.append({**{k: _plotted(settings.get(k)) for k in study.keys}, y: float(r[y])})
     groups: dict = {}
     for r in ok:
         groups.setdefault(tuple(r.get(k) for k in others), []).append(r)
@@ -237,21 +409,28 @@ def plot_study(study: Study, rows: list[dict], path) -> None:
             lo.append(min(vals))
             hi.append(max(vals))
         name = ", ".join(f"{k} = {v}" for k, v in zip(others, label)) or y
-        line, = ax.plot(xs, med, "o-", label=name)
+        line, = ax.plot(xs, drawable(med), "o-", label=plain(name))
         if any(h > l for h, l in zip(hi, lo)):
             ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
     n_seeds = len(study.values[study.keys.index("seed")]) if "seed" in study.keys else 1
     if not numeric_x:
-        ax.set_xticks(range(len(xs_all)), [str(v) for v in xs_all])
+        ax.set_xticks(range(len(xs_all)), [plain(v) for v in xs_all])
     elif len(xs_all) > 1 and all(v > 0 for v in xs_all) and max(xs_all) / min(xs_all) >= 50:
         ax.set_xscale("log")
     if positive:
         ax.set_yscale("log")
-    ax.set_xlabel(x)
+    ax.set_xlabel(plain(x))
     ax.set_ylabel(y)
-    ax.set_title(f"{study.name}: median over {n_seeds} seed(s), band from min to max")
+    ax.set_title(f"{plain(study.name)}: median over {n_seeds} seed(s), band from min to max")
     if len(groups) > 1 or others:
         ax.legend(fontsize="small")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     atomic_write(path, lambda fh: fig.savefig(fh, format="png", dpi=110))
+
+
+def _plotted(value):
+    """A setting as plotted: numbers and strings as they are, lists and tables as their JSON text."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return json.dumps(value, sort_keys=True)
