@@ -259,7 +259,9 @@ def test_check_predict_names_a_blow_up_instead_of_printing_inf(capsys):
 
     assert main(["check", "example3", "--predict"]) == 0
     out = capsys.readouterr().out
-    line = next(s for s in out.splitlines() if s.strip().startswith("max |e|:"))
+    line = next(s for s in out.splitlines() if s.strip().startswith("on the model alone"))
     assert "inf" not in line and "the forecast stops there" in line
-    first, at, k = re.search(r"max \|e\|: (\S+) at k = 0, (\S+) at k = (\d+):", line).groups()
+    first, at, k = re.search(r"max \|e\| (\S+) at k = 0, (\S+) at k = (\d+):", line).groups()
+    band = next(s for s in out.splitlines() if s.strip().startswith("forecast of the true max |e|"))
+    assert "inf" not in band and "blow up" in band
     assert float(at) > BLOW_UP * float(first) and 0 < int(k) < 60

@@ -98,8 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "Assumption 1 and the paper's condition hold. Exit 0 if valid, 2 if not.")
     c.add_argument("scenario", metavar="SCENARIO")
     c.add_argument("--predict", action="store_true",
-                   help="also identify the scenario's simulated agents without noise (N+1 trials) and "
-                        "predict the learning: asymptotic rate, ||T||_2 and the error after K iterations")
+                   help="also identify the scenario's simulated agents as the run will, run the law's first "
+                        "step on them as a validation trial, and predict the learning: asymptotic rate, ||T||_2 "
+                        "and the true error after K iterations as a band over plants within the model error")
     c.add_argument("--allow-large", action="store_true",
                    help="go on even if the estimated memory exceeds what this machine has")
 
@@ -402,17 +403,21 @@ def _noise_text(scenario) -> str:
 
 
 def _print_prediction(scenario) -> None:
-    """Noise-free identification of the simulated agents, then the law's analysis and forecast."""
+    """The scenario's identification on its simulated agents (its noise and seed), then the law's analysis and
+    forecast band, with the law's first step run on them as the validation trial."""
+    from masilc.identification.design import NStepDesign, run_design
     from masilc.tuning.prediction import prediction_lines
-    from masilc.identification import identify
-    from masilc.system.simulator import MultiAgentSystem
 
-    clean = MultiAgentSystem(scenario.agents, scenario.horizon)
-    ident = identify(clean, scenario.u0, scenario.delta)
-    linearised = "; nonlinear agents: their linearisation around u0" if not clean.linear else ""
-    print(f"prediction (noise-free identification of the simulated agents, {ident.trials} trials{linearised}):")
+    design = scenario.identification.design if scenario.identification is not None else None
+    if design is None or getattr(scenario.law, "needs", "iocp") == "none":
+        design = NStepDesign(delta=scenario.delta, repeats=scenario.repeats)
+    plant = scenario.plant()
+    ident = run_design(design, plant, scenario.u0)
+    linearised = "; nonlinear agents: their linearisation around u0" if not getattr(plant, "linear", True) else ""
+    print(f"prediction (the scenario's identification on its simulated agents, noise seed {scenario.seed}: "
+          f"{ident.trials} trials, and one validation trial{linearised}):")
     for line in prediction_lines(scenario.law, scenario.problem(), ident, scenario.iterations,
-                                 safeguards=scenario.safeguards, tolerance=scenario.tolerance):
+                                 safeguards=scenario.safeguards, tolerance=scenario.tolerance, plant=plant):
         print(line)
 
 

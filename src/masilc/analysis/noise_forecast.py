@@ -13,8 +13,13 @@ plant it runs on, G_j = Ĝ_j + E_j with independent N(0, σ_G²) entries E_j
 where Ĝ_j is nonzero on and below the diagonal (the identification's
 standard error: √(2/Q)·χ̂/δ for the N-step design, Theorem 3), while the
 law keeps using Ĝ_j: a law that only works on the exact model (a near
-inverse of an ill-conditioned Ĝ_j) shows it here.  No plant trial is
-spent; the cost is a few runs of the law on the model.
+inverse of an ill-conditioned Ĝ_j) shows it here.  With ``gain_factors``
+sequence i's plant is also scaled per agent, G_j = f_{i,j}·Ĝ_j (+ E_j): a
+gain the model has wrong by a common factor (what a validation trial
+measures, and what an actuator's saturation does), which moves every
+eigenvalue of G_j K_j together and finds the laws whose steps only suit
+the exact gain.  No plant trial is spent; the cost is a few runs of the
+law on the model.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from masilc._batched import matvec
 from masilc._threads import blas_threads
 from masilc._validation import finite_real, positive_int
 from masilc.analysis.forecast import BLOW_UP, model_operands
+from masilc.errors import MasilcError
 
 __all__ = ["NoisyForecast", "noisy_forecast", "model_standard_error"]
 
@@ -92,7 +98,7 @@ def model_standard_error(model, noise_std: float) -> np.ndarray:
 
 @blas_threads()
 def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
-                   safeguards=None, model_error=None) -> NoisyForecast:
+                   safeguards=None, model_error=None, gain_factors=None) -> NoisyForecast:
     """Run ``law`` on the identified model with simulated measurement noise (see the module doc).
 
     Parameters
@@ -114,6 +120,9 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
     model_error : array_like, shape (M, N), optional
         σ_G of the entries of column s of Ĝ_j (:func:`model_standard_error`);
         None: the plant is the model itself.
+    gain_factors : array_like, shape (S, M), optional
+        f_{i,j} > 0: sequence i runs on the plant f_{i,j}·Ĝ_j (+ the drawn
+        E_j); None: factor 1.
 
     Returns
     -------
@@ -128,13 +137,18 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
     emax, umax = np.full((S, K + 1), np.inf), np.full((S, K + 1), np.inf)
     first = law.init(problem, model, safeguards=safeguards)
     causal = (np.tril(np.ones(G.shape[1:], dtype=bool))[None] & (G != 0)) if model_error is not None else None
+    if gain_factors is not None:
+        gain_factors = np.asarray(gain_factors, dtype=float)
+        if gain_factors.shape != (S, G.shape[0]) or not np.all(np.isfinite(gain_factors)):
+            raise MasilcError(f"gain_factors: expected finite values of shape ({S}, {G.shape[0]}), "
+                              f"got {gain_factors.shape}")
     with np.errstate(over="ignore", invalid="ignore"):
         for i in range(S):
             state, u = first, u0.copy()
-            plant = G
+            plant = G if gain_factors is None else G * gain_factors[i][:, None, None]
             if causal is not None:
                 sd = np.broadcast_to(np.asarray(model_error, dtype=float), G.shape[:2])[:, None, :]
-                plant = G + np.where(causal, sd * rng.standard_normal(G.shape), 0.0)
+                plant = plant + np.where(causal, sd * rng.standard_normal(G.shape), 0.0)
             for k in range(K + 1):
                 y = y0 + matvec(plant, u - u0)
                 e = ref - y

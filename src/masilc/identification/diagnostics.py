@@ -66,9 +66,11 @@ class NoiseProbe:
 def estimated_noise(model) -> float | None:
     """χ̂, the measurement noise std an identification result reveals, or None.
 
-    From a design's residual standard deviation (``noise_std``) or the N-step
+    From a design's residual standard deviation (``noise_std``), the N-step
     single-experiment variance 2χ²/δ² of Theorem 3 (Q > 1):
-    χ̂ = sqrt(mean(variance · δ² / 2)).
+    χ̂ = sqrt(mean(variance · δ² / 2)), or, with Q = 1, the pre-perturbation
+    differences of the N-step trials (:class:`NoiseProbe`, the per-agent
+    χ̂_j in ``diagnostics["noise_std"]``): χ̂ = sqrt(mean_j χ̂_j²).
 
     Parameters
     ----------
@@ -85,6 +87,11 @@ def estimated_noise(model) -> float | None:
     delta = getattr(model, "delta", None)
     if var is not None and delta is not None:
         return float(np.sqrt(np.mean(np.asarray(var) * np.asarray(delta) ** 2 / 2.0)))
+    per_agent = (getattr(model, "diagnostics", None) or {}).get("noise_std")
+    if per_agent is not None:
+        chi = np.asarray(per_agent, dtype=float)
+        if chi.size and np.all(np.isfinite(chi)):
+            return float(np.sqrt(np.mean(chi ** 2)))
     return None
 
 

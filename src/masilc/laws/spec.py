@@ -20,7 +20,8 @@
     start = 30             # averaged: first averaged iterate s; final = n (default: iterations)
     level = 1e-3           # gated: false-alarm probability α in (0, 1); noise_std = χ̂ (default: identified)
     tolerance = 1e-3       # auto: target max |e| (default: the scenario's tolerance)
-    families = ["paper", "norm-optimal"]   # auto: the families to choose from (default: all)
+    families = ["paper", "norm-optimal"]   # auto: the families to choose from (default: all but max-norm)
+    validate = true        # auto: the first learning trial validates the model; a large error re-chooses
 
 Without a ``[law]`` table the paper's law runs (γ = 1, eq. 3.14).  Keys
 that the chosen kind does not use are refused, so a typo never runs
@@ -52,7 +53,7 @@ LAW_KEYS = {
     "averaged": {"base", "start", "final"},
     "gated": {"base", "level", "noise_std"},
     "max-norm": _LINEAR | {"weight", "limit"},
-    "auto": {"tolerance", "limit", "families"},
+    "auto": {"tolerance", "limit", "families", "validate"},
 }
 _WRAPPERS = {"constrained", "momentum", "polynomial", "averaged", "gated"}
 
@@ -210,4 +211,8 @@ def _auto(table, iterations, tolerance, error, number) -> Law:
         if not isinstance(fams, list) or not all(isinstance(x, str) for x in fams):
             raise error("law.families", "expected a list of law family names")
         params["families"] = tuple(fams)
+    if "validate" in table:
+        if not isinstance(table["validate"], bool):
+            raise error("law.validate", f"expected true or false, got {table['validate']!r}")
+        params["validate"] = table["validate"]
     return _make("auto", error, **params)

@@ -491,6 +491,17 @@ class Campaign:
             else:
                 self._next = u_next
 
+    def _law_choice(self) -> dict | None:
+        """What law "auto" chose and why; after its validation trial, the choice it then made and the decision."""
+        choice = getattr(self, "law_choice", None)
+        decisions = getattr(self._state, "decisions", ())
+        if choice is None or not decisions:
+            return choice
+        rec = self._state.recommendation
+        return {"law": self._state.law.to_dict(), "reason": rec.reason, "notes": list(rec.notes),
+                "decisions": list(decisions), "first": {k: choice[k] for k in ("law", "reason")},
+                "model_error": None if rec.model_error is None else rec.model_error.to_dict()}
+
     @property
     def law_state(self):
         """The learning law's current state (None before learning starts), e.g. what law "auto" chose."""
@@ -516,7 +527,7 @@ class Campaign:
         delta = getattr(ident, "delta", None)
         meta = {"law": getattr(self.law, "name", type(self.law).__name__),
                 "law_params": self.law.to_dict() if hasattr(self.law, "to_dict") else None,
-                "law_choice": getattr(self, "law_choice", None),
+                "law_choice": self._law_choice(),
                 "identification_method": method_of(ident),
                 "delta_max": None if delta is None else float(np.max(delta)), "repeats": ident.repeats,
                 "iterations_requested": self.iterations, "tolerance": self.tolerance,

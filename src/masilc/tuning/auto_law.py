@@ -13,28 +13,89 @@ The choice is a design-time computation on everyone's identified data and
 the graph (as the choice of a gain is); once made, every agent updates
 with its own data only.  Only the parameters below are stored in a
 checkpoint: on resume the same identification gives the same choice.
+
+**Validation** (``validate = True``, the default).  Every learning trial
+k >= 1 is also a validation trial of the model
+(:func:`masilc.identification.model_error.validation_error`): its measured
+change y_k − y_{k−1} against the predicted Ĝ_j (u_k − u_{k−1}) gives each
+agent's relative prediction error ε_j beyond the noise, at the amplitude
+learning actually uses (a nonlinear plant's departure from its
+linearisation included; an agent whose predicted change is within
+:data:`SNR` noise standard deviations, or below :data:`ROUNDING` times the
+largest output, is not judged).  No extra trial is
+spent.  When max_j ε_j exceeds
+:data:`~masilc.identification.model_error.LARGE` (at most
+:data:`MAX_RECHOICES` times in a run), the law is chosen again, for the
+K − k remaining iterations, on the model re-centred at the measured trial
+(ŷ(u) = y_k + Ĝ (u − u_k)) and on plants drawn within the measured error
+(:func:`~masilc.tuning.robust.robust_choice`); the new choice and why are
+in ``state.recommendation`` and the run's ``law_choice``.  This needs one
+number from each agent per trial, ε_j (a max-consensus along the graph,
+as the supervisor's), and the identified data of all agents at a re-choice
+(as for the first choice); the per-agent path (``agent_step``) runs the
+first choice.  Replaying the same trials (resume) makes the same
+decisions.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
+from masilc.identification.diagnostics import estimated_noise
+from masilc.identification.model_error import identification_error, validation_error
 from masilc.laws.base import Law, register_law
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
-from masilc.tuning.recommendation import FAMILIES, recommend
+from masilc.running.problem import ILCProblem
+from masilc.tuning.recommendation import DEFAULT_FAMILIES, FAMILIES, recommend
 
-__all__ = ["AutoLaw", "AutoState"]
+__all__ = ["AutoLaw", "AutoState", "RecentredModel", "MAX_RECHOICES", "SNR", "ROUNDING"]
+
+#: Re-choices after a validation trial measured a large model error, at most, in one run.
+MAX_RECHOICES = 2
+#: A validation judges agent j only when its predicted change has an rms above SNR·√2·χ̂ ...
+SNR = 3.0
+#: ... and above ROUNDING times the largest output (a change at the rounding level is not a test of the model).
+ROUNDING = 1e-6
 
 
 @dataclass(frozen=True)
 class AutoState:
-    """The chosen law, its state and the full recommendation."""
+    """The chosen law, its state and the full recommendation.
+
+    ``context`` holds what a pending validation needs (problem, model,
+    safeguards, limit, and after trial 0 its input and output); ``offset`` is
+    the iteration the current choice started from (1 after a re-choice);
+    ``decisions`` the validation's record; ``planned`` the re-centred problem
+    and model a re-choice was made on.
+    """
 
     law: Law
     state: object
     recommendation: object
+    context: dict | None = field(default=None, repr=False)
+    offset: int = 0
+    decisions: tuple = ()
+    planned: tuple | None = field(default=None, repr=False)   # (problem, model) of a re-choice
+
+
+@dataclass(frozen=True)
+class RecentredModel:
+    """The identified model re-centred at a measured trial: ŷ(u) = y_r + Ĝ (u − u_r) (what a re-choice forecasts on)."""
+
+    iocp: np.ndarray
+    lifted: np.ndarray
+    base_outputs: np.ndarray
+    base_estimate: np.ndarray
+    delta: np.ndarray
+    repeats: int
+    noise_std: float | None
+    trials: int = 0
+    method: str = "re-centred"
 
 
 @register_law
@@ -51,13 +112,18 @@ class AutoLaw(Law):
     limit : float, optional
         Input limit U; by default the safeguards' input_limit.
     families : tuple of str
-        Law families to choose from (all of :data:`~masilc.tuning.recommendation.FAMILIES` by default).
+        Law families to choose from (:data:`~masilc.tuning.recommendation.DEFAULT_FAMILIES` by default: all
+        of :data:`~masilc.tuning.recommendation.FAMILIES` but max-norm).
+    validate : bool
+        Use the first learning trial as a validation of the model and choose
+        again on plants within a large measured error (see the module doc).
     """
 
     iterations: int = 100
     tolerance: float | None = None
     limit: float | None = None
-    families: tuple = FAMILIES
+    families: tuple = DEFAULT_FAMILIES
+    validate: bool = True
 
     name = "auto"
     needs = "lifted"
@@ -75,6 +141,8 @@ class AutoLaw(Law):
             raise MasilcError(f"law 'auto' families: unknown family {unknown[0]!r} (known: {', '.join(FAMILIES)})"
                               if unknown else "law 'auto' families: give at least one")
         object.__setattr__(self, "families", fams)
+        if not isinstance(self.validate, bool):
+            raise MasilcError(f"law 'auto' validate: expected true or false, got {self.validate!r}")
 
     def init(self, problem, model, *, safeguards=None) -> AutoState:
         limit = self.limit if self.limit is not None else getattr(safeguards, "input_limit", None)
@@ -83,11 +151,69 @@ class AutoLaw(Law):
         law = rec.choice
         if limit is not None and not respects_limit(law):
             law = ConstrainedLaw(base=law, limit=limit)
-        return AutoState(law=law, state=law.init(problem, model, safeguards=safeguards), recommendation=rec)
+        context = None
+        if self.validate and self.iterations >= 2 and getattr(model, "lifted", None) is not None:
+            context = {"problem": problem, "model": model, "safeguards": safeguards, "limit": limit}
+        return AutoState(law=law, state=law.init(problem, model, safeguards=safeguards), recommendation=rec,
+                         context=context)
 
     def step(self, state: AutoState, k: int, u, y, xi):
-        u_next, inner = state.law.step(state.state, k, u, y, xi)
-        return u_next, AutoState(law=state.law, state=inner, recommendation=state.recommendation)
+        ctx = state.context
+        if ctx is not None and k >= 1 and "y_prev" in ctx and k < self.iterations:   # trial k: a validation
+            state = self._validated(state, ctx, k, u, y)
+            ctx = state.context
+        if ctx is not None:
+            ctx = {**ctx, "u_prev": np.array(u, dtype=float), "y_prev": np.array(y, dtype=float)}
+        u_next, inner = state.law.step(state.state, k - state.offset, u, y, xi)
+        return u_next, AutoState(law=state.law, state=inner, recommendation=state.recommendation, context=ctx,
+                                 offset=state.offset, decisions=state.decisions, planned=state.planned)
+
+    def _validated(self, state: AutoState, ctx: dict, k: int, u, y) -> AutoState:
+        """Trial k against the prediction from trial k − 1; a new choice on the re-centred model when the error
+        is large (see the module doc)."""
+        model, problem = ctx["model"], ctx["problem"]
+        base = ctx.get("base")
+        if base is None:
+            base = ctx["base"] = identification_error(model)
+        error = validation_error(model, ctx["u_prev"], ctx["y_prev"], u, y, base=base, trial=k)
+        G = np.asarray(model.lifted, dtype=float)
+        predicted = np.einsum("jts,js->jt", G, np.asarray(u, dtype=float) - ctx["u_prev"])
+        floor = max(SNR * np.sqrt(2.0) * (base.noise_std or 0.0), ROUNDING * float(np.abs(ctx["y_prev"]).max()))
+        judged = np.sqrt(np.mean(predicted * predicted, axis=1)) > floor
+        error = dataclasses.replace(error, validation=np.where(judged, error.validation, 0.0),
+                                    validation_sigma=np.where(judged, error.validation_sigma, 0.0))
+        note = f"k = {k}: validation: {error.describe()}"
+        rechoices = ctx.get("rechoices", 0)
+        if not error.large or rechoices >= MAX_RECHOICES:
+            if k > 1 and not error.large:
+                return state
+            kept = note + ("; choice kept" if not error.large else
+                           f"; large, but {MAX_RECHOICES} re-choices are made: choice kept, no further validation")
+            if error.large:
+                ctx = None
+            rec = state.recommendation
+            return AutoState(law=state.law, state=state.state,
+                             recommendation=dataclasses.replace(rec, notes=(*rec.notes, kept),
+                                                                model_error=error if k == 1 else rec.model_error),
+                             context=ctx, offset=state.offset, decisions=(*state.decisions, kept),
+                             planned=state.planned)
+        here = RecentredModel(iocp=np.asarray(model.iocp, dtype=float), lifted=np.asarray(model.lifted, dtype=float),
+                              base_outputs=np.array(y, dtype=float)[None], base_estimate=np.array(y, dtype=float),
+                              delta=np.asarray(getattr(model, "delta", 1.0), dtype=float),
+                              repeats=int(getattr(model, "repeats", 1) or 1), noise_std=estimated_noise(model))
+        moved = ILCProblem(problem.reference, problem.topology, np.array(u, dtype=float))
+        limit = ctx["limit"]
+        rec = recommend(moved, here, iterations=self.iterations - k, tolerance=self.tolerance, input_limit=limit,
+                        families=self.families, model_error=error)
+        law = rec.choice
+        if limit is not None and not respects_limit(law):
+            law = ConstrainedLaw(base=law, limit=limit)
+        decision = (f"{note}: large; law chosen again from k = {k} on the model re-centred at trial {k}: "
+                    f"{law.describe()} instead of {state.law.describe()}")
+        rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
+        ctx = {**ctx, "rechoices": rechoices + 1}
+        return AutoState(law=law, state=law.init(moved, here, safeguards=ctx["safeguards"]), recommendation=rec,
+                         context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here))
 
     def agent_state(self, state: AutoState, j: int):
         return (state.law, state.law.agent_state(state.state, j))

@@ -163,7 +163,7 @@ def _constrained(law: Law, input_limit) -> Law:
 
 def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, alternatives=(),
                 input_limit: float | None = None, safeguards=None, sequences: int = SEQUENCES,
-                seed: int = 0) -> NoiseChoice:
+                seed: int = 0, model_error=None) -> NoiseChoice:
     """Score the noise-aware variants of ``law`` under simulated noise and choose one (see the module doc).
 
     Two stages: each of ``law`` and ``alternatives`` (e.g. the fastest safe law of
@@ -188,6 +188,9 @@ def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, 
     safeguards : Safeguards, optional
     sequences, seed : int
         Noise sequences per variant and the seed of their generator.
+    model_error : array_like, shape (M, N), optional
+        σ of the entries of the plants drawn (:attr:`ModelError.sigma`); by
+        default the identification's standard error √(2/Q)·χ̂/δ (Theorem 3).
 
     Returns
     -------
@@ -209,7 +212,7 @@ def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, 
             bases.append(b)
     scored, notes, first = [], [], []
 
-    sigma_g = model_standard_error(model, chi)
+    sigma_g = model_standard_error(model, chi) if model_error is None else np.asarray(model_error, dtype=float)
 
     def score(label, candidate):
         f = noisy_forecast(candidate, problem, model, K, chi, sequences=sequences, seed=seed, safeguards=safeguards,

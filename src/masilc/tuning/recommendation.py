@@ -47,23 +47,30 @@ from numpy.linalg import LinAlgError   # the class scipy.linalg raises
 from masilc._threads import blas_threads
 from masilc.analysis.convergence import (DENSE_EIG_LIMIT, lifted_error_map, momentum_rate, monotonic_norm,
                                          monotonic_norm_bounds, periodic_rate)
-from masilc.analysis.forecast import Forecast, forecast
+from masilc.analysis.forecast import Forecast, forecast, model_base_output
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import estimated_noise
-from masilc.laws.constrained import ConstrainedLaw
+from masilc.identification.model_error import LARGE, identification_error
+from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.laws.base import Schedule
 from masilc.laws.linear import LinearLaw
+from masilc.laws.maxnorm import MaxNormLaw
 from masilc.laws.momentum import MomentumLaw, heavy_ball_parameters
 from masilc.laws.optimal import GradientLaw, NormOptimalLaw
 from masilc.laws.polynomial import PolynomialLaw
 from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
-from masilc.tuning.noise_choice import noise_aware
+from masilc.tuning.noise_choice import is_measurement_noise, noise_aware
+from masilc.tuning.robust import conservative_variants, robust_choice
 
-__all__ = ["FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "recommend"]
+__all__ = ["FAMILIES", "DEFAULT_FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "recommend"]
 
 #: Law families scored by :func:`recommend`, simplest first.
-FAMILIES = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "polynomial")
+FAMILIES = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "polynomial",
+            "max-norm")
+#: The families scored unless others are asked for: all but max-norm, whose forecast solves one linear
+#: programme per agent and iteration (seconds on Example 3 instead of milliseconds).
+DEFAULT_FAMILIES = FAMILIES[:-1]
 
 _GAINS = tuple(sorted({*np.geomspace(0.05, 4.0, 10), 1.0}))  # γ = 1: the paper's law itself is always scored
 #: Golden-section steps refining the best grid value of each family.
@@ -126,13 +133,17 @@ class Recommendation:
     reason: str
     notes: tuple = field(default=())
     under_noise: object = None   # masilc.tuning.noise_choice.NoiseChoice when the identification estimated noise
+    model_error: object = None   # masilc.identification.model_error.ModelError the choice was made with
+    robust: object = None        # masilc.tuning.robust.RobustChoice when the model error is large
 
     def to_dict(self) -> dict:
         return {"choice": self.choice.to_dict(), "chosen": self.chosen.to_dict(), "reason": self.reason,
                 "tolerance": self.tolerance, "iterations": self.iterations, "input_limit": self.input_limit,
                 "noise_std": self.noise_std, "families": [f.to_dict() for f in self.families],
                 "notes": list(self.notes),
-                "under_noise": None if self.under_noise is None else self.under_noise.to_dict()}
+                "under_noise": None if self.under_noise is None else self.under_noise.to_dict(),
+                "model_error": None if self.model_error is None else self.model_error.to_dict(),
+                "robust": None if self.robust is None else self.robust.to_dict()}
 
 
 def _too_large(G) -> bool:
@@ -302,7 +313,7 @@ def _monotone_limit(scorer, make, values, increasing=True) -> float | None:
 
 
 def recommend(problem, model, *, iterations: int, tolerance: float | None = None, input_limit: float | None = None,
-              families=FAMILIES, safeguards=None) -> Recommendation:
+              families=DEFAULT_FAMILIES, safeguards=None, model_error=None) -> Recommendation:
     """Score the law families on the identified model and choose one (see the module doc).
 
     Parameters
@@ -317,8 +328,16 @@ def recommend(problem, model, *, iterations: int, tolerance: float | None = None
     input_limit : float, optional
         U: candidates whose forecast sends |u| > U are not safe; adds the constrained law.
     families : sequence of str
-        Which of :data:`FAMILIES` to score.
+        Which of :data:`FAMILIES` to score (:data:`DEFAULT_FAMILIES` by default).
     safeguards : Safeguards, optional
+    model_error : ModelError, optional
+        How far the plant may be from the model
+        (:mod:`masilc.identification.model_error`); by default what the
+        identification alone reveals.  When it is large (a validation trial
+        measured a relative prediction error above
+        :data:`~masilc.identification.model_error.LARGE`), the choice is made on
+        plants drawn within it (:func:`~masilc.tuning.robust.robust_choice`),
+        among each family's fastest law and its more conservative variants.
 
     Returns
     -------
@@ -326,10 +345,11 @@ def recommend(problem, model, *, iterations: int, tolerance: float | None = None
     """
     with blas_threads():
         return _recommend(problem, model, iterations=iterations, tolerance=tolerance, input_limit=input_limit,
-                          families=families, safeguards=safeguards)
+                          families=families, safeguards=safeguards, model_error=model_error)
 
 
-def _recommend(problem, model, *, iterations, tolerance, input_limit, families, safeguards) -> Recommendation:
+def _recommend(problem, model, *, iterations, tolerance, input_limit, families, safeguards,
+               model_error) -> Recommendation:
     unknown = sorted(set(families) - set(FAMILIES))
     if unknown:
         raise MasilcError(f"recommend: unknown law family {unknown[0]!r} (known: {', '.join(FAMILIES)})")
@@ -407,6 +427,11 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
                                             min(safe, key=Candidate.score) if safe else None, tuple(cands)))
     if "polynomial" in families:
         out.append(_polynomial_family(sc, weight, sigma2, notes))
+    if "max-norm" in families:
+        cands = [c for g in (1.0, 0.5) if (c := sc.candidate("max-norm", "gain", g, MaxNormLaw(gain=g))) is not None]
+        safe = [c for c in cands if c.safe]
+        out.append(FamilyRecommendation("max-norm", "gain", None, min(safe, key=Candidate.score) if safe else None,
+                                        tuple(cands)))
     everything = [c for f in out for c in f.candidates]
     if not everything:
         raise MasilcError("recommend: no law family could be scored on this model")
@@ -445,15 +470,48 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         notes.append(reason)
     choice = chosen.law
     noise = estimated_noise(model)
-    under_noise = None
+    error = model_error if model_error is not None else identification_error(model, noise)
+    alternatives = [f.fastest.law for f in out if f.fastest]
+    robust = None
+    if error.large:   # scored on plants drawn within the model error: masilc.tuning.robust
+        pool = [(f"{f.family}, fastest on the model", f.fastest.law) for f in out if f.fastest]
+        pool += [(f"{label} ({'constrained' if respects_limit(law) else law.name})", law)
+                 for _, fast in pool[:] for label, law in conservative_variants(fast)]
+        if not pool:
+            pool = [(f"{chosen.family} (no candidate predicted safe)", chosen.law)]
+        chi = noise if is_measurement_noise(noise, problem, model) else 0.0
+        robust = robust_choice(pool, problem, model, iterations, error.sigma, relative=error.validation,
+                               noise_std=chi, tolerance=tolerance_used, safeguards=safeguards)
+        notes.append(f"on the model alone: {reason}")
+        reason = f"model error ({error.describe()}): the choice is made on plants drawn within it: {robust.reason}"
+        choice = robust.law
+        ranked = [law for _, law, _, ok in robust.scored if ok]
+        alternatives = ranked[:3] if ranked else [choice]
+    if robust is None and is_measurement_noise(noise, problem, model):
+        spread = float(np.max(error.expected_relative(model, _first_step(choice, problem, model, safeguards))))
+        if spread > LARGE:   # a noisy Ĝ against the step: score smaller steps of every family under noise too
+            notes.append(f"the identification's standard error alone makes the first step's prediction uncertain "
+                         f"by {spread:.3g} of it (> {LARGE:g}): smaller gains and larger weights are scored too")
+            alternatives = alternatives + [law for fast in alternatives for _, law in conservative_variants(fast)]
     if noise is not None and noise > 0:   # scored under simulated noise: masilc.tuning.noise_choice
         under_noise = noise_aware(choice, problem, model, iterations, noise, input_limit=input_limit,
-                                  safeguards=safeguards, alternatives=[f.fastest.law for f in out if f.fastest])
+                                  safeguards=safeguards, alternatives=alternatives, model_error=error.sigma)
         choice = under_noise.law
         notes.extend(under_noise.notes)
+    else:
+        under_noise = None
     return Recommendation(choice=choice, chosen=chosen, families=tuple(out), tolerance=tolerance,
                           iterations=iterations, input_limit=input_limit, noise_std=noise, reason=reason,
-                          notes=tuple(notes), under_noise=under_noise)
+                          notes=tuple(notes), under_noise=under_noise, model_error=error, robust=robust)
+
+
+def _first_step(law, problem, model, safeguards) -> np.ndarray:
+    """Δu_0 = u_1 − u_0 of ``law`` on the model: ``(M, N)``."""
+    state = law.init(problem, model, safeguards=safeguards)
+    y0 = model_base_output(model)
+    u0 = np.asarray(problem.u0, dtype=float)
+    u1, _ = law.step(state, 0, u0, y0, problem.topology.P @ (problem.reference[None, :] - y0))
+    return np.asarray(u1, dtype=float) - u0
 
 
 def _polynomial_family(sc, weight, sigma2, notes) -> FamilyRecommendation:

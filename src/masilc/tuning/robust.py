@@ -1,0 +1,198 @@
+"""Robust scoring: laws ranked on plants drawn within the model error, not on the model alone.
+
+:func:`~masilc.tuning.recommendation.recommend` ranks laws by their
+forecast on the identified model.  When the plant is known to be farther
+from the model than the identification's own standard error says (a
+validation trial measured a large prediction error,
+:mod:`masilc.identification.model_error`), the fastest law on the model
+is often the most fragile: a near inverse of Ĝ_j amplifies exactly the
+error it does not see.  :func:`robust_choice` runs every candidate on S
+plants G_j = Ĝ_j + E_j with independent entries E_j(t, s) ~ N(0, σ_{j,s}²)
+on the causal pattern of Ĝ_j (σ from :attr:`ModelError.sigma`), scaled
+per agent by a gain factor f_{i,j} (:func:`gain_factors`: 1 − 2ε_j,
+1 + 2ε_j, and 1 ± 2ε_j with a seeded sign per agent, ε_j the validated
+relative error), and the measurement noise χ̂, with the law itself still
+using Ĝ_j (:func:`~masilc.analysis.noise_forecast.noisy_forecast`,
+seeded: the same data give the same choice), and ranks them by the true
+error they leave:
+
+* a candidate is *robust* when, on every drawn plant, its true max|e|
+  stays finite and never rises above :data:`RISE` × the initial max|e|
+  plus q·χ̂ (q ≈ √(2 ln 2MN), the largest of MN standard normal samples: a
+  rise the measurements cannot tell from noise);
+* among the robust ones: with a tolerance, the fewest trials to reach it
+  on the worst drawn plant, then the smallest mean final error; without,
+  the smallest mean final true max|e| after K iterations, preferring the
+  lowest peak among those within :data:`CLOSE` of it;
+* if none is robust, the one with the lowest worst peak.
+
+:func:`conservative_variants` adds, for each law, the same law with a
+smaller gain (γ/2, γ/4) or a larger weight (10 r, 100 r), so that a
+robust law is among the candidates when the fastest ones are not.
+No plant trial is spent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast
+from masilc.laws.base import Law
+from masilc.laws.optimal import NormOptimalLaw
+
+__all__ = ["RobustChoice", "robust_choice", "conservative_variants", "gain_factors", "SEQUENCES", "RISE", "CLOSE"]
+
+#: Plants drawn per candidate.
+SEQUENCES = 3
+#: A true max|e| above RISE x the initial one (plus the noise band) on a drawn plant is not robust.
+RISE = 1.05
+#: Robust candidates whose mean final error is within this factor of the best count as equal.
+CLOSE = 1.1
+
+
+@dataclass(frozen=True)
+class RobustChoice:
+    """What :func:`robust_choice` chose and the forecasts behind it.
+
+    Attributes
+    ----------
+    law : Law
+    label : str
+    scored : tuple of (str, Law, NoisyForecast, bool)
+        Every candidate: its label, the law, its forecast over the drawn plants, robust or not.
+    reason : str
+    """
+
+    law: Law
+    label: str
+    scored: tuple
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"chosen": self.label, "reason": self.reason,
+                "candidates": [dict(label=lab, robust=ok, **f.to_dict()) for lab, _, f, ok in self.scored]}
+
+
+def worst_trials(f: NoisyForecast, tolerance: float) -> float:
+    """The most learning trials any drawn plant needs to bring the true max|e| to ``tolerance`` (inf: never)."""
+    worst = 0
+    for row in f.error_max:
+        hit = np.flatnonzero(row <= tolerance)
+        if not hit.size:
+            return float("inf")
+        worst = max(worst, int(hit[0]))
+    return float(worst)
+
+
+def gain_factors(relative, seed: int = 0) -> np.ndarray:
+    """``(3, M)`` plant gain factors for the robust scoring: 1 − 2ε_j, 1 + 2ε_j, 1 ± 2ε_j (seeded signs).
+
+    Parameters
+    ----------
+    relative : array_like, shape (M,)
+        ε_j >= 0, the relative prediction error a validation trial measured
+        (twice it: the error of a larger step than the first is larger too).
+    seed : int
+    """
+    eps = 2.0 * np.asarray(relative, dtype=float)
+    signs = np.where(np.random.default_rng(seed).random(eps.shape) < 0.5, -1.0, 1.0)
+    return np.maximum(np.stack([1.0 - eps, 1.0 + eps, 1.0 + signs * eps]), 0.05)
+
+
+def _robust(f: NoisyForecast, band: float) -> bool:
+    e = f.error_max
+    return bool(np.all(np.isfinite(e)) and e.max() <= RISE * f.initial + band)
+
+
+def conservative_variants(law: Law) -> list[tuple[str, Law]]:
+    """``law`` with smaller steps: γ/2 and γ/4 for a law with a gain, 10 r and 100 r for norm-optimal ILC.
+
+    A wrapper (constrained, gated, ...) is varied through its ``base``; a law
+    with neither a gain nor a base gives none.
+    """
+    out = []
+    if isinstance(law, NormOptimalLaw):
+        out += [(f"weight x {m:g}", dataclasses.replace(law, weight=max(law.weight, 1e-12) * m)) for m in (10.0, 100.0)]
+    gain = getattr(law, "gain", None)
+    if isinstance(gain, float) and "gain" in {f.name for f in dataclasses.fields(law)}:
+        out += [(f"gain x {m:g}", dataclasses.replace(law, gain=gain * m)) for m in (0.5, 0.25)]
+    elif not out:
+        base = getattr(law, "base", None)
+        if isinstance(base, Law) and "base" in {f.name for f in dataclasses.fields(law)}:
+            out += [(label, dataclasses.replace(law, base=b)) for label, b in conservative_variants(base)]
+    return out
+
+
+def robust_choice(candidates, problem, model, iterations: int, sigma, *, relative=None, noise_std: float = 0.0,
+                  tolerance: float | None = None, safeguards=None, seed: int = 0) -> RobustChoice:
+    """Score ``candidates`` on plants drawn within the model error and choose one (see the module doc).
+
+    Parameters
+    ----------
+    candidates : sequence of (str, Law)
+        Labelled laws (e.g. each family's fastest on the model and :func:`conservative_variants`).
+    problem : ILCProblem
+    model : IdentificationResult
+        Needs ``lifted`` ``(M, N, N)`` and a base output.
+    iterations : int
+        K.
+    sigma : array_like, shape (M, N)
+        Entry spread of column s of the drawn G_j (:attr:`ModelError.sigma`).
+    relative : array_like, shape (M,), optional
+        ε_j, the validated relative error (:attr:`ModelError.validation`): the
+        drawn plants' gains are scaled by :func:`gain_factors`; None: not scaled.
+    noise_std : float
+        χ̂ of the simulated measurement noise (0: none).
+    tolerance : float, optional
+        Target max|e|: robust candidates are ranked by worst-case trials to it.
+    safeguards : Safeguards, optional
+    seed : int
+        The seed of the drawn plants, their noise and gain signs (:data:`SEQUENCES` plants per candidate).
+
+    Returns
+    -------
+    RobustChoice
+    """
+    chi = float(noise_std or 0.0)
+    sequences = SEQUENCES
+    factors = None if relative is None else gain_factors(relative, seed)
+    band = np.sqrt(2.0 * np.log(2.0 * problem.n_agents * problem.horizon)) * chi
+    scored, seen = [], set()
+    for label, law in candidates:
+        key = repr(law.to_dict())
+        if key in seen:
+            continue
+        seen.add(key)
+        f = noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
+                           safeguards=safeguards, model_error=sigma, gain_factors=factors)
+        scored.append((label, law, f, _robust(f, band)))
+    if not scored:
+        raise ValueError("robust_choice: no candidate")
+
+    def key(item):
+        f = item[2]
+        if tolerance is not None:
+            return (worst_trials(f, tolerance), f.final)
+        return (f.final, 0.0)
+
+    robust = [item for item in scored if item[3]]
+    if robust:
+        best = min(robust, key=key)
+        if tolerance is None or not np.isfinite(key(best)[0]):
+            close = [item for item in robust if item[2].final <= CLOSE * best[2].final]
+            best = min(close, key=lambda item: (item[2].peak_ratio, item[2].final))
+        f = best[2]
+        how = (f"reaches max|e| <= {tolerance:.4g} within {int(worst_trials(f, tolerance))} trials on every drawn plant"
+               if tolerance is not None and np.isfinite(worst_trials(f, tolerance))
+               else f"mean true max|e| {f.final:.4g} at k = {iterations}")
+        reason = (f"{best[0]}: {how}, worst peak {f.peak_ratio:.3g} x the initial, robust on all {sequences} plants "
+                  f"drawn within the model error ({len(robust)} of {len(scored)} candidates robust)")
+    else:
+        best = min(scored, key=lambda item: (item[2].peak_ratio if np.isfinite(item[2].peak_ratio) else np.inf,
+                                             item[2].final))
+        reason = (f"no candidate is robust on all {sequences} drawn plants; {best[0]} has the lowest worst peak "
+                  f"({best[2].peak_ratio:.3g} x the initial)")
+    return RobustChoice(law=best[1], label=best[0], scored=tuple(scored), reason=reason)
