@@ -179,3 +179,19 @@ def test_run_page_leads_with_the_verdict(runs, tmp_path):
     assert len(names) == len(set(names)) and all(v.strip() for _, v in settings)
     assert not any("{" in v or "[" in v for _, v in settings)
     assert n_figures(text) == 5
+
+
+def test_reproduce_page_has_every_figure_of_the_paper_and_a_working_contents(runs, tmp_path):
+    """Figures 2-10 each under its heading (4, 5 and 8 from report.json's numbers); every contents link lands."""
+    by_delta = {f"{d:g}": {"error": [0.1 / d, -0.05 / d], "variance": [2e-4 / d**2, 1.8e-4 / d**2],
+                           "theory_variance": 2e-4 / d**2} for d in (5.0, 10.0, 20.0)}
+    report = {"claims": [{"claim": "c", "paper": "p", "measured": "m", "verdict": "agrees"}],
+              "numbers": {"example2": {"by_delta": by_delta}, "example3": {"by_delta": by_delta}}}
+    hs = {"example1": runs[1], "example2": runs[3], "example3": runs[1]}
+    text = rh.write_reproduce_report(tmp_path / "report.html", report, "# t\n\n## Notes\n\n- n\n", hs).read_text()
+    for n in range(2, 11):
+        assert re.search(rf'<h3 id="[^"]+">Figure {n}: ', text), n
+    ids = set(re.findall(r' id="([^"]+)"', text))
+    links = re.findall(r'<a href="#([^"]+)">', text)
+    assert links and set(links) <= ids
+    assert n_figures(text) == 9 + 5 * len(hs)

@@ -100,7 +100,10 @@ def test_cli_sweep_on_a_scheduler(tmp_path, cluster, capsys):
     assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--scheduler", cluster.scheduler_address]) == 0
     out = capsys.readouterr().out
     assert "2 points, 2 run now" in out
-    assert len(read_table(tmp_path / "o" / "results.parquet")) == 2
+    rows = read_table(tmp_path / "o" / "results.parquet")
+    assert len(rows) == 2
+    page = (tmp_path / "o" / "report.html").read_text()      # the study's page: every point in its table
+    assert "2 of 2 points ran" in page and page.count('<script type="application/json" data-figure=') == 1
 
 
 @pytest.mark.parametrize("text, needle", [
