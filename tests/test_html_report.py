@@ -156,7 +156,9 @@ def test_run_page_leads_with_the_verdict(runs, tmp_path):
     h = runs[3]
     s = summarize(h, name="grp")
     s["metadata"] = dict(s["metadata"], law_choice={"law": {"kind": "paper", "gain": 0.5}, "reason": "because R",
-                                                   "notes": ["note N"]},
+                                                   "notes": ["note N", "k = 1: D"], "decisions": ["k = 1: D"],
+                                                   "first": {"law": {"kind": "paper"}, "reason": "first R"},
+                                                   "model_error": {"relative": 0.25, "large": True, "validated_at": 1}},
                          supervision={"enabled": True, "rejected_trials": 1, "law_now": "gradient",
                                       "decisions": [{"k": 3, "action": "take back", "text": "trial 3 was worse"}]},
                          deploy={"messages_sent": 120, "messages_received": 118, "ignored": {"stale": 2},
@@ -171,6 +173,8 @@ def test_run_page_leads_with_the_verdict(runs, tmp_path):
     total = h.identification_trials + h.learning_trials
     assert f"{total:,} = {h.identification_trials:,} identification + {h.learning_trials:,} learning" in verdict
     assert "paper (gain = 0.5)" in verdict and "because R" in verdict and "law choice: note N" in verdict
+    assert verdict.count("law choice: k = 1: D") == 1 and "paper: first R" in verdict
+    assert "relative 0.25 (large); validated at iteration 1" in verdict
     assert "iteration 3: trial 3 was worse" in verdict and "1 trials rejected; running at the end: gradient" in verdict
     assert "messages sent 120, received 118; ignored stale 2; 1 agent processes" in verdict
     # Settings: each once, no empty metadata rows, no Python reprs.

@@ -54,20 +54,43 @@ def choice_reason(value: Any) -> str | None:
     return str(value)
 
 
+def _law_dict_text(law: Any) -> str | None:
+    if not isinstance(law, Mapping):
+        return None if law is None else str(law)
+    rest = {k: v for k, v in law.items() if k != "kind"}
+    return f"{law.get('kind', '')} ({format_value(rest)})" if rest else str(law.get("kind", ""))
+
+
+def _model_error_text(err: Any) -> str | None:
+    """``law_choice["model_error"]``: the measured distance of the plant from the model, in one line."""
+    if not isinstance(err, Mapping):
+        return None if err is None else format_value(err)
+    parts = []
+    if err.get("relative") is not None:
+        parts.append(f"relative {format_value(err['relative'])}" + (" (large)" if err.get("large") else ""))
+    if err.get("validated_at") is not None:
+        parts.append(f"validated at iteration {err['validated_at']}")
+    if err.get("standard_error_max") is not None:
+        parts.append(f"largest standard error of Ĝ {format_value(err['standard_error_max'])}")
+    return "; ".join(parts) or None
+
+
 def _choice_facts(choice: Any) -> tuple[list[tuple[str, Any]], list[str]]:
-    """Facts and notes of ``metadata["law_choice"]``: a string, or ``{"law": {...}, "reason", "notes"}``."""
+    """Facts and notes of ``metadata["law_choice"]``.
+
+    A string (the reason), or a mapping with ``law``, ``reason``, ``notes``
+    and, after a validation of the model, ``decisions``, ``first`` (the
+    first choice) and ``model_error``.
+    """
     if not isinstance(choice, Mapping):
         return [("law chosen because", choice_reason(choice))], []
-    law = choice.get("law")
-    chosen = None
-    if isinstance(law, Mapping):
-        rest = {k: v for k, v in law.items() if k != "kind"}
-        chosen = f"{law.get('kind', '')} ({format_value(rest)})" if rest else str(law.get("kind", ""))
-    facts = [("law chosen", chosen), ("law chosen because", choice_reason(choice))]
-    band = choice.get("band") or choice.get("model_error")
-    if band is not None:
-        facts.append(("model-error band", format_value(band)))
-    return facts, [str(n) for n in choice.get("notes") or []]
+    facts = [("law chosen", _law_dict_text(choice.get("law"))), ("law chosen because", choice_reason(choice))]
+    first = choice.get("first")
+    if isinstance(first, Mapping) and first.get("law") != choice.get("law"):
+        facts.append(("first choice", f"{_law_dict_text(first.get('law'))}: {choice_reason(first) or ''}".rstrip(": ")))
+    facts.append(("model error", _model_error_text(choice.get("model_error"))))
+    notes = [str(n) for n in (choice.get("notes") or [])] + [str(d) for d in (choice.get("decisions") or [])]
+    return facts, list(dict.fromkeys(notes))
 
 
 def _deploy_fact(deploy: Mapping[str, Any]) -> str:
