@@ -220,6 +220,23 @@ def test_nlsys_refusals():
     cont = control.nlsys(_pendulum, lambda t, x, u, p: x[0], inputs=1, outputs=1, states=2, dt=0)
     with pytest.raises(MasilcError, match="give the sample time dt"):
         NonlinearAgent.from_nlsys(cont)
+    with pytest.raises(MasilcError, match="NonlinearAgent.from_nlsys"):
+        LTVAgent.from_statespace(cont, dt=0.1)
+    with pytest.raises(MasilcError, match="NonlinearIOSystem"):
+        NonlinearAgent.from_nlsys(np.eye(2))
+
+
+def test_a_linear_statespace_through_from_nlsys_gives_the_ltv_agent():
+    """python-control's StateSpace is also a nonlinear I/O system: both conversions must agree."""
+    B, C = [[0.0], [2.0]], [[1.0, 0.3]]
+    u = np.cos(0.2 * np.arange(30))
+    for A, dt_sys, dt in (([[0.0, 1.0], [-4.0, -0.8]], 0, 0.05), ([[0.9, 0.1], [-0.2, 0.7]], 0.05, None)):
+        sys = control.ss(A, B, C, 0, dt=dt_sys)
+        ltv = LTVAgent.from_statespace(sys, dt=dt, x0=[0.1, 0.0])
+        y_ltv = MultiAgentSystem([ltv], 30).run_trials(u[None, None])[0, 0]
+        y_nl = NonlinearAgent.from_nlsys(sys, dt, x0=[0.1, 0.0], substeps=20).simulate(u)
+        # discrete: the same recursion; continuous: RK4 against the exact zero-order hold, O(h^4)
+        np.testing.assert_allclose(y_nl, y_ltv, rtol=0, atol=1e-13 if dt is None else 1e-10)
 
 
 # ---------------------------------------------------------------- LTV agents as nonlinear agents

@@ -30,9 +30,11 @@ written for one state vector ``x`` of shape ``(n,)`` with elementwise numpy
 operations (``x[0]``, ``np.sin(x[1])``, ``np.array([..., ...])``) works
 unchanged on these batches.
 
-Agents built from the same ``f`` and ``h`` (and parameters of the same
-names) are one kind: the simulator advances all their trials together,
-one call of ``f`` and ``h`` per time step.  Continuous-time dynamics
+Agents built from the same ``f`` and ``h`` (the same function objects:
+define them once, not in a loop over agents, and let ``params`` carry what
+differs) and parameters of the same names are one kind: the simulator
+advances all their trials together, one call of ``f`` and ``h`` per time
+step.  Continuous-time dynamics
 ``dx/dτ = F(τ, x, u)`` are integrated over each sample interval ``dt`` with
 the input held (zero-order hold) by the classical fourth-order Runge-Kutta
 method with a fixed number of substeps (:meth:`NonlinearAgent.from_continuous`).

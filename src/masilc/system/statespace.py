@@ -61,6 +61,9 @@ def _arrays(sys: Any, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
             dt = 0.0 if sys.dt is True or sys.dt is None else float(sys.dt)
         return (np.atleast_2d(ss.A), np.atleast_2d(ss.B), np.atleast_2d(ss.C), np.atleast_2d(ss.D), dt)
     if _is_control(sys):
+        if hasattr(sys, "updfcn") and not hasattr(sys, "A"):
+            raise MasilcError(f"{name}: {_describe(sys)} is a nonlinear system; make it an agent with "
+                              "NonlinearAgent.from_nlsys")
         if not all(hasattr(sys, a) for a in "ABCD"):
             import control  # a TransferFunction: convert with python-control itself
 
