@@ -49,4 +49,4 @@ def test_check_predict_says_what_it_is_doing(monkeypatch, capsys):
     err = Terminal()
     monkeypatch.setattr(sys, "stderr", err)
     assert main(["check", "example1", "--predict"]) == 0
-    assert "predicting: noise-free identification of the simulated agents (81 trials)" in err.getvalue()
+    assert "predicting: the identification on the simulated agents (81 trials)" in err.getvalue()

@@ -238,10 +238,10 @@ def _progress(total: int, desc: str, identification: int = 0):
     bar = tqdm(total=identification + total, desc=phase, unit="trial", file=sys.stderr, leave=False)
 
     def callback(k, emax):
-        if k == 0 and identification:
-            bar.set_description(f"{desc}: learning")
         bar.n = min(identification + k + 1, bar.total)
-        bar.set_postfix(error=f"{float(emax.max()):.3g}")
+        if k == 0 and identification:
+            bar.set_description(f"{desc}: learning", refresh=False)
+        bar.set_postfix(error=f"{float(emax.max()):.3g}", refresh=False)
         bar.refresh()
 
     return callback, bar.close
@@ -383,8 +383,6 @@ def _cmd_check(args) -> int:
         for line in check_report(scenario):
             print(line)
     if args.predict:
-        _status(f"predicting: noise-free identification of the simulated agents ({scenario.horizon + 1} trials), "
-                "then the forecast of the law")
         _print_prediction(scenario)
         if scenario.identification.design.method == "auto":
             _print_auto_identification(scenario)
@@ -411,6 +409,9 @@ def _print_prediction(scenario) -> None:
     design = scenario.identification.design if scenario.identification is not None else None
     if design is None or getattr(scenario.law, "needs", "iocp") == "none":
         design = NStepDesign(delta=scenario.delta, repeats=scenario.repeats)
+    bound = "up to " if design.method == "auto" else ""
+    _status(f"predicting: the identification on the simulated agents ({bound}{design.n_trials(scenario.horizon):,} "
+            "trials) and one validation trial, then the forecast")
     plant = scenario.plant()
     ident = run_design(design, plant, scenario.u0)
     linearised = "; nonlinear agents: their linearisation around u0" if not getattr(plant, "linear", True) else ""
