@@ -34,6 +34,7 @@ _LAZY = {
     "masilc.running.problem": ("ILCProblem",),
     "masilc.running.runner": ("run",),
     "masilc.running.safety": ("Safeguards",),
+    "masilc.running.supervision": ("Supervision",),
     "masilc.system.simulator": ("MultiAgentSystem",),
     "masilc.system.topology": ("Topology",),
 }
@@ -54,6 +55,7 @@ if TYPE_CHECKING:
     from masilc.running.problem import ILCProblem
     from masilc.running.runner import run
     from masilc.running.safety import Safeguards
+    from masilc.running.supervision import Supervision
     from masilc.system.simulator import MultiAgentSystem
     from masilc.system.topology import Topology
 
@@ -63,7 +65,7 @@ __getattr__, __dir__ = lazy_names(__name__, _WHERE)
 from masilc._version import __version__  # noqa: E402
 
 __all__ = [
-    "LTVAgent", "NonlinearAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Campaign",
+    "LTVAgent", "NonlinearAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Supervision", "Campaign",
     "identify", "plan_identification", "estimate_iocp", "IdentificationPlan", "IdentificationResult",
     "Law", "Schedule", "make_law", "law_from_dict", "available_laws",
     "ReciprocalIOCPLaw", "consensus_error", "agent_consensus_error", "agent_update",

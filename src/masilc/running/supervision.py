@@ -101,20 +101,27 @@ lost or held output would make the measure lie (a missing leader link
 makes ξ_j look small), so the neighbours' outputs are resent before the
 decision, which is taken between trials.
 
-Shared along the graph, per trial: **two numbers**, the max-consensus of
+Shared along the graph, per trial: **two numbers** (three with a lifted model), the max-consensus of
 the error measures (m_k) and of the misses (μ_k), which reach every agent
 within the graph's diameter of message rounds; once after identification,
 the max-consensus of the ξ bands (β).  With the same two numbers every
 agent takes the same decision (:meth:`Supervisor.decide`), and applies it
 to its own row: the best input u_{best,j}, the step Δu_j and the scale
-are per agent.  The ``predicted`` number in a decision's text (max|ξ̂|,
-ξ̂ = ξ_a − P Ĝ Δu) is a diagnostic of the centralised run; no decision uses it.
+are per agent.  Three numbers with a lifted model: the test of a kept
+trial that improved less than half of what the model promised, and the
+``precheck``, use the predicted max|ξ̂|, ξ̂_j = ξ_{a,j} − Σ_i P_ji Ĝ_i Δu_i:
+for it each agent sends its predicted output change Ĝ_j Δu_j to the
+neighbours that receive its output (N numbers, the size of the output it
+sends anyway), and a third max-consensus gives max_j max_t |ξ̂_j|; a
+model-free law needs neither.  A local re-identification needs no extra
+message: every agent starts it on the same shared numbers and runs the
+design's perturbations on its own input.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 
 import numpy as np
 
