@@ -1,4 +1,11 @@
-"""Sphinx configuration of the masilc documentation (build: ``sphinx-build -W -b html docs docs/_build``)."""
+"""Sphinx configuration of the masilc documentation (build: ``sphinx-build -W -b html docs docs/_build``).
+
+The build needs the ``docs`` extra.  Everything it shows is made from the
+repository and installed packages: the examples gallery is executed
+(sphinx-gallery), the CLI reference is generated from the command's parser
+(sphinx-argparse), and math is rendered to MathML at build time
+(latex2mathml), so the pages load no script from the network.
+"""
 
 import sys
 from pathlib import Path
@@ -18,6 +25,8 @@ version = ".".join(release.split(".")[:2])
 extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.napoleon",
+    "sphinxarg.ext",
+    "sphinx_gallery.gen_gallery",
     "masilc_sphinx",
 ]
 napoleon_google_docstring = False
@@ -27,7 +36,27 @@ autodoc_member_order = "bysource"
 autodoc_typehints = "description"
 autodoc_default_options = {"show-inheritance": True}
 templates_path = []
-exclude_patterns = ["_build"]
-html_theme = "alabaster"
-html_static_path = []
-html_theme_options = {"description": "Distributed data-driven ILC of multi-agent systems", "page_width": "1100px"}
+exclude_patterns = ["_build", "examples/README.rst"]
+suppress_warnings = ["config.cache"]  # sphinx-gallery's settings hold functions; the build is never cached
+
+html_theme = "furo"
+html_title = f"masilc {release}"
+html_static_path = ["_static"]
+html_css_files = ["masilc.css"]
+html_theme_options = {"navigation_with_keys": True}
+html_math_renderer = "mathml"         # masilc_sphinx: LaTeX to MathML at build time, no script
+
+sphinx_gallery_conf = {
+    "examples_dirs": "examples",
+    "gallery_dirs": "auto_examples",
+    "filename_pattern": r"/plot_",
+    "image_scrapers": ("masilc_sphinx.figure_scraper",),
+    "within_subsection_order": "FileNameSortKey",
+    "download_all_examples": False,
+    "show_memory": False,
+    "show_signature": False,
+    "remove_config_comments": True,
+    "abort_on_example_error": True,
+    "min_reported_time": 10**9,       # no per-example timing line: the pages describe the software
+    "write_computation_times": False,
+}

@@ -2,8 +2,12 @@
 
 The build is Sphinx with warnings as errors (``-W``), as CI runs it; its
 object inventory is then read back (independently of the directive that
-generates the API page) to check that every name of ``masilc.__all__`` has
-an entry, and the scenario reference against the parser.
+generates the API pages) to check that every name of ``masilc.__all__`` has
+an entry, and the scenario reference against the parser.  The examples
+gallery is executed by the build: every example's page must show the
+figures it drew.  Math is MathML written at build time: no page loads a
+script from the network.  The CLI reference lists every subcommand of the
+parser, and the troubleshooting page quotes only messages masilc can print.
 """
 
 from __future__ import annotations
@@ -35,8 +39,9 @@ def test_docs_build_without_warnings(built):
     proc, out = built
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "WARNING" not in proc.stderr and "ERROR" not in proc.stderr, proc.stderr[-3000:]
-    for page in ("index", "reproducing", "own_plant", "laws", "report", "scenarios", "conventions", "api",
-                 "scenario_reference"):
+    for page in ("index", "install", "reproducing", "own_plant", "hardware", "laws", "faults", "studies", "report",
+                 "scenarios", "conventions", "cli", "api", "scenario_reference", "troubleshooting", "changelog",
+                 "auto_examples/index"):
         assert (out / f"{page}.html").is_file(), page
 
 
@@ -51,12 +56,71 @@ def test_every_public_name_has_a_documented_entry(built):
         {name for domain in inv.values() for name in domain}
     missing = [n for n in masilc.__all__ if f"masilc.{n}" not in names]
     assert missing == [], f"public names without a documentation entry: {missing}"
-    api = (out / "api.html").read_text()
+    topics = "".join(p.read_text() for p in (out / "api").glob("*.html"))
+    summary = (out / "api.html").read_text()
     for n in masilc.__all__:
         obj = getattr(masilc, n)
         if callable(obj):
             assert (obj.__doc__ or "").strip(), f"masilc.{n} has no docstring"
-        assert f'id="masilc.{n}"' in api, n
+        assert f'id="masilc.{n}"' in topics, n                    # its entry, on a topic page
+        assert f'#masilc.{n}"' in summary, n                      # and a link to it from a summary table
+    assert "<property object" not in (out / "laws.html").read_text()
+
+
+def test_gallery_is_executed_with_its_figures(built):
+    import re
+
+    proc, out = built
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    scripts = sorted((DOCS / "examples").glob("plot_*.py"))
+    assert len(scripts) >= 7
+    for script in scripts:
+        page = (out / "auto_examples" / f"{script.stem}.html").read_text()
+        images = re.findall(r'src="(\.\./_images/sphx_glr_' + script.stem + r'_\d{3}\.png)"', page)
+        assert images, f"{script.name}: no figure on its page"
+        for src in images:
+            assert (out / "auto_examples" / src).stat().st_size > 5000, src
+
+
+def test_math_is_mathml_and_pages_load_nothing_remote(built):
+    import re
+
+    proc, out = built
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    index = (out / "index.html").read_text()
+    assert index.count("<math") >= 3 and "<mfrac>" in index
+    for page in out.rglob("*.html"):
+        text = page.read_text()
+        remote = re.findall(r'<(?:script|link)[^>]+(?:src|href)="(https?:)?//', text)
+        assert not remote, (page.name, remote)
+        assert "mathjax" not in text.lower(), page.name
+
+
+def test_cli_reference_lists_every_command(built):
+    from masilc.cli import build_parser
+
+    proc, out = built
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    page = (out / "cli.html").read_text()
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for name, parser in sub.choices.items():
+        assert f">{name}<" in page, name
+        for action in parser._actions:
+            for flag in action.option_strings:
+                if flag.startswith("--") and flag != "--help":
+                    assert flag in page, (name, flag)
+
+
+def test_troubleshooting_quotes_real_messages():
+    """Each heading of the troubleshooting page is a fixed part of a message in masilc's source."""
+    import re
+
+    text = (DOCS / "troubleshooting.rst").read_text()
+    headings = re.findall(r"^``(.+?)``\n   \S", text, re.M)
+    assert len(headings) >= 20
+    source = "\n".join(p.read_text() for p in (DOCS.parent / "src" / "masilc").rglob("*.py"))
+    missing = [h for h in headings if h not in source]
+    assert missing == [], missing
 
 
 def test_scenario_reference_page_lists_every_accepted_key(built):
