@@ -132,3 +132,42 @@ def test_scenario_reference_page_lists_every_accepted_key(built):
     for table, keys in accepted_keys().items():
         for key in keys:
             assert f'<span class="pre">{key}</span>' in page, (table, key)
+
+
+def test_pages_fit_a_phone(built):
+    """At 390 px wide (a phone) no page scrolls sideways, and the MathML is laid out by the browser.
+
+    Chromium comes from the system as for the report's browser test (CI installs it); outside CI the
+    test skips when it is missing.
+    """
+    import os
+    import shutil
+
+    chromium = os.environ.get("MASILC_CHROMIUM", "/usr/bin/chromium")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        sync_playwright = None
+    if sync_playwright is None or not (Path(chromium).exists() or shutil.which(chromium)):
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail("the docs' phone test needs playwright and Chromium in CI")
+        pytest.skip("playwright or Chromium not installed")
+    proc, out = built
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    pages = ["index", "install", "hardware", "cli", "api", "api/running", "troubleshooting",
+             "auto_examples/index", "auto_examples/plot_05_hardware_campaign"]
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, headless=True,
+                                     args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        page = browser.new_page(viewport={"width": 390, "height": 844})
+        wide = {}
+        for name in pages:
+            page.goto((out / f"{name}.html").as_uri())
+            overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+            if overflow > 0:
+                wide[name] = overflow
+        page.goto((out / "index.html").as_uri())
+        widths = page.evaluate("Array.from(document.querySelectorAll('math')).map(m => m.getBoundingClientRect().width)")
+        browser.close()
+    assert wide == {}, f"pages wider than the screen (px): {wide}"
+    assert len(widths) >= 3 and min(widths) > 10, widths

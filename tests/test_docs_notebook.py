@@ -77,6 +77,9 @@ def test_system_repr_names_sizes_and_noise(noisy):
     text = repr(plant)
     assert text.startswith("<MultiAgentSystem: M = 2 agents (state size 1), N = 12, noise gaussian (std 0.01)")
     assert "object at 0x" not in text
+    arm = masilc.NonlinearAgent(lambda t, x, u: [0.5 * x[0] + u], lambda t, x: x[0], x0=[0.0])
+    mixed = masilc.MultiAgentSystem([arm, plant.agents[0]], horizon=12)
+    assert repr(mixed).startswith("<MultiAgentSystem: M = 2 agents (state size 1, 1 nonlinear), N = 12, noise none")
 
 
 def test_plotting_returns_a_figure_without_path_and_a_file_with_one(noisy, tmp_path):
