@@ -5,9 +5,6 @@ N-step design, so auto must finish after them (it used to wait for trials it
 never planned, and the campaign never left identification).
 """
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -81,11 +78,16 @@ def test_campaign_with_one_sample_learns_and_next_input_never_raises_indexerror(
 
 
 def test_cli_run_and_check_with_one_sample(tmp_path, capsys):
+    import threading
+
     path = write_scenario(tmp_path, ONE_SAMPLE)
-    done = subprocess.run([sys.executable, "-m", "masilc", "run", path, "--out", str(tmp_path / "o")],
-                          capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    assert "2 identification + 3 learning trials" in done.stdout
+    result = {}
+    worker = threading.Thread(target=lambda: result.setdefault("rc", main(["run", path, "--out", str(tmp_path / "o")])),
+                              daemon=True)   # a loop without end must fail the test, not hang it
+    worker.start()
+    worker.join(120)
+    assert result.get("rc") == 0
+    assert "2 identification + 3 learning trials" in capsys.readouterr().out
     assert main(["check", "--predict", path]) == 0
     out = capsys.readouterr().out
     line = [ln for ln in out.splitlines() if ln.startswith("identification auto")][0]

@@ -80,13 +80,17 @@ def run_point(base_data: dict, base_source: str, point: dict, *, threads: int | 
         _kernel.set_threads(threads)
     row = {"point": point_id(point), **point, "status": "ok", "error": ""}
     t0 = time.perf_counter()
+    caught: list = []
     try:
-        data, run = apply_overrides(base_data, point)
-        scenario = parse_scenario(data, source=f"{base_source} with {point_id(point)}")
-        with warnings.catch_warnings():
+        # the point's warnings (numpy's overflow, ...) go into its row, not to a worker's stderr;
+        # a ConvergenceWarning is what the row's figures say already
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             warnings.simplefilter("ignore", ConvergenceWarning)
+            data, run = apply_overrides(base_data, point)
+            scenario = parse_scenario(data, source=f"{base_source} with {point_id(point)}")
             history = run_scenario(scenario, seed=run.get("seed"))
-        row.update(point_row(scenario, history, time.perf_counter() - t0))
+            row.update(point_row(scenario, history, time.perf_counter() - t0))
         if "iterations" in point:   # the swept value names the point; iterations_run is what ran
             row["iterations"] = point["iterations"]
     except MasilcError as exc:
@@ -95,4 +99,5 @@ def run_point(base_data: dict, base_source: str, point: dict, *, threads: int | 
         tb = traceback.extract_tb(exc.__traceback__)[-1]
         row.update(status="error", error=f"{type(exc).__name__}: {exc} (at {tb.filename}:{tb.lineno})",
                    seconds=time.perf_counter() - t0)
+    row["warnings"] = "; ".join(dict.fromkeys(str(w.message) for w in caught))
     return row

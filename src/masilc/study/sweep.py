@@ -3,7 +3,9 @@
 The table has one row per point: ``point`` (the settings as JSON, the key
 of resumption), one column per swept key, ``status`` ("ok" or "error"),
 ``error`` (the message of a failed point) and the summary figures of
-:data:`masilc.study.spec.SUMMARY_FIGURES` plus ``stop_reason``.  It is
+:data:`masilc.study.spec.SUMMARY_FIGURES` plus ``stop_reason``,
+``warnings`` (what the point's run warned, one text each) and ``base``
+(the fingerprint of the base scenario it ran from).  It is
 written as ``results.parquet`` with ``results.csv`` beside it, rewritten
 atomically as points finish, so an interrupted study loses no finished
 point, and a second run with the same ``--out`` runs only the points not
