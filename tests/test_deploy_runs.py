@@ -260,3 +260,31 @@ def test_a_loss_pattern_injected_at_reception_gives_the_simulated_packet_loss(tm
     assert faults == json.loads((central / "summary.json").read_text())["metadata"]["network_faults"]
     ignored = summary["metadata"]["deploy"]["ignored"]
     assert ignored["pattern"] <= lost      # a dropped output is counted when it comes
+
+
+STOPPING = SMALL_SCENARIO.replace("iterations = 4", "iterations = 8") + """
+[identification]
+delta = 0.5
+[safety]
+input_limit = 0.9
+"""
+
+
+def test_an_agent_stopped_by_its_input_limit_stops_its_out_neighbour(tmp_path, capsys):
+    """Agent 1's second update (0.96) passes the limit: it stops and says so; agent 2, which needs its
+    outputs, stops when it next waits for them.  The merged run is the unwatched centralised one."""
+    path = write_scenario(tmp_path, STOPPING)
+    assert main(["deploy", path, "--out", str(tmp_path / "dep"), "--timeout", "60"]) == 0
+    err = capsys.readouterr().err
+    assert "learning stopped after iteration 1" in err and "exceeds input_limit 0.9" in err
+    from masilc.experiment import experiment
+    from masilc.scenario import load_scenario
+
+    central = experiment(load_scenario(path), supervision=False).run()
+    deployed = History.load(tmp_path / "dep" / "history.npz")
+    assert central.metadata["stop_reason"] == deployed.metadata["stop_reason"] == "input_limit"
+    for name in SIGNALS:
+        assert np.array_equal(getattr(central, name), getattr(deployed, name)), name
+    one, two = (json.loads((tmp_path / "dep" / "agents" / f"agent_{j}" / "agent.json").read_text()) for j in (1, 2))
+    assert one["stop_reason"] == "input_limit" and two["stop_reason"] == "neighbour_stopped"
+    assert one["plant_trials"] == 7 + 1 and two["plant_trials"] == 7 + 2   # agent 2 measured one more trial

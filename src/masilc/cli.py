@@ -611,6 +611,9 @@ def _cmd_deploy(args) -> int:
     if "would have acted" in d.get("supervision", ""):
         _say("warning", "the deployed agents learn unsupervised; masilc run's supervisor would have acted on "
                         "these trials, so the numbers differ from masilc run's (see docs/deploy.rst)")
+    meta = history.metadata
+    if meta["stop_reason"] in ("input_limit", "error_limit", "non_finite_input"):
+        _say("warning", f"learning stopped after iteration {history.iterations}: {meta['stop_detail']}")
     final = max(summary["final_error_max"])
     print(f"{scenario.name}: deployed as {summary['agents']} processes, K = {summary['iterations']}, "
           f"{summary['identification_trials']} identification + {summary['learning_trials']} learning trials; "

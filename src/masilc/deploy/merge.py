@@ -89,7 +89,7 @@ def merge_history(exp, agents: list[tuple[dict, dict]]):
     history, check = _replay(exp, replay, ident, U, Y, XI, true, count)
     watched = getattr(exp, "supervision", None)
     if watched is not None and watched.enabled:
-        if check["input_mismatch"] or check["consensus_mismatch"]:
+        if check["input_mismatch"] or check["consensus_mismatch"] or not check["replay_done"]:
             # the centralised supervisor would have acted; the agents ran their laws unwatched
             history, check = _replay(dataclasses.replace(exp, supervision=watched.off()), replay, ident, U, Y,
                                      XI, true, count)
@@ -109,12 +109,14 @@ def _replay(exp, replay, ident, U, Y, XI, true, count):
             break
         mismatch = max(mismatch, float(np.max(np.abs(camp.next_input() - U[k]))))
         camp.record(Y[k])
+    done = camp.done     # it took the agents' last trial as the end of the run
     history = camp.history(true_outputs=true)
     n = history.inputs.shape[0]
     mismatch = max(mismatch, float(np.max(np.abs(history.inputs - U[:n]))))
     xi_gap = float(np.max(np.abs(history.consensus - XI[:n])))
     history = dataclasses.replace(history, inputs=U[:n].copy())
-    return history, {"input_mismatch": mismatch, "consensus_mismatch": xi_gap, "iterations_measured": count}
+    return history, {"input_mismatch": mismatch, "consensus_mismatch": xi_gap, "iterations_measured": count,
+                     "replay_done": done}
 
 
 def _merge_records(per_agent: list[dict]) -> dict:
