@@ -205,9 +205,9 @@ def test_a_message_past_its_deadline_is_handled_by_the_fault_policy(tmp_path, pr
     path = write_scenario(tmp_path, text)
     (tmp_path / "slow_plant.py").write_text(PLANT.replace("{late}", str(7 + 3)).replace("{pause}", "2.0"))
     env = {**os.environ, "PYTHONPATH": str(tmp_path) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    from masilc.deploy.launch import _free_ports
+    from masilc.deploy.launch import free_ports
 
-    ports = _free_ports(2)
+    ports = free_ports(2)
     ends = [f"tcp/127.0.0.1:{q}" for q in ports]
     common = ["--run-id", f"late-{policy}", "--timeout", "60"]
     a1 = start(processes, ["agent", path, "--agent", "1", "--out", str(tmp_path / "a1"), "--listen", ends[0],

@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 
 from conftest import SMALL_SCENARIO, write_scenario
-from masilc.cli import main
+
+pytest.importorskip("zenoh")   # masilc[deploy], in the test extra
+
+from masilc.cli import main  # noqa: E402
 from masilc.deploy import wire
 from masilc.deploy.endpoints import parse_endpoint
 from masilc.deploy.local import DISTRIBUTED, SimulatedAgentPlant, agent_view, check_distributed
@@ -21,8 +24,6 @@ from masilc.running.problem import ILCProblem
 from masilc.scenario import builtin_scenario_path, load_scenario
 from masilc.system.network import FaultyNetwork
 from masilc.system.topology import Topology
-
-pytest.importorskip("zenoh")
 
 
 # -- messages ------------------------------------------------------------------

@@ -18,6 +18,8 @@ import json
 import re
 from pathlib import Path
 
+import zenoh
+
 from masilc.errors import MasilcError
 
 __all__ = ["parse_endpoint", "default_endpoint", "session_config", "BASE_PORT", "PROTOCOLS"]
@@ -70,8 +72,6 @@ def session_config(listen: list[str], connect: list[str], config_file=None):
     gossip scouting are off, so nothing is opened toward other hosts), and
     retry a connection until the other side is up.
     """
-    import zenoh
-
     if config_file is not None:
         path = Path(config_file)
         try:

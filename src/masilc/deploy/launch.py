@@ -29,8 +29,10 @@ from masilc.deploy.endpoints import default_endpoint, parse_endpoint, session_co
 from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view, load_entry_point
 from masilc.deploy.wire import check_run_id
 from masilc.errors import MasilcError
+from masilc.experiment import experiment
+from masilc.scenario import load_scenario
 
-__all__ = ["run_agent", "deploy", "fingerprint", "default_run_id", "PIDS"]
+__all__ = ["run_agent", "deploy", "fingerprint", "default_run_id", "free_ports", "PIDS"]
 
 #: The coordinator's list of agent processes, in its working folder (for tests and operators).
 PIDS = "agents.json"
@@ -51,9 +53,6 @@ def default_run_id(scenario, fp: str) -> str:
 
 def _settings(scenario_path, *, iterations, seed):
     """The run of the scenario file (:func:`masilc.experiment.experiment`), --iterations and --seed checked."""
-    from masilc.experiment import experiment
-    from masilc.scenario import load_scenario
-
     if iterations is not None and iterations < 0:
         raise MasilcError(f"--iterations: must be >= 0, got {iterations}")
     if seed is not None and not 0 <= seed <= 2**63 - 1:
@@ -103,7 +102,7 @@ def _check_out(out: Path) -> None:
         raise MasilcError(f"--out: cannot create {out} ({exc.strerror})") from None
 
 
-def _free_ports(count: int) -> list[int]:
+def free_ports(count: int) -> list[int]:
     """``count`` distinct free TCP ports on 127.0.0.1 (held open together while chosen)."""
     socks = []
     try:
@@ -134,7 +133,7 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
     views = [agent_view(exp, j) for j in range(M)]     # refuse before starting anything
     fp = fingerprint(scenario_path, seed=seed, iterations=K)
     run_id = default_run_id(scenario, fp) if run_id is None else check_run_id(run_id)
-    ports = _free_ports(M)
+    ports = free_ports(M)
     endpoints = [f"tcp/127.0.0.1:{p}" for p in ports]
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)

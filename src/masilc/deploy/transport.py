@@ -22,6 +22,7 @@ import threading
 import time
 
 import numpy as np
+import zenoh
 
 from masilc.deploy import wire
 from masilc.errors import MasilcError
@@ -58,8 +59,6 @@ class AgentLink:
     """
 
     def __init__(self, run_id: str, agent: int, senders, config, horizon: int, receivers=()):
-        import zenoh
-
         self.run_id = wire.check_run_id(run_id)
         self.agent = int(agent)
         self.senders = frozenset(int(i) for i in senders)
