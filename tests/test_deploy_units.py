@@ -242,3 +242,18 @@ def test_a_zenoh_configuration_file_is_read_and_a_bad_one_refused(tmp_path, caps
     assert err.count("\n") == 1 and "--config" in err and "not a valid Zenoh configuration" in err, err
     assert main(["agent", path, "--agent", "1", "--out", str(tmp_path / "c"), "--config", str(tmp_path)]) == 2
     assert "--config" in capsys.readouterr().err
+
+
+def test_an_endpoint_already_in_use_is_one_line_before_any_trial(tmp_path, capsys):
+    import socket
+
+    path = write_scenario(tmp_path, ALONE)
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        assert main(["agent", path, "--agent", "1", "--out", str(tmp_path / "a"),
+                     "--listen", f"tcp/127.0.0.1:{port}"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "agent 1: cannot open the Zenoh session" in err, err
+    assert not list((tmp_path / "a" / "checkpoint").glob("trial_*"))     # no trial was run

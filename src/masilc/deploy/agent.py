@@ -146,6 +146,8 @@ class DeployedAgent:
         try:
             saved = ckpt.count()
             self.resumed_from = saved
+            # the session first: a bad endpoint or configuration is found before any trial is run
+            link = AgentLink(self.run_id, j, view.senders, self.link_config, N, receivers=view.receivers)
             index = 0
             # -- identification on its own plant --------------------------
             design = view.design
@@ -172,7 +174,6 @@ class DeployedAgent:
             with blas_threads():
                 state = view.law.init(view.problem, ident, safeguards=view.safeguards)
                 agent_state = view.law.agent_state(state, 0)
-            link = AgentLink(self.run_id, j, view.senders, self.link_config, N, receivers=view.receivers)
             net = view.network
             for graph in net.graphs:   # P's sparse form (and scipy.sparse) before the first iteration's clock
                 graph.P_sparse
