@@ -34,7 +34,7 @@ from masilc.scenario import builtin_scenario_path, load_scenario
 
 LAWS = {"paper": "", "p-type": "gain = 0.5", "pd-type": "gain = 0.5", "gradient": "",
         "norm-optimal": "weight = 0.01", "constrained": "limit = 20.0", "momentum": "momentum = 0.3",
-        "averaged": "start = 3\nfinal = 8"}
+        "averaged": "start = 3\nfinal = 8", "polynomial": ""}
 SIGNALS = ("inputs", "outputs", "consensus", "true_outputs")
 
 

@@ -14,7 +14,7 @@ pytest.importorskip("zenoh")   # masilc[deploy], in the test extra
 from masilc.cli import main  # noqa: E402
 from masilc.deploy import wire
 from masilc.deploy.endpoints import parse_endpoint
-from masilc.deploy.local import DISTRIBUTED, SimulatedAgentPlant, agent_view, check_distributed
+from masilc.deploy.local import DISTRIBUTED, SimulatedAgentPlant, agent_law_state, agent_view, check_distributed
 from masilc.errors import MasilcError
 from masilc.experiment import experiment
 from masilc.identification.design import NStepDesign
@@ -76,7 +76,7 @@ def test_run_id_must_fit_one_key_chunk():
 @pytest.mark.parametrize("kind, params", [("paper", {}), ("p-type", {"gain": 0.5}), ("pd-type", {"gain": 0.5}),
                                           ("gradient", {}), ("norm-optimal", {"weight": 0.01}),
                                           ("constrained", {"limit": 20.0}), ("momentum", {"momentum": 0.3}),
-                                          ("averaged", {"start": 3, "final": 8})])
+                                          ("averaged", {"start": 3, "final": 8}), ("polynomial", {})])
 def test_one_agent_law_equals_the_vectorised_law_bit_for_bit(kind, params):
     """A deployed agent initialises its law on a one-agent problem from its own identification and
     runs agent_step; the centralised run initialises on all agents and runs step.  Same bits."""
@@ -95,7 +95,7 @@ def test_one_agent_law_equals_the_vectorised_law_bit_for_bit(kind, params):
         own = design.session(problem.u0[j][None], lifted=lifted)
         own.record(Y[:, j:j + 1])
         alone = ILCProblem(s.reference, Topology([[0.0]], [1.0]), problem.u0[j][None])
-        agents.append(law.agent_state(law.init(alone, own.result()), 0))
+        agents.append(agent_law_state(law, alone, problem, own.result()))
     u = problem.u0.copy()
     for k in range(8):
         y = plant.run_trials(u[None])[0]
@@ -154,7 +154,6 @@ def test_simulated_agent_draws_its_row_of_the_centralised_noise():
 
 
 @pytest.mark.parametrize("kind, reason", [("auto", "every agent's identified model"),
-                                          ("polynomial", "eigenvalues of the whole P"),
                                           ("gated", "noise estimated over all agents")])
 def test_laws_that_cannot_run_distributed_are_refused_with_the_reason(kind, reason, tmp_path, capsys):
     with pytest.raises(MasilcError, match=reason):
@@ -167,9 +166,10 @@ def test_laws_that_cannot_run_distributed_are_refused_with_the_reason(kind, reas
 
 
 def test_a_wrapper_around_a_central_law_is_refused():
-    law = dataclasses.replace(make_law("averaged"), base=make_law("polynomial"))
-    with pytest.raises(MasilcError, match="polynomial"):
-        check_distributed(law)
+    for inner, reason in (("polynomial", "inside another law"), ("gated", "noise estimated over all agents")):
+        law = dataclasses.replace(make_law("averaged"), base=make_law(inner))
+        with pytest.raises(MasilcError, match=reason):
+            check_distributed(law)
 
 
 # -- bad deployment input: one line, exit 2 ------------------------------------------

@@ -43,6 +43,7 @@ import numpy as np
 
 from masilc._io import atomic_write
 from masilc._threads import blas_threads
+from masilc.deploy.local import agent_law_state
 from masilc.deploy.transport import AgentLink
 from masilc.errors import MasilcError
 from masilc.identification.design import NStepDesign
@@ -172,8 +173,7 @@ class DeployedAgent:
                 session.record(y[None, None])
             ident = session.result()
             with blas_threads():
-                state = view.law.init(view.problem, ident, safeguards=view.safeguards)
-                agent_state = view.law.agent_state(state, 0)
+                agent_state = agent_law_state(view.law, view.problem, view.whole, ident, view.safeguards)
             net = view.network
             for graph in net.graphs:   # P's sparse form (and scipy.sparse) before the first iteration's clock
                 graph.P_sparse

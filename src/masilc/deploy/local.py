@@ -35,31 +35,35 @@ from masilc._validation import refuse_lossy_outputs
 from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign, NStepDesign
 from masilc.laws.base import Law
+from masilc.laws.polynomial import PolynomialState
 from masilc.running.problem import ILCProblem
 from masilc.system.network import FaultyNetwork
 from masilc.system.noise import NoNoise
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
-__all__ = ["AgentView", "agent_view", "check_distributed", "DISTRIBUTED", "NOT_DISTRIBUTED",
+__all__ = ["AgentView", "agent_view", "agent_law_state", "check_distributed", "DISTRIBUTED", "NOT_DISTRIBUTED",
            "SimulatedAgentPlant", "FunctionAgentPlant", "load_entry_point"]
 
-#: Laws whose per-agent state is built from agent j's own identified data alone.
-DISTRIBUTED = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "averaged")
+#: Laws whose per-agent state is built from agent j's own identified data alone (and, for
+#: ``polynomial``, from P, which every agent has: see :func:`agent_law_state`).
+DISTRIBUTED = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "averaged",
+               "polynomial")
 #: Laws that cannot run distributed yet, and why.
 NOT_DISTRIBUTED = {
     "auto": "its choice scores every family on every agent's identified model at once (a design-time "
             "choice over all agents' data)",
-    "polynomial": "its step sizes come from the eigenvalues of the whole P = L + S (a design-time schedule "
-                  "over the whole graph)",
     "gated": "its wake-up thresholds come from the noise estimated over all agents' identification",
     "adaptive": "its online refinement has not been checked against the centralised run per agent",
 }
 
 
-def check_distributed(law) -> None:
+def check_distributed(law, *, top: bool = True) -> None:
     """Refuse (MasilcError) a law that cannot run on one agent alone, with the reason."""
     name = getattr(law, "name", type(law).__name__)
+    if name == "polynomial" and not top:
+        raise MasilcError("law 'polynomial' cannot run distributed inside another law: its schedule from P "
+                          "is set up for it alone")
     if name in NOT_DISTRIBUTED:
         raise MasilcError(f"law {name!r} cannot run distributed: {NOT_DISTRIBUTED[name]}")
     if name not in DISTRIBUTED:
@@ -68,7 +72,25 @@ def check_distributed(law) -> None:
     for f in dataclasses.fields(law):
         inner = getattr(law, f.name)
         if isinstance(inner, Law):
-            check_distributed(inner)
+            check_distributed(inner, top=False)
+
+
+def agent_law_state(law, alone: ILCProblem, problem: ILCProblem, model, safeguards=None):
+    """Agent j's law state, from its own identification ``model`` (one agent) on the one-agent
+    problem ``alone``.
+
+    The commissioning of the design-time choices that need the graph: the
+    ``polynomial`` law's step sizes 1/λ_i(P) come from P = L + S alone, which
+    every agent reads from the scenario, so each agent computes the same
+    schedule from ``problem`` (the whole run's) and no message is needed; its
+    base law is built from agent j's own Ĝ_j.
+    """
+    if getattr(law, "name", None) == "polynomial":
+        state = PolynomialState(base=law.base.init(alone, model, safeguards=safeguards),
+                                schedule=law.schedule_for(problem), previous=None)
+    else:
+        state = law.init(alone, model, safeguards=safeguards)
+    return law.agent_state(state, 0)
 
 
 # --------------------------------------------------------------------------- plants
@@ -188,6 +210,8 @@ class AgentView:
         Out-neighbours (the agents that use its outputs).
     problem : ILCProblem
         The one-agent problem its law is initialised on.
+    whole : ILCProblem
+        The run's problem (its P for a schedule computed from the graph).
     law : Law
     design : NStepDesign or NoDesign
     safeguards : Safeguards
@@ -205,6 +229,7 @@ class AgentView:
     senders: tuple
     receivers: tuple
     problem: ILCProblem
+    whole: ILCProblem
     law: object
     design: object
     safeguards: object
@@ -250,5 +275,5 @@ def agent_view(exp, index) -> AgentView:
     s = float(scenario.topology.pinning[j])
     local = ILCProblem(scenario.reference, Topology([[0.0]], [1.0]), u0[None, :])
     return AgentView(index=j, n_agents=M, horizon=N, reference=np.asarray(scenario.reference, dtype=float),
-                     u0=u0, pinning=s, senders=senders, receivers=receivers, problem=local, law=law, design=design,
+                     u0=u0, pinning=s, senders=senders, receivers=receivers, problem=local, whole=exp.problem, law=law, design=design,
                      safeguards=exp.safeguards, network=net)
