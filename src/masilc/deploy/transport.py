@@ -132,12 +132,12 @@ class AgentLink:
             slot = (msg.k, msg.agent)
             if slot in self._seen:
                 self.ignored["duplicate"] += 1
-            elif msg.k <= self._consumed.get(msg.agent, -1):
-                self.ignored["stale"] += 1     # too late: that iteration is over
-            elif slot in self._dropping:
+            elif slot in self._dropping:       # early or late, the loss pattern drops it
                 self.ignored["pattern"] += 1
                 self._dropping.discard(slot)
                 self._seen.add(slot)
+            elif msg.k <= self._consumed.get(msg.agent, -1):
+                self.ignored["stale"] += 1     # too late: that iteration is over
             else:
                 self._inbox[slot] = msg.values
                 self._seen.add(slot)
@@ -189,7 +189,6 @@ class AgentLink:
             for slot in [s for s in self._inbox if s[0] <= k and s[1] in wanted]:
                 del self._inbox[slot]
                 self.ignored["stale"] += 1
-            self._dropping = {s for s in self._dropping if s[0] > k}
         return got, stops
 
     def _ask(self, k: int, senders) -> None:
