@@ -302,11 +302,11 @@ def error_band(P, noise_std, horizon: int, false_alarm: float) -> np.ndarray:
     z = sqrt(2 ln(2MN/α)) (union bound over the M·N samples).  The band of
     the shared measure is β = max_j β_j.
     """
-    P = np.asarray(P, dtype=float)
+    squares = P.multiply(P) if hasattr(P, "multiply") else np.asarray(P, dtype=float) ** 2   # sparse or dense
     M = P.shape[0]
     sigma = np.asarray(noise_std, dtype=float)
     z = math.sqrt(2.0 * math.log(2.0 * M * horizon / false_alarm))
-    return z * np.sqrt((P ** 2) @ sigma ** 2)
+    return z * np.sqrt(squares @ sigma ** 2)
 
 
 def prediction_band(noise_std, horizon: int, false_alarm: float) -> np.ndarray:
@@ -428,8 +428,7 @@ class Supervisor:
         self.law = law
         self.guard = safeguards
         M, N = problem.n_agents, problem.horizon
-        P = problem.topology.laplacian + np.diag(problem.topology.pinning)
-        self._P = np.asarray(P.toarray() if hasattr(P, "toarray") else P, dtype=float)
+        self._P = problem.topology.P_sparse   # P = L + S, sparse: M may be large
         self.noise_std, self.noise_source = noise_std_of(identification, M)
         self.band = float(np.max(error_band(self._P, self.noise_std, N, settings.false_alarm), initial=0.0))
         self.prediction_bands = prediction_band(self.noise_std, N, settings.false_alarm)
@@ -473,7 +472,7 @@ class Supervisor:
         dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
         dy = point.y - a.y
         misses = [agent_miss(dy_hat[j], dy[j], self.prediction_bands[j]) for j in range(dy.shape[0])]
-        xi_hat = a.nominal - self._P @ dy_hat   # ξ̂ = P(e_a − Ĝ Δu): a diagnostic of the centralised run
+        xi_hat = a.nominal - self._P @ dy_hat   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
         return float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))
 
     # -- after each trial --------------------------------------------------
