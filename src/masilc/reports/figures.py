@@ -55,7 +55,7 @@ def plot_text(text: Any) -> str:
 
 
 def _go():
-    import plotly.graph_objects as go
+    import plotly.graph_objects as go   # plotly is optional (the html extra): imported where a figure is made
 
     return go
 

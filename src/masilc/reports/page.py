@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 from masilc._io import atomic_write
+from masilc._version import __version__
 from masilc.errors import MasilcError
 from masilc.reports.blocks import Part, esc
 
@@ -97,7 +98,7 @@ def figure(fig, *, caption: str | None = None) -> Part:
     ``<``, ``>`` and ``&`` in the JSON are written as ``\\u003c`` etc., so no
     string in it can close the block.
     """
-    import plotly.io as pio
+    import plotly.io as pio   # plotly is optional (the html extra): imported where a figure is made
 
     spec = json.loads(pio.to_json(fig, validate=False), parse_constant=lambda name: None)   # NaN, inf: gaps
     spec["config"] = {"displaylogo": False, "responsive": True}
@@ -116,7 +117,7 @@ def _sha256(text: str) -> str:
 @functools.lru_cache(maxsize=1)
 def _plotlyjs() -> tuple[str, str]:
     """(plotly.js, its CSP hash source), computed once per process."""
-    from plotly.offline import get_plotlyjs
+    from plotly.offline import get_plotlyjs   # optional dependency, as above
 
     js = get_plotlyjs()
     return js, _sha256(js)
@@ -132,7 +133,7 @@ def content_security_policy(script_sources: Sequence[str]) -> str:
 
 @functools.lru_cache(maxsize=1)
 def _template():
-    import jinja2
+    import jinja2   # optional (the html extra): imported where the first page is rendered
 
     env = jinja2.Environment(loader=jinja2.PackageLoader("masilc.reports", "templates"),
                              autoescape=True, undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
@@ -153,9 +154,7 @@ def render_page(title: str, parts: Iterable[Part], *, plotlyjs: str | None = "in
     subtitle : str
         One line under the title (escaped).
     """
-    import markupsafe
-
-    from masilc import __version__
+    import markupsafe   # jinja2's own dependency: optional, as jinja2 is
 
     if plotlyjs is not None and plotlyjs not in PLOTLYJS_MODES:
         raise MasilcError(f"plotlyjs: expected one of {', '.join(PLOTLYJS_MODES)}, got {plotlyjs!r}")

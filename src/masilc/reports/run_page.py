@@ -20,6 +20,7 @@ import numpy as np
 from masilc.reports.blocks import Part, bullets, format_value, heading, paragraph, table, verdict_box
 from masilc.reports.figures import analysis_figure, error_figure, signal_figure
 from masilc.reports.page import figure, write_page
+from masilc.results import summarize
 
 __all__ = ["run_parts", "run_verdict", "settings_rows", "decision_lines", "choice_reason", "write_run_report"]
 
@@ -243,8 +244,6 @@ def run_parts(history, *, name: str, summary: Mapping[str, Any] | None = None, l
     lead : bool
         Open with the verdict box.
     """
-    from masilc.results import summarize
-
     s = summarize(history, name=name) if summary is None else summary
     parts: list[Part] = []
     if level > 2:

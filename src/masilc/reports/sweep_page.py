@@ -54,7 +54,7 @@ def _label(v: Any) -> str:
 
 def sweep_figure(study: Mapping[str, Any], rows: Sequence[Mapping[str, Any]]):
     """``figure_y`` against ``figure_x``: median over seeds and other keys' groups, band from min to max."""
-    import plotly.graph_objects as go
+    import plotly.graph_objects as go   # plotly is optional (the html extra): imported where a figure is made
 
     x, y = study["figure_x"], study["figure_y"]
     others = [k for k in study["keys"] if k not in (x, "seed")]
