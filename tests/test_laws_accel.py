@@ -1,8 +1,6 @@
 """The polynomial law (step sizes 1/λ_i(P)): its equation, Cayley–Hamilton on Example 1, the complex-pair
 realisation, per-agent path, predictions against plant runs, periodic rates, the [law] table."""
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 from conftest import SMALL_SCENARIO, assert_per_agent_equals_vectorised, write_scenario
@@ -11,6 +9,7 @@ from masilc import ILCProblem, MultiAgentSystem, Topology, identify
 from masilc.analysis.convergence import periodic_error_map, periodic_rate, predict_periodic_errors
 from masilc.analysis.forecast import forecast
 from masilc.cli import main
+from masilc.identification.model import IdentificationResult
 from masilc.laws import NormOptimalLaw, PolynomialLaw, PTypeLaw, law_from_dict
 from masilc.laws.polynomial import spectral_schedule
 from masilc.laws.reciprocal import consensus_error
@@ -24,7 +23,14 @@ def _exact_model(G, plant, u0):
     """What an exact identification would give: the true lifted G_j and the base trial."""
     M, N = G.shape[:2]
     y0 = plant.run_trials(np.full((1, M, N), u0))
-    return SimpleNamespace(lifted=G, iocp=np.einsum("jtt->jt", G), base_outputs=y0)
+    return _model(G, y0)
+
+
+def _model(G, base_outputs=None):
+    """An identified model holding the lifted G_j ``(M, N, N)``."""
+    iocp = np.einsum("jtt->jt", G)
+    return IdentificationResult(iocp=iocp, variance=None, experiments=None, lifted=G, base_outputs=base_outputs,
+                                delta=np.ones_like(iocp), repeats=1, trials=0)
 
 
 def _learn(plant, problem, law, model, iterations):
@@ -125,7 +131,7 @@ def test_one_update_equals_its_equation(ex1):
     P = RING_L + np.diag(RING_S)
     r = 1e-3
     law = PolynomialLaw(base=NormOptimalLaw(weight=r))
-    state = law.init(problem, SimpleNamespace(lifted=ex1.G, iocp=None))
+    state = law.init(problem, _model(ex1.G))
     K = np.array([np.linalg.solve(G.T @ G + r * np.eye(ex1.N), G.T) for G in ex1.G])
     s = state.schedule
     lam = np.linalg.eigvals(P)

@@ -12,7 +12,7 @@ import pytest
 
 import masilc
 from masilc import GaussianNoise, ILCProblem, MultiAgentSystem, identify
-from masilc.identification.nstep import LiftedBand, band_length, trial_bytes
+from masilc.identification.model import LiftedBand, band_length, trial_bytes
 from masilc.running.budget import estimate_run
 
 

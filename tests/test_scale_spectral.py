@@ -7,7 +7,7 @@ import pytest
 import scipy.sparse as sp
 
 from masilc.analysis import spectral
-from masilc.identification.nstep import LiftedBand
+from masilc.identification.model import LiftedBand
 
 
 def random_case(rng, M, N, dense_K=False):

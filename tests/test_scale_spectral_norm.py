@@ -7,7 +7,7 @@ import pytest
 import scipy.sparse as sp
 
 from masilc.analysis import normest
-from masilc.identification.nstep import LiftedBand
+from masilc.identification.model import LiftedBand
 
 
 def ring_P(M, w=0.5, s0=0.5):

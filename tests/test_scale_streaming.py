@@ -7,7 +7,8 @@ import pytest
 
 import masilc
 from masilc import GaussianNoise, ILCProblem, IdentificationError, MultiAgentSystem, estimate_iocp, identify, plan_identification
-from masilc.identification.nstep import IdentificationAccumulator, LiftedBand, trial_bytes
+from masilc.identification.model import LiftedBand, trial_bytes
+from masilc.identification.nstep import IdentificationAccumulator
 
 
 def plant_of(ex1, seed=None, std=0.0):

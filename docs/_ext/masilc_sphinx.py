@@ -31,10 +31,11 @@ from sphinx.util.docutils import SphinxDirective
 
 GROUPS = [
     ("masilc.system", "Agents, plants and graphs"),
+    ("masilc.problem", "The problem: the learning task and its limits"),
     ("masilc.identification", "Identification"),
     ("masilc.laws", "Learning laws"),
     ("masilc.analysis", "Analysis before learning"),
-    ("masilc.running", "Running: problems, campaigns, histories"),
+    ("masilc.running", "Running: campaigns, histories"),
     ("masilc.errors", "Errors and warnings"),
 ]
 

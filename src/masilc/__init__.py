@@ -26,7 +26,8 @@ _LAZY = {
     "masilc.analysis.convergence": ("ConvergenceAnalysis", "analyze", "asymptotic_rate", "lifted_error_map", "monotonic_norm", "predict_errors"),
     "masilc.errors": ("AssumptionError", "ConvergenceWarning", "IdentificationError", "MasilcError"),
     "masilc.running.history": ("History",),
-    "masilc.identification.nstep": ("IdentificationPlan", "IdentificationResult", "estimate_iocp", "identify", "plan_identification"),
+    "masilc.identification.nstep": ("IdentificationPlan", "estimate_iocp", "identify", "plan_identification"),
+    "masilc.identification.model": ("IdentificationResult",),
     "masilc.laws.base": ("Law", "Schedule", "available_laws", "law_from_dict", "make_law"),
     "masilc.laws.reciprocal": ("ReciprocalIOCPLaw", "agent_consensus_error", "agent_update", "consensus_error"),
     "masilc.system.noise": ("GaussianNoise", "NoiseModel", "NoNoise", "TruncatedGaussianNoise", "UniformNoise", "make_noise"),
@@ -47,7 +48,8 @@ if TYPE_CHECKING:
     from masilc.analysis.convergence import ConvergenceAnalysis, analyze, asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
     from masilc.errors import AssumptionError, ConvergenceWarning, IdentificationError, MasilcError
     from masilc.running.history import History
-    from masilc.identification.nstep import IdentificationPlan, IdentificationResult, estimate_iocp, identify, plan_identification
+    from masilc.identification.nstep import IdentificationPlan, estimate_iocp, identify, plan_identification
+    from masilc.identification.model import IdentificationResult
     from masilc.laws.base import Law, Schedule, available_laws, law_from_dict, make_law
     from masilc.laws.reciprocal import ReciprocalIOCPLaw, agent_consensus_error, agent_update, consensus_error
     from masilc.system.noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise

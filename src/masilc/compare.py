@@ -158,7 +158,7 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
         "law": name,
         "kind": meta.get("law"),
         "law_params": meta.get("law_params"),
-        "identification_method": getattr(ident, "method", "n-step"),
+        "identification_method": ident.method,
         "identification_trials": int(ident.trials),
         "learning_trials": int(history.learning_trials),
         "total_trials": int(ident.trials + history.learning_trials),
@@ -175,7 +175,7 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
         "supervision": summary_text(meta.get("supervision")),
         "taken_back": (meta.get("supervision") or {}).get("rejected_trials"),
         "supervision_decisions": decision_lines(meta.get("supervision")),
-        "identification_reason": (getattr(ident, "details", None) or {}).get("reason"),
+        "identification_reason": (ident.details or {}).get("reason"),
         "law_choice": meta.get("law_choice"),
         "curve": {"trials": cum.tolist(), "true_error_max": [finite_or_none(v) for v in emax]},
     }

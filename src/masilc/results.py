@@ -44,7 +44,7 @@ def summarize(history: History, *, name: str) -> dict:
     if history.analysis is not None:
         summary.update(history.analysis.to_dict())
     summary.update({
-        "identification_method": getattr(ident, "method", "n-step"),
+        "identification_method": ident.method,
         "identification_trials": ident.trials,
         "learning_trials": history.learning_trials,
     })
@@ -54,12 +54,11 @@ def summarize(history: History, *, name: str) -> dict:
             "repeats": ident.repeats,
             "iocp": _rows(ident.iocp),
         })
-    details = getattr(ident, "details", None)
-    if details:
-        summary["identification_details"] = details
+    if ident.details:
+        summary["identification_details"] = ident.details
     if ident.variance is not None:
         summary["iocp_variance"] = _rows(ident.variance)
-    if getattr(ident, "diagnostics", None) is not None:
+    if ident.diagnostics is not None:
         summary["identification_diagnostics"] = ident.diagnostics
     summary["error_max"] = _rows(history.error_max)
     if history.true_error_max is not None:

@@ -46,6 +46,7 @@ import numpy as np
 from masilc._batched import matvec, rmatvec
 from masilc._threads import blas_threads
 from masilc.analysis.radius import Bounds
+from masilc.identification.model import LiftedBand
 
 __all__ = ["CHUNK_BYTES", "ROUNDING", "MISS_PROBABILITY", "kw_epsilon", "normal_operator", "norm_bounds", "abs_norm_bound"]
 
@@ -57,12 +58,6 @@ ROUNDING = 1e-12
 #: Probability, over the Gaussian start vector, that the upper end of a Lanczos run that
 #: used up its products is below ‖T‖₂ (:func:`kw_epsilon`).
 MISS_PROBABILITY = 1e-6
-
-
-def _band_type():
-    from masilc.identification.nstep import LiftedBand
-
-    return LiftedBand
 
 
 def normal_operator(G, K, Ps):
@@ -122,7 +117,7 @@ def abs_norm_bound(G, K, Ps) -> float:
             cols[j0:j0 + step] = A.sum(axis=1) * absK[j0:j0 + step]
     else:
         band = abs(G.data)                             # (M, w+1, N): band[j, d, s] = |G_j[s+d, s]|
-        absG = _band_type()(band)
+        absG = LiftedBand(band)
         rows = absG.matvec(absK)
         cols = band.sum(axis=1) * absK
     absP = abs(Ps)

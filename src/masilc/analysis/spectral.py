@@ -51,6 +51,7 @@ from masilc._batched import matvec, rmatvec
 from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import MasilcError
+from masilc.identification.model import LiftedBand
 
 __all__ = ["DENSE_NORM_LIMIT", "DENSE_EIG_LIMIT", "is_band", "lifted_apply", "lifted_diagonal",
            "error_map_operator", "norm2", "norm2_bounds", "causal_rate", "causal_rate_bounds", "diagonal_products"]
@@ -61,15 +62,9 @@ DENSE_NORM_LIMIT = 400
 DENSE_EIG_LIMIT = 2000
 
 
-def _band_type():
-    from masilc.identification.nstep import LiftedBand
-
-    return LiftedBand
-
-
 def _lifted(lifted):
     """A dense ``(M, N, N)`` array or a LiftedBand, validated."""
-    if isinstance(lifted, _band_type()):
+    if isinstance(lifted, LiftedBand):
         return lifted
     G = _float_array(lifted, "lifted", 3)
     check_shape(G, (G.shape[0], G.shape[1], G.shape[1]), "lifted")
@@ -98,8 +93,8 @@ def _sparse_P(P):
 
 
 def is_band(lifted) -> bool:
-    """Whether ``lifted`` is a :class:`~masilc.identification.nstep.LiftedBand`."""
-    return isinstance(lifted, _band_type())
+    """Whether ``lifted`` is a :class:`~masilc.identification.model.LiftedBand`."""
+    return isinstance(lifted, LiftedBand)
 
 
 def lifted_apply(lifted, x: np.ndarray) -> np.ndarray:

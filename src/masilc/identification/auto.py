@@ -34,7 +34,7 @@ further experiment, at no extra cost.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -44,7 +44,7 @@ from masilc.identification.banded import BandedLeastSquares
 from masilc.identification.comb import CombDesign, check_assumption2
 from masilc.identification.session import stalled_error
 from masilc.identification.nstep import estimate_iocp, plan_identification
-from masilc.identification.result import DesignResult, _as_result
+from masilc.identification.model import DesignResult
 
 __all__ = ["AutoDesign", "AutoSession", "choose_bandwidth", "tail_model"]
 
@@ -239,13 +239,12 @@ class AutoSession:
             w = self._facts["bandwidth"]
             est = BandedLeastSquares(self.u0, w, fixed=self._tail)
             est.add(np.stack(self._inputs), np.stack(self._outputs))
-            result = _as_result(est, method="auto", trials=self.trials, delta=self.delta,
-                                base_output=self._outputs[0], details=self._details())
+            result = est.design_result(method="auto", trials=self.trials, delta=self.delta,
+                                       base_output=self._outputs[0], details=self._details())
             check_assumption2(result.iocp, result.lifted, self.zero_tolerance)
-            if self._noise is not None:  # the probe's pure-noise rows: an unbiased estimate of χ
-                object.__setattr__(result, "noise_std", self._noise)
-            object.__setattr__(result, "_estimator", est)
-            self._finish(result)
+            # the probe's pure-noise rows, when there are any, give an unbiased estimate of χ
+            noise = result.noise_std if self._noise is None else self._noise
+            self._finish(replace(result, noise_std=noise, estimator=est))
         elif self._stage == "n-step":
             order = self._nstep_order()
             Y = np.stack([self._outputs[i] for i in order])
@@ -258,8 +257,7 @@ class AutoSession:
                                   lifted=ident.lifted, base_outputs=ident.base_outputs, delta=self.delta,
                                   repeats=1, trials=self.trials, method="auto", bandwidth=N,
                                   noise_std=None if var is None else float(np.sqrt(np.nanmean(var))),
-                                  base_estimate=est.unpack(theta)[1], details=self._details())
-            object.__setattr__(result, "_estimator", est)
+                                  base_estimate=est.unpack(theta)[1], details=self._details(), estimator=est)
             self._finish(result)
 
     def _finish(self, result) -> None:

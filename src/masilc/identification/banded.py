@@ -33,6 +33,7 @@ import numpy as np
 from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape, positive_int
 from masilc.errors import IdentificationError, MasilcError
+from masilc.identification.model import DesignResult
 
 __all__ = ["BandedLeastSquares"]
 
@@ -206,3 +207,31 @@ class BandedLeastSquares:
             return None
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(dof > 0, np.maximum(rss, 0.0) / np.maximum(dof, 1), np.nan)
+
+    def design_result(self, *, method: str, trials: int, delta: np.ndarray, base_output: np.ndarray,
+                      details: dict) -> DesignResult:
+        """The :class:`~masilc.identification.model.DesignResult` of the solved band.
+
+        Parameters
+        ----------
+        method : str
+            The design's name ("comb", "random", "auto").
+        trials : int
+            Plant trials the design used.
+        delta : ndarray, shape (M, N)
+        base_output : ndarray, shape (M, N)
+            The measured output of the base trial.
+        details : dict
+            JSON-able facts of the design.
+        """
+        theta = self.solve(what=f"{method} identification")
+        lifted, base = self.unpack(theta)
+        var = self.residual_variance(theta)
+        noise = None
+        if var is not None and np.any(np.isfinite(var)):
+            noise = float(np.sqrt(np.nanmean(var)))
+        iocp = lifted[:, np.arange(lifted.shape[1]), np.arange(lifted.shape[1])].copy()
+        return DesignResult(iocp=iocp, variance=None, experiments=iocp[None].copy(), lifted=lifted,
+                            base_outputs=np.asarray(base_output, dtype=float)[None], delta=delta, repeats=1,
+                            trials=trials, method=method, bandwidth=self.bandwidth, noise_std=noise,
+                            base_estimate=base, details=details)

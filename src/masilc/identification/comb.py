@@ -45,7 +45,7 @@ so the estimate of ĝ(t) has variance between χ²/δ² and Theorem 3's 2χ²/δ
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -54,7 +54,7 @@ from masilc._validation import per_agent_time, positive_int
 from masilc.errors import IdentificationError, MasilcError
 
 if TYPE_CHECKING:   # imported by the methods that estimate: reading a scenario needs none of them
-    from masilc.identification.result import DesignResult
+    from masilc.identification.model import DesignResult
     from masilc.identification.session import FixedSession
 
 __all__ = ["CombDesign", "RandomDesign", "PerturbationPlan", "check_assumption2"]
@@ -109,7 +109,6 @@ class PerturbationPlan:
     def estimate(self, outputs, *, zero_tolerance: float = 1e-8) -> DesignResult:
         """The least-squares band from the measured outputs of :meth:`inputs`."""
         from masilc.identification.banded import BandedLeastSquares
-        from masilc.identification.result import _as_result
 
         Y = np.asarray(outputs, dtype=float)
         if Y.shape != (self.n_trials, *self.u0.shape):
@@ -121,11 +120,10 @@ class PerturbationPlan:
         est.add(self.inputs(), Y)
         details = {"spacing": int(self.signs.shape[0]), "bandwidth": self.bandwidth, "repeats": self.repeats,
                    "trials": self.n_trials}
-        result = _as_result(est, method=self.method, trials=self.n_trials, delta=self.delta, base_output=Y[0],
-                            details=details)
+        result = est.design_result(method=self.method, trials=self.n_trials, delta=self.delta, base_output=Y[0],
+                                   details=details)
         check_assumption2(result.iocp, result.lifted, zero_tolerance)
-        object.__setattr__(result, "_estimator", est)  # for online refinement; not saved with the result
-        return result
+        return replace(result, estimator=est)  # for online refinement; not saved with the result
 
 
 def check_assumption2(iocp, lifted, zero_tolerance: float = 1e-8) -> None:

@@ -9,8 +9,7 @@ returns the mutable run of that design for a base input u0:
   adaptive design; none when done),
 * ``session.record(outputs)`` – the measured outputs of the first B <= len(pending) of them,
 * ``session.done`` and ``session.result()`` – the identification
-  (an IdentificationResult-compatible object with ``iocp``, ``lifted``,
-  ``trials`` and ``method``),
+  (an :class:`~masilc.identification.model.IdentifiedModel`),
 * ``session.envelope()`` – ``(M, N)``: the largest |u| any trial of the
   design can send, checked against the input limit before the first trial.
 
@@ -29,6 +28,7 @@ import numpy as np
 from masilc._validation import per_agent_time, positive_int
 from masilc.errors import MasilcError
 from masilc.identification.comb import CombDesign, RandomDesign
+from masilc.identification.model import NoIdentification
 
 if TYPE_CHECKING:   # imported by the methods that run a design: reading a scenario needs none of them
     from masilc.identification.nstep import IdentificationAccumulator
@@ -76,7 +76,6 @@ class NoDesign:
     method = "none"
 
     def session(self, u0, **_) -> FixedSession:
-        from masilc.identification.result import NoIdentification
         from masilc.identification.session import FixedSession
 
         u0 = np.asarray(u0, dtype=float)

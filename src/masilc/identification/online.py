@@ -42,7 +42,7 @@ import numpy as np
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
 from masilc.identification.banded import BandedLeastSquares
-from masilc.identification.result import DesignResult
+from masilc.identification.model import DesignResult
 
 __all__ = ["OnlineRefiner", "REFINE_MODES", "estimator_for"]
 
@@ -57,15 +57,14 @@ def estimator_for(model, u0: np.ndarray) -> BandedLeastSquares:
     estimates (base output and Ĝ, Q experiments), which reproduces the same
     least-squares information exactly.
     """
-    est = getattr(model, "_estimator", None)
-    if est is not None:
-        return est.copy()
-    lifted = getattr(model, "lifted", None)
+    if model.estimator is not None:
+        return model.estimator.copy()
+    lifted = model.lifted
     if lifted is None:
         raise MasilcError("online refinement needs an identified lifted matrix (method 'none' has none)")
     M, N = u0.shape
     delta = np.asarray(model.delta, dtype=float)
-    Q = int(getattr(model, "repeats", 1) or 1)
+    Q = int(model.repeats or 1)
     base = np.asarray(model.base_outputs, dtype=float).mean(axis=0)
     est = BandedLeastSquares(u0, N)
     U = np.broadcast_to(u0, (N + 1, M, N)).copy()
@@ -159,11 +158,10 @@ class OnlineRefiner:
 def _refined(model, lifted, base, updates: int):
     N = lifted.shape[1]
     iocp = lifted[:, np.arange(N), np.arange(N)].copy()
-    details = dict(getattr(model, "details", None) or {})
+    details = dict(model.details or {})
     details["refined_with_learning_trials"] = updates
     return DesignResult(iocp=iocp, variance=None, experiments=iocp[None], lifted=lifted,
-                        base_outputs=model.base_outputs, delta=model.delta, repeats=getattr(model, "repeats", 1),
-                        trials=model.trials, method=getattr(model, "method", "n-step"),
-                        bandwidth=getattr(model, "bandwidth", N), noise_std=getattr(model, "noise_std", None),
-                        base_estimate=base if base is not None else getattr(model, "base_estimate", None),
-                        details=details)
+                        base_outputs=model.base_outputs, delta=model.delta, repeats=model.repeats,
+                        trials=model.trials, method=model.method,
+                        bandwidth=N if model.bandwidth is None else model.bandwidth, noise_std=model.noise_std,
+                        base_estimate=base if base is not None else model.base_estimate, details=details)

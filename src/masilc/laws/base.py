@@ -42,6 +42,7 @@ import numpy as np
 
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
+from masilc.identification.model import IdentifiedModel
 
 __all__ = ["NEEDS", "BUILTIN_LAWS", "Law", "Schedule", "register_law", "law_class", "make_law", "law_from_dict", "available_laws",
            "model_part"]
@@ -324,6 +325,8 @@ def law_from_dict(data: dict) -> Law:
 def model_part(law: Law, model, problem):
     """The part of the identification ``model`` that ``law`` needs, validated.
 
+    ``model`` is an :class:`~masilc.identification.model.IdentifiedModel`
+    (or, for a law that needs the IOCPs only, the IOCPs ``(M, N)`` themselves).
     Returns None (``needs = "none"``), the IOCPs ``(M, N)`` or the lifted
     matrices ``(M, N, N)``.
     """
@@ -333,19 +336,20 @@ def model_part(law: Law, model, problem):
     if model is None:
         raise MasilcError(f"law {law.name!r} needs identified {'IOCPs' if law.needs == 'iocp' else 'lifted matrices'}, "
                           "but there is no identification")
+    identified = isinstance(model, IdentifiedModel)
     if law.needs == "iocp":
-        g = getattr(model, "iocp", model)
+        g = model.iocp if identified else model    # an identification result, or the IOCPs themselves
         if g is None:
             raise MasilcError(f"law {law.name!r} needs identified IOCPs, but the identification "
-                              f"({getattr(model, 'method', 'none')}) has none")
+                              f"({model.method}) has none")
         g = np.asarray(g, dtype=float)
         if g.shape != (M, N):
             raise MasilcError(f"iocp: expected shape ({M}, {N}), got {g.shape}")
         return g
-    G = getattr(model, "lifted", None)
+    G = model.lifted if identified else None
     if G is None:
         raise MasilcError(f"law {law.name!r} needs the identified lifted matrices G_j, "
-                          f"but the identification ({getattr(model, 'method', 'n-step')}) did not keep them")
+                          f"but the identification ({model.method if identified else 'n-step'}) did not keep them")
     G = np.asarray(G, dtype=float)
     if G.shape != (M, N, N):
         raise MasilcError(f"lifted: expected shape ({M}, {N}, {N}), got {G.shape}")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from masilc._validation import describe, json_data
 from masilc.errors import MasilcError
+from masilc.identification.model import IdentificationResult
 
 __all__ = ["check_plant", "check_callback", "check_metadata", "check_law", "check_identification"]
 
@@ -61,7 +62,5 @@ def check_law(law) -> None:
 
 
 def check_identification(identification) -> None:
-    from masilc.identification import IdentificationResult
-
     if identification is not None and not isinstance(identification, IdentificationResult):
         raise MasilcError(f"identification: expected an IdentificationResult, got {describe(identification)}")

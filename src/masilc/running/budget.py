@@ -23,6 +23,7 @@ except ImportError:  # Windows: no rlimits
 from dataclasses import dataclass, field
 
 from masilc.errors import MasilcError
+from masilc.identification.model import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, band_length, lifted_kept, trial_bytes
 
 __all__ = ["Estimate", "BudgetError", "estimate_run", "estimate_prediction", "estimate_scenario",
            "available_memory", "check", "format_bytes", "MAX_TRIALS"]
@@ -88,8 +89,6 @@ def _dense_map_words(M: int, N: int) -> int:
 
 def _lifted_words(kept, M: int, N: int) -> int:
     """Floats of the retained Ĝ: whole, a packed band of lag w, or none."""
-    from masilc.identification.nstep import band_length
-
     if kept == "full":
         return M * N * N
     if kept == "none":
@@ -132,11 +131,9 @@ def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bo
     -----
     The parts follow what :class:`~masilc.running.campaign.Campaign` allocates:
     Ĝ is kept whole when the law needs it, else (analysis on) as
-    :class:`~masilc.identification.nstep.IdentificationAccumulator` resolves
+    :func:`~masilc.identification.model.lifted_kept` resolves
     ``lifted`` within ``memory``, else not at all.
     """
-    from masilc.identification.nstep import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, _lifted_kept, trial_bytes
-
     batch_memory = DEFAULT_BATCH_MEMORY if batch_memory == -1 else batch_memory
     memory = DEFAULT_MEMORY if memory == -1 else memory
     trials = Q * (N + 1)
@@ -150,7 +147,7 @@ def estimate_run(M: int, N: int, Q: int, K: int, *, state: int = 1, analysis: bo
     elif not analysis or Q == 0:   # nothing kept, or an identification passed in (already in memory)
         kept = "none"
     else:
-        kept = _lifted_kept(lifted, M, N, DEFAULT_MEMORY if memory is None else int(memory))
+        kept = lifted_kept(lifted, M, N, DEFAULT_MEMORY if memory is None else int(memory))
     lifted_bytes = (3 * M * N * N if memory is None else _lifted_words(kept, M, N)) * _WORD if Q else 0
     # the single experiments and base outputs are kept when they fit a quarter of ``memory``
     kept_experiments = 2 * Q * signal if memory is None or 16 * Q * signal <= int(memory) // 4 else 5 * signal

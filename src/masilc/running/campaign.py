@@ -33,10 +33,9 @@ from masilc._validation import refuse_lossy_outputs, check_shape, finite_real, p
 from masilc.analysis.convergence import analyze
 from masilc.errors import MasilcError
 from masilc.running.history import History
-from masilc.identification import IdentificationResult
 from masilc.identification.design import NStepDesign, design_from_dict
-from masilc.identification.nstep import DEFAULT_MEMORY, IdentificationAccumulator
-from masilc.identification.result import method_of
+from masilc.identification.model import DEFAULT_MEMORY, IdentificationResult, method_of
+from masilc.identification.nstep import IdentificationAccumulator
 from masilc.identification.session import stalled_error
 from masilc.laws.base import law_class, law_from_dict
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
@@ -437,7 +436,7 @@ class Campaign:
         if self.supervision.enabled:
             self._supervisor = Supervisor(self.supervision, self.problem, self.identification, self.law, self._state,
                                           self.guard, design=self._design, iterations=self.iterations)
-        lifted = getattr(self.identification, "lifted", None)
+        lifted = self.identification.lifted
         operator = None   # built only for the analysis: it may be an (M, N, N) copy of the law's K_j
         if self.analysis_enabled and lifted is not None and hasattr(self.law, "analysis_operator"):
             operator = self.law.analysis_operator(self._state, 0)
@@ -524,7 +523,7 @@ class Campaign:
         if self.identification is None:
             raise MasilcError("history: the identification is not complete yet")
         ident = self.identification
-        delta = getattr(ident, "delta", None)
+        delta = ident.delta
         meta = {"law": getattr(self.law, "name", type(self.law).__name__),
                 "law_params": self.law.to_dict() if hasattr(self.law, "to_dict") else None,
                 "law_choice": self._law_choice(),

@@ -15,9 +15,7 @@ import numpy as np
 from masilc._io import atomic_write
 from masilc.analysis.convergence import ConvergenceAnalysis
 from masilc.errors import MasilcError
-from masilc.identification import IdentificationResult
-from masilc.identification.nstep import LiftedBand
-from masilc.identification.result import NoIdentification
+from masilc.identification.model import IdentificationResult, LiftedBand, NoIdentification
 from masilc.running.npzfile import DIGEST_KEY, array_digest, check_digest, read_npz
 
 __all__ = ["History"]
@@ -279,8 +277,7 @@ class History:
             "version": FORMAT_VERSION,
             "learning_trials": self.learning_trials,
             "identification": {"repeats": ident.repeats, "trials": ident.trials,
-                               "method": getattr(ident, "method", "n-step"),
-                               "diagnostics": getattr(ident, "diagnostics", None)},
+                               "method": ident.method, "diagnostics": ident.diagnostics},
             "analysis": None if self.analysis is None else self.analysis.to_dict(),
             "metadata": self.metadata,
         }
@@ -423,7 +420,7 @@ def _check_consistent(h: History, path) -> None:
         real(ident.base_outputs, "iocp_base_outputs", (None, M, N))
         if ident.variance is not None:
             real(ident.variance, "iocp_variance", (M, N))
-        if getattr(ident, "experiments", None) is not None:
+        if ident.experiments is not None:
             real(ident.experiments, "iocp_experiments", (None, M, N))
         lifted = ident.lifted
         if isinstance(lifted, LiftedBand):

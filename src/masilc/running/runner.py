@@ -13,14 +13,13 @@ from typing import Callable
 
 import numpy as np
 
-from masilc.identification.nstep import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, batch_size
+from masilc.identification.model import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, IdentificationResult, batch_size
 from masilc._validation import positive_int
 from masilc.running.arguments import check_callback, check_identification, check_law, check_metadata, check_plant
 from masilc.running.budget import check as check_budget, estimate_run
 from masilc.running.campaign import Campaign
 from masilc.errors import MasilcError
 from masilc.running.history import History
-from masilc.identification import IdentificationResult
 from masilc.system.plant import NoiseFreePlant, Plant, run_trials
 from masilc.running.problem import ILCProblem
 from masilc.running.safety import Safeguards

@@ -44,7 +44,7 @@ def point_row(scenario, history, seconds: float) -> dict:
         "stop_reason": str(history.metadata.get("stop_reason", "")),
         "seconds": float(seconds),
     }
-    if getattr(ident, "iocp", None) is not None and all(hasattr(a, "iocp") for a in scenario.agents):
+    if ident.iocp is not None and all(hasattr(a, "iocp") for a in scenario.agents):
         true_iocp = np.stack([a.iocp(scenario.horizon) for a in scenario.agents])
         row["iocp_max_abs_error"] = _finite(np.abs(ident.iocp - true_iocp).max())
     if history.analysis is not None:
