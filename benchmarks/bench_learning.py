@@ -28,7 +28,8 @@ import numpy as np
 from masilc import ConvergenceWarning, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, run
 from masilc.identification.auto import AutoDesign
 from masilc.identification.design import NStepDesign
-from masilc.identification.spec import IdentificationSpec, refined_law
+from masilc.identification.spec import IdentificationSpec
+from masilc.laws.adaptive import refined_law
 from masilc.laws.base import available_laws, make_law
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.scenario import builtin_scenario_path, load_scenario

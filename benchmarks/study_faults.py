@@ -51,7 +51,7 @@ def trials_to(hist, tol=TOL):
 def run_scenario(sc, law, K, design=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        from masilc.identification.spec import refined_law
+        from masilc.laws.adaptive import refined_law
         return run(sc.plant(), sc.problem(), law=refined_law(law, sc.identification), design=sc.identification.design,
                    iterations=K, safeguards=sc.safeguards, network=sc.network(), analysis=False)
 

@@ -10,7 +10,7 @@ asks for it.  An :class:`Experiment` holds what a run is made of:
   caller; a scenario's ``auto`` law plans for that K (a law given by the
   caller is used as it was built);
 - the law wrapped for the online refinement the ``[identification]``
-  table asks for (``refine``; :func:`masilc.identification.spec.refined_law`);
+  table asks for (``refine``; :func:`masilc.laws.adaptive.refined_law`);
 - the identification design, by one rule: **a law that reads no model
   (``needs = "none"``, e.g. ``p-type``) runs no identification**; the
   ``[identification]`` table serves the laws that need a model.  Such a
@@ -34,7 +34,8 @@ from dataclasses import dataclass
 from masilc._validation import positive_int
 from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign
-from masilc.identification.spec import IdentificationSpec, refined_law
+from masilc.identification.spec import IdentificationSpec
+from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.running.arguments import check_law
 from masilc.running.safety import Safeguards
 from masilc.running.supervision import Supervision, as_supervision
@@ -187,6 +188,10 @@ def experiment(scenario, law=None, *, iterations: int | None = None, seed: int |
     if spec is not None and not isinstance(spec, IdentificationSpec):
         raise MasilcError(f"identification: expected an IdentificationSpec, got {type(spec).__name__}")
     design = design_for(law, spec)
+    # laws.adaptive (and the online refinement it imports) is loaded where a run is assembled, not by
+    # check or scenario loading (start-up time, tests/test_scale_startup.py)
+    from masilc.laws.adaptive import refined_law
+
     law = refined_law(law, spec)
     seed = scenario.seed if seed is None else seed
     watch = getattr(scenario, "supervision", Supervision()) if supervision is None else as_supervision(supervision)
@@ -205,6 +210,6 @@ def paper_experiment(scenario, *, iterations: int | None = None) -> Experiment:
     """
     K = scenario.iterations if iterations is None else positive_int(iterations, "iterations K", minimum=0)
     faithful = dataclasses.replace(scenario, law=None, identification=None, safeguards=Safeguards(), faults=None)
-    return Experiment(scenario=faithful, law=refined_law(None, None), design=None, iterations=K,
+    return Experiment(scenario=faithful, law=ReciprocalIOCPLaw(), design=None, iterations=K,
                       seed=scenario.seed, metadata={"scenario": scenario.name, "seed": scenario.seed},
                       supervision=Supervision.off())

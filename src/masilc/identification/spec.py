@@ -27,7 +27,7 @@ import numpy as np
 from masilc.identification.comb import CombDesign, RandomDesign
 from masilc.identification.design import DESIGNS, NStepDesign, NoDesign
 
-__all__ = ["IdentificationSpec", "parse_identification", "refined_law", "REFINE"]
+__all__ = ["IdentificationSpec", "parse_identification", "REFINE"]
 
 #: Online refinement modes.
 REFINE = ("none", "rls", "broyden")
@@ -144,21 +144,3 @@ def parse_identification(table: dict, horizon: int, error: Callable[[str, str], 
     return IdentificationSpec(method=method, design=design, delta=delta, repeats=repeats, refine=refine,
                               forgetting=forgetting)
 
-
-def refined_law(law, spec: IdentificationSpec | None):
-    """``law`` (the paper's by default) wrapped for the online refinement ``spec`` asks for.
-
-    ``refine = "rls" | "broyden"`` wraps it in :class:`~masilc.laws.adaptive.AdaptiveLaw`;
-    ``method = "auto"`` without ``refine`` lets the identification decide
-    (``refine = "auto"``); a model-free law is returned as it is.
-    """
-    from masilc.laws.adaptive import AdaptiveLaw
-    from masilc.laws.reciprocal import ReciprocalIOCPLaw
-
-    law = ReciprocalIOCPLaw() if law is None else law
-    if spec is None or getattr(law, "needs", "iocp") == "none" or isinstance(law, AdaptiveLaw):
-        return law
-    refine = spec.refine if spec.refine is not None else "auto"
-    if refine == "none":
-        return law
-    return AdaptiveLaw(base=law, refine=refine, forgetting=spec.forgetting)

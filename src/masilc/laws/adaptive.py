@@ -27,14 +27,20 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field, replace
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from masilc.errors import MasilcError
+from masilc.identification.model import IdentifiedModel
 from masilc.identification.online import REFINE_MODES, OnlineRefiner
 from masilc.laws.base import Law, register_law
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 
-__all__ = ["AdaptiveLaw", "AdaptiveState", "carry_memory"]
+if TYPE_CHECKING:
+    from masilc.identification.spec import IdentificationSpec
+
+__all__ = ["AdaptiveLaw", "AdaptiveState", "carry_memory", "refined_law"]
 
 
 def carry_memory(old, new):
@@ -113,11 +119,11 @@ class AdaptiveLaw(Law):
         self.base.check_updates(updates)
 
     def init(self, problem, model, *, safeguards=None) -> AdaptiveState:
-        if model is None or getattr(model, "lifted", None) is None:
+        if not isinstance(model, IdentifiedModel) or model.lifted is None:
             raise MasilcError("law 'adaptive' needs an identified lifted matrix to refine")
         mode = self.refine
         if mode == "auto":
-            mode = (getattr(model, "details", None) or {}).get("refine", "none")
+            mode = (model.details or {}).get("refine", "none")
         refiner = None if mode == "none" else OnlineRefiner.start(model, problem.u0, mode, forgetting=self.forgetting)
         base_state = self.base.init(problem, model, safeguards=safeguards)
         law, recommendation = self.base, None
@@ -175,3 +181,26 @@ class AdaptiveLaw(Law):
 
     def operator(self, state: AdaptiveState, k: int):
         return state.law.operator(state.base_state, k)
+
+
+def refined_law(law, spec: IdentificationSpec | None) -> Law:
+    """``law`` (the paper's by default) wrapped for the online refinement ``spec`` asks for.
+
+    ``refine = "rls" | "broyden"`` wraps it in :class:`AdaptiveLaw`;
+    ``method = "auto"`` without ``refine`` lets the identification decide
+    (``refine = "auto"``); a model-free law, an adaptive one and any law
+    without a spec are returned as they are.
+
+    Parameters
+    ----------
+    law : Law or None
+    spec : IdentificationSpec or None
+        The ``[identification]`` table (:mod:`masilc.identification.spec`).
+    """
+    law = ReciprocalIOCPLaw() if law is None else law
+    if spec is None or getattr(law, "needs", "iocp") == "none" or isinstance(law, AdaptiveLaw):
+        return law
+    refine = spec.refine if spec.refine is not None else "auto"
+    if refine == "none":
+        return law
+    return AdaptiveLaw(base=law, refine=refine, forgetting=spec.forgetting)
