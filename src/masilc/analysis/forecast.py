@@ -110,7 +110,7 @@ def model_operands(problem, model, what: str):
 
     ``what`` names the caller in the error raised when the identification kept no Ĝ.
     """
-    G = getattr(model, "lifted", None)
+    G = None if model is None else model.lifted
     if G is None:
         raise MasilcError(f"{what}: needs the identified lifted matrices")
     return (np.asarray(G, dtype=float), model_base_output(model), np.asarray(problem.u0, dtype=float),
@@ -119,7 +119,7 @@ def model_operands(problem, model, what: str):
 
 def model_base_output(model) -> np.ndarray:
     """ŷ_0: the base estimate of a least-squares design, else the mean measured base output."""
-    base = getattr(model, "base_estimate", None)
+    base = model.base_estimate
     if base is None:
         base = np.asarray(model.base_outputs, dtype=float).mean(axis=0)
     return np.asarray(base, dtype=float)

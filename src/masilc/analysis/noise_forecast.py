@@ -90,8 +90,8 @@ class NoisyForecast:
 
 def model_standard_error(model, noise_std: float) -> np.ndarray:
     """σ_G per agent and input time ``(M, N)``: √(2/Q)·χ̂/δ_{j,s}, the standard error of Ĝ_j[:, s] (Theorem 3)."""
-    delta = np.asarray(getattr(model, "delta", 1.0), dtype=float)
-    repeats = int(getattr(model, "repeats", 1) or 1)
+    delta = np.asarray(model.delta, dtype=float)
+    repeats = int(model.repeats or 1)
     G = np.asarray(model.lifted)
     return np.broadcast_to(np.sqrt(2.0 / repeats) * noise_std / delta, G.shape[:2]).copy()
 

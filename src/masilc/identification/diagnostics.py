@@ -74,17 +74,16 @@ def estimated_noise(model) -> float | None:
 
     Parameters
     ----------
-    model : IdentificationResult or DesignResult
+    model : IdentifiedModel
 
     Returns
     -------
     float or None
     """
-    std = getattr(model, "noise_std", None)
+    std = model.noise_std
     if std is not None and np.isfinite(std):
         return float(std)
-    var = getattr(model, "variance", None)
-    delta = getattr(model, "delta", None)
+    var, delta = model.variance, model.delta
     if var is not None and delta is not None:
         return float(np.sqrt(np.mean(np.asarray(var) * np.asarray(delta) ** 2 / 2.0)))
     per_agent = (getattr(model, "diagnostics", None) or {}).get("noise_std")

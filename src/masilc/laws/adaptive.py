@@ -32,7 +32,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from masilc.errors import MasilcError
-from masilc.identification.model import IdentifiedModel
 from masilc.identification.online import REFINE_MODES, OnlineRefiner
 from masilc.laws.base import Law, register_law
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
@@ -119,7 +118,7 @@ class AdaptiveLaw(Law):
         self.base.check_updates(updates)
 
     def init(self, problem, model, *, safeguards=None) -> AdaptiveState:
-        if not isinstance(model, IdentifiedModel) or model.lifted is None:
+        if model is None or isinstance(model, np.ndarray) or model.lifted is None:
             raise MasilcError("law 'adaptive' needs an identified lifted matrix to refine")
         mode = self.refine
         if mode == "auto":

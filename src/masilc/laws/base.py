@@ -325,8 +325,10 @@ def law_from_dict(data: dict) -> Law:
 def model_part(law: Law, model, problem):
     """The part of the identification ``model`` that ``law`` needs, validated.
 
-    ``model`` is an :class:`~masilc.identification.model.IdentifiedModel`
-    (or, for a law that needs the IOCPs only, the IOCPs ``(M, N)`` themselves).
+    ``model`` has the attributes of an
+    :class:`~masilc.identification.model.IdentifiedModel` (``iocp``,
+    ``lifted``), or is the IOCPs ``(M, N)`` themselves for a law that needs
+    no more.
     Returns None (``needs = "none"``), the IOCPs ``(M, N)`` or the lifted
     matrices ``(M, N, N)``.
     """
@@ -336,20 +338,20 @@ def model_part(law: Law, model, problem):
     if model is None:
         raise MasilcError(f"law {law.name!r} needs identified {'IOCPs' if law.needs == 'iocp' else 'lifted matrices'}, "
                           "but there is no identification")
-    identified = isinstance(model, IdentifiedModel)
+    arrays = isinstance(model, (np.ndarray, list, tuple))   # the IOCPs themselves, not a model
+    design = f" ({model.method})" if isinstance(model, IdentifiedModel) else ""
     if law.needs == "iocp":
-        g = model.iocp if identified else model    # an identification result, or the IOCPs themselves
+        g = model if arrays else model.iocp
         if g is None:
-            raise MasilcError(f"law {law.name!r} needs identified IOCPs, but the identification "
-                              f"({model.method}) has none")
+            raise MasilcError(f"law {law.name!r} needs identified IOCPs, but the identification{design} has none")
         g = np.asarray(g, dtype=float)
         if g.shape != (M, N):
             raise MasilcError(f"iocp: expected shape ({M}, {N}), got {g.shape}")
         return g
-    G = model.lifted if identified else None
+    G = None if arrays else model.lifted
     if G is None:
         raise MasilcError(f"law {law.name!r} needs the identified lifted matrices G_j, "
-                          f"but the identification ({model.method if identified else 'n-step'}) did not keep them")
+                          f"but the identification{design} did not keep them")
     G = np.asarray(G, dtype=float)
     if G.shape != (M, N, N):
         raise MasilcError(f"lifted: expected shape ({M}, {N}, {N}), got {G.shape}")

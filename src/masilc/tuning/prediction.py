@@ -144,7 +144,7 @@ def prediction_lines(law, problem, model, iterations: int, *, safeguards=None, t
     lines = []
     K = iterations
     state = law.init(problem, model, safeguards=safeguards)
-    lifted = getattr(model, "lifted", None)
+    lifted = None if model is None else model.lifted
     error = identification_error(model) if lifted is not None else None
     if plant is not None and lifted is not None:
         state, error = _validation(law, state, problem, model, plant, safeguards)

@@ -353,7 +353,7 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     unknown = sorted(set(families) - set(FAMILIES))
     if unknown:
         raise MasilcError(f"recommend: unknown law family {unknown[0]!r} (known: {', '.join(FAMILIES)})")
-    if getattr(model, "lifted", None) is None:
+    if model is None or model.lifted is None:
         raise MasilcError("recommend: needs an identification that keeps the lifted matrices G_j")
     if input_limit is None and safeguards is not None:
         input_limit = getattr(safeguards, "input_limit", None)
