@@ -36,7 +36,7 @@ TRIVIAL = {
     "compare.py::law_row": "norms along an axis of a (K+1, M*N) history: a sum of squares, no BLAS",
     "reproduce.py::_reproduce_into": "norms along an axis of the Example 1 history: no BLAS",
     "reproduce.py::_explain_example3": "one 80 x 80 solve for the text of the report",
-    "system/agents.py::discretise": "the exponential of one (n+1) x (n+1) matrix per agent (zero-order hold)",
+    "system/statespace.py::discretise": "the exponential of one (n+1) x (n+1) matrix per agent (zero-order hold)",
 }
 
 

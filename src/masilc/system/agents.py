@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike
 
 from masilc._validation import as_float_array, check_shape, finite_real, positive_int
 from masilc.errors import MasilcError
+from masilc.system.statespace import discretise, statespace_matrices, statespace_stacks
 
 __all__ = ["LTVAgent"]
 
@@ -89,30 +90,6 @@ class _TimeSpec:
                 val = val.reshape(-1) if val.ndim == 2 and 1 in val.shape else val
             out[i] = check_shape(val, elem, f"{self.name}({t})")
         return out
-
-
-def discretise(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, method: str = "zoh"):
-    """``(A_d, B_d, C_d)`` of :func:`scipy.signal.cont2discrete` for ``(A, B, C, 0)`` at sample time ``dt``.
-
-    ``A`` is ``(n, n)``, ``B`` ``(n, 1)``, ``C`` ``(1, n)``.  The zero-order hold is
-    computed as cont2discrete computes it, ``exp(dt [[A, B], [0, 0]])`` (eq. 5.9 ->
-    eq. 5.10), with scipy.linalg alone (scipy.signal takes ~0.5 s to import); the other
-    methods go through cont2discrete.
-    """
-    if method == "zoh":
-        from scipy.linalg import expm
-
-        n, m = A.shape[0], B.shape[1]
-        em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
-        ms = expm(dt * em)[:n, :]
-        return ms[:, :n], ms[:, n:], C
-    from scipy.signal import cont2discrete  # imported here: scipy.signal is slow to import
-
-    try:
-        Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method=method)
-    except ValueError as exc:
-        raise MasilcError(f"method: {exc}") from None
-    return Ad, Bd, Cd
 
 
 class LTVAgent:
@@ -223,8 +200,6 @@ class LTVAgent:
         >>> agent.iocp(3)        # c b of y(z)/u(z) = 1 / (z - 0.5)
         array([1., 1., 1.])
         """
-        from masilc.system.statespace import statespace_matrices, statespace_stacks
-
         if isinstance(sys, (list, tuple)):
             A, b, c = statespace_stacks(sys, dt, method=method)
         else:

@@ -1,7 +1,8 @@
 """Agents from the linear models users already have: python-control and scipy.
 
-:func:`statespace_matrices` turns one model into the ``(A, b, c)`` of an
-agent of eq. 2.1 (``x(t+1) = A x(t) + b u(t)``, ``y(t) = c x(t)``):
+:func:`discretise` samples a continuous ``(A, B, C)`` (zero-order hold or any
+method of scipy's ``cont2discrete``); :func:`statespace_matrices` turns one
+model into the ``(A, b, c)`` of an agent of eq. 2.1 (``x(t+1) = A x(t) + b u(t)``, ``y(t) = c x(t)``):
 
 * a python-control ``StateSpace`` or ``TransferFunction`` (extra
   ``masilc[control]``): discrete when its ``dt`` is a number > 0 or
@@ -33,7 +34,31 @@ import numpy as np
 from masilc._validation import finite_real
 from masilc.errors import MasilcError
 
-__all__ = ["statespace_matrices", "statespace_stacks", "nlsys_agent_functions"]
+__all__ = ["discretise", "statespace_matrices", "statespace_stacks", "nlsys_agent_functions"]
+
+
+def discretise(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, method: str = "zoh"):
+    """``(A_d, B_d, C_d)`` of :func:`scipy.signal.cont2discrete` for ``(A, B, C, 0)`` at sample time ``dt``.
+
+    ``A`` is ``(n, n)``, ``B`` ``(n, 1)``, ``C`` ``(1, n)``.  The zero-order hold is
+    computed as cont2discrete computes it, ``exp(dt [[A, B], [0, 0]])`` (eq. 5.9 ->
+    eq. 5.10), with scipy.linalg alone (scipy.signal takes ~0.5 s to import); the other
+    methods go through cont2discrete.
+    """
+    if method == "zoh":
+        from scipy.linalg import expm
+
+        n, m = A.shape[0], B.shape[1]
+        em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
+        ms = expm(dt * em)[:n, :]
+        return ms[:, :n], ms[:, n:], C
+    from scipy.signal import cont2discrete  # imported here: scipy.signal is slow to import
+
+    try:
+        Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method=method)
+    except ValueError as exc:
+        raise MasilcError(f"method: {exc}") from None
+    return Ad, Bd, Cd
 
 
 def _is_scipy(sys: Any) -> bool:
@@ -123,8 +148,6 @@ def statespace_matrices(sys: Any, dt: float | None = None, *, method: str = "zoh
     if sys_dt is None:   # continuous
         if dt is None:
             raise MasilcError(f"{name}: {_describe(sys)} is continuous; give the sample time dt to discretise it")
-        from masilc.system.agents import discretise
-
         Ad, Bd, Cd = discretise(A, B, C, dt, method)
         return np.asarray(Ad, float), np.asarray(Bd, float).reshape(-1), np.asarray(Cd, float).reshape(-1)
     if dt is not None and sys_dt > 0 and not np.isclose(dt, sys_dt, rtol=1e-12, atol=0):
