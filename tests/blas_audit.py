@@ -75,7 +75,7 @@ def _profile(frame, event, arg):
 def drive(quick: bool) -> None:
     """The paths: law builds, recommend, analysis (dense and sparse), identification, faults."""
     import masilc.analysis.convergence as convergence
-    import masilc.analysis.radius as radius
+    import masilc.numerics.radius as radius
     import masilc.analysis.spectral as spectral
     import masilc.system.topology as topology
     from masilc import Topology, make_law, run

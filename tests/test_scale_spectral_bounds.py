@@ -1,4 +1,4 @@
-"""Certain intervals on spectral radii and norms of sparse matrices (analysis/radius.py).
+"""Certain intervals on spectral radii and norms of sparse matrices (numerics/radius.py).
 
 References are independent of the module: dense eigenvalue and SVD
 routines at small sizes, and, for the ring graph, the root of its
@@ -13,7 +13,8 @@ import scipy.sparse as sp
 
 from masilc import Topology, analyze
 from masilc.analysis.convergence import asymptotic_rate
-from masilc.analysis import radius, spectral
+from masilc.analysis import spectral
+from masilc.numerics import radius
 
 DENSE_RTOL = 1e-11   # dense eigenvalues of non-normal matrices carry rounding of this order
 

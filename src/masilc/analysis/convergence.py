@@ -58,6 +58,7 @@ from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape, positive_int
 from masilc.analysis import spectral
 from masilc.errors import ConvergenceWarning, MasilcError
+from masilc.numerics.radius import Bounds
 from masilc.system.topology import Topology
 
 __all__ = ["ConvergenceAnalysis", "analyze", "asymptotic_rate", "asymptotic_rate_bounds", "monotonic_norm_bounds",
@@ -142,16 +143,14 @@ def asymptotic_rate_bounds(lifted, gains, P, *, norm=None):
     ----------
     lifted, gains, P
         As for :func:`asymptotic_rate`.
-    norm : masilc.analysis.radius.Bounds, optional
+    norm : masilc.numerics.radius.Bounds, optional
         :func:`monotonic_norm_bounds` of the same T, if already computed (the
         bound beyond :data:`DENSE_EIG_LIMIT` then costs no second Lanczos run).
 
     Returns
     -------
-    masilc.analysis.radius.Bounds
+    masilc.numerics.radius.Bounds
     """
-    from masilc.analysis.radius import Bounds
-
     if spectral.is_band(lifted) or sp.issparse(P):   # a band of Ĝ, or a sparse graph: the scalable kernels
         if np.ndim(gains) == 2 or not np.any(np.triu(gains, 1)):
             return spectral.causal_rate_bounds(spectral.diagonal_products(lifted, gains), P)
@@ -297,7 +296,7 @@ class ConvergenceAnalysis:
     warnings : tuple of str
     bounds : dict
         ``name -> (lower, upper)`` of each figure that carries an interval
-        (:mod:`masilc.analysis.radius`); the figures above are the upper ends,
+        (:mod:`masilc.numerics.radius`); the figures above are the upper ends,
         and the decisions below use them.
     """
 

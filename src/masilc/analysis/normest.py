@@ -45,7 +45,7 @@ import numpy as np
 
 from masilc._batched import matvec, rmatvec
 from masilc._threads import blas_threads
-from masilc.analysis.radius import Bounds
+from masilc.numerics.radius import Bounds
 from masilc.identification.model import LiftedBand
 
 __all__ = ["CHUNK_BYTES", "ROUNDING", "MISS_PROBABILITY", "kw_epsilon", "normal_operator", "norm_bounds", "abs_norm_bound"]

@@ -25,7 +25,7 @@ dense M·N × M·N matrix beyond a small size:
      connected components of the graph of P (a permutation makes A_t
      block triangular, the Frobenius normal form).  A component of one
      agent gives 1 − d_j P_jj exactly; a cyclic component gets a certain
-     interval from :mod:`masilc.analysis.radius` (Collatz–Wielandt bounds
+     interval from :mod:`masilc.numerics.radius` (Collatz–Wielandt bounds
      of a Perron vector found by power or Noda iteration when the block is
      nonnegative, the usual case; a dense eigenvalue routine on one BLAS
      thread up to :data:`DENSE_EIG_LIMIT` agents, and certain bounds beyond
@@ -52,6 +52,7 @@ from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import MasilcError
 from masilc.identification.model import LiftedBand
+from masilc.numerics.radius import Bounds, block_bounds, quick_upper, strong_components
 
 __all__ = ["DENSE_NORM_LIMIT", "DENSE_EIG_LIMIT", "is_band", "lifted_apply", "lifted_diagonal",
            "error_map_operator", "norm2", "norm2_bounds", "causal_rate", "causal_rate_bounds", "diagonal_products"]
@@ -185,11 +186,9 @@ def norm2_bounds(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | Non
 
     Returns
     -------
-    masilc.analysis.radius.Bounds
+    masilc.numerics.radius.Bounds
     """
     from masilc.analysis.normest import norm_bounds
-    from masilc.analysis.radius import Bounds
-
     G, K, Ps = _operands(lifted, gains, P)
     M, N = G.shape[0], G.shape[1]
     n = M * N
@@ -236,8 +235,6 @@ def _group_times(d: np.ndarray, rtol: float, passes: int = 8) -> list[int]:
 
 def _components(Ps):
     """Strongly connected components of the graph of P: list of index arrays."""
-    from masilc.analysis.radius import strong_components
-
     return strong_components(Ps)
 
 
@@ -255,12 +252,10 @@ def causal_rate_bounds(d, P, *, rtol: float = 1e-12):
 
     Returns
     -------
-    masilc.analysis.radius.Bounds
+    masilc.numerics.radius.Bounds
         ``lower <= ρ(T) <= upper``; decisions (convergence) use ``upper``.
     """
     import scipy.sparse as sp
-
-    from masilc.analysis.radius import Bounds, block_bounds, quick_upper
 
     d = _float_array(d, "d", 2)
     M, N = d.shape

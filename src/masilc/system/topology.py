@@ -23,6 +23,7 @@ import numpy as np
 from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import AssumptionError, MasilcError
+from masilc.numerics.radius import Bounds, norm2_bounds, radius_bounds
 
 if TYPE_CHECKING:
     import scipy.sparse as sp
@@ -318,9 +319,7 @@ class Topology:
         return self.spectral_radius_bounds().upper
 
     def rho_bounds(self, *, rtol: float = 1e-12):
-        """``lower <= ‖I − P‖₂ <= upper`` (:func:`masilc.analysis.radius.norm2_bounds`; dense: [v, v])."""
-        from masilc.analysis.radius import Bounds, norm2_bounds
-
+        """``lower <= ‖I − P‖₂ <= upper`` (:func:`masilc.numerics.radius.norm2_bounds`; dense: [v, v])."""
         if self.n_agents <= DENSE_LIMIT:
             with blas_threads():
                 v = float(np.linalg.norm(np.eye(self.n_agents) - self.P, 2))
@@ -330,9 +329,7 @@ class Topology:
         return norm2_bounds(sp.eye_array(self.n_agents) - self.P_sparse, rtol=rtol)
 
     def spectral_radius_bounds(self, *, rtol: float = 1e-12):
-        """``lower <= ρ(I − P) <= upper`` (:func:`masilc.analysis.radius.radius_bounds`; dense: [v, v])."""
-        from masilc.analysis.radius import Bounds, radius_bounds
-
+        """``lower <= ρ(I − P) <= upper`` (:func:`masilc.numerics.radius.radius_bounds`; dense: [v, v])."""
         if self.n_agents <= DENSE_LIMIT:
             with blas_threads():
                 v = float(np.max(np.abs(np.linalg.eigvals(np.eye(self.n_agents) - self.P))))
