@@ -328,11 +328,11 @@ def noise_std_of(identification, n_agents: int) -> tuple[np.ndarray, str]:
     a least-squares design's residual noise (``noise_std``), or zeros when the
     trials could not show the noise (said in the second value).
     """
-    diag = getattr(identification, "diagnostics", None) or {}
+    diag = identification.diagnostics or {}
     chi = diag.get("noise_std") if isinstance(diag, dict) else None
     if chi is not None:
         return np.broadcast_to(np.asarray(chi, dtype=float), (n_agents,)).copy(), "identification trials"
-    chi = getattr(identification, "noise_std", None)
+    chi = identification.noise_std
     if chi is not None and np.all(np.isfinite(chi)):
         return np.broadcast_to(np.asarray(chi, dtype=float), (n_agents,)).copy(), "identification residuals"
     return np.zeros(n_agents), "none measured (bands 0)"
@@ -458,9 +458,9 @@ class Supervisor:
     # -- the model's prediction ---------------------------------------------
     def _model_at(self, point: "_Point"):
         """The lifted Ĝ the step from ``point`` was computed on: a refined one (adaptive law) or the identified one."""
-        model = getattr(getattr(point.state, "refiner", None), "model", None)
-        lifted = getattr(model, "lifted", None)
-        return lifted if lifted is not None else getattr(self.identification, "lifted", None)
+        refiner = getattr(point.state, "refiner", None)   # the state of an adaptive law carries its refined model
+        lifted = None if refiner is None else refiner.model.lifted
+        return lifted if lifted is not None else self.identification.lifted
 
     def _prediction(self, point: "_Point"):
         """(predicted max|ξ̂|, shared miss μ_k) of the step that produced ``point``; (None, None) without a model."""
@@ -659,7 +659,7 @@ class Supervisor:
         act = self.active
         level = act.escalations + 1
         gain = self.settings.conservative_gain ** level
-        if getattr(self.identification, "lifted", None) is not None:
+        if self.identification.lifted is not None:
             law = make_law("gradient", gain=gain)
             try:
                 state = law.init(self.problem, self.identification, safeguards=self.guard)
@@ -719,7 +719,7 @@ class Supervisor:
         the line search's halvings are used up and the model still predicts a
         worse trial, the next action is taken without sending it.
         """
-        G = self._model_at(point) if self.active.law is self.law else getattr(self.identification, "lifted", None)
+        G = self._model_at(point) if self.active.law is self.law else self.identification.lifted
         if G is None:
             return candidate, None
         s = self.settings
@@ -761,7 +761,7 @@ class Supervisor:
         """JSON-able: settings, bands, counts, best trial and the decisions."""
         return {"enabled": True, "settings": self.settings.to_dict(), "band": self.band,
                 "noise_std": self.noise_std.tolist(), "noise_source": self.noise_source,
-                "model_prediction": getattr(self.identification, "lifted", None) is not None, "rejected_trials": self.rejected,
+                "model_prediction": self.identification.lifted is not None, "rejected_trials": self.rejected,
                 "missed_predictions": self.missed,
                 "best_iteration": None if self.best is None else self.best.k,
                 "best_error": None if self.best is None else self.best.measure,
