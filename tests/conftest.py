@@ -7,13 +7,14 @@ masilc's own code paths, so that tests can compare masilc against it.
 
 from __future__ import annotations
 
+import textwrap
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from masilc import LTVAgent, Topology
+from masilc import ILCProblem, LTVAgent, MultiAgentSystem, Topology
 
 # --------------------------------------------------------------------------
 # Example 1 (eqs. 5.1-5.4), written out from the paper
@@ -84,6 +85,58 @@ def write_scenario(tmp_path, text) -> str:
     path = tmp_path / "s.toml"
     path.write_text(text)
     return str(path)
+
+
+#: A two-agent scenario of 5 samples, the smallest whole file (test_scenario, test_cli).
+MINIMAL = """
+name = "mini"
+horizon = 5
+iterations = 3
+
+[reference]
+values = [1, 2, 3, 4, 5]
+
+[topology]
+laplacian = [[0.5, -0.5], [-0.5, 0.5]]
+pinning = [0.5, 0]
+
+[[agents]]
+A = [[0.5]]
+b = [1]
+c = [1]
+count = 2
+"""
+
+
+def write_toml(tmp_path, text, name="s.toml"):
+    """Write ``text`` (dedented) to ``tmp_path / name``; the path."""
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+#: Three agents on a chain pinned at agent 1, with a noise seed: the base of the [faults] tests.
+FAULTY_SCENARIO = """
+name = "faulty"
+horizon = 5
+iterations = 3
+
+[reference]
+values = [1, 2, 3, 4, 5]
+
+[topology]
+laplacian = [[0.0, 0.0, 0.0], [-0.5, 0.5, 0.0], [0.0, -0.5, 0.5]]
+pinning = [0.5, 0, 0]
+
+[[agents]]
+A = [[0.5]]
+b = [1]
+c = [1]
+count = 3
+
+[noise]
+seed = 4
+"""
 
 
 def stack_matrices(A_of_t, b_of_t, c_of_t, N):
@@ -199,8 +252,6 @@ def ex1():
 
 @pytest.fixture
 def ex1_plant(ex1):
-    from masilc import MultiAgentSystem
-
     return MultiAgentSystem(ex1.agents, ex1.N)
 
 
@@ -245,3 +296,34 @@ def reproduced(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
     assert main(["reproduce", "--out", str(out)]) == 0
     return out, json.loads((out / "report.json").read_text())
+
+
+def hidden_case(seed: int):
+    """M agents with A(t) = A0 + D sin(w t) (ρ(A0) < 0.9), c(t) b(t) away from 0; a random spanning
+    tree from one pinned agent plus random extra edges (Assumption 1 holds by construction)."""
+    rng = np.random.default_rng(500 + seed)
+    M = int(rng.integers(2, 5))
+    N = int(rng.integers(12, 30))
+    agents = []
+    for _ in range(M):
+        n = int(rng.integers(1, 4))
+        A0 = rng.normal(size=(n, n))
+        A0 *= rng.uniform(0.2, 0.9) / max(np.max(np.abs(np.linalg.eigvals(A0))), 1e-9)
+        D = rng.normal(scale=0.05, size=(n, n))
+        b, c = rng.normal(size=n), rng.normal(size=n)
+        if abs(c @ b) < 0.3:
+            b = b + (np.sign(c @ b) or 1.0) * 0.5 * c / (c @ c)
+        w = rng.uniform(0.5, 2.0)
+        agents.append(LTVAgent(lambda t, A0=A0, D=D, w=w: A0 + D * np.sin(w * t), b=b,
+                               c=lambda t, c=c, w=w: c * (1 + 0.1 * np.cos(w * t))))
+    order = rng.permutation(M)
+    adj = np.zeros((M, M))
+    pin = np.zeros(M)
+    pin[order[0]] = rng.uniform(0.3, 0.8)
+    for i, j in enumerate(order[1:], start=1):
+        adj[j, order[rng.integers(0, i)]] = rng.uniform(0.2, 0.6)
+    extra = (rng.random((M, M)) < 0.2) & ~np.eye(M, dtype=bool) & (adj == 0)
+    adj[extra] = rng.uniform(0.05, 0.2, size=int(extra.sum()))
+    t = np.arange(1, N + 1)
+    ref = np.sin(2 * np.pi * t / N * rng.uniform(0.5, 2.0)) + 0.3 * rng.normal()
+    return MultiAgentSystem(agents, N), ILCProblem(ref, Topology.from_adjacency(adj, pin), 0.0)

@@ -14,7 +14,8 @@ from masilc import History
 from masilc.cli import main
 from masilc.scenario import builtin_scenario_path, builtin_scenarios
 
-from test_scenario import MINIMAL, write
+from conftest import MINIMAL
+from conftest import write_toml as write
 
 
 @pytest.mark.parametrize("name", builtin_scenarios())

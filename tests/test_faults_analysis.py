@@ -14,7 +14,7 @@ from masilc.scenario import builtin_scenario_path, load_scenario
 from masilc.system.network import FaultyNetwork, Switching
 
 from conftest import EX1_L, EX1_S
-from test_faults_scenario import BASE
+from conftest import FAULTY_SCENARIO as BASE
 
 
 def ex1():

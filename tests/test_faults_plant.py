@@ -14,7 +14,7 @@ from masilc.cli import main
 from masilc.scenario import load_scenario
 from masilc.system.faults import Disturbance, FaultyPlant, InitialShift, Saturation, applied_inputs
 
-from test_faults_scenario import BASE
+from conftest import FAULTY_SCENARIO as BASE
 
 
 def inputs(B, M=4, N=80, seed=0):

@@ -9,27 +9,7 @@ from masilc.cli import main
 from masilc.scenario import load_scenario
 from masilc.system.network import FaultyNetwork
 
-BASE = """
-name = "faulty"
-horizon = 5
-iterations = 3
-
-[reference]
-values = [1, 2, 3, 4, 5]
-
-[topology]
-laplacian = [[0.0, 0.0, 0.0], [-0.5, 0.5, 0.0], [0.0, -0.5, 0.5]]
-pinning = [0.5, 0, 0]
-
-[[agents]]
-A = [[0.5]]
-b = [1]
-c = [1]
-count = 3
-
-[noise]
-seed = 4
-"""
+from conftest import FAULTY_SCENARIO as BASE
 
 GRAPH_A = """
 [[faults.switching.graphs]]

@@ -191,7 +191,7 @@ def test_noise_aware_choice_prefers_averaging_on_example_2():
 
 
 def test_a_residual_at_the_rounding_level_is_not_noise_and_auto_under_noise_does_not_blow_up():
-    from test_ident_hidden import hidden_case
+    from conftest import hidden_case
 
     from masilc.tuning import AutoLaw
     from masilc.tuning.noise_choice import is_measurement_noise

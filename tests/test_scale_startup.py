@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 import pkgutil
 import subprocess
 import sys
@@ -290,7 +291,11 @@ def test_topology_validation_messages():
 
 def test_every_public_name_resolves():
     for name in masilc.__all__:
-        assert getattr(masilc, name) is not None, name
+        value = getattr(masilc, name)
+        if name == "__version__":
+            assert value == importlib.metadata.version("masilc")
+        else:   # the class or function of that name, defined in masilc, not a module or a stand-in
+            assert value.__name__ == name and value.__module__.startswith("masilc."), name
     assert set(masilc.__all__) <= set(dir(masilc))
     from masilc import MultiAgentSystem
     from masilc.system.simulator import MultiAgentSystem as direct

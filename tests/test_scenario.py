@@ -1,37 +1,12 @@
 """Scenario files: shipped examples parse to the paper's systems; bad files name the field."""
 
-import textwrap
-
 import numpy as np
 import pytest
 
+from conftest import MINIMAL
+from conftest import write_toml as write
+
 from masilc.scenario import ScenarioError, builtin_scenario_path, builtin_scenarios, load_scenario
-
-MINIMAL = """
-name = "mini"
-horizon = 5
-iterations = 3
-
-[reference]
-values = [1, 2, 3, 4, 5]
-
-[topology]
-laplacian = [[0.5, -0.5], [-0.5, 0.5]]
-pinning = [0.5, 0]
-
-[[agents]]
-A = [[0.5]]
-b = [1]
-c = [1]
-count = 2
-"""
-
-
-def write(tmp_path, text, name="s.toml"):
-    p = tmp_path / name
-    p.write_text(textwrap.dedent(text))
-    return p
-
 
 def test_builtin_scenarios_are_the_three_examples():
     assert builtin_scenarios() == ["example1", "example1_packet_loss", "example1_saturating", "example1_switching",
