@@ -280,7 +280,7 @@ def check_report(scenario) -> list[str]:
             missing = [j for j, g in enumerate(net.graphs) if g.unreachable()]
             alone = ("every graph satisfies Assumption 1 on its own" if not missing else
                      "graph(s) " + ", ".join(str(g) for g in missing) + " leave agents unreached on their own")
-            lines.append(f"  Assumption 1, joint form (union over {net.switching._window_text()}): holds; {alone}")
+            lines.append(f"  Assumption 1, joint form (union over {net.switching.window_text()}): holds; {alone}")
         for note in a.notes:
             lines.append("  " + note)
         if a.exact_rate is not None and a.exact_rate >= 1 or a.mean_rate is not None and a.mean_rate >= 1:

@@ -543,7 +543,7 @@ class Campaign:
         meta.update(self.metadata)
         store = self._store
         if true_outputs is not None:
-            for y in np.asarray(true_outputs, dtype=float)[store._true_count:]:
+            for y in np.asarray(true_outputs, dtype=float)[store.true_count:]:
                 store.append_true(y)
         kept = store.kept_iterations()
         all_kept = store.keep == "all"

@@ -75,9 +75,9 @@ def run_point(base_data: dict, base_source: str, point: dict, *, threads: int | 
     from masilc.study.spec import apply_overrides, point_id
 
     if threads is not None:
-        from masilc.system import _kernel
+        from masilc.system.simulator import set_kernel_threads
 
-        _kernel.set_threads(threads)
+        set_kernel_threads(threads)
     row = {"point": point_id(point), **point, "status": "ok", "error": ""}
     t0 = time.perf_counter()
     caught: list = []

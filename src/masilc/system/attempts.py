@@ -97,7 +97,7 @@ def attempt(fn, u: np.ndarray, shape: tuple[int, int], timeout: float | None = N
         except (KeyboardInterrupt, SystemExit):
             raise
         except BaseException as exc:
-            raise AttemptFailed("raised", _describe(exc)) from exc
+            raise AttemptFailed("raised", describe_exception(exc)) from exc
         return check_trial_outputs(y, shape)
     box: dict = {}
 
@@ -116,11 +116,12 @@ def attempt(fn, u: np.ndarray, shape: tuple[int, int], timeout: float | None = N
         exc = box["exc"]
         if isinstance(exc, (KeyboardInterrupt, SystemExit)):
             raise exc
-        raise AttemptFailed("raised", _describe(exc)) from exc
+        raise AttemptFailed("raised", describe_exception(exc)) from exc
     return check_trial_outputs(box["y"], shape)
 
 
-def _describe(exc: BaseException) -> str:
+def describe_exception(exc: BaseException) -> str:
+    """One line for a failed attempt's record: the exception's type and text, and where it was raised."""
     where = traceback.extract_tb(exc.__traceback__)[-1] if exc.__traceback__ else None
     at = f" (at {where.filename}:{where.lineno})" if where is not None else ""
     return f"raised {type(exc).__name__}: {exc}{at}"

@@ -46,7 +46,7 @@ import numpy as np
 
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import AssumptionError, MasilcError
-from masilc.system.topology import Topology, _distinct, unreachable_agents
+from masilc.system.topology import Topology, distinct_values, unreachable_agents
 
 __all__ = ["Network", "PerfectNetwork", "FaultyNetwork", "Switching", "Inbox", "POLICIES", "SWITCHING_RULES",
            "iteration_rng", "network_to_dict", "network_from_dict"]
@@ -140,7 +140,7 @@ class PerfectNetwork:
 
 def _reach_union(graphs: Sequence[Topology]) -> list[int]:
     """Agents (0-based) the leader cannot reach in the union of ``graphs``."""
-    links = [g._links() for g in graphs]
+    links = [g.links() for g in graphs]
     pinned = np.flatnonzero(sum(g.pinning for g in graphs))
     return unreachable_agents(graphs[0].n_agents, np.concatenate([r for r, _, _ in links]),
                               np.concatenate([i for _, i, _ in links]), pinned)
@@ -210,7 +210,7 @@ class Switching:
             raise AssumptionError(
                 "Assumption 1 (joint form) violated: over a switching window the leader never reaches agent(s) "
                 + ", ".join(str(j + 1) for j in missing)
-                + f" ({self._window_text()})")
+                + f" ({self.window_text()})")
 
     @property
     def n_agents(self) -> int:
@@ -224,7 +224,8 @@ class Switching:
             return tuple(sorted(set(self.sequence)))
         return tuple(int(g) for g in np.flatnonzero(self.probabilities > 0))
 
-    def _window_text(self) -> str:
+    def window_text(self) -> str:
+        """The window of the joint Assumption 1, in words (for check)."""
         return {"cyclic": "one cycle of all graphs", "sequence": "one pass of the sequence",
                 "random": "all graphs with positive probability"}[self.rule]
 
@@ -330,8 +331,8 @@ class FaultyNetwork:
             raise MasilcError(f"delay: expected non-negative whole numbers of trials, got {delay!r}")
         self.delay = np.broadcast_to(d, (M, M)).astype(int) if d.ndim == 0 else check_shape(d.astype(int), (M, M), "delay")
         # the union of the links of every graph: hold memory is kept per (receiver, sender) pair
-        links = [g._links() for g in graph.graphs]
-        union = _distinct(np.concatenate([r * M + i for r, i, _ in links]))   # sorted by receiver, then sender
+        links = [g.links() for g in graph.graphs]
+        union = distinct_values(np.concatenate([r * M + i for r, i, _ in links]))   # sorted by receiver, then sender
         self._rows = (union // M).astype(int)   # receiver j
         self._cols = (union % M).astype(int)    # sender i
         # per graph: the weight of each union link (0 where the graph has no such link) and the diagonal of P
@@ -341,7 +342,7 @@ class FaultyNetwork:
             weights = np.zeros(union.size)
             weights[np.searchsorted(union, r * M + i)] = w
             self._w.append(weights)
-            self._diag.append(g._diagonal() + g.pinning)
+            self._diag.append(g.laplacian_diagonal() + g.pinning)
         self._pin_loss = self.leader_loss
         self._link_p = self.link_loss[self._rows, self._cols] if self._rows.size else np.zeros(0)
         self._link_d = self.delay[self._rows, self._cols] if self._rows.size else np.zeros(0, int)
@@ -368,6 +369,32 @@ class FaultyNetwork:
     @property
     def max_delay(self) -> int:
         return int(self.delay.max()) if self.delay.size else 0
+
+    # -- the union of the links of every graph (read by masilc.analysis.faults) ------------------
+    @property
+    def link_receivers(self) -> np.ndarray:
+        """Receiver j of each link of the union of the graphs, ``(L,)``, sorted by receiver, then sender."""
+        return self._rows
+
+    @property
+    def link_senders(self) -> np.ndarray:
+        """Sender i of each link of the union, ``(L,)``."""
+        return self._cols
+
+    @property
+    def link_weights(self) -> list[np.ndarray]:
+        """Per graph, the weight a_{j,i} of each union link ``(L,)`` (0 where the graph lacks it)."""
+        return self._w
+
+    @property
+    def graph_diagonals(self) -> list[np.ndarray]:
+        """Per graph, the diagonal of its P = L + S, ``(M,)``."""
+        return self._diag
+
+    @property
+    def link_loss_of_union(self) -> np.ndarray:
+        """The loss probability of each union link, ``(L,)``."""
+        return self._link_p
 
     def reset(self) -> None:
         """Forget what was received (done automatically when k = 0 comes again)."""

@@ -35,7 +35,7 @@ from masilc.errors import MasilcError
 from masilc.system.nonlinear import NonlinearAgent
 from masilc.system.noise import NoiseModel, NoNoise
 
-__all__ = ["MultiAgentSystem", "BACKENDS"]
+__all__ = ["MultiAgentSystem", "BACKENDS", "set_kernel_threads"]
 
 BACKENDS = ("auto", "numba", "numpy")
 #: Elements of one (trials x agents) block of the numpy path: a (b, m') float array is
@@ -48,6 +48,14 @@ _MIN_AGENTS = 1024
 _STEPS = 32
 #: Most (trial, agent) rows of one piece of a chunk's gather or scatter.
 _ROWS = 512
+
+
+def set_kernel_threads(n: int | None) -> None:
+    """Threads of the compiled kernel (numba backend) in this process; None: numba's default.
+
+    A Dask worker of ``masilc sweep`` sets 1, so that workers do not oversubscribe the cores.
+    """
+    _kernel.set_threads(n)
 
 
 def _block_shape(B: int, m: int) -> tuple[int, int]:

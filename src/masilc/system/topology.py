@@ -102,13 +102,13 @@ def unreachable_agents(n_agents: int, receivers: np.ndarray, senders: np.ndarray
     frontier = np.array([M])
     while frontier.size:
         nxt = np.concatenate([indices[indptr[f]:indptr[f + 1]] for f in frontier])
-        nxt = _distinct(nxt[~seen[nxt]])
+        nxt = distinct_values(nxt[~seen[nxt]])
         seen[nxt] = True
         frontier = nxt
     return [int(j) for j in np.flatnonzero(~seen[:M])]
 
 
-def _distinct(values: np.ndarray) -> np.ndarray:
+def distinct_values(values: np.ndarray) -> np.ndarray:
     """The distinct values, ascending (as np.unique, which would import numpy.ma)."""
     values = np.sort(values)
     return values[np.r_[True, values[1:] != values[:-1]]] if values.size else values
@@ -280,17 +280,17 @@ class Topology:
     # -- Assumption 1 and the convergence figures -----------------------
     def unreachable(self) -> list[int]:
         """Agents (0-based) not reachable from the leader along directed edges."""
-        receivers, senders, _ = self._links()
+        receivers, senders, _ = self.links()
         return unreachable_agents(self.n_agents, receivers, senders, np.flatnonzero(self._s))
 
-    def _links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def links(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Receivers j, senders i and weights a_{j,i} > 0 of every link, row by row, columns ascending."""
         L = self._L
         rows = L.rows
         off = L.indices != rows
         return rows[off], L.indices[off], -L.data[off]
 
-    def _diagonal(self) -> np.ndarray:
+    def laplacian_diagonal(self) -> np.ndarray:
         """The diagonal of L, ``(M,)``."""
         L = self._L
         rows = L.rows
