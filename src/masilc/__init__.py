@@ -32,9 +32,8 @@ _LAZY = {
     "masilc.laws.reciprocal": ("ReciprocalIOCPLaw", "agent_consensus_error", "agent_update", "consensus_error"),
     "masilc.system.noise": ("GaussianNoise", "NoiseModel", "NoNoise", "TruncatedGaussianNoise", "UniformNoise", "make_noise"),
     "masilc.system.plant": ("NoiseFreePlant", "Plant", "TrialFunctionPlant", "run_trials"),
-    "masilc.running.problem": ("ILCProblem",),
     "masilc.running.runner": ("run",),
-    "masilc.running.safety": ("Safeguards",),
+    "masilc.problem": ("ILCProblem", "Safeguards"),
     "masilc.running.supervision": ("Supervision",),
     "masilc.system.simulator": ("MultiAgentSystem",),
     "masilc.system.topology": ("Topology",),
@@ -54,9 +53,8 @@ if TYPE_CHECKING:
     from masilc.laws.reciprocal import ReciprocalIOCPLaw, agent_consensus_error, agent_update, consensus_error
     from masilc.system.noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
     from masilc.system.plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
-    from masilc.running.problem import ILCProblem
     from masilc.running.runner import run
-    from masilc.running.safety import Safeguards
+    from masilc.problem import ILCProblem, Safeguards
     from masilc.running.supervision import Supervision
     from masilc.system.simulator import MultiAgentSystem
     from masilc.system.topology import Topology

@@ -21,7 +21,7 @@ from pathlib import Path
 from masilc.compare import compare, comparison_markdown
 from masilc.identification.auto import AutoDesign
 from masilc.identification.spec import IdentificationSpec
-from masilc.running.safety import Safeguards
+from masilc.problem import Safeguards
 
 __all__ = ["beyond_the_paper", "BEYOND"]
 

@@ -36,8 +36,8 @@ from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign
 from masilc.identification.spec import IdentificationSpec
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.problem import Safeguards
 from masilc.running.arguments import check_law
-from masilc.running.safety import Safeguards
 from masilc.running.supervision import Supervision, as_supervision
 
 __all__ = ["Experiment", "experiment", "paper_experiment", "scenario_law", "design_for"]
@@ -99,7 +99,7 @@ class Experiment:
 
     @property
     def problem(self):
-        """The :class:`~masilc.running.problem.ILCProblem` (reference, topology, u0)."""
+        """The :class:`~masilc.problem.ILCProblem` (reference, topology, u0)."""
         return self.scenario.problem()
 
     @property

@@ -36,10 +36,9 @@ from masilc.errors import AssumptionError, MasilcError
 from masilc.formula import FormulaError, evaluate_entry
 from masilc.identification.spec import IdentificationSpec, parse_identification
 from masilc.laws.spec import parse_law
+from masilc.problem import ILCProblem, Safeguards
 from masilc.system.noise import NoiseModel, make_noise
 from masilc.running.budget import check, estimate_scenario
-from masilc.running.problem import ILCProblem
-from masilc.running.safety import Safeguards
 from masilc.running.supervision import Supervision
 from masilc.scenario_faults import FaultSpec, parse_faults
 from masilc.system.nonlinear import NonlinearAgent

@@ -12,7 +12,7 @@ checkpoint can rebuild it) with
     identified lifted matrix Ĝ_j of eq. 3.1);
 ``init(problem, model, *, safeguards=None) -> state``
     precompute what the law needs (gains, factorisations) from the
-    :class:`~masilc.running.problem.ILCProblem` and the identification
+    :class:`~masilc.problem.ILCProblem` and the identification
     result ``model`` (None for a model-free law);
 ``step(state, k, u, y, xi) -> (u_next, state)``
     one update of all agents: u_k, y_k and the consensus error ξ_k = P e_k

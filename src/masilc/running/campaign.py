@@ -39,11 +39,10 @@ from masilc.identification.nstep import IdentificationAccumulator
 from masilc.identification.session import stalled_error
 from masilc.laws.base import law_class, law_from_dict
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
+from masilc.problem import ILCProblem, Safeguards
 from masilc.running.arguments import check_identification, check_law, check_metadata
 from masilc.running.checkpoint import CheckpointFolder
 from masilc.running import failures as _failures
-from masilc.running.problem import ILCProblem
-from masilc.running.safety import Safeguards
 from masilc.running.store import SignalStore
 from masilc.running.supervision import Supervisor, as_supervision
 from masilc.system.topology import Topology
@@ -369,7 +368,7 @@ class Campaign:
             attempt is in :attr:`failures` and the checkpoint folder, and the
             campaign can carry on (or :meth:`resume` it) once the cause is fixed.
         """
-        from masilc.system.attempts import AttemptFailed, TrialFailedError, _describe, failure_record
+        from masilc.system.attempts import AttemptFailed, TrialFailedError, describe_exception, failure_record
         from masilc.system.faults import applied_inputs
         from masilc.system.plant import TrialFunctionPlant
 
@@ -398,7 +397,7 @@ class Campaign:
             except (KeyboardInterrupt, SystemExit):
                 raise
             except Exception as exc:          # any other plant: the batch failed, count it on its first trial
-                self._note_failure(failure_record(first, self._attempts(first) + 1, AttemptFailed("raised", _describe(exc))))
+                self._note_failure(failure_record(first, self._attempts(first) + 1, AttemptFailed("raised", describe_exception(exc))))
                 if self._attempts(first) <= retries:
                     continue
                 raise _failures.trial_error(self.failures[-1], self.phase, self.iteration + 1,

@@ -19,10 +19,9 @@ from masilc.running.arguments import check_callback, check_identification, check
 from masilc.running.budget import check as check_budget, estimate_run
 from masilc.running.campaign import Campaign
 from masilc.errors import MasilcError
+from masilc.problem import ILCProblem, Safeguards
 from masilc.running.history import History
 from masilc.system.plant import NoiseFreePlant, Plant, run_trials
-from masilc.running.problem import ILCProblem
-from masilc.running.safety import Safeguards
 from masilc.running.supervision import as_supervision
 
 __all__ = ["ILCProblem", "run"]

@@ -60,6 +60,7 @@ from masilc.laws.optimal import GradientLaw, NormOptimalLaw
 from masilc.laws.polynomial import PolynomialLaw
 from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
+from masilc.problem import Safeguards
 from masilc.tuning.noise_choice import is_measurement_noise, noise_aware
 from masilc.tuning.robust import conservative_variants, robust_choice
 
@@ -358,8 +359,6 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     if input_limit is None and safeguards is not None:
         input_limit = getattr(safeguards, "input_limit", None)
     if safeguards is None and input_limit is not None:
-        from masilc.running.safety import Safeguards
-
         safeguards = Safeguards(input_limit=input_limit)
     sc = _Scorer(problem, model, iterations, tolerance, input_limit, safeguards)
     G = sc.G
