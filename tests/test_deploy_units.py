@@ -20,7 +20,7 @@ from masilc.experiment import experiment
 from masilc.identification.design import NStepDesign
 from masilc.laws.base import make_law
 from masilc.laws.reciprocal import consensus_error
-from masilc.running.problem import ILCProblem
+from masilc.problem import ILCProblem
 from masilc.scenario import builtin_scenario_path, load_scenario
 from masilc.system.network import FaultyNetwork
 from masilc.system.topology import Topology

@@ -15,7 +15,7 @@ from masilc.errors import MasilcError
 from masilc.identification.auto import AutoDesign
 from masilc.identification.design import run_design
 from masilc.running.campaign import Campaign
-from masilc.running.problem import ILCProblem
+from masilc.problem import ILCProblem
 from masilc.system.agents import LTVAgent
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology

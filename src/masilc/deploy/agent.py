@@ -47,7 +47,7 @@ from masilc.deploy.local import agent_law_state
 from masilc.deploy.transport import AgentLink
 from masilc.errors import MasilcError
 from masilc.identification.design import NStepDesign
-from masilc.identification.nstep import DEFAULT_MEMORY
+from masilc.identification.model import DEFAULT_MEMORY
 from masilc.running.checkpoint import CheckpointError, CheckpointFolder
 
 __all__ = ["DeployedAgent", "CHECKPOINT", "RESULT_JSON", "RESULT_NPZ"]

@@ -36,7 +36,7 @@ from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign, NStepDesign
 from masilc.laws.base import Law
 from masilc.laws.polynomial import PolynomialState
-from masilc.running.problem import ILCProblem
+from masilc.problem import ILCProblem
 from masilc.system.network import FaultyNetwork
 from masilc.system.noise import NoNoise
 from masilc.system.simulator import MultiAgentSystem
