@@ -103,20 +103,21 @@ def _rho(A: np.ndarray) -> float:
 def _graph_moments(net, g: int, r: np.ndarray, second: bool):
     """Mean map E[A] (D, D) and, if asked, E[A ⊗ A] of one iteration on graph g with gain ratios r (M,)."""
     M = net.n_agents
-    rows, cols = net.link_receivers, net.link_senders
+    rows, cols = net.links
     L = rows.size
     hold = net.policy == "hold"
     D = M + L if hold else M
-    w = net.link_weights[g]
+    w = net.link_weights(g)
     topo = net.switching.graphs[g]
     s = topo.pinning
-    diag0 = net.graph_diagonals[g]
+    diag0 = net.graph_diagonal(g)
+    link_p = net.link_loss_probabilities
     mean = np.zeros((D, D))
     groups = []   # (row indices, list of (prob, rows (len, D)))
     for j in range(M):
         links = [l for l in range(L) if rows[l] == j and w[l] > 0]
         pinned = s[j] > 0
-        events = [(l, float(net.link_loss_of_union[l])) for l in links]
+        events = [(l, float(link_p[l])) for l in links]
         if pinned and not hold:
             events.append(("pin", float(net.leader_loss[j])))
         idx = [j] + ([M + l for l in range(L) if rows[l] == j] if hold else [])
@@ -211,7 +212,7 @@ def network_analysis(network, *, ratios=None) -> NetworkAnalysis:
     R = np.unique(R.reshape(-1, M), axis=0)
     period = sw.period()
     hold = network.policy == "hold"
-    D = M + network.link_receivers.size if hold else M
+    D = M + network.links[0].size if hold else M
     second = D <= MS_STATE_LIMIT and R.shape[0] <= 8
     mean_rate = ms_rate = 0.0
     for r in R:

@@ -370,31 +370,14 @@ class FaultyNetwork:
     def max_delay(self) -> int:
         return int(self.delay.max()) if self.delay.size else 0
 
-    # -- the union of the links of every graph (read by masilc.analysis.faults) ------------------
-    @property
-    def link_receivers(self) -> np.ndarray:
-        """Receiver j of each link of the union of the graphs, ``(L,)``, sorted by receiver, then sender."""
-        return self._rows
+    def graph_diagonal(self, graph: int) -> np.ndarray:
+        """The diagonal of graph ``graph``'s P = L + S, ``(M,)``."""
+        return self._diag[int(graph)].copy()
 
     @property
-    def link_senders(self) -> np.ndarray:
-        """Sender i of each link of the union, ``(L,)``."""
-        return self._cols
-
-    @property
-    def link_weights(self) -> list[np.ndarray]:
-        """Per graph, the weight a_{j,i} of each union link ``(L,)`` (0 where the graph lacks it)."""
-        return self._w
-
-    @property
-    def graph_diagonals(self) -> list[np.ndarray]:
-        """Per graph, the diagonal of its P = L + S, ``(M,)``."""
-        return self._diag
-
-    @property
-    def link_loss_of_union(self) -> np.ndarray:
-        """The loss probability of each union link, ``(L,)``."""
-        return self._link_p
+    def link_loss_probabilities(self) -> np.ndarray:
+        """The probability that each link of :attr:`links` loses a trial's packet, ``(L,)``."""
+        return self._link_p.copy()
 
     def reset(self) -> None:
         """Forget what was received (done automatically when k = 0 comes again)."""
