@@ -34,7 +34,7 @@ from masilc.compare import comparison_markdown, law_row, write_comparison
 from masilc.errors import ConvergenceWarning, MasilcError
 from masilc.identification.auto import AutoDesign
 from masilc.laws.base import make_law
-from masilc.running.problem import ILCProblem
+from masilc.problem import ILCProblem
 from masilc.running.runner import run
 from masilc.system.topology import Topology
 

@@ -86,7 +86,7 @@ def estimated_noise(model) -> float | None:
     var, delta = model.variance, model.delta
     if var is not None and delta is not None:
         return float(np.sqrt(np.mean(np.asarray(var) * np.asarray(delta) ** 2 / 2.0)))
-    per_agent = (getattr(model, "diagnostics", None) or {}).get("noise_std")
+    per_agent = (model.diagnostics or {}).get("noise_std")
     if per_agent is not None:
         chi = np.asarray(per_agent, dtype=float)
         if chi.size and np.all(np.isfinite(chi)):

@@ -140,7 +140,7 @@ def chi_square_factor(samples: int, false_alarm: float = FALSE_ALARM) -> float:
 
 
 def _lifted(model) -> np.ndarray:
-    G = getattr(model, "lifted", None)
+    G = None if model is None else model.lifted
     if G is None:
         raise MasilcError("model error: needs the identified lifted matrices G_j")
     return np.asarray(G, dtype=float)
@@ -164,8 +164,8 @@ def identification_error(model, noise_std: float | None = None) -> ModelError:
     chi = estimated_noise(model) if noise_std is None else float(noise_std)
     if chi is None or not chi > 0:
         return ModelError(noise_std=chi, standard_error=np.zeros(G.shape[:2]))
-    delta = np.asarray(getattr(model, "delta", 1.0), dtype=float)
-    repeats = int(getattr(model, "repeats", 1) or 1)
+    delta = np.asarray(model.delta, dtype=float)
+    repeats = int(model.repeats or 1)
     se = np.broadcast_to(np.sqrt(2.0 / repeats) * chi / delta, G.shape[:2]).copy()
     return ModelError(noise_std=chi, standard_error=se)
 

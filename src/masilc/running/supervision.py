@@ -129,7 +129,7 @@ from masilc._batched import matvec
 from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.laws.base import make_law
-from masilc.running.problem import ILCProblem
+from masilc.problem import ILCProblem
 
 __all__ = ["Supervision", "Supervisor", "Decision", "ACTIONS", "agent_error", "agent_miss", "error_band",
            "prediction_band", "noise_std_of", "summary_text", "decision_lines"]

@@ -47,10 +47,11 @@ import numpy as np
 from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import estimated_noise
+from masilc.identification.model import IdentifiedModel
 from masilc.identification.model_error import identification_error, validation_error
 from masilc.laws.base import Law, register_law
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
-from masilc.running.problem import ILCProblem
+from masilc.problem import ILCProblem
 from masilc.tuning.recommendation import DEFAULT_FAMILIES, FAMILIES, recommend
 
 __all__ = ["AutoLaw", "AutoState", "RecentredModel", "MAX_RECHOICES", "SNR", "ROUNDING"]
@@ -84,8 +85,12 @@ class AutoState:
 
 
 @dataclass(frozen=True)
-class RecentredModel:
-    """The identified model re-centred at a measured trial: ŷ(u) = y_r + Ĝ (u − u_r) (what a re-choice forecasts on)."""
+class RecentredModel(IdentifiedModel):
+    """The identified model re-centred at a measured trial: ŷ(u) = y_r + Ĝ (u − u_r) (what a re-choice forecasts on).
+
+    An :class:`~masilc.identification.model.IdentifiedModel`: the attributes it does not set are those of
+    a model without single experiments, diagnostics or details.
+    """
 
     iocp: np.ndarray
     lifted: np.ndarray
@@ -96,6 +101,12 @@ class RecentredModel:
     noise_std: float | None
     trials: int = 0
     method: str = "re-centred"
+    variance: None = None
+    experiments: None = None
+    diagnostics: None = None
+    bandwidth: int | None = None
+    details: None = None
+    estimator: None = None
 
 
 @register_law
@@ -152,7 +163,7 @@ class AutoLaw(Law):
         if limit is not None and not respects_limit(law):
             law = ConstrainedLaw(base=law, limit=limit)
         context = None
-        if self.validate and self.iterations >= 2 and getattr(model, "lifted", None) is not None:
+        if self.validate and self.iterations >= 2 and model is not None and model.lifted is not None:
             context = {"problem": problem, "model": model, "safeguards": safeguards, "limit": limit}
         return AutoState(law=law, state=law.init(problem, model, safeguards=safeguards), recommendation=rec,
                          context=context)
@@ -199,8 +210,8 @@ class AutoLaw(Law):
                              planned=state.planned)
         here = RecentredModel(iocp=np.asarray(model.iocp, dtype=float), lifted=np.asarray(model.lifted, dtype=float),
                               base_outputs=np.array(y, dtype=float)[None], base_estimate=np.array(y, dtype=float),
-                              delta=np.asarray(getattr(model, "delta", 1.0), dtype=float),
-                              repeats=int(getattr(model, "repeats", 1) or 1), noise_std=estimated_noise(model))
+                              delta=np.asarray(model.delta, dtype=float),
+                              repeats=int(model.repeats or 1), noise_std=estimated_noise(model))
         moved = ILCProblem(problem.reference, problem.topology, np.array(u, dtype=float))
         limit = ctx["limit"]
         rec = recommend(moved, here, iterations=self.iterations - k, tolerance=self.tolerance, input_limit=limit,
