@@ -167,7 +167,8 @@ class FormulaDynamics(Dynamics):
                  param_names: Sequence[str] = (), dt: float | None = None, substeps: int = 4):
         if (x is None) == (dx is None):
             raise MasilcError("nonlinear: give exactly one of x (discrete update) or dx (continuous derivative)")
-        rows = list(x if x is not None else dx)
+        rows = x if x is not None else dx
+        rows = [rows] if isinstance(rows, str) else list(rows)
         self.continuous = dx is not None
         if not rows:
             raise MasilcError(f"nonlinear: {'dx' if self.continuous else 'x'}: expected one formula per state, "
