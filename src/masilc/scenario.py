@@ -82,7 +82,7 @@ class Scenario:
         K.
     reference : ndarray, shape (N,)
     topology : Topology
-    agents : tuple of LTVAgent
+    agents : tuple of LTVAgent or NonlinearAgent
     u0 : ndarray, shape (M, N)
     noise : NoiseModel
     seed : int or None
