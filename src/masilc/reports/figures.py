@@ -326,8 +326,11 @@ def curves_figure(curves: Mapping[str, tuple[Any, Any]], *, title: str, x_title:
                                  name=f"{plot_text(label)}: failed", text=[plot_text(p[1]) for p in points],
                                  hovertemplate="x = %{x}<br>failed: %{text}"))
     xs = [float(v) for _, (x, _) in curves.items() for v in np.asarray(x, dtype=float).ravel() if np.isfinite(v)]
+    xs += [float(p[0]) for points in (failed or {}).values() for p in points]
     if hline is not None and xs and (not log or hline > 0):
-        # a trace, not a shape: the axis range then includes the line, and the legend names it
+        # the line across the plot (a shape), and a trace along it: the axis range then includes the
+        # line (shapes do not widen it), and the legend names it
+        fig.add_hline(y=hline, line_dash="dot", line_color="black", line_width=1.5)
         fig.add_trace(go.Scatter(x=[min(xs), max(xs)], y=[hline, hline], mode="lines", name=hline_label or "limit",
                                  line={"color": "black", "dash": "dot", "width": 1.5}, hovertemplate="%{y:.4g}"))
     _layout(fig, title=title, x_title=x_title, y_title=y_title, yaxis=_log_axis() if log else {}, height=440)
