@@ -7,7 +7,10 @@ masilc's own code paths, so that tests can compare masilc against it.
 
 from __future__ import annotations
 
+import os
+import shutil
 import textwrap
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -327,3 +330,38 @@ def hidden_case(seed: int):
     t = np.arange(1, N + 1)
     ref = np.sin(2 * np.pi * t / N * rng.uniform(0.5, 2.0)) + 0.3 * rng.normal()
     return MultiAgentSystem(agents, N), ILCProblem(ref, Topology.from_adjacency(adj, pin), 0.0)
+
+
+#: The system's Chromium (Debian's package) for the browser tests of report.html; nothing is downloaded.
+CHROMIUM = os.environ.get("MASILC_CHROMIUM", "/usr/bin/chromium")
+# As root Chromium needs --no-sandbox; the rest keep it off the (closed) network.
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage"]
+
+
+def require_browser():
+    """Skip without playwright or Chromium; with ``CI=true`` fail instead, so CI cannot pass without them."""
+    missing = []
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        missing.append("the playwright package")
+    if not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
+        missing.append(f"Chromium at {CHROMIUM}")
+    if missing:
+        why = " and ".join(missing) + " not installed"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(f"browser test cannot run in CI: {why}")
+        pytest.skip(why)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """A headless Chromium for the module's tests."""
+    require_browser()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()

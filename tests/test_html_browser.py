@@ -13,46 +13,12 @@ is downloaded.  Outside CI the test skips when it is missing; with
 from __future__ import annotations
 
 import html
-import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import masilc
-
-CHROMIUM = os.environ.get("MASILC_CHROMIUM", "/usr/bin/chromium")
-# As root Chromium needs --no-sandbox; the rest keep it off the (closed) network.
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage"]
-
-
-def _require_browser():
-    missing = []
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        missing.append("the playwright package")
-    if not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
-        missing.append(f"Chromium at {CHROMIUM}")
-    if missing:
-        why = " and ".join(missing) + " not installed"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(f"browser test cannot run in CI: {why}")
-        pytest.skip(why)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    _require_browser()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
-        yield b
-        b.close()
-
 
 FIGURES_DRAWN = """() => {
   const divs = Array.from(document.querySelectorAll('.js-plotly-plot'));

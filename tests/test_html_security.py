@@ -27,7 +27,6 @@ pytest.importorskip("jinja2")
 import masilc  # noqa: E402
 from masilc import reports  # noqa: E402
 
-from test_html_browser import ARGS, CHROMIUM, _require_browser  # noqa: E402
 
 #: Markup a browser or plotly would act on: a link, a styled span that fetches, an image, a script,
 #: a plotly hover template and mathtext.
@@ -99,17 +98,6 @@ def pages(history, tmp_path_factory):
     out["reproduce"] = reports.write_reproduce_report(root / "reproduce.html", {"claims": claims, "numbers": numbers},
                                                       md, {"example1": history, HOSTILE: history})
     return out
-
-
-@pytest.fixture(scope="module")
-def browser():
-    _require_browser()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=ARGS)
-        yield b
-        b.close()
 
 
 INSPECT = """() => {
