@@ -154,7 +154,9 @@ def test_bad_study_inputs_are_refused_before_anything_is_created(tmp_path, capsy
 
     pq.write_table(pa.table({"x": [1, 2]}), foreign / "results.parquet")
     out = tmp_path / "new"
+    assert main(["run", str(tmp_path / "base.toml"), "--out", str(tmp_path / "a_run")]) == 0
     cases = [
+        (["sweep", good, "--out", tmp_path / "a_run"], "holds the results of another masilc command"),
         (["sweep", deep, "--out", out], "nested too deeply"),
         (["sweep", seed_only, "--out", out], "topology.bogus"),
         (["sweep", good, "--out", out, "--scheduler", "ucx://127.0.0.1:1"], "--scheduler"),
