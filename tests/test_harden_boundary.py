@@ -112,7 +112,8 @@ def test_non_finite_inputs_are_never_sent():
     outcomes = []
     try:
         h = run(plant, PROBLEM, iterations=10)
-        outcomes.append(h.metadata["stop_reason"] == "non_finite_input")
+        # the supervisor (on by default) may stop the divergence first ("diverging")
+        outcomes.append(h.metadata["stop_reason"] in ("non_finite_input", "diverging"))
     except MasilcError:
         outcomes.append(True)
     outcomes.append(all(np.all(np.isfinite(u)) for u in sent))
@@ -132,7 +133,7 @@ def test_diverging_campaign_stops_before_a_non_finite_input():
         u = camp.next_input()
         assert np.all(np.isfinite(u))
         camp.record(plant_outputs(u))
-    ok = camp.history().metadata["stop_reason"] in ("non_finite_input", "input_limit", "error_limit")
+    ok = camp.history().metadata["stop_reason"] in ("non_finite_input", "input_limit", "error_limit", "diverging")
     record("5 plant boundary", 1, ok)
     assert ok, camp.history().metadata
 

@@ -124,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", required=True, metavar="DIR", help="output folder (resumed if it holds a table)")
     sw.add_argument("--scheduler", metavar="ADDRESS", help="address of a running Dask scheduler "
                                                              "(default: an embedded LocalCluster)")
-    sw.add_argument("--workers", type=int, metavar="N", help="workers of the embedded cluster (default: cores)")
+    sw.add_argument("--workers", type=int, metavar="N", help="workers of the embedded cluster (default: cores; at most 4 per core)")
     sw.add_argument("--retry-failed", action="store_true", help="run the points recorded as failed again")
     rb = sub.add_parser("robustness", help="sweep a fault intensity for each law: final error and trials to tolerance",
                         description="For packet loss on every link (0, 10, 20, 30 %) and an initial-state shift "
