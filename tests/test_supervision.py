@@ -404,3 +404,20 @@ def test_reidentification_around_the_best_input_is_a_newton_step_on_the_arms():
     assert stale.metadata["supervision"]["reidentifications"] == 0
     assert e.min() <= e_stale.min() and "on the model identified at k =" in sup["law_now"]
     assert len(sent) == hist.identification_trials + hist.learning_trials == (N + 1) + K
+
+
+def test_a_run_whose_error_keeps_growing_stops_long_before_overflow(ex1, ex1_plant):
+    """Every learning trial answers 4 x larger than the last (no limit set): the line search runs out and the
+    run stops as diverging, with the reason, at a few times the initial error."""
+    problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
+
+    def respond(i, u):
+        y = ex1_plant.run_trials(u[None])[0]
+        return y * 4.0 ** max(0, i - ex1.N)
+
+    plant = TrialPlant(respond, 4, ex1.N)
+    hist = run(plant, problem, iterations=100, analysis=False, supervision={"actions": ["halve"], "max_halvings": 2})
+    meta = hist.metadata
+    assert meta["stop_reason"] == "diverging" and "past 10 × the initial" in meta["stop_detail"]
+    m = measure(ex1.P, ex1.reference, hist.outputs)
+    assert hist.iterations <= 6 and m.max() < 1e3 * m[0]
