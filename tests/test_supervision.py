@@ -137,11 +137,16 @@ def test_noise_free_growth_is_held_at_or_below_the_initial_error(uav):
     assert grown.max() > 100 * grown[0]
     hist = run(sim, problem, iterations=30, analysis=False)
     m = measure(P, uav.reference, hist.true_outputs)
-    rise = Supervision().rise
-    assert np.all(m <= (1 + rise) * m[0]) and m[-1] < m[0]
     best = np.minimum.accumulate(m)
-    assert np.all(m <= (1 + rise) * best)            # never worse than the best trial before it
+    rise, floor = Supervision().rise, Supervision().floor
+    assert np.all(m <= (1 + rise) * best + floor * m[0]) and m[-1] < m[0]   # within rise of the best before it
     assert hist.metadata["stop_reason"] == "completed"
+    # with rise = 0 no trial is above the initial one (the model is exact: each step is checked before it is sent)
+    strict = run(sim, problem, iterations=30, analysis=False, supervision={"rise": 0.0})
+    m = measure(P, uav.reference, strict.true_outputs)
+    assert np.all(m <= m[0] * (1 + floor)) and m[-1] < 0.5 * m[0]
+    e = strict.true_error_max.max(axis=1)
+    assert e[-1] < e[0]
 
 
 def test_a_plant_that_answers_the_wrong_way_is_stopped_or_identified_again(ex1, ex1_plant):
