@@ -44,6 +44,7 @@ import argparse
 import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -319,9 +320,26 @@ def cases() -> dict:
     out["drift"] = Case(
         "drift", lambda s: Ex1Plant(noise_std=0.001, seed=s, drift=0.01), ex1_problem, budget=240,
         noise_std=0.001, note="Example 1, output gains +1 % every 10 trials, noise 0.001")
+    # the nonlinear agents of scenario files ([[agents]] nonlinear): the shipped robot arms, and two of benchmarks/cases
+    here = Path(__file__).parent / "cases"
+    for name, path, budget in (("robot-arms-file", builtin_scenario_path("robot_arms"), 200),
+                               ("duffing-file", here / "duffing.toml", 200),
+                               ("uav-saturating-file", here / "uav_saturating.toml", 150)):
+        if Path(path).exists():
+            out[name] = scenario_case(name, path, budget)
     for c in out.values():
         c.fixed = fixed_laws(c.input_limit, max_norm=c.problem.horizon <= 100)
     return out
+
+
+def scenario_case(name, path, budget) -> Case:
+    """A case from a scenario file: its plant (noise, seed offset), problem, identification, limit and tolerance."""
+    sc = load_scenario(path)
+    noise = getattr(sc.noise, "std", 0.0) or 0.0
+    seed0 = sc.seed or 0
+    return Case(name, lambda s, sc=sc, seed0=seed0: sc.plant(seed0 + s), sc.problem(), budget=budget,
+                noise_std=float(noise), delta=float(np.max(sc.delta)), repeats=sc.repeats, tolerance=sc.tolerance,
+                input_limit=sc.safeguards.input_limit, note=f"{Path(path).name}: {sc.description}")
 
 
 # --------------------------------------------------------------------------- running
@@ -462,9 +480,41 @@ def linear_results(seeds):
     print("  targets: Example 3 at k = 60 <= 0.31 (auto); max-norm <= 0.23 (minimax limit 0.2146)")
 
 
+def predict_results(seeds):
+    """check --predict's band against the run's final true max|e|: Example 2 and the saturating Example 1."""
+    import re
+
+    from masilc.experiment import experiment
+    from masilc.identification.design import NStepDesign, run_design
+    from masilc.tuning.prediction import prediction_lines
+
+    print("\n== check --predict against the run (target: median within a factor 1.5 of the run's final true max|e|)")
+    for name in ("example2", "example1_saturating", "robot_arms"):
+        sc = load_scenario(builtin_scenario_path(name))
+        for law_name, law in (("scenario's law", sc.law), ("auto", AutoLaw(iterations=sc.iterations, tolerance=sc.tolerance))):
+            t0 = time.perf_counter()
+            plant = sc.plant()
+            design = sc.identification.design if sc.identification is not None else NStepDesign(sc.delta, sc.repeats)
+            ident = run_design(design, plant, sc.u0)
+            text = "\n".join(prediction_lines(law, sc.problem(), ident, sc.iterations, safeguards=sc.safeguards,
+                                              tolerance=sc.tolerance, plant=plant))
+            took = time.perf_counter() - t0
+            m = re.search(r"median (\S+), 10-90 % band \[(\S+), (\S+)\]", text)
+            h = experiment(sc, law if law_name == "auto" else None).run(stop_at_tolerance=False, analysis=False)
+            final = float(np.asarray(h.true_error_max).max(axis=1)[-1])
+            if m is None:
+                print(f"  {name}, {law_name}: no band ({text.splitlines()[-1][:100]}); run {final:.4g}")
+                continue
+            med, lo, hi = (float(x) for x in m.groups())
+            ratio = med / final if final > 0 else float("inf")
+            print(f"  {name}, {law_name}: band median {med:.4g} [{lo:.4g}, {hi:.4g}] ({took:.1f} s); run's final true "
+                  f"max|e| {final:.4g} ({h.metadata.get('stop_reason')}); ratio {ratio:.3g} "
+                  + ("within 1.5" if 1 / 1.5 <= ratio <= 1.5 else "OUTSIDE 1.5"))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--only", default="", help="comma-separated case names (or 'linear')")
+    parser.add_argument("--only", default="", help="comma-separated case names (or 'linear', 'predict')")
     parser.add_argument("--seeds", default="0,1,2", help="comma-separated noise seeds")
     parser.add_argument("--list", action="store_true")
     sys.stdout.reconfigure(line_buffering=True)
@@ -474,10 +524,11 @@ def main(argv=None):
         for c in all_cases.values():
             print(f"{c.name:18s} {c.note}")
         print(f"{'linear':18s} Example 1/2/3 results that must stay")
+        print(f"{'predict':18s} check --predict's band against the run (Example 2, saturating Example 1, robot arms)")
         return 0
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-    names = [n for n in args.only.split(",") if n] or [*all_cases, "linear"]
-    unknown = [n for n in names if n not in all_cases and n != "linear"]
+    names = [n for n in args.only.split(",") if n] or [*all_cases, "linear", "predict"]
+    unknown = [n for n in names if n not in all_cases and n not in ("linear", "predict")]
     if unknown:
         print(f"unknown case {unknown[0]!r} (--list)", file=sys.stderr)
         return 2
@@ -485,6 +536,8 @@ def main(argv=None):
     for n in names:
         if n == "linear":
             linear_results(seeds)
+        elif n == "predict":
+            predict_results(seeds)
         else:
             verdicts[n] = evaluate(all_cases[n], seeds)[1]
     if verdicts:

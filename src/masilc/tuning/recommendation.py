@@ -74,6 +74,8 @@ FAMILIES = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrain
 DEFAULT_FAMILIES = FAMILIES[:-1]
 
 _GAINS = tuple(sorted({*np.geomspace(0.05, 4.0, 10), 1.0}))  # γ = 1: the paper's law itself is always scored
+#: Families whose fastest law also has its smaller-step variants scored on plants within a large model error.
+ROBUST_FAMILIES = 3
 #: Golden-section steps refining the best grid value of each family.
 REFINE_STEPS = 8
 _WEIGHTS = tuple(np.geomspace(1e-8, 1.0, 9))
@@ -388,7 +390,10 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     weight = best_weight if best_weight is not None else 1e-4 * sigma2
     if "constrained" in families and input_limit is not None and np.abs(problem.u0).max() <= input_limit:
         cands = []
-        for w in sorted({weight, weight * 100.0, weight * 1e-2}):
+        # a re-choice on a validated model error scores one weight: each forecast solves M box-constrained least
+        # squares per iteration (the robust scoring tries larger weights)
+        weights = {weight} if model_error is not None else {weight, weight * 100.0, weight * 1e-2}
+        for w in sorted(weights):
             c = sc.candidate("constrained", "weight", w, ConstrainedLaw(base=NormOptimalLaw(weight=w)))
             if c is not None:
                 cands.append(c)
@@ -473,9 +478,11 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     alternatives = [f.fastest.law for f in out if f.fastest]
     robust = None
     if error.large:   # scored on plants drawn within the model error: masilc.tuning.robust
-        pool = [(f"{f.family}, fastest on the model", f.fastest.law) for f in out if f.fastest]
-        pool += [(f"{label} ({'constrained' if respects_limit(law) else law.name})", law)
-                 for _, fast in pool[:] for label, law in conservative_variants(fast)]
+        fastest = sorted((f.fastest for f in out if f.fastest), key=lambda c: (*c.score(), order[c.family]))
+        pool = [(f"{c.family}, fastest on the model", c.law) for c in fastest]
+        # smaller steps of the ROBUST_FAMILIES best families (each variant is S forecasts on drawn plants)
+        pool += [(f"{label} ({'constrained' if respects_limit(c.law) else c.law.name})", law)
+                 for c in fastest[:ROBUST_FAMILIES] for label, law in conservative_variants(c.law)]
         if not pool:
             pool = [(f"{chosen.family} (no candidate predicted safe)", chosen.law)]
         chi = noise if is_measurement_noise(noise, problem, model) else 0.0
