@@ -162,6 +162,9 @@ FIELDS: dict[str, tuple] = {
     "law.tolerance": ("number > 0", "the scenario's tolerance", "auto: the target max |e| for trials to tolerance.",
                       {"kind": "auto"}),
     "law.families": ("list of law kinds", "all", "auto: the law families to choose from.", {"kind": "auto"}),
+    "law.validate": ("true | false", "true", "auto: every learning trial also validates the model (its measured "
+                     "change against the predicted one); a large prediction error chooses the law again.",
+                     {"kind": "auto"}),
     # [faults]
     "faults": ("table", "no faults", "Communication and plant faults (see masilc.scenario_faults)."),
     "faults.seed": ("integer >= 0", "the [noise] seed", "Seed of the random faults."),
