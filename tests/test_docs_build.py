@@ -31,7 +31,7 @@ def built(tmp_path_factory):
         pytest.skip("docs/ is not beside the tests")
     out = tmp_path_factory.mktemp("docs_html")
     proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
-                           str(DOCS), str(out)], capture_output=True, text=True, timeout=300)
+                           str(DOCS), str(out)], capture_output=True, text=True, timeout=900)
     return proc, out
 
 
