@@ -205,8 +205,8 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
     Parameters
     ----------
     scenario : Scenario
-    laws : list of (name, Law)
-        From :func:`parse_law_list`.
+    laws : list of (str, Law)
+        (name, law) pairs from :func:`parse_law_list`.
     out_dir : path
     iterations : int, optional
         K (default: the scenario's).

@@ -119,8 +119,8 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
     Parameters
     ----------
     scenario : Scenario
-    laws : list of (label, Law)
-        As :func:`masilc.compare.parse_law_list` gives them.
+    laws : list of (str, Law)
+        (label, law) pairs, as :func:`masilc.compare.parse_law_list` gives them.
     sweeps : dict, optional
         {fault: levels}; :data:`SWEEPS` by default.
     iterations, seed, tolerance : optional

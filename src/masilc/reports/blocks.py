@@ -180,8 +180,8 @@ def verdict_box(headline: str, facts: Sequence[tuple[str, Any]], *, warnings: Se
     ----------
     headline : str
         One sentence: what happened (e.g. "converged to 3.9e-3 in 121 plant trials").
-    facts : sequence of (label, value)
-        Shown as a definition list; values printed by :func:`format_value`
+    facts : sequence of (str, object)
+        (label, value) pairs shown as a definition list; values printed by :func:`format_value`
         (strings as they are).  Pairs whose value is None are left out.
     warnings : sequence of str
         Listed in the box, in red.
