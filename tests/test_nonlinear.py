@@ -530,3 +530,14 @@ def test_bad_parameter_names_and_values(tmp_path, capsys, params, match):
     assert main(["check", path]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and match in err, err
+
+
+def test_compiled_tanh_is_within_a_few_ulp():
+    """The compiled kernel computes tanh from exp/expm1 (faster than libm's); check it over its branches."""
+    if not _kernel.available():
+        pytest.skip("numba is not installed")   # the test extra installs it: CI runs this
+    z = np.r_[np.linspace(-25, 25, 2001), np.geomspace(1e-300, 1, 300), -np.geomspace(1e-300, 1, 300),
+              0.3, np.nextafter(0.3, 1), np.nextafter(0.3, 0), 19.1, 400.0, -400.0]
+    kind = FormulaDynamics("x1", x=["tanh(u)"])
+    y = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0])], z.size, backend="numba").run_trials(z[None, None])
+    np.testing.assert_allclose(y[0, 0], np.tanh(z), rtol=5e-16, atol=0)
