@@ -288,3 +288,24 @@ def test_an_agent_stopped_by_its_input_limit_stops_its_out_neighbour(tmp_path, c
     one, two = (json.loads((tmp_path / "dep" / "agents" / f"agent_{j}" / "agent.json").read_text()) for j in (1, 2))
     assert one["stop_reason"] == "input_limit" and two["stop_reason"] == "neighbour_stopped"
     assert one["plant_trials"] == 7 + 1 and two["plant_trials"] == 7 + 2   # agent 2 measured one more trial
+
+
+def test_agents_started_by_hand_and_gathered_equal_the_centralised_run(tmp_path, processes, capsys):
+    """``masilc agent`` per agent (as on two machines: explicit endpoints, the default run id), then
+    ``masilc deploy --gather`` merges their folders into the usual result set."""
+    from masilc.deploy.launch import free_ports
+
+    path = write_scenario(tmp_path, NOISY.replace("iterations = 80", "iterations = 12"))
+    ends = [f"tcp/127.0.0.1:{q}" for q in free_ports(2)]
+    agents = [start(processes, ["agent", path, "--agent", str(j + 1), "--out", str(tmp_path / f"a{j + 1}"),
+                                "--listen", ends[j], "--connect", ends[1 - j], "--timeout", "60"]) for j in range(2)]
+    for p in agents:
+        finish(p)
+    folders = [str(tmp_path / "a2"), str(tmp_path / "a1")]          # any order
+    assert main(["deploy", path, "--out", str(tmp_path / "dep"), "--gather", *folders]) == 0
+    assert_same_run(centralised(path, tmp_path / "run"), tmp_path / "dep")
+    capsys.readouterr()
+    assert main(["deploy", path, "--out", str(tmp_path / "dep2"), "--gather", folders[0]]) == 2
+    assert "--gather: no folder of agent(s) 1" in capsys.readouterr().err
+    assert main(["deploy", path, "--out", str(tmp_path / "dep3"), "--seed", "9", "--gather", *folders]) == 2
+    assert "ran another scenario, seed or K" in capsys.readouterr().err

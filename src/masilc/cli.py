@@ -180,6 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     dp.add_argument("--restarts", type=int, default=3, metavar="R",
                     help="agents killed by a signal are restarted from their checkpoint, R times in all")
     dp.add_argument("--no-sync", action="store_true", help="the agents do not force checkpoint files to the disk")
+    dp.add_argument("--gather", nargs="+", metavar="AGENT_DIR",
+                    help="start nothing: merge the folders of agents that ran elsewhere (masilc agent --out)")
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
                         description="Run the paper's three examples from the shipped scenarios and write "
                                     "Figures 2-10 and report.md into DIR.")
@@ -575,7 +577,7 @@ def _cmd_agent(args) -> int:
 
 def _cmd_deploy(args) -> int:
     from masilc._io import ResultSet
-    from masilc.deploy.launch import deploy
+    from masilc.deploy.launch import deploy, gather
     from masilc.deploy.merge import deploy_facts, merge_history, read_agent
     from masilc.reports import write_run_report
     from masilc.results import write_run_outputs
@@ -586,9 +588,13 @@ def _cmd_deploy(args) -> int:
     path = _scenario_path(args.scenario)
     rs = ResultSet(out, option="--out").claim()
     try:
-        exp, folders, restarts = deploy(path, rs.path("agents"), iterations=args.iterations, seed=args.seed,
-                                        deadline=args.deadline, timeout=args.timeout, restarts=args.restarts,
-                                        sync=not args.no_sync)
+        if args.gather:
+            exp, folders = gather(path, args.gather, iterations=args.iterations, seed=args.seed)
+            restarts = 0
+        else:
+            exp, folders, restarts = deploy(path, rs.path("agents"), iterations=args.iterations, seed=args.seed,
+                                            deadline=args.deadline, timeout=args.timeout, restarts=args.restarts,
+                                            sync=not args.no_sync)
         scenario = exp.scenario
         agents = [read_agent(f) for f in folders]
         with warnings.catch_warnings(record=True) as caught:

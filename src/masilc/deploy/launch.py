@@ -32,7 +32,7 @@ from masilc.errors import MasilcError
 from masilc.experiment import experiment
 from masilc.scenario import load_scenario
 
-__all__ = ["run_agent", "deploy", "fingerprint", "default_run_id", "free_ports", "PIDS"]
+__all__ = ["run_agent", "deploy", "gather", "fingerprint", "default_run_id", "free_ports", "PIDS"]
 
 #: The coordinator's list of agent processes, in its working folder (for tests and operators).
 PIDS = "agents.json"
@@ -206,6 +206,40 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
         for fh in logs:
             fh.close()
     return exp, [work / f"agent_{j + 1}" for j in range(M)], made
+
+
+def gather(scenario_path, folders, *, iterations=None, seed=None):
+    """The run and its agents' folders in agent order, from agents that ran elsewhere
+    (``masilc agent`` on several machines, their ``--out`` folders copied here).
+
+    Every folder must hold a finished agent of this scenario, seed and K, all
+    of one run id, each agent once.
+    """
+    exp = _settings(scenario_path, iterations=iterations, seed=seed)
+    M = exp.scenario.n_agents
+    fp = fingerprint(scenario_path, seed=exp.seed, iterations=exp.iterations)
+    found: dict[int, Path] = {}
+    runs = set()
+    for folder in map(Path, folders):
+        try:
+            facts = json.loads((folder / "agent.json").read_text())
+            agent, run, theirs = int(facts["agent"]), facts["run_id"], facts["fingerprint"]
+        except FileNotFoundError:
+            raise MasilcError(f"--gather: {folder}: no agent.json (not a finished agent's folder)") from None
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise MasilcError(f"--gather: {folder}: unreadable agent.json ({exc})") from None
+        if theirs != fp:
+            raise MasilcError(f"--gather: {folder}: agent {agent + 1} ran another scenario, seed or K")
+        if agent in found:
+            raise MasilcError(f"--gather: agent {agent + 1} is in both {found[agent]} and {folder}")
+        found[agent] = folder
+        runs.add(run)
+    missing = [j + 1 for j in range(M) if j not in found]
+    if missing:
+        raise MasilcError("--gather: no folder of agent(s) " + ", ".join(map(str, missing)))
+    if len(runs) > 1:
+        raise MasilcError(f"--gather: the folders hold different runs ({', '.join(sorted(runs))})")
+    return exp, [found[j] for j in range(M)]
 
 
 def _last_line(path: Path, code: int) -> str:
