@@ -173,13 +173,13 @@ class AgentLink:
                 now = time.monotonic()
                 if not missing or now >= deadline:
                     break
-                if now >= next_ask:
+                if now >= next_ask:    # the replies come through _on_reply while this waits on
                     self._cond.release()
                     try:
                         self._ask(k, missing)
                     finally:
                         self._cond.acquire()
-                    next_ask = time.monotonic() + ASK_EVERY
+                    next_ask = now + ASK_EVERY
                     continue
                 self._cond.wait(min(deadline, next_ask) - now)
             got = {i: self._inbox.pop((k, i)) for i in wanted if (k, i) in self._inbox}
@@ -196,12 +196,22 @@ class AgentLink:
         for i in senders:
             self.asked += 1
             for key in (wire.output_key(self.run_id, k, i), wire.stop_key(self.run_id, i)):
-                try:
-                    for reply in self._session.get(key, timeout=ASK_EVERY):
-                        if reply.ok is not None:
-                            self._accept(reply.ok.payload.to_bytes(), str(reply.ok.key_expr))
-                except Exception:   # a failed query is a message that has not come yet
-                    continue
+                self._get(key)
+
+    def _get(self, key: str) -> None:
+        """Ask for ``key``; the replies are accepted as they come (the caller does not wait for them)."""
+        try:
+            self._session.get(key, self._on_reply, timeout=ASK_EVERY)
+        except Exception:   # a failed query is a message that has not come yet
+            pass
+
+    def _on_reply(self, reply) -> None:
+        try:
+            if reply.ok is not None:
+                self._accept(reply.ok.payload.to_bytes(), str(reply.ok.key_expr))
+        except Exception:
+            with self._cond:
+                self.ignored["unparseable"] += 1
 
     # -- sending ---------------------------------------------------------
     def publish(self, k: int, values: np.ndarray) -> None:
@@ -244,12 +254,7 @@ class AgentLink:
                     self._cond.wait(min(next_ask, deadline) - now)
                     continue
             for i in sorted(left):
-                try:
-                    for reply in self._session.get(f"masilc/{self.run_id}/done/{i}", timeout=ASK_EVERY):
-                        if reply.ok is not None:
-                            self._accept(reply.ok.payload.to_bytes(), str(reply.ok.key_expr))
-                except Exception:
-                    continue
+                self._get(f"masilc/{self.run_id}/done/{i}")
             next_ask = time.monotonic() + ASK_EVERY
 
     def _on_query(self, query) -> None:
