@@ -165,3 +165,15 @@ def test_memory_figure_without_proc_or_rlimits(monkeypatch):
     assert budget._address_space_left() is None
     monkeypatch.setattr(budget.os, "sysconf", lambda name: (_ for _ in ()).throw(ValueError(name)))
     assert budget.available_memory() == (None, "unknown")     # the OS tells nothing: not checked
+
+
+def test_sweep_folder_lock_without_flock(tmp_path, no_flock):
+    from masilc.study.sweep import _Folder
+
+    with _Folder(tmp_path / "study") as first:
+        with pytest.raises(MasilcError, match="another masilc sweep is writing"):
+            _Folder(tmp_path / "study").__enter__()
+        assert first.out.is_dir()
+    assert not (tmp_path / "study" / _Folder.LOCK).exists()
+    with _Folder(tmp_path / "study"):          # free again
+        pass

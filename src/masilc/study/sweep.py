@@ -175,7 +175,7 @@ def _client(scheduler, workers):
 class _Folder:
     """A sweep's ``--out``: created if needed and locked for this sweep alone.
 
-    The lock (``.masilc-sweep.lock``, an ``flock`` held while the sweep runs)
+    The lock (``.masilc-sweep.lock``, held while the sweep runs; :mod:`masilc._locks`)
     refuses a second sweep into the same folder at once.  A folder holding a
     masilc result set (the manifest of run, compare, ...) is refused, so that
     neither set is spoilt.  If the sweep fails before it wrote anything, a
@@ -190,9 +190,8 @@ class _Folder:
         self._fd = None
 
     def __enter__(self) -> "_Folder":
-        import fcntl
-
         from masilc._io import MANIFEST
+        from masilc._locks import try_lock
 
         out = self.out
         if out.exists() or out.is_symlink():
@@ -208,17 +207,13 @@ class _Folder:
                 raise MasilcError(f"--out: {out}: cannot create it ({exc.strerror})") from None
             self.created = True
         try:
-            self._fd = os.open(out / self.LOCK, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+            self._fd = try_lock(out / self.LOCK)
         except OSError as exc:
             self._undo()
             raise MasilcError(f"--out: {out}: cannot write in it ({exc.strerror})") from None
-        try:
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(self._fd)
-            self._fd = None
+        if self._fd is None:
             raise MasilcError(f"--out: another masilc sweep is writing {out}; wait for it to finish or pick "
-                              "another folder") from None
+                              "another folder")
         return self
 
     def _undo(self) -> None:
@@ -231,8 +226,7 @@ class _Folder:
 
     def __exit__(self, kind, exc, tb) -> None:
         if self._fd is not None:
-            (self.out / self.LOCK).unlink(missing_ok=True)
-            os.close(self._fd)
+            self._fd.release(remove=True)
             self._fd = None
         if kind is not None and self.created and not any(self.out.iterdir()):
             self._undo()
