@@ -66,10 +66,10 @@ def test_reproduce_report_renders_in_chromium(browser, reproduced):
     assert errors == []
     assert blocked == []                                   # nothing but the file itself was requested
     # Every figure of the page drew: the paper's Figures 2-10, one per "beyond the paper" comparison,
-    # and five per example's run in detail (errors, e(t), u(t), outputs, convergence figures).
+    # and three per example's run in detail (e(t), u(t), convergence figures).
     n_divs = page.evaluate("document.querySelectorAll('div.figure').length")
     beyond = [n for n in report["numbers"].get("beyond_the_paper", {}) if (out / f"beyond_{n}" / "comparison.json").exists()]
-    assert n_divs == len(figs) == 9 + len(beyond) + 5 * 3
+    assert n_divs == len(figs) == 9 + len(beyond) + 3 * 3
     for f in figs:
         assert f["paths"] > 0 or f["canvases"] > 0, f
         assert f["width"] > 100 and f["height"] > 100, f

@@ -198,4 +198,4 @@ def test_reproduce_page_has_every_figure_of_the_paper_and_a_working_contents(run
     ids = set(re.findall(r' id="([^"]+)"', text))
     links = re.findall(r'<a href="#([^"]+)">', text)
     assert links and set(links) <= ids
-    assert n_figures(text) == 9 + 5 * len(hs)
+    assert n_figures(text) == 9 + 3 * len(hs)       # the runs in detail: e(t), u(t), convergence figures

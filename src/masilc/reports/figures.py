@@ -220,7 +220,8 @@ def signal_figure(history, signal: str, iterations: Sequence[int] | None = None,
     shown = traces_at(last)
     indices = list(range(len(fixed), len(fixed) + len(shown)))
     safe_title = plot_text(title)
-    frames = [go.Frame(name=str(k), data=traces_at(k), traces=indices,
+    # A frame holds only the new y values: plotly merges them into the drawn traces (x, names, styles stay).
+    frames = [go.Frame(name=str(k), data=[go.Scatter(y=tr.y) for tr in traces_at(k)], traces=indices,
                        layout={"title": {"text": f"{safe_title}, iteration {k}"}, "yaxis": {"autorange": True}})
               for k in ks]
     steps = [{"method": "animate", "label": str(k),

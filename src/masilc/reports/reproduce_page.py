@@ -143,8 +143,10 @@ def write_reproduce_report(path, report: Mapping[str, Any], markdown: str, histo
                                             hline=tol, hline_label=f"tolerance {tol:g}" if tol else "", log_x=True))]
     if beyond:
         body += [heading("Beyond the paper: error against the plant trials spent")] + beyond
-    body.append(heading("The learning runs in detail"))
+    body += [heading("The learning runs in detail"),
+             paragraph("Each example's tracking error and outputs are Figures 2-3, 6-7 and 9-10 above; here are "
+                       "its e(t) and u(t), its convergence figures and its settings.")]
     for name, hist in histories.items():
-        body += run_parts(hist, name=name, level=4)
+        body += run_parts(hist, name=name, level=4, figures=("errors", "inputs", "analysis"))
     parts = [reproduce_verdict(report, histories), contents(body)] + body
     return write_page(path, "masilc: the paper's Section 5, reproduced", parts, plotlyjs=plotlyjs)

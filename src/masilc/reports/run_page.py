@@ -17,12 +17,14 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from masilc.errors import MasilcError
+
 from masilc.reports.blocks import Part, bullets, format_value, heading, paragraph, table, verdict_box
 from masilc.reports.figures import analysis_figure, error_figure, signal_figure
 from masilc.reports.page import figure, write_page
 from masilc.results import summarize
 
-__all__ = ["run_parts", "run_verdict", "settings_rows", "decision_lines", "choice_reason", "write_run_report"]
+__all__ = ["RUN_FIGURES", "run_parts", "run_verdict", "settings_rows", "decision_lines", "choice_reason", "write_run_report"]
 
 #: Stop reasons that mean the run did not do what was asked.
 BAD_STOPS = ("input_limit", "error_limit", "non_finite_input", "diverging", "supervision", "failed")
@@ -225,8 +227,13 @@ def _input_limit(summary: Mapping[str, Any]) -> float | None:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
 
 
+#: The figures of a run, in the order :func:`run_parts` draws them.
+RUN_FIGURES = ("error", "errors", "inputs", "outputs", "analysis")
+
+
 def run_parts(history, *, name: str, summary: Mapping[str, Any] | None = None, level: int = 2,
-              output_iterations: Sequence[int] | None = None, lead: bool = True) -> list[Part]:
+              output_iterations: Sequence[int] | None = None, lead: bool = True,
+              figures: Sequence[str] = RUN_FIGURES) -> list[Part]:
     """The parts that describe one run: verdict, figures, analysis, settings.
 
     Parameters
@@ -243,23 +250,33 @@ def run_parts(history, *, name: str, summary: Mapping[str, Any] | None = None, l
         Iterations offered by the sliders (default: up to 41, evenly spaced).
     lead : bool
         Open with the verdict box.
+    figures : sequence of str
+        Which of :data:`RUN_FIGURES` to draw: the error per iteration,
+        e(t), u(t), the outputs, the convergence figures (e.g. a page that
+        already shows a run's errors and outputs elsewhere leaves them out).
     """
+    unknown = set(figures) - set(RUN_FIGURES)
+    if unknown:
+        raise MasilcError(f"figures: unknown {sorted(unknown)} (known: {', '.join(RUN_FIGURES)})")
     s = summarize(history, name=name) if summary is None else summary
     parts: list[Part] = []
     if level > 2:
         parts.append(heading(name, level - 1))
     if lead:
         parts.append(run_verdict(s, name=name))
-    parts += [heading(f"{name}: error per iteration", level),
-              figure(error_figure(history, title=f"{name}: max |e| over t, per iteration"),
-                     caption="Log scale. Solid: measured; dashed: true (noise-free), when they differ."),
-              heading(f"{name}: signals over the trial", level),
-              paragraph("Choose the iteration with the slider under each figure."),
-              figure(signal_figure(history, "errors", output_iterations, title=f"{name}: e(t)")),
-              figure(signal_figure(history, "inputs", output_iterations, title=f"{name}: u(t)",
-                                   limit=_input_limit(s))),
-              figure(signal_figure(history, "outputs", output_iterations, title=f"{name}: outputs against y_d"))]
-    if history.analysis is not None:
+    if "error" in figures:
+        parts += [heading(f"{name}: error per iteration", level),
+                  figure(error_figure(history, title=f"{name}: max |e| over t, per iteration"),
+                         caption="Log scale. Solid: measured; dashed: true (noise-free), when they differ.")]
+    signals = [sig for sig in ("errors", "inputs", "outputs") if sig in figures]
+    if signals:
+        parts += [heading(f"{name}: signals over the trial", level),
+                  paragraph("Choose the iteration with the slider under each figure.")]
+    titles = {"errors": f"{name}: e(t)", "inputs": f"{name}: u(t)", "outputs": f"{name}: outputs against y_d"}
+    for sig in signals:
+        parts.append(figure(signal_figure(history, sig, output_iterations, title=titles[sig],
+                                          limit=_input_limit(s) if sig == "inputs" else None)))
+    if history.analysis is not None and "analysis" in figures:
         a = history.analysis.to_dict()
         parts += [heading(f"{name}: convergence figures from the identified data", level),
                   figure(analysis_figure(a, title=f"{name}: convergence figures"),
