@@ -131,7 +131,7 @@ from masilc.errors import MasilcError
 from masilc.laws.base import make_law
 from masilc.problem import ILCProblem
 
-__all__ = ["Supervision", "Supervisor", "Decision", "ACTIONS", "agent_error", "agent_miss", "error_band",
+__all__ = ["Supervision", "Supervisor", "Decision", "TrialPoint", "ACTIONS", "agent_error", "agent_miss", "error_band",
            "prediction_band", "noise_std_of", "summary_text", "decision_lines"]
 
 #: Missed predictions in a row (on kept trials) after which the model is identified again.
@@ -366,9 +366,26 @@ class Decision:
 
 
 @dataclass
-class _Point:
-    """A trial the supervisor may step from: u, y, the ξ the law received, its measure and the nominal ξ = P e
-    behind it, the law's step from it."""
+class TrialPoint:
+    """One learning trial as the supervisor keeps it (all arrays ``(M, N)``, or one agent's row ``(1, N)``).
+
+    Attributes
+    ----------
+    k : int
+        The learning iteration.
+    u, y : ndarray
+        Inputs sent and outputs measured.
+    xi : ndarray
+        The consensus error the law received (eq. 3.18, through the network).
+    measure : float
+        m_k: the shared max-consensus of the agents' max_t |ξ_j(t)| (nominal ξ).
+    nominal : ndarray
+        ξ = P e of the whole trial (eq. 3.12).
+    du : ndarray or None
+        The law's step from this trial (times the law's factor), once computed.
+    state : object
+        The law's state after that step.
+    """
 
     k: int
     u: np.ndarray
@@ -438,8 +455,8 @@ class Supervisor:
         self.rejected = 0
         self.missed = 0
         self.initial: float | None = None
-        self.best: _Point | None = None
-        self.anchor: _Point | None = None   # the point the step now on the plant was taken from
+        self.best: TrialPoint | None = None
+        self.anchor: TrialPoint | None = None   # the point the step now on the plant was taken from
         self._action = 0                     # index into settings.actions of the next failure action
         self._base_label = f"law {getattr(law, 'name', type(law).__name__)!r}"
         self.active = _Law(law, state, 1.0, self._base_label)
@@ -456,13 +473,13 @@ class Supervisor:
         self._misses_in_row = 0
 
     # -- the model's prediction ---------------------------------------------
-    def _model_at(self, point: "_Point"):
+    def _model_at(self, point: "TrialPoint"):
         """The lifted Ĝ the step from ``point`` was computed on: a refined one (adaptive law) or the identified one."""
         refiner = getattr(point.state, "refiner", None)   # the state of an adaptive law carries its refined model
         lifted = None if refiner is None else refiner.model.lifted
         return lifted if lifted is not None else self.identification.lifted
 
-    def _prediction(self, point: "_Point"):
+    def _prediction(self, point: "TrialPoint"):
         """(predicted max|ξ̂|, shared miss μ_k) of the step that produced ``point``; (None, None) without a model."""
         a = self.anchor
         G = None if a is None else self._model_at(a)
@@ -484,7 +501,7 @@ class Supervisor:
         """
         y = np.array(y, dtype=float)
         nominal = self._P @ (self.problem.reference[None, :] - y)   # ξ = P e of the whole trial (eq. 3.12)
-        point = _Point(k, np.array(u, dtype=float), y, np.array(xi, dtype=float),
+        point = TrialPoint(k, np.array(u, dtype=float), y, np.array(xi, dtype=float),
                        max(agent_error(row) for row in nominal), nominal)   # the max-consensus of the agents' measures
         if self.best is None:    # the first learning trial (u0)
             self.initial = point.measure
@@ -495,8 +512,13 @@ class Supervisor:
             return self._remeasured(point)
         return self.decide(point, *self._prediction(point))
 
-    def decide(self, point: "_Point", predicted, miss):
-        """The decision from the two shared numbers, m_k (``point.measure``) and μ_k (``miss``)."""
+    def decide(self, point: "TrialPoint", predicted, miss):
+        """The decision after trial ``point`` from the shared numbers: m_k (``point.measure``), μ_k (``miss``)
+        and the predicted max|ξ̂| (``predicted``; both None without a lifted model).
+
+        Returns ``(u_next, stop)`` as :meth:`after_trial`, which computes the three numbers centrally and calls it;
+        a distributed runtime computes them by max-consensus (module doc) and calls it on every agent alike.
+        """
         s, best, m, k = self.settings, self.best, point.measure, point.k
         missed = miss is not None and miss > s.miss
         slack = 2 * self.band + s.floor * self.initial
@@ -586,7 +608,7 @@ class Supervisor:
                    f"{what}; back to k = {self.best.k}'s input at step {self.scale:.3g}")
         return self._step_from(self.best, kept=False, precheck=False)
 
-    def _remeasured(self, point: "_Point"):
+    def _remeasured(self, point: "TrialPoint"):
         """The best input measured again: that trial is the new best, and the search starts afresh if it aged."""
         s = self.settings
         self._remeasuring = False
@@ -627,7 +649,7 @@ class Supervisor:
                    f"around k = {self.best.k}'s input, from k = {k + 1}")
         return self._session.pending()[0].copy(), None
 
-    def _reidentifying(self, point: "_Point"):
+    def _reidentifying(self, point: "TrialPoint"):
         """Record one perturbation trial; at the end rebuild the law on the new model around the best input."""
         self.reidentification_trials += 1
         self._session.record(point.y[None])
@@ -674,7 +696,7 @@ class Supervisor:
         self.active = _Law(act.law, self.best.state, factor, f"{self._base_label} with its step × {factor:.3g}", level)
         return False
 
-    def _step_from(self, point: "_Point", *, kept: bool, recompute: bool = False, precheck: bool = True):
+    def _step_from(self, point: "TrialPoint", *, kept: bool, recompute: bool = False, precheck: bool = True):
         """The next input from ``point``: the law's step from it (computed once per point and law) times the
         scale; checked before it is sent."""
         act = self.active
@@ -712,7 +734,7 @@ class Supervisor:
             return self._precheck(point, candidate)
         return candidate, None
 
-    def _precheck(self, point: "_Point", candidate: np.ndarray):
+    def _precheck(self, point: "TrialPoint", candidate: np.ndarray):
         """Halve the step before it is sent while the model predicts it worse than the best trial.
 
         ξ̂ = ξ_point − P Ĝ (u − u_point) (eq. 3.1, 3.18): no trial is spent.  When
