@@ -29,7 +29,7 @@ LAYERS = [
     ("running", ("running",)),
     ("scenario", ("scenario", "scenario_faults", "scenario_reference")),
     ("experiment", ("experiment",)),
-    ("apps", ("cli", "study", "compare", "robustness", "reproduce", "beyond", "beyond_nonlinear", "results", "plotting", "report_html",
+    ("apps", ("cli", "study", "compare", "robustness", "reproduce", "beyond", "beyond_nonlinear", "results", "report_html",
               "reports", "deploy", "notebook", "__main__")),
 ]
 LEVEL = {top: i for i, (_, tops) in enumerate(LAYERS) for top in tops}

@@ -179,19 +179,20 @@ class History:
         -------
         matplotlib.figure.Figure
         """
-        # imported here: matplotlib costs ~0.3 s at start-up, and History is read by commands that draw nothing
-        from masilc import plotting
+        # imported here: matplotlib's import takes about as long again as importing this module (measured),
+        # and History is read by commands that draw nothing
+        from masilc.plotting import plot_identified_iocp, plot_outputs, plot_tracking_error
 
         if kind == "error":
-            return plotting.plot_tracking_error(self, log=log)
+            return plot_tracking_error(self, log=log)
         if kind == "outputs":
             kept = self.kept_iterations
             its = [int(kept[0]), int(kept[-1])] if iterations is None else [int(k) for k in iterations]
-            return plotting.plot_outputs(self, its)
+            return plot_outputs(self, its)
         if kind == "iocp":
             if self.identification.iocp is None:
                 raise MasilcError("plot: kind 'iocp' needs an identification; this run identified nothing")
-            return plotting.plot_identified_iocp(self)
+            return plot_identified_iocp(self)
         raise MasilcError(f"plot: kind must be 'error', 'outputs' or 'iocp', got {kind!r}")
 
     # -- tables ----------------------------------------------------------
