@@ -90,7 +90,7 @@ pin = np.zeros(M)
 pin[0] = 0.5
 problem = masilc.ILCProblem(np.sin(np.arange(1, N + 1) / 20), masilc.Topology.from_adjacency(adj, pin), u0=0.1)
 lawobj = None if law == "paper" else masilc.make_law(law)
-masilc.run(plant, problem, law=lawobj, iterations=K, analysis=False, keep=keep)
+masilc.run(plant, problem, law=lawobj, iterations=K, analysis=False, keep=keep, supervision=False)
 est = estimate_run(M, N, 1, K, state=3, analysis=False, keep=keep, needs=getattr(lawobj, "needs", "iocp"))
 peak = [int(line.split()[1]) * 1024 for line in open("/proc/self/status") if line.startswith("VmHWM")][0]
 print(json.dumps({"peak": peak, "estimate": est.peak_bytes}))

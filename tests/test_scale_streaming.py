@@ -146,9 +146,12 @@ def test_bad_keep_refused(ex1):
 
 
 def test_law_without_lifted_and_no_analysis_keeps_no_lifted(ex1):
-    h = run_ex1(ex1, analysis=False)
+    h = run_ex1(ex1, analysis=False, supervision=False)
     assert h.identification.lifted is None and h.analysis is None
-    np.testing.assert_array_equal(h.error_max, run_ex1(ex1).error_max)
+    np.testing.assert_array_equal(h.error_max, run_ex1(ex1, supervision=False).error_max)
+    # the supervisor predicts each step's effect with Ĝ_j: it keeps the lifted matrices as the analysis does
+    watched = run_ex1(ex1, analysis=False)
+    assert watched.identification.lifted is not None and watched.analysis is None
 
 
 def test_cli_run_keep_last_writes_results(tmp_path, capsys):
