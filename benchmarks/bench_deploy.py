@@ -145,24 +145,25 @@ def case_kill(work: Path, runs: int, repeats: int, K: int, seed: int) -> None:
     print(f"  uninterrupted deployed run: {wall:.1f} s, equal to the centralised one: {same(central, clean)}")
     rng = random.Random(seed)
     ok = 0
+    records = repeats * (s.horizon + 1) + 2 * (K + 1)     # an agent's checkpoint files over its run
     for r in range(runs):
         out = work / f"kill{r}"
         j = rng.randrange(s.n_agents)
-        moment = rng.uniform(1.0, max(1.5, wall - 2.0))
+        at = rng.randrange(1, records)                    # a random moment of agent j's run: its record `at`
         proc = subprocess.Popen([sys.executable, "-m", "masilc", "deploy", str(path), "--out", str(out)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        pids = out.parent / f".{out.name}.masilc-partial" / "agents" / "agents.json"
-        t0 = time.monotonic()
+        agents = out.parent / f".{out.name}.masilc-partial" / "agents"
+        ckpt = agents / f"agent_{j + 1}" / "checkpoint"
         killed = None
         while proc.poll() is None:
-            if killed is None and time.monotonic() - t0 >= moment and pids.exists():
+            if killed is None and ckpt.is_dir() and len(list(ckpt.glob("trial_*.masilc"))) >= at:
                 try:
-                    pid = json.loads(pids.read_text())["pids"][j]
+                    pid = json.loads((agents / "agents.json").read_text())["pids"][j]
                     os.kill(pid, signal.SIGKILL)
-                    killed = time.monotonic() - t0
+                    killed = len(list(ckpt.glob("trial_*.masilc")))
                 except (OSError, ValueError, KeyError):
                     pass
-            time.sleep(0.01)
+            time.sleep(0.005)
         err = proc.stderr.read()
         if proc.returncode:
             print(f"  run {r + 1}: deploy failed: {err.strip()}")
@@ -173,7 +174,7 @@ def case_kill(work: Path, runs: int, repeats: int, K: int, seed: int) -> None:
         a = d["agents"][j]
         good = same(clean, dep) and a["plant_trials"] == summary["identification_trials"] + summary["learning_trials"]
         ok += good
-        when = "not killed (finished first)" if killed is None else f"killed at {killed:.1f} s"
+        when = "not killed (finished first)" if killed is None else f"killed after record {killed} of {records}"
         print(f"  run {r + 1:2d}: agent {j + 1} {when}; restarts {d['restarts']}, resumed from record "
               f"{a['resumed_from_record']}, its plant trials {a['plant_trials']}; same numbers: {good}")
     print(f"  {ok} of {runs} runs end with the numbers of the uninterrupted run ({load()})")

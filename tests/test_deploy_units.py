@@ -257,3 +257,22 @@ def test_an_endpoint_already_in_use_is_one_line_before_any_trial(tmp_path, capsy
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "agent 1: cannot open the Zenoh session" in err, err
     assert not list((tmp_path / "a" / "checkpoint").glob("trial_*"))     # no trial was run
+
+
+def test_leader_only_agents_compute_eq_3_12_from_outputs_alone():
+    """With --leader-only an agent with s_j = 0 hands the network model 0 for y_d: its ξ_j is
+    Σ_i a_{j,i} (y_i − y_j) (eq. 3.12, no y_d), the centralised P e to rounding."""
+    from masilc.laws.reciprocal import agent_consensus_error
+
+    s = load_scenario(builtin_scenario_path("example1"))
+    y = np.random.default_rng(5).normal(size=(4, 80))
+    central = consensus_error(y, s.reference, s.topology)
+    for j in (1, 2):                       # the agents that do not see the leader
+        view = agent_view(experiment(s), j)
+        assert view.pinning == 0
+        net = FaultyNetwork(s.topology, packet_loss=0.0, seed=0)
+        xi = net.consensus(0, y, np.zeros(80))[0][j]
+        idx, w = s.topology.neighbours(j)
+        by_outputs = agent_consensus_error(y[j], y[idx], w, 0.0, None)
+        np.testing.assert_allclose(xi, by_outputs, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(xi, central[j], rtol=0, atol=1e-14)
