@@ -344,8 +344,12 @@ def noise_std_of(identification, n_agents: int) -> tuple[np.ndarray, str]:
 class Decision:
     """One decision of the supervisor after trial k.
 
-    ``action`` is "reject", "miss", "escalate", "input", "stop"; ``text`` is
-    the line shown to the user.
+    ``action`` is "reject" (a worse trial taken back), "predicted" (a step
+    halved, or handed on, before it was sent), "miss" (a trial kept whose
+    prediction missed), "remeasure"/"remeasured" (the best input sent again),
+    "reidentify"/"reidentified" (a local identification started, done),
+    "escalate", "input" (a step halved for the input limit) or "stop";
+    ``text`` is the line shown to the user.
     """
 
     k: int
@@ -367,24 +371,15 @@ class Decision:
 
 @dataclass
 class TrialPoint:
-    """One learning trial as the supervisor keeps it (all arrays ``(M, N)``, or one agent's row ``(1, N)``).
+    """One learning trial as the supervisor keeps it (arrays ``(M, N)``, or one agent's row ``(1, N)``).
 
-    Attributes
-    ----------
-    k : int
-        The learning iteration.
-    u, y : ndarray
-        Inputs sent and outputs measured.
-    xi : ndarray
-        The consensus error the law received (eq. 3.18, through the network).
-    measure : float
-        m_k: the shared max-consensus of the agents' max_t |ξ_j(t)| (nominal ξ).
-    nominal : ndarray
-        ξ = P e of the whole trial (eq. 3.12).
-    du : ndarray or None
-        The law's step from this trial (times the law's factor), once computed.
-    state : object
-        The law's state after that step.
+    Its fields: the learning iteration ``k``; the inputs sent ``u`` and the
+    outputs measured ``y``; ``xi``, the consensus error the law received
+    (eq. 3.18, through the network); ``measure``, m_k, the shared
+    max-consensus of the agents' max_t |ξ_j(t)| of ``nominal``, ξ = P e of
+    the whole trial (eq. 3.12); ``du``, the law's step from this trial
+    (times the law's factor) once computed, and ``state``, the law's state
+    after that step.
     """
 
     k: int
