@@ -38,6 +38,10 @@ autodoc_default_options = {"show-inheritance": True}
 templates_path = []
 exclude_patterns = ["_build", "examples/README.rst"]
 suppress_warnings = ["config.cache"]  # sphinx-gallery's settings hold functions; the build is never cached
+# A word of a docstring's type field ("int or k", "list of (label, Law)") becomes a link when some
+# attribute has that name; two such attributes (TrialPoint.k, Message.k) make it ambiguous.  That is
+# not a documentation error, so it does not fail the -W build; a missing entry still does (the tests).
+suppress_warnings.append("ref.python")
 
 html_theme = "furo"
 html_title = f"masilc {release}"

@@ -171,3 +171,27 @@ def test_pages_fit_a_phone(built):
         browser.close()
     assert wide == {}, f"pages wider than the screen (px): {wide}"
     assert len(widths) >= 3 and min(widths) > 10, widths
+
+
+def test_module_pages_do_not_repeat_public_names():
+    """A public name is documented once, as ``masilc.X``; a module's automodule entry that listed it again
+    would make every unqualified reference to it ambiguous (a -W error)."""
+    import importlib
+    import re
+
+    text = (DOCS / "api" / "modules.rst").read_text()
+    repeated = []
+    for m in re.finditer(r"\.\. automodule:: (\S+)\n((?:   :.*\n)*)", text):
+        options = m.group(2)
+        listed = re.search(r":members:(.*)", options).group(1).split(",") if ":members:" in options else []
+        listed = {n.strip() for n in listed if n.strip()}
+        excluded = set(re.search(r":exclude-members:(.*)", options).group(1).replace(" ", "").split(",")) \
+            if ":exclude-members:" in options else set()
+        module = importlib.import_module(m.group(1))
+        for name in masilc.__all__:
+            obj = getattr(masilc, name)
+            if getattr(obj, "__module__", None) != module.__name__ or name in excluded:
+                continue
+            if not listed or name in listed:
+                repeated.append(f"{m.group(1)}.{name}")
+    assert repeated == [], f"add these to the automodule's :exclude-members: {repeated}"

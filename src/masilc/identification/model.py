@@ -69,8 +69,9 @@ class IdentifiedModel:
         The normal equations of a least-squares design
         (:class:`~masilc.identification.banded.BandedLeastSquares`), which
         online refinement continues; None for the N-step estimate.
-    standard_error : ndarray, shape (M, N), or None
-        Standard error of ``iocp``, sqrt(variance / Q) (Theorem 3).
+
+    The property :attr:`standard_error` is the standard error of ``iocp``,
+    sqrt(variance / Q) (Theorem 3).
     """
 
     __slots__ = ()
@@ -137,9 +138,10 @@ class DesignResult(IdentificationResult):
     """An identification by least squares on a perturbation design.
 
     :class:`IdentificationResult` with the design's name, its band and the
-    residual noise estimate (every consumer of one accepts it).
+    residual noise estimate (every consumer of one accepts it).  Its
+    attributes besides those of IdentificationResult:
 
-    Attributes (besides those of IdentificationResult)
+    Attributes
     ----------
     method : str
         "comb", "random", "auto" (what ran).
