@@ -161,7 +161,7 @@ FIELDS: dict[str, tuple] = {
                      {"kind": "momentum"}),
     "law.tolerance": ("number > 0", "the scenario's tolerance", "auto: the target max |e| for trials to tolerance.",
                       {"kind": "auto"}),
-    "law.families": ("list of law kinds", "all", "auto: the law families to choose from.", {"kind": "auto"}),
+    "law.families": ("list of law kinds", "all but max-norm", "auto: the law families to choose from.", {"kind": "auto"}),
     "law.validate": ("true | false", "true", "auto: every learning trial also validates the model (its measured "
                      "change against the predicted one); a large prediction error chooses the law again.",
                      {"kind": "auto"}),
