@@ -123,8 +123,8 @@ class AdaptiveLaw(Law):
         mode = self.refine
         if mode == "auto":
             mode = (model.details or {}).get("refine", "none")
+        base_state = self.base.init(problem, model, safeguards=safeguards)   # checks the model against the problem
         refiner = None if mode == "none" else OnlineRefiner.start(model, problem.u0, mode, forgetting=self.forgetting)
-        base_state = self.base.init(problem, model, safeguards=safeguards)
         law, recommendation = self.base, None
         chosen = getattr(base_state, "law", None)   # a law that chooses another (law "auto"): refine the choice
         if isinstance(chosen, Law) and chosen.needs != "none":

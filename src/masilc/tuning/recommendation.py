@@ -358,6 +358,10 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         raise MasilcError(f"recommend: unknown law family {unknown[0]!r} (known: {', '.join(FAMILIES)})")
     if model is None or model.lifted is None:
         raise MasilcError("recommend: needs an identification that keeps the lifted matrices G_j")
+    want = (problem.n_agents, problem.horizon, problem.horizon)
+    if tuple(model.lifted.shape) != want:
+        raise MasilcError(f"recommend: the identified lifted matrices have shape {tuple(model.lifted.shape)}, "
+                          f"the problem needs {want}")
     if input_limit is None and safeguards is not None:
         input_limit = getattr(safeguards, "input_limit", None)
     if safeguards is None and input_limit is not None:
