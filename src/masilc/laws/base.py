@@ -137,11 +137,6 @@ class Schedule:
     def constant(self) -> bool:
         return self.kind == "constant"
 
-    def analysis_operator(self, state, k: int):
-        """K_j for the analysis: :meth:`operator`, or for a nonlinear law the linear
-        law it equals where no nonlinearity acts (None if there is none)."""
-        return self.operator(state, k)
-
     def check_updates(self, updates: int) -> None:
         """Refuse a list schedule shorter than the number of learning updates."""
         if self.kind == "list" and len(self.values) < updates:

@@ -72,21 +72,26 @@ class LinearLaw(Law):
             raise MasilcError(f"law {self.name!r}: non-finite learning operator")
         return LinearState(operators=K)
 
-    def step(self, state: LinearState, k: int, u, y, xi):
+    def update(self, operators: np.ndarray, k: int, u, xi) -> np.ndarray:
+        """u + γ_k K ξ for any set of agents, the one definition of the update.
+
+        ``operators`` is ``(A, N)`` (diagonal K_j) or ``(A, N, N)``, ``u`` and ``xi``
+        ``(A, N)``, for A agents: all M (:meth:`step`) or one (:meth:`agent_step`).
+        """
         g = self.gain_at(k)
-        if state.diagonal:
-            return u + (g * state.operators) * xi, state
-        return u + g * matvec(state.operators, xi), state
+        if operators.ndim == 2:
+            return u + (g * operators) * xi
+        return u + g * matvec(operators, xi)
+
+    def step(self, state: LinearState, k: int, u, y, xi):
+        return self.update(state.operators, k, u, xi), state
 
     def agent_state(self, state: LinearState, j: int) -> AgentLinearState:
         return AgentLinearState(operator=state.operators[j])
 
     def agent_step(self, agent_state: AgentLinearState, k: int, u_j, y_j, xi_j):
-        g = self.gain_at(k)
-        K = agent_state.operator
-        if K.ndim == 1:
-            return u_j + (g * K) * xi_j, agent_state
-        return u_j + g * (K @ xi_j), agent_state
+        u_next = self.update(agent_state.operator[None], k, np.asarray(u_j)[None], np.asarray(xi_j)[None])
+        return u_next[0], agent_state
 
     def operator(self, state: LinearState, k: int) -> np.ndarray:
         return self.gain_at(k) * state.operators
