@@ -50,6 +50,7 @@ import numpy as np
 from masilc._batched import matvec, rmatvec
 from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape
+from masilc.analysis.normest import norm_bounds
 from masilc.errors import MasilcError
 from masilc.identification.model import LiftedBand
 from masilc.numerics.radius import Bounds, block_bounds, quick_upper, strong_components
@@ -188,7 +189,6 @@ def norm2_bounds(lifted, gains, P, *, rtol: float = 1e-8, dense_limit: int | Non
     -------
     masilc.numerics.radius.Bounds
     """
-    from masilc.analysis.normest import norm_bounds
     G, K, Ps = _operands(lifted, gains, P)
     M, N = G.shape[0], G.shape[1]
     n = M * N

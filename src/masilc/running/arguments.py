@@ -9,6 +9,7 @@ from __future__ import annotations
 from masilc._validation import describe, json_data
 from masilc.errors import MasilcError
 from masilc.identification.model import IdentificationResult
+from masilc.laws.base import NEEDS
 
 __all__ = ["check_plant", "check_callback", "check_metadata", "check_law", "check_identification"]
 
@@ -46,8 +47,6 @@ def check_law(law) -> None:
     """A law object follows the protocol of :mod:`masilc.laws.base`: ``name``, ``needs``, callable ``init`` and ``step``."""
     if law is None:
         return
-    from masilc.laws.base import NEEDS
-
     missing = [m for m in ("init", "step") if not callable(getattr(law, m, None))]
     if missing or isinstance(law, (str, type)):
         raise MasilcError(f"law: {describe(law) if isinstance(law, str) else 'a ' + type(law).__name__} is not a "

@@ -17,6 +17,7 @@ from masilc.analysis.convergence import ConvergenceAnalysis
 from masilc.errors import MasilcError
 from masilc.identification.model import IdentificationResult, LiftedBand, NoIdentification
 from masilc.running.npzfile import DIGEST_KEY, array_digest, check_digest, read_npz
+from masilc.running.store import SIGNALS, STREAM_FORMAT
 
 __all__ = ["History"]
 
@@ -339,8 +340,6 @@ class History:
     @classmethod
     def _load_stream(cls, folder) -> "History":
         """A run folder written while streaming: ``history.npz`` + ``*.npy`` signals."""
-        from masilc.running.store import SIGNALS, STREAM_FORMAT
-
         try:
             info = json.loads((folder / "stream.json").read_text())
             if not isinstance(info, dict) or info.get("format") != STREAM_FORMAT:

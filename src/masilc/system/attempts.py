@@ -17,6 +17,7 @@ import traceback
 
 import numpy as np
 
+from masilc._validation import refuse_lossy_outputs
 from masilc.errors import MasilcError
 
 __all__ = ["AttemptFailed", "TrialFailedError", "attempt", "check_trial_outputs", "failure_record"]
@@ -62,8 +63,6 @@ class TrialFailedError(MasilcError):
 
 def check_trial_outputs(y, shape: tuple[int, int]) -> np.ndarray:
     """Outputs of one trial as a float ``(M, N)`` array, or :class:`AttemptFailed` naming the agent."""
-    from masilc._validation import refuse_lossy_outputs
-
     try:  # strings, dicts, ragged lists, complex values, masked arrays and booleans are refused
         refuse_lossy_outputs(y, shape, what="returned outputs")
         arr = np.asarray(y, dtype=float)
