@@ -116,3 +116,16 @@ def test_per_agent_path_equals_the_vectorised_one_bit_for_bit(kind, case):
         assert np.array_equal(np.stack(rows), u_next), f"law {kind!r}, trial {k}"
         moved = moved or not np.array_equal(u_next, u)
     assert moved, f"law {kind!r} never changed the input: the comparison saw no update"
+
+
+#: The laws that wrap another (a ``base`` field).
+WRAPPERS = [kind for kind in available_laws() if "base" in law_of(kind).to_dict()]
+
+
+@pytest.mark.parametrize("kind", WRAPPERS)
+def test_a_wrapper_refuses_what_its_base_cannot_serve(kind):
+    short = make_law("paper", schedule={"kind": "list", "values": [1.0, 0.5]})
+    law = make_law(kind, base=short.to_dict(), **REQUIRED.get(kind, {}))
+    law.check_updates(2)
+    with pytest.raises(MasilcError, match="2 values for 3 learning updates"):
+        law.check_updates(3)

@@ -114,9 +114,6 @@ class AdaptiveLaw(Law):
         if not 0 < float(self.forgetting) <= 1:
             raise MasilcError(f"law 'adaptive': forgetting must be in (0, 1], got {self.forgetting}")
 
-    def check_updates(self, updates: int) -> None:
-        self.base.check_updates(updates)
-
     def init(self, problem, model, *, safeguards=None) -> AdaptiveState:
         if model is None or isinstance(model, np.ndarray) or model.lifted is None:
             raise MasilcError("law 'adaptive' needs an identified lifted matrix to refine")

@@ -139,9 +139,6 @@ class AveragedLaw(Law):
         u_base, base = self.base.agent_step(agent_state.base, k, u_j, y_j, xi_j)
         return self._advance(agent_state, k, u_j, np.asarray(u_base, dtype=float), base)
 
-    def check_updates(self, updates: int) -> None:
-        self.base.check_updates(updates)
-
     def operator(self, state, k: int):
         return None
 

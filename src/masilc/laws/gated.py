@@ -151,9 +151,6 @@ class GatedLaw(Law):
         u_next, base = self.base.agent_step(agent_state.base, k, u_j, y_j, xi_used)
         return u_next, dataclasses.replace(agent_state, base=base, awake=awake)
 
-    def check_updates(self, updates: int) -> None:
-        self.base.check_updates(updates)
-
     def operator(self, state, k: int):
         return None
 
