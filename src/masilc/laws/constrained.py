@@ -86,7 +86,7 @@ class ConstrainedLaw(Law):
         return isinstance(self.base, NormOptimalLaw)
 
     def init(self, problem, model, *, safeguards=None) -> ConstrainedState:
-        limit = self.limit if self.limit is not None else getattr(safeguards, "input_limit", None)
+        limit = self.limit if self.limit is not None else (None if safeguards is None else safeguards.input_limit)
         if limit is None:
             raise MasilcError("law 'constrained': needs a limit, or safeguards with an input_limit")
         u0 = np.asarray(problem.u0)

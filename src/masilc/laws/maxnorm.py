@@ -167,7 +167,7 @@ class MaxNormLaw(Law):
 
     def init(self, problem, model, *, safeguards=None) -> MaxNormState:
         G = model_part(self, model, problem)
-        limit = self.limit if self.limit is not None else getattr(safeguards, "input_limit", None)
+        limit = self.limit if self.limit is not None else (None if safeguards is None else safeguards.input_limit)
         u0 = np.asarray(problem.u0, dtype=float)
         if limit is not None and np.abs(u0).max() > limit:
             raise MasilcError(f"law 'max-norm': u0 reaches {np.abs(u0).max():.4g}, beyond the limit {limit:g}")

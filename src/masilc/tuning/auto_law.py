@@ -156,7 +156,7 @@ class AutoLaw(Law):
             raise MasilcError(f"law 'auto' validate: expected true or false, got {self.validate!r}")
 
     def init(self, problem, model, *, safeguards=None) -> AutoState:
-        limit = self.limit if self.limit is not None else getattr(safeguards, "input_limit", None)
+        limit = self.limit if self.limit is not None else (None if safeguards is None else safeguards.input_limit)
         rec = recommend(problem, model, iterations=self.iterations, tolerance=self.tolerance, input_limit=limit,
                         families=self.families)
         law = rec.choice

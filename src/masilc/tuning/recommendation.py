@@ -363,7 +363,7 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         raise MasilcError(f"recommend: the identified lifted matrices have shape {tuple(model.lifted.shape)}, "
                           f"the problem needs {want}")
     if input_limit is None and safeguards is not None:
-        input_limit = getattr(safeguards, "input_limit", None)
+        input_limit = safeguards.input_limit
     if safeguards is None and input_limit is not None:
         safeguards = Safeguards(input_limit=input_limit)
     sc = _Scorer(problem, model, iterations, tolerance, input_limit, safeguards)
