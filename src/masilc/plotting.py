@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -26,11 +26,40 @@ from matplotlib.figure import Figure
 from masilc._io import atomic_write
 from masilc.errors import FigureWarning
 
-if TYPE_CHECKING:   # only read: the figures take any object with History's attributes
-    from masilc.running.history import History
 
 __all__ = ["plot_tracking_error", "plot_outputs", "plot_iocp_curves", "plot_identified_iocp", "plot_cost_curves",
-           "save_figure", "plain_log_ticks", "draw", "plain", "drawable", "DRAWABLE"]
+           "save_figure", "plain_log_ticks", "draw", "plain", "drawable", "DRAWABLE", "RunRecord"]
+
+class RunRecord(Protocol):
+    """What the figures read of a run; a :class:`~masilc.running.history.History` has all of it.
+
+    Any object with these attributes can be drawn: ``reference`` ``(N,)``,
+    ``inputs`` and ``outputs`` ``(K+1, M, N)``, ``error_max`` and
+    ``true_error_max`` ``(K+1, M)`` (the latter None without noise-free
+    outputs), ``iterations`` K and ``identification`` (the identified model).
+    """
+
+    @property
+    def reference(self) -> np.ndarray: ...
+
+    @property
+    def inputs(self) -> np.ndarray: ...
+
+    @property
+    def outputs(self) -> np.ndarray: ...
+
+    @property
+    def error_max(self) -> np.ndarray: ...
+
+    @property
+    def true_error_max(self) -> np.ndarray | None: ...
+
+    @property
+    def iterations(self) -> int: ...
+
+    @property
+    def identification(self) -> Any: ...
+
 
 #: Largest magnitude drawn on an axis (a span near the float maximum overflows the tick locators).
 DRAWABLE = 1e300
@@ -112,7 +141,7 @@ def _spread(ax, x, values, label: str, color="C0"):
     ax.plot(x, values[worst], color=color, ls=":", label=f"{label}: worst, {_agent_label(worst)}")
 
 
-def plot_tracking_error(history: History, path=None, *, title: str = "Tracking error of each agent",
+def plot_tracking_error(history: RunRecord, path=None, *, title: str = "Tracking error of each agent",
                         log: bool = True) -> Path | Figure:
     """max_t |e_{j,k}(t)| against iteration k for each agent (Figures 2, 6, 9).
 
@@ -142,7 +171,7 @@ def plot_tracking_error(history: History, path=None, *, title: str = "Tracking e
     return _finish(fig, path)
 
 
-def plot_outputs(history: History, iterations: Sequence[int], path=None, *,
+def plot_outputs(history: RunRecord, iterations: Sequence[int], path=None, *,
                  title: str = "Outputs of the agents") -> Path | Figure:
     """Measured outputs of every agent against y_d at the given iterations (Figures 3, 7, 10)."""
     kept = [int(k) for k in getattr(history, "kept_iterations", range(history.outputs.shape[0]))]
@@ -186,7 +215,7 @@ def plot_iocp_curves(curves: Mapping[str, np.ndarray], path=None, *, title: str,
     return _finish(fig, path)
 
 
-def plot_identified_iocp(history: History, path=None) -> Path | Figure:
+def plot_identified_iocp(history: RunRecord, path=None) -> Path | Figure:
     """The identified IOCPs ĝ_j(t) of every agent, with ±2 standard errors when Q > 1."""
     ident = history.identification
     fig = Figure(figsize=(6.4, 4.0))
