@@ -93,7 +93,7 @@ def drive(quick: bool) -> None:
     h = run(ex1.plant(), problem, law=NormOptimalLaw(), iterations=2)
     if quick:
         return
-    for kind in ("gradient", "polynomial", "pd-type"):
+    for kind in ("gradient", "polynomial", "pd-type", "max-norm"):
         run(ex1.plant(), problem, law=make_law(kind), iterations=2)
     run(ex1.plant(), problem, law=AutoLaw(iterations=6, limit=20.0), iterations=2)
     run(ex1.plant(), problem, law=AdaptiveLaw(base=NormOptimalLaw()), design=CombDesign(8, delta=1.0), iterations=2)
