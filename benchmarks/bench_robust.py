@@ -457,9 +457,14 @@ def linear_results(seeds):
     ex2 = load_scenario(builtin_scenario_path("example2"))
     finals = []
     for s in seeds:
-        h = masilc.run(ex2.plant(s), ex2.problem(), law=AutoLaw(iterations=190), design=AutoDesign(delta=10.0),
-                       iterations=190, analysis=False)
-        extra = 200 - (h.identification_trials + h.learning_trials)
+        K = 190
+        for _ in range(2):   # the design's trials are known after a run: the second run uses the whole budget
+            h = masilc.run(ex2.plant(s), ex2.problem(), law=AutoLaw(iterations=K), design=AutoDesign(delta=10.0),
+                           iterations=K, analysis=False)
+            extra = 200 - (h.identification_trials + h.learning_trials)
+            if extra <= 0:
+                break
+            K += extra
         finals.append(float(np.asarray(h.true_error_max).max(axis=1)[-1]))
         print(f"    seed {s}: {h.identification_trials} + {h.learning_trials} trials, true max|e| {finals[-1]:.4g}"
               + (f" ({extra} of 200 unused)" if extra > 0 else ""))
