@@ -56,6 +56,8 @@ CHECKPOINT = "checkpoint"
 RESULT_JSON = "agent.json"
 RESULT_NPZ = "agent.npz"
 KIND = "masilc-deployed-agent"
+#: Seconds an agent restarted after its last iteration keeps answering its out-neighbours' queries.
+AFTER_THE_END = 30.0
 
 
 class DeployedAgent:
@@ -294,7 +296,10 @@ class DeployedAgent:
             ckpt.close()
             facts = self._facts(link, ident, len(ident_outputs), len(inputs))
             self._write_results(facts, np.array(ident_outputs).reshape(-1, N), inputs, outputs, true, xis)
-            late = link.finish(time.monotonic() + self.timeout)
+            # an agent restarted after its last iteration may have missed its out-neighbours' "done"
+            # for good (they left): it serves its messages for a while, not for the whole timeout
+            linger = self.timeout if index > saved else min(self.timeout, AFTER_THE_END)
+            late = link.finish(time.monotonic() + linger)
             if late:
                 facts["unfinished_receivers"] = late
             return facts
