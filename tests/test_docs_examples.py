@@ -1,7 +1,7 @@
 """Every code block of the documentation runs, page by page, in order.
 
 ``.. code-block:: python`` blocks of one page share a namespace and run in
-a fresh folder; ``.. code-block:: console`` blocks run each ``$ masilc ...``
+a fresh folder (``.. code-block:: toml`` blocks must parse); ``.. code-block:: console`` blocks run each ``$ masilc ...``
 line with this interpreter (``python -m masilc``) in the same folder and
 must exit 0 (``masilc reproduce --out DIR`` is the one command the suite
 runs once per session, in the ``reproduced`` fixture: its output is copied
@@ -43,9 +43,18 @@ def test_pages_have_code():
     counted = {p: len(blocks((DOCS / p).read_text())) for p in PAGES}
     for page in ("reproducing.rst", "own_plant.rst", "laws.rst", "report.rst", "scenarios.rst", "conventions.rst"):
         assert counted[page] >= 1, page
-    # Every code block is one of the two kinds this test runs.
+    # Every code block is one of the two kinds this test runs, or TOML, which must parse.
     langs = {lang for p in PAGES for lang, _ in blocks((DOCS / p).read_text())}
-    assert langs <= {"python", "console"}, langs
+    assert langs <= {"python", "console", "toml"}, langs
+    import tomllib
+
+    for page in PAGES:
+        for n, (lang, src) in enumerate(blocks((DOCS / page).read_text())):
+            if lang == "toml":
+                try:
+                    tomllib.loads(src)
+                except tomllib.TOMLDecodeError as exc:
+                    pytest.fail(f"{page}, TOML block {n} does not parse: {exc}\n{src}")
 
 
 @pytest.mark.parametrize("page", [p for p in PAGES if blocks((DOCS / p).read_text())])
@@ -61,7 +70,7 @@ def test_page_code_runs(page, tmp_path, monkeypatch, request):
                     exec(compile(src, f"{page} block {n}", "exec"), ns)
                 except Exception as exc:  # noqa: BLE001 - reported with the block
                     pytest.fail(f"{page}, code block {n} failed: {type(exc).__name__}: {exc}\n{src}")
-        else:
+        elif lang == "console":
             for line in src.splitlines():
                 if not line.startswith("$ "):
                     continue
