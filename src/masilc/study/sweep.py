@@ -299,7 +299,9 @@ def _sweep(study, out, scheduler, workers, retry_failed, progress, figure) -> Sw
     rows = read_table(out / TABLE) if (out / TABLE).exists() else []
     grid = {point_id(p) for p in study.points()}
     stale = [r for r in rows if r["point"] in grid and r.get("base") != fingerprint]
-    keep = [r for r in rows if r not in stale and not (retry_failed and r["point"] in grid and r.get("status") != "ok")]
+    gone = {id(r) for r in stale}
+    keep = [r for r in rows if id(r) not in gone
+            and not (retry_failed and r["point"] in grid and r.get("status") != "ok")]
     done = {r["point"] for r in keep}
     todo = [p for p in study.points() if point_id(p) not in done]
     skipped = study.n_points - len(todo)
