@@ -12,6 +12,7 @@ from scipy.linalg import block_diag
 
 import masilc.analysis.convergence as convergence
 import masilc.analysis.normest as normest
+import masilc.analysis.spectral as spectral
 from masilc import ILCProblem, MultiAgentSystem, identify
 from masilc.laws import NormOptimalLaw
 
@@ -26,7 +27,7 @@ def test_one_lanczos_run_serves_the_norm_and_the_rate(ex1, monkeypatch):
         calls.append(1)
         return original(*args, **kwargs)
 
-    monkeypatch.setattr(normest, "norm_bounds", counted)
+    monkeypatch.setattr(spectral, "norm_bounds", counted)    # the name spectral calls it by
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
     ident = identify(MultiAgentSystem(ex1.agents, ex1.N), ex1.u0)
     law = NormOptimalLaw(weight=0.1)
