@@ -7,7 +7,7 @@ import warnings
 import pytest
 
 MODULES = ["system.agents", "analysis.convergence", "running.campaign", "problem", "running.supervision", "formula", "identification.nstep",
-           "laws.reciprocal", "report_html", "reports", "reports.blocks", "reports.figures", "system.plant", "running.runner", "system.simulator", "system.topology"]
+           "laws.reciprocal", "report_html", "reports", "_html", "reports.figures", "system.plant", "running.runner", "system.simulator", "system.topology"]
 MODULES += ["system.nonlinear", "system.nonlinear_formula"]
 
 

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import html
 import math
-import re
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
+
+from masilc._html import format_value
 
 __all__ = ["Part", "esc", "format_value", "heading", "paragraph", "table", "claims_table", "bullets",
            "verdict_box", "contents", "section_id"]
@@ -50,48 +51,6 @@ class Part:
 def esc(text: Any) -> str:
     """``text`` as HTML text: ``&``, ``<``, ``>``, ``"`` and ``'`` escaped."""
     return html.escape(str(text), quote=True)
-
-
-def format_value(value: Any) -> str:
-    """A value as a reader wants it printed (plain text, not yet escaped).
-
-    >>> format_value(0.123456789), format_value(8100), format_value(True), format_value(None)
-    ('0.1235', '8,100', 'yes', '—')
-    >>> format_value({"rho": [0.94, 0.94], "norm": 1e-12})
-    'rho = 0.94, 0.94; norm = 1e-12'
-    """
-    if value is None:
-        return "—"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    if isinstance(value, int):
-        return f"{value:,}" if abs(value) >= 1000 else str(value)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            return str(value)
-        return re.sub(r"e\+?(-?)0*(\d)", r"e\1\2", f"{value:.4g}")
-    if isinstance(value, Mapping):
-        return "; ".join(f"{k} = {_nested(v)}" for k, v in value.items()) or "—"
-    if isinstance(value, (list, tuple)):
-        flat = list(value)
-        if not flat:
-            return "—"
-        if len(flat) > 3 and all(not isinstance(v, (list, tuple, Mapping)) and v == flat[0] for v in flat):
-            return f"{format_value(flat[0])} (all {len(flat)})"
-        if len(flat) > 8:
-            return (", ".join(format_value(v) for v in flat[:3]) + f", … ({len(flat)} values) …, "
-                    + format_value(flat[-1]))
-        return ", ".join(format_value(v) for v in flat)
-    return str(value)
-
-
-def _nested(value: Any) -> str:
-    """A value inside a mapping: a nested mapping of one ``kind`` is its kind, others in parentheses."""
-    if isinstance(value, Mapping):
-        if set(value) == {"kind"}:
-            return str(value["kind"])
-        return "(" + ", ".join(f"{k} = {_nested(v)}" for k, v in value.items()) + ")"
-    return format_value(value)
 
 
 def section_id(text: str) -> str:

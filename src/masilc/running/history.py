@@ -144,15 +144,15 @@ class History:
         return rows
 
     def __repr__(self) -> str:
-        from masilc._html import figure
+        from masilc._html import format_value
 
         M, N = self.error_max.shape[1], self.reference.shape[0]
         true = self.true_error_max
-        noise_free = "" if true is None else f" (noise-free {figure(float(true[-1].max()))})"
+        noise_free = "" if true is None else f" (noise-free {format_value(float(true[-1].max()))})"
         name = self.metadata.get("scenario") or self.metadata.get("name")
         return (f"<History{' ' + repr(name) if name else ''}: M = {M}, N = {N}, K = {self.iterations}; "
                 f"{self.identification_trials} identification + {self.learning_trials} learning trials; "
-                f"final max|e| {figure(float(self.error_max[-1].max()))}{noise_free}; "
+                f"final max|e| {format_value(float(self.error_max[-1].max()))}{noise_free}; "
                 f"stop {self.metadata.get('stop_reason', '-')}>")
 
     def _repr_html_(self) -> str:
