@@ -1,6 +1,7 @@
 """Count the hardening cases per class of defect, and how many were handled cleanly.
 
-Runs ``pytest tests/test_harden_*.py`` (slow cases included) with
+Runs the hardening suites (the test files that count their cases with
+``harden_counts.record``, slow cases included) with
 ``MASILC_HARDEN_COUNTS`` set and prints one row per class::
 
     python benchmarks/harden_cases.py
@@ -21,7 +22,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         counts = Path(tmp) / "counts.jsonl"
         env = dict(os.environ, MASILC_HARDEN_COUNTS=str(counts))
-        tests = sorted(str(p) for p in (ROOT / "tests").glob("test_harden_*.py"))
+        tests = sorted(str(p) for p in (ROOT / "tests").rglob("test_*.py")
+                       if "from harden_counts import record" in p.read_text(encoding="utf-8"))
         rc = subprocess.call([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests],
                              cwd=ROOT, env=env)
         totals = collections.defaultdict(lambda: [0, 0])

@@ -1,4 +1,4 @@
-"""Case counts of the hardening suites (tests/test_harden_*.py), per class of defect.
+"""Case counts of the hardening suites (the test files that import ``record``), per class of defect.
 
 ``record(cls, cases, clean)`` appends one line to the file named by the
 environment variable ``MASILC_HARDEN_COUNTS`` (nothing happens without it);

@@ -1,6 +1,6 @@
 """Run masilc's BLAS-heavy paths in a fresh interpreter and record the BLAS threads every call saw.
 
-Run by tests/test_scale_threads.py as ``python blas_audit.py OUT.json [quick]``.  A
+Run by tests/ground/test_blas_threads.py as ``python blas_audit.py OUT.json [quick]``.  A
 profile hook sees every call from masilc's own code into numpy.linalg,
 scipy.linalg, scipy.sparse.linalg and scipy.optimize, and into masilc._batched
 with a stacked operand (other matrix products, which the profiler does not

@@ -1,6 +1,6 @@
 """BLAS thread capping: every BLAS-heavy call of masilc runs under the cap of masilc._threads.
 
-The audit (tests/blas_audit.py) runs the law builds, recommend, the analysis
+The audit (tests/ground/blas_audit.py) runs the law builds, recommend, the analysis
 (dense and sparse paths), identification and the fault analyses in a fresh
 interpreter and records the BLAS threads each call into numpy.linalg,
 scipy.linalg, scipy.sparse.linalg or scipy.optimize saw.  A static scan of

@@ -20,7 +20,7 @@ import pytest
 
 import masilc
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+DOCS = Path(__file__).resolve().parents[2] / "docs"
 
 pytest.importorskip("sphinx")
 
