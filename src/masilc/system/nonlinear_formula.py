@@ -87,11 +87,16 @@ def cache_dir() -> Path:
 #: tanh of the compiled kernel, from exp: glibc's tanh costs several times an exp, and a saturating
 #: actuator calls it at every step.  (1 - w)/(1 + w) with w = exp(-2|z|) for |z| > 0.3 (no
 #: cancellation: w < 0.55), -w/(2 + w) with w = expm1(-2|z|) below; both within a few ulp of tanh.
+#: For |z| >= 19, w <= exp(-38) < 2**-54, so 1 - w and 1 + w both round to 1 and the quotient is
+#: exactly 1: the kernel returns it without calling exp (a smoothed sign, tanh(v/0.01) of a
+#: friction model, sits there most of the time).
 _TANH = """
 @njit(inline="always", cache=CACHE, error_model="numpy")
 def _f_tanh(z):
     a = abs(z)
-    if a > 0.3:
+    if a >= 19.0:
+        r = 1.0
+    elif a > 0.3:
         w = np.exp(-2.0 * a)
         r = (1.0 - w) / (1.0 + w)
     else:
