@@ -118,6 +118,22 @@ class Dynamics:
                 y[:, :, t] = self.output(t + 1, x, params)
 
 
+def _frozen(values: Mapping) -> Any:
+    """A hashable copy of a mapping of parameters (arrays by shape, type and bytes), or a new
+    object (equal to nothing else) if a value cannot be hashed."""
+    items = []
+    for k, v in sorted(values.items(), key=lambda kv: str(kv[0])):
+        if isinstance(v, np.ndarray):
+            v = ("array", v.shape, v.dtype.str, v.tobytes())
+        items.append((k, v))
+    frozen = tuple(items)
+    try:
+        hash(frozen)
+    except TypeError:
+        return object()
+    return frozen
+
+
 def as_state(value, n: int, shape: tuple, what: str) -> np.ndarray:
     """A returned next state (an array or a sequence of n components) as a float array ``(n, *shape)``."""
     if isinstance(value, np.ndarray) and value.shape == (n, *shape) and value.dtype == np.float64:
@@ -197,10 +213,14 @@ class FunctionDynamics(Dynamics):
         Sample time of a continuous-time ``f`` (integrated by :func:`rk4_hold`).
     substeps : int
         Runge-Kutta steps per sample interval.
+    key : hashable, optional
+        The kind's identity, when functions made anew for each agent compute
+        the same thing (:meth:`NonlinearAgent.from_nlsys`); by default the
+        functions themselves, with n, the parameter names, dt and substeps.
     """
 
     def __init__(self, f: Callable, h: Callable, n: int, param_names: tuple[str, ...] = (),
-                 dt: float | None = None, substeps: int = 1):
+                 dt: float | None = None, substeps: int = 1, key: Any = None):
         if not callable(f):
             raise MasilcError(f"f: expected a callable, got {type(f).__name__}")
         if not callable(h):
@@ -209,9 +229,12 @@ class FunctionDynamics(Dynamics):
         self.param_names = tuple(param_names)
         self.dt = dt
         self.substeps = substeps
+        self._key = key
 
     @property
     def key(self) -> Any:
+        if self._key is not None:
+            return self._key
         return ("function", self.f, self.h, self.n, self.param_names, self.dt, self.substeps)
 
     def _call_f(self, t, x, u, params):
@@ -336,24 +359,53 @@ class NonlinearAgent:
 
     @classmethod
     def from_nlsys(cls, sys: Any, dt: float | None = None, *, x0: ArrayLike | None = None, substeps: int = 10,
-                   params: Mapping[str, float] | None = None) -> "NonlinearAgent":
+                   params: Mapping[str, Any] | None = None) -> "NonlinearAgent":
         """An agent from a python-control nonlinear system (``control.nlsys``, extra ``masilc[control]``).
 
         See :func:`masilc.system.statespace.nlsys_agent_functions`: a
         discrete system is used as it is (its ``updfcn`` is ``f``), a
         continuous one is integrated over ``dt`` with the input held
         (classical Runge-Kutta, ``substeps`` steps per sample).
+
+        Agents made from the same ``sys`` object with the same ``dt`` and
+        ``substeps`` are one kind, simulated together (one call of
+        ``updfcn`` per Runge-Kutta stage for all their trials, when it is
+        written with elementwise numpy operations): the float values among
+        the system's ``params`` updated by ``params`` are per-agent
+        parameters, passed to ``updfcn`` and ``outfcn`` as arrays over the
+        batch, and every other value must be equal.  Make ``sys`` once, not
+        in a loop over agents.
+
+        Parameters
+        ----------
+        sys : control.NonlinearIOSystem
+        dt : float, optional
+            Sample time (needed for a continuous system).
+        x0 : array_like, shape (n,), optional
+            Initial state (zeros by default).
+        substeps : int
+            Runge-Kutta steps per sample (continuous systems).
+        params : mapping, optional
+            Updates of the system's ``params`` for this agent.
         """
         from masilc.system.statespace import nlsys_agent_functions
 
-        F, h, n, sample, continuous = nlsys_agent_functions(sys, dt, params=params)
+        if params is not None and not isinstance(params, Mapping):
+            raise MasilcError(f"params: expected a mapping of names to values, got {type(params).__name__}")
+        merged = {**dict(getattr(sys, "params", None) or {}), **dict(params or {})}
+        per_agent = _params({k: v for k, v in merged.items() if isinstance(k, str) and k.isidentifier()
+                             and isinstance(v, (float, np.floating))})
+        F, h, n, sample, continuous = nlsys_agent_functions(sys, dt, params=params, per_agent=tuple(per_agent))
         x0 = np.zeros(n) if x0 is None else as_float_array(x0, "x0").reshape(-1)
+        fixed = {k: v for k, v in merged.items() if k not in per_agent}
         if continuous:
             substeps = positive_int(substeps, "substeps", maximum=10_000)
-            dyn = FunctionDynamics(F, h, n, dt=sample, substeps=substeps)
         else:
-            dyn = FunctionDynamics(F, h, n)
-        return cls.from_dynamics(dyn, x0)
+            substeps = 1
+        key = ("nlsys", sys, _frozen(fixed), tuple(per_agent), sample, substeps, continuous)
+        dyn = FunctionDynamics(F, h, n, tuple(per_agent), dt=sample if continuous else None, substeps=substeps,
+                               key=key)
+        return cls.from_dynamics(dyn, x0, per_agent)
 
     def _probe(self) -> None:
         """Call f and h once at (t = 0, x0, u = 0) and check what they return."""

@@ -184,44 +184,57 @@ def _nlsys_call(fn, n_out: int, what: str, vectorised: bool):
     """``fn(τ, x, u, params)`` of python-control on masilc's batches ``x (n, *batch)``, ``u batch``.
 
     A vectorised function gets ``x`` as ``(n, P)`` and ``u`` as ``(1, P)``
-    (P = the batch size) in one call; otherwise it is called once per
-    trial and agent with ``x (n,)`` and ``u (1,)``, as python-control
-    calls it.
+    (P = the batch size) in one call, and each per-agent parameter as an
+    array ``(P,)``; otherwise it is called once per trial and agent with
+    ``x (n,)``, ``u (1,)`` and that agent's parameters as numbers, as
+    python-control calls it.  ``per_agent`` maps names to arrays that
+    broadcast to the batch (one value per agent: ``(m,)`` against ``(B, m)``).
     """
-    def call(tau, x, u, params):
+    def call(tau, x, u, params, per_agent):
         shape = x.shape[1:]
         P = int(np.prod(shape))
         X = x.reshape(x.shape[0], P)
         U = np.broadcast_to(u, shape).reshape(1, P)
+        columns = {k: np.broadcast_to(v, shape).reshape(P) for k, v in per_agent.items()}
         if vectorised:
-            out = np.asarray(fn(tau, X, U, params), dtype=float).reshape(n_out, P)
+            out = np.asarray(fn(tau, X, U, {**params, **columns}), dtype=float).reshape(n_out, P)
         else:
             out = np.empty((n_out, P))
             for p in range(P):
-                out[:, p] = np.asarray(fn(tau, X[:, p].copy(), U[:, p].copy(), params), dtype=float).reshape(-1)
+                q = {**params, **{k: float(v[p]) for k, v in columns.items()}} if columns else params
+                out[:, p] = np.asarray(fn(tau, X[:, p].copy(), U[:, p].copy(), q), dtype=float).reshape(-1)
         return out.reshape(n_out, *shape)[0] if what == "outfcn" else out.reshape(n_out, *shape)
     return call
 
 
-def _vectorises(fn, n: int, n_out: int, params: dict, t0: float) -> bool:
-    """True if ``fn`` applied to a batch (n, P) gives, column by column, what it gives per point."""
+def _vectorises(fn, n: int, n_out: int, params: dict, t0: float, per_agent: Sequence[str] = ()) -> bool:
+    """True if ``fn`` applied to a batch (n, P) gives, column by column, what it gives per point.
+
+    The per-agent parameters (names in ``params``) take three distinct values
+    near their own, as arrays in the batch call and one by one in the point
+    calls, so a function that is elementwise in the state but not in those
+    parameters is called point by point."""
     rng = np.random.default_rng(12345)
     X = rng.uniform(-1.0, 1.0, (n, 3))
     U = rng.uniform(-1.0, 1.0, (1, 3))
+    spread = np.array([0.0, 1e-3, -1e-3])
+    columns = {k: params[k] * (1.0 + spread) + spread for k in per_agent}
     try:
         with np.errstate(all="ignore"):
-            batch = np.asarray(fn(t0, X, U, params), dtype=float)
+            batch = np.asarray(fn(t0, X, U, {**params, **columns}), dtype=float)
             if batch.size != n_out * 3:
                 return False
             batch = batch.reshape(n_out, 3)
-            single = np.stack([np.asarray(fn(t0, X[:, p].copy(), U[:, p].copy(), params), dtype=float).reshape(-1)
+            single = np.stack([np.asarray(fn(t0, X[:, p].copy(), U[:, p].copy(),
+                                             {**params, **{k: float(v[p]) for k, v in columns.items()}}),
+                                          dtype=float).reshape(-1)
                                for p in range(3)], axis=1)
     except Exception:   # any failure on a batch means: call it point by point
         return False
     return single.shape == batch.shape and bool(np.allclose(batch, single, rtol=1e-12, atol=1e-300, equal_nan=True))
 
 
-def nlsys_agent_functions(sys: Any, dt: float | None = None, *, params=None):
+def nlsys_agent_functions(sys: Any, dt: float | None = None, *, params=None, per_agent: Sequence[str] = ()):
     """``(F, h, n, dt, continuous)`` of a python-control ``NonlinearIOSystem`` for a
     :class:`~masilc.system.nonlinear.NonlinearAgent`.
 
@@ -239,14 +252,21 @@ def nlsys_agent_functions(sys: Any, dt: float | None = None, *, params=None):
         own.  A continuous system (``sys.dt == 0``) needs ``dt``: its
         ``updfcn`` is the right-hand side ``dx/dτ`` integrated over each
         sample with the input held (:func:`masilc.system.nonlinear.rk4_hold`).
+    per_agent : sequence of str
+        Names among ``params`` whose values are given at each call instead,
+        one per agent (``F`` and ``h`` then take a fourth argument, a mapping
+        of these names to arrays ``(m,)``): agents of one system that differ
+        only in these parameters are simulated together.  The values in
+        ``params`` serve the probe calls.
 
     Returns
     -------
     F : callable
-        ``F(τ, x, u)`` on batches (``x (n, *batch)``): the next state of a
-        discrete system, the derivative of a continuous one.
+        ``F(τ, x, u)`` (``F(τ, x, u, values)`` with ``per_agent``) on batches
+        (``x (n, *batch)``): the next state of a discrete system, the
+        derivative of a continuous one.
     h : callable
-        ``h(t, x)``: the output at sample ``t`` (time ``t·dt``).
+        ``h(t, x)`` (``h(t, x, values)``): the output at sample ``t`` (time ``t·dt``).
     n : int
     dt : float
         The sample time (1.0 for a discrete system with ``dt = True``).
@@ -303,15 +323,24 @@ def nlsys_agent_functions(sys: Any, dt: float | None = None, *, params=None):
     if not np.array_equal(y0, y1, equal_nan=True):
         raise MasilcError(f"sys: the output of {_describe(sys)} depends on the input (direct feedthrough), "
                           "which is not part of eq. 2.1 (y(t) = h(t, x(t)))")
-    upd = _nlsys_call(sys.updfcn, n, "updfcn", _vectorises(sys.updfcn, n, n, p, 0.0))
-    out = _nlsys_call(outfcn, 1, "outfcn", _vectorises(outfcn, n, 1, p, 0.0))
-    if continuous:
-        def F(tau, x, u):
-            return upd(tau, x, u, p)
-    else:
-        def F(t, x, u):
-            return upd(t * sample, x, u, p)
+    per_agent = tuple(per_agent)
+    for k in per_agent:
+        if k not in p:
+            raise MasilcError(f"params: the per-agent parameter {k!r} has no value")
+    upd = _nlsys_call(sys.updfcn, n, "updfcn", _vectorises(sys.updfcn, n, n, p, 0.0, per_agent))
+    out = _nlsys_call(outfcn, 1, "outfcn", _vectorises(outfcn, n, 1, p, 0.0, per_agent))
+    fixed = {k: v for k, v in p.items() if k not in per_agent}
+    scale = 1.0 if continuous else sample    # F's first argument: τ in seconds, or the sample index
+    if per_agent:
+        def F(tau, x, u, values):
+            return upd(tau * scale, x, u, fixed, values)
 
-    def h(t, x):
-        return out(t * sample, x, np.zeros(x.shape[1:]), p)
+        def h(t, x, values):
+            return out(t * sample, x, np.zeros(x.shape[1:]), fixed, values)
+    else:
+        def F(tau, x, u):
+            return upd(tau * scale, x, u, fixed, {})
+
+        def h(t, x):
+            return out(t * sample, x, np.zeros(x.shape[1:]), fixed, {})
     return F, h, n, sample, continuous
