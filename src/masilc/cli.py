@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file (or the name of a built-in one)")
     r.add_argument("--out", required=True, metavar="DIR", help="output folder")
     r.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
-    r.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    r.add_argument("--seed", type=int, metavar="S", help="seed of every random draw: noise and [faults] (overrides the file)")
     r.add_argument("--keep", default="all", metavar="POLICY",
                    help="full signals kept in history.npz: all (default), last, or an integer k "
                         "(every k-th iteration and the last); per-iteration summaries are always kept")
@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated law kinds, each optionally with :name=value, e.g. paper,p-type:gain=2,auto")
     cp.add_argument("--out", required=True, metavar="DIR")
     cp.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
-    cp.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    cp.add_argument("--seed", type=int, metavar="S", help="seed of every random draw: noise and [faults] (overrides the file)")
     cp.add_argument("--tolerance", type=float, metavar="TOL",
                     help="for 'total trials to tolerance' (default: the file's tolerance, else 1e-3)")
 
@@ -138,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="faults to sweep, optionally with levels: packet_loss=0:0.1:0.2,initial_shift "
                          "(default: both, with the levels above)")
     rb.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
-    rb.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    rb.add_argument("--seed", type=int, metavar="S", help="seed of every random draw: noise and [faults] (overrides the file)")
     rb.add_argument("--tolerance", type=float, metavar="TOL", help="default: the file's tolerance, else 1e-3")
 
     ag = sub.add_parser("agent", help="run one agent of a scenario as its own process, over Zenoh (masilc[deploy])",
@@ -163,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--timeout", type=float, default=600.0, metavar="SECONDS",
                     help="without --deadline, give up after waiting this long (default 600)")
     ag.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
-    ag.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    ag.add_argument("--seed", type=int, metavar="S", help="seed of every random draw: noise and [faults] (overrides the file)")
     ag.add_argument("--no-sync", action="store_true", help="do not force checkpoint files to the disk (a killed "
                     "agent still resumes; a power cut may lose them)")
     ag.add_argument("--leader-only", action="store_true", help="an agent that does not see the leader never "
@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     dp.add_argument("scenario", metavar="SCENARIO")
     dp.add_argument("--out", required=True, metavar="DIR")
     dp.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
-    dp.add_argument("--seed", type=int, metavar="S", help="noise seed (overrides the file)")
+    dp.add_argument("--seed", type=int, metavar="S", help="seed of every random draw: noise and [faults] (overrides the file)")
     dp.add_argument("--deadline", type=float, metavar="SECONDS",
                     help="each agent's wait for its neighbours per iteration (default: wait)")
     dp.add_argument("--timeout", type=float, default=600.0, metavar="SECONDS",
@@ -284,7 +284,6 @@ def _cmd_run(args) -> int:
         positive_int(args.seed, "--seed", minimum=0, maximum=2**63 - 1)
     scenario = load_scenario(_scenario_path(args.scenario), allow_large=args.allow_large)
     K = scenario.iterations if K is None else K
-    seed = scenario.seed if args.seed is None else args.seed
     keep = _keep_policy(args.keep)
     check(estimate_run(scenario.n_agents, scenario.horizon, scenario.repeats, K,
                        state=max(a.state_size for a in scenario.agents), keep=keep,
@@ -295,7 +294,7 @@ def _cmd_run(args) -> int:
     out = Path(args.out)
     rs = ResultSet(out, option="--out").claim()   # writable, and ours, before computing
     try:
-        exp = experiment(scenario, iterations=K, seed=seed)
+        exp = experiment(scenario, iterations=K, seed=args.seed)
         callback, close = _progress(K + 1, scenario.name, identification=exp.design.n_trials(scenario.horizon))
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConvergenceWarning)

@@ -231,7 +231,7 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
         The content of ``comparison.json``.
     """
     K = scenario.iterations if iterations is None else int(iterations)
-    seed = scenario.seed if seed is None else seed
+    given, seed = seed, scenario.seed if seed is None else seed   # a given seed also sets the faults' draws
     tol = tolerance if tolerance is not None else (scenario.tolerance if scenario.tolerance else 1e-3)
     out = Path(out_dir)
     rows = []
@@ -241,7 +241,7 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             try:
-                hist = _run_one(scenario, law, seed=seed, iterations=K,
+                hist = _run_one(scenario, law, seed=given, iterations=K,
                                 spec=(identification or {}).get(name),
                                 supervision=(supervision or {}).get(name))
             except MasilcError as exc:

@@ -169,7 +169,10 @@ def experiment(scenario, law=None, *, iterations: int | None = None, seed: int |
     iterations : int, optional
         K (default: the scenario's).
     seed : int, optional
-        Noise seed (default: the scenario's).
+        The seed of every random draw of the run: the measurement noise and
+        the ``[faults]`` (network and plant faults), as ``--seed`` on the
+        command line.  Default: each follows its table (the ``[noise]`` seed,
+        and the ``[faults]`` seed, which defaults to the noise seed).
     identification : IdentificationSpec, optional
         Instead of the scenario's ``[identification]`` table.
     supervision : Supervision, dict or bool, optional
@@ -193,6 +196,8 @@ def experiment(scenario, law=None, *, iterations: int | None = None, seed: int |
     from masilc.laws.adaptive import refined_law
 
     law = refined_law(law, spec)
+    if seed is not None and scenario.faults is not None:
+        scenario = dataclasses.replace(scenario, faults=dataclasses.replace(scenario.faults, seed=seed))
     seed = scenario.seed if seed is None else seed
     watch = getattr(scenario, "supervision", Supervision()) if supervision is None else as_supervision(supervision)
     return Experiment(scenario=scenario, law=law, design=design, iterations=K, seed=seed,

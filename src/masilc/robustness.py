@@ -135,7 +135,7 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
     sweeps = dict(SWEEPS) if sweeps is None else sweeps
     K = scenario.iterations if iterations is None else iterations
     tol, tol_reason = default_tolerance(scenario, tolerance)
-    seed = scenario.seed if seed is None else seed
+    given, seed = seed, scenario.seed if seed is None else seed   # a given seed also sets the faults' draws
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise MasilcError(f"--out: {out} exists and is not a directory")
@@ -150,7 +150,7 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
                 try:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore", ConvergenceWarning)
-                        hist = _run(sc, law, seed=seed, iterations=K)
+                        hist = _run(sc, law, seed=given, iterations=K)
                 except MasilcError as exc:  # e.g. identification the fault has made unusable: record, go on
                     rows.append({"fault": fault, "level": float(level), "law": label,
                                  "error_max_final_true": None, "error_floor_true": None,

@@ -86,7 +86,7 @@ FIELDS: dict[str, tuple] = {
     "noise.kind": ('"none" | "gaussian" | "uniform" | "truncated-gaussian"', '"none"', "Noise distribution."),
     "noise.std": ("number >= 0", "—", "Standard deviation (gaussian, truncated-gaussian)."),
     "noise.bound": ("number > 0", "—", "Bound of |noise| (uniform, truncated-gaussian; Assumption 4)."),
-    "noise.seed": ("integer >= 0", "none (fresh entropy)", "Seed of the noise generator; ``--seed`` overrides it."),
+    "noise.seed": ("integer >= 0", "none (fresh entropy)", "Seed of the noise generator; ``--seed`` overrides it (and the ``[faults]`` seed)."),
     # [identification]
     "identification.delta": ("number > 0 or list of N numbers > 0", "1.0",
                              "δ, the maximum allowable control deviation of the identification trials (eq. 4.4)."),
@@ -167,7 +167,7 @@ FIELDS: dict[str, tuple] = {
                      {"kind": "auto"}),
     # [faults]
     "faults": ("table", "no faults", "Communication and plant faults (see masilc.scenario_faults)."),
-    "faults.seed": ("integer >= 0", "the [noise] seed", "Seed of the random faults."),
+    "faults.seed": ("integer >= 0", "the [noise] seed", "Seed of the random faults; ``--seed`` overrides it."),
     "faults.packet_loss": ("probability, or M x M matrix of them (row j: receiver)", "0",
                            "Probability that the output sent over a link i -> j is lost, per iteration."),
     "faults.leader_loss": ("probability, or M of them", "packet_loss",
