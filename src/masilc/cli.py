@@ -383,9 +383,12 @@ def _cmd_check(args) -> int:
         raise AssumptionError("Assumption 1 violated: the leader cannot reach agent(s) "
                               + ", ".join(str(j + 1) for j in missing))
     if scenario.faults is not None:
-        from masilc.scenario_faults import check_report
+        from masilc.scenario_faults import check_report, identification_report
 
         for line in check_report(scenario):
+            print(line)
+        trials = 0 if design.method == "none" else design.n_trials(scenario.horizon)
+        for line in identification_report(scenario, trials):
             print(line)
     if args.predict:
         _print_prediction(scenario)

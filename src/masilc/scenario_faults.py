@@ -39,7 +39,7 @@ from masilc.system.topology import Topology
 if TYPE_CHECKING:   # the fault models are imported where a [faults] table is read or applied
     from masilc.system.network import FaultyNetwork, Switching
 
-__all__ = ["FaultSpec", "parse_faults", "check_report"]
+__all__ = ["FaultSpec", "parse_faults", "check_report", "identification_report"]
 
 _FAULTS = {"seed", "packet_loss", "leader_loss", "policy", "renormalise", "dropout", "delay", "switching",
            "initial_shift", "saturation", "disturbance"}
@@ -255,6 +255,47 @@ def _plant_faults(f, spec: dict, N: int) -> dict:
             raise f.error("faults.disturbance.where", f"expected 'output' or 'input', got {where!r}")
         out["disturbance"] = Disturbance(rep, std, where)
     return out
+
+
+def identification_report(scenario, trials: int) -> list[str]:
+    """Lines for ``masilc check``: the ``[faults]`` that act on the identification trials (none if
+    ``trials`` is 0).
+
+    The plant faults (:class:`~masilc.system.faults.FaultyPlant`) act on
+    every trial, identification included, so the identified ĝ carries them
+    (eq. 3.6 reads ĝ off the measured outputs): one warning line per fault
+    that does, naming it.  A saturation acts only if the identification
+    inputs ``u0 ± δ`` reach its limits (the run then refuses the trial, see
+    :class:`~masilc.running.campaign.Campaign`).  The network faults act on the
+    consensus error ξ of the learning trials only: identification reads
+    each agent's own outputs, so they leave ĝ as it is (one line says so).
+    """
+    spec = scenario.faults
+    if spec is None or trials <= 0:
+        return []
+    lines = []
+    plant = spec.plant
+    shift = plant.get("initial_shift")
+    if shift is not None:
+        kind = f"std {shift.std:g}" if shift.std is not None else f"bound {shift.bound:g}"
+        lines.append(f"warning: faults.initial_shift ({kind}) acts on the identification trials too: every "
+                     "trial starts from another state, so the identified IOCPs carry its free response")
+    sat = plant.get("saturation")
+    if sat is not None:
+        d = float(np.max(np.abs(scenario.delta)))
+        lo, hi = float(np.min(scenario.u0)) - d, float(np.max(scenario.u0)) + d
+        if lo < sat.lower or hi > sat.upper:
+            lines.append(f"warning: faults.saturation [{sat.lower:g}, {sat.upper:g}] clips the identification inputs "
+                         f"u0 ± delta (from {lo:g} to {hi:g}): the run stops at the first clipped trial, since IOCPs "
+                         "identified from inputs not applied as planned would be wrong; lower delta or u0")
+    dist = plant.get("disturbance")
+    if dist is not None:
+        lines.append(f"warning: faults.disturbance (on the {dist.where}) acts on the identification trials too: "
+                     "the identified IOCPs carry it")
+    if spec.has_network_faults:
+        lines.append("faults: the network faults act on the learning's consensus error only; identification reads "
+                     "each agent's own trials (the identified IOCPs are not affected)")
+    return lines
 
 
 def check_report(scenario) -> list[str]:
