@@ -358,6 +358,7 @@ def _cmd_check(args) -> int:
     if nonlinear:
         print(f"nonlinear agents: {nonlinear} of {scenario.n_agents}; no true model to check against: identification "
               "measures the linearisation of the trials around the base input")
+        print(_first_markov_line(scenario))
     print(f"noise: {_noise_text(scenario)}")
     from masilc.experiment import design_for
 
@@ -395,6 +396,35 @@ def _cmd_check(args) -> int:
         if scenario.identification.design.method == "auto":
             _print_auto_identification(scenario)
     return 0
+
+
+#: Most agent-steps M·N·(N+1) of the noise-free N-step identification ``masilc check`` runs on nonlinear agents.
+CHECK_MARKOV_MAX_WORK = 20_000_000
+
+
+def _first_markov_line(scenario) -> str:
+    """The first Markov parameters ∂y(t+1)/∂u(t) of the file's agents around u0, measured by the N-step
+    design (eq. 3.6) on the agents without noise or faults, in one line; an
+    :class:`~masilc.errors.IdentificationError` naming the agent and t when one is zero (a relative degree
+    of 2 or more: Assumption 2 fails, and the run would stop after its identification trials)."""
+    from masilc.errors import IdentificationError
+    from masilc.identification import identify          # not at import: check of a linear file does not need it
+    from masilc.system.simulator import MultiAgentSystem
+
+    M, N = scenario.n_agents, scenario.horizon
+    if M * N * (N + 1) > CHECK_MARKOV_MAX_WORK:
+        return (f"first Markov parameters: not measured here (M*N*(N+1) = {M * N * (N + 1):,} agent-steps, more than "
+                f"{CHECK_MARKOV_MAX_WORK:,}); the run's identification checks them")
+    plant = MultiAgentSystem(scenario.agents, N, backend="numpy")
+    try:
+        g = identify(plant, scenario.u0, scenario.delta).iocp
+    except IdentificationError as exc:
+        raise IdentificationError(f"{exc} (measured by check on the noise-free agents around u0: "
+                                  "dy(t+1)/du(t) = 0 means a relative degree of 2 or more, which the method cannot "
+                                  "learn; make the output depend on the state the input drives)") from None
+    j, t = divmod(int(abs(g).argmin()), N)
+    return (f"first Markov parameters dy(t+1)/du(t) around u0 (noise-free, {N + 1} simulated trials): "
+            f"min |g| = {abs(g[j, t]):.3g} (agent {j + 1}, t = {t}), max |g| = {abs(g).max():.3g}")
 
 
 def _noise_text(scenario) -> str:
