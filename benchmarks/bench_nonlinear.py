@@ -18,14 +18,22 @@ N = 200), timed as the median of ``--repeat`` calls after two warm-up calls:
 * Python functions: the same dynamics as a :class:`masilc.NonlinearAgent`
   with numpy functions ``f`` and ``h`` (one call per time step for all agents);
 * continuous: the robot arm of ``robot_arms`` (n = 2, RK4 with 4 substeps)
-  as formulas on the numba kernel.
+  as formulas on the numba kernel, and the same arm as one python-control
+  ``nlsys`` (extra ``masilc[control]``) with the payload mass per agent
+  (``NonlinearAgent.from_nlsys``: one numpy call of its ``updfcn`` per
+  Runge-Kutta stage for all agents).
+
+Every case runs on the same threads (``--threads``), sizes and input; the
+compiled kernels' first call (compilation, or loading numba's on-disk cache;
+``--fresh-cache`` compiles in an empty cache folder) is timed apart and not
+in the medians.
 
 The target of issue 15 is a nonlinear trial within 10x the LTV kernel's
 time at the same sizes.  The machine is shared: the load average is
 printed at the start and the end.
 
 Run:  .venv/bin/python benchmarks/bench_nonlinear.py [--agents 1000] [--horizon 200] [--trials 1] [--repeat 7]
-      [--threads 1]
+      [--threads 1] [--fresh-cache]
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
 
 import numpy as np
@@ -42,7 +51,9 @@ from masilc.system import _kernel
 from masilc.system.nonlinear_formula import FormulaDynamics
 
 
-def timed(fn, repeat: int) -> float:
+def timed(fn, repeat: int) -> tuple[float, float]:
+    """(median, minimum) of ``repeat`` calls after two warm-up calls; on a shared machine the
+    minimum is the steadier figure (other processes only ever add time)."""
     for _ in range(2):
         fn()
     out = []
@@ -50,7 +61,7 @@ def timed(fn, repeat: int) -> float:
         t0 = time.perf_counter()
         fn()
         out.append(time.perf_counter() - t0)
-    return statistics.median(out)
+    return statistics.median(out), min(out)
 
 
 def main() -> int:
@@ -61,7 +72,11 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=7)
     ap.add_argument("--threads", type=int, default=None,
                     help="threads of the compiled kernels (default: numba's; 1 is steadier on a busy machine)")
+    ap.add_argument("--fresh-cache", action="store_true",
+                    help="compile the formula kernels in an empty cache folder (times a real compilation)")
     args = ap.parse_args()
+    if args.fresh_cache:
+        os.environ["MASILC_CACHE_DIR"] = tempfile.mkdtemp(prefix="masilc-bench-")
     if args.threads is not None:
         _kernel.set_threads(args.threads)
     M, N, B = args.agents, args.horizon, args.trials
@@ -118,8 +133,25 @@ def main() -> int:
     rows.append(("Python functions (saturating), numpy", timed(lambda: plant.run_trials(u), args.repeat)))
     if _kernel.available():
         plant = MultiAgentSystem(arms, N, backend="numba")
+        t0 = time.perf_counter()
         plant.run_trials(u)
+        print(f"robot arm kernel: first call {time.perf_counter() - t0:.2f} s")
         rows.append(("robot arm (n = 2, RK4 x 4), numba", timed(lambda: plant.run_trials(u), args.repeat)))
+    try:
+        import control
+    except ImportError:
+        control = None
+    if control is not None:
+        def arm_rhs(t, x, u, p):
+            J = p["m"] * p["l"] ** 2 + p["Jm"]
+            return np.array([x[1], (u[0] - p["b"] * x[1] - p["fc"] * np.tanh(x[1] / 0.01)
+                                    - p["m"] * 9.81 * p["l"] * np.sin(x[0])) / J])
+        arm_sys = control.nlsys(arm_rhs, lambda t, x, u, p: x[0], inputs=1, outputs=1, states=2, dt=0,
+                                params={"m": 1.0, "l": 0.3, "Jm": 0.01, "b": 0.05, "fc": 0.1})
+        nl = [NonlinearAgent.from_nlsys(arm_sys, 0.01, x0=[0, 0], substeps=4, params={"m": a.params["m"]})
+              for a in arms]
+        plant = MultiAgentSystem(nl, N)
+        rows.append(("robot arm as one nlsys (RK4 x 4), numpy", timed(lambda: plant.run_trials(u), args.repeat)))
     if _kernel.available():
         import numba
 
@@ -131,9 +163,10 @@ def main() -> int:
             return acc
         z = rng.normal(size=B * M * N)
         rows.append(("(one scalar tanh per agent-step alone)", timed(lambda: tanh_sum(z), args.repeat)))
-    print(f"{'case':<40}{'ms per call':>12}{'x LTV ' + rows[0][0].split(', ')[1]:>16}")
-    for name, sec in rows:
-        print(f"{name:<40}{sec * 1e3:>12.2f}{sec / ref:>16.2f}")
+    print(f"{'case':<42}{'median ms':>11}{'min ms':>9}{'x LTV ' + rows[0][0].split(', ')[1]:>15}")
+    for name, (med, best) in rows:
+        print(f"{name:<42}{med * 1e3:>11.2f}{best * 1e3:>9.2f}{best / ref[1]:>15.2f}")
+    print("(the ratio is of the minima)")
     print(f"load average at end: {os.getloadavg()}")
     return 0
 
