@@ -166,8 +166,6 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--seed", type=int, metavar="S", help="seed of every random draw: noise and [faults] (overrides the file)")
     ag.add_argument("--no-sync", action="store_true", help="do not force checkpoint files to the disk (a killed "
                     "agent still resumes; a power cut may lose them)")
-    ag.add_argument("--leader-only", action="store_true", help="an agent that does not see the leader never "
-                    "reads y_d: xi from outputs alone (eq. 3.12; equal to masilc run to rounding, not bit for bit)")
     dp = sub.add_parser("deploy", help="run every agent as its own process on this machine, over Zenoh, "
                         "and merge their results", description="Launch the M agents of a scenario as "
                         "processes (Zenoh peers on loopback) and write the usual result set.")
@@ -182,8 +180,6 @@ def build_parser() -> argparse.ArgumentParser:
     dp.add_argument("--restarts", type=int, default=3, metavar="R",
                     help="agents killed by a signal are restarted from their checkpoint, R times in all")
     dp.add_argument("--no-sync", action="store_true", help="the agents do not force checkpoint files to the disk")
-    dp.add_argument("--leader-only", action="store_true", help="agents that do not see the leader never read y_d "
-                    "(equal to masilc run to rounding, not bit for bit)")
     dp.add_argument("--gather", nargs="+", metavar="AGENT_DIR",
                     help="start nothing: merge the folders of agents that ran elsewhere (masilc agent --out)")
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
@@ -603,7 +599,7 @@ def _cmd_agent(args) -> int:
     facts = run_agent(_scenario_path(args.scenario), args.agent, args.out, listen=args.listen,
                       connect=args.connect, plant=args.plant, run_id=args.run_id, config=args.config,
                       deadline=args.deadline, timeout=args.timeout, iterations=args.iterations, seed=args.seed,
-                      sync=not args.no_sync, leader_only=args.leader_only)
+                      sync=not args.no_sync)
     m = facts["messages"]
     print(f"agent {args.agent}: {facts['iterations']} iterations ({facts['stop_reason']}), "
           f"{facts['plant_trials']} plant trials; messages sent {m['sent']}, received {m['received']}, "
@@ -630,7 +626,7 @@ def _cmd_deploy(args) -> int:
         else:
             exp, folders, restarts = deploy(path, rs.path("agents"), iterations=args.iterations, seed=args.seed,
                                             deadline=args.deadline, timeout=args.timeout, restarts=args.restarts,
-                                            sync=not args.no_sync, leader_only=args.leader_only)
+                                            sync=not args.no_sync)
         scenario = exp.scenario
         agents = [read_agent(f) for f in folders]
         with warnings.catch_warnings(record=True) as caught:

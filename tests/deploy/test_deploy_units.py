@@ -110,17 +110,19 @@ def test_one_agent_law_equals_the_vectorised_law_bit_for_bit(kind, params):
 
 
 def test_row_of_the_network_model_is_the_centralised_consensus_bit_for_bit():
-    """ξ_j from agent j's own output and its in-neighbours' only (the other rows zero) equals row j of P e."""
+    """ξ_j from agent j's own output and its in-neighbours' only (the other rows NaN, y_d only if
+    pinned) equals row j of the centralised consensus error, bit for bit."""
     s = load_scenario(builtin_scenario_path("example1"))
     rng = np.random.default_rng(4)
     y = rng.normal(size=(4, 80))
     xi = consensus_error(y, s.reference, s.topology)
     for j in range(4):
         view = agent_view(experiment(s), j)
-        Y = np.zeros_like(y)
+        assert (view.reference is None) == (s.topology.pinning[j] == 0)
+        Y = np.full_like(y, np.nan)
         Y[[j, *view.senders]] = y[[j, *view.senders]]
         net = FaultyNetwork(s.topology, packet_loss=0.0, seed=0)
-        mine, record = net.consensus(0, Y, s.reference)
+        mine, record = net.consensus(0, Y, view.reference, rows=[j])
         assert np.array_equal(mine[j], xi[j]) and record["lost"] == []
 
 
@@ -257,22 +259,3 @@ def test_an_endpoint_already_in_use_is_one_line_before_any_trial(tmp_path, capsy
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "agent 1: cannot open the Zenoh session" in err, err
     assert not list((tmp_path / "a" / "checkpoint").glob("trial_*"))     # no trial was run
-
-
-def test_leader_only_agents_compute_eq_3_12_from_outputs_alone():
-    """With --leader-only an agent with s_j = 0 hands the network model 0 for y_d: its ξ_j is
-    Σ_i a_{j,i} (y_i − y_j) (eq. 3.12, no y_d), the centralised P e to rounding."""
-    from masilc.laws.reciprocal import agent_consensus_error
-
-    s = load_scenario(builtin_scenario_path("example1"))
-    y = np.random.default_rng(5).normal(size=(4, 80))
-    central = consensus_error(y, s.reference, s.topology)
-    for j in (1, 2):                       # the agents that do not see the leader
-        view = agent_view(experiment(s), j)
-        assert view.pinning == 0
-        net = FaultyNetwork(s.topology, packet_loss=0.0, seed=0)
-        xi = net.consensus(0, y, np.zeros(80))[0][j]
-        idx, w = s.topology.neighbours(j)
-        by_outputs = agent_consensus_error(y[j], y[idx], w, 0.0, None)
-        np.testing.assert_allclose(xi, by_outputs, rtol=0, atol=1e-14)
-        np.testing.assert_allclose(xi, central[j], rtol=0, atol=1e-14)

@@ -198,14 +198,15 @@ def test_switching_rules():
     rnd = FaultyNetwork(Switching(g, "random", probabilities=[0.25, 0.75]), seed=0)
     picks = np.array([rnd.draw(k)["graph"] for k in range(4000)])
     assert abs(picks.mean() - 0.75) < 0.03
-    # the switching graph is used: with no loss, ξ_k = P_σ(k) e_k exactly
+    # the switching graph is used: with no loss, ξ_k is graph σ(k)'s fault-free eq. 3.12 exactly (= P_σ(k) e_k)
     rng = np.random.default_rng(2)
     ref = rng.normal(size=4)
     for k in range(4):
         y = rng.normal(size=(4, 4))
         xi, rec = cyc.consensus(k, y, ref)
         assert rec["graph"] == k % 2
-        assert np.array_equal(xi, g[k % 2].P_sparse @ (ref - y))
+        assert np.array_equal(xi, consensus_error(y, ref, g[k % 2]))
+        np.testing.assert_allclose(xi, g[k % 2].P @ (ref - y), rtol=1e-13, atol=1e-14)
 
 
 def test_joint_assumption_1():

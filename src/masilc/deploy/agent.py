@@ -14,8 +14,10 @@ experiment's base trial, as in :class:`~masilc.running.campaign.Campaign`):
    ``[faults]`` policy (hold the last value received on that link, or
    drop the link for this iteration), exactly as a drawn loss;
 4. ξ_{j,k}: row j of the scenario's network model
-   (:meth:`~masilc.system.network.FaultyNetwork.consensus`) from what
-   arrived: without a loss that is (P e_k)_j of eq. 3.18, bit for bit;
+   (:meth:`~masilc.system.network.FaultyNetwork.consensus` with ``rows=[j]``)
+   from what arrived: eq. 3.12, Σ_i a_{j,i} (y_i − y_j) + s_j (y_d − y_j),
+   summed as the centralised run sums row j (bit for bit without a loss);
+   an agent with s_j = 0 holds no y_d and never reads one;
 5. u_{j,k+1} = the law's per-agent update (``agent_step``, eq. 3.14 for
    the paper's law) unless k = K or a safeguard stops it.
 
@@ -86,15 +88,11 @@ class DeployedAgent:
         As the centralised identification decides it for M agents (by default).
     sync : bool
         Force every checkpoint file to the disk before going on.
-    leader_only : bool
-        An agent with s_j = 0 computes ξ_j from outputs alone, eq. 3.12 as
-        printed, Σ_i a_{j,i} (y_i − y_j), never reading y_d (the same numbers
-        as the centralised P e to rounding, not bit for bit).
     """
 
     def __init__(self, view, plant, *, iterations: int, run_id: str, fingerprint: str, out, link_config,
                  deadline: float | None = None, timeout: float = 600.0, keep_experiments: bool | None = None,
-                 sync: bool = True, leader_only: bool = False):
+                 sync: bool = True):
         self.view = view
         self.plant = plant
         self.K = int(iterations)
@@ -106,7 +104,6 @@ class DeployedAgent:
         self.timeout = float(timeout)
         self.keep_experiments = keep_experiments
         self.sync = bool(sync)
-        self.leader_only = bool(leader_only)
         N = view.horizon
         q = len(view.senders)
         self._width = max(N, q + 2)
@@ -125,8 +122,7 @@ class DeployedAgent:
     def _open_checkpoint(self) -> CheckpointFolder:
         folder = self.out / CHECKPOINT
         meta = {"kind": KIND, "deploy_run": self.run_id, "agent": self.view.index, "fingerprint": self.fingerprint,
-                "iterations": self.K, "senders": list(self.view.senders), "simulated": bool(self.plant.simulated),
-                "leader_only": self.leader_only}
+                "iterations": self.K, "senders": list(self.view.senders), "simulated": bool(self.plant.simulated)}
         if (folder / "setup.masilc").exists():
             ckpt = CheckpointFolder.open(folder)
             got = ckpt.meta
@@ -137,13 +133,15 @@ class DeployedAgent:
                 ckpt.close()
                 raise CheckpointError(f"{folder}: holds run {got.get('deploy_run')!r}, not run {self.run_id!r} "
                                       "(give its --run-id, or a new --out)")
-            for key in ("agent", "fingerprint", "iterations", "senders", "simulated", "leader_only"):
+            for key in ("agent", "fingerprint", "iterations", "senders", "simulated"):
                 if got.get(key) != meta[key]:
                     ckpt.close()
                     raise CheckpointError(f"{folder}: was written for another {key} "
                                           f"({got.get(key)!r}, now {meta[key]!r}); use a new --out")
             return ckpt
-        return CheckpointFolder.create(folder, meta, {"reference": self.view.reference, "u0": self.view.u0})
+        arrays = {"u0": self.view.u0} if self.view.reference is None else {"reference": self.view.reference,
+                                                                             "u0": self.view.u0}
+        return CheckpointFolder.create(folder, meta, arrays)
 
     # -- the run -------------------------------------------------------------
     def run(self) -> dict:
@@ -190,10 +188,6 @@ class DeployedAgent:
             u = view.u0.copy()
             inputs, outputs, true, xis = [], [], [], []
             base_from_ident = isinstance(design, NStepDesign)
-            # y_d enters ξ_j: always through the leader term s_j (y_d − y_j); for the neighbours' errors
-            # e_i = y_d − y_i of P e (bit for bit as the centralised run) unless leader_only, where an
-            # agent with s_j = 0 uses 0 for it (P's row j sums to 0: ξ_j = Σ_i a_{j,i} (y_i − y_j))
-            reference = view.reference if not (self.leader_only and view.pinning == 0) else np.zeros(N)
             for k in range(self.K + 1):
                 began = time.perf_counter()
                 trial_s = save_s = 0.0
@@ -259,7 +253,7 @@ class DeployedAgent:
                 for l in mine:
                     if active[l] and not pattern_lost[l] and int(cols[l]) not in got:
                         missed[l] = True
-                xi_all, record = net.consensus(k, Y, reference, missed=missed)
+                xi_all, record = net.consensus(k, Y, view.reference, missed=missed, rows=[j])
                 xi = xi_all[j].copy()
                 self.records.append(_own_record(record, j, k, missed, rows, cols))
                 inputs.append(u.copy())
@@ -318,8 +312,7 @@ class DeployedAgent:
                 "messages": link.counts(), "wait_seconds": self.waits, "compute_seconds": self.compute,
                 "trial_seconds": self.trial_time, "checkpoint_seconds": self.saving,
                 "iteration_seconds": self.iteration_time,
-                "network_records": self.records, "simulated": bool(self.plant.simulated),
-                "leader_only": self.leader_only}
+                "network_records": self.records, "simulated": bool(self.plant.simulated)}
 
     def _write_results(self, facts, ident_outputs, inputs, outputs, true, xis) -> None:
         arrays = {"identification_outputs": ident_outputs, "inputs": np.array(inputs), "outputs": np.array(outputs),

@@ -62,7 +62,7 @@ def _settings(scenario_path, *, iterations, seed):
 
 def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plant=None, run_id=None,
               config=None, deadline=None, timeout: float = 600.0, iterations=None, seed=None,
-              sync: bool = True, leader_only: bool = False) -> dict:
+              sync: bool = True) -> dict:
     """Run agent ``agent`` (1-based) of the scenario; the facts it wrote to ``out/agent.json``."""
     exp = _settings(scenario_path, iterations=iterations, seed=seed)
     scenario, K, seed = exp.scenario, exp.iterations, exp.seed
@@ -89,7 +89,7 @@ def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plan
     out = Path(out)
     _check_out(out)
     runner = DeployedAgent(view, the_plant, iterations=K, run_id=run_id, fingerprint=fp, out=out,
-                           link_config=cfg, deadline=deadline, timeout=timeout, sync=sync, leader_only=leader_only)
+                           link_config=cfg, deadline=deadline, timeout=timeout, sync=sync)
     return runner.run()
 
 
@@ -117,7 +117,7 @@ def free_ports(count: int) -> list[int]:
 
 
 def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=None, timeout: float = 600.0,
-           restarts: int = 3, run_id=None, sync: bool = True, leader_only: bool = False):
+           restarts: int = 3, run_id=None, sync: bool = True):
     """Run every agent of the scenario as its own process on this machine; return
     ``(experiment, agent folders, restarts made)`` once all have finished.
 
@@ -150,8 +150,6 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
             cmd += ["--deadline", repr(float(deadline))]
         if not sync:
             cmd += ["--no-sync"]
-        if leader_only:
-            cmd += ["--leader-only"]
         commands.append(cmd)
     procs: list[subprocess.Popen | None] = [None] * M
     logs = []

@@ -11,12 +11,12 @@
 * the graph, to know its in-neighbours and their weights a_{j,i}, and its
   pinning s_j; the faults' network model (its loss pattern) if any.
 
-y_d is in the scenario file every agent reads.  A pinned agent uses it in
-its leader term s_j (y_d − y_j).  To compute exactly the consensus error of
-the centralised run, ξ_j = Σ_i P_{j,i} e_i with e_i = y_d − y_i (eq. 3.18,
-row j), every agent forms its neighbours' errors from their outputs and
-y_d; for an agent with s_j = 0 the row sums of P vanish, so y_d cancels
-and only enters through rounding (see ``docs/deploy.rst``).
+Only a pinned agent (s_j > 0) holds y_d: it enters its consensus error
+through the leader term s_j (y_d − y_j) of eq. 3.12 alone.  The view of an
+agent with s_j = 0 has no reference (``reference`` is None) and its
+one-agent problem a zero placeholder that no law reads; its ξ_j =
+Σ_i a_{j,i} (y_i − y_j) is summed as the centralised run sums row j
+(:mod:`masilc.system.consensus`), so it equals ``masilc run`` bit for bit.
 
 A law runs distributed when its initialisation for agent j needs nothing
 but agent j's own identified data (:data:`DISTRIBUTED`); the others are
@@ -200,7 +200,8 @@ class AgentView:
     index : int
         j, 0-based.
     n_agents, horizon : int
-    reference : ndarray, shape (N,)
+    reference : ndarray, shape (N,), or None
+        y_d for a pinned agent; None for an agent that does not see the leader.
     u0 : ndarray, shape (N,)
     pinning : float
         s_j.
@@ -223,7 +224,7 @@ class AgentView:
     index: int
     n_agents: int
     horizon: int
-    reference: np.ndarray
+    reference: np.ndarray | None
     u0: np.ndarray
     pinning: float
     senders: tuple
@@ -273,7 +274,9 @@ def agent_view(exp, index) -> AgentView:
     receivers = tuple(sorted(set(int(r) for r in rows[cols == j])))
     u0 = np.asarray(exp.problem.u0[j], dtype=float)
     s = float(scenario.topology.pinning[j])
-    local = ILCProblem(scenario.reference, Topology([[0.0]], [1.0]), u0[None, :])
-    return AgentView(index=j, n_agents=M, horizon=N, reference=np.asarray(scenario.reference, dtype=float),
+    reference = np.asarray(scenario.reference, dtype=float).copy() if s > 0 else None
+    # a law's init reads the horizon, not y_d: an agent without the leader gets a zero placeholder
+    local = ILCProblem(reference if reference is not None else np.zeros(N), Topology([[0.0]], [1.0]), u0[None, :])
+    return AgentView(index=j, n_agents=M, horizon=N, reference=reference,
                      u0=u0, pinning=s, senders=senders, receivers=receivers, problem=local, whole=exp.problem, law=law, design=design,
                      safeguards=exp.safeguards, network=net)

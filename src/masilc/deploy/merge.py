@@ -58,8 +58,6 @@ class _Replay:
         return self.xi[k], self.records[k]
 
     def to_dict(self):
-        if self.net is None:
-            return {"kind": "deployed", "consensus": "from outputs alone where s_j = 0 (--leader-only)"}
         return self.net.to_dict()
 
 
@@ -85,8 +83,7 @@ def merge_history(exp, agents: list[tuple[dict, dict]]):
     if all("true_outputs" in a for _, a in agents):
         true = np.stack([a["true_outputs"][:count] for _, a in agents], axis=1)
     replay = network = exp.network()
-    leader_only = any(f.get("leader_only") for f, _ in agents)
-    if network is not None or leader_only:   # the ξ as the agents computed them (losses, missed deadlines)
+    if network is not None:   # the ξ as the agents computed them (losses, missed deadlines)
         records = [_merge_records([f["network_records"][k] for f, _ in agents]) for k in range(count)]
         replay = _Replay(XI, records, network)
     history, check = _replay(exp, replay, ident, U, Y, XI, true, count)

@@ -13,10 +13,12 @@ Signals use masilc's convention: ``u[j, t]`` at t = 0..N-1 and
 ``y[j, i] = y_j(i+1)``, so ξ[j, t] (= ξ_j(t+1)) and ĝ[j, t] line up
 index by index.
 
-Two paths give the same numbers: :func:`agent_consensus_error` and
-:func:`agent_update` need only one agent's own data and its neighbours'
-outputs (what a hardware loop on one agent has); :func:`consensus_error`
-and :meth:`ReciprocalIOCPLaw.step` do all agents at once, ξ = P e (eq. 3.18);
+Two paths give the same numbers, bit for bit: :func:`agent_consensus_error`
+and :func:`agent_update` need only one agent's own data and its
+neighbours' outputs (what a hardware loop on one agent has);
+:func:`consensus_error` and :meth:`ReciprocalIOCPLaw.step` do all agents at
+once (eq. 3.12 row by row, summed as one agent sums it:
+:mod:`masilc.system.consensus`; algebraically ξ = P e, eq. 3.18);
 :meth:`ReciprocalIOCPLaw.agent_step` is the law's own per-agent path.
 """
 
@@ -29,18 +31,21 @@ import numpy as np
 from masilc.errors import MasilcError
 from masilc.laws.base import register_law
 from masilc.laws.linear import LinearLaw
+from masilc.system.consensus import consensus_sum, topology_consensus
 from masilc.system.topology import Topology
 
 __all__ = ["consensus_error", "agent_consensus_error", "agent_update", "ReciprocalIOCPLaw"]
 
 
 def consensus_error(outputs: np.ndarray, reference: np.ndarray, topology: Topology) -> np.ndarray:
-    """ξ for all agents, eq. 3.12 evaluated as ξ = P e with e = y_d − y (eqs. 3.13, 3.18).
+    """ξ for all agents, eq. 3.12 term by term (algebraically ξ = P e with e = y_d − y, eq. 3.18).
 
-    The error form is the numerically sound one: a Laplacian typed in
-    decimals (0.7 = 0.2 + 0.5) has row sums of about 1e-17 rather than 0 in
-    floating point, and −L y + S(y_d − y) then carries that residue times
-    |y| into every update; P e vanishes exactly as e does.
+    Evaluated by :func:`masilc.system.consensus.topology_consensus`: each
+    row in the order an agent sums its own (its neighbours' terms
+    a_{j,i} (y_i − y_j) by sender, then s_j (y_d − y_j)), so a deployed
+    agent's ξ_j is this row bit for bit, and y_d is read for the pinned
+    agents only.  It vanishes exactly when every y_j equals y_d, whatever
+    the rounding of a Laplacian typed in decimals (0.7 = 0.2 + 0.5).
 
     Parameters
     ----------
@@ -53,12 +58,15 @@ def consensus_error(outputs: np.ndarray, reference: np.ndarray, topology: Topolo
     -------
     ndarray, shape (M, N)
     """
-    e = np.asarray(reference, dtype=float)[None, :] - np.asarray(outputs, dtype=float)
-    return topology.P_sparse @ e
+    return topology_consensus(outputs, reference, topology)
 
 
 def agent_consensus_error(own_output, neighbour_outputs, neighbour_weights, pinning: float, reference) -> np.ndarray:
     """ξ_j for one agent, eq. 3.12, from its own and its neighbours' outputs.
+
+    The same sums, in the same order, as row j of :func:`consensus_error`
+    when the neighbours come in ascending order (as
+    :meth:`~masilc.system.topology.Topology.neighbours` gives them): bit for bit.
 
     Parameters
     ----------
@@ -70,8 +78,8 @@ def agent_consensus_error(own_output, neighbour_outputs, neighbour_weights, pinn
         a_{j,i} >= 0.
     pinning : float
         s_j (0 if agent j does not see the leader).
-    reference : array_like, shape (N,)
-        y_d; only used when ``pinning`` > 0.
+    reference : array_like, shape (N,), or None
+        y_d; only read when ``pinning`` > 0.
 
     Returns
     -------
@@ -82,10 +90,9 @@ def agent_consensus_error(own_output, neighbour_outputs, neighbour_weights, pinn
     w = np.asarray(neighbour_weights, dtype=float).reshape(-1)
     if w.shape[0] != Yn.shape[0]:
         raise MasilcError(f"neighbour_weights: expected {Yn.shape[0]} weights, got {w.shape[0]}")
-    xi = w @ (Yn - y[None, :])
-    if pinning:
-        xi = xi + pinning * (np.asarray(reference, dtype=float) - y)
-    return xi
+    q = Yn.shape[0]
+    return consensus_sum(y[None, :], np.zeros(q, dtype=np.intp), np.arange(q), w, Yn, np.array([float(pinning)]),
+                         reference if pinning else None)[0]
 
 
 def agent_update(u, xi, iocp) -> np.ndarray:

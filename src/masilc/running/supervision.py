@@ -130,6 +130,7 @@ from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.laws.base import make_law
 from masilc.problem import ILCProblem
+from masilc.system.consensus import apply_P, topology_consensus
 
 __all__ = ["Supervision", "Supervisor", "Decision", "TrialPoint", "ACTIONS", "agent_error", "agent_miss", "error_band",
            "prediction_band", "noise_std_of", "summary_text", "decision_lines"]
@@ -484,7 +485,7 @@ class Supervisor:
         dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
         dy = point.y - a.y
         misses = [agent_miss(dy_hat[j], dy[j], self.prediction_bands[j]) for j in range(dy.shape[0])]
-        xi_hat = a.nominal - self._P @ dy_hat   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
+        xi_hat = a.nominal - apply_P(dy_hat, self.problem.topology)   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
         return float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))
 
     # -- after each trial --------------------------------------------------
@@ -495,7 +496,7 @@ class Supervisor:
         ``stop = (reason, detail)``.
         """
         y = np.array(y, dtype=float)
-        nominal = self._P @ (self.problem.reference[None, :] - y)   # ξ = P e of the whole trial (eq. 3.12)
+        nominal = topology_consensus(y, self.problem.reference, self.problem.topology)   # ξ of the whole trial (eq. 3.12)
         point = TrialPoint(k, np.array(u, dtype=float), y, np.array(xi, dtype=float),
                        max(agent_error(row) for row in nominal), nominal)   # the max-consensus of the agents' measures
         if self.best is None:    # the first learning trial (u0)
@@ -745,7 +746,7 @@ class Supervisor:
         def predicted(u):
             du = u - point.u
             dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
-            return float(np.max(np.abs(point.nominal - self._P @ dy_hat), initial=0.0))
+            return float(np.max(np.abs(point.nominal - apply_P(dy_hat, self.problem.topology)), initial=0.0))
 
         first = m_hat = predicted(candidate)
         halved = 0

@@ -32,6 +32,9 @@ at iteration k, ``held`` those of them for which j used an older trajectory,
 ``leader_lost`` the pinned agents that missed y_d, ``dropped`` the agents
 that missed the trial, and ``graph`` the index of the active graph.
 
+Every ξ is summed by :func:`~masilc.system.consensus.consensus_sum` (eq.
+3.12 term by term), so a row computed alone (``rows=[j]``, what a deployed
+agent computes) is the row of the all-agents call bit for bit.
 :meth:`FaultyNetwork.inbox` gives, for one agent, exactly the data the
 vectorised ξ was computed from, so the per-agent path
 (:func:`~masilc.laws.reciprocal.agent_consensus_error`) gives the same ξ_j.
@@ -46,6 +49,7 @@ import numpy as np
 
 from masilc._validation import as_float_array, check_shape
 from masilc.errors import AssumptionError, MasilcError
+from masilc.system.consensus import consensus_sum, topology_consensus
 from masilc.system.topology import Topology, distinct_values, unreachable_agents
 
 __all__ = ["Network", "PerfectNetwork", "FaultyNetwork", "Switching", "Inbox", "POLICIES", "SWITCHING_RULES",
@@ -119,11 +123,11 @@ class PerfectNetwork:
         return self.topology.n_agents
 
     def consensus(self, k, outputs, reference):
-        """ξ_k = P (y_d − y_k), ``(M, N)``; the record is None (nothing fails)."""
+        """ξ_k of eq. 3.12 (= P (y_d − y_k)), ``(M, N)``; the record is None (nothing fails)."""
         y = np.asarray(outputs, dtype=float)
         ref = np.asarray(reference, dtype=float)
         self._last = (y, ref)
-        return self.topology.P_sparse @ (ref[None, :] - y), None
+        return topology_consensus(y, ref, self.topology), None
 
     def inbox(self, j: int) -> Inbox:
         """Agent j's data at the last :meth:`consensus` call."""
@@ -414,13 +418,26 @@ class FaultyNetwork:
         return {"link_fail": link_fail, "leader_fail": leader_fail, "dropped": dropped, "graph": graph}
 
     # -- consensus ---------------------------------------------------------
-    def consensus(self, k, outputs, reference, *, missed=None):
+    def consensus(self, k, outputs, reference, *, missed=None, rows=None):
         """ξ_k ``(M, N)`` from what each agent received at iteration k, and the record.
 
         Must be called for k = 0, 1, 2, ... in order (k = 0 starts afresh).
         ``missed`` (bool, one entry per link of :attr:`links`) marks transmissions
         that really failed (a deployed agent's message that missed its deadline):
         they are handled by the policy exactly as the drawn losses are.
+        ``rows`` (agent indices), if given, limits ξ to those agents (the other
+        rows are 0; a deployed agent computes its own row): only these
+        agents' hold memory is kept, and ``reference`` may be None when none
+        of them is pinned (y_d is read only by the pinned agents).
+
+        Each row is eq. 3.12 over what agent j used, summed as
+        :func:`~masilc.system.consensus.consensus_sum` sums it::
+
+            ξ_j = c_j [ Σ_{i used} a_{j,i} (ỹ_{j,i} − y_j) + s_j^used (ỹ_{d,j} − y_j) ]
+
+        with ỹ the trajectory used on each link (this iteration's, a delayed or
+        a held one), ỹ_{d,j} the y_d agent j holds, and c_j the renormalisation
+        (1 without it).  With everything on time this is the fault-free ξ, bit for bit.
         """
         k = int(k)
         if k == 0:
@@ -428,28 +445,38 @@ class FaultyNetwork:
         if k != self._next_k:
             raise MasilcError(f"network: expected iteration {self._next_k}, got {k} (iterations must come in order)")
         y = np.asarray(outputs, dtype=float)
-        ref = np.asarray(reference, dtype=float)
         M = self.n_agents
         if y.ndim != 2 or y.shape[0] != M:
             raise MasilcError(f"outputs: expected shape ({M}, N), got {y.shape}")
         N = y.shape[1]
-        check_shape(ref, (N,), "reference")
-        if self._held is None:
-            self._held = np.zeros((self._rows.size, N))
-            self._has = np.zeros(self._rows.size, bool)
-            self._held_ref = np.zeros((M, N))
-            self._has_ref = np.zeros(M, bool)
+        mine = np.ones(M, bool)
+        if rows is not None:
+            mine = np.zeros(M, bool)
+            mine[np.asarray(rows, dtype=np.intp)] = True
         ev = self.draw(k)
         g = ev["graph"]
         w, diag0 = self._w[g], self._diag[g]
         topo = self.switching.graphs[g]
         s = topo.pinning
+        pinned = (s > 0) & mine
+        if reference is None:
+            if pinned.any():
+                raise MasilcError("network: a pinned agent's consensus error needs the reference y_d")
+            ref = None
+        else:
+            ref = np.asarray(reference, dtype=float)
+            check_shape(ref, (N,), "reference")
+        if self._held is None:
+            self._held = np.zeros((self._rows.size, N))
+            self._has = np.zeros(self._rows.size, bool)
+            self._held_ref = np.zeros((M, N))
+            self._has_ref = np.zeros(M, bool)
         dropped = ev["dropped"]
         self._past.append((y, dropped))
         del self._past[:-(self.max_delay + 1)]
 
-        active = w > 0                                   # links of the active graph
         rows, cols = self._rows, self._cols
+        active = (w > 0) & mine[rows]                    # links of the active graph (into the agents computed)
         # what arrives on each union link now: the output of iteration k - d from an online sender
         lag = self._link_d
         avail = lag <= len(self._past) - 1
@@ -463,7 +490,6 @@ class FaultyNetwork:
             missed = np.asarray(missed, dtype=bool)
             check_shape(missed, (rows.size,), "missed")
             arrives &= ~missed
-        pinned = s > 0
         ref_arrives = pinned & ~ev["leader_fail"] & ~dropped
 
         # update the hold memory with what arrived
@@ -471,7 +497,8 @@ class FaultyNetwork:
             sel = arrives & (lag == lag_value)
             self._held[sel] = self._past[-1 - lag_value][0][cols[sel]]
         self._has |= arrives
-        self._held_ref[ref_arrives] = ref
+        if ref_arrives.any():
+            self._held_ref[ref_arrives] = ref
         self._has_ref |= ref_arrives
 
         failed = active & receiver_on & ~arrives          # links whose transmission of iteration k failed
@@ -485,39 +512,31 @@ class FaultyNetwork:
         held = used & ~arrives
         fresh = arrives & (lag == 0)
 
-        e = ref[None, :] - y
         record = {"k": k, "graph": int(g),
                   "lost": [[int(rows[l]), int(cols[l])] for l in np.flatnonzero(failed)],
                   "held": [[int(rows[l]), int(cols[l])] for l in np.flatnonzero(held & failed)],
                   "leader_lost": [int(j) for j in np.flatnonzero(leader_failed)],
-                  "dropped": [int(j) for j in np.flatnonzero(dropped)]}
+                  "dropped": [int(j) for j in np.flatnonzero(dropped & mine)]}
 
-        exact = (bool(np.all(fresh == active)) and bool(np.all(ref_used == pinned)) and not dropped.any())
-        if exact:   # everything arrived on time: the fault-free ξ = P_σ e, bit for bit
-            xi = topo.P_sparse @ e
-            factor = np.ones(M)
+        exact = (bool(np.all(fresh == active)) and bool(np.all(ref_arrives == pinned)) and not (dropped & mine).any())
+        factor = np.ones(M)
+        if exact:   # everything arrived on time: the fault-free ξ of eq. 3.12, bit for bit
+            xi = consensus_sum(y, rows[active], cols[active], w[active], y, np.where(pinned, s, 0.0), ref)
         else:
-            absent_w = np.bincount(rows[active & ~used], weights=w[active & ~used], minlength=M)
-            absent_s = np.where(pinned & ~ref_used, s, 0.0)
-            present = diag0 - absent_w - absent_s
-            nothing = (np.bincount(rows[used], minlength=M) == 0) & ~ref_used
-            present[nothing] = 0.0          # not a rounding residue of the subtraction
-            factor = np.ones(M)
+            links = np.flatnonzero(used)
+            traj = self._held[links]   # what arrived now was just written there: this iteration's or a delayed output
+            pin = np.where(ref_used, s, 0.0)
+            xi = consensus_sum(y, rows[links], np.arange(links.size), w[links], traj, pin,
+                               self._held_ref if ref_used.any() else None)
             if self.renormalise:
+                absent_w = np.bincount(rows[active & ~used], weights=w[active & ~used], minlength=M)
+                absent_s = np.where(pinned & ~ref_used, s, 0.0)
+                present = diag0 - absent_w - absent_s
+                nothing = (np.bincount(rows[used], minlength=M) == 0) & ~ref_used
+                present[nothing] = 0.0          # not a rounding residue of the subtraction
                 with np.errstate(divide="ignore", invalid="ignore"):
                     factor = np.where(present > 0, diag0 / present, 0.0)
-            # ξ_j = c_j [ (present weight) e_j − Σ_used w_ji ε_ji − s_j^used ε_dj ], ε = y_d − (what was used)
-            eps = np.empty((rows.size, N))
-            eps[fresh] = e[cols[fresh]]
-            other = used & ~fresh
-            eps[other] = ref[None, :] - self._held[other]
-            wu = np.where(used, w, 0.0)
-            xi = present[:, None] * e
-            if rows.size:
-                np.add.at(xi, rows[used], -wu[used, None] * eps[used])
-            ref_eps = np.where(ref_used[:, None], ref[None, :] - self._held_ref, 0.0)
-            xi = xi - np.where(ref_used, s, 0.0)[:, None] * ref_eps
-            xi = factor[:, None] * xi
+                xi = factor[:, None] * xi
             xi[dropped] = 0.0
         # what each agent used, for inbox()
         self._inboxes = (y, ref, used, fresh, w, factor, ref_used, s, dropped)
@@ -532,6 +551,8 @@ class FaultyNetwork:
             raise MasilcError(f"agent index: expected 0..{self.n_agents - 1}, got {j}")
         y, ref, used, fresh, w, factor, ref_used, s, dropped = self._inboxes
         N = y.shape[1]
+        if ref is None:   # computed for agents that do not see the leader only
+            ref = np.zeros(N)
         if dropped[j]:
             return Inbox(False, np.zeros(0, int), np.zeros(0), np.zeros((0, N)), 0.0, ref)
         links = np.flatnonzero(used & (self._rows == j))
