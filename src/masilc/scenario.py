@@ -60,7 +60,7 @@ _NOISE = {"kind", "std", "bound", "seed"}
 _SAFETY = {"input_limit", "error_limit"}
 _SUPERVISION = {"enabled", "rise", "floor", "miss", "false_alarm", "max_halvings", "actions", "stop_ratio",
                 "conservative_gain", "max_escalations", "max_reidentifications",
-                "precheck"}
+                "precheck", "envelope", "model_error"}
 #: Largest scenario file read (a reference of 100,000 values takes about 2 MiB).
 MAX_SCENARIO_BYTES = 16 * 2**20
 
@@ -415,7 +415,7 @@ def _supervision(f: _Fields, value) -> Supervision:
     for key in ("enabled", "precheck"):
         if key in table and not isinstance(table[key], bool):
             raise f.error(f"supervision.{key}", f"expected true or false, got {_kind(table[key])}")
-    for key in ("rise", "floor", "miss", "false_alarm", "stop_ratio", "conservative_gain"):
+    for key in ("rise", "floor", "miss", "false_alarm", "stop_ratio", "conservative_gain", "envelope", "model_error"):
         if key in table:
             table[key] = f.number(table[key], f"supervision.{key}")
     for key, most in (("max_halvings", 60), ("max_escalations", 60), ("max_reidentifications", 1000)):

@@ -137,6 +137,13 @@ FIELDS: dict[str, tuple] = {
     "supervision.max_reidentifications": ("integer 0..1000", "3", "Local re-identifications at most."),
     "supervision.precheck": ("boolean", "true", "With an identified G_j, halve a step before it is sent while the "
                                                 "model predicts it worse than the best trial."),
+    "supervision.envelope": ("number >= 0", "0.05",
+                             "The safety envelope E = (1 + envelope) x the initial max|e|: with an identified G_j each "
+                             "agent's step is shortened before it is sent until the predicted max|e_j| plus the model "
+                             "error stays within it; a trial measured beyond it (plus the noise band) is taken back."),
+    "supervision.model_error": ("number >= 0", "0.25",
+                                "Relative error of the model's predicted output change assumed for an agent until a "
+                                "trial has measured it (the trust region's start)."),
     # [law]
     "law": ("table", "the paper's law", "The learning law and its parameters (masilc.laws.spec)."),
     "law.kind": ('"paper" | "p-type" | "pd-type" | "gradient" | "norm-optimal" | "constrained" | "momentum" | "max-norm" | "auto"',

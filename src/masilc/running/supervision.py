@@ -19,7 +19,42 @@ model-free) and, after every learning trial k, compares what was measured
       μ_k = max_j  max(0, ‖Δy_j − Ĝ_j Δu_j‖₂ − b_j) / ‖Ĝ_j Δu_j‖₂  >  miss;
 
   a missed prediction on a trial that is not better than the best (within
-  2β + floor · m_0) is a failed step too.
+  2β + floor · m_0) is a failed step too;
+* with the **safety envelope** E = (1 + envelope) · max_j max_t |e_{j,0}(t)|
+  on the tracking error e = y_d − y itself (what tolerances and the
+  safety target are on; ξ can stay small while an agent's e grows, and
+  the trial a step sends is out before it can be judged): a trial with
+  max_j max_t |e_{j,k}| > E + 2 z max_j χ̂_j is worse, whatever ξ says.
+
+The envelope is also kept **before** a step is sent, by a trust region on
+the predicted tracking error (laws with a lifted Ĝ_j): from the anchor
+trial's measured e_{a,j}, the step s_j Δu_j of agent j gives (eq. 3.1)
+
+    ê_j(s_j) = e_{a,j} − s_j Ĝ_j Δu_j,
+
+and the true e_j differs from it by (G_j − Ĝ_j) s_j Δu_j.  Its margin is
+s_j m_j(t), m_j(t) = ε_j max_t |Ĝ_jΔu_j| + σ_j(t) with σ_j(t)
+(:func:`prediction_spread`) the spread the identification's standard
+error √(2/Q)·χ̂_j/δ (Theorem 3) leaves in Ĝ_jΔu_j(t), and ε_j the
+relative model error beyond it: ``model_error`` (ε_0) until a trial has
+measured it, then from each kept trial's residual Δy_j − Ĝ_jΔu_j beyond
+the noise of two trials (:func:`agent_model_error`), ε_j ←
+max(1.5 ε_obs, 0.7 ε_j).  Each agent's step is scaled by the largest
+s_j in [0, 1] with max_t(|ê_j(s_j)(t)| + s_j m_j(t)) <= the aim
+(:func:`agent_trust`): E less the typical largest noise of a measured
+e_j (q χ̂_j, q = sqrt(2 ln 2MN)), or the agent's measured max|e_{a,j}|
+where that is higher, never above E.  A transient the model predicts
+within the envelope is sent as the law wants it (packet loss, switching
+graphs and initial shifts change what a law learns from, not the
+plant's response to Δu); one it predicts beyond is cut before any trial
+is spent; one it did not predict is taken back and its model error
+narrows the next steps.  When every agent that would move must hold,
+the step fails before it is sent (the next action below).  A local
+re-identification's perturbations are scaled down (δ by powers of 2, at
+most 1/64) until the model predicts each of them within the envelope.
+With noise-free trials and a model whose error the margin covers, no
+trial passes E; under noise the measured e carries its band (the target
+is then E plus the noise band).
 
 The noise bands come from the noise the identification measured
 (χ̂_j of :mod:`masilc.identification.diagnostics`, or the residual noise of
@@ -101,10 +136,19 @@ lost or held output would make the measure lie (a missing leader link
 makes ξ_j look small), so the neighbours' outputs are resent before the
 decision, which is taken between trials.
 
-Shared along the graph, per trial: **two numbers** (three with a lifted model), the max-consensus of
-the error measures (m_k) and of the misses (μ_k), which reach every agent
-within the graph's diameter of message rounds; once after identification,
-the max-consensus of the ξ bands (β).  With the same two numbers every
+Shared along the graph, per trial: **three numbers** (four with a lifted model), the max-consensus of
+the error measures (m_k), of the agents' measured max_t |e_j(t)| (the
+envelope's post-trial check) and of the misses (μ_k), which reach every
+agent within the graph's diameter of message rounds; once after
+identification, the max-consensus of the ξ bands (β) and of the noise
+levels χ̂_j (the envelope's band); once after the first learning trial,
+E, from the max-consensus of that trial's max|e_j|.  Agent j forms
+e_j = y_d − y_j, so the envelope needs y_d at every agent: N numbers,
+once, before learning, for each agent that is not pinned.  A deployment
+that keeps y_d at the pinned agents alone (the paper's setting, and
+``masilc agent``'s) cannot keep the envelope at the others: there the
+post-trial check and the trust region can act on the pinned agents' e_j only
+and the guarantee elsewhere is the one on ξ.  With the same numbers every
 agent takes the same decision (:meth:`Supervisor.decide`), and applies it
 to its own row: the best input u_{best,j}, the step Δu_j and the scale
 are per agent.  Three numbers with a lifted model: the test of a kept
@@ -115,11 +159,20 @@ neighbours that receive its output (N numbers, the size of the output it
 sends anyway), and a third max-consensus gives max_j max_t |ξ̂_j|; a
 model-free law needs neither.  A local re-identification needs no extra
 message: every agent starts it on the same shared numbers and runs the
-design's perturbations on its own input.
+design's perturbations on its own input; the scale of its δ is the
+min-consensus of the agents' factors (one number, once per
+re-identification).
+
+The trust region is local: agent j's ê_j, margin and s_j need only its
+own e_{a,j}, Ĝ_j, Δu_j, χ̂_j and ε_j (agents' outputs do not couple,
+eq. 2.1), and E.  One bit per trial is shared before sending: whether any
+agent moves (an OR by max-consensus); when none does, every agent takes
+the same failure action.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -133,7 +186,15 @@ from masilc.problem import ILCProblem
 from masilc.system.consensus import apply_P, topology_consensus
 
 __all__ = ["Supervision", "Supervisor", "Decision", "TrialPoint", "ACTIONS", "agent_error", "agent_miss", "error_band",
-           "prediction_band", "noise_std_of", "summary_text", "decision_lines"]
+           "prediction_band", "prediction_spread", "agent_model_error", "agent_trust", "noise_std_of",
+           "standard_error_of", "summary_text", "decision_lines"]
+
+#: Each trial that shows no larger model error keeps this fraction of the model error measured before it.
+MODEL_ERROR_MEMORY = 0.7
+#: The measured model error is taken this many times over in the trust region's margin.
+MODEL_ERROR_SAFETY = 1.5
+#: Standard deviations of the identification's error (Ĝ_j − G_j)Δu_j in the trust region's margin.
+SPREAD = 1.0
 
 #: Missed predictions in a row (on kept trials) after which the model is identified again.
 MISSES_TO_REIDENTIFY = 3
@@ -175,6 +236,17 @@ class Supervision:
     precheck : bool
         With an identified Ĝ: halve a step before it is sent while the model
         predicts it worse than the best trial (no trial spent).
+    envelope : float
+        >= 0: the safety envelope E = (1 + envelope) · max|e_0|, on the
+        tracking error e of the first learning trial.  With an identified Ĝ,
+        each agent's step is shortened before it is sent until the model's
+        predicted max|e_j| plus the model error measured so far stays within
+        E (a trust region, no trial spent); a trial measured beyond E plus
+        twice the noise band is taken back.
+    model_error : float
+        >= 0: ε_0, the relative error of the model's predicted output change
+        assumed for an agent until a trial has measured it (the trust
+        region's start).
 
     Examples
     --------
@@ -196,6 +268,8 @@ class Supervision:
     max_escalations: int = 3
     max_reidentifications: int = 3
     precheck: bool = True
+    envelope: float = 0.05
+    model_error: float = 0.25
 
     def __post_init__(self):
         for key in ("enabled", "precheck"):
@@ -205,6 +279,9 @@ class Supervision:
             object.__setattr__(self, key, bool(value))
         object.__setattr__(self, "rise", finite_real(self.rise, "supervision rise", nonnegative=True))
         object.__setattr__(self, "floor", finite_real(self.floor, "supervision floor", nonnegative=True))
+        object.__setattr__(self, "envelope", finite_real(self.envelope, "supervision envelope", nonnegative=True))
+        object.__setattr__(self, "model_error", finite_real(self.model_error, "supervision model_error",
+                                                            nonnegative=True))
         object.__setattr__(self, "miss", finite_real(self.miss, "supervision miss", positive=True))
         alpha = finite_real(self.false_alarm, "supervision false_alarm", positive=True)
         if not alpha < 0.5:
@@ -245,7 +322,7 @@ class Supervision:
                 "max_halvings": self.max_halvings, "actions": list(self.actions), "stop_ratio": self.stop_ratio,
                 "conservative_gain": self.conservative_gain, "max_escalations": self.max_escalations,
                 "max_reidentifications": self.max_reidentifications,
-                "precheck": self.precheck}
+                "precheck": self.precheck, "envelope": self.envelope, "model_error": self.model_error}
 
     @classmethod
     def from_dict(cls, data) -> "Supervision":
@@ -296,6 +373,77 @@ def agent_miss(predicted_dy_j, dy_j, band_j: float) -> float:
     return excess / scale if scale > 0 else math.inf
 
 
+def prediction_spread(standard_error_j, du_j) -> np.ndarray:
+    """``(N,)``: a bound on the standard deviation at each t of the error (Ĝ_j − G_j)Δu_j that the
+    identification's standard error σ_id ``(N,)`` (Theorem 3) leaves in a predicted output change, for the
+    input change Δu_j ``(N,)`` (causal entries s <= t of eq. 3.1):
+
+        sqrt( Σ_{s<=t} σ_id(j, s)² Δu_j(s)²  +  ½ (Σ_{s<=t} σ_id(j, s) Δu_j(s))² ).
+
+    The first term is the spread of independent entries; the second that of
+    the N-step design, whose columns share one base trial: column s is
+    (y_s − y_0)/δ, so the base trial's noise enters every column alike and
+    (Ĝ_j − G_j)Δu_j(t) holds −ω_0(t) Σ_{s<=t} Δu_j(s)/δ (each of the two
+    parts has half the variance σ_id²).  The sum bounds both designs.
+    """
+    w = np.asarray(standard_error_j, dtype=float) * np.asarray(du_j, dtype=float)
+    return np.sqrt(np.cumsum(w ** 2) + 0.5 * np.cumsum(w) ** 2)
+
+
+def agent_model_error(predicted_dy_j, dy_j, allowance_j) -> float | None:
+    """Agent j's measured relative model error in the max-norm: max_t max(0, |Δy_j − Ĝ_jΔu_j| − a_j)(t) / max_t|Ĝ_jΔu_j|.
+
+    ``allowance_j`` a_j (a number or ``(N,)``) is what noise and the
+    identification's standard error explain (the supervisor: √2·z·χ̂_j for
+    the noise of two trials plus the standard error's spread,
+    :func:`prediction_spread`).  None when the step predicted no change
+    (nothing to compare with).
+    """
+    predicted = np.asarray(predicted_dy_j, dtype=float)
+    size = float(np.max(np.abs(predicted), initial=0.0))
+    if not size > 0:
+        return None
+    excess = np.abs(np.asarray(dy_j, dtype=float) - predicted) - allowance_j
+    return float(np.max(excess, initial=0.0)) / size
+
+
+def agent_trust(e_j, predicted_dy_j, margin_j, bound: float) -> float:
+    """Agent j's step factor s_j in [0, 1]: the largest s with U_j(s) <= ``bound``, where
+
+        U_j(s) = max_t ( |e_{a,j}(t) − s (Ĝ_jΔu_j)(t)| + s m_j(t) )
+
+    is the predicted max|e_j| after the step s Δu_j from the anchor trial's
+    measured error e_{a,j} ``(N,)`` (eq. 3.1: e_{k+1} = e_a − G Δu) plus
+    its margin s m_j (``margin_j``, a number or ``(N,)``: the model error
+    measured so far times max|Ĝ_jΔu_j|, plus the standard error's spread
+    :func:`prediction_spread`).  U_j is convex
+    in s, so {s : U_j(s) <= bound} is an interval: 1 when the whole step
+    fits, else its upper end by bisection when the anchor itself is within
+    the bound, else the largest of 1/2, 1/4, ..., 1/64 that fits, else 0
+    (the agent holds its input).
+    """
+    e = np.asarray(e_j, dtype=float)
+    g = np.asarray(predicted_dy_j, dtype=float)
+
+    m = np.asarray(margin_j, dtype=float)
+
+    def U(x):
+        return float(np.max(np.abs(e - x * g) + x * m, initial=0.0))
+
+    if U(1.0) <= bound:
+        return 1.0
+    if U(0.0) <= bound:
+        lo, hi = 0.0, 1.0
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if U(mid) <= bound else (lo, mid)
+        return lo
+    for i in range(1, 7):
+        if U(2.0 ** -i) <= bound:
+            return 2.0 ** -i
+    return 0.0
+
+
 def error_band(P, noise_std, horizon: int, false_alarm: float) -> np.ndarray:
     """β_j = z · χ̂_{ξ,j} per agent ``(M,)``: the noise band of max_t |ξ_j(t)|.
 
@@ -339,6 +487,23 @@ def noise_std_of(identification, n_agents: int) -> tuple[np.ndarray, str]:
     return np.zeros(n_agents), "none measured (bands 0)"
 
 
+def standard_error_of(identification, noise_std, horizon: int) -> np.ndarray:
+    """σ_id ``(M, N)``: the standard error √(2/Q)·χ̂_j/δ_{j,s} of column s of Ĝ_j (Theorem 3, Remark 4).
+
+    Zeros where the identification has no δ (no perturbation design) or no noise was measured.
+    """
+    sigma = np.asarray(noise_std, dtype=float)
+    delta = getattr(identification, "delta", None)
+    M, N = sigma.shape[0], int(horizon)
+    if delta is None or not np.any(sigma > 0):
+        return np.zeros((M, N))
+    delta = np.broadcast_to(np.abs(np.asarray(delta, dtype=float)), (M, N))
+    repeats = max(int(getattr(identification, "repeats", 1) or 1), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        se = np.sqrt(2.0 / repeats) * sigma[:, None] / delta
+    return np.where(np.isfinite(se), se, 0.0)
+
+
 # --------------------------------------------------------------------------- the supervisor
 
 @dataclass(frozen=True)
@@ -346,7 +511,8 @@ class Decision:
     """One decision of the supervisor after trial k.
 
     ``action`` is "reject" (a worse trial taken back), "predicted" (a step
-    halved, or handed on, before it was sent), "miss" (a trial kept whose
+    halved, or handed on, before it was sent), "trust" (agents' steps
+    shortened to the envelope before it was sent), "miss" (a trial kept whose
     prediction missed), "remeasure"/"remeasured" (the best input sent again),
     "reidentify"/"reidentified" (a local identification started, done),
     "escalate", "input" (a step halved for the input limit) or "stop";
@@ -380,7 +546,8 @@ class TrialPoint:
     max-consensus of the agents' max_t |ξ_j(t)| of ``nominal``, ξ = P e of
     the whole trial (eq. 3.12); ``du``, the law's step from this trial
     (times the law's factor) once computed, and ``state``, the law's state
-    after that step.
+    after that step; ``error``, the shared max-consensus of the agents'
+    measured max_t |e_j(t)|, e_j = y_d − y_j (what the envelope is on).
     """
 
     k: int
@@ -391,6 +558,7 @@ class TrialPoint:
     nominal: np.ndarray
     du: np.ndarray | None = None
     state: object = None
+    error: float = 0.0
 
 
 @dataclass
@@ -444,6 +612,19 @@ class Supervisor:
         self._P = problem.topology.P_sparse   # P = L + S, sparse: M may be large
         self.noise_std, self.noise_source = noise_std_of(identification, M)
         self.band = float(np.max(error_band(self._P, self.noise_std, N, settings.false_alarm), initial=0.0))
+        # the envelope: z χ̂_j bounds the noise of max_t |e_j| (error_band with P = I), and σ_id the model's entries
+        self._z = math.sqrt(2.0 * math.log(2.0 * M * N / settings.false_alarm))
+        self.error_bands = self._z * self.noise_std
+        self.tracking_band = float(np.max(self.error_bands, initial=0.0))
+        # the typical largest noise of a trial's e_j, q χ̂_j with q = sqrt(2 ln 2MN) (the expected max of MN
+        # Gaussians): the trust region aims that far inside the envelope, for the noise of the anchor's e
+        self.aim_margin = math.sqrt(2.0 * math.log(2.0 * M * N)) * self.noise_std
+        self.standard_error = standard_error_of(identification, self.noise_std, N)
+        self.model_error = np.full(M, settings.model_error)   # ε_j: the trust region's relative model error
+        self.initial_error: float | None = None   # max|e_0|, measured
+        self.envelope: float | None = None        # E = (1 + envelope) max|e_0|
+        self.shortened = 0                        # steps shortened by the trust region before they were sent
+        self._observed = None                     # ε_obs of the last trial, learnt once the trial is kept
         self.prediction_bands = prediction_band(self.noise_std, N, settings.false_alarm)
         self.decisions: list[Decision] = []
         self.scale = 1.0          # the line search's factor on the law's step
@@ -488,6 +669,46 @@ class Supervisor:
         xi_hat = a.nominal - apply_P(dy_hat, self.problem.topology)   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
         return float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))
 
+    def _predictor(self, point: "TrialPoint"):
+        """The lifted Ĝ that predicts the step from ``point`` of the law now in charge."""
+        return self._model_at(point) if self.active.law is self.law else self.identification.lifted
+
+    def _validate(self, point: "TrialPoint") -> None:
+        """Measure each agent's relative model error on the step anchor → ``point`` (the trust region's ε_j).
+
+        ε_obs,j of :func:`agent_model_error`, beyond what the noise of the two trials (√2 z χ̂_j) and
+        the identification's standard error (z · :func:`prediction_spread`) explain; it enters ε_j
+        (:meth:`_learn_model_error`) once the trial is kept: a trial taken back is the line search's
+        (a single faulty trial must not shrink every later step).
+        """
+        self._observed = None
+        a = self.anchor
+        G = None if a is None else self._predictor(a)
+        if G is None:
+            return
+        du = point.u - a.u
+        if not np.any(du):
+            return
+        with np.errstate(invalid="ignore", over="ignore"):
+            dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+            dy = point.y - a.y
+        observed = np.full(du.shape[0], np.nan)
+        for j in range(du.shape[0]):
+            allowance = math.sqrt(2.0) * self.error_bands[j] + SPREAD * prediction_spread(self.standard_error[j], du[j])
+            value = agent_model_error(dy_hat[j], dy[j], allowance)
+            if value is not None and math.isfinite(value):
+                observed[j] = value
+        self._observed = observed
+
+    def _learn_model_error(self) -> None:
+        """ε_j ← max(MODEL_ERROR_SAFETY · ε_obs,j, MODEL_ERROR_MEMORY · ε_j) for the agents the kept trial measured."""
+        observed, self._observed = self._observed, None
+        if observed is None:
+            return
+        known = np.isfinite(observed)
+        self.model_error[known] = np.maximum(MODEL_ERROR_SAFETY * observed[known],
+                                             MODEL_ERROR_MEMORY * self.model_error[known])
+
     # -- after each trial --------------------------------------------------
     def after_trial(self, k: int, u, y, xi):
         """Decide after learning trial k (inputs u, outputs y, consensus error ξ, all ``(M, N)``).
@@ -496,14 +717,19 @@ class Supervisor:
         ``stop = (reason, detail)``.
         """
         y = np.array(y, dtype=float)
+        e = self.problem.reference[None, :] - y
         nominal = topology_consensus(y, self.problem.reference, self.problem.topology)   # ξ of the whole trial (eq. 3.12)
         point = TrialPoint(k, np.array(u, dtype=float), y, np.array(xi, dtype=float),
-                       max(agent_error(row) for row in nominal), nominal)   # the max-consensus of the agents' measures
+                           max(agent_error(row) for row in nominal), nominal,   # max-consensus of the agents' measures
+                           error=max(agent_error(row) for row in e))           # and of their max|e_j|
         if self.best is None:    # the first learning trial (u0)
             self.initial = point.measure
+            self.initial_error = point.error
+            self.envelope = (1.0 + self.settings.envelope) * point.error
             return self._step_from(point, kept=True)
         if self._session is not None:   # a perturbation trial of the local re-identification
             return self._reidentifying(point)
+        self._validate(point)
         if self._remeasuring:           # the best input sent again
             return self._remeasured(point)
         return self.decide(point, *self._prediction(point))
@@ -518,12 +744,16 @@ class Supervisor:
         s, best, m, k = self.settings, self.best, point.measure, point.k
         missed = miss is not None and miss > s.miss
         slack = 2 * self.band + s.floor * self.initial
+        beyond = self.envelope is not None and not point.error <= self.envelope + 2 * self.tracking_band
         if (not math.isfinite(m) or m > (1.0 + s.rise) * best.measure + slack
-                or (missed and m > best.measure + slack)):
+                or (missed and m > best.measure + slack) or beyond):
             self.rejected += 1
             what = f"k = {k}: max|ξ| {m:.3g} against best {best.measure:.3g} (k = {best.k}) + band {2 * self.band:.3g}"
             if predicted is not None:
                 what += f", {predicted:.3g} predicted" + (f" (miss {miss:.3g})" if missed else "")
+            if beyond:
+                what += (f"; max|e| {point.error:.3g} beyond the envelope {self.envelope:.3g} "
+                         f"({1 + s.envelope:g} × the initial {self.initial_error:.3g}) + band {2 * self.tracking_band:.3g}")
             limit = s.stop_ratio * self.initial + 2 * self.band
             searching = "halve" in s.actions and self.halvings < s.max_halvings
             if not math.isfinite(m) or (m > limit and not searching):
@@ -532,6 +762,7 @@ class Supervisor:
                 self._note(k, "stop", m, predicted, miss, text)
                 return None, ("diverging", text)
             return self._fail(k, m, what, predicted, miss)
+        self._learn_model_error()   # the trial is kept
         progress = m <= best.measure
         if progress:   # the line search and the escalation start afresh
             self.halvings = 0
@@ -609,6 +840,7 @@ class Supervisor:
         s = self.settings
         self._remeasuring = False
         self._best_fresh = True
+        self._learn_model_error()
         old = self.best
         aged = point.measure > (1.0 + s.rise) * old.measure + 2 * self.band + s.floor * self.initial
         self.best = point
@@ -631,9 +863,38 @@ class Supervisor:
         return self.guard.input_violation(self._new_session().envelope()) is None
 
     def _new_session(self):
-        if getattr(self._design, "method", None) == "n-step":
-            return self._design.session(self.best.u, lifted="full")
-        return self._design.session(self.best.u)
+        design = self._design_within_envelope()
+        if getattr(design, "method", None) == "n-step":
+            return design.session(self.best.u, lifted="full")
+        return design.session(self.best.u)
+
+    def _design_within_envelope(self):
+        """The run's design around the best input, its δ scaled down (by powers of 2, at most 1/64) until the
+        model predicts every perturbation trial within the envelope, as the trust region does a step."""
+        design = self._design
+        G = self.identification.lifted
+        if G is None or self.envelope is None or not hasattr(design, "delta"):
+            return design
+        pending = getattr(design.session(self.best.u), "pending", None)
+        trials = None if pending is None else pending()
+        if trials is None or not len(trials):
+            return design
+        e = self.problem.reference[None, :] - self.best.y
+        factor = 1.0
+        for U in trials:
+            du = U - self.best.u
+            if not np.any(du):
+                continue
+            dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+            for j in np.flatnonzero(np.any(du != 0, axis=1)):
+                margin = (self.model_error[j] * float(np.max(np.abs(dy_hat[j]), initial=0.0))
+                          + SPREAD * prediction_spread(self.standard_error[j], du[j]))
+                now = float(np.max(np.abs(e[j]), initial=0.0))
+                factor = min(factor, agent_trust(e[j], dy_hat[j], margin, self._aim(now, j)))
+        if factor >= 1.0:
+            return design
+        factor = max(2.0 ** math.floor(math.log2(factor)) if factor > 0 else 0.0, 2.0 ** -6)
+        return dataclasses.replace(design, delta=np.asarray(design.delta, dtype=float) * factor)
 
     def _start_reidentification(self, k, measured, what, predicted, miss):
         """Run the design again around the best input; its trials come one by one."""
@@ -663,6 +924,10 @@ class Supervisor:
             return self._fail(point.k, point.measure, what, None, None)
         self.reidentified += 1
         self.identification = model
+        self.standard_error = standard_error_of(model, self.noise_std, self.problem.horizon)
+        # the new model is not validated yet: at least ε_0, and what the plant showed of its departure from a
+        # linear model so far (a nonlinear plant's new linearisation is no better known until a trial says so)
+        self.model_error = np.maximum(self.model_error, self.settings.model_error)
         self.active = _Law(self.law, state, 1.0, self._base_label + f" on the model identified at k = {first}")
         self.halvings, self.scale = 0, 1.0
         self._missed_since_progress = False
@@ -728,7 +993,52 @@ class Supervisor:
                        f"step halved {halved} time(s) to {self.scale:.3g}")
         if precheck and self.settings.precheck and "halve" in self.settings.actions:
             return self._precheck(point, candidate)
-        return candidate, None
+        return self._trust(point, candidate, may_fail=precheck)
+
+    def _aim(self, now: float, j: int) -> float:
+        """The bound agent j's predicted max|e_j| is held to: E less the typical noise of a measured e_j, or
+        the agent's measured max|e_j| at the anchor (``now``) where that is higher, but never above E."""
+        return max(self.envelope - self.aim_margin[j], min(self.envelope, now))
+
+    def _trust(self, point: "TrialPoint", candidate: np.ndarray, *, may_fail: bool = True):
+        """The trust region on the predicted tracking error: shorten each agent's step before it is sent.
+
+        Agent j's step is scaled by s_j = :func:`agent_trust` so that its predicted
+        max|e_j| (e_{point,j} − s Ĝ_jΔu_j, eq. 3.1) plus the margin s (ε_j max|Ĝ_jΔu_j| +
+        z · spread) stays within the envelope E.  When every agent that moves would have to
+        hold, the step fails before it is sent (the next action of ``actions``), unless
+        ``may_fail`` is False (the last resort of :meth:`_fail`: the held input is sent).
+        """
+        G = self._predictor(point)
+        du = candidate - point.u
+        if G is None or self.envelope is None or not np.any(du):
+            return candidate, None
+        dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+        e = self.problem.reference[None, :] - point.y
+        M = du.shape[0]
+        factors, full = np.ones(M), np.zeros(M)
+        for j in range(M):
+            size = float(np.max(np.abs(dy_hat[j]), initial=0.0))
+            margin = self.model_error[j] * size + SPREAD * prediction_spread(self.standard_error[j], du[j])
+            full[j] = float(np.max(np.abs(e[j] - dy_hat[j]) + margin, initial=0.0))
+            now = float(np.max(np.abs(e[j]), initial=0.0))
+            factors[j] = agent_trust(e[j], dy_hat[j], margin, self._aim(now, j))
+        if np.all(factors == 1.0):
+            return candidate, None
+        j = int(np.argmax(full))
+        what = (f"k = {point.k}: the model predicts max|e| up to {full[j]:.3g} for the step (agent {j + 1}, "
+                f"model error {self.model_error[j]:.2g} of the predicted change included) against the envelope "
+                f"{self.envelope:.3g}")
+        moving = np.any(du != 0, axis=1)
+        if may_fail and not np.any(factors[moving] > 0):
+            return self._fail(point.k, point.measure, what + ": every agent would hold its input", full[j], None,
+                              sent=False)
+        self.shortened += 1
+        cut = np.flatnonzero(factors < 1.0)
+        self._note(point.k, "trust", point.measure, float(full[j]), None,
+                   f"{what}; step of agent(s) {', '.join(str(i + 1) for i in cut[:8])}{' ...' if cut.size > 8 else ''} "
+                   f"scaled to {', '.join(f'{factors[i]:.2g}' for i in cut[:8])} before it was sent")
+        return point.u + factors[:, None] * du, None
 
     def _precheck(self, point: "TrialPoint", candidate: np.ndarray):
         """Halve the step before it is sent while the model predicts it worse than the best trial.
@@ -737,9 +1047,9 @@ class Supervisor:
         the line search's halvings are used up and the model still predicts a
         worse trial, the next action is taken without sending it.
         """
-        G = self._model_at(point) if self.active.law is self.law else self.identification.lifted
+        G = self._predictor(point)
         if G is None:
-            return candidate, None
+            return self._trust(point, candidate)
         s = self.settings
         bound = (1.0 + s.rise) * self.best.measure + 2 * self.band + s.floor * self.initial
 
@@ -765,7 +1075,7 @@ class Supervisor:
             self._note(point.k, "predicted", point.measure, first, None,
                        f"{what}; step halved {halved} time(s) to {self.scale:.3g} before it was sent "
                        f"({m_hat:.3g} predicted)")
-        return candidate, None
+        return self._trust(point, candidate)
 
     def _note(self, k, action, measured, predicted, miss, text) -> None:
         best = self.best
@@ -785,6 +1095,8 @@ class Supervisor:
                 "best_error": None if self.best is None else self.best.measure,
                 "law_now": None if self.active is None else self.active.label,
                 "reidentifications": self.reidentified, "reidentification_trials": self.reidentification_trials,
+                "initial_error": self.initial_error, "envelope": self.envelope, "shortened_steps": self.shortened,
+                "model_error": [float(x) for x in self.model_error],
                 "decisions": [d.to_dict() for d in self.decisions]}
 
 
@@ -809,6 +1121,8 @@ def summary_text(record) -> str:
         parts.append(f"{record['missed_predictions']} missed prediction(s) kept")
     if counts.get("predicted"):
         parts.append(f"{counts['predicted']} step(s) halved before sending")
+    if counts.get("trust"):
+        parts.append(f"{counts['trust']} step(s) shortened to the envelope")
     if counts.get("escalate"):
         parts.append(f"{counts['escalate']} hand-over(s), now {record.get('law_now')}")
     if record.get("best_iteration") is not None:
