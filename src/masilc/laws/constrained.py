@@ -7,9 +7,12 @@ Wrapped around a linear ``base`` law, the update of agent j is
 
       Δu_j = argmin ‖γ_k ξ_j − Ĝ_j Δ‖² + r‖Δ‖²   subject to |u_j(t) + Δ(t)| <= U,
 
-  solved per agent and iteration with :func:`scipy.optimize.lsq_linear`
-  (bounded-variable least squares); without an active bound it is the
-  norm-optimal update exactly;
+  solved per agent and iteration as the box-constrained quadratic programme
+  min ½ΔᵀH_jΔ − b_jᵀΔ, H_j = Ĝ_jᵀĜ_j + r I, b_j = γ_k Ĝ_jᵀ ξ_j
+  (:func:`masilc.numerics.boxqp.box_qp`, an active-set method started
+  from H_j⁻¹ b_j with H_j⁻¹ computed once in ``init``; :func:`scipy.optimize.lsq_linear`,
+  bounded-variable least squares, if it does not end); without an active
+  bound it is the norm-optimal update exactly, at the cost of one product;
 * any other base (paper, P/PD-type, gradient, momentum): the projected step
   u_{j,k+1} = clip(u_{j,k} + Δu_j, −U, U).
 
@@ -32,17 +35,24 @@ from masilc._validation import finite_real
 from masilc.errors import MasilcError
 from masilc.laws.base import Law, register_law
 from masilc.laws.optimal import NormOptimalLaw
+from masilc.numerics.boxqp import BoxQPNotConverged, box_qp
 
 __all__ = ["ConstrainedLaw", "ConstrainedState", "AgentConstrainedState", "respects_limit"]
 
 
 @dataclass(frozen=True)
 class ConstrainedState:
-    """The base law's state, the bound U and (norm-optimal base) the stacked least-squares matrices."""
+    """The base law's state, the bound U and (norm-optimal base) the least-squares data of every agent.
+
+    ``lifted`` ``(M, 2N, N)``: [Ĝ_j; √r I]; ``hessian`` ``(M, N, N)``: H_j = Ĝ_jᵀĜ_j + r I and
+    ``inverse`` H_j⁻¹ (None for another base, or for a singular H_j).
+    """
 
     base: object
     limit: float
     lifted: np.ndarray | None
+    hessian: np.ndarray | None = None
+    inverse: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -50,6 +60,8 @@ class AgentConstrainedState:
     base: object
     limit: float
     lifted: np.ndarray | None
+    hessian: np.ndarray | None = None
+    inverse: np.ndarray | None = None
 
 
 @register_law
@@ -93,17 +105,26 @@ class ConstrainedLaw(Law):
         if np.abs(u0).max() > limit:
             raise MasilcError(f"law 'constrained': u0 reaches {np.abs(u0).max():.4g}, beyond the limit {limit:g}")
         base = self.base.init(problem, model, safeguards=safeguards)
-        lifted = None
+        lifted = hessian = inverse = None
         if self.least_squares:
             G = np.asarray(model.lifted, dtype=float)
             N = G.shape[1]
             root = np.sqrt(self.base.weight) * np.eye(N)
             lifted = np.stack([np.vstack([G[j], root]) for j in range(G.shape[0])])
-        return ConstrainedState(base=base, limit=float(limit), lifted=lifted)
+            with blas_threads():
+                hessian = np.einsum("jts,jtr->jsr", G, G) + self.base.weight * np.eye(N)[None]
+                try:
+                    np.linalg.cholesky(hessian)       # positive definite, or r = 0 with a singular Ĝ_j
+                    inverse = np.linalg.inv(hessian)
+                except np.linalg.LinAlgError:         # then bounded least squares solves it
+                    hessian = inverse = None
+        return ConstrainedState(base=base, limit=float(limit), lifted=lifted, hessian=hessian, inverse=inverse)
 
     def agent_state(self, state: ConstrainedState, j: int) -> AgentConstrainedState:
         return AgentConstrainedState(base=self.base.agent_state(state.base, j), limit=state.limit,
-                                     lifted=None if state.lifted is None else state.lifted[j])
+                                     lifted=None if state.lifted is None else state.lifted[j],
+                                     hessian=None if state.hessian is None else state.hessian[j],
+                                     inverse=None if state.inverse is None else state.inverse[j])
 
     def agent_step(self, agent_state: AgentConstrainedState, k: int, u_j, y_j, xi_j):
         U = agent_state.limit
@@ -116,6 +137,15 @@ class ConstrainedLaw(Law):
         target = np.concatenate([self.base.gain_at(k) * np.asarray(xi_j, dtype=float), np.zeros(N)])
         lower, upper = -U - u_j, U - u_j
         lower, upper = np.minimum(lower, 0.0), np.maximum(upper, 0.0)  # u_j itself is within ±U
+        if agent_state.hessian is not None:
+            G = A[:N]
+            with blas_threads():
+                try:
+                    step = box_qp(agent_state.hessian, G.T @ target[:N], lower, upper, inverse=agent_state.inverse)
+                except BoxQPNotConverged:
+                    step = None
+            if step is not None:
+                return np.clip(u_j + step, -U, U), agent_state
         from scipy.optimize import lsq_linear   # here: scipy.optimize costs ~0.1 s to import
 
         with blas_threads():   # after the import: the cap covers the BLAS it loads
