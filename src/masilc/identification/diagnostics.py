@@ -9,6 +9,16 @@ estimated even from Q = 1 (where the Q experiments give no variance):
 
     χ̂_j² = Σ (y_{j,t}(i) − y_{j,0}(i))² / (2·n),   i <= t, over n such pairs.
 
+A plant that drifts from trial to trial (a gain that grows, a temperature
+that rises) adds to y_t(i) − y_0(i) what moved in the t trials between
+them, and χ̂ would count it as noise.  Consecutive trials of an experiment
+are both unperturbed before the earlier one's perturbation, so
+y_t(i) − y_{t−1}(i), i < t − 1, is noise plus one trial's drift: its mean
+square against that of the differences from the base trial gives a drift
+ratio per agent (about 1 for a plant that stays: both have expectation
+2χ²).  Above :data:`DRIFT_RATIO` the trials drift: χ̂ is then taken from
+the consecutive differences, and ``diagnostics["drift"]`` gives the numbers.
+
 From χ̂ the standard error of ĝ_j(t) is χ̂·sqrt(2/Q)/δ_{j,t} (Theorem 3 and
 Remark 4), and the ratio z = |ĝ|/se says whether the data support the sign
 of the estimate that the paper's Assumption 2 (ĝ ≠ 0, the learning gain
@@ -30,12 +40,16 @@ import numpy as np
 from masilc._threads import blas_threads
 from masilc.errors import ConvergenceWarning, IdentificationError
 
-__all__ = ["NoiseProbe", "diagnose", "estimated_noise", "Z_REFUSE", "Z_WARN"]
+__all__ = ["NoiseProbe", "diagnose", "estimated_noise", "drifting", "Z_REFUSE", "Z_WARN", "DRIFT_RATIO"]
 
 #: |ĝ| / se below this: the sign of the estimate is not supported (refused).
 Z_REFUSE = 2.0
 #: |ĝ| / se below this: a warning with the numbers.
 Z_WARN = 4.0
+#: Mean square of the differences from the base trial over that of consecutive trials above which the trials drift
+#: (both are 2χ² for a plant that stays; the base trial's own noise, shared by all its differences, moves the
+#: ratio by about sqrt(2/N) per agent).
+DRIFT_RATIO = 2.0
 
 
 class NoiseProbe:
@@ -48,6 +62,9 @@ class NoiseProbe:
     def __init__(self, n_agents: int):
         self.sum_squares = np.zeros(n_agents)
         self.count = 0
+        self.consecutive_squares = np.zeros(n_agents)
+        self.consecutive_count = 0
+        self._previous: tuple | None = None   # (s, outputs) of the last trial added
 
     def add(self, s: int, outputs: np.ndarray, base: np.ndarray) -> None:
         """Outputs y(1..s) (indices 0..s-1) of the trial perturbed at t = s equal the base trial's but for noise."""
@@ -55,12 +72,49 @@ class NoiseProbe:
             d = outputs[:, :s] - base[:, :s]
             self.sum_squares += np.einsum("ij,ij->i", d, d)
             self.count += s
+        if self._previous is not None and self._previous[0] == s - 1 and s > 1:
+            d = outputs[:, :s - 1] - self._previous[1][:, :s - 1]   # both unperturbed there: noise (and drift)
+            self.consecutive_squares += np.einsum("ij,ij->i", d, d)
+            self.consecutive_count += s - 1
+        self._previous = (s, np.array(outputs, dtype=float))
+
+    def drift_ratio(self) -> np.ndarray | None:
+        """Per agent ``(M,)``: mean square of the differences from the base over that of consecutive trials."""
+        if self.count == 0 or self.consecutive_count == 0:
+            return None
+        base = self.sum_squares / self.count
+        consecutive = self.consecutive_squares / self.consecutive_count
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(consecutive > 0, base / consecutive, np.where(base > 0, np.inf, 1.0))
 
     def noise_std(self) -> np.ndarray | None:
-        """χ̂_j per agent ``(M,)``, or None without any pre-perturbation sample (N = 1)."""
+        """χ̂_j per agent ``(M,)``, or None without any pre-perturbation sample (N = 1).
+
+        From the consecutive trials when the trials drift (:data:`DRIFT_RATIO`), else from the base trial.
+        """
         if self.count == 0:
             return None
+        ratio = self.drift_ratio()
+        if ratio is not None and float(np.max(ratio)) > DRIFT_RATIO:
+            return np.sqrt(self.consecutive_squares / (2.0 * self.consecutive_count))
         return np.sqrt(self.sum_squares / (2.0 * self.count))
+
+    def drift(self) -> dict | None:
+        """The drift test's numbers (JSON-able) when the trials drift, else None."""
+        ratio = self.drift_ratio()
+        if ratio is None or not float(np.max(ratio)) > DRIFT_RATIO:
+            return None
+        j = int(np.argmax(ratio))
+        return {"ratio": [float(r) for r in ratio], "threshold": DRIFT_RATIO,
+                "noise_std_from_base": np.sqrt(self.sum_squares / (2.0 * self.count)).tolist(),
+                "note": (f"the pre-perturbation outputs differ from the base trial's {float(ratio[j]):.3g} x as much "
+                         f"(in mean square) as between consecutive trials (agent {j + 1}; > {DRIFT_RATIO:g}): the "
+                         "plant drifts from trial to trial; the noise std is estimated from consecutive trials")}
+
+
+def drifting(model) -> dict | None:
+    """The drift the identification trials showed (``diagnostics["drift"]``, :class:`NoiseProbe`), or None."""
+    return (getattr(model, "diagnostics", None) or {}).get("drift")
 
 
 def estimated_noise(model) -> float | None:

@@ -403,6 +403,10 @@ class IdentificationAccumulator:
                               "the plant's outputs are too large for the estimate")
         _check_assumption2(iocp, scale, lo, hi, Q, self.zero_tolerance)
         diagnostics = diagnose(iocp, plan.delta, Q, self._probe.noise_std(), self._probe.count)
+        drift = self._probe.drift()
+        if drift is not None:
+            diagnostics["drift"] = drift
+            diagnostics["notes"].append(drift["note"])
         self._result = IdentificationResult(iocp=iocp, variance=variance, experiments=experiments, lifted=lifted,
                                             base_outputs=bases, delta=plan.delta, repeats=Q, trials=plan.n_trials,
                                             diagnostics=diagnostics)

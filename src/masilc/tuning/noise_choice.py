@@ -52,7 +52,8 @@ from masilc.laws.base import Law, Schedule
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.laws.gated import GatedLaw
 
-__all__ = ["NoiseChoice", "noise_aware", "is_measurement_noise", "averaging_start", "decreasing_gain", "SEQUENCES"]
+__all__ = ["NoiseChoice", "noise_aware", "is_measurement_noise", "averaging_start", "decreasing_gain", "tracking",
+           "SEQUENCES"]
 
 #: Noise sequences per variant in the Monte Carlo scoring.
 SEQUENCES = 3
@@ -131,6 +132,31 @@ def decreasing_gain(law: Law, error_max, iterations: int) -> Law | None:
         inner = decreasing_gain(base, d, iterations)
         return None if inner is None else dataclasses.replace(law, base=inner)
     return None
+
+
+def tracking(law: Law) -> Law:
+    """``law`` without what assumes a plant that stays: iterate averaging removed, decreasing gains made constant.
+
+    Both average the trials' noise over many trials, which is right for a
+    plant that is the same at every trial and wrong for one that drifts: an
+    average of inputs that suited earlier plants, or a gain that has decayed
+    by the time the plant moved, leaves the error where the drift put it.
+    A gate (:class:`~masilc.laws.gated.GatedLaw`), a projection and the law
+    itself are kept.
+    """
+    if isinstance(law, AveragedLaw):
+        return tracking(law.base)
+    changes = {}
+    schedule = getattr(law, "schedule", None)
+    names = {f.name for f in dataclasses.fields(law)} if dataclasses.is_dataclass(law) else set()
+    if isinstance(schedule, Schedule) and not schedule.constant and "schedule" in names:
+        changes["schedule"] = Schedule()
+    base = getattr(law, "base", None)
+    if isinstance(base, Law) and "base" in names:
+        inner = tracking(base)
+        if inner is not base:
+            changes["base"] = inner
+    return dataclasses.replace(law, **changes) if changes else law
 
 
 #: Variants whose predicted final errors are within this factor of the best one count as equal;

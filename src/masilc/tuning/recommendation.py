@@ -33,7 +33,12 @@ Q > 1 repeated experiments, or a design's residual), the chosen law's
 noise-aware variants (gated first step, decreasing gain, iterate
 averaging) are scored on the model under simulated noise of that std and
 the best is run (:mod:`masilc.tuning.noise_choice`), so that the noise is averaged
-out after the transient instead of leaving the floor of Theorem 4.
+out after the transient instead of leaving the floor of Theorem 4 — unless
+the identification trials showed the plant drifting
+(:func:`~masilc.identification.diagnostics.drifting`): an average of
+inputs that suited earlier plants is then worse than the floor, and the
+chosen variant runs without averaging or a decreasing gain
+(:func:`~masilc.tuning.noise_choice.tracking`).
 """
 
 from __future__ import annotations
@@ -49,7 +54,7 @@ from masilc.analysis.convergence import (DENSE_EIG_LIMIT, lifted_error_map, mome
                                          monotonic_norm_bounds, periodic_rate)
 from masilc.analysis.forecast import Forecast, forecast, model_base_output
 from masilc.errors import MasilcError
-from masilc.identification.diagnostics import estimated_noise
+from masilc.identification.diagnostics import drifting, estimated_noise
 from masilc.identification.model_error import LARGE, identification_error
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.laws.base import Schedule
@@ -61,7 +66,7 @@ from masilc.laws.polynomial import PolynomialLaw
 from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.problem import Safeguards
-from masilc.tuning.noise_choice import is_measurement_noise, noise_aware
+from masilc.tuning.noise_choice import is_measurement_noise, noise_aware, tracking
 from masilc.tuning.robust import conservative_variants, robust_choice
 
 __all__ = ["FAMILIES", "DEFAULT_FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "recommend"]
@@ -510,6 +515,11 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         notes.extend(under_noise.notes)
     else:
         under_noise = None
+    drift = drifting(model)
+    if drift is not None and tracking(choice) is not choice:
+        choice = tracking(choice)
+        notes.append(f"identification: {drift['note']}: iterate averaging and decreasing gains, which assume a "
+                     f"plant that stays, are not used: {choice.describe()}")
     return Recommendation(choice=choice, chosen=chosen, families=tuple(out), tolerance=tolerance,
                           iterations=iterations, input_limit=input_limit, noise_std=noise, reason=reason,
                           notes=tuple(notes), under_noise=under_noise, model_error=error, robust=robust)
