@@ -190,12 +190,26 @@ def _nlsys_call(fn, n_out: int, what: str, vectorised: bool):
     python-control calls it.  ``per_agent`` maps names to arrays that
     broadcast to the batch (one value per agent: ``(m,)`` against ``(B, m)``).
     """
+    last: list = [None]   # (shape, the per-agent arrays, their columns): a simulation passes the same arrays
+
+    def columns_of(per_agent, shape, P):
+        arrays = tuple(per_agent.values())
+        entry = last[0]       # read once: another thread may replace it
+        if entry is not None and entry[0] == shape and len(entry[1]) == len(arrays) \
+                and all(a is b for a, b in zip(entry[1], arrays)):
+            return entry[2]
+        columns = {k: np.broadcast_to(v, shape).reshape(P) for k, v in per_agent.items()}
+        for c in columns.values():
+            c.flags.writeable = False   # shared by the calls: a function may not change them in place
+        last[0] = (shape, arrays, columns)
+        return columns
+
     def call(tau, x, u, params, per_agent):
         shape = x.shape[1:]
         P = int(np.prod(shape))
         X = x.reshape(x.shape[0], P)
         U = np.broadcast_to(u, shape).reshape(1, P)
-        columns = {k: np.broadcast_to(v, shape).reshape(P) for k, v in per_agent.items()}
+        columns = columns_of(per_agent, shape, P) if per_agent else {}
         if vectorised:
             out = np.asarray(fn(tau, X, U, {**params, **columns}), dtype=float).reshape(n_out, P)
         else:
