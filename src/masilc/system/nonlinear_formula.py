@@ -130,7 +130,7 @@ def _sincos_q(z):
     return s, c, q - 4.0 * np.floor(q * 0.25)
 
 
-@njit(inline="always", cache=CACHE, error_model="numpy")
+@njit(cache=CACHE, error_model="numpy")
 def _f_sin(z):
     a = abs(z)
     if not a <= 1e5:
@@ -141,7 +141,7 @@ def _f_sin(z):
     return s if n == 0.0 else (c if n == 1.0 else (-s if n == 2.0 else -c))
 
 
-@njit(inline="always", cache=CACHE, error_model="numpy")
+@njit(cache=CACHE, error_model="numpy")
 def _f_cos(z):
     if not abs(z) <= 1e5:
         return np.cos(z)
