@@ -33,7 +33,7 @@ time at the same sizes.  The machine is shared: the load average is
 printed at the start and the end.
 
 Run:  .venv/bin/python benchmarks/bench_nonlinear.py [--agents 1000] [--horizon 200] [--trials 1] [--repeat 7]
-      [--threads 1] [--fresh-cache]
+      [--threads 1] [--fresh-cache] [--clock cpu] [--skip numpy,python,arm,nlsys]
 """
 
 from __future__ import annotations
@@ -51,6 +51,10 @@ from masilc.system import _kernel
 from masilc.system.nonlinear_formula import FormulaDynamics
 
 
+CLOCK = {"wall": time.perf_counter, "cpu": time.process_time}
+clock = time.perf_counter
+
+
 def timed(fn, repeat: int) -> tuple[float, float]:
     """(median, minimum) of ``repeat`` calls after two warm-up calls; on a shared machine the
     minimum is the steadier figure (other processes only ever add time)."""
@@ -58,9 +62,9 @@ def timed(fn, repeat: int) -> tuple[float, float]:
         fn()
     out = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        out.append(time.perf_counter() - t0)
+        out.append(clock() - t0)
     return statistics.median(out), min(out)
 
 
@@ -74,14 +78,23 @@ def main() -> int:
                     help="threads of the compiled kernels (default: numba's; 1 is steadier on a busy machine)")
     ap.add_argument("--fresh-cache", action="store_true",
                     help="compile the formula kernels in an empty cache folder (times a real compilation)")
+    ap.add_argument("--clock", choices=sorted(CLOCK), default="wall",
+                    help="wall time, or the process's CPU time (with --threads 1: what the call itself costs, "
+                         "whatever else the machine runs)")
+    ap.add_argument("--skip", default="", metavar="CASES",
+                    help="comma-separated cases not to run: numpy, python, arm, nlsys")
     args = ap.parse_args()
+    global clock
+    clock = CLOCK[args.clock]
+    skip = set(filter(None, args.skip.split(",")))
     if args.fresh_cache:
         os.environ["MASILC_CACHE_DIR"] = tempfile.mkdtemp(prefix="masilc-bench-")
     if args.threads is not None:
         _kernel.set_threads(args.threads)
     M, N, B = args.agents, args.horizon, args.trials
     print(f"load average at start: {os.getloadavg()}")
-    print(f"M = {M}, N = {N}, B = {B}, numba: {_kernel.available()}, kernel threads: {args.threads or 'default'}")
+    print(f"M = {M}, N = {N}, B = {B}, numba: {_kernel.available()}, kernel threads: {args.threads or 'default'}, "
+          f"clock: {args.clock}")
     rng = np.random.default_rng(0)
     u = rng.normal(size=(B, M, N))
     ks = 84.0 + 10.0 * rng.random(M)
@@ -113,6 +126,8 @@ def main() -> int:
                                                        "b": 0.05, "fc": 0.1}) for _ in range(M)]
     rows = []
     backends = ["numba", "numpy"] if _kernel.available() else ["numpy"]
+    if "numpy" in skip and len(backends) > 1:
+        backends = ["numba"]
     for backend in backends:
         plant = MultiAgentSystem(ltv, N, backend=backend)
         rows.append((f"LTV, {backend}", timed(lambda: plant.run_trials(u), args.repeat)))
@@ -129,9 +144,10 @@ def main() -> int:
         plant = MultiAgentSystem(bilinear, N, backend="numba")
         plant.run_trials(u)
         rows.append(("formulas (bilinear), numba", timed(lambda: plant.run_trials(u), args.repeat)))
-    plant = MultiAgentSystem(python, N)
-    rows.append(("Python functions (saturating), numpy", timed(lambda: plant.run_trials(u), args.repeat)))
-    if _kernel.available():
+    if "python" not in skip:
+        plant = MultiAgentSystem(python, N)
+        rows.append(("Python functions (saturating), numpy", timed(lambda: plant.run_trials(u), args.repeat)))
+    if _kernel.available() and "arm" not in skip:
         plant = MultiAgentSystem(arms, N, backend="numba")
         t0 = time.perf_counter()
         plant.run_trials(u)
@@ -141,7 +157,7 @@ def main() -> int:
         import control
     except ImportError:
         control = None
-    if control is not None:
+    if control is not None and "nlsys" not in skip:
         def arm_rhs(t, x, u, p):
             J = p["m"] * p["l"] ** 2 + p["Jm"]
             return np.array([x[1], (u[0] - p["b"] * x[1] - p["fc"] * np.tanh(x[1] / 0.01)
