@@ -23,6 +23,18 @@ Targets (issue 15), checked per case:
 * ``final``: elsewhere, auto's final true max|e| (mean over seeds) is
   <= 1.1 x the best fixed law's.
 
+``auto`` runs after the case's identification design (the paper's N-step
+design unless the case says otherwise), as the fixed laws that read a
+model do; ``auto, method auto`` runs after the identification
+``method = "auto"`` chooses (:class:`~masilc.identification.auto.AutoDesign`:
+a probe, then a comb of a few trials where the Markov parameters die out,
+else the N-step design), within the same budget of trials in all: the
+whole automatic pipeline a user gets with ``method = "auto"`` and
+``law = "auto"``.  Its targets are printed beside auto's
+(``method auto: ...``).  A model-free fixed law spends no trial on an
+identification, so where it reaches the tolerance within the 81 trials of
+the N-step design, auto after that design cannot, whatever it chooses.
+
 The nonlinear plants are written here from textbook models (``Agents``:
 x(t+1) = f(t, x, u), y = h(x), vectorised over trials and agents):
 robot arms with gravity and viscous and Coulomb friction, a saturating
@@ -344,15 +356,22 @@ def scenario_case(name, path, budget) -> Case:
 
 # --------------------------------------------------------------------------- running
 
+#: The row of auto with the identification it would choose itself (``method = "auto"``), beside the case's design.
+AUTO_DESIGN = "auto, method auto"
 
-def run_one(case: Case, law, seed: int, ident=None):
-    """One run within the case's budget; (true max|e| per iteration, total trials, stop reason, max|u|) or an error."""
+
+def run_one(case: Case, law, seed: int, design=None):
+    """One run within the case's budget; (true max|e| per iteration, total trials, stop reason, max|u|) or an error.
+
+    ``design`` replaces the case's identification design (e.g. ``method = "auto"``).
+    """
     plant = case.plant(seed)
     M, N = case.problem.n_agents, case.problem.horizon
     model_free = getattr(law, "needs", "iocp") == "none"
+    design = case.design if design is None else design
     if model_free:
         ident_trials = 0
-    elif case.design is not None:
+    elif design is not None:
         ident_trials = None
     else:
         ident_trials = case.repeats * (N + 1)
@@ -362,12 +381,16 @@ def run_one(case: Case, law, seed: int, ident=None):
         K = case.budget - 1
     try:
         h = masilc.run(plant, case.problem, law=law, delta=case.delta, repeats=case.repeats, iterations=max(K, 1),
-                       design=case.design if not model_free else NoDesign(),
+                       design=design if not model_free else NoDesign(),
                        safeguards=safeguards, analysis=False, identification=None)
     except Exception as exc:   # a plant that overflowed, a refused input: the run failed
         return {"error": f"{type(exc).__name__}: {str(exc)[:120]}"}
     te = np.asarray(h.true_error_max, dtype=float).max(axis=1)
     total = h.identification_trials + h.learning_trials
+    if total > case.budget:   # an adaptive design planned for the whole budget: the iterations within it count
+        keep = case.budget - h.identification_trials + (0 if h.identification_trials else -1)
+        te = te[:max(keep, 0) + 1]
+        total = case.budget
     return {"true": te, "total": total, "ident": h.identification_trials, "stop": h.metadata.get("stop_reason"),
             "umax": float(np.abs(h.inputs).max()), "choice": (h.metadata.get("law_choice") or {}).get("law")}
 
@@ -383,7 +406,8 @@ def evaluate(case: Case, seeds, verbose=True):
     M, N = case.problem.n_agents, case.problem.horizon
     band = np.sqrt(2 * np.log(2 * M * N)) * case.noise_std
     rows = {}
-    laws = [("auto", AutoLaw(iterations=max(case.budget - 1 - case.repeats * (N + 1), 1), tolerance=case.tolerance))]
+    laws = [("auto", AutoLaw(iterations=max(case.budget - 1 - case.repeats * (N + 1), 1), tolerance=case.tolerance)),
+            (AUTO_DESIGN, AutoLaw(iterations=max(case.budget - 1, 1), tolerance=case.tolerance))]
     t0 = time.perf_counter()
     for label, spec in laws + case.fixed:
         per_seed = []
@@ -396,7 +420,7 @@ def evaluate(case: Case, seeds, verbose=True):
                     per_seed.append({"error": f"{type(exc).__name__}: {str(exc)[:120]}"})
                     continue
                 law = concrete(spec, ident, case.problem)
-            per_seed.append(run_one(case, law, seed))
+            per_seed.append(run_one(case, law, seed, AutoDesign(delta=case.delta) if label == AUTO_DESIGN else None))
         rows[label] = per_seed
     elapsed = time.perf_counter() - t0
 
@@ -412,20 +436,21 @@ def evaluate(case: Case, seeds, verbose=True):
                 "rise_ok": all(float(r["true"].max()) <= 1.05 * float(r["true"][0]) + band for r in runs)}
 
     table = {label: summary(runs) for label, runs in rows.items()}
-    auto = table["auto"]
-    fixed = {k: v for k, v in table.items() if k != "auto" and "failed" not in v}
+    fixed = {k: v for k, v in table.items() if not k.startswith("auto") and "failed" not in v}
     verdict = {}
-    verdict["safe"] = "failed" not in auto and auto["rise_ok"] and not auto["nonfinite"]
-    reaching = {k: v["trials"] for k, v in fixed.items() if v.get("trials") is not None}
-    if reaching:
-        best_k, best_t = min(reaching.items(), key=lambda kv: kv[1])
-        ok = "failed" not in auto and auto.get("trials") is not None and auto["trials"] <= 1.5 * best_t
-        verdict["tol"] = (ok, f"best fixed {best_k}: {best_t} trials; auto {auto.get('trials')}")
-    elif fixed:
-        best_k = min(fixed, key=lambda k: fixed[k]["final"])
-        ok = "failed" not in auto and auto["final"] <= 1.1 * fixed[best_k]["final"]
-        verdict["final"] = (ok, f"best fixed {best_k}: {fixed[best_k]['final']:.4g}; auto "
-                                f"{auto.get('final', float('nan')):.4g}")
+    for label, prefix in (("auto", ""), (AUTO_DESIGN, "method auto: ")):
+        auto = table[label]
+        verdict[prefix + "safe"] = "failed" not in auto and auto["rise_ok"] and not auto["nonfinite"]
+        reaching = {k: v["trials"] for k, v in fixed.items() if v.get("trials") is not None}
+        if reaching:
+            best_k, best_t = min(reaching.items(), key=lambda kv: kv[1])
+            ok = "failed" not in auto and auto.get("trials") is not None and auto["trials"] <= 1.5 * best_t
+            verdict[prefix + "tol"] = (ok, f"best fixed {best_k}: {best_t} trials; {label} {auto.get('trials')}")
+        elif fixed:
+            best_k = min(fixed, key=lambda k: fixed[k]["final"])
+            ok = "failed" not in auto and auto["final"] <= 1.1 * fixed[best_k]["final"]
+            verdict[prefix + "final"] = (ok, f"best fixed {best_k}: {fixed[best_k]['final']:.4g}; {label} "
+                                             f"{auto.get('final', float('nan')):.4g}")
     if verbose:
         print(f"\n== {case.name}: {case.note}; budget {case.budget} trials; seeds {list(seeds)}; "
               f"{elapsed:.0f} s")
@@ -436,11 +461,12 @@ def evaluate(case: Case, seeds, verbose=True):
             print(f"  {label:22s} final true max|e| {v['final']:.4g}  peak/initial {v['peak']:.3g}  "
                   f"trials to tol {v['trials'] if v['trials'] is not None else '-':>4}  max|u| {v['umax']:.3g}"
                   + ("  NON-FINITE" if v["nonfinite"] else "") + ("" if v["rise_ok"] else "  ROSE"))
-        choices = {str(r.get("choice", {}).get("kind") if isinstance(r.get("choice"), dict) else r.get("choice"))
-                   for r in rows["auto"] if "error" not in r}
-        print(f"  auto chose: {', '.join(sorted(choices))}")
-        print("  targets: safe " + ("met" if verdict["safe"] else "MISSED")
-              + "".join(f"; {k} {'met' if v[0] else 'MISSED'} ({v[1]})" for k, v in verdict.items() if k != "safe"))
+        for label in ("auto", AUTO_DESIGN):
+            choices = {str(r.get("choice", {}).get("kind") if isinstance(r.get("choice"), dict) else r.get("choice"))
+                       for r in rows[label] if "error" not in r}
+            print(f"  {label} chose: {', '.join(sorted(choices))}")
+        print("  targets: " + "; ".join(f"{k} " + ("met" if (v if isinstance(v, bool) else v[0]) else "MISSED")
+                                        + ("" if isinstance(v, bool) else f" ({v[1]})") for k, v in verdict.items()))
     return table, verdict
 
 
@@ -548,8 +574,8 @@ def main(argv=None):
     if verdicts:
         print("\n== targets")
         for n, v in verdicts.items():
-            print(f"  {n:18s} safe {'met' if v['safe'] else 'MISSED'}"
-                  + "".join(f"; {k} {'met' if x[0] else 'MISSED'}" for k, x in v.items() if k != "safe"))
+            print(f"  {n:18s} " + "; ".join(f"{k} " + ("met" if (x if isinstance(x, bool) else x[0]) else "MISSED")
+                                            for k, x in v.items()))
     return 0
 
 

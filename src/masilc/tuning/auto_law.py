@@ -40,11 +40,11 @@ decisions.
 drifts from one that is merely not the model: for a plant that stays, the
 change a trial measured beyond the prediction and the noise, x_j (rms,
 :func:`~masilc.identification.model_error.unexplained_change`), is at most
-about the relative error ε_j of the first validation times the predicted
-change p_j (less for a smaller step of a smooth nonlinearity); a plant
-that changed between the trials adds what moved at an unchanged input,
-whatever the step.  A trial with x_j > :data:`DRIFT` · max(ε_j,
-:data:`DRIFT_FLOOR`) · p_j for some agent
+about the relative error ε validated so far (the largest over agents and
+trials) times the predicted change p_j (less for a smaller step of a
+smooth nonlinearity); a plant that changed between the trials adds what
+moved at an unchanged input, whatever the step.  A trial with
+x_j > :data:`DRIFT` · max(ε, :data:`DRIFT_FLOOR`) · p_j for some agent
 (x_j is beyond the noise's χ² quantile, and above the rounding level) is not taken as a model error (no re-choice); after :data:`DRIFT_TRIALS`
 such trials the plant is taken to drift, and from there the law runs
 without what assumes a plant that stays (iterate averaging, a decreasing
@@ -85,10 +85,10 @@ MAX_RECHOICES = 2
 SNR = 3.0
 #: ... and above ROUNDING times the largest output (a change at the rounding level is not a test of the model).
 ROUNDING = 1e-6
-#: A trial changed by more than DRIFT x (the first validation's relative error) x the predicted change: drift ...
-DRIFT = 2.0
-#: ... with that relative error taken as at least DRIFT_FLOOR ...
-DRIFT_FLOOR = 0.02
+#: A trial changed by more than DRIFT x (the largest relative error validated so far) x the predicted change ...
+DRIFT = 3.0
+#: ... with that relative error taken as at least DRIFT_FLOOR (the LARGE of model_error) ...
+DRIFT_FLOOR = 0.05
 #: ... and the plant taken to drift after this many such trials.
 DRIFT_TRIALS = 2
 
@@ -224,19 +224,17 @@ class AutoLaw(Law):
         error = dataclasses.replace(error, validation=np.where(judged, error.validation, 0.0),
                                     validation_sigma=np.where(judged, error.validation_sigma, 0.0))
         reference = ctx.get("relative")
-        if reference is None:   # the first validation: the relative error later trials are held against
-            ctx = {**ctx, "relative": np.asarray(error.validation, dtype=float)}
-        else:
+        if reference is not None:
             changed, expected = unexplained_change(model, ctx["u_prev"], ctx["y_prev"], u, y, base=base)
-            ratio = changed / np.maximum(DRIFT * np.maximum(reference, DRIFT_FLOOR) * expected, 1e-300)
+            ratio = changed / np.maximum(DRIFT * max(reference, DRIFT_FLOOR) * expected, 1e-300)
             # changed is beyond the noise already (a chi-square test); not at the rounding level of the outputs
             drifted = (ratio > 1.0) & (changed > ROUNDING * float(np.abs(ctx["y_prev"]).max()))
             if np.any(drifted):
                 j = int(np.argmax(np.where(drifted, ratio, 0.0)))
                 seen = ctx.get("drift_trials", 0) + 1
                 note = (f"k = {k}: agent {j + 1} changed by {changed[j]:.3g} (rms beyond the noise) where the model "
-                        f"predicted {expected[j]:.3g}, more than {DRIFT:g} x its relative error "
-                        f"{max(float(reference[j]), DRIFT_FLOOR):.3g} explains: the plant changed between trials "
+                        f"predicted {expected[j]:.3g}, more than {DRIFT:g} x the largest relative error validated "
+                        f"so far ({max(reference, DRIFT_FLOOR):.3g}) explains: the plant changed between trials "
                         f"({seen} of {DRIFT_TRIALS} such trials)")
                 ctx = {**ctx, "drift_trials": seen}
                 if seen >= DRIFT_TRIALS:
@@ -246,6 +244,8 @@ class AutoLaw(Law):
                 return AutoState(law=state.law, state=state.state,
                                  recommendation=dataclasses.replace(rec, notes=(*rec.notes, note)), context=ctx,
                                  offset=state.offset, decisions=(*state.decisions, note), planned=state.planned)
+        # the largest relative error validated so far, over agents and trials: what a plant that stays can show
+        ctx = {**ctx, "relative": max(reference or 0.0, error.relative)}
         note = f"k = {k}: validation: {error.describe()}"
         rechoices = ctx.get("rechoices", 0)
         if not error.large or rechoices >= MAX_RECHOICES:
