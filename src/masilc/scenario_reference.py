@@ -98,7 +98,7 @@ FIELDS: dict[str, tuple] = {
                               "it measures)."),
     "identification.refine": ('"none" | "rls" | "broyden"', '"none" (auto: decided)',
                               "Refine the identified model from the learning trials."),
-    "identification.forgetting": ("number in (0, 1]", "1.0", "Forgetting factor of the rls refinement."),
+    "identification.forgetting": ("number in (0, 1]", "1.0", "Forgetting factor of the rls refinement (broyden: 1 only, it fits the last trial)."),
     "identification.spacing": ("integer, 1 <= L <= N", REQUIRED, "Comb spacing L (L + 1 trials per experiment).",
                                {"method": "comb"}),
     "identification.trials": ("integer >= 1", REQUIRED, "R, perturbed trials of the random design.",

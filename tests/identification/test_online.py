@@ -173,3 +173,16 @@ def test_carry_memory_keeps_what_init_leaves_empty():
     np.testing.assert_array_equal(out.base.operators, np.full(2, 7.0))      # rebuilt from the new model
     np.testing.assert_array_equal(out.base.previous, np.ones(2))            # memory carried over
     np.testing.assert_array_equal(out.previous, np.full(2, 3.0))
+
+
+def test_forgetting_with_broyden_is_refused_not_ignored():
+    """The Broyden update fits the last trial only: a forgetting factor below 1 would change nothing, so it is refused."""
+    from masilc.errors import MasilcError
+    from masilc.laws import AdaptiveLaw
+
+    ident = identify(small_plant(), np.zeros((2, 8)), delta=1.0)
+    with pytest.raises(MasilcError, match="applies to refine = 'rls'"):
+        OnlineRefiner.start(ident, np.zeros((2, 8)), "broyden", forgetting=0.9)
+    with pytest.raises(MasilcError, match="applies to refine = 'rls'"):
+        AdaptiveLaw(refine="broyden", forgetting=0.9)
+    assert OnlineRefiner.start(ident, np.zeros((2, 8)), "broyden").forgetting == 1.0

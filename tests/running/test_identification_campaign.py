@@ -104,6 +104,7 @@ c = [1.0]
     ('method = "none"\ndelta = 2.0', "identification.delta: method 'none'"),
     ('refine = "newton"', "identification.refine: expected one of"),
     ('forgetting = 1.5', "identification.forgetting: must be in"),
+    ('refine = "broyden"\nforgetting = 0.9', "identification.forgetting: applies to refine = 'rls'"),
     ('method = "auto"\nrepeats = 3', "identification.repeats: not a parameter of method 'auto'"),
     ('delta = -1', "identification.delta: must be > 0"),
 ])

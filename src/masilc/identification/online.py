@@ -118,6 +118,8 @@ class OnlineRefiner:
         forgetting = finite_real(forgetting, "forgetting", positive=True)
         if forgetting > 1:
             raise MasilcError(f"forgetting: must be in (0, 1], got {forgetting}")
+        if forgetting < 1 and mode == "broyden":
+            raise MasilcError("forgetting: applies to refine = 'rls' (a weighted least-squares fit of all trials); the Broyden update fits the last trial only, with no weighted past to forget")
         u0 = np.asarray(u0, dtype=float)
         est = estimator_for(model, u0)
         if mode == "broyden":

@@ -115,6 +115,8 @@ def parse_identification(table: dict, horizon: int, error: Callable[[str, str], 
     forgetting = number(table.get("forgetting", 1.0), "identification.forgetting", positive=True)
     if forgetting > 1:
         raise error("identification.forgetting", f"must be in (0, 1], got {forgetting}")
+    if forgetting < 1 and refine == "broyden":
+        raise error("identification.forgetting", "applies to refine = 'rls' (a weighted least-squares fit of all trials); the Broyden update fits the last trial only, with no weighted past to forget")
     if method == "n-step":
         design = NStepDesign(delta=delta, repeats=repeats)
     elif method == "comb":

@@ -92,7 +92,7 @@ class AdaptiveLaw(Law):
         what the identification chose (``model.details["refine"]`` of
         ``method = "auto"``; no refinement if it chose none).
     forgetting : float
-        λ in (0, 1] for "rls".
+        λ in (0, 1] for "rls" (1 with "broyden", which fits the last trial only: refused otherwise).
     """
 
     base: Law = field(default_factory=ReciprocalIOCPLaw)
@@ -113,6 +113,8 @@ class AdaptiveLaw(Law):
                               f"got {self.refine!r}")
         if not 0 < float(self.forgetting) <= 1:
             raise MasilcError(f"law 'adaptive': forgetting must be in (0, 1], got {self.forgetting}")
+        if float(self.forgetting) < 1 and self.refine == "broyden":
+            raise MasilcError("law 'adaptive': forgetting applies to refine = 'rls' (a weighted least-squares fit of all trials); the Broyden update fits the last trial only, with no weighted past to forget")
 
     def init(self, problem, model, *, safeguards=None) -> AdaptiveState:
         if model is None or isinstance(model, np.ndarray) or model.lifted is None:
