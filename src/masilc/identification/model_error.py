@@ -34,7 +34,10 @@ and each is measured here from trials, never from A, b, c:
 it as G_j = f_j·Ĝ_j + E_j: independent entries E_j of the identification's
 standard error (:attr:`ModelError.sigma`) and a gain factor f_j around 1
 of the validated relative error ε_j (the structure of a gain the model has
-wrong); σ_val is reported, not drawn.  A validation trial can be a learning
+wrong); σ_val is reported, not drawn.  The validation also fits that gain,
+f̂_j = ⟨Δy_j, Ĝ_jΔu_j⟩/‖Ĝ_jΔu_j‖² (:attr:`ModelError.gain`), and what is
+left beyond it (:attr:`ModelError.gain_spread`): the forecast band of
+``check --predict`` is centred there.  A validation trial can be a learning
 trial (the law ``auto`` uses its first one): it then costs no extra trial.
 """
 
@@ -73,6 +76,13 @@ class ModelError:
         σ_val,j.
     validated_at : int or None
         The trial (learning iteration) that served as validation.
+    gain : ndarray, shape (M,), or None
+        f̂_j = ⟨Δy_j, Ĝ_jΔu_j⟩ / ‖Ĝ_jΔu_j‖²: the factor by which the measured change
+        followed the predicted one (1 for an agent not judged); the systematic
+        part of the error, e.g. a saturating actuator's lower gain.
+    gain_spread : ndarray, shape (M,), or None
+        The relative prediction error beyond the noise that remains once the
+        prediction is scaled by f̂_j (as ε_j, of the predicted change).
     """
 
     noise_std: float | None
@@ -80,6 +90,8 @@ class ModelError:
     validation: np.ndarray | None = None
     validation_sigma: np.ndarray | None = None
     validated_at: int | None = None
+    gain: np.ndarray | None = None
+    gain_spread: np.ndarray | None = None
 
     @property
     def sigma(self) -> np.ndarray:
@@ -130,7 +142,9 @@ class ModelError:
         return {"noise_std": self.noise_std, "standard_error_max": float(np.max(self.standard_error)),
                 "validation": None if self.validation is None else [float(v) for v in self.validation],
                 "validation_sigma": None if self.validation_sigma is None else [float(v) for v in self.validation_sigma],
-                "validated_at": self.validated_at, "relative": self.relative, "large": self.large}
+                "validated_at": self.validated_at, "relative": self.relative, "large": self.large,
+                "gain": None if self.gain is None else [float(v) for v in self.gain],
+                "gain_spread": None if self.gain_spread is None else [float(v) for v in self.gain_spread]}
 
 
 def chi_square_factor(samples: int, false_alarm: float = FALSE_ALARM) -> float:
@@ -197,12 +211,21 @@ def validation_error(model, reference_input, reference_output, inputs, outputs, 
     base = identification_error(model) if base is None else base
     excess, predicted, du = _excess(G, base, reference_input, reference_output, inputs, outputs)
     scale = np.sqrt(np.mean(predicted * predicted, axis=1))
+    dy = np.asarray(outputs, dtype=float) - np.asarray(reference_output, dtype=float)
+    power = np.sum(predicted * predicted, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         eps = np.where(scale > 0, np.sqrt(excess) / scale, 0.0)
         reach = np.mean(np.cumsum(du * du, axis=1), axis=1)   # mean_t Σ_{s<=t} Δu(s)²
         sigma = np.where(reach > 0, np.sqrt(excess / reach), 0.0)
+        gain = np.where(power > 0, np.sum(dy * predicted, axis=1) / power, 1.0)
+    # what is left once the prediction is scaled by the fitted gain, beyond the noise (as for eps)
+    scaled = predicted * gain[:, None]
+    rest, _, _ = _excess(G, base, reference_input, reference_output, inputs,
+                         np.asarray(outputs, dtype=float) - (scaled - predicted))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        spread = np.where(scale > 0, np.sqrt(rest) / scale, 0.0)
     return ModelError(noise_std=base.noise_std, standard_error=base.standard_error, validation=eps,
-                      validation_sigma=sigma, validated_at=trial)
+                      validation_sigma=sigma, validated_at=trial, gain=gain, gain_spread=spread)
 
 
 def unexplained_change(model, reference_input, reference_output, inputs, outputs, *,

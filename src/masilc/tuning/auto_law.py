@@ -222,7 +222,9 @@ class AutoLaw(Law):
         floor = max(SNR * np.sqrt(2.0) * (base.noise_std or 0.0), ROUNDING * float(np.abs(ctx["y_prev"]).max()))
         judged = np.sqrt(np.mean(predicted * predicted, axis=1)) > floor
         error = dataclasses.replace(error, validation=np.where(judged, error.validation, 0.0),
-                                    validation_sigma=np.where(judged, error.validation_sigma, 0.0))
+                                    validation_sigma=np.where(judged, error.validation_sigma, 0.0),
+                                    gain=np.where(judged, error.gain, 1.0),
+                                    gain_spread=np.where(judged, error.gain_spread, 0.0))
         reference = ctx.get("relative")
         if reference is not None:
             changed, expected = unexplained_change(model, ctx["u_prev"], ctx["y_prev"], u, y, base=base)

@@ -10,9 +10,11 @@ on :data:`BAND_PLANTS` plants drawn within the model error
 (:mod:`masilc.identification.model_error`) and under the measurement
 noise the identification estimated
 (:func:`~masilc.analysis.noise_forecast.noisy_forecast`), each plant
-G_j = f_j·Ĝ_j + E_j with f_j = 1 + ε_j z (z standard normal, ε_j the
-validated relative error) and entries E_j(t, s) of the identification's
-standard error, and the median and the 10–90 % band of the final true
+G_j = f_j·Ĝ_j + E_j with f_j = f̂_j + ε'_j z (z standard normal, f̂_j the
+gain by which the validation trial's measured change followed the
+predicted one, ε'_j the relative error left beyond it; f̂_j = 1 and
+ε'_j = ε_j without a fitted gain) and entries E_j(t, s) of the
+identification's standard error, and the median and the 10–90 % band of the final true
 max|e| are given.  Given a ``plant`` (check simulates the scenario's), the
 law's first learning step is run on it as the validation trial, as the law
 ``auto`` does in a run; the forecast on the model alone (no noise, no
@@ -91,13 +93,17 @@ def forecast_band(law, problem, model, iterations: int, error, *, safeguards=Non
     """
     chi = error.noise_std if is_measurement_noise(error.noise_std, problem, model) else 0.0
     eps = np.zeros(problem.n_agents) if error.validation is None else np.asarray(error.validation, dtype=float)
+    if error.gain is not None:   # centred on the gain the validation measured, spread by what is left beyond it
+        centre, width = np.asarray(error.gain, dtype=float), np.asarray(error.gain_spread, dtype=float)
+    else:
+        centre, width = np.ones_like(eps), eps
     rng = np.random.default_rng(seed)
     finals, peaks = [], []
     started = time.perf_counter()
     S = int(plants)
     i = 0
     while i < S:
-        factors = np.maximum(1.0 + eps * rng.standard_normal(eps.shape), 0.05)[None]
+        factors = np.maximum(centre + width * rng.standard_normal(eps.shape), 0.05)[None]
         f = noisy_forecast(law, problem, model, iterations, chi or 0.0, sequences=1, seed=seed + 1 + i,
                            safeguards=safeguards, model_error=error.sigma, gain_factors=factors)
         finals.append(f.error_max[0, -1])
