@@ -308,7 +308,7 @@ def case4(args, rng, rows, kernels):
             if k == 0:
                 ident.append(time.perf_counter() - start)
 
-        return masilc.run(plant, problem, iterations=K, analysis=False, callback=cb)
+        return masilc.run(plant, problem, callback=cb, options=masilc.RunOptions(iterations=K, analysis=False))
 
     times, hist = timed(one_run, args.repeat)
     e = hist.error_max

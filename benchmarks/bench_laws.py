@@ -33,8 +33,10 @@ def example3(seeds=(3, 4, 5, 6, 7), limit=20.0, K=60):
     rows = []
     for seed in seeds:
         t0 = time.perf_counter()
-        h = masilc.run(sc.plant(seed), sc.problem(), law=AutoLaw(iterations=K), delta=sc.delta, repeats=sc.repeats,
-                       iterations=K, safeguards=masilc.Safeguards(input_limit=limit), analysis=False)
+        h = masilc.run(sc.plant(seed), sc.problem(), law=AutoLaw(iterations=K),
+                       safeguards=masilc.Safeguards(input_limit=limit),
+                       identification=masilc.IdentificationSpec(delta=sc.delta, repeats=sc.repeats),
+                       options=masilc.RunOptions(iterations=K, analysis=False))
         te = h.true_error_max.max(axis=1)
         above = np.flatnonzero(te[1:] > te[0]) + 1
         rows.append((te[-1], te.max() / te[0], np.abs(h.inputs).max()))
@@ -55,7 +57,8 @@ def example1(tol=1e-3, K=150):
     print(f"Example 1 (noise-free), n-step identification: {ident.trials} trials; tolerance {tol:g}")
     for name, law in (("paper", ReciprocalIOCPLaw()), ("auto", AutoLaw(iterations=K, tolerance=tol))):
         t0 = time.perf_counter()
-        h = masilc.run(plant, sc.problem(), law=law, identification=ident, iterations=K, analysis=False)
+        h = masilc.run(plant, sc.problem(), law=law, identification=ident,
+                       options=masilc.RunOptions(iterations=K, analysis=False))
         te = h.true_error_max.max(axis=1)
         hit = np.flatnonzero(te < tol)
         k = int(hit[0]) if hit.size else None

@@ -25,7 +25,7 @@ import warnings
 
 import numpy as np
 
-from masilc import ConvergenceWarning, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, run
+from masilc import ConvergenceWarning, ILCProblem, LTVAgent, MultiAgentSystem, RunOptions, Safeguards, Topology, run
 from masilc.identification.auto import AutoDesign
 from masilc.identification.design import NStepDesign
 from masilc.identification.spec import IdentificationSpec
@@ -44,7 +44,7 @@ def auto_law(iterations: int, tolerance: float | None):
     kwargs = {"iterations": iterations}
     if tolerance is not None:
         kwargs["tolerance"] = tolerance
-    spec = IdentificationSpec(method="auto", design=None, delta=None, repeats=1, refine=None)
+    spec = IdentificationSpec(design=AutoDesign(), refine=None)
     return refined_law(make_law("auto", **kwargs), spec)
 
 
@@ -65,8 +65,9 @@ def case_ex1():
     sc = load_scenario(builtin_scenario_path("example1"))
     tol, K = 1e-3, 200
     t0 = time.perf_counter()
-    h = run(sc.plant(), sc.problem(), law=auto_law(K, tol), design=AutoDesign(delta=1.0), iterations=K,
-            tolerance=tol)
+    h = run(sc.plant(), sc.problem(), law=auto_law(K, tol),
+            identification=IdentificationSpec(design=AutoDesign(delta=1.0)),
+            options=RunOptions(iterations=K, tolerance=tol))
     total = trials_to(h, tol)
     e = h.true_error_max.max(axis=1)
     print(f"ex1: auto + auto: {h.identification_trials} identification + {h.learning_trials} learning trials; "
@@ -86,9 +87,11 @@ def case_ex2(seeds=(1, 2, 3, 4, 5), budget=200):
         # auto spends 6 identification trials on this plant; the probe decides, so look first
         plant = sc.plant(seed)
         design = AutoDesign(delta=float(sc.delta[0]))
-        probe = run(sc.plant(seed), sc.problem(), design=design, iterations=0, analysis=False)
+        probe = run(sc.plant(seed), sc.problem(), identification=IdentificationSpec(design=design),
+                    options=RunOptions(iterations=0, analysis=False))
         K = budget - probe.identification_trials
-        h = run(plant, sc.problem(), law=auto_law(K, None), design=design, iterations=K)
+        h = run(plant, sc.problem(), law=auto_law(K, None), identification=IdentificationSpec(design=design),
+                options=RunOptions(iterations=K))
         assert h.identification_trials + h.learning_trials <= budget
         finals.append(float(h.true_error_max[-1].max()))
         print(f"ex2 seed {seed}: {h.identification_trials} + {h.learning_trials} trials, true max|e| {finals[-1]:.4g} "
@@ -106,8 +109,9 @@ def case_ex3(seeds=(1, 2, 3, 4, 5)):
     K = 60
     rows = []
     for seed in seeds:
-        h = run(sc.plant(seed), sc.problem(), law=auto_law(K, None), design=AutoDesign(delta=float(sc.delta[0])),
-                iterations=K, safeguards=Safeguards(input_limit=limit))
+        h = run(sc.plant(seed), sc.problem(), law=auto_law(K, None), safeguards=Safeguards(input_limit=limit),
+                identification=IdentificationSpec(design=AutoDesign(delta=float(sc.delta[0]))),
+                options=RunOptions(iterations=K))
         e = h.true_error_max.max(axis=1)
         umax = float(np.abs(h.inputs).max())
         rows.append((e[-1], e.max() / e[0], umax))
@@ -163,8 +167,9 @@ def physical_limit(plant, problem, bound=1e4):
 
     from masilc.laws.optimal import NormOptimalLaw
 
-    ident = run(plant, problem, law=NormOptimalLaw(), design=NStepDesign(delta=1.0), iterations=0,
-                analysis=False).identification
+    ident = run(plant, problem, law=NormOptimalLaw(),
+                identification=IdentificationSpec(design=NStepDesign(delta=1.0)),
+                options=RunOptions(iterations=0, analysis=False)).identification
     y0 = ident.base_outputs.mean(axis=0)
     worst = 0.0
     for j in range(problem.n_agents):
@@ -178,10 +183,12 @@ def case_hidden(seeds=range(10), K=300, tol=1e-3):
     worse = blown = 0
     for seed in seeds:
         plant, problem = hidden_case(seed)
-        paper = run(plant, problem, law=ReciprocalIOCPLaw(), design=NStepDesign(delta=1.0), iterations=K,
-                    tolerance=tol, analysis=False)
-        auto = run(plant, problem, law=auto_law(K, tol), design=AutoDesign(delta=1.0), iterations=K, tolerance=tol,
-                   analysis=False)
+        paper = run(plant, problem, law=ReciprocalIOCPLaw(),
+                    identification=IdentificationSpec(design=NStepDesign(delta=1.0)),
+                    options=RunOptions(iterations=K, tolerance=tol, analysis=False))
+        auto = run(plant, problem, law=auto_law(K, tol),
+                   identification=IdentificationSpec(design=AutoDesign(delta=1.0)),
+                   options=RunOptions(iterations=K, tolerance=tol, analysis=False))
         tp, ta = trials_to(paper, tol), trials_to(auto, tol)
         e_auto = auto.true_error_max.max(axis=1)
         e_paper = paper.true_error_max.max(axis=1)

@@ -380,9 +380,11 @@ def run_one(case: Case, law, seed: int, design=None):
     if K is None:   # an adaptive design: plan for the budget, stop at it
         K = case.budget - 1
     try:
-        h = masilc.run(plant, case.problem, law=law, delta=case.delta, repeats=case.repeats, iterations=max(K, 1),
-                       design=design if not model_free else NoDesign(),
-                       safeguards=safeguards, analysis=False, identification=None)
+        design = design if not model_free else NoDesign()
+        spec = (masilc.IdentificationSpec(delta=case.delta, repeats=case.repeats) if design is None
+                else masilc.IdentificationSpec(design=design))
+        h = masilc.run(plant, case.problem, law=law, identification=spec,
+                       options=masilc.RunOptions(iterations=max(K, 1), analysis=False), safeguards=safeguards)
     except Exception as exc:   # a plant that overflowed, a refused input: the run failed
         return {"error": f"{type(exc).__name__}: {str(exc)[:120]}"}
     te = np.asarray(h.true_error_max, dtype=float).max(axis=1)
@@ -476,8 +478,9 @@ def evaluate(case: Case, seeds, verbose=True):
 def linear_results(seeds):
     print("\n== linear results that must stay")
     ex1 = load_scenario(builtin_scenario_path("example1"))
-    h = masilc.run(ex1.plant(), ex1.problem(), law=AutoLaw(iterations=40, tolerance=1e-3), design=AutoDesign(delta=1.0),
-                   iterations=40, tolerance=1e-3, analysis=False)
+    h = masilc.run(ex1.plant(), ex1.problem(), law=AutoLaw(iterations=40, tolerance=1e-3),
+                   identification=masilc.IdentificationSpec(design=AutoDesign(delta=1.0)),
+                   options=masilc.RunOptions(iterations=40, tolerance=1e-3, analysis=False))
     print(f"  Example 1, method auto, auto, tolerance 1e-3: {h.identification_trials} + {h.learning_trials} = "
           f"{h.identification_trials + h.learning_trials} trials (target <= 11)")
     ex2 = load_scenario(builtin_scenario_path("example2"))
@@ -485,8 +488,9 @@ def linear_results(seeds):
     for s in seeds:
         K = 190
         for _ in range(2):   # the design's trials are known after a run: the second run uses the whole budget
-            h = masilc.run(ex2.plant(s), ex2.problem(), law=AutoLaw(iterations=K), design=AutoDesign(delta=10.0),
-                           iterations=K, analysis=False)
+            h = masilc.run(ex2.plant(s), ex2.problem(), law=AutoLaw(iterations=K),
+                           identification=masilc.IdentificationSpec(design=AutoDesign(delta=10.0)),
+                           options=masilc.RunOptions(iterations=K, analysis=False))
             extra = 200 - (h.identification_trials + h.learning_trials)
             if extra <= 0:
                 break
@@ -502,8 +506,9 @@ def linear_results(seeds):
         finals = []
         t0 = time.perf_counter()
         for s in seeds:
-            h = masilc.run(ex3.plant(s + 3), ex3.problem(), law=law, delta=ex3.delta, repeats=ex3.repeats,
-                           iterations=60, safeguards=Safeguards(input_limit=20.0), analysis=False)
+            h = masilc.run(ex3.plant(s + 3), ex3.problem(), law=law, safeguards=Safeguards(input_limit=20.0),
+                           identification=masilc.IdentificationSpec(delta=ex3.delta, repeats=ex3.repeats),
+                           options=masilc.RunOptions(iterations=60, analysis=False))
             finals.append(float(np.asarray(h.true_error_max).max(axis=1)[-1]))
         print(f"  Example 3, input_limit 20, {label}: true max|e| at k = 60, mean {np.mean(finals):.4g} "
               f"(seeds {[s + 3 for s in seeds]}: {', '.join(f'{x:.4g}' for x in finals)}; "

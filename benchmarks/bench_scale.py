@@ -115,7 +115,8 @@ def child_run(M, N, K, keep, analysis=True, Q=1):
         if k == 0:
             marks["identification+analysis"] = time.perf_counter() - t0
 
-    h = masilc.run(plant, problem, iterations=K, repeats=Q, keep=keep, analysis=analysis, callback=cb)
+    h = masilc.run(plant, problem, callback=cb, identification=masilc.IdentificationSpec(repeats=Q),
+                   options=masilc.RunOptions(iterations=K, keep=keep, analysis=analysis))
     total = time.perf_counter() - t0
     lifted = h.identification.lifted
     kept = "none" if lifted is None else ("full" if isinstance(lifted, np.ndarray) else f"band of lag {lifted.lag}")
@@ -158,7 +159,7 @@ def child_run_vs_analysis(M, N, K):
     plant, _ = random_plant(M, N)
     problem = ring_problem(M, N)
     t0 = time.perf_counter()
-    masilc.run(plant, problem, iterations=K, analysis=False)
+    masilc.run(plant, problem, options=masilc.RunOptions(iterations=K, analysis=False))
     t_run = time.perf_counter() - t0
     res = masilc.identify(plant, u0=0.1, lifted="full")
     t0 = time.perf_counter()

@@ -69,13 +69,13 @@ def child_ring(M, N=200):
 
 
 def child_run_and_analysis(M, N, K, keep="last"):
-    """run(analysis=False), then analyze() alone on an identification of the same plant."""
+    """run() with RunOptions(analysis=False), then analyze() alone on an identification of the same plant."""
     import masilc
 
     plant, _ = random_plant(M, N)
     problem = ring_problem(M, N)
     t0 = time.perf_counter()
-    masilc.run(plant, problem, iterations=K, analysis=False, keep=keep)
+    masilc.run(plant, problem, options=masilc.RunOptions(iterations=K, analysis=False, keep=keep))
     t_run = time.perf_counter() - t0
     res = masilc.identify(plant, u0=0.1)
     t0 = time.perf_counter()
@@ -92,7 +92,7 @@ def child_full_run(M, N, K, analysis, keep="last"):
     plant, _ = random_plant(M, N)
     problem = ring_problem(M, N)
     t0 = time.perf_counter()
-    h = masilc.run(plant, problem, iterations=K, analysis=analysis, keep=keep)
+    h = masilc.run(plant, problem, options=masilc.RunOptions(iterations=K, analysis=analysis, keep=keep))
     out = {"seconds": time.perf_counter() - t0, "final_error_max": float(h.error_max[-1].max())}
     if h.analysis is not None:
         out["bounds"] = {k: list(v) for k, v in h.analysis.bounds.items()}

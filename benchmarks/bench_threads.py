@@ -124,7 +124,8 @@ def child(case: int, repeat: int) -> dict:
                                     np.zeros((M, N)))
         ident = masilc.identify(plant, problem.u0)
         return {"seconds": median_time(lambda: masilc.run(plant, problem, law=NormOptimalLaw(weight=0.01),
-                                                          iterations=10, identification=ident), repeat)}
+                                                          identification=ident,
+                                                          options=masilc.RunOptions(iterations=10)), repeat)}
     raise SystemExit(f"unknown case {case}")
 
 

@@ -92,7 +92,9 @@ def small_reproduce(out: Path) -> None:
     histories, numbers = {}, {}
     for name in ("example1", "example2", "example3"):
         sc = load_scenario(builtin_scenario_path(name))
-        histories[name] = masilc.run(sc.plant(), sc.problem(), delta=sc.delta, repeats=1, iterations=5)
+        histories[name] = masilc.run(sc.plant(), sc.problem(),
+                                     identification=masilc.IdentificationSpec(delta=sc.delta, repeats=1),
+                                     options=masilc.RunOptions(iterations=5))
         ident = masilc.identify(sc.plant(3), sc.u0, delta=float(sc.delta[0]), repeats=4)
         true = sc.plant().iocp()[0]
         numbers[name] = {"identification_trials": histories[name].identification_trials, "by_delta": {

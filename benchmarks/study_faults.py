@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 import masilc
-from masilc import Campaign, ConvergenceWarning, TrialFunctionPlant, run
+from masilc import Campaign, ConvergenceWarning, IdentificationSpec, RunOptions, TrialFunctionPlant, run
 from masilc.analysis.convergence import lifted_error_map
 from masilc.analysis.faults import network_analysis, shift_analysis
 from masilc.compare import parse_law_list
@@ -52,8 +52,9 @@ def run_scenario(sc, law, K, design=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         from masilc.laws.adaptive import refined_law
-        return run(sc.plant(), sc.problem(), law=refined_law(law, sc.identification), design=sc.identification.design,
-                   iterations=K, safeguards=sc.safeguards, network=sc.network(), analysis=False)
+        return run(sc.plant(), sc.problem(), law=refined_law(law, sc.identification), safeguards=sc.safeguards,
+                   network=sc.network(), identification=IdentificationSpec(design=sc.identification.design),
+                   options=RunOptions(iterations=K, analysis=False))
 
 
 def study_packet_loss(out):
@@ -144,7 +145,7 @@ class Hardware:
 def study_hardware(out):
     sc = load_scenario(builtin_scenario_path("example1"))
     problem = sc.problem()
-    kw = dict(delta=5.0, repeats=2, iterations=20)
+    kw = dict(identification=IdentificationSpec(delta=5.0, repeats=2), options=RunOptions(iterations=20))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         clean = Campaign(problem, **kw)

@@ -57,7 +57,7 @@ for w in caught:
 # identification (iteration 0 then costs one trial of its own).
 
 law = masilc.make_law("norm-optimal", weight=0.01)
-history = masilc.run(plant, problem, law=law, identification=ident, iterations=30)
+history = masilc.run(plant, problem, law=law, identification=ident, options=masilc.RunOptions(iterations=30))
 print(history)
 print(history.analysis)
 fig_error = history.plot("error")

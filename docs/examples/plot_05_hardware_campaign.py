@@ -67,8 +67,9 @@ reference = 2.0 * np.clip((t - 5) / 25, 0, 1) - 0.8 * np.clip((t - 40) / 15, 0, 
 topology = masilc.Topology.from_adjacency([[0, 0, 0], [0.6, 0, 0], [0, 0.6, 0]], pinning=[0.6, 0, 0])
 problem = masilc.ILCProblem(reference, topology, u0=0.0)
 folder = Path(tempfile.mkdtemp()) / "bench-campaign"
-camp = masilc.Campaign(problem, delta=20.0, repeats=3, iterations=25, checkpoint=folder,
-                       law=masilc.make_law("norm-optimal", weight=0.01))
+camp = masilc.Campaign(problem, checkpoint=folder, law=masilc.make_law("norm-optimal", weight=0.01),
+                       identification=masilc.IdentificationSpec(delta=20.0, repeats=3),
+                       options=masilc.RunOptions(iterations=25))
 print(f"identification: {camp.pending_inputs().shape[0]} trials planned (Q (N + 1) = 3 x 61)")
 
 # %%

@@ -33,6 +33,8 @@ _LAZY = {
     "masilc.system.noise": ("GaussianNoise", "NoiseModel", "NoNoise", "TruncatedGaussianNoise", "UniformNoise", "make_noise"),
     "masilc.system.plant": ("NoiseFreePlant", "Plant", "TrialFunctionPlant", "run_trials"),
     "masilc.running.runner": ("run",),
+    "masilc.running.options": ("RunOptions",),
+    "masilc.identification.spec": ("IdentificationSpec",),
     "masilc.problem": ("ILCProblem", "Safeguards"),
     "masilc.running.supervision": ("Supervision",),
     "masilc.system.simulator": ("MultiAgentSystem",),
@@ -54,6 +56,8 @@ if TYPE_CHECKING:
     from masilc.system.noise import GaussianNoise, NoiseModel, NoNoise, TruncatedGaussianNoise, UniformNoise, make_noise
     from masilc.system.plant import NoiseFreePlant, Plant, TrialFunctionPlant, run_trials
     from masilc.running.runner import run
+    from masilc.running.options import RunOptions
+    from masilc.identification.spec import IdentificationSpec
     from masilc.problem import ILCProblem, Safeguards
     from masilc.running.supervision import Supervision
     from masilc.system.simulator import MultiAgentSystem
@@ -66,6 +70,7 @@ from masilc._version import __version__  # noqa: E402
 
 __all__ = [
     "LTVAgent", "NonlinearAgent", "MultiAgentSystem", "Topology", "ILCProblem", "run", "History", "Safeguards", "Supervision", "Campaign",
+    "RunOptions", "IdentificationSpec",
     "identify", "plan_identification", "estimate_iocp", "IdentificationPlan", "IdentificationResult",
     "Law", "Schedule", "make_law", "law_from_dict", "available_laws",
     "ReciprocalIOCPLaw", "consensus_error", "agent_consensus_error", "agent_update",

@@ -71,8 +71,7 @@ def beyond_the_paper(scenarios: dict, out_dir, *, progress=None) -> tuple[list[s
             sc = dataclasses.replace(sc, safeguards=Safeguards(input_limit=settings["input_limit"]))
         K, tol = settings["iterations"], settings["tolerance"]
         laws = _laws(K, tol)
-        auto = IdentificationSpec(method="auto", design=AutoDesign(delta=sc.delta), delta=sc.delta, repeats=1,
-                                  refine=None)
+        auto = IdentificationSpec(design=AutoDesign(delta=sc.delta), refine=None)
         specs = {label: auto for label, _ in laws if not label.startswith("paper")}
         unwatched = {label: False for label, _ in laws if label.startswith("paper")}   # the paper's method as printed
         folder = out / f"beyond_{name}"

@@ -33,8 +33,10 @@ from masilc._validation import finite_inputs
 from masilc.compare import comparison_markdown, law_row, write_comparison
 from masilc.errors import ConvergenceWarning, MasilcError
 from masilc.identification.auto import AutoDesign
+from masilc.identification.spec import IdentificationSpec
 from masilc.laws.base import make_law
 from masilc.problem import ILCProblem
+from masilc.running.options import RunOptions
 from masilc.running.runner import run
 from masilc.system.topology import Topology
 
@@ -131,8 +133,9 @@ def nonlinear_example(out_dir, *, progress=None, iterations: int | None = None) 
             progress(name)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            hist = run(RobotArms(N, NONLINEAR["dt"]), problem, law=law, design=design, iterations=K, analysis=False,
-                       supervision=watched, metadata={"scenario": "robot_arms"})
+            hist = run(RobotArms(N, NONLINEAR["dt"]), problem, law=law, supervision=watched,
+                       identification=IdentificationSpec(design=design),
+                       options=RunOptions(iterations=K, analysis=False, metadata={"scenario": "robot_arms"}))
         choice = hist.metadata.get("law_choice")
         if isinstance(choice, dict):   # what auto chose, as the comparison table words it
             hist.metadata["law_choice"] = choice.get("reason")

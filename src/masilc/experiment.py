@@ -33,11 +33,12 @@ from dataclasses import dataclass
 
 from masilc._validation import positive_int
 from masilc.errors import MasilcError
-from masilc.identification.design import NoDesign
+from masilc.identification.design import NoDesign, NStepDesign
 from masilc.identification.spec import IdentificationSpec
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.problem import Safeguards
 from masilc.running.arguments import check_law
+from masilc.running.options import RunOptions
 from masilc.running.supervision import Supervision, as_supervision
 
 __all__ = ["Experiment", "experiment", "paper_experiment", "scenario_law", "design_for"]
@@ -132,28 +133,40 @@ class Experiment:
         """
         from masilc.running.runner import run   # not at import: check reads design_for (0.11 s saved)
 
-        sc = self.scenario
-        return run(self.plant() if plant is None else plant, self.problem, law=self.law, delta=sc.delta,
-                   repeats=sc.repeats, iterations=self.iterations,
-                   tolerance=sc.tolerance if stop_at_tolerance else None, safeguards=self.safeguards,
-                   analysis=analysis, callback=callback, metadata=self.metadata, design=self.design, keep=keep,
-                   stream=stream, allow_large=allow_large, network=self.network(), retries=retries,
-                   supervision=self.supervision)
+        return run(self.plant() if plant is None else plant, self.problem, law=self.law,
+                   identification=self.identification(), options=self.options(
+                       stop_at_tolerance=stop_at_tolerance, analysis=analysis, keep=keep, stream=stream,
+                       allow_large=allow_large, retries=retries),
+                   safeguards=self.safeguards, network=self.network(), supervision=self.supervision,
+                   callback=callback)
 
-    def campaign(self, *, stop_at_tolerance: bool = True, analysis: bool = True, **options):
+    def identification(self) -> IdentificationSpec:
+        """The identification of the run: its design (the paper's N-step one with the scenario's
+        δ and Q when the scenario names none); the refinement is already in :attr:`law`."""
+        sc = self.scenario
+        return IdentificationSpec(design=NStepDesign(delta=sc.delta, repeats=sc.repeats) if self.design is None
+                                  else self.design)
+
+    def options(self, *, stop_at_tolerance: bool = True, **options) -> RunOptions:
+        """The :class:`~masilc.running.options.RunOptions` of the run: K, the scenario's tolerance
+        (None unless ``stop_at_tolerance``), the metadata, and ``options`` (analysis, keep, ...)."""
+        tolerance = self.scenario.tolerance if stop_at_tolerance else None
+        return RunOptions(iterations=self.iterations, tolerance=tolerance, metadata=self.metadata, **options)
+
+    def campaign(self, *, stop_at_tolerance: bool = True, analysis: bool = True, checkpoint=None,
+                 network=None, **options):
         """The :class:`~masilc.running.campaign.Campaign` of this run, for a caller that feeds it trials.
 
-        ``options`` go to the Campaign (``checkpoint``, ``keep``, ``stream``, ...; ``network``
-        instead of the ``[faults]`` one, e.g. the replay of a deployed run's).
+        ``checkpoint`` is the Campaign's; ``network`` replaces the ``[faults]`` one (e.g. the
+        replay of a deployed run's); ``options`` (``keep``, ``stream``, ...) go to its
+        :class:`~masilc.running.options.RunOptions`.
         """
         from masilc.running.campaign import Campaign   # not at import: check reads design_for (0.11 s saved)
 
-        sc = self.scenario
-        options.setdefault("network", self.network())
-        return Campaign(self.problem, law=self.law, delta=sc.delta, repeats=sc.repeats,
-                        iterations=self.iterations, tolerance=sc.tolerance if stop_at_tolerance else None,
-                        safeguards=self.safeguards, analysis=analysis, metadata=self.metadata,
-                        design=self.design, supervision=self.supervision, **options)
+        return Campaign(self.problem, law=self.law, identification=self.identification(),
+                        options=self.options(stop_at_tolerance=stop_at_tolerance, analysis=analysis, **options),
+                        safeguards=self.safeguards, network=self.network() if network is None else network,
+                        supervision=self.supervision, checkpoint=checkpoint)
 
 
 def experiment(scenario, law=None, *, iterations: int | None = None, seed: int | None = None,

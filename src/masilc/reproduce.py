@@ -25,6 +25,7 @@ from masilc.reports import html_available, write_reproduce_report
 from masilc.experiment import paper_experiment
 from masilc.results import write_json, write_run_outputs
 from masilc._io import atomic_write
+from masilc.running.options import RunOptions
 from masilc.running.runner import run
 from masilc.scenario import Scenario, builtin_scenario_path, load_scenario
 from masilc.system.simulator import MultiAgentSystem
@@ -308,7 +309,8 @@ def _explain_example3(sc: Scenario, hist) -> dict:
     tiny = np.flatnonzero(pred < 1e-3)
     # The same learning loop run much longer: on the agents without noise, and with the scenario's noise.
     clean = MultiAgentSystem(sc.agents, sc.horizon)
-    ec = run(clean, sc.problem(), iterations=LONG_RUN, analysis=False, supervision=False).error_max.max(axis=1)
+    ec = run(clean, sc.problem(), supervision=False,
+             options=RunOptions(iterations=LONG_RUN, analysis=False)).error_max.max(axis=1)
     noisy = paper_experiment(sc, iterations=LONG_RUN).run(stop_at_tolerance=False, analysis=False)
     en = noisy.true_error_max.max(axis=1)
 

@@ -8,6 +8,7 @@ import pytest
 import masilc.analysis.convergence as analysis_mod
 from masilc import (ConvergenceWarning, ILCProblem, LTVAgent, MasilcError, MultiAgentSystem, Topology, analyze,
                     asymptotic_rate, identify, lifted_error_map, monotonic_norm, predict_errors, run)
+from masilc import RunOptions
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 
 
@@ -169,7 +170,8 @@ def test_predict_errors_is_T_to_the_k(small_case, helpers):
 
 def test_predict_errors_matches_the_plant_run(ex1):
     """From identified data only, the prediction equals what the (noise-free) plant does."""
-    h = run(MultiAgentSystem(ex1.agents, ex1.N), ILCProblem(ex1.reference, ex1.topology, ex1.u0), iterations=20)
+    h = run(MultiAgentSystem(ex1.agents, ex1.N), ILCProblem(ex1.reference, ex1.topology, ex1.u0),
+            options=RunOptions(iterations=20))
     ident = h.identification
     e0 = ex1.reference[None, :] - ident.base_outputs[0]
     pred = predict_errors(ident.lifted, 1.0 / ident.iocp, ex1.P, e0, 20)

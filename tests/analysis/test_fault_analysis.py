@@ -6,7 +6,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from masilc import Topology
+from masilc import IdentificationSpec, RunOptions, Topology
 from masilc.analysis.convergence import lifted_error_map
 from masilc.analysis.faults import network_analysis, shift_analysis
 from masilc.cli import main
@@ -151,7 +151,8 @@ def test_robustness_command(tmp_path, capsys):
     from masilc import run
 
     sc = load_scenario(path)
-    plain = run(sc.plant(), sc.problem(), delta=sc.delta, repeats=sc.repeats, iterations=6, analysis=False)
+    plain = run(sc.plant(), sc.problem(), identification=IdentificationSpec(delta=sc.delta, repeats=sc.repeats),
+                options=RunOptions(iterations=6, analysis=False))
     assert result["rows"][0]["error_max_final_true"] == float(plain.true_error_max[-1].max())
     assert result["rows"][2]["error_max_final_true"] == result["rows"][0]["error_max_final_true"]
     assert result["rows"][1]["error_max_final_true"] != result["rows"][0]["error_max_final_true"]

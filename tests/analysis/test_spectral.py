@@ -134,9 +134,11 @@ def test_run_with_a_small_memory_budget_analyses_the_band(ex1):
 
     problem = masilc.ILCProblem(ex1.reference, ex1.topology, u0=ex1.u0)
     plant = masilc.MultiAgentSystem(ex1.agents, ex1.N)
-    h = masilc.run(plant, problem, iterations=3, memory=2 * 8 * ex1.M * ex1.N * 9)   # room for lag 8
+    h = masilc.run(plant, problem, identification=masilc.IdentificationSpec(memory=2 * 8 * ex1.M * ex1.N * 9),
+                   options=masilc.RunOptions(iterations=3))   # room for lag 8
     assert isinstance(h.identification.lifted, LiftedBand) and h.identification.lifted.lag == 8
-    full = masilc.run(masilc.MultiAgentSystem(ex1.agents, ex1.N), problem, iterations=3)
+    full = masilc.run(masilc.MultiAgentSystem(ex1.agents, ex1.N), problem,
+                      options=masilc.RunOptions(iterations=3))
     # the rate uses the diagonal only: the same; the norm is that of Ĝ without the lags > 8
     assert h.analysis.asymptotic_rate == pytest.approx(full.analysis.asymptotic_rate, rel=1e-12)
     expected = spectral.norm2(h.identification.lifted.to_dense(), 1.0 / h.identification.iocp, ex1.P)

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from masilc import run
+from masilc import IdentificationSpec, RunOptions, run
 from masilc.cli import main
 from masilc.compare import compare, parse_law_list
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
@@ -80,7 +80,8 @@ def test_table_equals_independent_values(tmp_path, scenario):
     assert on_disk == json.loads(json.dumps(result))
     for row, gain in zip(result["laws"], (1.0, 0.4)):
         hist = run(scenario.plant(), scenario.problem(), law=ReciprocalIOCPLaw(gain=gain),
-                   design=scenario.identification.design, iterations=12, analysis=False)
+                   identification=IdentificationSpec(design=scenario.identification.design),
+                   options=RunOptions(iterations=12, analysis=False))
         expected = by_hand(hist, 0.01)
         for key, value in expected.items():
             if isinstance(value, (bool, str)) or value is None:

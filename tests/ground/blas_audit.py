@@ -24,6 +24,7 @@ import warnings
 
 import numpy as np
 from threadpoolctl import ThreadpoolController
+from masilc import IdentificationSpec, RunOptions
 
 SRC = "/masilc/"
 LIBS = ("/numpy/linalg/", "/scipy/linalg/", "/scipy/sparse/linalg/", "/scipy/optimize/",
@@ -90,15 +91,17 @@ def drive(quick: bool) -> None:
 
     ex1 = load_scenario(builtin_scenario_path("example1"))
     problem, P = ex1.problem(), ex1.problem().topology.P
-    h = run(ex1.plant(), problem, law=NormOptimalLaw(), iterations=2)
+    h = run(ex1.plant(), problem, law=NormOptimalLaw(), options=RunOptions(iterations=2))
     if quick:
         return
     for kind in ("gradient", "polynomial", "pd-type", "max-norm"):
-        run(ex1.plant(), problem, law=make_law(kind), iterations=2)
-    run(ex1.plant(), problem, law=AutoLaw(iterations=6, limit=20.0), iterations=2)
-    run(ex1.plant(), problem, law=AdaptiveLaw(base=NormOptimalLaw()), design=CombDesign(8, delta=1.0), iterations=2)
+        run(ex1.plant(), problem, law=make_law(kind), options=RunOptions(iterations=2))
+    run(ex1.plant(), problem, law=AutoLaw(iterations=6, limit=20.0), options=RunOptions(iterations=2))
+    run(ex1.plant(), problem, law=AdaptiveLaw(base=NormOptimalLaw()),
+        identification=IdentificationSpec(design=CombDesign(8, delta=1.0)), options=RunOptions(iterations=2))
     ex2 = load_scenario(builtin_scenario_path("example2"))
-    run(ex2.plant(), ex2.problem(), law=AutoLaw(iterations=4), repeats=3, delta=10.0, iterations=1)   # noise-aware
+    run(ex2.plant(), ex2.problem(), law=AutoLaw(iterations=4),
+        identification=IdentificationSpec(delta=10.0, repeats=3), options=RunOptions(iterations=1))   # noise-aware
     G, law = h.identification.lifted, NormOptimalLaw()
     K = law.operator(law.init(problem, h.identification), 0)
     shift_analysis(convergence.lifted_error_map(G, K, P), free_response(ex1.agents, ex1.horizon), std=0.01, bound=0.01)

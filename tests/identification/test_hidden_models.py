@@ -11,7 +11,7 @@ import pytest
 
 from conftest import hidden_case
 
-from masilc import run
+from masilc import IdentificationSpec, RunOptions, run
 from masilc.identification.auto import AutoDesign
 from masilc.identification.design import NStepDesign
 from masilc.laws.base import make_law
@@ -29,10 +29,12 @@ def trials_to(hist, tol):
 def test_auto_on_hidden_models(seed):
     plant, problem = hidden_case(seed)
     K, tol = 120, 1e-3
-    paper = run(plant, problem, law=ReciprocalIOCPLaw(), design=NStepDesign(delta=1.0), iterations=K,
-                tolerance=tol, analysis=False)
+    paper = run(plant, problem, law=ReciprocalIOCPLaw(),
+                identification=IdentificationSpec(design=NStepDesign(delta=1.0)),
+                options=RunOptions(iterations=K, tolerance=tol, analysis=False))
     law = make_law("auto", iterations=K, tolerance=tol)
-    auto = run(plant, problem, law=law, design=AutoDesign(delta=1.0), iterations=K, tolerance=tol, analysis=False)
+    auto = run(plant, problem, law=law, identification=IdentificationSpec(design=AutoDesign(delta=1.0)),
+               options=RunOptions(iterations=K, tolerance=tol, analysis=False))
     e = auto.true_error_max.max(axis=1)
     assert np.all(np.isfinite(e)) and e.max() <= e[0] * (1 + 1e-9)          # never above the initial error
     assert auto.identification_trials <= problem.horizon + 1                  # never more than N-step

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from masilc import Campaign, GaussianNoise, ILCProblem, LTVAgent, MultiAgentSystem, identify, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.identification.auto import AutoDesign
 from masilc.identification.banded import BandedLeastSquares
 from masilc.identification.comb import CombDesign
@@ -97,8 +98,8 @@ def problem(ex1):
 def test_adaptive_law_without_new_information_is_the_base_law(ex1, problem):
     """Noise-free with a band covering the model: refinement keeps Ĝ, so the numbers are the base law's."""
     plant = MultiAgentSystem(ex1.agents, ex1.N)
-    base = run(plant, problem, iterations=6)
-    adaptive = run(plant, problem, iterations=6, law=AdaptiveLaw(base=ReciprocalIOCPLaw()))
+    base = run(plant, problem, options=RunOptions(iterations=6))
+    adaptive = run(plant, problem, law=AdaptiveLaw(base=ReciprocalIOCPLaw()), options=RunOptions(iterations=6))
     np.testing.assert_allclose(adaptive.inputs, base.inputs, rtol=1e-9, atol=1e-12)
 
 
@@ -124,9 +125,10 @@ def test_adaptive_law_checkpoints_and_resumes(tmp_path, ex1, problem):
     assert law_from_dict(law.to_dict()) == law
     design = AutoDesign(delta=5.0)
     reference = run(MultiAgentSystem(ex1.agents, ex1.N, noise=GaussianNoise(0.01), rng=9), problem, law=law,
-                    design=design, iterations=5)
+                    identification=IdentificationSpec(design=design), options=RunOptions(iterations=5))
     p = MultiAgentSystem(ex1.agents, ex1.N, noise=GaussianNoise(0.01), rng=9)
-    camp = Campaign(problem, law=law, design=design, iterations=5, checkpoint=tmp_path / "c")
+    camp = Campaign(problem, law=law, checkpoint=tmp_path / "c", identification=IdentificationSpec(design=design),
+                    options=RunOptions(iterations=5))
     for _ in range(8):
         camp.record(p.run_trials(camp.next_input()[None])[0])
     del camp

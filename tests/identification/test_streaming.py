@@ -93,9 +93,10 @@ def test_auto_keeps_a_band_when_the_whole_lifted_does_not_fit(ex1):
 
 # ---------------------------------------------------------------- history keep policies
 
-def run_ex1(ex1, **kw):
+def run_ex1(ex1, supervision=None, **options):
     problem = ILCProblem(ex1.reference, ex1.topology, u0=ex1.u0)
-    return masilc.run(plant_of(ex1, 7, 0.01), problem, delta=10.0, repeats=3, iterations=12, **kw)
+    return masilc.run(plant_of(ex1, 7, 0.01), problem, identification=masilc.IdentificationSpec(delta=10.0, repeats=3),
+                      options=masilc.RunOptions(iterations=12, **options), supervision=supervision)
 
 
 def test_keep_policies_give_the_same_summaries(ex1):

@@ -60,7 +60,8 @@ def test_the_issue_case_is_refused_with_numbers():
     for seed in range(6):
         plant, problem = setting(40, 5.0, seed)
         try:
-            masilc.run(plant, problem, repeats=1, iterations=5)
+            masilc.run(plant, problem, identification=masilc.IdentificationSpec(repeats=1),
+                       options=masilc.RunOptions(iterations=5))
             outcomes.append((False, "ran"))
         except IdentificationError as exc:
             msg = str(exc)
@@ -106,7 +107,8 @@ def test_enough_delta_or_repeats_is_accepted_and_reported():
         plant, problem = setting(30, 5.0)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            h = masilc.run(plant, problem, delta=delta, repeats=Q, iterations=3)
+            h = masilc.run(plant, problem, identification=masilc.IdentificationSpec(delta=delta, repeats=Q),
+                           options=masilc.RunOptions(iterations=3))
         d = h.identification.diagnostics
         outcomes.append(d["min_z"] >= Z_REFUSE and all(abs(s / 5.0 - 1) < 0.3 for s in d["noise_std"]))
     record("6 identification noise", len(outcomes), sum(outcomes))
@@ -139,7 +141,7 @@ def test_huge_outputs_say_overflow_not_zero_iocp():
 
     problem = masilc.ILCProblem(np.ones(4), TOPO, 0.0)
     try:
-        masilc.run(Huge(), problem, iterations=2)
+        masilc.run(Huge(), problem, options=masilc.RunOptions(iterations=2))
         ok, msg = False, "ran"
     except masilc.MasilcError as exc:
         msg = str(exc)

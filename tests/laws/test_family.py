@@ -7,6 +7,7 @@ from conftest import assert_per_agent_equals_vectorised
 from scipy.optimize import minimize
 
 from masilc import Campaign, GaussianNoise, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, identify, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.analysis.convergence import asymptotic_rate, lifted_error_map, monotonic_norm, predict_errors
 from masilc.analysis.forecast import forecast
 from masilc.laws import (ConstrainedLaw, GradientLaw, MomentumLaw, NormOptimalLaw, PDTypeLaw, PTypeLaw,
@@ -138,7 +139,8 @@ def test_predict_errors_equals_a_noise_free_plant_run(example, request):
     ident = identify(plant, problem.u0)
     K = 12
     for law in laws_for(limit=5.0):
-        h = run(plant, problem, law=law, identification=ident, iterations=K, analysis=False, supervision=False)
+        h = run(plant, problem, law=law, identification=ident, supervision=False,
+                options=RunOptions(iterations=K, analysis=False))
         e_run = h.true_errors
         state = law.init(problem, ident)
         if law.operator(state, 0) is not None:
@@ -157,7 +159,7 @@ def test_norm_optimal_and_gradient_never_increase_the_error_on_example3(uav):
     problem = ILCProblem(uav.reference, uav.topology, uav.u0)
     ident = identify(plant, uav.u0)
     for law in (NormOptimalLaw(weight=1e-2), NormOptimalLaw(weight=1e-6), GradientLaw(gain=1.0)):
-        h = run(plant, problem, law=law, identification=ident, iterations=40, analysis=False)
+        h = run(plant, problem, law=law, identification=ident, options=RunOptions(iterations=40, analysis=False))
         norms = np.linalg.norm(h.true_errors.reshape(41, -1), axis=1)
         assert np.all(np.diff(norms) <= 1e-12 * norms[0]), law.describe()
         assert norms[-1] < 0.5 * norms[0]
@@ -168,11 +170,13 @@ def test_constrained_law_never_sends_an_input_beyond_the_limit(uav):
     problem = ILCProblem(uav.reference, uav.topology, uav.u0)
     guard = Safeguards(input_limit=0.5)  # below what the unconstrained optimum needs (about 0.94)
     for law in (ConstrainedLaw(base=NormOptimalLaw(weight=1e-5)), ConstrainedLaw(base=ReciprocalIOCPLaw())):
-        h = run(plant, problem, law=law, delta=0.4, repeats=3, iterations=30, safeguards=guard)
+        h = run(plant, problem, law=law, safeguards=guard,
+                identification=IdentificationSpec(delta=0.4, repeats=3), options=RunOptions(iterations=30))
         assert h.metadata["stop_reason"] == "completed"
         assert np.abs(h.inputs).max() <= 0.5
     # the unconstrained law hits the limit and the campaign has to stop it
-    h = run(plant, problem, law=NormOptimalLaw(weight=1e-5), delta=0.4, repeats=3, iterations=30, safeguards=guard)
+    h = run(plant, problem, law=NormOptimalLaw(weight=1e-5), safeguards=guard,
+            identification=IdentificationSpec(delta=0.4, repeats=3), options=RunOptions(iterations=30))
     assert h.metadata["stop_reason"] == "input_limit"
 
 
@@ -184,7 +188,8 @@ def test_decreasing_gain_lowers_the_noise_floor_on_example2(ex1):
         vals = []
         for seed in (11, 12, 13):
             plant = MultiAgentSystem(ex1.agents, ex1.N, noise=GaussianNoise(0.01), rng=seed)
-            h = run(plant, problem, law=law, delta=10.0, repeats=1, iterations=100, analysis=False)
+            h = run(plant, problem, law=law, identification=IdentificationSpec(delta=10.0, repeats=1),
+                    options=RunOptions(iterations=100, analysis=False))
             vals.append(h.true_error_max[-20:].max(axis=1).mean())
         floors[name] = np.mean(vals)
     assert floors["decreasing"] < 0.7 * floors["constant"], floors

@@ -7,6 +7,7 @@ import pytest
 
 from conftest import SMALL_SCENARIO, write_scenario
 from masilc import Campaign, GaussianNoise, History, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.cli import main
 from masilc.laws import (AveragedLaw, ConstrainedLaw, GatedLaw, GradientLaw, MomentumLaw, NormOptimalLaw,
                          PDTypeLaw, PolynomialLaw, PTypeLaw, ReciprocalIOCPLaw, Schedule)
@@ -96,7 +97,8 @@ EVERY_LAW = [
 def test_checkpoint_resume_for_every_law(tmp_path, law):
     agents = [LTVAgent([[0.3]], [1.0], [1.0]), LTVAgent([[0.5]], [0.8], [1.2])]
     problem = ILCProblem(np.ones(6), Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0]), u0=0.1)
-    settings = dict(delta=0.5, repeats=2, iterations=8, law=law, safeguards=Safeguards(input_limit=3.0))
+    settings = dict(identification=IdentificationSpec(delta=0.5, repeats=2), options=RunOptions(iterations=8), law=law,
+                    safeguards=Safeguards(input_limit=3.0))
 
     def plant():
         return MultiAgentSystem(agents, 6, noise=GaussianNoise(0.01), rng=9)
@@ -136,7 +138,7 @@ def test_auto_on_a_random_ltv_group_on_a_random_digraph_does_not_blow_up():
     reference = np.sin(np.arange(1, N + 1) / 3.0)
     problem = ILCProblem(reference, topo, u0=0.0)
     plant = MultiAgentSystem(agents, N)
-    h = run(plant, problem, law=AutoLaw(iterations=30), iterations=30, analysis=False)
+    h = run(plant, problem, law=AutoLaw(iterations=30), options=RunOptions(iterations=30, analysis=False))
     e = h.true_error_max.max(axis=1)
     assert np.all(e <= e[0] * (1 + 1e-9))
     assert e[-1] < 0.5 * e[0]

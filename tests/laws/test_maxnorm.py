@@ -7,6 +7,7 @@ from scipy.optimize import linprog
 from conftest import (SMALL_SCENARIO, assert_per_agent_equals_vectorised, lifted_by_products, stack_matrices,
                       write_scenario)
 from masilc import ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, identify, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.cli import main
 from masilc.errors import MasilcError
 from masilc.laws import ConstrainedLaw, MaxNormLaw, NormOptimalLaw, law_from_dict, make_law
@@ -64,15 +65,15 @@ def test_the_law_on_one_agent_converges_to_the_minimax_of_the_true_plant():
     plant = MultiAgentSystem([agent], N)
     problem = ILCProblem(ref, topo, 0.0)
     U = 10.0
-    h = run(plant, problem, law=MaxNormLaw(weight=0.0), iterations=4, safeguards=Safeguards(input_limit=U),
-            analysis=False, delta=0.5)
+    h = run(plant, problem, law=MaxNormLaw(weight=0.0), safeguards=Safeguards(input_limit=U),
+            identification=IdentificationSpec(delta=0.5), options=RunOptions(iterations=4, analysis=False))
     expected = minimax_by_lp(G, ref, U)                 # y(u) = G u here (x0 = 0)
     assert expected > 0.05                               # the limit is active: no exact tracking
     assert h.error_max[-1] == pytest.approx(expected, rel=1e-6)
     assert np.abs(h.inputs).max() <= U
     # the default l1 weight costs a negligible bias
-    h2 = run(plant, problem, law=MaxNormLaw(), iterations=4, safeguards=Safeguards(input_limit=U), analysis=False,
-             delta=0.5)
+    h2 = run(plant, problem, law=MaxNormLaw(), safeguards=Safeguards(input_limit=U),
+             identification=IdentificationSpec(delta=0.5), options=RunOptions(iterations=4, analysis=False))
     assert expected <= h2.error_max[-1] <= expected * (1 + 1e-3)
 
 
@@ -94,7 +95,7 @@ def test_per_agent_equals_vectorised_and_inputs_stay_within_the_limit():
     law = MaxNormLaw(gain=0.8, limit=3.0)
     state = law.init(ILCProblem(ref, topo, 0.0), ident)
     assert_per_agent_equals_vectorised(law, state, plant, ref, topo, 0.0, 5, rtol=1e-9, atol=1e-9)
-    h = run(plant, ILCProblem(ref, topo, 0.0), law=law, iterations=6, analysis=False)
+    h = run(plant, ILCProblem(ref, topo, 0.0), law=law, options=RunOptions(iterations=6, analysis=False))
     assert np.abs(h.inputs).max() <= 3.0
 
 
@@ -119,7 +120,8 @@ def test_registry_scenario_table_and_round_trip(tmp_path):
     path = write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "max-norm"\nfilter_pole = 0.2\n')
     assert main(["check", path]) == 2
     s = load_scenario(write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "max-norm"\n[safety]\ninput_limit = 5.0\n'))
-    h = run(s.plant(), s.problem(), law=s.law, safeguards=s.safeguards, iterations=s.iterations, analysis=False)
+    h = run(s.plant(), s.problem(), law=s.law, safeguards=s.safeguards,
+            options=RunOptions(iterations=s.iterations, analysis=False))
     # no bound active and an exact model: the update is Ĝ_j⁻¹ ξ_j, so e_{k+1} = ((I − P) ⊗ I) e_k from e_0 = 1
     P = np.array([[0.8, 0.0], [-0.5, 0.5]])
     expected = np.linalg.matrix_power(np.eye(2) - P, 4) @ np.ones(2)
@@ -138,7 +140,8 @@ def test_max_norm_beats_bounded_least_squares_on_the_peak():
     U = 10.0
     peaks = {}
     for name, law in (("max-norm", MaxNormLaw()), ("bounded LS", ConstrainedLaw(base=NormOptimalLaw(weight=1e-10)))):
-        h = run(plant, problem, law=law, iterations=4, safeguards=Safeguards(input_limit=U), analysis=False, delta=0.5)
+        h = run(plant, problem, law=law, safeguards=Safeguards(input_limit=U),
+                identification=IdentificationSpec(delta=0.5), options=RunOptions(iterations=4, analysis=False))
         peaks[name] = float(h.error_max[-1].max())
     ls = lsq_linear(G, ref, bounds=(-U, U)).x
     assert peaks["bounded LS"] == pytest.approx(np.abs(ref - G @ ls).max(), rel=1e-4)

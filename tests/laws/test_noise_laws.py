@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from masilc import GaussianNoise, ILCProblem, LTVAgent, MultiAgentSystem, Topology, run
+from masilc import GaussianNoise, ILCProblem, IdentificationSpec, LTVAgent, MultiAgentSystem, RunOptions, Topology, run
 from masilc.analysis.forecast import forecast
 from masilc.analysis.noise_forecast import noisy_forecast
 from masilc.identification.auto import AutoDesign
@@ -19,13 +19,14 @@ EX2 = load_scenario(builtin_scenario_path("example2"))
 
 def _ex2_run(law, seed, iterations=120):
     """Example 2 (noise std 0.01) identified by a comb of spacing 4 (5 trials), then ``law``."""
-    return run(EX2.plant(seed), EX2.problem(), law=law, design=CombDesign(spacing=4, delta=10.0),
-               iterations=iterations, analysis=False)
+    return run(EX2.plant(seed), EX2.problem(), law=law,
+               identification=IdentificationSpec(design=CombDesign(spacing=4, delta=10.0)),
+               options=RunOptions(iterations=iterations, analysis=False))
 
 
 def _ident(plant, problem):
     """The paper's N-step identification, keeping the lifted matrices (no learning trial)."""
-    return run(plant, problem, law=NormOptimalLaw(), iterations=0, analysis=False).identification
+    return run(plant, problem, law=NormOptimalLaw(), options=RunOptions(iterations=0, analysis=False)).identification
 
 
 # ------------------------------------------------------------ averaging
@@ -133,8 +134,8 @@ def test_gate_threshold_is_the_chi_square_quantile_of_the_noise_of_xi():
 def test_gate_changes_nothing_without_noise(ex1, ex1_plant):
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
     base = NormOptimalLaw(weight=1e-3)
-    plain = run(ex1_plant, problem, law=base, iterations=6, analysis=False)
-    gated = run(ex1_plant, problem, law=GatedLaw(base=base), iterations=6, analysis=False)
+    plain = run(ex1_plant, problem, law=base, options=RunOptions(iterations=6, analysis=False))
+    gated = run(ex1_plant, problem, law=GatedLaw(base=base), options=RunOptions(iterations=6, analysis=False))
     np.testing.assert_array_equal(plain.inputs, gated.inputs)
 
 
@@ -182,7 +183,9 @@ def test_noisy_forecast_without_noise_is_the_forecast_and_with_noise_shows_the_f
 
 
 def test_noise_aware_choice_prefers_averaging_on_example_2():
-    hist = run(EX2.plant(3), EX2.problem(), design=CombDesign(spacing=4, delta=10.0), iterations=0, analysis=False)
+    hist = run(EX2.plant(3), EX2.problem(),
+               identification=IdentificationSpec(design=CombDesign(spacing=4, delta=10.0)),
+               options=RunOptions(iterations=0, analysis=False))
     choice = noise_aware(ReciprocalIOCPLaw(), EX2.problem(), hist.identification, 100, 0.01, sequences=2)
     finals = {label: f.final for label, _, f in choice.variants}
     assert isinstance(choice.law, AveragedLaw) and "averaged" in choice.label
@@ -202,7 +205,8 @@ def test_a_residual_at_the_rounding_level_is_not_noise_and_auto_under_noise_does
     choice = noise_aware(ReciprocalIOCPLaw(), problem, ident, 20, 1e-9)
     assert choice.law == ReciprocalIOCPLaw() and "rounding" in choice.notes[0]
     noisy = MultiAgentSystem(plant.agents, problem.horizon, noise=GaussianNoise(0.01), rng=2)
-    hist = run(noisy, problem, law=AutoLaw(iterations=30), design=AutoDesign(delta=1.0), iterations=30,
-               analysis=False)
+    hist = run(noisy, problem, law=AutoLaw(iterations=30),
+               identification=IdentificationSpec(design=AutoDesign(delta=1.0)),
+               options=RunOptions(iterations=30, analysis=False))
     e = hist.true_error_max.max(axis=1)
     assert np.all(np.isfinite(e)) and e[-1] < 0.5 * e[0] and e.max() <= 1.05 * e[0]

@@ -6,12 +6,13 @@ import pytest
 from masilc import (ILCProblem, MasilcError, MultiAgentSystem, ReciprocalIOCPLaw, Topology, agent_consensus_error,
                     consensus_error,
                     agent_update, identify, run)
+from masilc import RunOptions
 
 
 @pytest.fixture(scope="module")
 def ex1_history(ex1):
     plant = MultiAgentSystem(ex1.agents, ex1.N)
-    return run(plant, ILCProblem(ex1.reference, ex1.topology, ex1.u0), iterations=40)
+    return run(plant, ILCProblem(ex1.reference, ex1.topology, ex1.u0), options=RunOptions(iterations=40))
 
 
 def test_example1_convergence(ex1, ex1_history):
@@ -79,7 +80,8 @@ def test_per_agent_path_equals_vectorised_path(ex1, ex1_plant):
         np.testing.assert_allclose(new, u_next, rtol=1e-12, atol=1e-12)
         u_vec, u_ag = u_next, new
     # and the runner's loop gives the same inputs
-    h = run(MultiAgentSystem(ex1.agents, ex1.N), ILCProblem(ex1.reference, topo, ex1.u0), iterations=8)
+    h = run(MultiAgentSystem(ex1.agents, ex1.N), ILCProblem(ex1.reference, topo, ex1.u0),
+            options=RunOptions(iterations=8))
     np.testing.assert_allclose(h.inputs[8], u_ag, rtol=1e-12, atol=1e-12)
 
 
@@ -101,7 +103,7 @@ def test_tolerance_stops_at_first_iteration_below(ex1, ex1_history):
     assert 0 < k_star < 40
     seen = []
     h = run(MultiAgentSystem(ex1.agents, ex1.N), ILCProblem(ex1.reference, ex1.topology, ex1.u0),
-            iterations=40, tolerance=tol, callback=lambda k, e: seen.append((k, e.copy())))
+            callback=lambda k, e: seen.append((k, e.copy())), options=RunOptions(iterations=40, tolerance=tol))
     assert h.iterations == k_star
     assert h.learning_trials == k_star
     assert [k for k, _ in seen] == list(range(k_star + 1))
@@ -112,14 +114,15 @@ def test_tolerance_stops_at_first_iteration_below(ex1, ex1_history):
 def test_reusing_an_identification(ex1, ex1_history):
     ident = ex1_history.identification
     h = run(MultiAgentSystem(ex1.agents, ex1.N), ILCProblem(ex1.reference, ex1.topology, ex1.u0),
-            iterations=10, identification=ident)
+            identification=ident, options=RunOptions(iterations=10))
     assert h.learning_trials == 11           # the u0 trial is run again
     np.testing.assert_allclose(h.inputs, ex1_history.inputs[:11], rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(h.outputs, ex1_history.outputs[:11], rtol=1e-12, atol=1e-14)
 
 
 def test_zero_iterations(ex1):
-    h = run(MultiAgentSystem(ex1.agents, ex1.N), ILCProblem(ex1.reference, ex1.topology, ex1.u0), iterations=0)
+    h = run(MultiAgentSystem(ex1.agents, ex1.N), ILCProblem(ex1.reference, ex1.topology, ex1.u0),
+            options=RunOptions(iterations=0))
     assert h.iterations == 0 and h.learning_trials == 0
     assert h.consensus.shape == (1, 4, ex1.N)
     np.testing.assert_allclose(h.consensus[0], ex1.P @ (ex1.reference - h.outputs[0]), rtol=1e-12, atol=1e-14)
@@ -136,7 +139,8 @@ def test_uav_noise_free_follows_T_with_transient_growth(uav, helpers):
 
     plant = MultiAgentSystem([uav.agent] * 4, uav.N)
     with pytest.warns(ConvergenceWarning, match="not be monotone"):
-        h = run(plant, ILCProblem(uav.reference, uav.topology, uav.u0), iterations=60, supervision=False)
+        h = run(plant, ILCProblem(uav.reference, uav.topology, uav.u0), supervision=False,
+                options=RunOptions(iterations=60))
     G = np.array([uav.G1] * 4)
     T = helpers.hand_error_map(G, 1.0 / np.einsum("jtt->jt", G), uav.topology.P)
     e = (uav.reference[None, :] - h.outputs[0]).ravel()
@@ -155,7 +159,7 @@ def test_single_agent_scalar_law_converges_geometrically():
     plant = MultiAgentSystem([LTVAgent(A=np.zeros((1, 1)), b=[1.0], c=[1.0])], N)
     topo = Topology([[0.0]], [0.5])
     yd = np.linspace(1, 2, N)
-    h = run(plant, ILCProblem(yd, topo, 0.0), iterations=10)
+    h = run(plant, ILCProblem(yd, topo, 0.0), options=RunOptions(iterations=10))
     e = h.errors[:, 0]
     for k in range(10):
         np.testing.assert_allclose(e[k + 1], 0.5 * e[k], rtol=1e-12, atol=1e-15)

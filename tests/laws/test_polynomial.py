@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from conftest import SMALL_SCENARIO, assert_per_agent_equals_vectorised, write_scenario
 
-from masilc import ILCProblem, MultiAgentSystem, Topology, identify
+from masilc import ILCProblem, IdentificationSpec, MultiAgentSystem, RunOptions, Topology, identify
 from masilc.analysis.convergence import periodic_error_map, periodic_rate, predict_periodic_errors
 from masilc.analysis.forecast import forecast
 from masilc.cli import main
@@ -299,8 +299,8 @@ def test_auto_picks_the_polynomial_law_on_example1_and_the_plant_follows_the_for
     assert rec.chosen.family == "polynomial" and isinstance(state.law, PolynomialLaw)
     fams = {f.family: f.fastest for f in rec.families if f.fastest is not None}
     assert all(rec.chosen.trials <= c.trials for c in fams.values() if c.trials is not None)
-    h = run(plant, problem, law=law, identification=ident, iterations=12, tolerance=1e-3, analysis=False,
-            supervision=False)   # the law as forecast, unwatched
+    h = run(plant, problem, law=law, identification=ident, supervision=False,
+            options=RunOptions(iterations=12, tolerance=1e-3, analysis=False))   # the law as forecast, unwatched
     e = h.true_error_max.max(axis=1)
     assert e.max() <= e[0] * (1 + 1e-9)                      # never above the initial error on the plant
     assert h.learning_trials - 1 == rec.chosen.trials == np.flatnonzero(e <= 1e-3)[0]
@@ -315,7 +315,7 @@ def test_checkpoint_resume_keeps_the_previous_consensus_error_of_a_complex_pair(
     agents = ex1.agents
     problem = ILCProblem(ex1.reference[:N], Topology(RING_L, RING_S), ex1.u0)
     law = PolynomialLaw(base=NormOptimalLaw(weight=1e-4))
-    settings = dict(delta=1.0, repeats=1, iterations=7, law=law)
+    settings = dict(identification=IdentificationSpec(delta=1.0, repeats=1), options=RunOptions(iterations=7), law=law)
     reference = run(MultiAgentSystem(agents, N), problem, **settings)
     plant = MultiAgentSystem(agents, N)
     camp = Campaign(problem, checkpoint=tmp_path / "c", **settings)

@@ -5,6 +5,7 @@ import pytest
 from conftest import assert_per_agent_equals_vectorised
 
 from masilc import Campaign, GaussianNoise, ILCProblem, MasilcError, MultiAgentSystem, identify, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.laws import ReciprocalIOCPLaw, Schedule, available_laws, law_from_dict, make_law
 
 
@@ -78,7 +79,7 @@ def _noisy(ex1, seed=2):
 
 def test_campaign_checkpoint_resume_with_a_scheduled_law(tmp_path, ex1, problem):
     law = ReciprocalIOCPLaw(gain=0.9, schedule=Schedule("decreasing", k0=3.0))
-    settings = dict(delta=5.0, repeats=2, iterations=10, law=law)
+    settings = dict(identification=IdentificationSpec(delta=5.0, repeats=2), options=RunOptions(iterations=10), law=law)
     reference = run(_noisy(ex1), problem, **settings)
     assert reference.metadata["law_params"] == law.to_dict()
     plant = _noisy(ex1)
@@ -97,5 +98,5 @@ def test_campaign_checkpoint_resume_with_a_scheduled_law(tmp_path, ex1, problem)
 def test_campaign_refuses_a_list_schedule_shorter_than_the_run(problem):
     law = ReciprocalIOCPLaw(schedule=Schedule("list", values=(1.0,) * 5))
     with pytest.raises(MasilcError, match="5 values for 6 learning updates"):
-        Campaign(problem, law=law, iterations=6)
-    Campaign(problem, law=law, iterations=5)
+        Campaign(problem, law=law, options=RunOptions(iterations=6))
+    Campaign(problem, law=law, options=RunOptions(iterations=5))

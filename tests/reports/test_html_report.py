@@ -25,7 +25,8 @@ def runs():
     problem = masilc.ILCProblem(reference=np.sin(np.pi * t / 10), topology=topo, u0=0.0)
     plant = masilc.MultiAgentSystem(agents, horizon=20, noise=masilc.GaussianNoise(1e-3), rng=2)
     with pytest.warns(masilc.ConvergenceWarning):
-        return {Q: masilc.run(plant, problem, delta=1.0, repeats=Q, iterations=6) for Q in (1, 3)}
+        return {Q: masilc.run(plant, problem, identification=masilc.IdentificationSpec(delta=1.0, repeats=Q),
+                              options=masilc.RunOptions(iterations=6)) for Q in (1, 3)}
 
 
 def figure_json(part: rh.Part) -> dict:

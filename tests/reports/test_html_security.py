@@ -45,10 +45,9 @@ def history():
     problem = masilc.ILCProblem(reference=np.sin(np.pi * np.arange(1, 11) / 5), topology=topo, u0=0.0)
     plant = masilc.MultiAgentSystem(agents, horizon=10, noise=masilc.GaussianNoise(1e-3), rng=2)
     with pytest.warns(masilc.ConvergenceWarning):
-        return masilc.run(plant, problem, iterations=4, metadata={"scenario": HOSTILE, "note": HOSTILE, HOSTILE: 1,
-                                                                 "law_choice": HOSTILE,
-                                                                 "supervision": {"enabled": True, "decisions": [
-                                                                     {"k": 2, "action": "x", "text": HOSTILE}]}})
+        metadata = {"scenario": HOSTILE, "note": HOSTILE, HOSTILE: 1, "law_choice": HOSTILE,
+                    "supervision": {"enabled": True, "decisions": [{"k": 2, "action": "x", "text": HOSTILE}]}}
+        return masilc.run(plant, problem, options=masilc.RunOptions(iterations=4, metadata=metadata))
 
 
 def _compare_result():

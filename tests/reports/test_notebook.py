@@ -27,7 +27,8 @@ def noisy():
     topo = masilc.Topology([[0.0, 0.0], [-0.5, 0.5]], pinning=[0.8, 0.0])
     t = np.arange(1, 13)
     problem = masilc.ILCProblem(np.sin(t / 3.0), topo, u0=0.0)
-    history = masilc.run(plant, problem, iterations=6, repeats=2, delta=1.0)
+    history = masilc.run(plant, problem, identification=masilc.IdentificationSpec(delta=1.0, repeats=2),
+                         options=masilc.RunOptions(iterations=6))
     return plant, problem, history
 
 

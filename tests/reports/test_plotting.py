@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from masilc import GaussianNoise, ILCProblem, LTVAgent, MultiAgentSystem, Topology, run
+from masilc import GaussianNoise, ILCProblem, IdentificationSpec, LTVAgent, MultiAgentSystem, RunOptions, Topology, run
 from masilc.results import write_run_outputs
 
 
@@ -13,7 +13,8 @@ def test_run_figures(tmp_path, M):
     adjacency = np.diag(np.full(M - 1, 0.5), -1)       # a chain: agent j receives from j-1
     topo = Topology.from_adjacency(adjacency, [0.5] + [0.0] * (M - 1))
     plant = MultiAgentSystem([LTVAgent([[0.2]], [1.0], [1.0])] * M, 12, noise=GaussianNoise(0.01), rng=0)
-    hist = run(plant, ILCProblem(np.sin(np.arange(1, 13) / 2), topo, 0.0), iterations=6, repeats=2, analysis=False)
+    hist = run(plant, ILCProblem(np.sin(np.arange(1, 13) / 2), topo, 0.0),
+               identification=IdentificationSpec(repeats=2), options=RunOptions(iterations=6, analysis=False))
     summary = write_run_outputs(hist, tmp_path, name=f"chain{M}")
     for name in ("tracking_error.png", "outputs.png", "iocp.png"):
         with Image.open(tmp_path / name) as img:

@@ -13,6 +13,7 @@ import pytest
 import masilc
 from masilc import (Campaign, ILCProblem, LTVAgent, MasilcError, MultiAgentSystem, Topology, TrialFunctionPlant,
                     run)
+from masilc import IdentificationSpec, RunOptions
 
 from harden_counts import record
 
@@ -59,7 +60,7 @@ def test_bad_plant_outputs_are_refused_naming_trial_and_agent(kind, phase):
 
     plant = TrialFunctionPlant(trial, n_agents=2, horizon=N)
     try:
-        run(plant, PROBLEM, iterations=3)
+        run(plant, PROBLEM, options=RunOptions(iterations=3))
         ok, msg = False, "accepted"
     except MasilcError as exc:
         msg = str(exc)
@@ -87,7 +88,7 @@ def test_bad_outputs_through_run_trials_and_campaign(kind):
                 np.array(ys, dtype=complex) if kind == "complex" else np.array(ys) if kind != "wrong-shape" else ys
 
     for call in (lambda: masilc.run_trials(Plant(), U, first_trial=10),
-                 lambda: Campaign(PROBLEM, iterations=2).record(Plant().run_trials(U))):
+                 lambda: Campaign(PROBLEM, options=RunOptions(iterations=2)).record(Plant().run_trials(U))):
         try:
             call()
             outcomes.append((False, "accepted"))
@@ -111,7 +112,7 @@ def test_non_finite_inputs_are_never_sent():
     plant = TrialFunctionPlant(trial, n_agents=2, horizon=N)
     outcomes = []
     try:
-        h = run(plant, PROBLEM, iterations=10)
+        h = run(plant, PROBLEM, options=RunOptions(iterations=10))
         # the supervisor (on by default) may stop the divergence first ("diverging")
         outcomes.append(h.metadata["stop_reason"] in ("non_finite_input", "diverging"))
     except MasilcError:
@@ -127,7 +128,7 @@ def test_non_finite_inputs_are_never_sent():
 
 
 def test_diverging_campaign_stops_before_a_non_finite_input():
-    camp = Campaign(PROBLEM, iterations=20)
+    camp = Campaign(PROBLEM, options=RunOptions(iterations=20))
     plant_outputs = lambda u: good(u) if camp.phase == "identification" else 1e308 * np.ones((2, N))  # noqa: E731
     while not camp.done:
         u = camp.next_input()
@@ -160,16 +161,17 @@ def test_arguments_are_checked_at_the_door(tmp_path):
         (lambda: run(SIM, PROBLEM, identification="yes"), "identification"),
         (lambda: run(SIM, PROBLEM, identification=object()), "identification"),
         (lambda: run(SIM, PROBLEM, callback=42), "callback"),
-        (lambda: run(SIM, PROBLEM, metadata={"x": object()}), "metadata"),
-        (lambda: run(SIM, PROBLEM, metadata={"x": float("nan")}), "metadata"),
-        (lambda: run(SIM, PROBLEM, metadata=[1, 2]), "metadata"),
-        (lambda: run(SIM, PROBLEM, repeats="3"), "repeats"),
-        (lambda: run(SIM, PROBLEM, iterations=10**12), "iterations"),
-        (lambda: run(SIM, PROBLEM, iterations=-1), "iterations"),
+        (lambda: run(SIM, PROBLEM, options=RunOptions(metadata={"x": object()})), "metadata"),
+        (lambda: run(SIM, PROBLEM, options=RunOptions(metadata={"x": float("nan")})), "metadata"),
+        (lambda: run(SIM, PROBLEM, options=RunOptions(metadata=[1, 2])), "metadata"),
+        (lambda: run(SIM, PROBLEM, identification=IdentificationSpec(repeats="3")), "repeats"),
+        (lambda: run(SIM, PROBLEM, options=RunOptions(iterations=10**12)), "iterations"),
+        (lambda: run(SIM, PROBLEM, options=RunOptions(iterations=-1)), "iterations"),
         (lambda: MultiAgentSystem([LTVAgent([[0.5]], [1.0], [1.0])], horizon=N, rng="abc"), "rng"),
         (lambda: MultiAgentSystem([LTVAgent([[0.5]], [1.0], [1.0])], horizon=N, rng=-1), "rng"),
         (lambda: Campaign(PROBLEM, checkpoint=afile), "not a folder"),
-        (lambda: Campaign(PROBLEM, metadata={"f": lambda: 1}, checkpoint=tmp_path / "ck"), "metadata"),
+        (lambda: Campaign(PROBLEM, checkpoint=tmp_path / "ck", options=RunOptions(metadata={"f": lambda: 1})),
+         "metadata"),
         (lambda: Campaign(None), "problem"),
         (lambda: TrialFunctionPlant("not callable", 2, N), "trial"),
     ]
@@ -197,9 +199,9 @@ def test_metadata_is_checked_before_the_run(tmp_path, capsys):
         return good(u)
 
     with pytest.raises(MasilcError, match="metadata"):
-        run(TrialFunctionPlant(trial, 2, N), PROBLEM, metadata={"bad": {1, 2}})
+        run(TrialFunctionPlant(trial, 2, N), PROBLEM, options=RunOptions(metadata={"bad": {1, 2}}))
     ok = not calls
-    h = run(SIM, PROBLEM, iterations=2, metadata={"ok": [1, "a"]})
+    h = run(SIM, PROBLEM, options=RunOptions(iterations=2, metadata={"ok": [1, "a"]}))
     write_run_outputs(h, tmp_path / "out", name="x")
     ok = ok and json.loads((tmp_path / "out" / "summary.json").read_text())["metadata"]["ok"] == [1, "a"]
     record("8 api", 1, ok)

@@ -91,8 +91,8 @@ def test_the_override_goes_on(tmp_path, capsys, monkeypatch):
     plant = masilc.MultiAgentSystem([masilc.LTVAgent([[0.5]], [1.0], [1.0])] * 2, horizon=10)
     problem = masilc.ILCProblem(np.ones(10), masilc.Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0]), 0.0)
     with pytest.raises(MasilcError, match="allow_large=True"):
-        masilc.run(plant, problem, iterations=3)
-    ok3 = masilc.run(plant, problem, iterations=3, allow_large=True).iterations == 3
+        masilc.run(plant, problem, options=masilc.RunOptions(iterations=3))
+    ok3 = masilc.run(plant, problem, options=masilc.RunOptions(iterations=3, allow_large=True)).iterations == 3
     record("2 sizes", 3, ok1 + ok2 + ok3)
     assert ok1 and ok2 and ok3
 

@@ -5,6 +5,7 @@ import pytest
 
 from masilc import (Campaign, GaussianNoise, History, IdentificationError, ILCProblem, LTVAgent, MasilcError,
                     MultiAgentSystem, ReciprocalIOCPLaw, Safeguards, run)
+from masilc import IdentificationSpec, RunOptions
 
 
 def noisy_plant(ex1, seed=5):
@@ -20,7 +21,7 @@ def assert_same(h1: History, h2: History):
     assert h1.metadata["stop_reason"] == h2.metadata["stop_reason"]
 
 
-SETTINGS = dict(delta=5.0, repeats=3, iterations=12)
+SETTINGS = dict(identification=IdentificationSpec(delta=5.0, repeats=3), options=RunOptions(iterations=12))
 
 
 @pytest.fixture
@@ -78,7 +79,7 @@ def test_identification_error_keeps_the_measurements(tmp_path, ex1):
 
     problem = ILCProblem(np.ones(4), Topology([[0.0]], [1.0]), 0.0)
     path = tmp_path / "c"
-    camp = Campaign(problem, checkpoint=path, iterations=3)
+    camp = Campaign(problem, checkpoint=path, options=RunOptions(iterations=3))
     with pytest.raises(IdentificationError, match="t = 2"):
         camp.record(plant.run_trials(camp.pending_inputs()))
     with pytest.raises(IdentificationError, match="t = 2"):
@@ -86,7 +87,7 @@ def test_identification_error_keeps_the_measurements(tmp_path, ex1):
 
 
 def test_campaign_errors(tmp_path, ex1, problem):
-    camp = Campaign(problem, iterations=0)
+    camp = Campaign(problem, options=RunOptions(iterations=0))
     with pytest.raises(MasilcError, match=r"outputs: expected shape \(4, 80\)"):
         camp.record(np.zeros((4, 79)))
     with pytest.raises(MasilcError, match=r"trial 0 \(identification\) failed on attempt 1: agent 1 returned nan at t = 1"):
@@ -113,7 +114,7 @@ def test_campaign_errors(tmp_path, ex1, problem):
     with pytest.raises(MasilcError, match="is not empty"):
         Campaign(problem, checkpoint=bad)
     with pytest.raises(MasilcError, match="identification: u0 \\+ delta would send"):
-        Campaign(problem, delta=10.0, safeguards=Safeguards(input_limit=1.0))
+        Campaign(problem, safeguards=Safeguards(input_limit=1.0), identification=IdentificationSpec(delta=10.0))
 
 
 def test_a_lost_trial_file_is_reported(tmp_path, ex1, problem):

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from masilc import Campaign, GaussianNoise, ILCProblem, LTVAgent, MasilcError, MultiAgentSystem, Topology
+from masilc import IdentificationSpec, RunOptions
 
 from harden_counts import record
 
@@ -37,7 +38,8 @@ def drive(camp, plant, n=None):
 def started(folder, ref_scale=1.0, seed=3, trials=15):
     """A campaign checkpointed after ``trials`` trials (identification is 2 x 6 trials); its plant."""
     plant = make_plant(seed)
-    camp = Campaign(problem(ref_scale), delta=1.0, repeats=2, iterations=6, checkpoint=folder)
+    camp = Campaign(problem(ref_scale), checkpoint=folder,
+                    identification=IdentificationSpec(delta=1.0, repeats=2), options=RunOptions(iterations=6))
     drive(camp, plant, trials)
     camp.close()
     return plant
@@ -49,7 +51,8 @@ def original(tmp_path_factory):
     folder = base / "orig"
     plant = started(folder)
     state = plant.rng.bit_generator.state
-    full = drive(Campaign(problem(), delta=1.0, repeats=2, iterations=6), make_plant())
+    full = drive(Campaign(problem(), identification=IdentificationSpec(delta=1.0, repeats=2),
+                          options=RunOptions(iterations=6)), make_plant())
     other = base / "other"          # another campaign of the same size, a different reference
     started(other, ref_scale=2.0, seed=4)
     return dict(folder=folder, other=other, state=state, history=full.history(), base=base)

@@ -4,12 +4,14 @@ import numpy as np
 import pytest
 
 from masilc import Campaign, GaussianNoise, History, ILCProblem, MultiAgentSystem, ReciprocalIOCPLaw, Topology, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.laws.reciprocal import agent_consensus_error
 from masilc.system.network import FaultyNetwork, Switching
 
 from conftest import EX1_L, EX1_S
 
-SETTINGS = dict(delta=5.0, repeats=2, iterations=15, supervision=False)   # the law's own path, unwatched
+SETTINGS = dict(identification=IdentificationSpec(delta=5.0, repeats=2), options=RunOptions(iterations=15),
+                supervision=False)   # the law's own path, unwatched
 
 
 def plant(ex1, seed=5):

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from masilc import GaussianNoise, History, ILCProblem, MasilcError, MultiAgentSystem, run
+from masilc import IdentificationSpec, RunOptions
 
 
 def _assert_histories_equal(a, b):
@@ -36,8 +37,9 @@ def _assert_histories_equal(a, b):
 @pytest.fixture(scope="module")
 def noisy_history(ex1):
     plant = MultiAgentSystem(ex1.agents, ex1.N, noise=GaussianNoise(0.01), rng=42)
-    return run(plant, ILCProblem(ex1.reference, ex1.topology, ex1.u0), iterations=6, delta=10.0, repeats=3,
-               metadata={"seed": 42, "name": "example 2", "tags": ["noise", "Q=3"]})
+    return run(plant, ILCProblem(ex1.reference, ex1.topology, ex1.u0),
+               identification=IdentificationSpec(delta=10.0, repeats=3),
+               options=RunOptions(iterations=6, metadata={"seed": 42, "name": "example 2", "tags": ["noise", "Q=3"]}))
 
 
 def test_round_trip_with_noise(tmp_path, noisy_history):
@@ -62,10 +64,10 @@ def test_round_trip_noise_free_and_opaque(tmp_path, ex1):
 
     sim = MultiAgentSystem(ex1.agents, ex1.N)
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
-    h1 = run(sim, problem, iterations=4)
+    h1 = run(sim, problem, options=RunOptions(iterations=4))
     assert h1.identification.variance is None
-    h2 = run(TrialFunctionPlant(lambda u: sim.run_trials(u[None])[0], ex1.M, ex1.N), problem, iterations=4,
-             analysis=False, tolerance=0.0)
+    h2 = run(TrialFunctionPlant(lambda u: sim.run_trials(u[None])[0], ex1.M, ex1.N), problem,
+             options=RunOptions(iterations=4, analysis=False, tolerance=0.0))
     assert h2.true_outputs is None and h2.analysis is None
     for name, h in (("a.npz", h1), ("b.npz", h2)):
         h.save(tmp_path / name)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from masilc import Campaign, GaussianNoise, ILCProblem, MasilcError, MultiAgentSystem, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.cli import main
 from masilc.identification.auto import AutoDesign
 from masilc.identification.comb import CombDesign, RandomDesign
@@ -32,8 +33,9 @@ def same(h1, h2):
 
 @pytest.mark.parametrize("design", DESIGNS, ids=lambda d: d.method)
 def test_campaign_trial_by_trial_equals_batch_run(ex1, problem, design):
-    batch = run(plant(ex1), problem, design=design, iterations=4)
-    camp = Campaign(problem, design=design, iterations=4)
+    batch = run(plant(ex1), problem, identification=IdentificationSpec(design=design),
+                options=RunOptions(iterations=4))
+    camp = Campaign(problem, identification=IdentificationSpec(design=design), options=RunOptions(iterations=4))
     p = plant(ex1)
     while not camp.done:
         camp.record(p.run_trials(camp.next_input()[None])[0])
@@ -45,9 +47,11 @@ def test_campaign_trial_by_trial_equals_batch_run(ex1, problem, design):
 @pytest.mark.parametrize("design", DESIGNS[:3], ids=lambda d: d.method)
 @pytest.mark.parametrize("crash_after", [1, 2, 3, 9])
 def test_resume_mid_identification(tmp_path, ex1, problem, design, crash_after):
-    reference = run(plant(ex1), problem, design=design, iterations=3)
+    reference = run(plant(ex1), problem, identification=IdentificationSpec(design=design),
+                    options=RunOptions(iterations=3))
     folder = tmp_path / "c"
-    camp = Campaign(problem, design=design, iterations=3, checkpoint=folder)
+    camp = Campaign(problem, checkpoint=folder, identification=IdentificationSpec(design=design),
+                    options=RunOptions(iterations=3))
     p = plant(ex1)
     for _ in range(crash_after):
         camp.record(p.run_trials(camp.next_input()[None])[0])
@@ -60,21 +64,23 @@ def test_resume_mid_identification(tmp_path, ex1, problem, design, crash_after):
 
 
 def test_auto_identification_is_cheaper_than_nstep_on_example1(ex1, problem):
-    hist = run(MultiAgentSystem(ex1.agents, ex1.N), problem, design=AutoDesign(delta=1.0), iterations=1)
+    hist = run(MultiAgentSystem(ex1.agents, ex1.N), problem,
+               identification=IdentificationSpec(design=AutoDesign(delta=1.0)), options=RunOptions(iterations=1))
     assert hist.identification_trials < ex1.N + 1
     assert hist.identification.details["design"] == "comb"
 
 
 def test_method_none_needs_a_model_free_law(problem):
     with pytest.raises(MasilcError, match="needs the identified"):
-        Campaign(problem, design=NoDesign(), iterations=3)
+        Campaign(problem, identification=IdentificationSpec(design=NoDesign()), options=RunOptions(iterations=3))
 
 
 def test_identification_envelope_is_checked_before_any_trial(problem):
     from masilc import Safeguards
 
     with pytest.raises(MasilcError, match="would send"):
-        Campaign(problem, design=RandomDesign(4, delta=5.0), safeguards=Safeguards(input_limit=5.0))
+        Campaign(problem, safeguards=Safeguards(input_limit=5.0),
+                 identification=IdentificationSpec(design=RandomDesign(4, delta=5.0)))
 
 
 BASE = """

@@ -63,7 +63,9 @@ def test_band_products_and_padded_form():
 
 def test_history_saves_the_band_packed_and_loads_it_back_equal(tmp_path, ex1):
     problem = ILCProblem(ex1.reference, ex1.topology, u0=ex1.u0)
-    h = masilc.run(plant_of(ex1, 2, 0.01), problem, delta=10.0, repeats=2, iterations=3, lifted=6)
+    h = masilc.run(plant_of(ex1, 2, 0.01), problem,
+                   identification=masilc.IdentificationSpec(delta=10.0, repeats=2, lifted=6),
+                   options=masilc.RunOptions(iterations=3))
     band = h.identification.lifted
     assert isinstance(band, LiftedBand) and band.lag == 6
     h.save(tmp_path / "h.npz")
@@ -90,7 +92,8 @@ pin = np.zeros(M)
 pin[0] = 0.5
 problem = masilc.ILCProblem(np.sin(np.arange(1, N + 1) / 20), masilc.Topology.from_adjacency(adj, pin), u0=0.1)
 lawobj = None if law == "paper" else masilc.make_law(law)
-masilc.run(plant, problem, law=lawobj, iterations=K, analysis=False, keep=keep, supervision=False)
+masilc.run(plant, problem, law=lawobj, options=masilc.RunOptions(iterations=K, analysis=False, keep=keep),
+           supervision=False)
 est = estimate_run(M, N, 1, K, state=3, analysis=False, keep=keep, needs=getattr(lawobj, "needs", "iocp"))
 peak = [int(line.split()[1]) * 1024 for line in open("/proc/self/status") if line.startswith("VmHWM")][0]
 print(json.dumps({"peak": peak, "estimate": est.peak_bytes}))

@@ -10,6 +10,7 @@ from conftest import SMALL_SCENARIO, write_scenario
 from harden_cli import judge, snapshot
 from harden_counts import record
 from masilc._io import MANIFEST
+from masilc import RunOptions
 from masilc.cli import main
 
 
@@ -94,11 +95,11 @@ def test_noise_free_outputs_are_checkpointed_and_survive_a_resume(tmp_path):
     from masilc.scenario import load_scenario
 
     sc = load_scenario(write_scenario(tmp_path, SMALL_SCENARIO + '[noise]\nkind = "gaussian"\nstd = 0.01\nseed = 4\n'))
-    whole = Campaign(sc.problem(), iterations=6)
+    whole = Campaign(sc.problem(), options=RunOptions(iterations=6))
     _feed(whole, sc.plant())
     expected = whole.history().true_error_max
 
-    camp = Campaign(sc.problem(), iterations=6, checkpoint=tmp_path / "ck")
+    camp = Campaign(sc.problem(), checkpoint=tmp_path / "ck", options=RunOptions(iterations=6))
     plant = sc.plant()
     _feed(camp, plant, stop_after=7 + 3)   # identification (N + 1 = 7) and three learning trials
     camp.close()
@@ -110,7 +111,7 @@ def test_noise_free_outputs_are_checkpointed_and_survive_a_resume(tmp_path):
     for p in (tmp_path / "ck").glob("true_*.masilc"):
         p.unlink()
     (tmp_path / "ck2").mkdir()
-    camp = Campaign(sc.problem(), iterations=6, checkpoint=tmp_path / "ck3")
+    camp = Campaign(sc.problem(), checkpoint=tmp_path / "ck3", options=RunOptions(iterations=6))
     _feed(camp, sc.plant(), stop_after=9)
     camp.close()
     for p in (tmp_path / "ck3").glob("true_*.masilc"):

@@ -245,9 +245,11 @@ def saved(tmp_path_factory):
                                     noise=masilc.GaussianNoise(1e-3), rng=1)
     topo = masilc.Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0])
     problem = masilc.ILCProblem(np.sin(np.arange(1, 7)), topo, 0.0)
-    h = masilc.run(plant, problem, repeats=2, iterations=3)
+    h = masilc.run(plant, problem, identification=masilc.IdentificationSpec(repeats=2),
+                   options=masilc.RunOptions(iterations=3))
     h.save(base / "h.npz")
-    h2 = masilc.run(plant, problem, repeats=2, iterations=3)
+    h2 = masilc.run(plant, problem, identification=masilc.IdentificationSpec(repeats=2),
+                    options=masilc.RunOptions(iterations=3))
     h2.save(base / "other.npz")
     return base, h
 

@@ -11,6 +11,7 @@ import pytest
 from conftest import write_scenario
 from harden_counts import record
 from masilc.cli import main
+from masilc import IdentificationSpec, RunOptions
 from masilc.errors import MasilcError
 from masilc.identification.auto import AutoDesign
 from masilc.identification.design import run_design
@@ -60,8 +61,9 @@ def test_auto_with_one_sample_finishes_after_its_probe():
 
 def test_campaign_with_one_sample_learns_and_next_input_never_raises_indexerror():
     plant = _plant(1)
-    camp = Campaign(ILCProblem(np.ones(1), TOPO, u0=0.0), design=AutoDesign(delta=1.0), iterations=3,
-                    analysis=False)
+    camp = Campaign(ILCProblem(np.ones(1), TOPO, u0=0.0),
+                    identification=IdentificationSpec(design=AutoDesign(delta=1.0)),
+                    options=RunOptions(iterations=3, analysis=False))
     trials = 0
     while not camp.done and trials < 50:
         camp.record(plant.run_trials(camp.next_input()[None])[0])
@@ -123,7 +125,9 @@ def test_a_stalled_design_is_reported_not_looped():
     with pytest.raises(MasilcError, match="design 'stalled' is not done but plans no further trial"):
         run_design(_StalledDesign(), _plant(4), np.zeros((2, 4)))
     outcomes.append(True)
-    camp = Campaign(ILCProblem(np.ones(4), TOPO, u0=0.0), design=_StalledDesign(), iterations=2, analysis=False)
+    camp = Campaign(ILCProblem(np.ones(4), TOPO, u0=0.0),
+                    identification=IdentificationSpec(design=_StalledDesign()),
+                    options=RunOptions(iterations=2, analysis=False))
     with pytest.raises(MasilcError, match="design 'stalled' is not done but plans no further trial"):
         camp.pending_inputs()
     outcomes.append(True)

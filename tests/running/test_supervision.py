@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from masilc import ILCProblem, MasilcError, MultiAgentSystem, Safeguards, TrialFunctionPlant, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.cli import main
+from masilc.identification.design import NoDesign
 from masilc.laws.base import Law
 from masilc.running.campaign import Campaign
 from masilc.running.supervision import (Supervision, agent_miss, error_band, noise_std_of, prediction_band)
@@ -106,7 +108,7 @@ def test_a_trial_secretly_scaled_by_3_is_taken_back(ex1, ex1_plant):
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
     fault = ex1.N + 5     # plant trial N + k is learning trial k (k = 0 is the identification's base trial u0)
     plant = scaled_trial_plant(ex1_plant, fault)
-    hist = run(plant, problem, iterations=10)
+    hist = run(plant, problem, options=RunOptions(iterations=10))
     sup = hist.metadata["supervision"]
     rejected = [d for d in sup["decisions"] if d["action"] == "reject"]
     assert [d["k"] for d in rejected] == [5] and rejected[0]["best_k"] == 4
@@ -119,12 +121,13 @@ def test_a_trial_secretly_scaled_by_3_is_taken_back(ex1, ex1_plant):
     # every plant trial is counted: identification, the faulty one and the repeat
     assert len(plant.sent) == hist.identification_trials + hist.learning_trials == ex1.N + 1 + 10
     # unwatched, the law learns from the faulty trial instead
-    plain = run(scaled_trial_plant(ex1_plant, fault), problem, iterations=10, supervision=False)
+    plain = run(scaled_trial_plant(ex1_plant, fault), problem, supervision=False,
+                options=RunOptions(iterations=10))
     assert not np.allclose(plain.inputs[6] - plain.inputs[4], 0.5 * (plain.inputs[5] - plain.inputs[4]))
     assert plain.metadata["supervision"] == {"enabled": False}
     # and where nothing goes wrong, supervision changes nothing
-    np.testing.assert_array_equal(run(ex1_plant, problem, iterations=10).inputs,
-                                  run(ex1_plant, problem, iterations=10, supervision=False).inputs)
+    np.testing.assert_array_equal(run(ex1_plant, problem, options=RunOptions(iterations=10)).inputs,
+                                  run(ex1_plant, problem, supervision=False, options=RunOptions(iterations=10)).inputs)
 
 
 def test_noise_free_growth_is_held_at_or_below_the_initial_error(uav):
@@ -132,17 +135,17 @@ def test_noise_free_growth_is_held_at_or_below_the_initial_error(uav):
     problem = ILCProblem(uav.reference, uav.topology, uav.u0)
     sim = MultiAgentSystem([uav.agent] * 4, uav.N)
     P = uav.topology.P
-    plain = run(sim, problem, iterations=30, analysis=False, supervision=False)
+    plain = run(sim, problem, supervision=False, options=RunOptions(iterations=30, analysis=False))
     grown = measure(P, uav.reference, plain.true_outputs)
     assert grown.max() > 100 * grown[0]
-    hist = run(sim, problem, iterations=30, analysis=False)
+    hist = run(sim, problem, options=RunOptions(iterations=30, analysis=False))
     m = measure(P, uav.reference, hist.true_outputs)
     best = np.minimum.accumulate(m)
     rise, floor = Supervision().rise, Supervision().floor
     assert np.all(m <= (1 + rise) * best + floor * m[0]) and m[-1] < m[0]   # within rise of the best before it
     assert hist.metadata["stop_reason"] == "completed"
     # with rise = 0 no trial is above the initial one (the model is exact: each step is checked before it is sent)
-    strict = run(sim, problem, iterations=30, analysis=False, supervision={"rise": 0.0})
+    strict = run(sim, problem, supervision={"rise": 0.0}, options=RunOptions(iterations=30, analysis=False))
     m = measure(P, uav.reference, strict.true_outputs)
     assert np.all(m <= m[0] * (1 + floor)) and m[-1] < 0.5 * m[0]
     e = strict.true_error_max.max(axis=1)
@@ -158,11 +161,13 @@ def test_a_plant_that_answers_the_wrong_way_is_stopped_or_identified_again(ex1, 
         y = ex1_plant.run_trials(u[None])[0]
         return y if i <= ex1.N else 2 * base - y
 
-    plain = run(TrialPlant(respond, 4, ex1.N), problem, iterations=40, analysis=False, supervision=False)
+    plain = run(TrialPlant(respond, 4, ex1.N), problem, supervision=False,
+                options=RunOptions(iterations=40, analysis=False))
     assert plain.error_max[-1].max() > 1e3 * plain.error_max[0].max()
     # without re-identification: line search, escalations, then a stop with the reason
     plant = TrialPlant(respond, 4, ex1.N)
-    hist = run(plant, problem, iterations=200, analysis=False, supervision={"actions": ["halve", "conservative", "stop"]})
+    hist = run(plant, problem, supervision={"actions": ["halve", "conservative", "stop"]},
+               options=RunOptions(iterations=200, analysis=False))
     meta = hist.metadata
     assert meta["stop_reason"] == "supervision" and hist.iterations < 60
     assert "exhausted" in meta["stop_detail"]
@@ -175,7 +180,7 @@ def test_a_plant_that_answers_the_wrong_way_is_stopped_or_identified_again(ex1, 
     assert len(plant.sent) == hist.identification_trials + hist.learning_trials
     # with it (the default): the model identified again around the best input describes the flipped plant
     plant = TrialPlant(respond, 4, ex1.N)
-    hist = run(plant, problem, iterations=200, analysis=False)
+    hist = run(plant, problem, options=RunOptions(iterations=200, analysis=False))
     sup = hist.metadata["supervision"]
     assert sup["reidentifications"] >= 1 and sup["reidentification_trials"] == sup["reidentifications"] * (ex1.N + 1)
     assert hist.error_max[-1].max() < 1e-3 * hist.error_max[0].max()
@@ -199,8 +204,9 @@ class _BlowUp(Law):
 def test_a_non_finite_update_is_never_sent(ex1, ex1_plant):
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
     plant = TrialPlant(lambda i, u: ex1_plant.run_trials(u[None])[0], 4, ex1.N)
-    hist = run(plant, problem, law=_BlowUp(), iterations=10, analysis=False,
-               design=__import__("masilc.identification.design", fromlist=["NoDesign"]).NoDesign())
+    hist = run(plant, problem, law=_BlowUp(),
+               identification=IdentificationSpec(design=NoDesign()),
+               options=RunOptions(iterations=10, analysis=False))
     assert hist.metadata["stop_reason"] == "non_finite_input"
     assert all(np.all(np.isfinite(u)) for u in plant.sent) and len(plant.sent) == 4
 
@@ -209,8 +215,8 @@ def test_an_input_beyond_the_limit_is_never_sent(uav):
     problem = ILCProblem(uav.reference, uav.topology, uav.u0)
     sim = MultiAgentSystem([uav.agent] * 4, uav.N)
     plant = TrialPlant(lambda i, u: sim.run_trials(u[None])[0], 4, uav.N)
-    hist = run(plant, problem, iterations=40, analysis=False, safeguards=Safeguards(input_limit=1.5),
-               supervision={"precheck": False})
+    hist = run(plant, problem, safeguards=Safeguards(input_limit=1.5), supervision={"precheck": False},
+               options=RunOptions(iterations=40, analysis=False))
     assert max(np.abs(u).max() for u in plant.sent) <= 1.5
     assert any(d["action"] == "input" for d in hist.metadata["supervision"]["decisions"])
     assert hist.metadata["stop_reason"] in ("completed", "supervision", "input_limit")
@@ -237,12 +243,12 @@ def test_resume_mid_supervision_gives_the_same_decisions_and_numbers(tmp_path, e
             camp.record(respond(camp.trials, camp.next_input()))
 
     K = 14 if case == "faults" else 200   # re-identification needs twice its N + 1 trials left
-    whole = Campaign(problem, iterations=K, checkpoint=tmp_path / "a")
+    whole = Campaign(problem, checkpoint=tmp_path / "a", options=RunOptions(iterations=K))
     drive(whole)
     started = [d["k"] for d in whole.history().metadata["supervision"]["decisions"] if d["action"] == "reidentify"]
     assert (case == "flipped") == bool(started)
     cut = ex1.N + 1 + (5 if case == "faults" else started[0] + 10)
-    part = Campaign(problem, iterations=K, checkpoint=tmp_path / "b")
+    part = Campaign(problem, checkpoint=tmp_path / "b", options=RunOptions(iterations=K))
     drive(part, until=cut)
     if case == "flipped":
         assert part._supervisor._session is not None       # cut in the middle of the re-identification
@@ -273,11 +279,11 @@ def test_drift_refinement_with_forgetting_and_supervision_keep_the_error_down(ex
         return TrialPlant(lambda i, u: free + (1.0 + 0.001 * i) * (sim.run_trials(u[None])[0] - free), 4, N)
 
     law = AdaptiveLaw(base=make_law("paper"), refine="rls", forgetting=0.9)
-    alone = run(plant(), problem, law=law, iterations=K, analysis=False, supervision=False)
+    alone = run(plant(), problem, law=law, supervision=False, options=RunOptions(iterations=K, analysis=False))
     e = alone.error_max.max(axis=1)
     assert e.max() > 10 * e[0]
     p = plant()
-    hist = run(p, problem, law=law, iterations=K, analysis=False)
+    hist = run(p, problem, law=law, options=RunOptions(iterations=K, analysis=False))
     e = hist.error_max.max(axis=1)     # the plant has no noise: measured = true
     assert e.max() <= (1 + Supervision().rise) * e[0] and e[-1] < 0.05 * e[0]
     assert hist.metadata["stop_reason"] == "completed"
@@ -345,7 +351,8 @@ def test_run_report_lists_the_decisions(tmp_path, ex1, ex1_plant):
     from masilc.reports.run_page import write_run_report
 
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
-    hist = run(scaled_trial_plant(ex1_plant, ex1.N + 5), problem, iterations=8, analysis=False)
+    hist = run(scaled_trial_plant(ex1_plant, ex1.N + 5), problem,
+               options=RunOptions(iterations=8, analysis=False))
     text = hist.metadata["supervision"]["decisions"][0]["text"]
     page = write_run_report(hist, tmp_path / "report.html", name="fault").read_text()
     assert "step halved to 0.5" in text and text.replace("'", "&#x27;") in page
@@ -377,8 +384,8 @@ def test_supervision_holds_the_nonlinear_arms_where_the_unwatched_law_runs_away(
 
     N, K = 30, 25
     problem = arms_problem(N)
-    plain = run(RobotArms(N), problem, iterations=K, analysis=False, supervision=False)
-    watched = run(RobotArms(N), problem, iterations=K, analysis=False)
+    plain = run(RobotArms(N), problem, supervision=False, options=RunOptions(iterations=K, analysis=False))
+    watched = run(RobotArms(N), problem, options=RunOptions(iterations=K, analysis=False))
     e_plain, e = plain.true_error_max.max(axis=1), watched.true_error_max.max(axis=1)
     assert e_plain.max() > 1e3 * e_plain[0]
     assert np.all(np.isfinite(watched.inputs)) and e.min() < e[0]
@@ -396,12 +403,13 @@ def test_reidentification_around_the_best_input_is_a_newton_step_on_the_arms():
 
     N, K = 20, 150
     problem = arms_problem(N)
-    stale = run(RobotArms(N), problem, law=make_law("norm-optimal"), iterations=K, analysis=False,
-                supervision={"actions": ["halve", "conservative", "stop"]})
+    stale = run(RobotArms(N), problem, law=make_law("norm-optimal"),
+                supervision={"actions": ["halve", "conservative", "stop"]},
+                options=RunOptions(iterations=K, analysis=False))
     arms = RobotArms(N)
     sent = []
     plant = TrialPlant(lambda i, u: sent.append(1) or arms.run_trials(u[None])[0], 4, N)
-    hist = run(plant, problem, law=make_law("norm-optimal"), iterations=K, analysis=False)
+    hist = run(plant, problem, law=make_law("norm-optimal"), options=RunOptions(iterations=K, analysis=False))
     sup = hist.metadata["supervision"]
     assert sup["reidentifications"] >= 1 and sup["reidentification_trials"] == sup["reidentifications"] * (N + 1)
     assert any("identified around" in d["text"] for d in sup["decisions"])
@@ -421,7 +429,8 @@ def test_a_run_whose_error_keeps_growing_stops_long_before_overflow(ex1, ex1_pla
         return y * 4.0 ** max(0, i - ex1.N)
 
     plant = TrialPlant(respond, 4, ex1.N)
-    hist = run(plant, problem, iterations=100, analysis=False, supervision={"actions": ["halve"], "max_halvings": 2})
+    hist = run(plant, problem, supervision={"actions": ["halve"], "max_halvings": 2},
+               options=RunOptions(iterations=100, analysis=False))
     meta = hist.metadata
     assert meta["stop_reason"] == "diverging" and "past 10 × the initial" in meta["stop_detail"]
     m = measure(ex1.P, ex1.reference, hist.outputs)

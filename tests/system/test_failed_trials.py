@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from masilc import Campaign, GaussianNoise, ILCProblem, MasilcError, MultiAgentSystem, TrialFunctionPlant, run
+from masilc import IdentificationSpec, RunOptions
 from masilc.system.attempts import TrialFailedError
 
-SETTINGS = dict(delta=5.0, repeats=1, iterations=8)
+SETTINGS = dict(identification=IdentificationSpec(delta=5.0, repeats=1), options=RunOptions(iterations=8))
 
 
 class Hardware:

@@ -6,6 +6,7 @@ import pytest
 from masilc import (AssumptionError, IdentificationError, ILCProblem, LTVAgent, MasilcError, MultiAgentSystem,
                     ReciprocalIOCPLaw, Topology, TrialFunctionPlant, estimate_iocp, identify, plan_identification,
                     run, run_trials)
+from masilc import IdentificationSpec, RunOptions
 
 
 def test_error_hierarchy():
@@ -242,7 +243,7 @@ def test_plant_returning_wrong_shape(ex1):
     with pytest.raises(MasilcError, match=r"plant outputs: expected shape \(81, 4, 80\), got \(81, 4, 79\)"):
         identify(BatchPlant(), 0.1)
     with pytest.raises(MasilcError, match=r"trial 0 \(identification\) failed on attempt 1: returned outputs of shape"):
-        run(plant, ILCProblem(ex1.reference, ex1.topology, 0.1), iterations=2)
+        run(plant, ILCProblem(ex1.reference, ex1.topology, 0.1), options=RunOptions(iterations=2))
 
 
 def test_plant_returning_nan(ex1, ex1_plant):
@@ -265,7 +266,7 @@ def test_plant_returning_nan(ex1, ex1_plant):
         return y
 
     with pytest.raises(MasilcError, match=r"trial 83 \(learning iteration 3\) failed on attempt 1: agent 4 returned inf at t = 80"):
-        run(_plant(late), ILCProblem(ex1.reference, ex1.topology, 0.1), iterations=5)
+        run(_plant(late), ILCProblem(ex1.reference, ex1.topology, 0.1), options=RunOptions(iterations=5))
 
 
 def test_run_trials_checks_inputs(ex1_plant):
@@ -294,15 +295,15 @@ def test_problem_and_run_checks(ex1, ex1_plant):
         run(ex1_plant, ILCProblem(ex1.reference[:40], topo, 0.1))
     problem = ILCProblem(ex1.reference, topo, 0.1)
     with pytest.raises(MasilcError, match=r"iterations K: must be >= 0, got -1"):
-        run(ex1_plant, problem, iterations=-1)
+        run(ex1_plant, problem, options=RunOptions(iterations=-1))
     with pytest.raises(MasilcError, match=r"tolerance: must be >= 0, got -0.1"):
-        run(ex1_plant, problem, tolerance=-0.1)
+        run(ex1_plant, problem, options=RunOptions(tolerance=-0.1))
     with pytest.raises(MasilcError, match=r"tolerance: must be finite, got nan"):
-        run(ex1_plant, problem, tolerance=float("nan"))
+        run(ex1_plant, problem, options=RunOptions(tolerance=float("nan")))
     with pytest.raises(MasilcError, match=r"repeats Q: must be >= 1, got 0"):
-        run(ex1_plant, problem, repeats=0)
+        run(ex1_plant, problem, identification=IdentificationSpec(repeats=0))
     with pytest.raises(MasilcError, match=r"delta: .* must be > 0, got 0.0"):
-        run(ex1_plant, problem, delta=0.0)
+        run(ex1_plant, problem, identification=IdentificationSpec(delta=0.0))
 
 
 # ------------------------------------------------- regressions

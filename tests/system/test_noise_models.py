@@ -6,6 +6,7 @@ from scipy import stats
 
 from masilc import (GaussianNoise, ILCProblem, MasilcError, MultiAgentSystem, NoNoise, TruncatedGaussianNoise,
                     UniformNoise, make_noise, run)
+from masilc import IdentificationSpec, RunOptions
 
 N_SAMPLES = 200_000
 
@@ -103,7 +104,8 @@ def test_make_noise_bad_kinds_and_params():
 
 def _noisy_run(ex1, noise, seed, K=5):
     plant = MultiAgentSystem(ex1.agents, ex1.N, noise=noise, rng=seed)
-    return run(plant, ILCProblem(ex1.reference, ex1.topology, ex1.u0), iterations=K, delta=10.0, repeats=2)
+    return run(plant, ILCProblem(ex1.reference, ex1.topology, ex1.u0),
+               identification=IdentificationSpec(delta=10.0, repeats=2), options=RunOptions(iterations=K))
 
 
 @pytest.mark.parametrize("noise", [GaussianNoise(0.01), UniformNoise(0.02), TruncatedGaussianNoise(0.01, 0.02)])

@@ -254,7 +254,7 @@ def _ex1_as_nonlinear(j):
 
 
 def test_example1_written_as_nonlinear_agents_gives_the_ltv_results():
-    from masilc import ILCProblem, run
+    from masilc import ILCProblem, RunOptions, run
 
     N = 80
     ltv = [LTVAgent(ex1_A, EX1_B, lambda t, j=j: ex1_c(j, t)) for j in range(4)]
@@ -267,8 +267,8 @@ def test_example1_written_as_nonlinear_agents_gives_the_ltv_results():
     np.testing.assert_allclose(b.iocp, a.iocp, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b.lifted, a.lifted, rtol=0, atol=1e-12)
     problem = ILCProblem(ex1_reference(N), Topology(EX1_L, EX1_S), u0)
-    ha = run(lin_plant, problem, iterations=8)
-    hb = run(nl_plant, problem, iterations=8)
+    ha = run(lin_plant, problem, options=RunOptions(iterations=8))
+    hb = run(nl_plant, problem, options=RunOptions(iterations=8))
     np.testing.assert_allclose(hb.error_max, ha.error_max, rtol=0, atol=1e-12)
     np.testing.assert_allclose(hb.inputs, ha.inputs, rtol=0, atol=1e-12)
     assert hb.true_outputs is not None
@@ -421,11 +421,11 @@ seed = 5
 
 
 def test_campaign_resume_with_nonlinear_agents_is_exact(tmp_path):
-    from masilc import Campaign, run
+    from masilc import Campaign, IdentificationSpec, RunOptions, run
     from masilc.scenario import load_scenario
 
     sc = load_scenario(_write(tmp_path, NOISY))
-    settings = {"delta": 0.5, "iterations": 4}
+    settings = {"identification": IdentificationSpec(delta=0.5), "options": RunOptions(iterations=4)}
     reference = run(sc.plant(), sc.problem(), **settings)
     plant = sc.plant()
     camp = Campaign(sc.problem(), checkpoint=tmp_path / "camp", **settings)

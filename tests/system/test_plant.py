@@ -3,6 +3,7 @@
 import numpy as np
 
 from masilc import ILCProblem, MultiAgentSystem, NoiseFreePlant, Plant, TrialFunctionPlant, run
+from masilc import IdentificationSpec, RunOptions
 
 
 def make_opaque(sim):
@@ -54,11 +55,11 @@ def _same_history(h, ref, exact=True):
 
 def test_opaque_plant_gives_identical_run(ex1):
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
-    direct = run(MultiAgentSystem(ex1.agents, ex1.N), problem, iterations=40)
+    direct = run(MultiAgentSystem(ex1.agents, ex1.N), problem, options=RunOptions(iterations=40))
     plant, log = make_opaque(MultiAgentSystem(ex1.agents, ex1.N))
     assert isinstance(plant, Plant) and not isinstance(plant, NoiseFreePlant)
     log["asked"].clear()
-    h = run(plant, problem, iterations=40)
+    h = run(plant, problem, options=RunOptions(iterations=40))
     _same_history(h, direct, exact=True)
     assert h.analysis == direct.analysis
     assert h.true_outputs is None and direct.true_outputs is not None
@@ -73,7 +74,8 @@ def test_opaque_plant_gives_identical_run(ex1):
 
 def test_trial_function_plant_gives_same_run(ex1):
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
-    direct = run(MultiAgentSystem(ex1.agents, ex1.N), problem, iterations=15, repeats=2, delta=0.5)
+    direct = run(MultiAgentSystem(ex1.agents, ex1.N), problem,
+                 identification=IdentificationSpec(delta=0.5, repeats=2), options=RunOptions(iterations=15))
     hidden = MultiAgentSystem(ex1.agents, ex1.N)
     count = [0]
 
@@ -83,7 +85,8 @@ def test_trial_function_plant_gives_same_run(ex1):
         return hidden.run_trials(u[None])[0]
 
     plant = TrialFunctionPlant(trial, ex1.M, ex1.N)
-    h = run(plant, problem, iterations=15, repeats=2, delta=0.5)
+    h = run(plant, problem, identification=IdentificationSpec(delta=0.5, repeats=2),
+            options=RunOptions(iterations=15))
     _same_history(h, direct, exact=False)
     assert count[0] == 2 * (ex1.N + 1) + 15
     assert h.true_outputs is None

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import EX1_B, SMALL_SCENARIO, ex1_A, ex1_c, write_scenario
-from masilc import ILCProblem, LTVAgent, MultiAgentSystem, identify, run
+from masilc import ILCProblem, LTVAgent, MultiAgentSystem, RunOptions, identify, run
 from masilc.cli import main
 from masilc.identification.diagnostics import estimated_noise
 from masilc.identification.model_error import LARGE, ModelError, identification_error, validation_error
@@ -81,7 +81,8 @@ def test_robust_scoring_prefers_a_robust_law_when_the_model_error_is_large(ex1, 
     plant = MultiAgentSystem(scaled_agents(ex1, 1.0 + 2 * eps), ex1.N)
     peaks = {}
     for name, law in (("fragile", on_model.choice), ("robust", robust.choice)):
-        h = run(plant, problem, law=law, identification=ex1_model, iterations=K, analysis=False, supervision=False)
+        h = run(plant, problem, law=law, identification=ex1_model, supervision=False,
+                options=RunOptions(iterations=K, analysis=False))
         te = h.true_error_max.max(axis=1)
         peaks[name] = float(te.max() / te[0]) if np.all(np.isfinite(te)) else np.inf
     assert peaks["fragile"] > 1.05 >= peaks["robust"]
@@ -90,12 +91,12 @@ def test_robust_scoring_prefers_a_robust_law_when_the_model_error_is_large(ex1, 
 def test_auto_validates_on_its_first_trial_and_chooses_again_on_a_large_error(ex1, ex1_model):
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
     law = AutoLaw(iterations=12, tolerance=1e-3, families=("paper", "gradient", "norm-optimal", "polynomial"))
-    exact = run(MultiAgentSystem(ex1.agents, ex1.N), problem, law=law, identification=ex1_model, iterations=12,
-                analysis=False, supervision=False)
+    exact = run(MultiAgentSystem(ex1.agents, ex1.N), problem, law=law, identification=ex1_model,
+                supervision=False, options=RunOptions(iterations=12, analysis=False))
     decisions = exact.metadata["law_choice"]["decisions"]
     assert len(decisions) == 1 and "k = 1: validation" in decisions[0] and "choice kept" in decisions[0]
     off = run(MultiAgentSystem(scaled_agents(ex1, 0.5), ex1.N), problem, law=law, identification=ex1_model,
-              iterations=12, analysis=False, supervision=False)
+              supervision=False, options=RunOptions(iterations=12, analysis=False))
     choice = off.metadata["law_choice"]
     assert "large; law chosen again from k = 1" in choice["decisions"][0]
     assert choice["model_error"]["validation"] == pytest.approx([0.5] * 4, rel=1e-6)   # Δy = 0.5 G Δu exactly

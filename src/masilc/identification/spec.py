@@ -1,6 +1,7 @@
-"""The ``[identification]`` table of a scenario file.
+"""How a run identifies its model: :class:`IdentificationSpec`, and the ``[identification]`` table.
 
-::
+The spec is the one identification argument of :func:`masilc.run` and
+:class:`masilc.Campaign`; a scenario file gives one with its table::
 
     [identification]
     method = "n-step"      # "n-step" (the paper's, default) | "comb" | "random" | "none" | "auto"
@@ -24,8 +25,11 @@ from typing import Callable
 
 import numpy as np
 
+from masilc._validation import describe, finite_real, positive_int
+from masilc.errors import MasilcError
 from masilc.identification.comb import CombDesign, RandomDesign
 from masilc.identification.design import DESIGNS, NStepDesign, NoDesign
+from masilc.identification.model import DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, lifted_kept
 
 __all__ = ["IdentificationSpec", "parse_identification", "REFINE"]
 
@@ -44,26 +48,106 @@ _COMMON = {"method", "delta", "refine", "forgetting"}
 
 @dataclass(frozen=True)
 class IdentificationSpec:
-    """A validated ``[identification]`` table.
+    """How a run identifies its model: the design, the refinement and the memory it may use.
+
+    The one identification argument of :func:`masilc.run` and
+    :class:`masilc.Campaign` (a validated ``[identification]`` table is one,
+    :func:`parse_identification`).  Without a ``design``, the paper's
+    N-step design (eq. 3.6, Theorem 3; Remark 4) with ``delta`` and ``repeats``.
+
+    Parameters
+    ----------
+    design : object, optional
+        A design of :mod:`masilc.identification.design` (NStepDesign,
+        CombDesign, RandomDesign, NoDesign or AutoDesign, or one of the same
+        protocol: ``method`` and ``session(u0)``); give ``delta`` and
+        ``repeats`` to the design itself, not beside it.
+    delta : float or array_like, optional
+        δ of the N-step design when no ``design`` is given (default 1.0):
+        a number, N numbers or an (M, N) array, every value > 0.
+    repeats : int, optional
+        Q of the N-step design when no ``design`` is given (default 1).
+    refine : {"none", "rls", "broyden"} or None
+        Refine the model from the learning trials (the law is wrapped in
+        :class:`~masilc.laws.adaptive.AdaptiveLaw` by the run); None lets
+        the design ``auto`` decide.
+    forgetting : float
+        Forgetting factor of the rls refinement, in (0, 1].
+    lifted : "auto", "full", "none" or int
+        How much of the identified Ĝ_j (eq. 3.1) to keep when the law or the
+        analysis uses it ("auto": all of it if it fits ``memory``/2, else a band
+        of that lag).
+    memory : int
+        Bytes the retained estimate may take (default 1 GiB).
+    batch_memory : int
+        Bytes for one batch of identification trials (default 256 MiB).
 
     Attributes
     ----------
     method : str
-    design : object
-        The design (NStepDesign, CombDesign, RandomDesign, NoDesign or AutoDesign).
-    delta : ndarray, shape (N,)
+        The design's method ("n-step", "comb", "random", "none", "auto" for masilc's own).
+    delta : float or ndarray, or None
+        The design's δ (None for ``none``).
     repeats : int
-    refine : str or None
-        "none", "rls", "broyden", or None (auto decides).
-    forgetting : float
+        The design's Q (1 for designs without repeats).
+
+    Examples
+    --------
+    >>> IdentificationSpec(delta=0.5, repeats=3).design
+    NStepDesign(delta=0.5, repeats=3)
+    >>> IdentificationSpec(memory=0)
+    Traceback (most recent call last):
+    ...
+    masilc.errors.MasilcError: identification.memory: must be >= 1, got 0
     """
 
-    method: str
-    design: object
-    delta: np.ndarray
-    repeats: int
-    refine: str | None
+    design: object = None
+    delta: object = None
+    repeats: int | None = None
+    refine: str | None = "none"
     forgetting: float = 1.0
+    lifted: object = "auto"
+    memory: int = DEFAULT_MEMORY
+    batch_memory: int = DEFAULT_BATCH_MEMORY
+
+    def __post_init__(self):
+        design = self.design
+        if design is None:
+            delta = 1.0 if self.delta is None else self.delta
+            design = NStepDesign(delta=delta, repeats=1 if self.repeats is None else self.repeats)
+        else:
+            method = getattr(design, "method", None)
+            if not isinstance(method, str) or not callable(getattr(design, "session", None)):
+                raise MasilcError("identification.design: expected a design (a method name and a session(u0); "
+                                  f"masilc.identification.design), got {describe(design)}")
+            for name in ("delta", "repeats"):
+                if getattr(self, name) is not None:
+                    raise MasilcError(f"identification.{name}: given beside a design; give it to the design "
+                                      f"({type(design).__name__}) instead")
+        object.__setattr__(self, "design", design)
+        object.__setattr__(self, "delta", getattr(design, "delta", None))
+        object.__setattr__(self, "repeats", int(getattr(design, "repeats", 1)))
+        if self.refine is not None and (not isinstance(self.refine, str) or self.refine not in REFINE):
+            raise MasilcError(f"identification.refine: expected one of {', '.join(REFINE)} or None, "
+                              f"got {describe(self.refine)}")
+        if self.method == "none" and self.refine not in (None, "none"):
+            raise MasilcError("identification.refine: method 'none' has no model to refine")
+        forgetting = finite_real(self.forgetting, "identification.forgetting", positive=True)
+        if forgetting > 1:
+            raise MasilcError(f"identification.forgetting: must be in (0, 1], got {forgetting}")
+        object.__setattr__(self, "forgetting", forgetting)
+        try:
+            lifted_kept(self.lifted, 1, 2, DEFAULT_MEMORY)
+        except MasilcError as exc:
+            raise MasilcError(f"identification.{exc}") from None
+        for name in ("memory", "batch_memory"):
+            object.__setattr__(self, name, positive_int(getattr(self, name), f"identification.{name}",
+                                                           minimum=1, maximum=2**62))
+
+    @property
+    def method(self) -> str:
+        """The design's method (``design.method``)."""
+        return self.design.method
 
 
 def parse_identification(table: dict, horizon: int, error: Callable[[str, str], Exception], *,
@@ -143,6 +227,5 @@ def parse_identification(table: dict, horizon: int, error: Callable[[str, str], 
         from masilc.identification.auto import AutoDesign
 
         design = AutoDesign(delta=delta)
-    return IdentificationSpec(method=method, design=design, delta=delta, repeats=repeats, refine=refine,
-                              forgetting=forgetting)
+    return IdentificationSpec(design=design, refine=refine, forgetting=forgetting)
 

@@ -6,12 +6,14 @@ argument, raised before any trial is run or any file is written.
 
 from __future__ import annotations
 
-from masilc._validation import describe, json_data
+from masilc._validation import describe
 from masilc.errors import MasilcError
 from masilc.identification.model import IdentificationResult
+from masilc.identification.spec import IdentificationSpec
 from masilc.laws.base import NEEDS
+from masilc.running.options import RunOptions
 
-__all__ = ["check_plant", "check_callback", "check_metadata", "check_law", "check_identification"]
+__all__ = ["check_plant", "check_callback", "check_law", "identification_spec", "run_options"]
 
 
 def check_plant(plant) -> None:
@@ -35,14 +37,6 @@ def check_callback(callback) -> None:
         raise MasilcError(f"callback: expected a callable callback(k, error_max), got {describe(callback)}")
 
 
-def check_metadata(metadata) -> None:
-    if metadata is None:
-        return
-    if not isinstance(metadata, dict):
-        raise MasilcError(f"metadata: expected a dict, got {describe(metadata)}")
-    json_data(metadata, "metadata")
-
-
 def check_law(law) -> None:
     """A law object follows the protocol of :mod:`masilc.laws.base`: ``name``, ``needs``, callable ``init`` and ``step``."""
     if law is None:
@@ -60,6 +54,23 @@ def check_law(law) -> None:
         raise MasilcError(f"law: {name!r} needs {needs!r}; expected one of {', '.join(NEEDS)}")
 
 
-def check_identification(identification) -> None:
-    if identification is not None and not isinstance(identification, IdentificationResult):
-        raise MasilcError(f"identification: expected an IdentificationResult, got {describe(identification)}")
+def identification_spec(identification) -> IdentificationSpec | None:
+    """The spec a run identifies with: ``identification`` itself, the default spec (the paper's
+    N-step design, δ = 1, Q = 1) for None, or None for an identified model to reuse."""
+    if identification is None:
+        return IdentificationSpec()
+    if isinstance(identification, IdentificationSpec):
+        return identification
+    if isinstance(identification, IdentificationResult):
+        return None
+    raise MasilcError("identification: expected an IdentificationSpec (how to identify) or an "
+                      f"IdentificationResult (a model to reuse), got {describe(identification)}")
+
+
+def run_options(options) -> RunOptions:
+    """``options``, or the default :class:`~masilc.running.options.RunOptions` for None."""
+    if options is None:
+        return RunOptions()
+    if not isinstance(options, RunOptions):
+        raise MasilcError(f"options: expected a RunOptions, got {describe(options)}")
+    return options

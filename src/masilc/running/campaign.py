@@ -11,10 +11,10 @@ crash with exactly the numbers an uninterrupted run would have given.
 Examples
 --------
 >>> import numpy as np
->>> from masilc import ILCProblem, LTVAgent, MultiAgentSystem, Topology
+>>> from masilc import ILCProblem, LTVAgent, MultiAgentSystem, RunOptions, Topology
 >>> plant = MultiAgentSystem([LTVAgent([[0.3]], [1.0], [1.0])] * 2, horizon=5)
 >>> problem = ILCProblem(np.ones(5), Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0]), u0=0.0)
->>> camp = Campaign(problem, iterations=10)
+>>> camp = Campaign(problem, options=RunOptions(iterations=10))
 >>> while not camp.done:
 ...     u = camp.next_input()               # send u to the agents ...
 ...     camp.record(plant.run_trials(u[None])[0])   # ... and record what they measured
@@ -29,18 +29,21 @@ from pathlib import Path
 import numpy as np
 
 from masilc._threads import blas_threads
-from masilc._validation import refuse_lossy_outputs, check_shape, finite_real, per_agent_time, positive_int
+from masilc._validation import refuse_lossy_outputs, check_shape, per_agent_time, positive_int
 from masilc.analysis.convergence import analyze
 from masilc.errors import MasilcError
 from masilc.running.history import History
 from masilc.identification.design import NStepDesign, design_from_dict
-from masilc.identification.model import DEFAULT_MEMORY, IdentificationResult, method_of
+from masilc.identification.model import IdentificationResult, method_of
 from masilc.identification.nstep import IdentificationAccumulator
 from masilc.identification.session import stalled_error
+from masilc.identification.spec import IdentificationSpec
+from masilc.laws.adaptive import refined_law
 from masilc.laws.base import law_class, law_from_dict
 from masilc.laws.reciprocal import ReciprocalIOCPLaw, consensus_error
 from masilc.problem import ILCProblem, Safeguards
-from masilc.running.arguments import check_identification, check_law, check_metadata
+from masilc.running.arguments import check_law, identification_spec, run_options
+from masilc.running.options import RunOptions
 from masilc.running.checkpoint import CheckpointFolder
 from masilc.running import failures as _failures
 from masilc.running.store import SignalStore
@@ -62,22 +65,14 @@ class Campaign:
         :mod:`masilc.laws.base`); :class:`ReciprocalIOCPLaw` by default.
         The campaign computes ξ_k = P e_k (eq. 3.18) from each measured
         trial and hands it to ``law.step``.
-    delta, repeats : optional
-        δ and Q of the paper's N-step identification (when no ``design`` is given).
-    iterations : int
-        K learning updates at most.
-    tolerance : float, optional
-        Stop once the measured max |e| <= tolerance.
+    identification : IdentificationSpec or IdentificationResult, optional
+        How to identify (:class:`~masilc.identification.spec.IdentificationSpec`;
+        the paper's N-step design with δ = 1, Q = 1 by default), run trial by
+        trial; or an identification to reuse (then iteration 0 costs a trial).
+    options : RunOptions, optional
+        Iterations K, tolerance, analysis, metadata, keep, stream, retries
+        (:class:`~masilc.running.options.RunOptions`).
     safeguards : Safeguards, optional
-    identification : IdentificationResult, optional
-        Skip identification and reuse this one (then iteration 0 costs a trial).
-    design : object, optional
-        An identification design of :mod:`masilc.identification.design`
-        (N-step, comb, random, none or auto), run trial by trial; by
-        default the paper's N-step design with ``delta`` and ``repeats``.
-    analysis : bool
-        Compute the convergence figures once the IOCPs are identified.
-    metadata : dict, optional
     network : optional
         What each agent receives: an object with ``consensus(k, outputs,
         reference) -> (xi, record)`` (:mod:`masilc.system.network`); by
@@ -94,30 +89,30 @@ class Campaign:
         on resume, and no reused identification).
     """
 
-    def __init__(self, problem, *, law=None, delta=1.0, repeats: int = 1, iterations: int = 40,
-                 tolerance: float | None = None, safeguards: Safeguards | None = None,
-                 identification: IdentificationResult | None = None, analysis: bool = True,
-                 metadata: dict | None = None, checkpoint=None, design=None, keep="all", stream=None,
-                 lifted="auto", memory: int = DEFAULT_MEMORY, network=None, supervision=None):
+    def __init__(self, problem, *, law=None, identification: IdentificationSpec | IdentificationResult | None = None,
+                 options: RunOptions | None = None, safeguards: Safeguards | None = None, network=None,
+                 supervision=None, checkpoint=None):
         if not isinstance(problem, ILCProblem):
             raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
-        check_law(law), check_identification(identification), check_metadata(metadata)
+        check_law(law)
+        spec = identification_spec(identification)
+        self.options = opts = run_options(options)
         self.problem = problem
-        self.law = ReciprocalIOCPLaw() if law is None else law
-        self.iterations = positive_int(iterations, "iterations K", minimum=0)
-        self.tolerance = None if tolerance is None else finite_real(tolerance, "tolerance", nonnegative=True)
+        self.law = refined_law(law, spec)
+        self.iterations = opts.iterations
+        self.tolerance = opts.tolerance
         self.guard = Safeguards() if safeguards is None else safeguards
         if not isinstance(self.guard, Safeguards):
             raise MasilcError(f"safeguards: expected a Safeguards, got {type(self.guard).__name__}")
-        self.analysis_enabled = bool(analysis)
+        self.analysis_enabled = opts.analysis
         self.supervision = as_supervision(supervision)
         self._supervisor: Supervisor | None = None
-        self.metadata = dict(metadata or {})
+        self.metadata = dict(opts.metadata)
         self.checkpoint = None if checkpoint is None else Path(checkpoint)
         if hasattr(self.law, "check_updates"):
             self.law.check_updates(self.iterations)
         if self.checkpoint is not None:
-            if identification is not None:
+            if spec is None:
                 raise MasilcError("checkpoint: needs an identification run by this campaign")
             if not _rebuildable(self.law):
                 raise MasilcError("checkpoint: needs the default law or a registered one that rebuilds from its "
@@ -130,9 +125,10 @@ class Campaign:
         self._ident_count = 0
         self._unsaved: list[np.ndarray] = []   # recorded trials not yet in the checkpoint folder
         self._true_gap = False   # resumed without the noise-free outputs of the iterations replayed
-        self.identification = identification
+        self.identification = identification if spec is None else None
         self.analysis = None
         self._state = None
+        keep, stream = opts.keep, opts.stream
         self._store = SignalStore(problem.reference, M, self.iterations, keep="none" if stream is not None and keep == "all" else keep,
                                   stream=stream)
         self._last: tuple[np.ndarray, np.ndarray] | None = None   # (u_k, y_k) of the last iteration
@@ -144,8 +140,8 @@ class Campaign:
         self.failures: list[dict] = []  # failed trial attempts (running/failures.py)
         self.network = _check_network(network, problem)
         self._network_log: list[dict | None] = []
-        if identification is None:
-            self._design = NStepDesign(delta=delta, repeats=repeats) if design is None else design
+        if spec is not None:
+            self._design = spec.design
             needs = getattr(self.law, "needs", "iocp")
             if self._design.method == "none" and needs != "none":
                 raise MasilcError(f"law {getattr(self.law, 'name', type(self.law).__name__)!r} needs the "
@@ -154,8 +150,8 @@ class Campaign:
                 # keep the lifted matrices only when the law or the analysis uses them
                 # (the supervisor predicts each step's effect with them too)
                 watched = self.analysis_enabled or self.supervision.enabled
-                kept = "full" if needs == "lifted" else (lifted if watched else "none")
-                self._session = self._design.session(problem.u0, lifted=kept, memory=memory)
+                kept = "full" if needs == "lifted" else (spec.lifted if watched else "none")
+                self._session = self._design.session(problem.u0, lifted=kept, memory=spec.memory)
             else:
                 self._session = self._design.session(problem.u0)
             violation = self.guard.input_violation(self._session.envelope())
@@ -335,7 +331,7 @@ class Campaign:
                               "campaign replays only outputs, so it cannot learn from them: run without a checkpoint")
         return U
 
-    def drive(self, plant, *, retries: int = 0, callback=None) -> None:
+    def drive(self, plant, *, retries: int | None = None, callback=None) -> None:
         """Run the campaign to the end on ``plant``, one :meth:`run_batch` of pending trials at a time.
 
         ``callback(k, error_max)`` is called after every recorded batch.
@@ -345,7 +341,7 @@ class Campaign:
             if callback is not None:
                 callback(self.iteration, self.last_error_max)
 
-    def run_batch(self, plant, inputs, *, retries: int = 0) -> None:
+    def run_batch(self, plant, inputs, *, retries: int | None = None) -> None:
         """Run the pending trials ``inputs`` ``(B, M, N)`` (the head of :meth:`pending_inputs`) on
         ``plant`` and record them, retrying failed trials.
 
@@ -355,8 +351,8 @@ class Campaign:
             A plant that reports its applied inputs (``applied_inputs``) has
             the law learn from them.
         inputs : ndarray, shape (B, M, N)
-        retries : int
-            Further attempts at a trial whose outputs are non-finite, or
+        retries : int, optional
+            Further attempts (default: the options' ``retries``) at a trial whose outputs are non-finite, or
             whose batch raised (a :class:`~masilc.system.plant.TrialFunctionPlant`
             also retries by itself with its own ``retries``).
 
@@ -372,7 +368,7 @@ class Campaign:
         from masilc.system.faults import applied_inputs
         from masilc.system.plant import TrialFunctionPlant
 
-        retries = positive_int(retries, "retries", minimum=0)
+        retries = self.options.retries if retries is None else positive_int(retries, "retries", minimum=0)
         inputs = np.asarray(inputs, dtype=float)
         target = self.trials + inputs.shape[0]
         while self.trials < target and not self.done:
@@ -617,10 +613,10 @@ class Campaign:
                 law = law_from_dict(law)
             design = design_from_dict(meta.get("design", {"method": "n-step", "repeats": meta["repeats"]}),
                                       arrays["delta"])
-            camp = cls(problem, law=law, design=design,
-                       iterations=meta["iterations"], tolerance=meta["tolerance"],
-                       safeguards=Safeguards(**meta["safeguards"]), analysis=meta["analysis"],
-                       metadata=meta["metadata"], network=_network_restore(meta.get("network")),
+            options = RunOptions(iterations=meta["iterations"], tolerance=meta["tolerance"],
+                                 analysis=meta["analysis"], metadata=meta["metadata"])
+            camp = cls(problem, law=law, identification=IdentificationSpec(design=design), options=options,
+                       safeguards=Safeguards(**meta["safeguards"]), network=_network_restore(meta.get("network")),
                        supervision=meta.get("supervision", False))   # a folder from before supervision ran without
             n = ckpt.count()
             shape = (problem.n_agents, problem.horizon)

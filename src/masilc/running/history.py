@@ -291,7 +291,7 @@ class History:
     @classmethod
     def load(cls, path) -> "History":
         """Read a file written by :meth:`save`, or a run folder streamed to disk
-        (``Campaign(..., stream=DIR)``: its signals are memory-mapped, not read)."""
+        (``Campaign(..., options=RunOptions(stream=DIR))``: its signals are memory-mapped, not read)."""
         from pathlib import Path
 
         if Path(path).is_dir():

@@ -23,7 +23,9 @@ def build_problem(n: int) -> tuple[masilc.MultiAgentSystem, masilc.ILCProblem]:
 
 def learn(n: int = 20, iterations: int = 10) -> float:
     plant, problem = build_problem(n)
-    history: masilc.History = masilc.run(plant, problem, delta=1.0, repeats=2, iterations=iterations)
+    history: masilc.History = masilc.run(plant, problem,
+                                         identification=masilc.IdentificationSpec(delta=1.0, repeats=2),
+                                         options=masilc.RunOptions(iterations=iterations))
     analysis: masilc.ConvergenceAnalysis | None = history.analysis
     if analysis is not None and not analysis.converges:
         raise masilc.MasilcError("learning does not converge")
@@ -46,8 +48,9 @@ def from_model() -> masilc.LTVAgent:
 
 def campaign(path: str) -> masilc.History:
     plant, problem = build_problem(10)
-    camp = masilc.Campaign(problem, delta=1.0, iterations=3, checkpoint=path,
-                           safeguards=masilc.Safeguards(input_limit=50.0))
+    camp = masilc.Campaign(problem, checkpoint=path, safeguards=masilc.Safeguards(input_limit=50.0),
+                           identification=masilc.IdentificationSpec(delta=1.0),
+                           options=masilc.RunOptions(iterations=3))
     while not camp.done:
         u: NDArray[np.float64] = camp.next_input()
         camp.record(plant.run_trials(u[None])[0])
