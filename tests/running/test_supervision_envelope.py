@@ -9,7 +9,7 @@ learning (packet loss) is not slowed down.
 import numpy as np
 import pytest
 
-from masilc import ILCProblem, LTVAgent, MasilcError, MultiAgentSystem, Topology, run
+from masilc import ILCProblem, LTVAgent, MasilcError, MultiAgentSystem, RunOptions, Topology, run
 from masilc.cli import main
 from masilc.laws.base import make_law
 from masilc.running.campaign import Campaign
@@ -75,12 +75,12 @@ def test_prediction_spread_bounds_the_n_step_models_error():
 def test_nonminimum_phase_growth_is_held_within_the_envelope(nmp_problem):
     """The paper's law on non-minimum-phase agents grows by orders of magnitude; supervised, no trial's true
     max|e| passes 1.05 x the initial one (noise-free: the band is 0), and the error still falls."""
-    plain = run(MultiAgentSystem(nmp_agents(), N), nmp_problem, law=make_law("paper"), iterations=30,
-                analysis=False, supervision=False)
+    plain = run(MultiAgentSystem(nmp_agents(), N), nmp_problem, law=make_law("paper"), supervision=False,
+                options=RunOptions(iterations=30, analysis=False))
     e = plain.true_error_max.max(axis=1)
     assert e.max() > 1e3 * e[0]
     plant = MultiAgentSystem(nmp_agents(), N)
-    hist = run(plant, nmp_problem, law=make_law("paper"), iterations=30, analysis=False)
+    hist = run(plant, nmp_problem, law=make_law("paper"), options=RunOptions(iterations=30, analysis=False))
     e = hist.true_error_max.max(axis=1)
     assert np.all(e <= (1 + Supervision().envelope) * e[0] * (1 + 1e-9))
     assert e[-1] < 0.7 * e[0] and hist.metadata["stop_reason"] == "completed"
@@ -91,8 +91,8 @@ def test_nonminimum_phase_growth_is_held_within_the_envelope(nmp_problem):
 
 
 def test_a_tighter_envelope_is_kept_too(nmp_problem):
-    hist = run(MultiAgentSystem(nmp_agents(), N), nmp_problem, law=make_law("paper"), iterations=20,
-               analysis=False, supervision={"envelope": 0.0})
+    hist = run(MultiAgentSystem(nmp_agents(), N), nmp_problem, law=make_law("paper"),
+               supervision={"envelope": 0.0}, options=RunOptions(iterations=20, analysis=False))
     e = hist.true_error_max.max(axis=1)
     assert np.all(e <= e[0] * (1 + 1e-9))
     # an agent whose step fits learns; one at the envelope whose step would raise some sample above it holds
@@ -108,9 +108,11 @@ def test_resume_mid_trust_region_is_exact(tmp_path, nmp_problem):
             camp.record(sim.run_trials(camp.next_input()[None])[0])
 
     law = make_law("paper")
-    whole = Campaign(nmp_problem, law=law, iterations=20, analysis=False, checkpoint=tmp_path / "a")
+    whole = Campaign(nmp_problem, law=law, checkpoint=tmp_path / "a",
+                     options=RunOptions(iterations=20, analysis=False))
     drive(whole)
-    part = Campaign(nmp_problem, law=law, iterations=20, analysis=False, checkpoint=tmp_path / "b")
+    part = Campaign(nmp_problem, law=law, checkpoint=tmp_path / "b",
+                    options=RunOptions(iterations=20, analysis=False))
     drive(part, until=N + 1 + 7)
     part.close()
     resumed = Campaign.resume(tmp_path / "b")

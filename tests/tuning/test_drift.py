@@ -98,13 +98,14 @@ def test_auto_takes_a_drift_that_starts_during_learning_for_drift():
     """Identified on a plant that stays; its gains then grow: the validation trials show it, and auto says so."""
     problem = _problem()
     plant = DriftingPlant(0.02, start=81 + 5, seed=2)
-    h = masilc.run(plant, problem, law=AutoLaw(iterations=60), iterations=60, analysis=False, supervision=False)
+    h = masilc.run(plant, problem, law=AutoLaw(iterations=60), supervision=False,
+                   options=masilc.RunOptions(iterations=60, analysis=False))
     notes = h.metadata["law_choice"]["notes"]
     decided = [n for n in notes if "it drifts" in n]
     assert len(decided) == 1, notes[-4:]
     assert "without averaging" in decided[0]
     assert h.identification_trials + h.learning_trials == 81 + 60
     # on the same plant without drift, no such decision
-    h0 = masilc.run(DriftingPlant(0.0, seed=2), problem, law=AutoLaw(iterations=60), iterations=60, analysis=False,
-                    supervision=False)
+    h0 = masilc.run(DriftingPlant(0.0, seed=2), problem, law=AutoLaw(iterations=60), supervision=False,
+                    options=masilc.RunOptions(iterations=60, analysis=False))
     assert not any("drift" in n for n in h0.metadata["law_choice"]["notes"])

@@ -45,8 +45,8 @@ def test_band_centre_is_the_run_on_a_plant_with_the_validated_gain():
     assert np.all(error.gain_spread < 1e-6) and np.all(error.validation > 0.3)
     band = forecast_band(law, problem, model, K, error, plants=5)
     # the law run on the plant itself, unsupervised: what the band's centre must say
-    h = masilc.run(Scaled(), problem, law=law, identification=model, iterations=K, supervision=False,
-                   analysis=False)
+    h = masilc.run(Scaled(), problem, law=law, identification=model, supervision=False,
+                   options=masilc.RunOptions(iterations=K, analysis=False))
     truth = float(np.asarray(h.true_error_max).max(axis=1)[-1])
     np.testing.assert_allclose(band.median, truth, rtol=1e-6)
     assert band.low <= truth <= band.high
