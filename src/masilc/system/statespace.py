@@ -27,6 +27,7 @@ attributes, so masilc runs without it.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Sequence
 
 import numpy as np
@@ -206,9 +207,13 @@ def _nlsys_call(fn, n_out: int, what: str, vectorised: bool):
 
     def call(tau, x, u, params, per_agent):
         shape = x.shape[1:]
-        P = int(np.prod(shape))
+        P = math.prod(shape)
         X = x.reshape(x.shape[0], P)
-        U = np.broadcast_to(u, shape).reshape(1, P)
+        if isinstance(u, np.ndarray) and u.shape == shape:
+            U = u.reshape(1, P).view()
+            U.flags.writeable = False   # it may be a view of the caller's inputs
+        else:
+            U = np.broadcast_to(u, shape).reshape(1, P)
         columns = columns_of(per_agent, shape, P) if per_agent else {}
         if vectorised:
             out = np.asarray(fn(tau, X, U, {**params, **columns}), dtype=float).reshape(n_out, P)
