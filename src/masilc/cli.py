@@ -415,9 +415,8 @@ def _first_markov_line(scenario) -> str:
     try:
         g = identify(plant, scenario.u0, scenario.delta).iocp
     except IdentificationError as exc:
-        raise IdentificationError(f"{exc} (measured by check on the noise-free agents around u0: "
-                                  "dy(t+1)/du(t) = 0 means a relative degree of 2 or more, which the method cannot "
-                                  "learn; make the output depend on the state the input drives)") from None
+        raise IdentificationError(f"{exc}; measured by check on the noise-free agents around u0, before any "
+                                  "run") from None
     j, t = divmod(int(abs(g).argmin()), N)
     return (f"first Markov parameters dy(t+1)/du(t) around u0 (noise-free, {N + 1} simulated trials): "
             f"min |g| = {abs(g[j, t]):.3g} (agent {j + 1}, t = {t}), max |g| = {abs(g).max():.3g}")

@@ -48,3 +48,12 @@ def test_check_refuses_a_relative_degree_of_two_in_one_line(tmp_path, capsys):
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
     assert "agent 1, t = 0" in err and "relative degree of 2" in err, err
+
+
+def test_run_refuses_a_relative_degree_of_two_with_the_same_words(tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(SCENARIO.replace('y = "x1 + k*x2"', 'y = "x1 + 0*k"'))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "relative degree of 2" in err, err
+    assert not (tmp_path / "out").exists()

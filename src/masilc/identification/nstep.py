@@ -168,7 +168,9 @@ def _check_assumption2(iocp, scale, lo, hi, Q, zero_tolerance):
         j, t = np.argwhere(small)[0]
         raise IdentificationError(
             f"agent {j + 1}, t = {t}: identified IOCP c(t+1)b(t) = {iocp[j, t]:.3g} is zero or near zero; "
-            "Assumption 2 requires it to be nonzero, and the learning gain 1/IOCP would blow up"
+            "Assumption 2 requires it to be nonzero, and the learning gain 1/IOCP would blow up (a zero first "
+            "Markov parameter dy(t+1)/du(t): the input reaches the output two or more samples later, a relative "
+            "degree of 2 or more)"
         )
     if Q > 1:
         # sign(ĝ^q) != sign(ĝ) for some q  <=>  the range of the ĝ^q touches or crosses 0
