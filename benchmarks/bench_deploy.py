@@ -7,8 +7,10 @@
 
 Every deployed run is ``python -m masilc deploy`` in a child process; the
 centralised runs are :meth:`masilc.experiment.Experiment.run` on the same
-file (watched by the supervisor as ``masilc run`` is, and unwatched, which
-is what the deployed agents do).  The load average is printed before and
+file (watched by the supervisor as ``masilc run`` is, which the deployed
+agents do on their own rows with shared numbers, and unwatched).  The ring
+runs unsupervised unless ``--supervised`` (each max-consensus then takes D
+rounds, D = M/2 on a ring taken both ways).  The load average is printed before and
 after each case: the machine's cores are shared, and every figure of time
 depends on it.
 """
@@ -65,7 +67,7 @@ def gap(a: History, b: History) -> float:
 
 def case_laws(work: Path, iterations: int) -> None:
     print(f"Example 1 as 4 processes, K = {iterations}, every distributed law ({load()})")
-    print(f"{'law':14s} {'= run (watched)':>16s} {'= run (unwatched)':>18s} {'supervisor':>11s} {'deploy s':>9s}")
+    print(f"{'law':14s} {'= run (watched)':>16s} {'= run (unwatched)':>18s} {'decisions':>10s} {'deploy s':>9s}")
     base = builtin_scenario_path("example1").read_text()
     for kind, params in LAWS.items():
         path = work / f"ex1_{kind}.toml"
@@ -74,13 +76,13 @@ def case_laws(work: Path, iterations: int) -> None:
         watched = experiment(s, iterations=iterations).run()
         unwatched = experiment(s, iterations=iterations, supervision=False).run()
         dep, summary, wall = deploy(path, work / f"dep_{kind}", "--iterations", str(iterations))
-        acted = summary["metadata"]["deploy"].get("supervision", "")
+        decisions = len((watched.metadata.get("supervision") or {}).get("decisions", []))
         print(f"{kind:14s} {str(same(watched, dep)):>16s} {str(same(unwatched, dep)):>18s} "
-              f"{'acts' if 'would have acted' in acted else 'no action':>11s} {wall:9.1f}")
+              f"{decisions:10d} {wall:9.1f}")
     print(load())
 
 
-def ring_scenario(M: int, N: int, K: int) -> str:
+def ring_scenario(M: int, N: int, K: int, supervised: bool = False) -> str:
     rows = []
     for j in range(M):
         row = [0.0] * M
@@ -90,17 +92,17 @@ def ring_scenario(M: int, N: int, K: int) -> str:
             f"[topology]\nlaplacian = [{', '.join(rows)}]\npinning = [1.0{', 0' * (M - 1)}]\n"
             "[law]\nkind = \"paper\"\ngain = 0.5\n"
             "[[agents]]\nA = [[0.5]]\nb = [1.0]\nc = [1.0]\nu0 = 0.0\n"
-            f"count = {M}\n")
+            f"count = {M}\n" + ("" if supervised else "[supervision]\nenabled = false\n"))
 
 
-def case_ring(work: Path, M: int, N: int, K: int, sync: bool) -> None:
+def case_ring(work: Path, M: int, N: int, K: int, sync: bool, supervised: bool = False) -> None:
     path = work / f"ring{M}.toml"
-    path.write_text(ring_scenario(M, N, K))
+    path.write_text(ring_scenario(M, N, K, supervised))
     print(f"directed ring of {M} agents, N = {N}, K = {K}, {M} processes on {os.cpu_count()} cores, checkpoint "
-          f"files {'synced' if sync else 'not synced'} ({load()})")
+          f"files {'synced' if sync else 'not synced'}, supervision {'on' if supervised else 'off'} ({load()})")
     dep, summary, wall = deploy(path, work / f"dep_ring{M}", *([] if sync else ["--no-sync"]))
     s = load_scenario(path)
-    ref = experiment(s, supervision=False).run()
+    ref = experiment(s).run()
     d = summary["metadata"]["deploy"]
     agents = d["agents"]
     per_iter = np.array([a["iteration_seconds_mean"] for a in agents])
@@ -114,7 +116,7 @@ def case_ring(work: Path, M: int, N: int, K: int, sync: bool) -> None:
     edges = int(np.count_nonzero(s.topology.laplacian - np.diag(np.diag(s.topology.laplacian))))
     sent = d["messages_sent"] / (K + 1)
     received = d["messages_received"] / (K + 1)
-    print(f"  equal to the centralised run (unwatched): {same(ref, dep)}; deploy wall time {wall:.1f} s")
+    print(f"  equal to the centralised run: {same(ref, dep)}; deploy wall time {wall:.1f} s")
     print(f"  per agent and iteration (mean over agents; min..max):")
     print(f"    whole iteration       {per_iter.mean() * 1e3:8.2f} ms  ({per_iter.min() * 1e3:.2f}..{per_iter.max() * 1e3:.2f})")
     print(f"    plant trial           {trial.mean() * 1e3:8.2f} ms")
@@ -124,6 +126,11 @@ def case_ring(work: Path, M: int, N: int, K: int, sync: bool) -> None:
     print(f"      of it: waiting      {waits.mean() * 1e3:8.2f} ms, checkpoint files {saving.mean() * 1e3:.2f} ms")
     print(f"  messages per iteration: sent {sent:.1f}, delivered {received:.1f}, edges {edges}; "
           f"queries {sum(a['messages']['asked'] for a in agents)} in all, ignored {d['ignored']}")
+    shared = d.get("shared_messages_sent", 0) / (K + 1)
+    if shared:
+        calls = agents[0]["shared"]
+        print(f"  supervision: {shared:.1f} shared messages per iteration ({calls['max_consensus_calls']} "
+              f"max-consensus calls of {calls['rounds']} rounds, {calls['exchanges']} exchanges per agent)")
     print(load())
 
 
@@ -141,7 +148,7 @@ def case_kill(work: Path, runs: int, repeats: int, K: int, seed: int) -> None:
     print(f"Example 2 with Q = {repeats} ({repeats * (s.horizon + 1)} identification trials instead of 8,100), "
           f"K = {K}: {runs} runs, one agent killed -9 at a random moment ({load()})")
     clean, _, wall = deploy(path, work / "clean")
-    central = experiment(s, supervision=False).run()
+    central = experiment(s).run()
     print(f"  uninterrupted deployed run: {wall:.1f} s, equal to the centralised one: {same(central, clean)}")
     rng = random.Random(seed)
     ok = 0
@@ -208,6 +215,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--out", help="keep the result folders here")
     p.add_argument("--no-sync", action="store_true", help="ring: checkpoint files not forced to the disk")
+    p.add_argument("--supervised", action="store_true", help="ring: with the supervisor (shared numbers per trial)")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.out) if args.out else Path(tmp)
@@ -216,7 +224,7 @@ def main() -> None:
             if case == "laws":
                 case_laws(work, min(args.iterations, 10))
             elif case == "ring":
-                case_ring(work, args.agents, args.horizon, args.iterations, not args.no_sync)
+                case_ring(work, args.agents, args.horizon, args.iterations, not args.no_sync, args.supervised)
             elif case == "kill":
                 case_kill(work, args.runs, args.repeats, 40, args.seed)
             elif case == "loss":

@@ -270,24 +270,25 @@ input_limit = 0.9
 """
 
 
-def test_an_agent_stopped_by_its_input_limit_stops_its_out_neighbour(tmp_path, capsys):
-    """Agent 1's second update (0.96) passes the limit: it stops and says so; agent 2, which needs its
-    outputs, stops when it next waits for them.  The merged run is the unwatched centralised one."""
+def test_an_input_limit_stops_every_agent_at_the_trial_of_masilc_run(tmp_path, capsys):
+    """Agent 1's updates head past the limit: each agent's supervisor halves the step before it is sent
+    while any agent's input would pass it (a shared flag), and when the halvings run out every agent stops
+    at the same trial.  The merged run is the centralised one, supervised as masilc run supervises it."""
     path = write_scenario(tmp_path, STOPPING)
     assert main(["deploy", path, "--out", str(tmp_path / "dep"), "--timeout", "60"]) == 0
     err = capsys.readouterr().err
-    assert "learning stopped after iteration 1" in err and "exceeds input_limit 0.9" in err
+    assert "exceeds input_limit 0.9" in err
     from masilc.experiment import experiment
     from masilc.scenario import load_scenario
 
-    central = experiment(load_scenario(path), supervision=False).run()
+    central = experiment(load_scenario(path)).run()
     deployed = History.load(tmp_path / "dep" / "history.npz")
     assert central.metadata["stop_reason"] == deployed.metadata["stop_reason"] == "input_limit"
     for name in SIGNALS:
         assert np.array_equal(getattr(central, name), getattr(deployed, name)), name
     one, two = (json.loads((tmp_path / "dep" / "agents" / f"agent_{j}" / "agent.json").read_text()) for j in (1, 2))
-    assert one["stop_reason"] == "input_limit" and two["stop_reason"] == "neighbour_stopped"
-    assert one["plant_trials"] == 7 + 1 and two["plant_trials"] == 7 + 2   # agent 2 measured one more trial
+    assert one["stop_reason"] == two["stop_reason"] == "input_limit"
+    assert one["plant_trials"] == two["plant_trials"] == 7 + deployed.inputs.shape[0] - 1
 
 
 def test_agents_started_by_hand_and_gathered_equal_the_centralised_run(tmp_path, processes, capsys):

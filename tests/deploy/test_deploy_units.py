@@ -117,7 +117,7 @@ def test_row_of_the_network_model_is_the_centralised_consensus_bit_for_bit():
     y = rng.normal(size=(4, 80))
     xi = consensus_error(y, s.reference, s.topology)
     for j in range(4):
-        view = agent_view(experiment(s), j)
+        view = agent_view(experiment(s, supervision=False), j)    # unsupervised: y_d at the pinned agents only
         assert (view.reference is None) == (s.topology.pinning[j] == 0)
         Y = np.full_like(y, np.nan)
         Y[[j, *view.senders]] = y[[j, *view.senders]]

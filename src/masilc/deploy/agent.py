@@ -17,9 +17,17 @@ experiment's base trial, as in :class:`~masilc.running.campaign.Campaign`):
    (:meth:`~masilc.system.network.FaultyNetwork.consensus` with ``rows=[j]``)
    from what arrived: eq. 3.12, Σ_i a_{j,i} (y_i − y_j) + s_j (y_d − y_j),
    summed as the centralised run sums row j (bit for bit without a loss);
-   an agent with s_j = 0 holds no y_d and never reads one;
-5. u_{j,k+1} = the law's per-agent update (``agent_step``, eq. 3.14 for
-   the paper's law) unless k = K or a safeguard stops it.
+   it reads y_d only when s_j > 0 (an unpinned agent holds none unless the
+   supervisor's envelope needs it);
+5. the stops every agent takes together (``tolerance`` and
+   ``error_limit`` on max_j max_t |e_j|, computed by max-consensus without
+   y_d at the unpinned agents: :meth:`DeployedAgent._error_max`), then
+   u_{j,k+1}: the supervisor's decision on agent j's row
+   (:class:`~masilc.running.supervision.Supervisor` with the shared numbers
+   of :class:`~masilc.deploy.shared.AgentShared`), or unsupervised the
+   law's per-agent update (``agent_step``, eq. 3.14 for the paper's law),
+   unless k = K or a safeguard stops it (``input_limit``: a shared flag, so
+   every agent stops at the same trial).
 
 Nothing central takes part: agent j starts trial k + 1 once it has its
 in-neighbours' trial k.
@@ -45,12 +53,14 @@ import numpy as np
 
 from masilc._io import atomic_write
 from masilc._threads import blas_threads
-from masilc.deploy.local import agent_law_state
+from masilc.deploy.local import agent_init, agent_law_state
+from masilc.deploy.shared import AgentShared, Ledger
 from masilc.deploy.transport import AgentLink
 from masilc.errors import MasilcError
 from masilc.identification.design import NStepDesign
-from masilc.identification.model import DEFAULT_MEMORY
+from masilc.identification.model import DEFAULT_MEMORY, lifted_kept
 from masilc.running.checkpoint import CheckpointError, CheckpointFolder
+from masilc.running.supervision import Supervisor
 
 __all__ = ["DeployedAgent", "CHECKPOINT", "RESULT_JSON", "RESULT_NPZ"]
 
@@ -117,6 +127,8 @@ class DeployedAgent:
         self.stop_reason = "running"
         self.stop_detail = ""
         self.resumed_from = 0
+        self.shared = None
+        self.supervisor = None
 
     # -- checkpoint --------------------------------------------------------
     def _open_checkpoint(self) -> CheckpointFolder:
@@ -151,15 +163,19 @@ class DeployedAgent:
         ckpt = self._open_checkpoint()
         link = None
         try:
-            saved = ckpt.count()
-            self.resumed_from = saved
+            led = Ledger(ckpt, ckpt.count(), self.sync)
+            self.resumed_from = led.saved
             # the session first: a bad endpoint or configuration is found before any trial is run
             link = AgentLink(self.run_id, j, view.senders, self.link_config, N, receivers=view.receivers)
-            index = 0
+            if view.rounds is not None:
+                self.shared = AgentShared(link, j, view.n_agents, N, view.whole.topology, view.rounds, led,
+                                          self.timeout)
             # -- identification on its own plant --------------------------
             design = view.design
             if isinstance(design, NStepDesign):
                 kept = "full" if view.law.needs == "lifted" else "none"
+                if kept == "none" and view.supervision.enabled:   # the supervisor predicts with Ĝ_j: kept as
+                    kept = lifted_kept("auto", view.n_agents, N, DEFAULT_MEMORY)   # the run keeps it for M agents
                 keep = self.keep_experiments
                 if keep is None:   # as the centralised run decides it for all M agents
                     keep = 16 * design.repeats * view.n_agents * N <= DEFAULT_MEMORY // 4
@@ -168,18 +184,24 @@ class DeployedAgent:
                 session = design.session(view.u0[None])
             ident_outputs = []
             while not session.done:
-                if index < saved:
-                    y = ckpt.read_trial(index, (1, N))[0]
+                if led.replaying:
+                    y = led.read((1, N))[0]
                     self.plant.skip(1)
                 else:
                     y, _ = self.plant.run(session.next_input()[0])
-                    ckpt.write_trial(index, y[None], sync=self.sync)
-                index += 1
+                    led.write(y[None])
                 ident_outputs.append(y)
                 session.record(y[None, None])
             ident = session.result()
             with blas_threads():
                 agent_state = agent_law_state(view.law, view.problem, view.whole, ident, view.safeguards)
+                if view.supervision.enabled:   # on agent j's row, with the numbers it shares (deploy.shared)
+                    self.shared.begin(0)
+                    init = agent_init(view.whole)
+                    self.supervisor = Supervisor(view.supervision, view.problem, ident, view.law,
+                                                 init(view.law, view.problem, ident, view.safeguards),
+                                                 view.safeguards, design=design, iterations=self.K,
+                                                 shared=self.shared, init=init)
             net = view.network
             for graph in net.graphs:   # P's sparse form (and scipy.sparse) before the first iteration's clock
                 graph.P_sparse
@@ -191,9 +213,11 @@ class DeployedAgent:
             for k in range(self.K + 1):
                 began = time.perf_counter()
                 trial_s = save_s = 0.0
+                if self.shared is not None:
+                    self.shared.begin(k)
                 # 1. measure
-                if index < saved:
-                    meas = ckpt.read_trial(index, (2, N))
+                if led.replaying:
+                    meas = led.read((2, N))
                     y, y_true = meas[0], (meas[1] if self.plant.simulated else None)
                     if not (k == 0 and base_from_ident):
                         self.plant.skip(1)
@@ -205,17 +229,16 @@ class DeployedAgent:
                     else:
                         y, y_true = self.plant.run(u)
                     t1 = time.perf_counter()
-                    ckpt.write_trial(index, np.stack([y, np.zeros(N) if y_true is None else y_true]), sync=self.sync)
+                    led.write(np.stack([y, np.zeros(N) if y_true is None else y_true]))
                     trial_s, save_s = t1 - t0, time.perf_counter() - t1
-                index += 1
                 # 2-3. publish, then what arrived (from the checkpoint when replaying)
                 ev = net.draw(k)
                 active = net.link_weights(ev["graph"]) > 0
                 pattern_lost = ev["link_fail"] | ev["dropped"][cols] | ev["dropped"][j]
                 wanted = [int(cols[l]) for l in mine if active[l] and not pattern_lost[l]]
                 lost_by_pattern = [int(cols[l]) for l in mine if active[l] and pattern_lost[l]]
-                if index < saved:
-                    rec = ckpt.read_trial(index, (len(view.senders) + 1, self._width))
+                if led.replaying:
+                    rec = led.read((len(view.senders) + 1, self._width))
                     link.keep(k, y)
                     got = {i: rec[self._slot[i], :N] for i in view.senders if rec[-1, self._slot[i]] == 1.0}
                     neighbour_stopped = rec[-1, len(view.senders)] == 1.0
@@ -239,9 +262,8 @@ class DeployedAgent:
                         rec[-1, self._slot[i]] = 1.0
                     rec[-1, len(view.senders)] = float(neighbour_stopped)
                     t1 = time.perf_counter()
-                    ckpt.write_trial(index, rec, sync=self.sync)
+                    led.write(rec)
                     save_s += time.perf_counter() - t1
-                index += 1
                 self.waits.append(waited)
                 # 4. ξ_j from what arrived
                 t0 = time.perf_counter()
@@ -253,7 +275,7 @@ class DeployedAgent:
                 for l in mine:
                     if active[l] and not pattern_lost[l] and int(cols[l]) not in got:
                         missed[l] = True
-                xi_all, record = net.consensus(k, Y, view.reference, missed=missed, rows=[j])
+                xi_all, record = net.consensus(k, Y, view.reference if view.pinning > 0 else None, missed=missed, rows=[j])
                 xi = xi_all[j].copy()
                 self.records.append(_own_record(record, j, k, missed, rows, cols))
                 inputs.append(u.copy())
@@ -265,20 +287,41 @@ class DeployedAgent:
                     self.stop_reason = "completed"
                 elif neighbour_stopped:
                     self.stop_reason, self.stop_detail = "neighbour_stopped", f"an in-neighbour stopped before iteration {k}"
+                elif (stop := self._shared_stop(y)) is not None:
+                    self.stop_reason, self.stop_detail = stop
                 else:
                     with blas_threads():
-                        u_next, agent_state = view.law.agent_step(agent_state, k, u, y, xi)
-                    u_next = np.asarray(u_next, dtype=float)
-                    if j in record.get("dropped", []):
-                        u_next = u.copy()     # an agent that missed the trial keeps its input
-                    if not np.all(np.isfinite(u_next)):
-                        t = int(np.argwhere(~np.isfinite(u_next))[0][0])
-                        self.stop_reason = "non_finite_input"
-                        self.stop_detail = f"the update gave input {u_next[t]} at agent {j + 1}, t = {t}"
-                    elif detail := view.safeguards.input_violation(_row_as(u_next, j, view.n_agents)):
-                        self.stop_reason, self.stop_detail = "input_limit", detail
+                        if self.supervisor is None:
+                            u_next, agent_state = view.law.agent_step(agent_state, k, u, y, xi)
+                            stop = None
+                        else:   # the supervisor takes the law's step, or takes the trial back
+                            u_next, stop = self.supervisor.after_trial(k, u[None], y[None], xi[None])
+                    if stop is not None:
+                        self.stop_reason, self.stop_detail = stop
                     else:
-                        u = u_next
+                        u_next = np.asarray(u_next, dtype=float).reshape(N)
+                        if j in record.get("dropped", []):
+                            u_next = u.copy()     # an agent that missed the trial keeps its input
+                        bad = not np.all(np.isfinite(u_next))
+                        detail = None if bad else view.safeguards.input_violation(_row_as(u_next, j, view.n_agents))
+                        any_bad, any_over = bad, detail is not None
+                        if self.shared is not None and self.supervisor is None:
+                            # every agent stops at the trial where any input would not be sent, as masilc run does
+                            # (a supervisor's inputs are checked by its own shared flags)
+                            any_bad, any_over = self.shared.max([float(bad), float(detail is not None)])
+                        if any_bad:
+                            self.stop_reason = "non_finite_input"
+                            if bad:
+                                t = int(np.argwhere(~np.isfinite(u_next))[0][0])
+                                self.stop_detail = f"the update gave input {u_next[t]} at agent {j + 1}, t = {t}"
+                            else:
+                                self.stop_detail = "an update gave a non-finite input at another agent"
+                        elif any_over:
+                            self.stop_reason = "input_limit"
+                            self.stop_detail = detail or ("an input of another agent exceeds input_limit "
+                                                          f"{view.safeguards.input_limit:g}")
+                        if self.stop_reason == "running":
+                            u = u_next
                 self.compute.append(time.perf_counter() - t0)
                 self.trial_time.append(trial_s)
                 self.saving.append(save_s)
@@ -292,7 +335,7 @@ class DeployedAgent:
             self._write_results(facts, np.array(ident_outputs).reshape(-1, N), inputs, outputs, true, xis)
             # an agent restarted after its last iteration may have missed its out-neighbours' "done"
             # for good (they left): it serves its messages for a while, not for the whole timeout
-            linger = self.timeout if index > saved else min(self.timeout, AFTER_THE_END)
+            linger = self.timeout if led.index > led.saved else min(self.timeout, AFTER_THE_END)
             late = link.finish(time.monotonic() + linger)
             if late:
                 facts["unfinished_receivers"] = late
@@ -301,6 +344,39 @@ class DeployedAgent:
             ckpt.close()
             if link is not None:
                 link.close()
+
+    def _shared_stop(self, y: np.ndarray):
+        """``(reason, detail)`` when ``tolerance`` or ``error_limit`` stops every agent after this trial, else None."""
+        view = self.view
+        if view.tolerance is None and view.safeguards.error_limit is None:
+            return None
+        emax = self._error_max(y)
+        if view.tolerance is not None and emax <= view.tolerance:
+            return "tolerance", ""
+        if detail := view.safeguards.error_violation(emax):
+            return "error_limit", detail
+        return None
+
+    def _error_max(self, y: np.ndarray) -> float:
+        """max_j max_t |y_d(t) − y_j(t)| over all agents, exactly as the centralised run computes it.
+
+        y_d is only at the pinned agents.  A max-consensus of the per-sample
+        extremes of the outputs, max_j y_j(t) and max_j (−y_j(t)) (2N
+        numbers), gives each pinned agent max_j max_t |y_d(t) − y_j(t)| =
+        max_t max(y_d(t) − min_j y_j(t), max_j y_j(t) − y_d(t)): rounding is
+        monotonic, so this is the largest of the rounded |y_d − y_j|.  A second
+        max-consensus (of the pinned agents' number; the others give −1)
+        gives it to everyone.
+        """
+        view = self.view
+        ext = self.shared.max(np.concatenate([y, -y]))
+        N = y.shape[0]
+        top, bottom = np.array(ext[:N]), -np.array(ext[N:])
+        mine = -1.0          # below any max |e|; finite (a message carries finite numbers only)
+        if view.reference is not None:
+            ref = view.reference
+            mine = float(np.max(np.maximum(ref - bottom, top - ref)))
+        return self.shared.max([mine])[0]
 
     def _facts(self, link, ident, ident_trials: int, iterations: int) -> dict:
         base_from_ident = isinstance(self.view.design, NStepDesign)
@@ -312,7 +388,11 @@ class DeployedAgent:
                 "messages": link.counts(), "wait_seconds": self.waits, "compute_seconds": self.compute,
                 "trial_seconds": self.trial_time, "checkpoint_seconds": self.saving,
                 "iteration_seconds": self.iteration_time,
-                "network_records": self.records, "simulated": bool(self.plant.simulated)}
+                "network_records": self.records, "simulated": bool(self.plant.simulated), "reference_held": self.view.reference is not None,
+                "supervision": None if self.supervisor is None else self.supervisor.record(),
+                "shared": None if self.shared is None else {
+                    "rounds": self.shared.rounds, "max_consensus_calls": self.shared.calls,
+                    "exchanges": self.shared.exchanges, "wait_seconds_total": float(sum(self.shared.waits))}}
 
     def _write_results(self, facts, ident_outputs, inputs, outputs, true, xis) -> None:
         arrays = {"identification_outputs": ident_outputs, "inputs": np.array(inputs), "outputs": np.array(outputs),

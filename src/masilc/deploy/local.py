@@ -11,12 +11,15 @@
 * the graph, to know its in-neighbours and their weights a_{j,i}, and its
   pinning s_j; the faults' network model (its loss pattern) if any.
 
-Only a pinned agent (s_j > 0) holds y_d: it enters its consensus error
-through the leader term s_j (y_d − y_j) of eq. 3.12 alone.  The view of an
-agent with s_j = 0 has no reference (``reference`` is None) and its
-one-agent problem a zero placeholder that no law reads; its ξ_j =
-Σ_i a_{j,i} (y_i − y_j) is summed as the centralised run sums row j
-(:mod:`masilc.system.consensus`), so it equals ``masilc run`` bit for bit.
+y_d enters a consensus error through the leader term s_j (y_d − y_j) of
+eq. 3.12 alone, so only a pinned agent (s_j > 0) needs it; its ξ_j, and an
+unpinned agent's Σ_i a_{j,i} (y_i − y_j), are summed as the centralised run
+sums row j (:mod:`masilc.system.consensus`), bit for bit.  Without the
+supervisor, the view of an agent with s_j = 0 has no reference
+(``reference`` is None) and its one-agent problem a zero placeholder that
+no law reads.  With it, every agent holds y_d: the supervisor's safety
+envelope is on each agent's own tracking error e_j = y_d − y_j
+(:mod:`masilc.running.supervision`).
 
 A law runs distributed when its initialisation for agent j needs nothing
 but agent j's own identified data (:data:`DISTRIBUTED`); the others are
@@ -32,17 +35,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from masilc._validation import refuse_lossy_outputs
+from masilc.deploy.shared import flood_rounds
 from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign, NStepDesign
 from masilc.laws.base import Law
 from masilc.laws.polynomial import PolynomialState
 from masilc.problem import ILCProblem
+from masilc.running.supervision import Supervision
 from masilc.system.network import FaultyNetwork
 from masilc.system.noise import NoNoise
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
-__all__ = ["AgentView", "agent_view", "agent_law_state", "check_distributed", "DISTRIBUTED", "NOT_DISTRIBUTED",
+__all__ = ["AgentView", "agent_view", "agent_init", "agent_law_state", "check_distributed", "DISTRIBUTED", "NOT_DISTRIBUTED",
            "SimulatedAgentPlant", "FunctionAgentPlant", "load_entry_point"]
 
 #: Laws whose per-agent state is built from agent j's own identified data alone (and, for
@@ -75,22 +80,30 @@ def check_distributed(law, *, top: bool = True) -> None:
             check_distributed(inner, top=False)
 
 
-def agent_law_state(law, alone: ILCProblem, problem: ILCProblem, model, safeguards=None):
-    """Agent j's law state, from its own identification ``model`` (one agent) on the one-agent
-    problem ``alone``.
+def agent_init(problem: ILCProblem):
+    """``init(law, alone, model, safeguards) -> state``: a law's state on agent j's one-agent problem
+    ``alone`` from its own identification ``model``, where the run's ``problem`` gives what needs the graph.
 
     The commissioning of the design-time choices that need the graph: the
     ``polynomial`` law's step sizes 1/λ_i(P) come from P = L + S alone, which
     every agent reads from the scenario, so each agent computes the same
     schedule from ``problem`` (the whole run's) and no message is needed; its
-    base law is built from agent j's own Ĝ_j.
+    base law is built from agent j's own Ĝ_j.  (The supervisor builds its
+    laws with it too: after a re-identification, and for a hand-over.)
     """
-    if getattr(law, "name", None) == "polynomial":
-        state = PolynomialState(base=law.base.init(alone, model, safeguards=safeguards),
-                                schedule=law.schedule_for(problem), previous=None)
-    else:
-        state = law.init(alone, model, safeguards=safeguards)
-    return law.agent_state(state, 0)
+    def init(law, alone, model, safeguards=None):
+        if law.name == "polynomial":
+            return PolynomialState(base=law.base.init(alone, model, safeguards=safeguards),
+                                   schedule=law.schedule_for(problem), previous=None)
+        return law.init(alone, model, safeguards=safeguards)
+
+    return init
+
+
+def agent_law_state(law, alone: ILCProblem, problem: ILCProblem, model, safeguards=None):
+    """Agent j's per-agent law state (``law.agent_state``), from its own identification ``model``
+    (one agent) on the one-agent problem ``alone`` (:func:`agent_init`)."""
+    return law.agent_state(agent_init(problem)(law, alone, model, safeguards), 0)
 
 
 # --------------------------------------------------------------------------- plants
@@ -201,7 +214,9 @@ class AgentView:
         j, 0-based.
     n_agents, horizon : int
     reference : ndarray, shape (N,), or None
-        y_d for a pinned agent; None for an agent that does not see the leader.
+        y_d for a pinned agent, and for every agent of a supervised run (the
+        supervisor's envelope is on each agent's own tracking error); None
+        otherwise.  ξ_j reads it only when s_j > 0.
     u0 : ndarray, shape (N,)
     pinning : float
         s_j.
@@ -219,6 +234,13 @@ class AgentView:
     network : FaultyNetwork
         The scenario's network faults (their loss pattern), or a lossless
         one; it computes ξ_j from what agent j received.
+    supervision : Supervision
+        The run's supervisor (off over a lossy network: see :func:`agent_view`).
+    tolerance : float or None
+        The run's stop on max_j max_t |e_j| (every agent stops together).
+    rounds : int or None
+        D, the flooding rounds of a max-consensus (:func:`~masilc.deploy.shared.flood_rounds`),
+        when the agents share numbers (supervision, tolerance, error or input limit); else None.
     """
 
     index: int
@@ -235,6 +257,9 @@ class AgentView:
     design: object
     safeguards: object
     network: FaultyNetwork
+    supervision: Supervision = Supervision.off()
+    tolerance: float | None = None
+    rounds: int | None = None
 
 
 def agent_view(exp, index) -> AgentView:
@@ -251,12 +276,6 @@ def agent_view(exp, index) -> AgentView:
     if not isinstance(design, (NStepDesign, NoDesign)):
         raise MasilcError(f"identification method {getattr(design, 'method', '?')!r} cannot run distributed yet "
                           "(use n-step or none)")
-    if scenario.tolerance is not None:
-        raise MasilcError("tolerance cannot be used in a deployed run: stopping once max |e| over all agents "
-                          "is small needs every agent's error in the learning loop")
-    if exp.safeguards.error_limit is not None:
-        raise MasilcError("safety.error_limit cannot be used in a deployed run: stopping when max |e| over all "
-                          "agents is large needs every agent's error in the learning loop")
     faults = scenario.faults
     if faults is not None and faults.plant:
         raise MasilcError("[faults] plant faults (" + ", ".join(sorted(faults.plant)) + ") are simulated "
@@ -267,16 +286,33 @@ def agent_view(exp, index) -> AgentView:
                           "from it")
     if net is not None and net.max_delay:
         raise MasilcError("[faults] delay cannot be deployed: a deployed network's delays are the real ones")
+    lossy = net is not None
     if net is None:
         net = FaultyNetwork(scenario.topology, packet_loss=0.0, policy="hold", seed=0)
     rows, cols = net.links
+    # the supervisor's measure is the nominal ξ of the whole trial; over a lossy network an agent has only
+    # what arrived, so there the agents learn unsupervised (merge.py says what masilc run's supervisor did)
+    supervision = exp.supervision if (exp.supervision.enabled and not lossy) else Supervision.off()
+    guard = exp.safeguards
+    rounds = None
+    if supervision.enabled or scenario.tolerance is not None or guard.error_limit is not None:
+        rounds = flood_rounds(M, (rows, cols))      # refuses a graph whose parts never meet
+    elif guard.input_limit is not None:
+        try:
+            rounds = flood_rounds(M, (rows, cols))   # every agent stops at the same trial ...
+        except MasilcError:
+            rounds = None                            # ... or, parts that never meet, downstream one trial later
     senders = tuple(sorted(set(int(i) for i in cols[rows == j])))
     receivers = tuple(sorted(set(int(r) for r in rows[cols == j])))
     u0 = np.asarray(exp.problem.u0[j], dtype=float)
     s = float(scenario.topology.pinning[j])
-    reference = np.asarray(scenario.reference, dtype=float).copy() if s > 0 else None
-    # a law's init reads the horizon, not y_d: an agent without the leader gets a zero placeholder
+    # y_d: a pinned agent's leader term; the supervisor's envelope is on every agent's own e_j = y_d − y_j, so
+    # with supervision on every agent receives it (once, N numbers); otherwise an unpinned agent never does
+    held = s > 0 or supervision.enabled
+    reference = np.asarray(scenario.reference, dtype=float).copy() if held else None
+    # a law's init reads the horizon, not y_d: an agent without y_d gets a zero placeholder
     local = ILCProblem(reference if reference is not None else np.zeros(N), Topology([[0.0]], [1.0]), u0[None, :])
     return AgentView(index=j, n_agents=M, horizon=N, reference=reference,
                      u0=u0, pinning=s, senders=senders, receivers=receivers, problem=local, whole=exp.problem, law=law, design=design,
-                     safeguards=exp.safeguards, network=net)
+                     safeguards=exp.safeguards, network=net, supervision=supervision, tolerance=scenario.tolerance,
+                     rounds=rounds)

@@ -11,12 +11,14 @@ campaign proposes; they agree bit for bit when every agent ran its law's
 per-agent path exactly as the vectorised one computes it (``mismatch`` is
 then 0), and the history always holds the inputs the agents applied.
 
-Agents run their laws unsupervised (the distributed form of
-:mod:`masilc.running.supervision` needs two max-consensus numbers per
-trial, not built here).  The replay runs the scenario's supervisor: when it
-takes no action on these trials the result set is ``masilc run``'s; when it
-would have acted, the replay is redone unwatched and the summary says so
-(``metadata["deploy"]["supervision"]``).
+Agents run the scenario's supervisor on their own rows, with the numbers
+they share (:mod:`masilc.deploy.shared`); the replay runs the same
+supervisor centrally, so its decisions are the agents' (each agent's list
+of (k, action) is compared with it: ``decision_mismatch`` counts the agents
+whose list differs).  Over a lossy network the agents learn unsupervised:
+when the replay's supervisor takes no action on these trials the result set
+is ``masilc run``'s; when it would have acted, the replay is redone
+unwatched and the summary says so (``metadata["deploy"]["supervision"]``).
 """
 
 from __future__ import annotations
@@ -87,8 +89,15 @@ def merge_history(exp, agents: list[tuple[dict, dict]]):
         records = [_merge_records([f["network_records"][k] for f, _ in agents]) for k in range(count)]
         replay = _Replay(XI, records, network)
     history, check = _replay(exp, replay, ident, U, Y, XI, true, count)
-    watched = getattr(exp, "supervision", None)
-    if watched is not None and watched.enabled:
+    watched = exp.supervision
+    supervised = [f.get("supervision") for f, _ in agents]
+    if watched.enabled and all(supervised):
+        central = [(d["k"], d["action"]) for d in (history.metadata.get("supervision") or {}).get("decisions", [])]
+        check["decision_mismatch"] = sum(1 for rec in supervised
+                                         if [(d["k"], d["action"]) for d in rec["decisions"]] != central)
+        check["supervision"] = ("deployed: every agent's supervisor decided on its own row with the numbers "
+                                "shared by max-consensus")
+    elif watched.enabled:
         if check["input_mismatch"] or check["consensus_mismatch"] or not check["replay_done"]:
             # the centralised supervisor would have acted; the agents ran their laws unwatched
             history, check = _replay(dataclasses.replace(exp, supervision=watched.off()), replay, ident, U, Y,
@@ -151,7 +160,7 @@ def deploy_facts(agents: list[tuple[dict, dict]], check: dict) -> dict:
                     "iteration_seconds_mean": float(whole.mean()) if whole.size else None,
                     "overhead_seconds_mean": float((whole - trial - compute).mean()) if whole.size else None,
                     "checkpoint_seconds_mean": float(saving.mean()) if saving.size else None,
-                    "resumed_from_record": facts["resumed_from_record"],
+                    "resumed_from_record": facts["resumed_from_record"], "shared": facts.get("shared"),
                     "late": sum(len(r.get("late", [])) for r in facts["network_records"])})
     ignored: dict[str, int] = {}
     for p in per:
@@ -159,4 +168,5 @@ def deploy_facts(agents: list[tuple[dict, dict]], check: dict) -> dict:
             ignored[key] = ignored.get(key, 0) + value
     return {"run_id": agents[0][0]["run_id"], "agents": per, "ignored": ignored,
             "messages_sent": sum(p["messages"]["sent"] for p in per),
-            "messages_received": sum(p["messages"]["received"] for p in per), **check}
+            "messages_received": sum(p["messages"]["received"] for p in per),
+            "shared_messages_sent": sum(p["messages"].get("shared_sent", 0) for p in per), **check}

@@ -14,6 +14,12 @@
 :meth:`collect` waits for the messages of iteration k from a set of
 senders until a deadline, asking the senders' queryables for what has not
 come after a short while, and returns what arrived.
+
+A supervisor's shared numbers (:mod:`masilc.deploy.shared`) travel as
+``shared`` messages under ``masilc/<run-id>/shared/<k>.<tag>/<j>``
+(:meth:`publish_shared`, :meth:`collect_shared`): a max-consensus floods
+along the links both ways, so these (and only these) are also accepted from
+the out-neighbours.
 """
 
 from __future__ import annotations
@@ -73,10 +79,15 @@ class AgentLink:
         self._stop_message: bytes | None = None
         self._done_message: bytes | None = None
         self._done: set[int] = set()              # out-neighbours that said they are done
+        self._shared_inbox: dict[tuple[int, str, int], np.ndarray] = {}   # (k, tag, sender) -> numbers
+        self._shared_seen: set[tuple[int, str, int]] = set()
+        self._published_shared: dict[tuple[int, str], bytes] = {}
         self.ignored = dict.fromkeys(IGNORED, 0)
         self.received = 0
         self.sent = 0
         self.asked = 0
+        self.shared_sent = 0
+        self.shared_received = 0
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
@@ -85,9 +96,14 @@ class AgentLink:
                              for i in sorted(self.senders)]
         self._queryable = self._session.declare_queryable(wire.run_keys(self.run_id, self.agent), self._on_query)
         self.receivers = frozenset(int(i) for i in receivers)
+        self.neighbours = self.senders | self.receivers
         # declared now, not at the end: an out-neighbour's "done" may come long before this agent's
         self._subscribers += [self._session.declare_subscriber(f"masilc/{self.run_id}/done/{i}", self._on_sample)
                               for i in sorted(self.receivers - self.senders)]
+        self._subscribers += [self._session.declare_subscriber(f"masilc/{self.run_id}/shared/*/{i}", self._on_sample)
+                              for i in sorted(self.neighbours)]
+        self._shared_queryable = self._session.declare_queryable(f"masilc/{self.run_id}/shared/*/{self.agent}",
+                                                                 self._on_query)
 
     # -- receiving -------------------------------------------------------
     def _on_sample(self, sample) -> None:
@@ -100,7 +116,7 @@ class AgentLink:
     def _accept(self, data: bytes, key: str) -> None:
         parts = key.split("/")
         with self._cond:
-            if len(parts) == 4 and parts[1] != self.run_id:
+            if len(parts) >= 4 and parts[1] != self.run_id:
                 self.ignored["other_run"] += 1
                 return
             try:
@@ -114,6 +130,19 @@ class AgentLink:
             if msg.kind == "done":
                 if key == wire.message_key(msg):
                     self._done.add(msg.agent)
+                    self._cond.notify_all()
+                return
+            if msg.kind == "shared":
+                if key != wire.message_key(msg) or msg.agent not in self.neighbours:
+                    self.ignored["foreign"] += 1
+                    return
+                slot = (msg.k, msg.tag, msg.agent)
+                if slot in self._shared_seen:
+                    self.ignored["duplicate"] += 1
+                else:
+                    self._shared_seen.add(slot)
+                    self._shared_inbox[slot] = msg.values
+                    self.shared_received += 1
                     self._cond.notify_all()
                 return
             if key != wire.message_key(msg) or msg.agent not in self.senders:
@@ -191,6 +220,30 @@ class AgentLink:
                 self.ignored["stale"] += 1
         return got, stops
 
+    def collect_shared(self, k: int, tag: str, senders, deadline: float) -> dict[int, np.ndarray]:
+        """Wait until every sender's shared message (k, tag) has come, or until ``deadline``; what came."""
+        k = int(k)
+        wanted = {int(i) for i in senders}
+        next_ask = time.monotonic() + ASK_AFTER
+        with self._cond:
+            while True:
+                missing = [i for i in wanted if (k, tag, i) not in self._shared_inbox]
+                now = time.monotonic()
+                if not missing or now >= deadline:
+                    break
+                if now >= next_ask:
+                    self._cond.release()
+                    try:
+                        for i in missing:
+                            self.asked += 1
+                            self._get(wire.shared_key(self.run_id, k, tag, i))
+                    finally:
+                        self._cond.acquire()
+                    next_ask = now + ASK_EVERY
+                    continue
+                self._cond.wait(min(deadline, next_ask) - now)
+            return {i: self._shared_inbox.pop((k, tag, i)) for i in wanted if (k, tag, i) in self._shared_inbox}
+
     def _ask(self, k: int, senders) -> None:
         """Ask the senders' queryables for their messages of iteration k (and their stop)."""
         for i in senders:
@@ -221,6 +274,21 @@ class AgentLink:
             self._published[int(k)] = data
         self._session.put(wire.output_key(self.run_id, k, self.agent), data)
         self.sent += 1
+
+    def publish_shared(self, k: int, tag: str, values) -> None:
+        """Publish shared numbers of iteration k under ``tag`` (and keep them for queries)."""
+        msg = wire.Message(self.run_id, int(k), self.agent, "shared", np.asarray(values, float).reshape(-1), tag)
+        data = wire.encode(msg)
+        with self._cond:
+            self._published_shared[(int(k), tag)] = data
+        self._session.put(wire.message_key(msg), data)
+        self.shared_sent += 1
+
+    def keep_shared(self, k: int, tag: str, values) -> None:
+        """Serve shared numbers to queries without publishing them again (after a restart)."""
+        msg = wire.Message(self.run_id, int(k), self.agent, "shared", np.asarray(values, float).reshape(-1), tag)
+        with self._cond:
+            self._published_shared[(int(k), tag)] = wire.encode(msg)
 
     def keep(self, k: int, values: np.ndarray) -> None:
         """Serve y_{j,k} to queries without publishing it again (after a restart)."""
@@ -260,6 +328,13 @@ class AgentLink:
     def _on_query(self, query) -> None:
         try:
             parts = str(query.key_expr).split("/")
+            if len(parts) == 5 and parts[2] == "shared":
+                k, _, tag = parts[3].partition(".")
+                with self._cond:
+                    data = self._published_shared.get((int(k), tag)) if k.isdigit() else None
+                if data is not None:
+                    query.reply(wire.shared_key(self.run_id, int(k), tag, self.agent), data)
+                return
             if len(parts) != 4:
                 return
             with self._cond:
@@ -278,11 +353,13 @@ class AgentLink:
     def counts(self) -> dict:
         """Messages sent, received and ignored (by class), and queries made."""
         with self._cond:
-            return {"sent": self.sent, "received": self.received, "asked": self.asked, "ignored": dict(self.ignored)}
+            return {"sent": self.sent, "received": self.received, "asked": self.asked, "ignored": dict(self.ignored),
+                    "shared_sent": self.shared_sent, "shared_received": self.shared_received}
 
     def close(self) -> None:
         try:
             self._queryable.undeclare()
+            self._shared_queryable.undeclare()
             for s in self._subscribers:
                 s.undeclare()
             self._session.close()

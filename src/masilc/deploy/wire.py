@@ -8,7 +8,11 @@ bytes::
     MAGIC  header (UTF-8 JSON, one line)  "\\n"  payload (N float64, little-endian)
 
 with the header ``{"run": run id, "k": k, "agent": j, "kind": "output" | "stop" | "done",
-"n": N}``.  ``kind = "stop"`` (payload empty, key ``masilc/<run-id>/stop/<j>``)
+"n": N}``.  ``kind = "shared"`` (header with a ``"tag"`` more, key
+``masilc/<run-id>/shared/<k>.<tag>/<j>``) carries n numbers of a
+supervisor's shared computation at iteration k (:mod:`masilc.deploy.shared`:
+a round of a max-consensus, tag ``<call>.<round>``, or a neighbour exchange,
+tag ``<call>.x``).  ``kind = "stop"`` (payload empty, key ``masilc/<run-id>/stop/<j>``)
 says that agent j stopped after iteration k (its safeguards, or a stop it
 received) and will send no output from iteration k + 1 on; ``kind = "done"``
 (key ``masilc/<run-id>/done/<j>``) that agent j has finished and needs
@@ -26,10 +30,13 @@ import numpy as np
 
 from masilc.errors import MasilcError
 
-__all__ = ["Message", "WireError", "encode", "decode", "output_key", "stop_key", "message_key", "run_keys", "check_run_id", "KINDS"]
+__all__ = ["Message", "WireError", "encode", "decode", "output_key", "stop_key", "shared_key", "message_key", "run_keys",
+           "check_run_id", "KINDS"]
 
 MAGIC = b"masilc-msg-1\n"
-KINDS = ("output", "stop", "done")
+KINDS = ("output", "stop", "done", "shared")
+#: A shared message's tag: the call within its iteration, then the round (or "x" for an exchange).
+_TAG = re.compile(r"[0-9]{1,6}\.(?:[0-9]{1,6}|x)\Z")
 #: A run id: what may stand in one chunk of a key expression.
 _RUN_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}\Z")
 _MAX_HEADER = 512
@@ -52,8 +59,10 @@ class Message:
         The sender, 0-based.
     kind : str
         "output", "stop" or "done".
-    values : ndarray, shape (N,)
-        y_{agent,k} (empty for a stop or done).
+    values : ndarray, shape (n,)
+        y_{agent,k} (N numbers; empty for a stop or done; a shared message's numbers).
+    tag : str
+        A shared message's tag ("" for the other kinds).
     """
 
     run: str
@@ -61,6 +70,7 @@ class Message:
     agent: int
     kind: str
     values: np.ndarray
+    tag: str = ""
 
 
 def check_run_id(run_id) -> str:
@@ -80,8 +90,15 @@ def stop_key(run_id: str, agent: int) -> str:
     return f"masilc/{run_id}/stop/{int(agent)}"
 
 
+def shared_key(run_id: str, k: int, tag: str, agent: int) -> str:
+    """``masilc/<run-id>/shared/<k>.<tag>/<agent>``."""
+    return f"masilc/{run_id}/shared/{int(k)}.{tag}/{int(agent)}"
+
+
 def message_key(message: "Message") -> str:
     """The key ``message`` is published under."""
+    if message.kind == "shared":
+        return shared_key(message.run, message.k, message.tag, message.agent)
     if message.kind in ("stop", "done"):
         return f"masilc/{message.run}/{message.kind}/{int(message.agent)}"
     return output_key(message.run, message.k, message.agent)
@@ -97,6 +114,8 @@ def encode(message: Message) -> bytes:
     values = np.ascontiguousarray(message.values, dtype="<f8")
     header = {"run": message.run, "k": int(message.k), "agent": int(message.agent), "kind": message.kind,
               "n": int(values.size)}
+    if message.kind == "shared":
+        header["tag"] = message.tag
     return MAGIC + json.dumps(header, separators=(",", ":")).encode() + b"\n" + values.tobytes()
 
 
@@ -120,19 +139,23 @@ def decode(data: bytes, key: str | None = None) -> Message:
         header = json.loads(data[len(MAGIC):end].decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise WireError("message: the header is not JSON") from None
-    if not isinstance(header, dict) or set(header) != {"run", "k", "agent", "kind", "n"}:
+    fields = {"run", "k", "agent", "kind", "n"}
+    if not isinstance(header, dict) or set(header) - {"tag"} != fields or (("tag" in header) != (header.get("kind") == "shared")):
         raise WireError("message: the header lacks or adds fields")
     run, k, agent, kind, n = (header[f] for f in ("run", "k", "agent", "kind", "n"))
+    tag = header.get("tag", "")
+    if kind == "shared" and not (isinstance(tag, str) and _TAG.match(tag)):
+        raise WireError("message: a shared message's tag is not <call>.<round>")
     ints_ok = all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**31 for v in (k, agent, n))
     if not (isinstance(run, str) and _RUN_ID.match(run) and ints_ok and kind in KINDS):
         raise WireError("message: a header field has the wrong type or range")
     payload = data[end + 1:]
-    if len(payload) != 8 * n or (kind != "output" and n):
+    if len(payload) != 8 * n or (kind in ("stop", "done") and n):
         raise WireError(f"message: {len(payload)} payload bytes for n = {n}")
     values = np.frombuffer(payload, dtype="<f8").astype(float)
     if not np.all(np.isfinite(values)):
         raise WireError("message: non-finite values")
-    msg = Message(run, k, agent, kind, values)
+    msg = Message(run, k, agent, kind, values, tag)
     if key is not None and key != message_key(msg):
         raise WireError(f"message: sent under {key!r} but says {message_key(msg)!r}")
     return msg

@@ -185,7 +185,7 @@ from masilc.laws.base import make_law
 from masilc.problem import ILCProblem
 from masilc.system.consensus import apply_P, topology_consensus
 
-__all__ = ["Supervision", "Supervisor", "Decision", "TrialPoint", "ACTIONS", "agent_error", "agent_miss", "error_band",
+__all__ = ["Supervision", "Supervisor", "SharedNumbers", "Decision", "TrialPoint", "ACTIONS", "agent_error", "agent_miss", "error_band",
            "prediction_band", "prediction_spread", "agent_model_error", "agent_trust", "noise_std_of",
            "standard_error_of", "summary_text", "decision_lines"]
 
@@ -444,28 +444,30 @@ def agent_trust(e_j, predicted_dy_j, margin_j, bound: float) -> float:
     return 0.0
 
 
-def error_band(P, noise_std, horizon: int, false_alarm: float) -> np.ndarray:
-    """β_j = z · χ̂_{ξ,j} per agent ``(M,)``: the noise band of max_t |ξ_j(t)|.
+def error_band(P, noise_std, horizon: int, false_alarm: float, n_agents: int | None = None) -> np.ndarray:
+    """β_j = z · χ̂_{ξ,j} per row of ``P`` ``(R,)``: the noise band of max_t |ξ_j(t)|.
 
     χ̂_{ξ,j}² = Σ_i P_ji² χ̂_i² (row j of P = L + S and the neighbours' noise),
-    z = sqrt(2 ln(2MN/α)) (union bound over the M·N samples).  The band of
-    the shared measure is β = max_j β_j.
+    z = sqrt(2 ln(2MN/α)) (union bound over the M·N samples; M is ``n_agents``,
+    by default P's number of rows: a deployed agent passes its own row of P
+    and the run's M).  The band of the shared measure is β = max_j β_j.
     """
     squares = P.multiply(P) if hasattr(P, "multiply") else np.asarray(P, dtype=float) ** 2   # sparse or dense
-    M = P.shape[0]
+    M = P.shape[0] if n_agents is None else int(n_agents)
     sigma = np.asarray(noise_std, dtype=float)
     z = math.sqrt(2.0 * math.log(2.0 * M * horizon / false_alarm))
     return z * np.sqrt(squares @ sigma ** 2)
 
 
-def prediction_band(noise_std, horizon: int, false_alarm: float) -> np.ndarray:
-    """b_j per agent ``(M,)``: a bound on ‖ω_{j,k} − ω_{j,a}‖₂, the noise of a difference of two trials.
+def prediction_band(noise_std, horizon: int, false_alarm: float, n_agents: int | None = None) -> np.ndarray:
+    """b_j per agent given ``(R,)``: a bound on ‖ω_{j,k} − ω_{j,a}‖₂, the noise of a difference of two trials.
 
     b_j = χ̂_j sqrt(2q) with q = N + 2 sqrt(N x) + 2x, x = ln(M/α) (Laurent and
-    Massart's bound on the χ²_N quantile at 1 − α/M).
+    Massart's bound on the χ²_N quantile at 1 − α/M; M is ``n_agents``, by
+    default the number of χ̂_j given).
     """
     sigma = np.asarray(noise_std, dtype=float)
-    x = math.log(sigma.shape[0] / false_alarm)
+    x = math.log((sigma.shape[0] if n_agents is None else int(n_agents)) / false_alarm)
     q = horizon + 2.0 * math.sqrt(horizon * x) + 2.0 * x
     return sigma * math.sqrt(2.0 * q)
 
@@ -502,6 +504,62 @@ def standard_error_of(identification, noise_std, horizon: int) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         se = np.sqrt(2.0 / repeats) * sigma[:, None] / delta
     return np.where(np.isfinite(se), se, 0.0)
+
+
+# --------------------------------------------------------------------------- what needs the other agents
+
+class SharedNumbers:
+    """What a supervisor's decisions need from the agents it does not hold, for one that holds all M.
+
+    A :class:`Supervisor` works on the rows it holds (all M agents in the
+    centralised run, one on a deployed agent) and asks this object for what
+    involves the others:
+
+    * :meth:`nominal`: the trial's ξ (eq. 3.12) of its rows;
+    * :meth:`change`: P x of its rows for a change x of the outputs (the
+      predicted P Ĝ Δu of eq. 3.18), which needs the neighbours' x_i;
+    * :meth:`noise_bands`: β_j of its rows (:func:`error_band`), which needs
+      the neighbours' χ̂_i;
+    * :meth:`max`: the maxima over every agent of a few numbers (each agent
+      gives its own rows' maxima).
+
+    Holding every agent, all of it is computed at hand.  A deployed agent's
+    (:class:`masilc.deploy.shared.AgentShared`) asks its in-neighbours and
+    floods the maxima along the graph, and gets the same numbers bit for bit
+    (the module doc, "Distributed form").
+
+    Attributes
+    ----------
+    n_agents : int
+        M, the run's agents (not only the rows held).
+    rows : tuple of int
+        The agents held, in row order (for the texts).
+    """
+
+    def __init__(self, problem):
+        self.problem = problem
+        self.n_agents = problem.n_agents
+        self.rows = tuple(range(problem.n_agents))
+
+    def nominal(self, y, xi):
+        """ξ of the trial's outputs ``y`` ``(M, N)``, eq. 3.12 (``xi``, what the law received, may have lost links)."""
+        return topology_consensus(y, self.problem.reference, self.problem.topology)
+
+    def change(self, x):
+        """P x ``(M, N)``, summed in the order of eq. 3.12."""
+        return apply_P(x, self.problem.topology)
+
+    def noise_bands(self, noise_std, horizon: int, false_alarm: float) -> np.ndarray:
+        """β_j of every agent ``(M,)`` (:func:`error_band`)."""
+        return error_band(self.problem.topology.P_sparse, noise_std, horizon, false_alarm)
+
+    def max(self, values) -> list[float]:
+        """The maxima over every agent of ``values`` (here already taken over all rows)."""
+        return [float(v) for v in values]
+
+
+def _default_init(law, problem, model, safeguards):
+    return law.init(problem, model, safeguards=safeguards)
 
 
 # --------------------------------------------------------------------------- the supervisor
@@ -591,6 +649,13 @@ class Supervisor:
     iterations : int, optional
         K, the run's learning trials: a re-identification is run only when it
         leaves at least as many learning trials as it costs.
+    shared : SharedNumbers, optional
+        What needs the agents not held (by default: all are held).
+    init : callable, optional
+        ``init(law, problem, model, safeguards) -> state``: how a law is built
+        on the rows held after a re-identification or for a hand-over (by
+        default ``law.init``; a deployed agent builds a schedule from the
+        run's P, not from its one-agent problem's).
 
     Attributes
     ----------
@@ -602,30 +667,33 @@ class Supervisor:
     """
 
     def __init__(self, settings: Supervision, problem, identification, law, state, safeguards, design=None,
-                 iterations: int | None = None):
+                 iterations: int | None = None, shared: SharedNumbers | None = None, init=None):
         self.settings = settings
         self.problem = problem
         self.identification = identification
         self.law = law
         self.guard = safeguards
-        M, N = problem.n_agents, problem.horizon
-        self._P = problem.topology.P_sparse   # P = L + S, sparse: M may be large
+        self.shared = SharedNumbers(problem) if shared is None else shared
+        self._init = _default_init if init is None else init
+        M, N = problem.n_agents, problem.horizon   # the rows held (all M, or one agent's)
+        whole = self.shared.n_agents                # the run's M, in the bands' union bounds
         self.noise_std, self.noise_source = noise_std_of(identification, M)
-        self.band = float(np.max(error_band(self._P, self.noise_std, N, settings.false_alarm), initial=0.0))
+        bands = self.shared.noise_bands(self.noise_std, N, settings.false_alarm)
         # the envelope: z χ̂_j bounds the noise of max_t |e_j| (error_band with P = I), and σ_id the model's entries
-        self._z = math.sqrt(2.0 * math.log(2.0 * M * N / settings.false_alarm))
+        self._z = math.sqrt(2.0 * math.log(2.0 * whole * N / settings.false_alarm))
         self.error_bands = self._z * self.noise_std
-        self.tracking_band = float(np.max(self.error_bands, initial=0.0))
+        self.band, self.tracking_band = self.shared.max([float(np.max(bands, initial=0.0)),
+                                                         float(np.max(self.error_bands, initial=0.0))])
         # the typical largest noise of a trial's e_j, q χ̂_j with q = sqrt(2 ln 2MN) (the expected max of MN
         # Gaussians): the trust region aims that far inside the envelope, for the noise of the anchor's e
-        self.aim_margin = math.sqrt(2.0 * math.log(2.0 * M * N)) * self.noise_std
+        self.aim_margin = math.sqrt(2.0 * math.log(2.0 * whole * N)) * self.noise_std
         self.standard_error = standard_error_of(identification, self.noise_std, N)
         self.model_error = np.full(M, settings.model_error)   # ε_j: the trust region's relative model error
         self.initial_error: float | None = None   # max|e_0|, measured
         self.envelope: float | None = None        # E = (1 + envelope) max|e_0|
         self.shortened = 0                        # steps shortened by the trust region before they were sent
         self._observed = None                     # ε_obs of the last trial, learnt once the trial is kept
-        self.prediction_bands = prediction_band(self.noise_std, N, settings.false_alarm)
+        self.prediction_bands = prediction_band(self.noise_std, N, settings.false_alarm, n_agents=whole)
         self.decisions: list[Decision] = []
         self.scale = 1.0          # the line search's factor on the law's step
         self.halvings = 0         # halvings in a row since the last kept trial
@@ -666,8 +734,9 @@ class Supervisor:
         dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
         dy = point.y - a.y
         misses = [agent_miss(dy_hat[j], dy[j], self.prediction_bands[j]) for j in range(dy.shape[0])]
-        xi_hat = a.nominal - apply_P(dy_hat, self.problem.topology)   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
-        return float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))
+        xi_hat = a.nominal - self.shared.change(dy_hat)   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
+        predicted, miss = self.shared.max([float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))])
+        return predicted, miss
 
     def _predictor(self, point: "TrialPoint"):
         """The lifted Ĝ that predicts the step from ``point`` of the law now in charge."""
@@ -718,10 +787,10 @@ class Supervisor:
         """
         y = np.array(y, dtype=float)
         e = self.problem.reference[None, :] - y
-        nominal = topology_consensus(y, self.problem.reference, self.problem.topology)   # ξ of the whole trial (eq. 3.12)
-        point = TrialPoint(k, np.array(u, dtype=float), y, np.array(xi, dtype=float),
-                           max(agent_error(row) for row in nominal), nominal,   # max-consensus of the agents' measures
-                           error=max(agent_error(row) for row in e))           # and of their max|e_j|
+        nominal = self.shared.nominal(y, xi)   # ξ of the whole trial (eq. 3.12)
+        measure, error = self.shared.max([max(agent_error(row) for row in nominal),   # max-consensus of the measures
+                                          max(agent_error(row) for row in e)])       # and of the agents' max|e_j|
+        point = TrialPoint(k, np.array(u, dtype=float), y, np.array(xi, dtype=float), measure, nominal, error=error)
         if self.best is None:    # the first learning trial (u0)
             self.initial = point.measure
             self.initial_error = point.error
@@ -860,7 +929,7 @@ class Supervisor:
             return False
         if self._iterations is not None and 2 * design.n_trials(self.problem.horizon) > self._iterations - k:
             return False   # it would leave fewer learning trials than it costs
-        return self.guard.input_violation(self._new_session().envelope()) is None
+        return self._violation(self._new_session().envelope()) is None
 
     def _new_session(self):
         design = self._design_within_envelope()
@@ -891,6 +960,7 @@ class Supervisor:
                           + SPREAD * prediction_spread(self.standard_error[j], du[j]))
                 now = float(np.max(np.abs(e[j]), initial=0.0))
                 factor = min(factor, agent_trust(e[j], dy_hat[j], margin, self._aim(now, j)))
+        factor = -self.shared.max([-factor])[0]   # the min-consensus of the agents' factors
         if factor >= 1.0:
             return design
         factor = max(2.0 ** math.floor(math.log2(factor)) if factor > 0 else 0.0, 2.0 ** -6)
@@ -914,12 +984,16 @@ class Supervisor:
             return self._session.pending()[0].copy(), None
         session, self._session = self._session, None
         first = self._session_start
+        failure = None
         try:
             model = session.result()
             problem = ILCProblem(self.problem.reference, self.problem.topology, self.best.u)
-            state = self.law.init(problem, model, safeguards=self.guard)
+            state = self._init(self.law, problem, model, self.guard)
         except MasilcError as exc:
-            what = f"k = {first}..{point.k}: the identification around k = {self.best.k}'s input failed ({exc})"
+            failure = str(exc)
+        if self.shared.max([float(failure is not None)])[0]:   # one agent's failure is everyone's
+            what = (f"k = {first}..{point.k}: the identification around k = {self.best.k}'s input failed "
+                    f"({failure or 'at another agent'})")
             self._missed_since_progress = False       # next time, not again
             return self._fail(point.k, point.measure, what, None, None)
         self.reidentified += 1
@@ -945,8 +1019,10 @@ class Supervisor:
         if self.identification.lifted is not None:
             law = make_law("gradient", gain=gain)
             try:
-                state = law.init(self.problem, self.identification, safeguards=self.guard)
+                state = self._init(law, self.problem, self.identification, self.guard)
             except MasilcError:   # e.g. an agent whose identified G_j is all zero
+                state = None
+            if self.shared.max([float(state is None)])[0]:   # one agent's failure is everyone's
                 state = None
             if state is not None:
                 self.active = _Law(law, state, 1.0, f"gradient ILC (gain {gain:.3g})", level)
@@ -972,14 +1048,17 @@ class Supervisor:
             self.best = point
         self.anchor = point
         act.state = point.state
-        if not np.all(np.isfinite(point.du)):
-            j, t = np.argwhere(~np.isfinite(point.du))[0]
-            text = f"k = {point.k}: the update gave a non-finite input at agent {j + 1}, t = {t}; not sent"
+        bad = ~np.isfinite(point.du)
+        if self.shared.max([float(bad.any())])[0]:
+            where = np.argwhere(bad)
+            at = (f"at agent {self.shared.rows[where[0][0]] + 1}, t = {where[0][1]}" if where.size
+                  else "at another agent")
+            text = f"k = {point.k}: the update gave a non-finite input {at}; not sent"
             self._note(point.k, "stop", point.measure, None, None, text)
             return None, ("non_finite_input", text)
         candidate = point.u + self.scale * point.du
         halved = 0
-        while (detail := self.guard.input_violation(candidate)) and halved < self.settings.max_halvings:
+        while (detail := self._violation(candidate)) and halved < self.settings.max_halvings:
             halved += 1
             self.scale /= 2.0
             candidate = point.u + self.scale * point.du
@@ -1011,7 +1090,7 @@ class Supervisor:
         """
         G = self._predictor(point)
         du = candidate - point.u
-        if G is None or self.envelope is None or not np.any(du):
+        if G is None or self.envelope is None or not self.shared.max([float(np.any(du))])[0]:   # any agent moves?
             return candidate, None
         dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
         e = self.problem.reference[None, :] - point.y
@@ -1023,20 +1102,21 @@ class Supervisor:
             full[j] = float(np.max(np.abs(e[j] - dy_hat[j]) + margin, initial=0.0))
             now = float(np.max(np.abs(e[j]), initial=0.0))
             factors[j] = agent_trust(e[j], dy_hat[j], margin, self._aim(now, j))
-        if np.all(factors == 1.0):
+        moving = np.any(du != 0, axis=1)
+        cuts, any_moves = self.shared.max([float(np.any(factors != 1.0)), float(np.any(factors[moving] > 0))])
+        if not cuts:
             return candidate, None
         j = int(np.argmax(full))
-        what = (f"k = {point.k}: the model predicts max|e| up to {full[j]:.3g} for the step (agent {j + 1}, "
+        what = (f"k = {point.k}: the model predicts max|e| up to {full[j]:.3g} for the step (agent {self.shared.rows[j] + 1}, "
                 f"model error {self.model_error[j]:.2g} of the predicted change included) against the envelope "
                 f"{self.envelope:.3g}")
-        moving = np.any(du != 0, axis=1)
-        if may_fail and not np.any(factors[moving] > 0):
+        if may_fail and not any_moves:
             return self._fail(point.k, point.measure, what + ": every agent would hold its input", full[j], None,
                               sent=False)
         self.shortened += 1
         cut = np.flatnonzero(factors < 1.0)
         self._note(point.k, "trust", point.measure, float(full[j]), None,
-                   f"{what}; step of agent(s) {', '.join(str(i + 1) for i in cut[:8])}{' ...' if cut.size > 8 else ''} "
+                   f"{what}; step of agent(s) {', '.join(str(self.shared.rows[i] + 1) for i in cut[:8])}{' ...' if cut.size > 8 else ''} "
                    f"scaled to {', '.join(f'{factors[i]:.2g}' for i in cut[:8])} before it was sent")
         return point.u + factors[:, None] * du, None
 
@@ -1056,7 +1136,7 @@ class Supervisor:
         def predicted(u):
             du = u - point.u
             dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
-            return float(np.max(np.abs(point.nominal - apply_P(dy_hat, self.problem.topology)), initial=0.0))
+            return self.shared.max([float(np.max(np.abs(point.nominal - self.shared.change(dy_hat)), initial=0.0))])[0]
 
         first = m_hat = predicted(candidate)
         halved = 0
@@ -1076,6 +1156,15 @@ class Supervisor:
                        f"{what}; step halved {halved} time(s) to {self.scale:.3g} before it was sent "
                        f"({m_hat:.3g} predicted)")
         return self._trust(point, candidate)
+
+    def _violation(self, u) -> str | None:
+        """Why ``u`` may not be sent (the input limit), for any agent: the rows held, or another agent's."""
+        detail = self.guard.input_violation(u)
+        if self.guard.input_limit is None:    # nothing to check, here or at any agent
+            return detail
+        if self.shared.max([float(detail is not None)])[0] and detail is None:
+            detail = f"an input of another agent exceeds input_limit {self.guard.input_limit:g}"
+        return detail
 
     def _note(self, k, action, measured, predicted, miss, text) -> None:
         best = self.best

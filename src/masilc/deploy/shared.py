@@ -1,0 +1,240 @@
+"""The numbers a deployed agent shares with the others: max-consensus and neighbour exchanges over Zenoh.
+
+A supervisor (:class:`~masilc.running.supervision.Supervisor`) on agent j
+holds its own row only and asks an :class:`AgentShared` for what needs the
+other agents (the protocol of
+:class:`~masilc.running.supervision.SharedNumbers`):
+
+* :meth:`AgentShared.max`: the maxima over all M agents of a few numbers,
+  by **flooding** along the communication graph taken both ways: in each of
+  D rounds (D the diameter of that undirected graph) every agent sends its
+  running maxima to its neighbours and keeps the element-wise maximum of
+  what it has and what it received.  After D rounds every agent holds the
+  maxima over all agents, exactly: a maximum is exact in floating point
+  and independent of the order it is taken in.  One call costs D rounds
+  of 2E messages (E the undirected links), each message the few numbers.
+* :meth:`AgentShared.change` and :meth:`AgentShared.noise_bands`: row j of
+  P x (for a predicted output change x = Ĝ Δu, N numbers) and agent j's
+  noise band β_j (from χ̂_i, one number), from what its in-neighbours send:
+  one message per link, computed as the centralised run computes row j.
+
+Every call that received something is written to the agent's checkpoint
+(with what it sent, so that after a restart it serves its neighbours again
+what they may have missed); a restarted agent replays them from there.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from masilc.errors import MasilcError
+from masilc.running.supervision import error_band
+from masilc.system.consensus import consensus_sum
+
+__all__ = ["AgentShared", "flood_rounds", "Ledger"]
+
+
+def flood_rounds(n_agents: int, links: tuple[np.ndarray, np.ndarray]) -> int:
+    """D: rounds after which flooding along ``links`` (taken both ways) has reached every agent.
+
+    The diameter of the undirected graph for up to 2000 agents (breadth-first
+    search from every agent), beyond that twice the eccentricity of agent 0
+    (an upper bound: more rounds than needed leave the maxima as they are).
+
+    Raises
+    ------
+    MasilcError
+        When the graph, taken both ways, is not connected: the agents of one
+        part can never learn the others' numbers.
+    """
+    M = int(n_agents)
+    if M == 1:
+        return 0
+    rows, cols = (np.asarray(a, dtype=np.intp) for a in links)
+    a = np.concatenate([rows, cols])
+    b = np.concatenate([cols, rows])
+    order = np.argsort(a, kind="stable")
+    indptr = np.zeros(M + 1, dtype=np.intp)
+    np.cumsum(np.bincount(a, minlength=M), out=indptr[1:])
+    nbrs = b[order]
+
+    def eccentricity(source: int) -> int:
+        seen = np.zeros(M, bool)
+        seen[source] = True
+        frontier, depth = np.array([source]), 0
+        while True:
+            nxt = np.concatenate([nbrs[indptr[f]:indptr[f + 1]] for f in frontier]) if frontier.size else frontier
+            nxt = np.unique(nxt[~seen[nxt]])
+            if not nxt.size:
+                break
+            seen[nxt] = True
+            frontier, depth = nxt, depth + 1
+        if not seen.all():
+            missing = np.flatnonzero(~seen)
+            raise MasilcError("supervision cannot run deployed on this graph: agents "
+                              + ", ".join(str(i + 1) for i in missing[:5]) + (" ..." if missing.size > 5 else "")
+                              + f" share no link, in either direction, with agent {source + 1}'s part, so their "
+                              "max-consensus never meets (set [supervision] enabled = false)")
+        return depth
+
+    if M <= 2000:
+        return max(eccentricity(s) for s in range(M))
+    return 2 * eccentricity(0)
+
+
+class Ledger:
+    """The agent's checkpoint records, in order: written as they come, read back when replaying.
+
+    Parameters
+    ----------
+    checkpoint : CheckpointFolder
+    saved : int
+        Records already in the checkpoint (those below are replayed).
+    sync : bool
+    """
+
+    def __init__(self, checkpoint, saved: int, sync: bool):
+        self.checkpoint, self.saved, self.sync = checkpoint, int(saved), bool(sync)
+        self.index = 0
+
+    @property
+    def replaying(self) -> bool:
+        return self.index < self.saved
+
+    def read(self, shape) -> np.ndarray:
+        out = self.checkpoint.read_trial(self.index, shape)
+        self.index += 1
+        return out
+
+    def write(self, array) -> None:
+        self.checkpoint.write_trial(self.index, np.asarray(array, dtype=float), sync=self.sync)
+        self.index += 1
+
+
+class AgentShared:
+    """Agent j's answers to a supervisor's questions (see the module doc).
+
+    Parameters
+    ----------
+    link : AgentLink
+    index, n_agents, horizon : int
+        j (0-based), M, N.
+    topology : Topology
+        The run's graph (its P is the supervisor's).
+    rounds : int
+        D (:func:`flood_rounds`).
+    ledger : Ledger
+    timeout : float
+        The longest wait for a neighbour's message, in seconds.
+    """
+
+    def __init__(self, link, index: int, n_agents: int, horizon: int, topology, rounds: int, ledger: Ledger,
+                 timeout: float):
+        self.link = link
+        self.index, self.n_agents, self.horizon = int(index), int(n_agents), int(horizon)
+        self.rows = (self.index,)
+        self.topology = topology
+        self.rounds = int(rounds)
+        self.ledger = ledger
+        self.timeout = float(timeout)
+        self.senders, self.weights = topology.neighbours(self.index)   # ascending: eq. 3.12's order
+        self.pinning = float(topology.pinning[self.index])
+        self.neighbours = tuple(sorted(set(link.senders) | set(link.receivers)))
+        self.k = -1
+        self._call = 0
+        self.calls = 0           # max-consensus calls made
+        self.exchanges = 0       # neighbour exchanges made
+        self.waits: list[float] = []
+
+    def begin(self, k: int) -> None:
+        """Iteration k starts: calls are numbered afresh (the calls before iteration 0, the supervisor's
+        noise band, count as iteration 0's first)."""
+        if int(k) != self.k:
+            self.k, self._call = int(k), 0
+
+    def _tag(self) -> int:
+        self._call += 1
+        return self._call
+
+    # -- the supervisor's protocol --------------------------------------
+    def nominal(self, y, xi):
+        """ξ_j of the trial (lossless: the consensus error the agent computed from its neighbours' outputs)."""
+        return np.asarray(xi, dtype=float)
+
+    def change(self, x):
+        """Row j of P x ``(1, N)`` for agent j's x ``(1, N)``: Σ_i a_{j,i} (x_j − x_i) + s_j x_j (as
+        :func:`masilc.system.consensus.apply_P` sums it), from the in-neighbours' x_i."""
+        x = np.asarray(x, dtype=float).reshape(1, -1)
+        got = self._exchange(x[0])
+        q = len(self.senders)
+        return -consensus_sum(x, np.zeros(q, dtype=np.intp), np.arange(q), self.weights, got, [self.pinning],
+                              np.zeros(x.shape[1]))
+
+    def noise_bands(self, noise_std, horizon: int, false_alarm: float) -> np.ndarray:
+        """β_j ``(1,)`` from agent j's χ̂_j and its in-neighbours' (row j of P, as the centralised band)."""
+        chi = float(np.asarray(noise_std, dtype=float).reshape(-1)[0])
+        got = self._exchange(np.array([chi]))
+        sigma = np.zeros(self.n_agents)
+        sigma[self.index] = chi
+        sigma[list(self.senders)] = got[:, 0]
+        row = self.topology.P_sparse[[self.index]]
+        return error_band(row, sigma, horizon, false_alarm, n_agents=self.n_agents)
+
+    def max(self, values) -> list[float]:
+        """The element-wise maxima over all agents of ``values`` (this agent's), by flooding."""
+        mine = np.asarray(values, dtype=float).reshape(-1)
+        n, D = mine.size, self.rounds
+        tag = self._tag()
+        self.calls += 1
+        if D == 0:             # one agent: its own numbers are the maxima (nothing sent, nothing to record)
+            return [float(v) for v in mine]
+        if self.ledger.replaying:
+            rec = self.ledger.read((D + 1, n))
+            for r in range(D):
+                self.link.keep_shared(self.k, f"{tag}.{r}", rec[r])
+            return [float(v) for v in rec[D]]
+        sent = np.zeros((D + 1, n))
+        now = mine.copy()
+        for r in range(D):
+            sent[r] = now
+            self.link.publish_shared(self.k, f"{tag}.{r}", now)
+            got = self._collect(f"{tag}.{r}", self.neighbours)
+            for values in got.values():
+                now = np.maximum(now, values)
+        sent[D] = now
+        self.ledger.write(sent)
+        return [float(v) for v in now]
+
+    # -- messages ----------------------------------------------------------
+    def _exchange(self, mine: np.ndarray) -> np.ndarray:
+        """Send ``mine`` to the out-neighbours; the in-neighbours' ``(q, n)``, in ascending order."""
+        tag = f"{self._tag()}.x"
+        self.exchanges += 1
+        q, n = len(self.senders), mine.size
+        if q == 0:             # nothing to receive: what it sends is its own number, the same when replayed
+            (self.link.keep_shared if self.ledger.replaying else self.link.publish_shared)(self.k, tag, mine)
+            return np.zeros((0, n))
+        if self.ledger.replaying:
+            rec = self.ledger.read((q + 1, n))
+            self.link.keep_shared(self.k, tag, rec[q])
+            return rec[:q]
+        self.link.publish_shared(self.k, tag, mine)
+        got = self._collect(tag, [int(i) for i in self.senders])
+        out = np.zeros((q + 1, n))
+        for row, i in enumerate(self.senders):
+            out[row] = got[int(i)]
+        out[q] = mine
+        self.ledger.write(out)
+        return out[:q]
+
+    def _collect(self, tag: str, agents) -> dict:
+        start = time.monotonic()
+        got = self.link.collect_shared(self.k, tag, agents, start + self.timeout)
+        self.waits.append(time.monotonic() - start)
+        absent = [i for i in agents if i not in got]
+        if absent:
+            raise MasilcError(f"agent {self.index + 1}: no supervision message {self.k}/{tag} from agent(s) "
+                              + ", ".join(str(i + 1) for i in absent) + f" within {self.timeout:g} s")
+        return got
