@@ -90,14 +90,21 @@ def write_scenario(tmp_path, text) -> str:
     return str(path)
 
 
-#: A two-agent scenario of 5 samples, the smallest whole file (test_scenario, test_cli).
-MINIMAL = """
-name = "mini"
-horizon = 5
-iterations = 3
+def pair_scenario(name, horizon, iterations, reference, tables="", *, count=2) -> str:
+    """A scenario's text: ``count`` agents x(t+1) = 0.5 x(t) + u(t), y = x, on one symmetric edge.
+
+    The graph is ``laplacian = [[0.5, -0.5], [-0.5, 0.5]]`` with agent 1 pinned at 0.5 (for
+    ``count = 2``).  ``reference`` is the body of the [reference] table (``values = [...]`` or
+    ``expr = "..."``); ``tables`` is appended as written ([noise], [identification], ...), so
+    that what a test is about stays in the test.
+    """
+    return f"""
+name = "{name}"
+horizon = {horizon}
+iterations = {iterations}
 
 [reference]
-values = [1, 2, 3, 4, 5]
+{reference}
 
 [topology]
 laplacian = [[0.5, -0.5], [-0.5, 0.5]]
@@ -107,8 +114,25 @@ pinning = [0.5, 0]
 A = [[0.5]]
 b = [1]
 c = [1]
-count = 2
-"""
+count = {count}
+""" + tables
+
+
+#: Two agents and 5 samples, the smallest whole file (test_scenario, test_cli).
+MINIMAL = pair_scenario("mini", 5, 3, "values = [1, 2, 3, 4, 5]")
+
+
+def assert_check_and_run_refuse(tmp_path, capsys, text, message):
+    """``masilc check`` and ``masilc run`` on the scenario ``text`` exit 2 with one stderr line holding
+    ``message``, and the run writes no summary."""
+    from masilc.cli import main
+
+    path = write_scenario(tmp_path, text)
+    assert main(["check", path]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+    assert main(["run", path, "--out", str(tmp_path / "out")]) == 2
+    assert not (tmp_path / "out" / "summary.json").exists()
 
 
 def write_toml(tmp_path, text, name="s.toml"):

@@ -14,6 +14,7 @@ import masilc
 from masilc import ConvergenceWarning, IdentificationError
 from masilc.identification.diagnostics import Z_REFUSE, NoiseProbe, diagnose
 
+from conftest import pair_scenario
 from harden_counts import record
 
 TOPO = masilc.Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0])
@@ -74,20 +75,7 @@ def test_cli_refuses_the_issue_case(tmp_path, capsys):
     from harden_cli import judge
 
     p = tmp_path / "noisy.toml"
-    p.write_text("""
-name = "noisy"
-horizon = 30
-iterations = 5
-[reference]
-expr = "sin(t/5)"
-[topology]
-laplacian = [[0.5, -0.5], [-0.5, 0.5]]
-pinning = [0.5, 0]
-[[agents]]
-A = [[0.5]]
-b = [1]
-c = [1]
-count = 2
+    p.write_text(pair_scenario("noisy", 30, 5, 'expr = "sin(t/5)"', """
 [noise]
 kind = "gaussian"
 std = 5.0
@@ -95,7 +83,7 @@ seed = 2
 [identification]
 delta = 1.0
 repeats = 1
-""")
+"""))
     ok, detail = judge(["run", p, "--out", tmp_path / "out"], capsys, watch=tmp_path, expect="standard error")
     record("6 identification noise", 1, ok)
     assert ok, detail

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import SMALL_SCENARIO, write_scenario
+from conftest import SMALL_SCENARIO, assert_check_and_run_refuse, write_scenario
 from masilc import Campaign, GaussianNoise, History, ILCProblem, LTVAgent, MultiAgentSystem, Safeguards, Topology, run
 from masilc import IdentificationSpec, RunOptions
 from masilc.cli import main
@@ -33,12 +33,7 @@ from masilc.tuning import AutoLaw
     ('[law]\nkind = "auto"\nfamilies = ["paper", "magic"]', "law: law 'auto' families: unknown family 'magic'"),
 ])
 def test_bad_law_tables_give_one_line_and_exit_2(tmp_path, capsys, table, message):
-    path = write_scenario(tmp_path, SMALL_SCENARIO + table)
-    assert main(["check", path]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and message in err, err
-    assert main(["run", path, "--out", str(tmp_path / "out")]) == 2
-    assert not (tmp_path / "out" / "summary.json").exists()
+    assert_check_and_run_refuse(tmp_path, capsys, SMALL_SCENARIO + table, message)
 
 
 def test_law_table_builds_the_law(tmp_path):

@@ -2,8 +2,7 @@
 
 import pytest
 
-from conftest import SMALL_SCENARIO, write_scenario
-from masilc.cli import main
+from conftest import SMALL_SCENARIO, assert_check_and_run_refuse, write_scenario
 from masilc.laws import AveragedLaw, GatedLaw, NormOptimalLaw, ReciprocalIOCPLaw
 from masilc.scenario import load_scenario
 
@@ -26,9 +25,4 @@ def test_wrapper_tables_build_the_laws(tmp_path):
     ('[law]\nkind = "gated"\nbase = "averaged"', "law.base: expected an unconstrained linear law kind"),
 ])
 def test_bad_wrapper_tables_give_one_line_and_exit_2(tmp_path, capsys, table, message):
-    path = write_scenario(tmp_path, SMALL_SCENARIO + table)
-    assert main(["check", path]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and message in err, err
-    assert main(["run", path, "--out", str(tmp_path / "out")]) == 2
-    assert not (tmp_path / "out" / "summary.json").exists()
+    assert_check_and_run_refuse(tmp_path, capsys, SMALL_SCENARIO + table, message)

@@ -18,35 +18,13 @@ import masilc
 from masilc import MasilcError
 from masilc.running import budget
 
+from conftest import pair_scenario
 from harden_cli import judge
 from harden_counts import record
 
-SCENARIO = """
-name = "sized"
-horizon = {N}
-iterations = {K}
-
-[reference]
-expr = "sin(t/5)"
-
-[topology]
-laplacian = [[0.5, -0.5], [-0.5, 0.5]]
-pinning = [0.5, 0]
-
-[[agents]]
-A = [[0.5]]
-b = [1]
-c = [1]
-count = {count}
-
-[identification]
-repeats = {Q}
-"""
-
-
 def write(tmp_path, N=10, K=3, count=2, Q=1, name="s.toml"):
     p = tmp_path / name
-    p.write_text(SCENARIO.format(N=N, K=K, count=count, Q=Q))
+    p.write_text(pair_scenario("sized", N, K, 'expr = "sin(t/5)"', f"\n[identification]\nrepeats = {Q}\n", count=count))
     return p
 
 

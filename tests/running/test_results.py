@@ -26,32 +26,16 @@ from masilc._io import MANIFEST, ResultSet
 from masilc.cli import main
 from masilc.running.npzfile import DIGEST_KEY, array_digest
 
+from conftest import pair_scenario
 from harden_cli import judge, snapshot
 from harden_counts import record
 
-SCENARIO = """
-name = "small"
-horizon = 8
-iterations = 4
-
-[reference]
-expr = "sin(t/2)"
-
-[topology]
-laplacian = [[0.5, -0.5], [-0.5, 0.5]]
-pinning = [0.5, 0]
-
-[[agents]]
-A = [[0.5]]
-b = [1]
-c = [1]
-count = 2
-
+SCENARIO = pair_scenario("small", 8, 4, 'expr = "sin(t/2)"', """
 [noise]
 kind = "gaussian"
 std = 0.001
 seed = 3
-"""
+""")
 
 
 @pytest.fixture

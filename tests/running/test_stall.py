@@ -8,7 +8,7 @@ never planned, and the campaign never left identification).
 import numpy as np
 import pytest
 
-from conftest import write_scenario
+from conftest import SMALL_SCENARIO, write_scenario
 from harden_counts import record
 from masilc.cli import main
 from masilc import IdentificationSpec, RunOptions
@@ -21,23 +21,10 @@ from masilc.system.agents import LTVAgent
 from masilc.system.simulator import MultiAgentSystem
 from masilc.system.topology import Topology
 
-ONE_SAMPLE = """
-name = "one"
-horizon = 1
-iterations = 3
-[reference]
-values = [1]
-[topology]
-laplacian = [[0, 0], [-0.5, 0.5]]
-pinning = [0.8, 0]
-[[agents]]
-A = [[0.3]]
-b = [1.0]
-c = [1.5]
-count = 2
-[identification]
-method = "auto"
-"""
+#: SMALL_SCENARIO cut to one sample and three iterations, c = 1.5, identified by auto.
+ONE_SAMPLE = (SMALL_SCENARIO.replace("horizon = 6", "horizon = 1").replace("iterations = 4", "iterations = 3")
+              .replace("values = [1, 1, 1, 1, 1, 1]", "values = [1]").replace("c = [1.0]", "c = [1.5]")
+              + '[identification]\nmethod = "auto"\n')
 
 TOPO = Topology([[0.0, 0.0], [-0.5, 0.5]], [0.8, 0.0])
 
