@@ -33,11 +33,17 @@ BATCHED = "/masilc/_batched.py"   # its matvec/rmatvec: np.matmul, one BLAS matr
 START_THREADS = 2
 
 seen: dict = collections.defaultdict(collections.Counter)
-_known: dict = {"modules": -1, "libs": set(), "limiters": []}
+_known: dict = {"modules": -1, "libs": set(), "limiters": [], "blas": []}
 
 
 def _blas_threads() -> int:
-    return max(c.num_threads for c in ThreadpoolController().lib_controllers if c.user_api == "blas")
+    """The largest thread count of the BLAS libraries loaded, asked of each library now.
+
+    The controllers are listed again only when a module was imported since the last look (as
+    :func:`_start_new_libraries` does): listing the loaded libraries costs milliseconds, asking a
+    listed one for its threads microseconds.
+    """
+    return max(c.num_threads for c in _known["blas"])
 
 
 def _start_new_libraries() -> None:
@@ -46,7 +52,8 @@ def _start_new_libraries() -> None:
         return
     _known["modules"] = len(sys.modules)
     ctl = ThreadpoolController()
-    new = [c for c in ctl.lib_controllers if c.user_api == "blas" and c.filepath not in _known["libs"]]
+    _known["blas"] = [c for c in ctl.lib_controllers if c.user_api == "blas"]
+    new = [c for c in _known["blas"] if c.filepath not in _known["libs"]]
     for c in new:
         _known["libs"].add(c.filepath)
         c.set_num_threads(START_THREADS)
