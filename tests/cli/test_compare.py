@@ -94,10 +94,6 @@ def test_table_equals_independent_values(tmp_path, scenario):
 
 
 def test_model_free_laws_run_without_identification(tmp_path, scenario):
-    from masilc.laws.base import available_laws
-
-    if "p-type" not in available_laws():
-        pytest.skip("the p-type law is not available")
     result = compare(scenario, parse_law_list("p-type", iterations=5, tolerance=None), tmp_path / "o", iterations=5)
     row = result["laws"][0]
     assert row["identification_trials"] == 0 and row["identification_method"] == "none"
