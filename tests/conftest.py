@@ -315,13 +315,27 @@ def uav():
 
 @pytest.fixture(scope="session")
 def reproduced(tmp_path_factory):
-    """(out_dir, report.json data) of one ``masilc reproduce --out DIR``."""
+    """(out_dir, report.json data) of one ``masilc reproduce --out DIR``.
+
+    Under pytest-xdist the workers share one run: the first to take the lock runs it into the
+    session's common temporary folder, the others wait for it and read the same folder.
+    """
     import json
+
+    from filelock import FileLock
 
     from masilc.cli import main
 
-    out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--out", str(out)]) == 0
+    if not os.environ.get("PYTEST_XDIST_WORKER"):     # one process: a folder of its own
+        out = tmp_path_factory.mktemp("reproduce")
+        assert main(["reproduce", "--out", str(out)]) == 0
+    else:                                               # a worker: its basetemp's parent is this session's
+        shared = tmp_path_factory.getbasetemp().parent
+        out = shared / "reproduce"
+        with FileLock(str(shared / "reproduce.lock")):
+            if not (out / "report.json").is_file():
+                out.mkdir(exist_ok=True)
+                assert main(["reproduce", "--out", str(out)]) == 0
     return out, json.loads((out / "report.json").read_text())
 
 

@@ -59,7 +59,7 @@ def test_sdist_and_wheel_contents(dist):
         assert f"{top}/{member}" in members, member
 
 
-def test_wheel_installs_in_a_fresh_venv_and_reproduces(dist, tmp_path, reproduced):
+def test_wheel_installs_in_a_fresh_venv_and_reproduces(dist, tmp_path, request):
     (wheel,) = dist.glob("masilc-*.whl")
     venv = tmp_path / "venv"
     sh(sys.executable, "-m", "venv", venv)
@@ -77,7 +77,9 @@ def test_wheel_installs_in_a_fresh_venv_and_reproduces(dist, tmp_path, reproduce
     assert len(list((run_dir / "r").glob("fig*.png"))) == 9
     # The installed code gives the same verdicts and, to rounding (the venv may lack the optional
     # compiled kernel), the same measurements as the source tree's run.
-    _, source_report = reproduced
+    # The session's reproduce is asked for only now: under pytest-xdist it may be running on the
+    # other worker meanwhile, and this test's own install and run need not wait for it.
+    _, source_report = request.getfixturevalue("reproduced")
     assert [c["verdict"] for c in report["claims"]] == [c["verdict"] for c in source_report["claims"]]
     a, b = report["numbers"]["example1"], source_report["numbers"]["example1"]
     assert a["rho"] == pytest.approx(b["rho"], rel=1e-12)
