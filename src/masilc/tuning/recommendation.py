@@ -346,6 +346,8 @@ def recommend(problem, model, *, iterations: int, tolerance: float | None = None
         :data:`~masilc.identification.model_error.LARGE`), the choice is made on
         plants drawn within it (:func:`~masilc.tuning.robust.robust_choice`),
         among each family's fastest law and its more conservative variants.
+        Given (a re-choice of ``auto``), the families' monotone limits and
+        ‖T‖₂, which decide nothing, are not computed (None).
 
     Returns
     -------
@@ -390,9 +392,12 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         parameter, make, values, increasing = makers[fam]
         cands = [c for v in values if (c := sc.candidate(fam, parameter, v, make(v))) is not None]
         cands += _refine(sc, fam, parameter, make, cands)
-        limit = _monotone_limit(sc, make, values, increasing) if cands else None
+        # a re-choice (on a validated model error) reports its choice, not the monotone limits and norms that the
+        # first choice reported: they decide nothing, and cost a factorisation or a Lanczos run each
+        limit = _monotone_limit(sc, make, values, increasing) if cands and model_error is None else None
         safe = [c for c in cands if c.safe]
-        fastest = sc.with_norm(min(safe, key=Candidate.score)) if safe else None
+        fastest = min(safe, key=Candidate.score) if safe else None
+        fastest = sc.with_norm(fastest) if model_error is None else fastest
         if fam == "norm-optimal" and cands:
             best_weight = (fastest or min(cands, key=Candidate.score)).value
         out.append(FamilyRecommendation(fam, parameter, limit, fastest, tuple(cands)))
@@ -462,7 +467,8 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
             for fam in out:
                 cands = tuple(dataclasses.replace(c, trials=c.forecast.trials_to(target)) for c in fam.candidates)
                 ok = [c for c in cands if c.safe]
-                fastest = sc.with_norm(min(ok, key=Candidate.score)) if ok else None
+                fastest = min(ok, key=Candidate.score) if ok else None
+                fastest = sc.with_norm(fastest) if model_error is None else fastest
                 fams.append(dataclasses.replace(fam, candidates=cands, fastest=fastest))
             out = fams
             everything = [c for f in out for c in f.candidates]
