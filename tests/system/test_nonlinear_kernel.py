@@ -48,3 +48,27 @@ def test_compiled_sin_and_cos_are_within_two_ulp_of_libm(name, ref):
     assert np.max(np.abs(got[finite] - want[finite]) / ulp) <= 2.0
     assert np.all(np.abs(got[np.abs(z) <= 20] - want[np.abs(z) <= 20]) <= ulp[np.abs(z[finite]) <= 20])   # 1 ulp
     assert np.array_equal(np.signbit(got[z == 0]), np.signbit(want[z == 0]))   # sin(-0.0) = -0.0
+
+
+@pytest.mark.parametrize("kind", [
+    FormulaDynamics("x1 + k*x2*exp(-t/5)", x=["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2) + 0.1*sin(x1)*u"],
+                    param_names=["k"]),
+    FormulaDynamics("x1", dx=["x2", "(2*tanh(u/2) - b*x2 - m*9.81*0.3*sin(x1))/(m*0.09 + 0.01)"],
+                    param_names=["m", "b"], dt=0.02, substeps=3),
+], ids=["discrete", "continuous"])
+def test_interleaved_pairs_give_the_bits_of_each_pair_alone(kind):
+    """The compiled kernel runs (trial, agent) pairs LANES at a time; an odd count repeats the last pair."""
+    if not _kernel.available():
+        pytest.skip("numba is not installed")   # the test extra installs it: CI runs this
+    rng = np.random.default_rng(8)
+    names = kind.param_names
+    agents = [NonlinearAgent.from_dynamics(kind, rng.uniform(-0.2, 0.2, kind.n),
+                                           {p: float(rng.uniform(0.5, 1.5)) for p in names}) for _ in range(5)]
+    N, B = 30, 3                                   # 15 pairs: an odd number
+    u = rng.normal(size=(B, 5, N))
+    y = MultiAgentSystem(agents, N, backend="numba").run_trials(u)
+    for j, a in enumerate(agents):
+        alone = MultiAgentSystem([a], N, backend="numba")
+        for k in range(B):
+            np.testing.assert_array_equal(y[k, j], alone.run_trials(u[k:k + 1, j:j + 1])[0, 0])
+    np.testing.assert_allclose(y, MultiAgentSystem(agents, N, backend="numpy").run_trials(u), rtol=1e-12, atol=1e-13)

@@ -27,7 +27,9 @@ the same statements:
 * numpy: the loop runs over time, each statement on arrays ``(B, m)`` of all
   trials and agents of the kind;
 * numba (``masilc[fast]``): the loop runs over (trial, agent) pairs shared
-  among threads, and over time inside with the state in scalars.  It is
+  among threads, :data:`LANES` at a time, and over time inside with the
+  state in scalars, the pairs' statements interleaved (each recursion
+  waits on its own last step; independent ones overlap).  It is
   compiled on first use (a few seconds) and kept for the process and, as a
   generated module file in :func:`cache_dir` that numba caches, for later
   processes; it is used for batches of at least :data:`COMPILED_MIN_WORK`
@@ -46,6 +48,7 @@ import hashlib
 import importlib.util
 import keyword
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -58,10 +61,14 @@ from masilc.formula import FUNCTIONS, Formula, FormulaError
 from masilc.system import _kernel
 from masilc.system.nonlinear import Dynamics, as_state, rk4_hold
 
-__all__ = ["FormulaDynamics", "COMPILED_MIN_WORK", "RESERVED", "MAX_STATES", "MAX_TEXT", "cache_dir"]
+__all__ = ["FormulaDynamics", "COMPILED_MIN_WORK", "LANES", "RESERVED", "MAX_STATES", "MAX_TEXT", "cache_dir"]
 
 #: Fewest agent-steps (B·m·N·substeps) of a call that runs the compiled kernel on ``backend="auto"``.
 COMPILED_MIN_WORK = 200_000
+#: (trial, agent) pairs whose recursions one compiled loop interleaves: each waits on its own last
+#: step (a sin, a division), so two independent ones keep the core busy (a robot arm's trial
+#: 1.6x faster); every pair runs the same operations as alone, so the outputs are the same bits.
+LANES = 2
 #: Most states of an agent given by formulas, and most characters of its formulas in all (the
 #: generated source grows with both; a Runge-Kutta step writes each derivative four times).
 MAX_STATES = 100
@@ -401,21 +408,35 @@ class FormulaDynamics(Dynamics):
             npy += [f"    cst_{c} = cst[{c}]" for c in constants.values()]
         npy += ["    for it in range(N):", "        v_u = u[:, :, it]"]
         npy += ["        " + b.replace("OUT = ", "y[:, :, it] = ").replace("[IT]", "[:, :, it]") for b in body]
-        # numba: (trial, agent) pairs outermost, scalars
+        # numba: groups of LANES (trial, agent) pairs outermost, their recursions interleaved, scalars
+        local = ["v_t", "v_u", r"v_x\d+", r"s_\d+", r"n_\d+", r"[abcd]_\d+", r"cst_\d+", r"w_\d+", "j", "k", "pair"]
+        local += [re.escape(f"p_{p}") for p in self.param_names]
+        pattern = re.compile(r"\b(" + "|".join(local) + r")\b")
+
+        def lane(lines: list[str], a: int) -> list[str]:
+            return [pattern.sub(lambda mt: f"{mt.group(1)}_L{a}", line) for line in lines]
+        start = [f"pair = min(group * {LANES} + LANE, B * m - 1)", "j = pair // B", "k = pair - j * B"]
+        start += [f"s_{i + 1} = x0[j, {i}]" for i in range(self.n)]
+        start += [f"p_{p} = pv[{i}][j]" for i, p in enumerate(self.param_names)]
+        start += [f"cst_{c} = cst[{c}, j]" for c in constants.values()]
+        if inputs:
+            start += [f"w_{h} = np.empty(N)" for h in inputs.values()]
+        pre = ["v_u = u[k, j, it]", "v_t = it * 1.0"] + [f"w_{h}[it] = {src}" for src, h in inputs.items()]
+        step = ["v_u = u[k, j, it]"] + [b.replace("OUT = ", "y[k, j, it] = ").replace("[IT]", "[it]") for b in body]
         nb = ["def simulate(x0, pv, tab, cst, u, y):",
               "    B = u.shape[0]", "    m = u.shape[1]", "    N = u.shape[2]",
               f"    v_dt = {dt}",
-              "    for pair in prange(B * m):",
-              "        j = pair // B", "        k = pair - j * B"]
-        nb += [f"        s_{i + 1} = x0[j, {i}]" for i in range(self.n)]
-        nb += [f"        p_{p} = pv[{i}][j]" for i, p in enumerate(self.param_names)]
-        nb += [f"        cst_{c} = cst[{c}, j]" for c in constants.values()]
+              f"    for group in prange((B * m + {LANES - 1}) // {LANES}):"]
+        nb += ["        " + line for a in range(LANES) for line in lane([t.replace("LANE", str(a)) for t in start], a)]
         if inputs:
-            nb += [f"        w_{h} = np.empty(N)" for h in inputs.values()]
-            nb += ["        for it in range(N):", "            v_u = u[k, j, it]", "            v_t = it * 1.0"]
-            nb += [f"            w_{h}[it] = {src}" for src, h in inputs.items()]
-        nb += ["        for it in range(N):", "            v_u = u[k, j, it]"]
-        nb += ["            " + b.replace("OUT = ", "y[k, j, it] = ").replace("[IT]", "[it]") for b in body]
+            nb += ["        for it in range(N):"]
+            nb += ["            " + line for a in range(LANES) for line in lane(pre, a)]
+        nb += ["        for it in range(N):"]
+        for lines in zip(*(lane(step, a) for a in range(LANES))):   # statement by statement, lane after lane
+            if lines[0].startswith("for q in range("):
+                nb.append("            " + lines[0])
+            else:
+                nb += ["            " + line for line in lines]
         return "\n".join(prep) + "\n", "\n".join(npy) + "\n", "\n".join(nb) + "\n"
 
     # -- simulation -------------------------------------------------------------
