@@ -251,7 +251,7 @@ def test_resume_mid_supervision_gives_the_same_decisions_and_numbers(tmp_path, e
     part = Campaign(problem, checkpoint=tmp_path / "b", options=RunOptions(iterations=K))
     drive(part, until=cut)
     if case == "flipped":
-        assert part._supervisor._session is not None       # cut in the middle of the re-identification
+        assert part.loop.supervisor._session is not None       # cut in the middle of the re-identification
     part.close()
     resumed = Campaign.resume(tmp_path / "b")
     drive(resumed)
