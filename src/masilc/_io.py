@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import ctypes
+import errno
+import hashlib
+import json
 import os
+import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Callable
 
 from masilc import _locks
+from masilc.errors import MasilcError
 
 
 def atomic_write(path, write: Callable, *, binary: bool = True, sync: bool = True) -> Path:
@@ -62,13 +69,9 @@ def _exchange(a: Path, b: Path) -> bool:
     macOS: ``renamex_np(RENAME_SWAP)`` (10.12+; APFS and HFS+).  Elsewhere
     (Windows) False, and :meth:`ResultSet.publish` renames in two steps.
     """
-    import sys
-
     if not EXCHANGE or not (sys.platform.startswith("linux") or sys.platform == "darwin"):
         return False
     try:
-        import ctypes
-
         libc = ctypes.CDLL(None, use_errno=True)
         if sys.platform == "darwin":
             fn = libc.renamex_np
@@ -84,7 +87,6 @@ def _exchange(a: Path, b: Path) -> bool:
     if call() == 0:
         return True
     err = ctypes.get_errno()
-    import errno
 
     if err in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP, errno.ENOTSUP):  # this file system cannot swap
         return False
@@ -92,8 +94,6 @@ def _exchange(a: Path, b: Path) -> bool:
 
 
 def _remove_tree(path: Path) -> None:
-    import shutil
-
     shutil.rmtree(path, ignore_errors=True)
 
 
@@ -133,8 +133,6 @@ class ResultSet:
 
     # -- claiming ------------------------------------------------------------
     def _error(self, message: str):
-        from masilc.errors import MasilcError
-
         return MasilcError(f"{self.option}: {self.target}: {message}")
 
     def _check_target(self) -> None:
@@ -168,9 +166,6 @@ class ResultSet:
         sweep's table) or edited since is named, and the folder is left alone.
         Files listed but gone since are no reason to refuse.
         """
-        import hashlib
-        import json
-
         try:
             data = json.loads((t / MANIFEST).read_text(encoding="utf-8"))
             listed = data["files"]
@@ -274,15 +269,11 @@ class ResultSet:
         if "/." in shown and shown.endswith(".tmp"):       # an atomic_write temporary: name its file
             head, _, tail = shown.rpartition("/.")
             shown = head + "/" + tail.split(".tmp")[0].rsplit(".", 1)[0]
-        from masilc.errors import MasilcError
 
         return MasilcError(f"{self.option}: {shown}: cannot write ({exc.strerror or exc})")
 
     # -- publishing --------------------------------------------------------------
     def _manifest(self) -> None:
-        import hashlib
-        import json
-
         files = {}
         for p in sorted(self.staging.rglob("*")):
             if p.is_file() and p.name not in (".lock", MANIFEST):

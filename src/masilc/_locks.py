@@ -94,7 +94,7 @@ def try_lock(path, *, blocking: bool = False) -> FileLockHeld | None:
             os.close(fd)
             raise
         return FileLockHeld(path, fd)
-    import filelock
+    import filelock   # optional: filelock is a dependency on Windows only
 
     lock = filelock.FileLock(str(path), timeout=-1 if blocking else 0, thread_local=False)
     try:

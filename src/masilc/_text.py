@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import sys
+
 
 def printable(text, limit: int = 200) -> str:
     """``text`` on one line: control and other non-printable characters escaped, shortened."""
@@ -15,10 +19,6 @@ def quiet_startup_interrupts() -> None:
     Installed before anything else is imported; :func:`masilc.cli.main`
     replaces these handlers with its own as soon as it starts.
     """
-    import os
-    import signal
-    import sys
-
     def stop(signum, frame):
         name = "terminated (SIGTERM)" if signum == signal.SIGTERM else "interrupted"
         sys.stderr.write(f"masilc: error: {name} while starting; nothing was written\n")

@@ -61,6 +61,7 @@ def _controller():
     """threadpoolctl's view of the loaded libraries, scanned again only after an import."""
     modules = len(sys.modules)
     if _STATE["controller"] is None or _STATE["scanned"] != modules:
+        # start-up: threadpoolctl (~0.03 s) is loaded where a BLAS cap is first set
         from threadpoolctl import ThreadpoolController
 
         _STATE["controller"] = ThreadpoolController()
@@ -78,7 +79,7 @@ def _release_control() -> None:
     them.  This module counts its blocks process-wide under one lock, so it
     clears that claim around each change it makes.
     """
-    import threadpoolctl
+    import threadpoolctl   # start-up: threadpoolctl (~0.03 s) is loaded where a BLAS cap is first set
 
     clear = getattr(getattr(threadpoolctl, "OpenBLASController", None), "clear_controlling_thread", None)
     if clear is not None:

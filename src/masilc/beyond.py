@@ -18,9 +18,11 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from masilc.beyond_nonlinear import nonlinear_example
 from masilc.compare import compare, comparison_markdown
 from masilc.identification.auto import AutoDesign
 from masilc.identification.spec import IdentificationSpec
+from masilc.laws.base import available_laws, make_law
 from masilc.problem import Safeguards
 
 __all__ = ["beyond_the_paper", "BEYOND"]
@@ -37,8 +39,6 @@ EXTRA_LAWS = ("auto", "norm-optimal", "p-type")
 
 
 def _laws(K: int, tol: float):
-    from masilc.laws.base import available_laws, make_law
-
     have = available_laws()
     laws = [("paper (n-step, eq. 4.16)", make_law("paper"))]
     for kind in EXTRA_LAWS:
@@ -86,7 +86,6 @@ def beyond_the_paper(scenarios: dict, out_dir, *, progress=None) -> tuple[list[s
         lines += ["##" + table[0]] + table[1:-2]
         lines += [f"Figure: `beyond_{name}/comparison.png`.", ""]
         figures.append(f"beyond_{name}/comparison.png")
-    from masilc.beyond_nonlinear import nonlinear_example   # here: the arms' module is only needed at this point
 
     arm_lines, numbers["robot_arms"], arm_figures = nonlinear_example(out, progress=progress)
     return lines + arm_lines, numbers, figures + arm_figures

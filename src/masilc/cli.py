@@ -9,6 +9,7 @@ Every message is one line of printable characters on stderr.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import warnings
@@ -198,6 +199,7 @@ _build_parser = build_parser
 
 def _scenario_path(arg: str) -> Path:
     """A scenario file, or the shipped scenario of that name; a name that is neither gets a suggestion."""
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.scenario import ScenarioError, builtin_scenario_path, builtin_scenarios
 
     path = Path(arg)
@@ -206,7 +208,8 @@ def _scenario_path(arg: str) -> Path:
     shipped = builtin_scenarios()
     if arg in shipped:
         return builtin_scenario_path(arg)
-    import difflib
+
+    import difflib   # start-up: ~0.03 s, only for a name that is neither a file nor a shipped scenario
 
     close = difflib.get_close_matches(path.stem if path.suffix == ".toml" else arg, shipped, n=2, cutoff=0.6)
     hint = f"; did you mean {' or '.join(close)}?" if close else ""
@@ -215,6 +218,7 @@ def _scenario_path(arg: str) -> Path:
 
 
 def _cmd_scenarios(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.scenario import builtin_scenario_descriptions
 
     shipped = builtin_scenario_descriptions()
@@ -234,7 +238,7 @@ def _progress(total: int, desc: str, identification: int = 0):
     """
     if not sys.stderr.isatty():
         return None, lambda: None
-    from tqdm import tqdm
+    from tqdm import tqdm   # start-up: tqdm (~0.08 s) is loaded where a progress bar is shown
 
     phase = f"{desc}: identification, {identification:,} plant trials" if identification else f"{desc}: learning"
     bar = tqdm(total=identification + total, desc=phase, unit="trial", file=sys.stderr, leave=False)
@@ -257,6 +261,7 @@ def _status(text: str) -> None:
 
 def _html_available() -> bool:
     """Whether report.html can be written; if not, say why on stderr."""
+    # start-up: the reports load jinja2 and plotly (optional) where a page is written
     from masilc.reports import html_available
 
     if html_available():
@@ -267,11 +272,13 @@ def _html_available() -> bool:
 
 
 def _cmd_run(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.experiment import experiment
     from masilc.reports import write_run_report
     from masilc.results import write_run_outputs
     from masilc.scenario import load_scenario
 
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc._validation import positive_int
     from masilc.running.budget import check, estimate_run
 
@@ -285,7 +292,7 @@ def _cmd_run(args) -> int:
                        state=max(a.state_size for a in scenario.agents), keep=keep,
                        needs=getattr(getattr(scenario, "law", None), "needs", "iocp")),
           allow_large=args.allow_large, option="--allow-large")
-    from masilc._io import ResultSet
+    from masilc._io import ResultSet   # start-up: a command imports only what it runs (tests/package/test_startup.py)
 
     out = Path(args.out)
     rs = ResultSet(out, option="--out").claim()   # writable, and ours, before computing
@@ -336,10 +343,12 @@ def _keep_policy(text: str):
 
 
 def _cmd_check(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.scenario import load_scenario
 
     scenario = load_scenario(_scenario_path(args.scenario), check_reachable=False, allow_large=args.allow_large)
     if args.predict:   # sized before anything is printed or allocated
+        # start-up: a command imports only what it runs (tests/package/test_startup.py)
         from masilc.running.budget import check, estimate_prediction
 
         check(estimate_prediction(scenario.n_agents, scenario.horizon, scenario.iterations,
@@ -356,6 +365,7 @@ def _cmd_check(args) -> int:
               "measures the linearisation of the trials around the base input")
         print(_first_markov_line(scenario))
     print(f"noise: {_noise_text(scenario)}")
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.experiment import design_for
 
     design = design_for(scenario.law, scenario.identification)
@@ -380,6 +390,7 @@ def _cmd_check(args) -> int:
         raise AssumptionError("Assumption 1 violated: the leader cannot reach agent(s) "
                               + ", ".join(str(j + 1) for j in missing))
     if scenario.faults is not None:
+        # start-up: a command imports only what it runs (tests/package/test_startup.py)
         from masilc.scenario_faults import check_report, identification_report
 
         for line in check_report(scenario):
@@ -403,8 +414,9 @@ def _first_markov_line(scenario) -> str:
     design (eq. 3.6) on the agents without noise or faults, in one line; an
     :class:`~masilc.errors.IdentificationError` naming the agent and t when one is zero (a relative degree
     of 2 or more: Assumption 2 fails, and the run would stop after its identification trials)."""
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.errors import IdentificationError
-    from masilc.identification import identify          # not at import: check of a linear file does not need it
+    from masilc.identification import identify          # start-up: check of a linear file does not need it
     from masilc.system.simulator import MultiAgentSystem
 
     M, N = scenario.n_agents, scenario.horizon
@@ -436,6 +448,7 @@ def _noise_text(scenario) -> str:
 def _print_prediction(scenario) -> None:
     """The scenario's identification on its simulated agents (its noise and seed), then the law's analysis and
     forecast band, with the law's first step run on them as the validation trial."""
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.identification.design import NStepDesign, run_design
     from masilc.tuning.prediction import prediction_lines
 
@@ -457,6 +470,7 @@ def _print_prediction(scenario) -> None:
 
 def _print_auto_identification(scenario) -> None:
     """What ``method = "auto"`` will choose on the scenario's simulated plant (its own noise and seed)."""
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.identification.design import run_design
 
     ident = run_design(scenario.identification.design, scenario.plant(), scenario.u0)
@@ -472,8 +486,7 @@ def _print_auto_identification(scenario) -> None:
 
 def _scenario_and_iterations(args):
     """The scenario of a compare/robustness command and its K, with --iterations, --seed and --tolerance checked."""
-    import math
-
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.scenario import load_scenario
 
     scenario = load_scenario(_scenario_path(args.scenario))
@@ -498,7 +511,7 @@ def _publish_study(out: Path, compute, write_report):
 
     Returns ``(result, html_written)``.
     """
-    from masilc._io import ResultSet
+    from masilc._io import ResultSet   # start-up: a command imports only what it runs (tests/package/test_startup.py)
 
     progress = (lambda text: print(f"masilc: running {text}", file=sys.stderr)) if sys.stderr.isatty() else None
     rs = ResultSet(out, option="--out").claim()   # the files are published together
@@ -518,6 +531,7 @@ def _publish_study(out: Path, compute, write_report):
 
 
 def _cmd_robustness(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.compare import parse_law_list
     from masilc.robustness import parse_sweeps, robustness
 
@@ -527,6 +541,7 @@ def _cmd_robustness(args) -> int:
     out = Path(args.out)
 
     def report(path, result):
+        # start-up: the reports load jinja2 and plotly (optional) where a page is written
         from masilc.reports import write_robustness_report
 
         write_robustness_report(path, result)
@@ -546,6 +561,7 @@ def _cmd_robustness(args) -> int:
 
 
 def _cmd_compare(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.compare import compare, parse_law_list
 
     scenario, K = _scenario_and_iterations(args)
@@ -553,6 +569,7 @@ def _cmd_compare(args) -> int:
     out = Path(args.out)
 
     def report(path, result):
+        # start-up: the reports load jinja2 and plotly (optional) where a page is written
         from masilc.reports import write_compare_report
 
         write_compare_report(path, result)
@@ -573,6 +590,7 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.study.spec import load_study
     from masilc.study.sweep import TABLE, check_options, sweep
 
@@ -593,6 +611,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_agent(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.deploy.launch import run_agent
 
     facts = run_agent(_scenario_path(args.scenario), args.agent, args.out, listen=args.listen,
@@ -607,7 +626,8 @@ def _cmd_agent(args) -> int:
 
 
 def _cmd_deploy(args) -> int:
-    from masilc._io import ResultSet
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
+    from masilc._io import ResultSet   # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.deploy.launch import deploy, gather
     from masilc.deploy.merge import deploy_facts, merge_history, read_agent
     from masilc.reports import write_run_report
@@ -661,9 +681,10 @@ def _cmd_deploy(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.reproduce import reproduce
 
-    from masilc._io import ResultSet
+    from masilc._io import ResultSet   # start-up: a command imports only what it runs (tests/package/test_startup.py)
 
     out = Path(args.out)
     rs = ResultSet(out, option="--out").claim()

@@ -33,7 +33,11 @@ from masilc._io import atomic_write
 from masilc._text import printable
 from masilc._validation import MAX_MAGNITUDE, describe, finite_or_none
 from masilc.errors import ConvergenceWarning, MasilcError
+from masilc.experiment import experiment
+from masilc.laws.base import available_laws, law_class, make_law
+from masilc.results import write_json
 from masilc.running.supervision import decision_lines, summary_text
+from masilc.system.plant import run_trials
 
 __all__ = ["compare", "parse_law_list", "law_row", "cumulative_trials"]
 
@@ -48,8 +52,6 @@ def _law_value(item: str, key: str, text: str, numeric: bool = False):
     :data:`~masilc._validation.MAX_MAGNITUDE` in magnitude; ``numeric``: the
     parameter is a number (its field is annotated ``float`` or ``int``).
     """
-    from masilc.laws.base import available_laws
-
     where = f"--laws: {printable(item, 60)}: {key}"
     if not text:
         raise MasilcError(f"{where}: no value after '='")
@@ -93,8 +95,6 @@ def parse_law_list(text: str, *, iterations: int, tolerance: float | None) -> li
     and ``averaged`` runs its average at the run's last iteration
     (``final``), unless they are given.
     """
-    from masilc.laws.base import available_laws, law_class, make_law
-
     if not isinstance(text, str) or not text.strip():
         raise MasilcError("--laws: give a comma-separated list of laws, e.g. paper,p-type,auto")
     laws = []
@@ -182,9 +182,6 @@ def law_row(name: str, history, tolerance: float | None) -> dict:
 
 
 def _run_one(scenario, law, *, seed, iterations, spec=None, supervision=None):
-    from masilc.experiment import experiment
-    from masilc.system.plant import run_trials
-
     exp = experiment(scenario, law, iterations=iterations, seed=seed, identification=spec, supervision=supervision)
     plant = exp.plant()
     camp = exp.campaign(stop_at_tolerance=False, analysis=False)
@@ -259,8 +256,8 @@ def compare(scenario, laws, out_dir, *, iterations: int | None = None, seed: int
 
 def write_comparison(result: dict, out_dir) -> None:
     """Write ``comparison.json``, ``comparison.md`` and ``comparison.png`` of a result shaped as :func:`compare`'s."""
+    # start-up: plotting loads matplotlib, only where a figure is drawn
     from masilc.plotting import draw, plain, plot_cost_curves
-    from masilc.results import write_json
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

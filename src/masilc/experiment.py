@@ -131,7 +131,7 @@ class Experiment:
         plant : Plant, optional
             Instead of :meth:`plant` (e.g. the noise-free agents).
         """
-        from masilc.running.runner import run   # not at import: check reads design_for (0.11 s saved)
+        from masilc.running.runner import run   # start-up: check reads design_for (0.11 s saved)
 
         return run(self.plant() if plant is None else plant, self.problem, law=self.law,
                    identification=self.identification(), options=self.options(
@@ -161,7 +161,7 @@ class Experiment:
         replay of a deployed run's); ``options`` (``keep``, ``stream``, ...) go to its
         :class:`~masilc.running.options.RunOptions`.
         """
-        from masilc.running.campaign import Campaign   # not at import: check reads design_for (0.11 s saved)
+        from masilc.running.campaign import Campaign   # start-up: check reads design_for (0.11 s saved)
 
         return Campaign(self.problem, law=self.law, identification=self.identification(),
                         options=self.options(stop_at_tolerance=stop_at_tolerance, analysis=analysis, **options),

@@ -72,6 +72,7 @@ def save_figure(fig: Figure, path) -> Path:
 
 def plain_log_ticks(axis) -> None:
     """Tick labels of a log axis of counts as plain integers (100, 1,000, 10,000), minor ticks unlabelled."""
+    # start-up: matplotlib is loaded only where a figure is drawn
     from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     axis.set_major_locator(LogLocator(base=10))

@@ -24,7 +24,8 @@ from masilc.plotting import plot_iocp_curves, plot_outputs, plot_tracking_error
 from masilc.reports import html_available, write_reproduce_report
 from masilc.experiment import paper_experiment
 from masilc.results import write_json, write_run_outputs
-from masilc._io import atomic_write
+from masilc._io import ResultSet, atomic_write
+from masilc.beyond import beyond_the_paper
 from masilc.running.options import RunOptions
 from masilc.running.runner import run
 from masilc.scenario import Scenario, builtin_scenario_path, load_scenario
@@ -55,7 +56,7 @@ def _run(sc: Scenario, out: Path, progress: bool, iterations: int | None = None,
     K = sc.iterations if iterations is None else iterations
     callback = None
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm   # start-up: tqdm (~0.08 s) is loaded where a progress bar is shown
 
         bar = tqdm(total=K + 1, desc=sc.name, leave=False)
         callback = lambda k, emax: bar.update(1)  # noqa: E731
@@ -121,8 +122,6 @@ def reproduce(out_dir, *, progress: bool = False, result_set=None, before_publis
     dict
         The report: ``claims``, ``numbers`` and ``figures``.
     """
-    from masilc._io import ResultSet
-
     rs = result_set if result_set is not None else ResultSet(out_dir).claim()
     try:
         try:
@@ -241,8 +240,6 @@ def _reproduce_into(out_dir, progress: bool) -> dict:
         f"{_fmt(e3[60])} at k = 60",
         "agrees" if approaches else "not borne out",
         "" if approaches else "See 'Why Example 3 does not converge' below."))
-
-    from masilc.beyond import beyond_the_paper
 
     beyond_lines, numbers["beyond_the_paper"], beyond_figures = beyond_the_paper(
         {"example1": sc1, "example2": sc2, "example3": sc3}, out)

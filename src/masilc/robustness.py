@@ -34,7 +34,11 @@ import numpy as np
 
 from masilc._io import atomic_write
 from masilc._validation import finite_or_none
+from masilc.compare import law_row
 from masilc.errors import ConvergenceWarning, MasilcError
+from masilc.experiment import experiment
+from masilc.scenario_faults import FaultSpec
+from masilc.system.faults import InitialShift
 
 __all__ = ["SWEEPS", "RELATIVE_TOLERANCE", "FLOOR_WINDOW", "robustness", "robustness_markdown", "parse_sweeps",
            "default_tolerance"]
@@ -87,9 +91,6 @@ def default_tolerance(scenario, tolerance: float | None = None) -> tuple[float, 
 
 def _with_fault(scenario, fault: str, level: float):
     """The scenario with one fault set to ``level`` (the others as in its [faults] table)."""
-    from masilc.scenario_faults import FaultSpec
-    from masilc.system.faults import InitialShift
-
     spec = scenario.faults or FaultSpec(seed=scenario.seed if scenario.seed is not None else 0)
     if fault == "packet_loss":
         net = dict(spec.network)
@@ -107,8 +108,6 @@ def _with_fault(scenario, fault: str, level: float):
 
 
 def _run(scenario, law, *, seed, iterations):
-    from masilc.experiment import experiment
-
     return experiment(scenario, law, iterations=iterations, seed=seed).run(stop_at_tolerance=False, analysis=False)
 
 
@@ -129,8 +128,7 @@ def robustness(scenario, laws, out_dir, *, sweeps: dict | None = None, iteration
     progress : callable, optional
         ``progress(text)`` before each run: ``"[i/n] fault = level, law"``.
     """
-    from masilc.compare import law_row
-    from masilc.plotting import draw
+    from masilc.plotting import draw   # start-up: plotting loads matplotlib, only where a figure is drawn
 
     sweeps = dict(SWEEPS) if sweeps is None else sweeps
     K = scenario.iterations if iterations is None else iterations
@@ -221,8 +219,9 @@ def robustness_markdown(result: dict) -> str:
 
 def _figure(result: dict, path) -> None:
     """Per fault: final true error and trials to tolerance against the intensity, failed points marked."""
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure   # start-up: matplotlib is loaded only where a figure is drawn
 
+    # start-up: plotting loads matplotlib, only where a figure is drawn
     from masilc.plotting import drawable, plain, save_figure
 
     faults = list(result["sweeps"])

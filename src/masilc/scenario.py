@@ -134,8 +134,6 @@ class Scenario:
                 f"law {getattr(self.law, 'name', 'paper')}, noise {self.noise.params()['kind']}>")
 
     def _repr_html_(self) -> str:
-        from masilc._html import html_table
-
         design = self.identification.design if self.identification is not None else None
         rows: list[tuple[str, object]] = [
             ("description", self.description or "-"),
@@ -148,6 +146,8 @@ class Scenario:
             ("faults", "none" if self.faults is None else "yes ([faults] table)"),
             ("source", self.source),
         ]
+        from masilc._html import html_table   # start-up: html and its entities are not needed to read or check a file
+
         return html_table(f"masilc Scenario {self.name}", rows)
 
     def plant(self, seed: int | None = None) -> MultiAgentSystem:

@@ -75,7 +75,7 @@ class FaultSpec:
         """``plant`` with the table's plant faults (itself when there are none)."""
         if not self.plant:
             return plant
-        from masilc.system.faults import FaultyPlant
+        from masilc.system.faults import FaultyPlant   # start-up: a [faults] table loads only the fault models it names
 
         return FaultyPlant(plant, seed=self.seed if seed is None else seed, **self.plant)
 
@@ -87,6 +87,7 @@ class FaultSpec:
         """The network of the scenario (None when no network fault is set)."""
         if not self.has_network_faults:
             return None
+        # start-up: a [faults] table loads only the fault models it names
         from masilc.system.network import FaultyNetwork
 
         graph = self.switching if self.switching is not None else topology
@@ -124,6 +125,7 @@ def parse_faults(f, value, *, n_agents: int, horizon: int, default_seed: int | N
     """
     if value is None:
         return None
+    # start-up: a [faults] table loads only the fault models it names
     from masilc.system.network import POLICIES, FaultyNetwork
 
     spec = f.table(value, "faults", _FAULTS)
@@ -164,6 +166,7 @@ def parse_faults(f, value, *, n_agents: int, horizon: int, default_seed: int | N
 
 
 def _switching(f, value, M: int) -> Switching:
+    # start-up: a [faults] table loads only the fault models it names
     from masilc.system.network import SWITCHING_RULES, Switching
 
     sw = f.table(value, "faults.switching", _SWITCHING)
@@ -215,6 +218,7 @@ def _graph(f, value, M: int, where: str) -> Topology:
 
 
 def _plant_faults(f, spec: dict, N: int) -> dict:
+    # start-up: a [faults] table loads only the fault models it names
     from masilc.system.faults import Disturbance, InitialShift, Saturation
 
     out = {}
@@ -304,6 +308,7 @@ def check_report(scenario) -> list[str]:
     Rates use the scenario's true IOCPs with the paper's law (g/ĝ = 1), as
     the spectral radius of ``masilc check`` does.
     """
+    # start-up: a [faults] table loads only the fault models it names
     from masilc.analysis.faults import network_analysis, shift_analysis
 
     spec = scenario.faults
@@ -332,6 +337,7 @@ def check_report(scenario) -> list[str]:
             lines.append("  warning: the mean-square rate is >= 1: the RMS error does not converge")
     shift = spec.plant.get("initial_shift")
     if shift is not None:
+        # start-up: a [faults] table loads only the fault models it names
         from masilc.analysis.convergence import lifted_error_map
         from masilc.system.faults import free_response
 

@@ -21,6 +21,9 @@ import copy
 import re
 from typing import Any
 
+from masilc.errors import MasilcError
+from masilc.scenario import parse_scenario
+
 __all__ = ["FIELDS", "accepted_keys", "check", "reference_rst"]
 
 REQUIRED = "required"
@@ -227,9 +230,6 @@ def _entry(path: str) -> tuple[str, str, str, dict]:
 
 
 def _parse_error(data: dict) -> str | None:
-    from masilc.errors import MasilcError
-    from masilc.scenario import parse_scenario
-
     try:
         parse_scenario(data, source="<probe>")
     except MasilcError as exc:

@@ -54,6 +54,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from masilc._batched import matvec
+from masilc._html import html_table
 from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape, positive_int
 from masilc.analysis import spectral
@@ -328,8 +329,6 @@ class ConvergenceAnalysis:
                 + ">")
 
     def _repr_html_(self) -> str:
-        from masilc._html import html_table
-
         return html_table("masilc ConvergenceAnalysis", self._rows())
 
     @property

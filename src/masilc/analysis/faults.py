@@ -189,7 +189,7 @@ def network_analysis(network, *, ratios=None) -> NetworkAnalysis:
         law's diagonal gain; 1 (exact IOCPs, the paper's law) by default.
         The rates are maxima over the distinct time samples.
     """
-    from masilc.system.network import FaultyNetwork
+    from masilc.system.network import FaultyNetwork   # start-up: the network faults are loaded where they are analysed
 
     if not isinstance(network, FaultyNetwork):
         raise MasilcError(f"network: expected a FaultyNetwork, got {type(network).__name__}")
@@ -315,6 +315,7 @@ def shift_analysis(error_map: np.ndarray, free_responses, *, std: float | None =
         O[j * N:(j + 1) * N, c:c + Oj.shape[1]] = Oj
         c += Oj.shape[1]
     if std is not None:
+        # start-up: scipy.linalg is not loaded to read or check a scenario
         from scipy.linalg import solve_discrete_lyapunov   # before the cap: it covers the BLAS this loads
     with blas_threads():
         return _shift_floors(T, O, std, bound, max_terms, M, N, solve_discrete_lyapunov if std is not None else None)

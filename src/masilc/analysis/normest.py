@@ -148,7 +148,7 @@ def norm_bounds(G, K, Ps, *, rtol: float = 1e-8, max_products: int = 300, seed: 
         interval returned is [lower, √(θ + r)] at that product (method
         ``"lanczos-above"``).  For a yes/no question such as ‖T‖₂ < 1.
     """
-    from scipy.linalg import eigh_tridiagonal
+    from scipy.linalg import eigh_tridiagonal   # start-up: scipy.linalg is not loaded to read or check a scenario
 
     M, N = G.shape[0], G.shape[1]
     with blas_threads():   # after the import: the cap covers the BLAS it loads

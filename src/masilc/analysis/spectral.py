@@ -87,7 +87,7 @@ def _float_array(x, name: str, ndim):
 
 
 def _sparse_P(P):
-    import scipy.sparse as sp
+    import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
     if sp.issparse(P):
         return sp.csr_array(P, dtype=float)
@@ -149,6 +149,7 @@ def error_map_operator(lifted, gains, P):
         K_j: diagonals or dense operators.
     P : ndarray or scipy.sparse matrix, shape (M, M)
     """
+    # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
     from scipy.sparse.linalg import LinearOperator
 
     G, K, Ps = _operands(lifted, gains, P)
@@ -255,7 +256,7 @@ def causal_rate_bounds(d, P, *, rtol: float = 1e-12):
     masilc.numerics.radius.Bounds
         ``lower <= ρ(T) <= upper``; decisions (convergence) use ``upper``.
     """
-    import scipy.sparse as sp
+    import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
     d = _float_array(d, "d", 2)
     M, N = d.shape

@@ -108,6 +108,7 @@ class PerturbationPlan:
 
     def estimate(self, outputs, *, zero_tolerance: float = 1e-8) -> DesignResult:
         """The least-squares band from the measured outputs of :meth:`inputs`."""
+        # start-up: reading a scenario needs the design, not its estimator
         from masilc.identification.banded import BandedLeastSquares
 
         Y = np.asarray(outputs, dtype=float)
@@ -138,6 +139,7 @@ def check_assumption2(iocp, lifted, zero_tolerance: float = 1e-8) -> None:
 
 
 def _session(plan: PerturbationPlan, zero_tolerance: float) -> FixedSession:
+    # start-up: reading a scenario needs the design, not its estimator
     from masilc.identification.session import FixedSession
 
     lower = plan.u0 - plan.delta if plan.signs.min() < 0 else plan.u0

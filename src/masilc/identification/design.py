@@ -57,6 +57,7 @@ class NStepDesign:
         """The streaming session (``keep``: ``lifted``, ``keep_experiments``, ``memory`` of
         :class:`~masilc.identification.nstep.IdentificationAccumulator`); the numbers are
         those of :func:`estimate_iocp` on all outputs at once."""
+        # start-up: reading a scenario needs the design, not its estimator
         from masilc.identification.nstep import IdentificationAccumulator, plan_identification
 
         plan = plan_identification(u0, self.delta, self.repeats)
@@ -76,6 +77,7 @@ class NoDesign:
     method = "none"
 
     def session(self, u0, **_) -> FixedSession:
+        # start-up: reading a scenario needs the design, not its estimator
         from masilc.identification.session import FixedSession
 
         u0 = np.asarray(u0, dtype=float)
@@ -102,6 +104,7 @@ DESIGNS = ("n-step", "comb", "random", "none", "auto")
 
 def design_from_dict(data: dict, delta=1.0):
     """Rebuild a design from ``design.to_dict()`` and its δ (checkpoints)."""
+    # start-up: reading a scenario needs the design, not its estimator
     from masilc.identification.auto import AutoDesign
 
     d = dict(data)
@@ -121,9 +124,10 @@ def design_from_dict(data: dict, delta=1.0):
 
 def run_design(design, plant, u0, *, zero_tolerance: float = 1e-8):
     """Run a design on a plant, each batch of pending trials at once; return its result."""
-    from masilc.system.plant import run_trials
+    from masilc.system.plant import run_trials   # start-up: reading a scenario needs the design, not its estimator
 
     u0 = per_agent_time(u0, plant.n_agents, plant.horizon, "u0")
+    # start-up: reading a scenario needs the design, not its estimator
     from masilc.identification.session import stalled_error
 
     session = design.session(u0, zero_tolerance=zero_tolerance)

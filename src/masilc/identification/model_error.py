@@ -149,6 +149,7 @@ class ModelError:
 
 def chi_square_factor(samples: int, false_alarm: float = FALSE_ALARM) -> float:
     """χ²_{N, 1−α} / N: the mean of N squared standard normal samples exceeds it with probability α."""
+    # start-up: scipy.special costs ~0.05 s to import
     from scipy.special import chdtri   # the inverse survival function of chi-square; here: ~0.05 s to import
 
     return float(chdtri(samples, false_alarm)) / samples

@@ -224,7 +224,7 @@ def parse_identification(table: dict, horizon: int, error: Callable[[str, str], 
     elif method == "none":
         design = NoDesign()
     else:
-        from masilc.identification.auto import AutoDesign
+        from masilc.identification.auto import AutoDesign   # start-up: the auto design is loaded only for method auto
 
         design = AutoDesign(delta=delta)
     return IdentificationSpec(design=design, refine=refine, forgetting=forgetting)

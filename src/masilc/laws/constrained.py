@@ -146,7 +146,7 @@ class ConstrainedLaw(Law):
                     step = None
             if step is not None:
                 return np.clip(u_j + step, -U, U), agent_state
-        from scipy.optimize import lsq_linear   # here: scipy.optimize costs ~0.1 s to import
+        from scipy.optimize import lsq_linear   # start-up: scipy.optimize costs ~0.1 s to import
 
         with blas_threads():   # after the import: the cap covers the BLAS it loads
             sol = lsq_linear(A, target, bounds=(lower, upper), method="bvls" if N <= 400 else "trf",

@@ -62,6 +62,7 @@ def wake_thresholds(P, horizon: int, noise_std: float, level: float) -> np.ndarr
     ndarray, shape (M,)
         χ²_{N, 1−α} · χ̂² Σ_i P_{j,i}².
     """
+    # start-up: scipy.special costs ~0.05 s to import
     from scipy.special import chdtri   # the inverse survival function of chi-square
 
     P = np.asarray(P, dtype=float)

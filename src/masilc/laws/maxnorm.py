@@ -73,7 +73,7 @@ class AgentMaxNormState:
 
 def constraint_rows(G):
     """The inequality rows [[Ĝ, −Ĝ, −1], [−Ĝ, Ĝ, −1]] of the programme, ``(2N, 2N+1)`` sparse (see the module doc)."""
-    from scipy.sparse import csr_matrix, hstack, vstack   # here: not needed to load a scenario
+    from scipy.sparse import csr_matrix, hstack, vstack   # start-up: not needed to load a scenario
 
     A = csr_matrix(np.asarray(G, dtype=float))
     ones = csr_matrix(np.ones((A.shape[0], 1)))
@@ -108,7 +108,7 @@ def max_norm_step(G, target, u, penalty: float, limit: float | None, *, rows=Non
     MasilcError
         If HiGHS reports no optimal solution (it cannot be infeasible: Δ = 0 is feasible).
     """
-    from scipy.optimize import linprog   # here: scipy.optimize costs ~0.1 s to import
+    from scipy.optimize import linprog   # start-up: scipy.optimize costs ~0.1 s to import
 
     b = np.asarray(target, dtype=float)
     N = b.shape[0]

@@ -84,7 +84,7 @@ class NormOptimalLaw(LinearLaw):
         object.__setattr__(self, "weight", finite_real(self.weight, f"law {self.name!r} weight", nonnegative=True))
 
     def build(self, problem, part) -> np.ndarray:
-        from scipy.linalg import cho_factor, cho_solve   # here: not needed to load a scenario
+        from scipy.linalg import cho_factor, cho_solve   # start-up: not needed to load a scenario
 
         G = part
         M, N, _ = G.shape

@@ -116,7 +116,7 @@ class Bounds:
 
 
 def _csr(A, name: str = "A") -> sp.csr_array:
-    import scipy.sparse as sp
+    import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
     A = sp.csr_array(A, dtype=float) if sp.issparse(A) else sp.csr_array(np.asarray(A, dtype=float))
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
@@ -162,7 +162,8 @@ def collatz_wielandt(A, x, *, margin: float | None = None) -> tuple[float, float
 
 def _envelope_order(A: sp.csr_array):
     """Reverse Cuthill–McKee order of A's symmetrised pattern and the envelope it gives."""
-    import scipy.sparse as sp
+    # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
+    import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
     from scipy.sparse.csgraph import reverse_cuthill_mckee
 
     pattern = sp.csr_array((np.ones(A.nnz), A.indices, A.indptr), shape=A.shape)
@@ -268,8 +269,8 @@ def perron_bounds(A, *, rtol: float = RTOL, x0=None, power_steps: int | None = N
 
 def _noda(A, order, best, note, done, rtol, max_steps) -> int:
     """Noda's inverse iteration in the envelope order; updates ``best`` through ``note``."""
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import splu
+    import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
+    from scipy.sparse.linalg import splu   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
     m = A.shape[0]
     with blas_threads():
@@ -305,6 +306,7 @@ def _noda(A, order, best, note, done, rtol, max_steps) -> int:
 
 def strong_components(A) -> list[np.ndarray]:
     """Strongly connected components of the graph of A: a list of index arrays."""
+    # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
     from scipy.sparse.csgraph import connected_components
 
     n, labels = connected_components(_csr(A), directed=True, connection="strong")
@@ -339,7 +341,7 @@ def block_bounds(A, *, rtol: float = RTOL, warm: dict | None = None, dense_limit
         Warm-start vectors for a nearby matrix (None after the dense routine);
         ``state["abs"]`` gives :func:`quick_upper` its certain bound.
     """
-    import scipy.sparse as sp
+    import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
     A = _csr(A)
     m = A.shape[0]
@@ -453,6 +455,7 @@ def norm2_bounds(B, *, rtol: float = RTOL, lanczos_steps: int = 300) -> Bounds:
         return Bounds(v, v, "dense")
     absB = abs(B)
     upper = radius_bounds((absB.T @ absB).tocsr(), rtol=rtol)
+    # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
     from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 
     with blas_threads():

@@ -59,6 +59,7 @@ __all__ = [
 def html_available() -> bool:
     """Whether plotly and jinja2 (the ``html`` extra) are installed."""
     try:
+        # optional: the html extra
         import jinja2  # noqa: F401
         import plotly  # noqa: F401
     except ImportError:

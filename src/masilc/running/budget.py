@@ -15,7 +15,9 @@ better go on.
 
 from __future__ import annotations
 
+import ctypes
 import os
+import sys
 try:
     import resource
 except ImportError:  # Windows: no rlimits
@@ -220,11 +222,7 @@ def _meminfo_available() -> int | None:
 def _os_available() -> int | None:
     """Free RAM where there is no /proc: ``sysconf`` (the BSDs, some macOS builds) or
     ``GlobalMemoryStatusEx`` (Windows); None if the OS tells nothing (the budget is then not checked)."""
-    import sys
-
     if sys.platform == "win32":
-        import ctypes
-
         class _Status(ctypes.Structure):
             _fields_ = [("dwLength", ctypes.c_ulong), ("dwMemoryLoad", ctypes.c_ulong),
                         ("ullTotalPhys", ctypes.c_ulonglong), ("ullAvailPhys", ctypes.c_ulonglong),

@@ -7,11 +7,14 @@ atomically; :meth:`History.load` gives back an equal object.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 import numpy as np
 
+from masilc._html import format_value, html_table
 from masilc._io import atomic_write
 from masilc.analysis.convergence import ConvergenceAnalysis
 from masilc.errors import MasilcError
@@ -144,8 +147,6 @@ class History:
         return rows
 
     def __repr__(self) -> str:
-        from masilc._html import format_value
-
         M, N = self.error_max.shape[1], self.reference.shape[0]
         true = self.true_error_max
         noise_free = "" if true is None else f" (noise-free {format_value(float(true[-1].max()))})"
@@ -156,8 +157,6 @@ class History:
                 f"stop {self.metadata.get('stop_reason', '-')}>")
 
     def _repr_html_(self) -> str:
-        from masilc._html import html_table
-
         name = self.metadata.get("scenario") or self.metadata.get("name") or ""
         return html_table(f"masilc History {name}".strip(), self._headline())
 
@@ -182,6 +181,7 @@ class History:
         """
         # imported here: matplotlib's import takes about as long again as importing this module (measured),
         # and History is read by commands that draw nothing
+        # start-up: plotting loads matplotlib, only where a figure is drawn
         from masilc.plotting import plot_identified_iocp, plot_outputs, plot_tracking_error
 
         if kind == "error":
@@ -292,8 +292,6 @@ class History:
     def load(cls, path) -> "History":
         """Read a file written by :meth:`save`, or a run folder streamed to disk
         (``Campaign(..., options=RunOptions(stream=DIR))``: its signals are memory-mapped, not read)."""
-        from pathlib import Path
-
         if Path(path).is_dir():
             return cls._load_stream(Path(path))
         arrays = read_npz(path, "masilc history")
@@ -385,8 +383,6 @@ class History:
 
 def _optional(module: str, method: str):
     """Import an optional dependency or say which extra installs it."""
-    import importlib
-
     try:
         return importlib.import_module(module)
     except ImportError:

@@ -9,14 +9,16 @@ import warnings
 import numpy as np
 
 from masilc.errors import ConvergenceWarning, MasilcError
+from masilc.experiment import experiment
+from masilc.scenario import parse_scenario
+from masilc.study.spec import apply_overrides, point_id
+from masilc.system.simulator import set_kernel_threads
 
 __all__ = ["run_point", "run_scenario", "point_row"]
 
 
 def run_scenario(scenario, seed=None, iterations=None, callback=None):
     """The run of ``masilc run SCENARIO [--seed S] [--iterations K]``: returns its History."""
-    from masilc.experiment import experiment
-
     return experiment(scenario, iterations=iterations, seed=seed).run(callback=callback)
 
 
@@ -71,12 +73,7 @@ def run_point(base_data: dict, base_source: str, point: dict, *, threads: int | 
         Threads of the simulator kernel in this process (1 in a Dask worker,
         so that workers do not oversubscribe the cores).
     """
-    from masilc.scenario import parse_scenario
-    from masilc.study.spec import apply_overrides, point_id
-
     if threads is not None:
-        from masilc.system.simulator import set_kernel_threads
-
         set_kernel_threads(threads)
     row = {"point": point_id(point), **point, "status": "ok", "error": ""}
     t0 = time.perf_counter()

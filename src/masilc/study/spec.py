@@ -23,13 +23,16 @@ wrong type is an error of the study file.
 from __future__ import annotations
 
 import copy
+import hashlib
 import itertools
 import json
+import sys
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from masilc.errors import MasilcError
+from masilc.scenario import ScenarioError, builtin_scenario_path, builtin_scenarios, parse_scenario, read_toml
 
 __all__ = ["Study", "StudyError", "load_study", "parse_study", "apply_overrides", "SUMMARY_FIGURES", "MAX_POINTS"]
 
@@ -90,8 +93,6 @@ class Study:
     def fingerprint(self) -> str:
         """sha256 of the base scenario's content (its TOML as canonical JSON): the rows of a results
         table computed from another base carry another fingerprint and are stale."""
-        import hashlib
-
         text = json.dumps(self.base_data, sort_keys=True, separators=(",", ":"), default=str)
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
@@ -167,8 +168,6 @@ def apply_overrides(data: dict, point: dict) -> tuple[dict, dict]:
 
 
 def _base_path(err, base, study_path: Path) -> Path:
-    from masilc.scenario import builtin_scenario_path, builtin_scenarios
-
     if not isinstance(base, str) or not base:
         raise err("base", f"expected a scenario name or path, got {_kind(base)}")
     p = Path(base)
@@ -184,8 +183,6 @@ def _base_path(err, base, study_path: Path) -> Path:
 
 def parse_study(data: dict, study_path: Path, *, validate: bool = True) -> Study:
     """Validate a study given as a dict (as :mod:`tomllib` returns it)."""
-    from masilc.scenario import ScenarioError, parse_scenario, read_toml
-
     src = str(study_path)
 
     def err(field, message):
@@ -249,10 +246,6 @@ def _validate(study: Study, err, *, ranges: set) -> None:
     held to an interval, so the values between them pass when both ends do.  A list's values are each
     checked once.  Over :data:`PROGRESS_AFTER` checks show a progress bar on a terminal.
     """
-    import sys
-
-    from masilc.scenario import parse_scenario
-
     first = {k: v[0] for k, v in zip(study.keys, study.values)}
     checks = [] if any(k not in RUN_KEYS for k in study.keys) else [(None, None)]   # the base alone
     for k, vals in zip(study.keys, study.values):
@@ -261,7 +254,7 @@ def _validate(study: Study, err, *, ranges: set) -> None:
         checks += [(k, v) for v in _to_check(vals, k in ranges)]
     bar = None
     if len(checks) > PROGRESS_AFTER and sys.stderr.isatty():
-        from tqdm import tqdm
+        from tqdm import tqdm   # start-up: tqdm (~0.08 s) is loaded where a progress bar is shown
 
         bar = tqdm(total=len(checks), desc="validating the grid", unit="pt", file=sys.stderr, leave=False)
     try:
@@ -302,7 +295,5 @@ def _to_check(vals, is_range: bool) -> list:
 
 def load_study(path, *, validate: bool = True) -> Study:
     """Read and validate a study TOML file."""
-    from masilc.scenario import read_toml
-
     path = Path(path)
     return parse_study(read_toml(path, StudyError), path, validate=validate)

@@ -18,14 +18,19 @@ or on an existing cluster given by its scheduler address.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from masilc._io import atomic_write
+import numpy as np
+
+from masilc._io import MANIFEST, atomic_write
+from masilc._locks import try_lock
 from masilc.errors import MasilcError
 from masilc.study.point import run_point
 from masilc.study.spec import Study, point_id
@@ -155,7 +160,6 @@ def check_options(scheduler, workers) -> None:
 
 def _client(scheduler, workers):
     distributed = _need("dask.distributed")
-    import logging
 
     if scheduler is not None:
         try:
@@ -190,9 +194,6 @@ class _Folder:
         self._fd = None
 
     def __enter__(self) -> "_Folder":
-        from masilc._io import MANIFEST
-        from masilc._locks import try_lock
-
         out = self.out
         if out.exists() or out.is_symlink():
             if not out.is_dir():
@@ -235,9 +236,6 @@ class _Folder:
 def _quiet_shutdown():
     """Dask's own loggers silenced while a cluster and its client close (a heartbeat that meets a
     closed comm logs a traceback although every point has finished)."""
-    import contextlib
-    import logging
-
     @contextlib.contextmanager
     def quiet():
         names = ("distributed", "tornado", "asyncio")
@@ -293,7 +291,7 @@ def sweep(study: Study, out, *, scheduler: str | None = None, workers: int | Non
 
 
 def _sweep(study, out, scheduler, workers, retry_failed, progress, figure) -> SweepResult:
-    from masilc.plotting import draw
+    from masilc.plotting import draw   # start-up: plotting loads matplotlib, only where a figure is drawn
 
     fingerprint = study.fingerprint
     rows = read_table(out / TABLE) if (out / TABLE).exists() else []
@@ -311,7 +309,7 @@ def _sweep(study, out, scheduler, workers, retry_failed, progress, figure) -> Sw
     if todo:
         distributed = _need("dask.distributed")
         client, cluster = _client(scheduler, workers)
-        from tqdm import tqdm
+        from tqdm import tqdm   # start-up: tqdm (~0.08 s) is loaded where a progress bar is shown
 
         bar = tqdm(total=len(todo), desc=study.name, unit="pt", file=sys.stderr,
                    disable=not (sys.stderr.isatty() if progress is None else progress))
@@ -363,6 +361,7 @@ def _sweep(study, out, scheduler, workers, retry_failed, progress, figure) -> Sw
 
 def write_report(study: Study, rows: list[dict], path) -> bool:
     """``report.html`` of the study (:func:`masilc.reports.write_sweep_report`) when plotly is installed."""
+    # start-up: the reports load jinja2 and plotly (optional) where a page is written
     from masilc.reports import html_available, write_sweep_report
 
     if not html_available():
@@ -376,10 +375,9 @@ def write_report(study: Study, rows: list[dict], path) -> bool:
 def plot_study(study: Study, rows: list[dict], path) -> None:
     """``study.figure_y`` against ``study.figure_x``: the median over seeds (and any other
     unplotted key) with the band from the smallest to the largest value."""
-    import numpy as np
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure   # start-up: matplotlib is loaded only where a figure is drawn
 
-    from masilc.plotting import drawable, plain
+    from masilc.plotting import drawable, plain   # start-up: plotting loads matplotlib, only where a figure is drawn
 
     x, y = study.figure_x, study.figure_y
     others = [k for k in study.keys if k not in (x, "seed")]

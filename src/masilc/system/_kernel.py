@@ -32,6 +32,7 @@ def available() -> bool:
             _STATE["ok"] = False
         else:
             try:
+                # optional: the fast extra
                 import numba  # noqa: F401
                 _STATE["ok"] = True
             except ImportError:
@@ -42,9 +43,9 @@ def available() -> bool:
 def _build():
     """Import the compiled functions (:mod:`masilc.system._kernel_numba`): numba loads them from
     its on-disk cache, or compiles them on their first call."""
-    import numba
+    import numba   # optional: the fast extra
 
-    from masilc.system import _kernel_numba
+    from masilc.system import _kernel_numba   # optional: needs numba (the fast extra)
 
     _STATE["serial"] = _kernel_numba.serial
     _STATE["parallel"] = _kernel_numba.parallel
@@ -58,7 +59,7 @@ def set_threads(n: int | None) -> None:
 
 def usable_threads() -> int:
     """Threads a compiled kernel may use: numba's count, capped by :func:`set_threads`."""
-    import numba
+    import numba   # optional: the fast extra
 
     threads = _STATE.get("threads")
     return numba.config.NUMBA_NUM_THREADS if threads is None else min(threads, numba.config.NUMBA_NUM_THREADS)

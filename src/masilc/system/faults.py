@@ -35,7 +35,9 @@ import numpy as np
 
 from masilc._validation import as_float_array, finite_real
 from masilc.errors import MasilcError
+from masilc.system.agents import LTVAgent
 from masilc.system.plant import NoiseFreePlant
+from masilc.system.simulator import MultiAgentSystem
 
 __all__ = ["InitialShift", "Saturation", "Disturbance", "FaultyPlant", "free_response", "applied_inputs"]
 
@@ -154,9 +156,6 @@ def free_response(agents, horizon: int, *, backend: str = "auto") -> list[np.nda
     :class:`~masilc.system.simulator.MultiAgentSystem`): one batch of agents
     that start from the unit vectors e_i with zero input.
     """
-    from masilc.system.agents import LTVAgent
-    from masilc.system.simulator import MultiAgentSystem
-
     probes, sizes = [], []
     for a in agents:
         A, b, c = a.matrices(horizon)

@@ -114,7 +114,7 @@ class TruncatedGaussianNoise(NoiseModel):
     @property
     def _dist(self):
         z = float(self.bound) / float(self.std)
-        from scipy.stats import truncnorm  # imported here: scipy.stats is slow to import
+        from scipy.stats import truncnorm  # start-up: scipy.stats is slow to import
 
         return truncnorm(-z, z, loc=0.0, scale=float(self.std))
 

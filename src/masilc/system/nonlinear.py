@@ -49,6 +49,7 @@ from numpy.typing import ArrayLike
 
 from masilc._validation import as_float_array, finite_real, positive_int
 from masilc.errors import MasilcError
+from masilc.system.statespace import nlsys_agent_functions
 
 __all__ = ["NonlinearAgent", "Dynamics", "FunctionDynamics", "rk4_hold", "as_state"]
 
@@ -388,8 +389,6 @@ class NonlinearAgent:
         params : mapping, optional
             Updates of the system's ``params`` for this agent.
         """
-        from masilc.system.statespace import nlsys_agent_functions
-
         if params is not None and not isinstance(params, Mapping):
             raise MasilcError(f"params: expected a mapping of names to values, got {type(params).__name__}")
         merged = {**dict(getattr(sys, "params", None) or {}), **dict(params or {})}

@@ -170,7 +170,7 @@ def _module_text(source: str) -> str:
 def _compile(source: str):
     """The numba kernel of ``source``: from a module file in :func:`cache_dir` (numba then loads what an
     earlier process compiled), or compiled in memory if that folder cannot be written."""
-    import numba   # imported here: only batches that run the compiled kernel pay for it
+    import numba   # start-up: only batches that run the compiled kernel pay for it
 
     text = _module_text(source)
     digest = hashlib.sha256((text + numba.__version__ + np.__version__).encode()).hexdigest()[:32]
@@ -480,7 +480,7 @@ class FormulaDynamics(Dynamics):
         fn = _COMPILED.get(self._source_numba)
         if fn is None:
             fn = _COMPILED[self._source_numba] = _compile(self._source_numba)
-        import numba
+        import numba   # optional: the fast extra
 
         numba.set_num_threads(max(1, _kernel.usable_threads()))
         pv = self._pv(params, m)

@@ -47,13 +47,13 @@ def discretise(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, method: s
     methods go through cont2discrete.
     """
     if method == "zoh":
-        from scipy.linalg import expm
+        from scipy.linalg import expm   # start-up: scipy.linalg is not loaded to read or check a scenario
 
         n, m = A.shape[0], B.shape[1]
         em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
         ms = expm(dt * em)[:n, :]
         return ms[:, :n], ms[:, n:], C
-    from scipy.signal import cont2discrete  # imported here: scipy.signal is slow to import
+    from scipy.signal import cont2discrete  # start-up: scipy.signal is slow to import
 
     try:
         Ad, Bd, Cd, _, _ = cont2discrete((A, B, C, np.zeros((1, 1))), dt, method=method)
@@ -63,7 +63,7 @@ def discretise(A: np.ndarray, B: np.ndarray, C: np.ndarray, dt: float, method: s
 
 
 def _is_scipy(sys: Any) -> bool:
-    from scipy.signal import dlti, lti
+    from scipy.signal import dlti, lti   # start-up: scipy.signal is slow to import
 
     return isinstance(sys, (lti, dlti))
 
@@ -79,7 +79,7 @@ def _describe(sys: Any) -> str:
 def _arrays(sys: Any, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float | None]:
     """(A, B, C, D, dt) with dt None for a continuous model, 0.0 for a discrete one of unknown dt."""
     if _is_scipy(sys):
-        from scipy.signal import dlti
+        from scipy.signal import dlti   # start-up: scipy.signal is slow to import
 
         ss = sys if hasattr(sys, "A") else sys.to_ss()
         dt = None
@@ -91,6 +91,7 @@ def _arrays(sys: Any, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
             raise MasilcError(f"{name}: {_describe(sys)} is a nonlinear system; make it an agent with "
                               "NonlinearAgent.from_nlsys")
         if not all(hasattr(sys, a) for a in "ABCD"):
+            # optional: the control extra
             import control  # a TransferFunction: convert with python-control itself
 
             sys = control.ss(sys)

@@ -63,7 +63,7 @@ def _as_csr(matrix, name: str) -> _CSR:
     if isinstance(matrix, _CSR):
         return matrix
     if _is_sparse(matrix):
-        import scipy.sparse as sp
+        import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
         csr = sp.csr_array(matrix, dtype=float, copy=True)   # sorted and pruned in place below
         if not np.all(np.isfinite(csr.data)):
@@ -208,7 +208,7 @@ class Topology:
             s_j in the order of ``nodelist`` (default: ``list(graph.nodes)``).
         """
         try:
-            import networkx as nx
+            import networkx as nx   # optional: the graph extra
         except ImportError:  # pragma: no cover - depends on the environment
             raise MasilcError("from_networkx needs networkx: pip install 'masilc[graph]'") from None
         nodes = list(graph.nodes) if nodelist is None else list(nodelist)
@@ -228,7 +228,7 @@ class Topology:
     def _sparse(self) -> "sp.csr_array":
         """L as a scipy.sparse CSR array (imported and built on first use; not to be modified)."""
         if self._L_sparse is None:
-            import scipy.sparse as sp
+            import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
             self._L_sparse = sp.csr_array((self._L.data, self._L.indices, self._L.indptr), shape=self._L.shape)
         return self._L_sparse
@@ -264,7 +264,7 @@ class Topology:
     @property
     def P_sparse(self) -> "sp.csr_array":
         """P = L + S as a CSR sparse array."""
-        import scipy.sparse as sp
+        import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
         return (self._sparse() + sp.diags_array(self._s)).tocsr()
 
@@ -324,7 +324,7 @@ class Topology:
             with blas_threads():
                 v = float(np.linalg.norm(np.eye(self.n_agents) - self.P, 2))
             return Bounds(v, v, "dense")
-        import scipy.sparse as sp
+        import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
         return norm2_bounds(sp.eye_array(self.n_agents) - self.P_sparse, rtol=rtol)
 
@@ -334,7 +334,7 @@ class Topology:
             with blas_threads():
                 v = float(np.max(np.abs(np.linalg.eigvals(np.eye(self.n_agents) - self.P))))
             return Bounds(v, v, "dense")
-        import scipy.sparse as sp
+        import scipy.sparse as sp   # start-up: scipy.sparse (~0.1 s) is loaded where sparse algebra is done
 
         return radius_bounds(sp.eye_array(self.n_agents) - self.P_sparse, rtol=rtol)
 

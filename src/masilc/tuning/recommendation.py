@@ -162,7 +162,7 @@ def _too_large(G) -> bool:
 
 def _monotone(G, K, P) -> bool:
     """‖T‖₂ < 1, decided by a Cholesky factorisation of I − TᵀT (cheaper than an SVD)."""
-    from scipy.linalg import cholesky   # here: not needed to load a scenario
+    from scipy.linalg import cholesky   # start-up: not needed to load a scenario
 
     if _too_large(G):
         # no dense (M·N)² map: decide on the upper end of the Lanczos interval of ‖T‖₂
@@ -266,7 +266,7 @@ def _gain_monotone(scorer, make):
     T(v) = I − vB with B = blkdiag(G_j K_j)(P ⊗ I) at v = 1, so
     I − T(v)ᵀT(v) = v(B + Bᵀ) − v²BᵀB; each v costs one Cholesky factorisation.
     """
-    from scipy.linalg import cholesky   # here: not needed to load a scenario
+    from scipy.linalg import cholesky   # start-up: not needed to load a scenario
 
     law = make(1.0)
     with blas_threads():
