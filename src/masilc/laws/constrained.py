@@ -37,26 +37,19 @@ from masilc.laws.base import Law, register_law
 from masilc.laws.optimal import NormOptimalLaw
 from masilc.numerics.boxqp import BoxQPNotConverged, box_qp
 
-__all__ = ["ConstrainedLaw", "ConstrainedState", "AgentConstrainedState", "respects_limit"]
+__all__ = ["ConstrainedLaw", "ConstrainedState", "respects_limit"]
 
 
 @dataclass(frozen=True)
 class ConstrainedState:
-    """The base law's state, the bound U and (norm-optimal base) the least-squares data of every agent.
+    """The base law's state, the bound U and (norm-optimal base) the least-squares data.
 
-    ``lifted`` ``(M, 2N, N)``: [Ĝ_j; √r I]; ``hessian`` ``(M, N, N)``: H_j = Ĝ_jᵀĜ_j + r I and
+    The same type serves all M agents and one agent j (:meth:`ConstrainedLaw.agent_state`,
+    agent j's base state and rows).  ``lifted`` ``(M, 2N, N)`` (one agent: ``(2N, N)``):
+    [Ĝ_j; √r I]; ``hessian`` ``(M, N, N)`` (``(N, N)``): H_j = Ĝ_jᵀĜ_j + r I and
     ``inverse`` H_j⁻¹ (None for another base, or for a singular H_j).
     """
 
-    base: object
-    limit: float
-    lifted: np.ndarray | None
-    hessian: np.ndarray | None = None
-    inverse: np.ndarray | None = None
-
-
-@dataclass(frozen=True)
-class AgentConstrainedState:
     base: object
     limit: float
     lifted: np.ndarray | None
@@ -120,13 +113,13 @@ class ConstrainedLaw(Law):
                     hessian = inverse = None
         return ConstrainedState(base=base, limit=float(limit), lifted=lifted, hessian=hessian, inverse=inverse)
 
-    def agent_state(self, state: ConstrainedState, j: int) -> AgentConstrainedState:
-        return AgentConstrainedState(base=self.base.agent_state(state.base, j), limit=state.limit,
-                                     lifted=None if state.lifted is None else state.lifted[j],
-                                     hessian=None if state.hessian is None else state.hessian[j],
-                                     inverse=None if state.inverse is None else state.inverse[j])
+    def agent_state(self, state: ConstrainedState, j: int) -> ConstrainedState:
+        return ConstrainedState(base=self.base.agent_state(state.base, j), limit=state.limit,
+                                lifted=None if state.lifted is None else state.lifted[j],
+                                hessian=None if state.hessian is None else state.hessian[j],
+                                inverse=None if state.inverse is None else state.inverse[j])
 
-    def agent_step(self, agent_state: AgentConstrainedState, k: int, u_j, y_j, xi_j):
+    def agent_step(self, agent_state: ConstrainedState, k: int, u_j, y_j, xi_j):
         U = agent_state.limit
         u_j = np.asarray(u_j, dtype=float)
         if agent_state.lifted is None:

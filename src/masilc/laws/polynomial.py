@@ -314,16 +314,12 @@ def _schedule(P: np.ndarray, max_period: int, cluster: float) -> SpectralSchedul
 
 @dataclass(frozen=True)
 class PolynomialState:
-    """The base law's state, the schedule and ξ_{k−1} (None before the first update), ``(M, N)``."""
+    """The base law's state, the schedule and ξ_{k−1} (None before the first update).
 
-    base: object
-    schedule: SpectralSchedule
-    previous: np.ndarray | None
-
-
-@dataclass(frozen=True)
-class AgentPolynomialState:
-    """Agent j's base state, the (shared) schedule and its own ξ_{j,k−1}, ``(N,)``."""
+    The same type serves all M agents (``previous`` of shape ``(M, N)``) and one
+    agent j (:meth:`PolynomialLaw.agent_state`: agent j's base state, the shared
+    schedule and its own ξ_{j,k−1}, ``(N,)``).
+    """
 
     base: object
     schedule: SpectralSchedule
@@ -391,11 +387,11 @@ class PolynomialLaw(Law):
         u_next = u + self._combine(k, gamma, eta, d_cur, d_prev)
         return u_next, dataclasses.replace(state, previous=np.array(xi, dtype=float))
 
-    def agent_state(self, state: PolynomialState, j: int) -> AgentPolynomialState:
+    def agent_state(self, state: PolynomialState, j: int) -> PolynomialState:
         prev = None if state.previous is None else state.previous[j].copy()
-        return AgentPolynomialState(base=self.base.agent_state(state.base, j), schedule=state.schedule, previous=prev)
+        return PolynomialState(base=self.base.agent_state(state.base, j), schedule=state.schedule, previous=prev)
 
-    def agent_step(self, agent_state: AgentPolynomialState, k: int, u_j, y_j, xi_j):
+    def agent_step(self, agent_state: PolynomialState, k: int, u_j, y_j, xi_j):
         u_j = np.asarray(u_j, dtype=float)
         gamma, eta = agent_state.schedule.step(k)
         zero = np.zeros_like(u_j)
