@@ -114,7 +114,7 @@ class NoiseProbe:
 
 def drifting(model) -> dict | None:
     """The drift the identification trials showed (``diagnostics["drift"]``, :class:`NoiseProbe`), or None."""
-    return (getattr(model, "diagnostics", None) or {}).get("drift")
+    return (model.diagnostics or {}).get("drift")
 
 
 def estimated_noise(model) -> float | None:

@@ -495,12 +495,12 @@ def standard_error_of(identification, noise_std, horizon: int) -> np.ndarray:
     Zeros where the identification has no δ (no perturbation design) or no noise was measured.
     """
     sigma = np.asarray(noise_std, dtype=float)
-    delta = getattr(identification, "delta", None)
+    delta = identification.delta
     M, N = sigma.shape[0], int(horizon)
     if delta is None or not np.any(sigma > 0):
         return np.zeros((M, N))
     delta = np.broadcast_to(np.abs(np.asarray(delta, dtype=float)), (M, N))
-    repeats = max(int(getattr(identification, "repeats", 1) or 1), 1)
+    repeats = max(int(identification.repeats or 1), 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         se = np.sqrt(2.0 / repeats) * sigma[:, None] / delta
     return np.where(np.isfinite(se), se, 0.0)
