@@ -541,3 +541,19 @@ def test_compiled_tanh_is_within_a_few_ulp():
     kind = FormulaDynamics("x1", x=["tanh(u)"])
     y = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0])], z.size, backend="numba").run_trials(z[None, None])
     np.testing.assert_allclose(y[0, 0], np.tanh(z), rtol=5e-16, atol=0)
+
+
+def test_compiled_tanh_saturates_to_exactly_one_where_its_formula_does():
+    """Exactly +-1 where (1 - w)/(1 + w) rounds to 1 (|z| >= 19), returned without calling exp."""
+    if not _kernel.available():
+        pytest.skip("numba is not installed")   # the test extra installs it: CI runs this
+    z = np.r_[np.linspace(18.5, 19.5, 4001), np.nextafter(19.0, 0), 19.0, 25.0, 1e300, np.inf]
+    z = np.r_[z, -z, np.nan]
+    kind = FormulaDynamics("x1", x=["tanh(u)"])
+    y = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0])], z.size, backend="numba").run_trials(z[None, None])
+    a = np.abs(z)
+    w = np.exp(-2.0 * a)
+    formula = np.copysign((1.0 - w) / (1.0 + w), z)   # the kernel's branch for |z| > 0.3, in numpy
+    np.testing.assert_array_equal(y[0, 0], formula)
+    assert np.all(np.abs(y[0, 0][a >= 19.0]) == 1.0)
+    assert np.isnan(y[0, 0][-1])

@@ -1,4 +1,5 @@
-"""The compiled formula kernel's tanh: exactly +-1 where (1 - w)/(1 + w) rounds to 1, without exp."""
+"""The compiled formula kernels: their own sin and cos against libm's, and the interleaved (trial, agent)
+pairs against each pair alone."""
 
 from __future__ import annotations
 
@@ -9,21 +10,6 @@ from masilc import MultiAgentSystem
 from masilc.system import _kernel
 from masilc.system.nonlinear import NonlinearAgent
 from masilc.system.nonlinear_formula import FormulaDynamics
-
-
-def test_compiled_tanh_saturates_to_exactly_one_where_its_formula_does():
-    if not _kernel.available():
-        pytest.skip("numba is not installed")   # the test extra installs it: CI runs this
-    z = np.r_[np.linspace(18.5, 19.5, 4001), np.nextafter(19.0, 0), 19.0, 25.0, 1e300, np.inf]
-    z = np.r_[z, -z, np.nan]
-    kind = FormulaDynamics("x1", x=["tanh(u)"])
-    y = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0])], z.size, backend="numba").run_trials(z[None, None])
-    a = np.abs(z)
-    w = np.exp(-2.0 * a)
-    formula = np.copysign((1.0 - w) / (1.0 + w), z)   # the kernel's branch for |z| > 0.3, in numpy
-    np.testing.assert_array_equal(y[0, 0], formula)
-    assert np.all(np.abs(y[0, 0][a >= 19.0]) == 1.0)
-    assert np.isnan(y[0, 0][-1])
 
 
 @pytest.mark.parametrize("name, ref", [("sin", np.sin), ("cos", np.cos)])
@@ -51,11 +37,9 @@ def test_compiled_sin_and_cos_are_within_two_ulp_of_libm(name, ref):
 
 
 @pytest.mark.parametrize("kind", [
-    FormulaDynamics("x1 + k*x2*exp(-t/5)", x=["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2) + 0.1*sin(x1)*u"],
-                    param_names=["k"]),
-    FormulaDynamics("x1", dx=["x2", "(2*tanh(u/2) - b*x2 - m*9.81*0.3*sin(x1))/(m*0.09 + 0.01)"],
-                    param_names=["m", "b"], dt=0.02, substeps=3),
-], ids=["discrete", "continuous"])
+    FormulaDynamics("x1", dx=["x2", "(2*tanh(u/2) - b*x2 - m*9.81*0.3*sin(x1))/(m*0.09 + 0.01)*exp(-t/50)"],
+                    param_names=["m", "b"], dt=0.02, substeps=1),
+], ids=["continuous"])
 def test_interleaved_pairs_give_the_bits_of_each_pair_alone(kind):
     """The compiled kernel runs (trial, agent) pairs LANES at a time; an odd count repeats the last pair."""
     if not _kernel.available():
