@@ -142,6 +142,23 @@ def write_toml(tmp_path, text, name="s.toml"):
     return p
 
 
+#: Two nonlinear agents (formulas) on a chain from the leader: the base of the nonlinear scenario tests.
+NONLINEAR_SCENARIO = """
+name = "nl"
+horizon = 20
+iterations = 3
+[reference]
+expr = "0.5*sin(pi*t/10)"
+[topology]
+adjacency = [[0, 0], [1, 0]]
+pinning = [1, 0]
+[[agents]]
+count = 2
+x0 = [0.0, 0.0]
+nonlinear = { x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"], y = "x1 + k*x2", params = { k = 0.5 } }
+"""
+
+
 #: Three agents on a chain pinned at agent 1, with a noise seed: the base of the [faults] tests.
 FAULTY_SCENARIO = """
 name = "faulty"

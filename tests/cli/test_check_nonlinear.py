@@ -8,20 +8,7 @@ import re
 
 from masilc.cli import main
 
-SCENARIO = """
-name = "nl"
-horizon = 20
-iterations = 3
-[reference]
-expr = "0.5*sin(pi*t/10)"
-[topology]
-adjacency = [[0, 0], [1, 0]]
-pinning = [1, 0]
-[[agents]]
-count = 2
-x0 = [0.0, 0.0]
-nonlinear = { x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"], y = "x1 + k*x2", params = { k = 0.5 } }
-"""
+from conftest import NONLINEAR_SCENARIO as SCENARIO
 
 
 def _check(tmp_path, text, capsys):

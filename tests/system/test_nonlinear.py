@@ -16,7 +16,7 @@ from masilc.system.nonlinear import NonlinearAgent
 from masilc.system.nonlinear_formula import FormulaDynamics
 from masilc.system import _kernel
 
-from conftest import EX1_B, EX1_L, EX1_S, ex1_A, ex1_c, ex1_reference
+from conftest import EX1_B, EX1_L, EX1_S, NONLINEAR_SCENARIO, ex1_A, ex1_c, ex1_reference
 
 RNG = np.random.default_rng(20261217)
 pytestmark = pytest.mark.filterwarnings("ignore::masilc.errors.ConvergenceWarning")
@@ -320,20 +320,7 @@ def test_relative_degree_two_is_refused_by_identification():
 
 # ---------------------------------------------------------------- scenario files
 
-SCENARIO = """
-name = "nl"
-horizon = 20
-iterations = 3
-[reference]
-expr = "0.5*sin(pi*t/10)"
-[topology]
-adjacency = [[0, 0], [1, 0]]
-pinning = [1, 0]
-[[agents]]
-count = 2
-x0 = [0.0, 0.0]
-nonlinear = { x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"], y = "x1 + k*x2", params = { k = 0.5 } }
-"""
+SCENARIO = NONLINEAR_SCENARIO
 
 
 def _write(tmp_path, text):
