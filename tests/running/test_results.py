@@ -176,6 +176,25 @@ def test_a_stale_staging_folder_is_removed(tmp_path, scenario, capsys):
     assert ok
 
 
+def wait_for_signal_handlers(p: subprocess.Popen, timeout: float = 60.0) -> bool:
+    """Wait until process ``p`` catches SIGTERM (the SigCgt mask of /proc/PID/status); False without /proc.
+
+    The ``masilc`` command puts in its SIGINT and SIGTERM handlers together, first thing in
+    ``import masilc``; before that the interpreter's defaults answer a signal.
+    """
+    status = Path(f"/proc/{p.pid}/status")
+    if not Path("/proc/self/status").is_file():
+        return False
+    bit = 1 << (signal.SIGTERM - 1)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and p.poll() is None:
+        caught = [int(line.split()[1], 16) for line in status.read_text().splitlines() if line.startswith("SigCgt:")]
+        if caught and caught[0] & bit:
+            return True
+        time.sleep(0.002)
+    raise AssertionError(f"the masilc command caught no SIGTERM within {timeout} s (exit status {p.poll()})")
+
+
 @pytest.mark.slow
 def test_signals_at_many_moments(tmp_path, scenario):
     """SIGINT or SIGTERM to the real command at moments from the imports to the last write."""
@@ -190,8 +209,9 @@ def test_signals_at_many_moments(tmp_path, scenario):
                    capture_output=True, timeout=120)
     full = time.monotonic() - t0
     # A signal during the interpreter's own start-up (site, .pth files) reaches Python's default
-    # handler before any masilc code runs, so the moments start after it: twice the slowest of three
-    # bare interpreter start-ups on this machine, now.
+    # handler before any masilc code runs, so the early moments count from the moment `import masilc`
+    # has put in its start-up handlers (seen in /proc where there is one; elsewhere estimated as
+    # twice the slowest of three bare interpreter start-ups on this machine, now).
     startup = []
     for _ in range(3):
         t1 = time.monotonic()
@@ -199,12 +219,14 @@ def test_signals_at_many_moments(tmp_path, scenario):
         startup.append(time.monotonic() - t1)
     start = 2 * max(startup)
     outcomes = []
-    moments = [start + d for d in (0.0, 0.02, 0.05, 0.1, 0.2)]
-    moments += [full * f for f in (0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)]
-    for i, delay in enumerate(moments):
+    moments = [("handlers", d) for d in (0.0, 0.02, 0.05, 0.1, 0.2)]
+    moments += [("start", full * f) for f in (0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95)]
+    for i, (since, delay) in enumerate(moments):
         sig = signal.SIGINT if i % 2 == 0 else signal.SIGTERM
         p = subprocess.Popen([str(exe), "run", str(scenario), "--out", str(out), "--seed", str(100 + i)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        if since == "handlers" and not wait_for_signal_handlers(p):
+            delay += start
         time.sleep(delay)
         p.send_signal(sig)
         _, err = p.communicate(timeout=120)
@@ -215,7 +237,9 @@ def test_signals_at_many_moments(tmp_path, scenario):
                      (as_before or complete(out)))
         if not as_before:
             before = now                      # the run got through: the new set is the one to keep
-        outcomes.append((round(delay, 2), sig.name, p.returncode, ok, err[-300:]))
+        strays = sorted(q.name for q in tmp_path.iterdir() if ".masilc-" in q.name or q.name.endswith(".tmp"))
+        outcomes.append((round(delay, 2), sig.name, p.returncode, ok, err[-300:],
+                         {"as before": as_before, "complete": complete(out), "strays": strays}))
     record("4 result set", len(outcomes), sum(o[3] for o in outcomes))
     assert all(o[3] for o in outcomes), [o for o in outcomes if not o[3]]
 
