@@ -124,6 +124,10 @@ def case_ring(work: Path, M: int, N: int, K: int, sync: bool, supervised: bool =
     print(f"    beyond the compute    {overhead.mean() * 1e3:8.2f} ms  ({overhead.min() * 1e3:.2f}..{overhead.max() * 1e3:.2f})"
           f"  goal <= 20 ms")
     print(f"      of it: waiting      {waits.mean() * 1e3:8.2f} ms, checkpoint files {saving.mean() * 1e3:.2f} ms")
+    cpu = np.array([a["iteration_cpu_seconds_mean"] for a in agents])
+    print(f"    CPU of the process    {cpu.mean() * 1e3:8.2f} ms  (all its threads, plant trial and law step "
+          f"included: its own work per iteration, whatever the load; x {M} processes / {os.cpu_count()} cores = "
+          f"{cpu.mean() * M / os.cpu_count() * 1e3:.1f} ms of the machine per iteration)")
     print(f"  messages per iteration: sent {sent:.1f}, delivered {received:.1f}, edges {edges}; "
           f"queries {sum(a['messages']['asked'] for a in agents)} in all, ignored {d['ignored']}")
     shared = d.get("shared_messages_sent", 0) / (K + 1)

@@ -115,10 +115,11 @@ def assert_equal_runs(central, history, check, facts):
 
 
 LAWS = [("paper", {"gain": 1.9}), ("p-type", {}), ("pd-type", {}), ("gradient", {}), ("norm-optimal", {}),
-        ("constrained", {"limit": 3.0}), ("momentum", {}), ("averaged", {}), ("polynomial", {})]
+        ("constrained", {"limit": 3.0}), ("momentum", {}), ("averaged", {}), ("polynomial", {}),
+        ("adaptive", {"refine": "rls"}), ("adaptive", {"refine": "broyden"})]
 
 
-@pytest.mark.parametrize("kind, params", LAWS, ids=[k for k, _ in LAWS])
+@pytest.mark.parametrize("kind, params", LAWS, ids=[k + "".join(f"-{v}" for v in p.values()) for k, p in LAWS])
 def test_deployed_supervised_run_equals_the_centralised_one(kind, params, tmp_path):
     exp = experiment(scenario(tmp_path), law=make_law(kind, **params))
     assert exp.supervision.enabled

@@ -61,6 +61,7 @@ from masilc.identification.design import NStepDesign
 from masilc.identification.model import DEFAULT_MEMORY, lifted_kept
 from masilc.running.checkpoint import CheckpointError, CheckpointFolder
 from masilc.running.supervision import Supervisor
+from masilc.system.consensus import consensus_sum
 
 __all__ = ["DeployedAgent", "CHECKPOINT", "RESULT_JSON", "RESULT_NPZ"]
 
@@ -123,6 +124,7 @@ class DeployedAgent:
         self.trial_time: list[float] = []       # the plant trial of each iteration
         self.saving: list[float] = []           # its checkpoint files
         self.iteration_time: list[float] = []   # the whole iteration, wall clock
+        self.iteration_cpu: list[float] = []    # the CPU time this process spent on it (all its threads)
         self.records: list[dict] = []
         self.stop_reason = "running"
         self.stop_detail = ""
@@ -207,11 +209,16 @@ class DeployedAgent:
                 graph.P_sparse
             rows, cols = net.links
             mine = np.flatnonzero(rows == j)
+            # lossless and waited for: ξ_j straight from the in-neighbours' outputs (eq. 3.12, as the network model
+            # sums it), without the network model's M-agent bookkeeping
+            direct = not view.lossy and self.deadline is None
+            in_idx, in_w = view.whole.topology.neighbours(j)
+            own_ref = view.reference if view.pinning > 0 else None
             u = view.u0.copy()
             inputs, outputs, true, xis = [], [], [], []
             base_from_ident = isinstance(design, NStepDesign)
             for k in range(self.K + 1):
-                began = time.perf_counter()
+                began, began_cpu = time.perf_counter(), time.process_time()
                 trial_s = save_s = 0.0
                 if self.shared is not None:
                     self.shared.begin(k)
@@ -232,11 +239,14 @@ class DeployedAgent:
                     led.write(np.stack([y, np.zeros(N) if y_true is None else y_true]))
                     trial_s, save_s = t1 - t0, time.perf_counter() - t1
                 # 2-3. publish, then what arrived (from the checkpoint when replaying)
-                ev = net.draw(k)
-                active = net.link_weights(ev["graph"]) > 0
-                pattern_lost = ev["link_fail"] | ev["dropped"][cols] | ev["dropped"][j]
-                wanted = [int(cols[l]) for l in mine if active[l] and not pattern_lost[l]]
-                lost_by_pattern = [int(cols[l]) for l in mine if active[l] and pattern_lost[l]]
+                if direct:
+                    wanted, lost_by_pattern = [int(i) for i in in_idx], []
+                else:
+                    ev = net.draw(k)
+                    active = net.link_weights(ev["graph"]) > 0
+                    pattern_lost = ev["link_fail"] | ev["dropped"][cols] | ev["dropped"][j]
+                    wanted = [int(cols[l]) for l in mine if active[l] and not pattern_lost[l]]
+                    lost_by_pattern = [int(cols[l]) for l in mine if active[l] and pattern_lost[l]]
                 if led.replaying:
                     rec = led.read((len(view.senders) + 1, self._width))
                     link.keep(k, y)
@@ -267,17 +277,26 @@ class DeployedAgent:
                 self.waits.append(waited)
                 # 4. ξ_j from what arrived
                 t0 = time.perf_counter()
-                Y = np.zeros((view.n_agents, N))
-                Y[j] = y
-                for i, values in got.items():
-                    Y[i] = values
-                missed = np.zeros(rows.size, bool)
-                for l in mine:
-                    if active[l] and not pattern_lost[l] and int(cols[l]) not in got:
-                        missed[l] = True
-                xi_all, record = net.consensus(k, Y, view.reference if view.pinning > 0 else None, missed=missed, rows=[j])
-                xi = xi_all[j].copy()
-                self.records.append(_own_record(record, j, k, missed, rows, cols))
+                if direct:   # (an in-neighbour that stopped sent nothing: its term is left out, and j stops too)
+                    have = [n for n, i in enumerate(in_idx) if int(i) in got]
+                    Yn = np.array([got[int(in_idx[n])] for n in have]).reshape(len(have), N)
+                    xi = consensus_sum(y[None], np.zeros(len(have), dtype=np.intp), np.arange(len(have)), in_w[have],
+                                       Yn, np.array([view.pinning]), own_ref)[0]
+                    self.records.append({"k": k, "graph": 0, "lost": [], "held": [], "leader_lost": [], "dropped": [],
+                                         "late": []})
+                    record = self.records[-1]
+                else:
+                    Y = np.zeros((view.n_agents, N))
+                    Y[j] = y
+                    for i, values in got.items():
+                        Y[i] = values
+                    missed = np.zeros(rows.size, bool)
+                    for l in mine:
+                        if active[l] and not pattern_lost[l] and int(cols[l]) not in got:
+                            missed[l] = True
+                    xi_all, record = net.consensus(k, Y, own_ref, missed=missed, rows=[j])
+                    xi = xi_all[j].copy()
+                    self.records.append(_own_record(record, j, k, missed, rows, cols))
                 inputs.append(u.copy())
                 outputs.append(y)
                 true.append(y_true)
@@ -326,6 +345,7 @@ class DeployedAgent:
                 self.trial_time.append(trial_s)
                 self.saving.append(save_s)
                 self.iteration_time.append(time.perf_counter() - began)
+                self.iteration_cpu.append(time.process_time() - began_cpu)
                 if self.stop_reason != "running":
                     if self.stop_reason != "completed":
                         link.publish_stop(k)
@@ -387,7 +407,7 @@ class DeployedAgent:
                 "plant_trials": self.plant.trials, "resumed_from_record": self.resumed_from,
                 "messages": link.counts(), "wait_seconds": self.waits, "compute_seconds": self.compute,
                 "trial_seconds": self.trial_time, "checkpoint_seconds": self.saving,
-                "iteration_seconds": self.iteration_time,
+                "iteration_seconds": self.iteration_time, "iteration_cpu_seconds": self.iteration_cpu,
                 "network_records": self.records, "simulated": bool(self.plant.simulated), "reference_held": self.view.reference is not None,
                 "supervision": None if self.supervisor is None else self.supervisor.record(),
                 "shared": None if self.shared is None else {

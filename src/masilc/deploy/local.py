@@ -53,13 +53,14 @@ __all__ = ["AgentView", "agent_view", "agent_init", "agent_law_state", "check_di
 #: Laws whose per-agent state is built from agent j's own identified data alone (and, for
 #: ``polynomial``, from P, which every agent has: see :func:`agent_law_state`).
 DISTRIBUTED = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "averaged",
-               "polynomial")
+               "polynomial", "adaptive")
 #: Laws that cannot run distributed yet, and why.
 NOT_DISTRIBUTED = {
-    "auto": "its choice scores every family on every agent's identified model at once (a design-time "
-            "choice over all agents' data)",
-    "gated": "its wake-up thresholds come from the noise estimated over all agents' identification",
-    "adaptive": "its online refinement has not been checked against the centralised run per agent",
+    "auto": "its choice scores every law family on the error map of all agents together (I - G K P: P couples "
+            "them), so it needs every agent's identified G_j in one place, and its validation trials choose again "
+            "from every agent's error; the commissioning step that would gather them is not built",
+    "gated": "its wake-up thresholds use the noise pooled over every agent's identification (a mean over all "
+             "M x N IOCP variances); the commissioning exchange that would pool it is not built",
 }
 
 
@@ -238,6 +239,8 @@ class AgentView:
         The run's supervisor (off over a lossy network: see :func:`agent_view`).
     tolerance : float or None
         The run's stop on max_j max_t |e_j| (every agent stops together).
+    lossy : bool
+        The scenario has network faults (``network`` draws its loss pattern).
     rounds : int or None
         D, the flooding rounds of a max-consensus (:func:`~masilc.deploy.shared.flood_rounds`),
         when the agents share numbers (supervision, tolerance, error or input limit); else None.
@@ -259,6 +262,7 @@ class AgentView:
     network: FaultyNetwork
     supervision: Supervision = Supervision.off()
     tolerance: float | None = None
+    lossy: bool = False
     rounds: int | None = None
 
 
@@ -274,8 +278,10 @@ def agent_view(exp, index) -> AgentView:
     check_distributed(law)
     design = exp.design if exp.design is not None else NStepDesign(delta=scenario.delta, repeats=scenario.repeats)
     if not isinstance(design, (NStepDesign, NoDesign)):
-        raise MasilcError(f"identification method {getattr(design, 'method', '?')!r} cannot run distributed yet "
-                          "(use n-step or none)")
+        method = getattr(design, "method", "?")
+        why = ("its choice of design reads the first trials of every agent" if method == "auto" else
+               "its per-agent session has not been shown to give each agent its row of the centralised model")
+        raise MasilcError(f"identification method {method!r} cannot run distributed yet: {why} (use n-step or none)")
     faults = scenario.faults
     if faults is not None and faults.plant:
         raise MasilcError("[faults] plant faults (" + ", ".join(sorted(faults.plant)) + ") are simulated "
@@ -315,4 +321,4 @@ def agent_view(exp, index) -> AgentView:
     return AgentView(index=j, n_agents=M, horizon=N, reference=reference,
                      u0=u0, pinning=s, senders=senders, receivers=receivers, problem=local, whole=exp.problem, law=law, design=design,
                      safeguards=exp.safeguards, network=net, supervision=supervision, tolerance=scenario.tolerance,
-                     rounds=rounds)
+                     lossy=lossy, rounds=rounds)

@@ -160,6 +160,8 @@ def deploy_facts(agents: list[tuple[dict, dict]], check: dict) -> dict:
                     "iteration_seconds_mean": float(whole.mean()) if whole.size else None,
                     "overhead_seconds_mean": float((whole - trial - compute).mean()) if whole.size else None,
                     "checkpoint_seconds_mean": float(saving.mean()) if saving.size else None,
+                    "iteration_cpu_seconds_mean": (float(np.mean(facts["iteration_cpu_seconds"]))
+                                                   if facts.get("iteration_cpu_seconds") else None),
                     "resumed_from_record": facts["resumed_from_record"], "shared": facts.get("shared"),
                     "late": sum(len(r.get("late", [])) for r in facts["network_records"])})
     ignored: dict[str, int] = {}
