@@ -95,6 +95,19 @@ class Campaign:
         A new (or empty) folder; the campaign is saved there after every
         recorded trial (needs a registered law, rebuilt from its ``to_dict``
         on resume, and no reused identification).
+
+    Attributes
+    ----------
+    driver : IdentificationDriver or None
+        The identification phase (:mod:`masilc.running.identifying`); None
+        when an identification was reused.
+    loop : LearningLoop
+        The learning phase (:mod:`masilc.running.learning`): the law's state,
+        the supervisor, the analysis and the iterations kept.
+    identification : IdentifiedModel or None
+        The model learning uses (None while the identification runs).
+    failures : list of dict
+        Failed trial attempts (:mod:`masilc.running.failures`).
     """
 
     def __init__(self, problem, *, law=None, identification: IdentificationSpec | IdentificationResult | None = None,
