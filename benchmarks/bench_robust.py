@@ -332,11 +332,13 @@ def cases() -> dict:
     out["drift"] = Case(
         "drift", lambda s: Ex1Plant(noise_std=0.001, seed=s, drift=0.01), ex1_problem, budget=240,
         noise_std=0.001, note="Example 1, output gains +1 % every 10 trials, noise 0.001")
-    # the nonlinear agents of scenario files ([[agents]] nonlinear): the shipped robot arms, and two of benchmarks/cases
+    # the nonlinear agents of scenario files ([[agents]] nonlinear): the shipped robot arms, and three of
+    # benchmarks/cases (the car platoon with quadratic drag was added after auto's choice was last changed)
     here = Path(__file__).parent / "cases"
     for name, path, budget in (("robot-arms-file", builtin_scenario_path("robot_arms"), 200),
                                ("duffing-file", here / "duffing.toml", 200),
-                               ("uav-saturating-file", here / "uav_saturating.toml", 150)):
+                               ("uav-saturating-file", here / "uav_saturating.toml", 150),
+                               ("vehicles-drag-file", here / "vehicles_drag.toml", 200)):
         if Path(path).exists():
             out[name] = scenario_case(name, path, budget)
     for c in out.values():
