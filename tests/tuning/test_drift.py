@@ -1,4 +1,4 @@
-"""A plant that drifts from trial to trial: the identification shows it, and auto neither averages nor re-chooses on it.
+"""A plant that drifts from trial to trial: the identification shows it, and auto does not average.
 
 The drifting plant is Example 1's (a linear plant seen only through trials) whose outputs are scaled by
 1 + rate·⌊trial/10⌋ from its trial ``start`` on, with measurement noise.
@@ -11,7 +11,6 @@ import masilc
 from masilc.identification.diagnostics import DRIFT_RATIO, drifting
 from masilc.laws import AveragedLaw
 from masilc.scenario import builtin_scenario_path, load_scenario
-from masilc.tuning import AutoLaw
 from masilc.tuning.noise_choice import tracking
 
 NOISE = 0.002
@@ -92,20 +91,3 @@ def test_recommend_does_not_average_on_a_drifting_identification():
     assert averages(rec_still.choice), "the stationary noisy plant is the case averaging is for"
     assert not averages(rec_moving.choice)
     assert any("drifts from trial to trial" in n for n in rec_moving.notes)
-
-
-def test_auto_takes_a_drift_that_starts_during_learning_for_drift():
-    """Identified on a plant that stays; its gains then grow: the validation trials show it, and auto says so."""
-    problem = _problem()
-    plant = DriftingPlant(0.02, start=81 + 5, seed=2)
-    h = masilc.run(plant, problem, law=AutoLaw(iterations=60), supervision=False,
-                   options=masilc.RunOptions(iterations=60, analysis=False))
-    notes = h.metadata["law_choice"]["notes"]
-    decided = [n for n in notes if "it drifts" in n]
-    assert len(decided) == 1, notes[-4:]
-    assert "without averaging" in decided[0]
-    assert h.identification_trials + h.learning_trials == 81 + 60
-    # on the same plant without drift, no such decision
-    h0 = masilc.run(DriftingPlant(0.0, seed=2), problem, law=AutoLaw(iterations=60), supervision=False,
-                    options=masilc.RunOptions(iterations=60, analysis=False))
-    assert not any("drift" in n for n in h0.metadata["law_choice"]["notes"])

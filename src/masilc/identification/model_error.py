@@ -50,8 +50,7 @@ import numpy as np
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import estimated_noise
 
-__all__ = ["ModelError", "identification_error", "validation_error", "unexplained_change", "chi_square_factor", "LARGE",
-           "FALSE_ALARM"]
+__all__ = ["ModelError", "identification_error", "validation_error", "chi_square_factor", "LARGE", "FALSE_ALARM"]
 
 #: Probability that a validation of a model without error (pure noise) counts as an error, per agent and trial.
 FALSE_ALARM = 1e-4
@@ -227,24 +226,6 @@ def validation_error(model, reference_input, reference_output, inputs, outputs, 
         spread = np.where(scale > 0, np.sqrt(rest) / scale, 0.0)
     return ModelError(noise_std=base.noise_std, standard_error=base.standard_error, validation=eps,
                       validation_sigma=sigma, validated_at=trial, gain=gain, gain_spread=spread)
-
-
-def unexplained_change(model, reference_input, reference_output, inputs, outputs, *,
-                       base: ModelError | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """What changed between two trials beyond the model's prediction and the noise, against what was predicted.
-
-    Returns ``(x, p)``, both ``(M,)``: x_j = sqrt(x_j²), the rms of the residual
-    r_j = Δy_j − Ĝ_j Δu_j beyond what the noise and the identification's
-    standard error explain (the excess of :func:`validation_error`, 0 within
-    them), and p_j = rms_t (Ĝ_j Δu_j)(t), the predicted change.  For a plant
-    that stays the same from trial to trial, x_j is at most a fraction of p_j
-    (the model's relative error along the step, shrinking with the step for
-    a smooth nonlinearity); a plant that drifts adds what changed at an
-    unchanged input, whatever the step: x_j well above ε_j p_j.
-    """
-    base = identification_error(model) if base is None else base
-    excess, predicted, _ = _excess(_lifted(model), base, reference_input, reference_output, inputs, outputs)
-    return np.sqrt(excess), np.sqrt(np.mean(predicted * predicted, axis=1))
 
 
 def _excess(G, base, reference_input, reference_output, inputs, outputs):

@@ -36,26 +36,15 @@ as the supervisor's), and the identified data of all agents at a re-choice
 first choice.  Replaying the same trials (resume) makes the same
 decisions.
 
-**Drift.**  The same comparison, trial after trial, tells a plant that
-drifts from one that is merely not the model: for a plant that stays, the
-change a trial measured beyond the prediction and the noise, x_j (rms,
-:func:`~masilc.identification.model_error.unexplained_change`), is at most
-about the relative error ε validated so far (the largest over agents and
-trials) times the predicted change p_j (less for a smaller step of a
-smooth nonlinearity); a plant that changed between the trials adds what
-moved at an unchanged input, whatever the step.  A trial with
-x_j > :data:`DRIFT` · max(ε, :data:`DRIFT_FLOOR`) · p_j for some agent
-(x_j is beyond the noise's χ² quantile, and above the rounding level) is not taken as a model error (no re-choice); after :data:`DRIFT_TRIALS`
-such trials the plant is taken to drift, and from there the law runs
-without what assumes a plant that stays (iterate averaging, a decreasing
-gain: :func:`~masilc.tuning.noise_choice.tracking`), on the model
-re-centred at trial k.  The model itself is not refined: recursive least
-squares with forgetting on the full lifted Ĝ_j, tried on a plant whose
-gains drift, let the weakly excited directions wander until a step
-failed.  The decision and its numbers are in ``law_choice``.  A drift the
-identification trials already showed (``diagnostics["drift"]``,
-:func:`~masilc.identification.diagnostics.drifting`) makes the first
-choice without averaging already (:func:`~masilc.tuning.recommendation.recommend`).
+**Drift.**  A drift the identification trials showed
+(``diagnostics["drift"]``, :func:`~masilc.identification.diagnostics.drifting`)
+makes the first choice, and every re-choice (the re-centred model keeps
+the identification's diagnostics), run without iterate averaging or a
+decreasing gain (:func:`~masilc.tuning.recommendation.recommend`).  A
+change between learning trials at an unchanged input is not told apart
+here from an iteration-varying disturbance (e.g. a random initial state),
+for which averaging is right: a drift that begins after the
+identification is left to the supervisor.
 """
 
 from __future__ import annotations
@@ -69,15 +58,13 @@ from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import estimated_noise
 from masilc.identification.model import IdentifiedModel
-from masilc.identification.model_error import identification_error, unexplained_change, validation_error
+from masilc.identification.model_error import identification_error, validation_error
 from masilc.laws.base import Law, register_law
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.problem import ILCProblem
-from masilc.tuning.noise_choice import tracking
 from masilc.tuning.recommendation import DEFAULT_FAMILIES, FAMILIES, recommend
 
-__all__ = ["AutoLaw", "AutoState", "RecentredModel", "MAX_RECHOICES", "SNR", "ROUNDING", "DRIFT", "DRIFT_FLOOR",
-           "DRIFT_TRIALS"]
+__all__ = ["AutoLaw", "AutoState", "RecentredModel", "MAX_RECHOICES", "SNR", "ROUNDING"]
 
 #: Re-choices after a validation trial measured a large model error, at most, in one run.
 MAX_RECHOICES = 2
@@ -85,12 +72,6 @@ MAX_RECHOICES = 2
 SNR = 3.0
 #: ... and above ROUNDING times the largest output (a change at the rounding level is not a test of the model).
 ROUNDING = 1e-6
-#: A trial changed by more than DRIFT x (the largest relative error validated so far) x the predicted change ...
-DRIFT = 3.0
-#: ... with that relative error taken as at least DRIFT_FLOOR (the LARGE of model_error) ...
-DRIFT_FLOOR = 0.05
-#: ... and the plant taken to drift after this many such trials.
-DRIFT_TRIALS = 2
 
 
 @dataclass(frozen=True)
@@ -225,34 +206,11 @@ class AutoLaw(Law):
                                     validation_sigma=np.where(judged, error.validation_sigma, 0.0),
                                     gain=np.where(judged, error.gain, 1.0),
                                     gain_spread=np.where(judged, error.gain_spread, 0.0))
-        reference = ctx.get("relative")
-        if reference is not None:
-            changed, expected = unexplained_change(model, ctx["u_prev"], ctx["y_prev"], u, y, base=base)
-            ratio = changed / np.maximum(DRIFT * max(reference, DRIFT_FLOOR) * expected, 1e-300)
-            # changed is beyond the noise already (a chi-square test); not at the rounding level of the outputs
-            drifted = (ratio > 1.0) & (changed > ROUNDING * float(np.abs(ctx["y_prev"]).max()))
-            if np.any(drifted):
-                j = int(np.argmax(np.where(drifted, ratio, 0.0)))
-                seen = ctx.get("drift_trials", 0) + 1
-                note = (f"k = {k}: agent {j + 1} changed by {changed[j]:.3g} (rms beyond the noise) where the model "
-                        f"predicted {expected[j]:.3g}, more than {DRIFT:g} x the largest relative error validated "
-                        f"so far ({max(reference, DRIFT_FLOOR):.3g}) explains: the plant changed between trials "
-                        f"({seen} of {DRIFT_TRIALS} such trials)")
-                ctx = {**ctx, "drift_trials": seen}
-                if seen >= DRIFT_TRIALS:
-                    return self._tracking(state, ctx, k, u, y, note)
-                rec = state.recommendation
-                note += "; not taken as a model error: choice kept"
-                return AutoState(law=state.law, state=state.state,
-                                 recommendation=dataclasses.replace(rec, notes=(*rec.notes, note)), context=ctx,
-                                 offset=state.offset, decisions=(*state.decisions, note), planned=state.planned)
-        # the largest relative error validated so far, over agents and trials: what a plant that stays can show
-        ctx = {**ctx, "relative": max(reference or 0.0, error.relative)}
         note = f"k = {k}: validation: {error.describe()}"
         rechoices = ctx.get("rechoices", 0)
         if not error.large or rechoices >= MAX_RECHOICES:
             if k > 1 and not error.large:
-                return dataclasses.replace(state, context=ctx)
+                return state
             kept = note + ("; choice kept" if not error.large else
                            f"; large, but {MAX_RECHOICES} re-choices are made: choice kept, no further validation")
             if error.large:
@@ -281,23 +239,6 @@ class AutoLaw(Law):
         ctx = {**ctx, "rechoices": rechoices + 1}
         return AutoState(law=law, state=law.init(moved, here, safeguards=ctx["safeguards"]), recommendation=rec,
                          context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here))
-
-    def _tracking(self, state: AutoState, ctx: dict, k: int, u, y, note: str) -> AutoState:
-        """The law for a drifting plant from trial k on (see the module doc): no averaging, no decreasing gain."""
-        problem, model = ctx["problem"], ctx["model"]
-        law = tracking(state.law)
-        here = RecentredModel(iocp=np.asarray(model.iocp, dtype=float), lifted=np.asarray(model.lifted, dtype=float),
-                              base_outputs=np.array(y, dtype=float)[None], base_estimate=np.array(y, dtype=float),
-                              delta=np.asarray(model.delta, dtype=float),
-                              repeats=int(model.repeats or 1), noise_std=estimated_noise(model),
-                              diagnostics=model.diagnostics)
-        moved = ILCProblem(problem.reference, problem.topology, np.array(u, dtype=float))
-        how = "without averaging or a decreasing gain"
-        decision = f"{note}: it drifts; from k = {k} the law runs {how}: {law.describe()}"
-        rec = state.recommendation
-        rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
-        return AutoState(law=law, state=law.init(moved, here, safeguards=ctx["safeguards"]), recommendation=rec,
-                         context=None, offset=k, decisions=(*state.decisions, decision), planned=(moved, here))
 
     def agent_state(self, state: AutoState, j: int):
         return (state.law, state.law.agent_state(state.state, j))
