@@ -133,8 +133,9 @@ class ModelError:
                  f"identification standard error of G up to {float(np.max(self.standard_error)):.3g}"]
         if self.validation is not None:
             j = int(np.argmax(self.validation))
+            gain = "" if self.gain is None else f", its measured change {float(self.gain[j]):.3g} x the predicted one"
             parts.append(f"validation at trial {self.validated_at}: prediction error {self.relative:.3g} of the "
-                         f"predicted change beyond the noise (agent {j + 1})")
+                         f"predicted change beyond the noise (agent {j + 1}{gain})")
         return "; ".join(parts)
 
     def to_dict(self) -> dict:
