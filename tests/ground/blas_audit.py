@@ -90,7 +90,8 @@ def drive(quick: bool) -> None:
     from masilc.analysis.faults import network_analysis, shift_analysis
     from masilc.identification.comb import CombDesign
     from masilc.identification.diagnostics import diagnose
-    from masilc.laws import NormOptimalLaw
+    from masilc.laws import ConstrainedLaw, NormOptimalLaw
+    from masilc.system.plant import TrialFunctionPlant
     from masilc.tuning import AutoLaw
     from masilc.laws.adaptive import AdaptiveLaw
     from masilc.scenario import builtin_scenario_path, load_scenario
@@ -109,6 +110,23 @@ def drive(quick: bool) -> None:
     ex2 = load_scenario(builtin_scenario_path("example2"))
     run(ex2.plant(), ex2.problem(), law=AutoLaw(iterations=4),
         identification=IdentificationSpec(delta=10.0, repeats=3), options=RunOptions(iterations=1))   # noise-aware
+    # the input limit as a box-constrained QP (numerics/boxqp.py), for all agents and for one
+    boxed = ConstrainedLaw(base=NormOptimalLaw(), limit=0.5)
+    hb = run(ex1.plant(), problem, law=boxed, options=RunOptions(iterations=2))
+    boxed.agent_step(boxed.agent_state(boxed.init(problem, hb.identification), 0), 0, hb.inputs[0][0],
+                     hb.outputs[0][0], np.ones(ex1.horizon))
+    # supervision's re-identification around the best input, its perturbations kept within the
+    # envelope: a plant whose response turns over once the first identification is done
+    sim, N = ex1.plant(), ex1.horizon
+    base = sim.run_trials(np.full((1, len(ex1.agents), N), 0.1))[0]
+    sent = []
+
+    def turned(u):
+        sent.append(1)
+        y = sim.run_trials(np.asarray(u)[None])[0]
+        return y if len(sent) <= N + 1 else 2 * base - y
+
+    run(TrialFunctionPlant(turned, len(ex1.agents), N), problem, options=RunOptions(iterations=200, analysis=False))
     G, law = h.identification.lifted, NormOptimalLaw()
     K = law.operator(law.init(problem, h.identification), 0)
     shift_analysis(convergence.lifted_error_map(G, K, P), free_response(ex1.agents, ex1.horizon), std=0.01, bound=0.01)
