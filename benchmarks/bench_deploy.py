@@ -108,7 +108,8 @@ def case_ring(work: Path, M: int, N: int, K: int, sync: bool, supervised: bool =
     per_iter = np.array([a["iteration_seconds_mean"] for a in agents])
     overhead = np.array([a["overhead_seconds_mean"] for a in agents])
     saving = np.array([a["checkpoint_seconds_mean"] for a in agents])
-    compute = np.array([a["compute_seconds_total"] for a in agents]) / (K + 1)
+    shared_s = np.array([a.get("shared_seconds_mean") or 0.0 for a in agents])
+    compute = np.array([a["compute_seconds_total"] for a in agents]) / (K + 1) - shared_s
     facts = [json.loads((work / f"dep_ring{M}" / "agents" / f"agent_{j + 1}" / "agent.json").read_text())
              for j in range(M)]
     trial = np.array([np.mean(f["trial_seconds"]) for f in facts])
@@ -123,7 +124,8 @@ def case_ring(work: Path, M: int, N: int, K: int, sync: bool, supervised: bool =
     print(f"    law step and xi       {compute.mean() * 1e3:8.2f} ms")
     print(f"    beyond the compute    {overhead.mean() * 1e3:8.2f} ms  ({overhead.min() * 1e3:.2f}..{overhead.max() * 1e3:.2f})"
           f"  goal <= 20 ms")
-    print(f"      of it: waiting      {waits.mean() * 1e3:8.2f} ms, checkpoint files {saving.mean() * 1e3:.2f} ms")
+    print(f"      of it: waiting      {waits.mean() * 1e3:8.2f} ms, checkpoint files {saving.mean() * 1e3:.2f} ms, "
+          f"shared numbers {shared_s.mean() * 1e3:.2f} ms")
     cpu = np.array([a["iteration_cpu_seconds_mean"] for a in agents])
     print(f"    CPU of the process    {cpu.mean() * 1e3:8.2f} ms  (all its threads, plant trial and law step "
           f"included: its own work per iteration, whatever the load; x {M} processes / {os.cpu_count()} cores = "

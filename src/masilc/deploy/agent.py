@@ -125,6 +125,7 @@ class DeployedAgent:
         self.saving: list[float] = []           # its checkpoint files
         self.iteration_time: list[float] = []   # the whole iteration, wall clock
         self.iteration_cpu: list[float] = []    # the CPU time this process spent on it (all its threads)
+        self.shared_time: list[float] = []      # of the iteration, the supervisor's and the stops' shared numbers
         self.records: list[dict] = []
         self.stop_reason = "running"
         self.stop_detail = ""
@@ -219,6 +220,7 @@ class DeployedAgent:
             base_from_ident = isinstance(design, NStepDesign)
             for k in range(self.K + 1):
                 began, began_cpu = time.perf_counter(), time.process_time()
+                shared_before = 0.0 if self.shared is None else self.shared.seconds
                 trial_s = save_s = 0.0
                 if self.shared is not None:
                     self.shared.begin(k)
@@ -346,6 +348,7 @@ class DeployedAgent:
                 self.saving.append(save_s)
                 self.iteration_time.append(time.perf_counter() - began)
                 self.iteration_cpu.append(time.process_time() - began_cpu)
+                self.shared_time.append(0.0 if self.shared is None else self.shared.seconds - shared_before)
                 if self.stop_reason != "running":
                     if self.stop_reason != "completed":
                         link.publish_stop(k)
@@ -408,6 +411,7 @@ class DeployedAgent:
                 "messages": link.counts(), "wait_seconds": self.waits, "compute_seconds": self.compute,
                 "trial_seconds": self.trial_time, "checkpoint_seconds": self.saving,
                 "iteration_seconds": self.iteration_time, "iteration_cpu_seconds": self.iteration_cpu,
+                "shared_seconds": self.shared_time,
                 "network_records": self.records, "simulated": bool(self.plant.simulated), "reference_held": self.view.reference is not None,
                 "supervision": None if self.supervisor is None else self.supervisor.record(),
                 "shared": None if self.shared is None else {

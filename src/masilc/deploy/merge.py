@@ -150,6 +150,7 @@ def deploy_facts(agents: list[tuple[dict, dict]], check: dict) -> dict:
         whole = np.asarray(facts.get("iteration_seconds", []), dtype=float)
         trial = np.asarray(facts.get("trial_seconds", []), dtype=float)
         saving = np.asarray(facts.get("checkpoint_seconds", []), dtype=float)
+        shared = np.asarray(facts.get("shared_seconds", np.zeros(whole.size)), dtype=float)
         per.append({"agent": facts["agent"] + 1, "stop_reason": facts["stop_reason"],
                     "plant_trials": facts["plant_trials"], "identification_trials": facts["identification_trials"],
                     "learning_trials": facts["learning_trials"], "messages": facts["messages"],
@@ -158,10 +159,14 @@ def deploy_facts(agents: list[tuple[dict, dict]], check: dict) -> dict:
                     # per iteration: the whole of it, and what is not the plant trial or the law's step
                     # (publishing, waiting for the neighbours, the checkpoint files)
                     "iteration_seconds_mean": float(whole.mean()) if whole.size else None,
-                    "overhead_seconds_mean": float((whole - trial - compute).mean()) if whole.size else None,
+                    "overhead_seconds_mean": (float((whole - trial - compute + shared).mean()) if whole.size
+                                              else None),
                     "checkpoint_seconds_mean": float(saving.mean()) if saving.size else None,
                     "iteration_cpu_seconds_mean": (float(np.mean(facts["iteration_cpu_seconds"]))
                                                    if facts.get("iteration_cpu_seconds") else None),
+                    # the shared numbers' messages (inside the law step when the supervisor asks for them)
+                    "shared_seconds_mean": (float(np.mean(facts["shared_seconds"]))
+                                            if facts.get("shared_seconds") else None),
                     "resumed_from_record": facts["resumed_from_record"], "shared": facts.get("shared"),
                     "late": sum(len(r.get("late", [])) for r in facts["network_records"])})
     ignored: dict[str, int] = {}

@@ -147,6 +147,7 @@ class AgentShared:
         self.calls = 0           # max-consensus calls made
         self.exchanges = 0       # neighbour exchanges made
         self.waits: list[float] = []
+        self.seconds = 0.0       # wall time spent in calls (messages, waits and the checkpoint records)
 
     def begin(self, k: int) -> None:
         """Iteration k starts: calls are numbered afresh (the calls before iteration 0, the supervisor's
@@ -184,6 +185,13 @@ class AgentShared:
 
     def max(self, values) -> list[float]:
         """The element-wise maxima over all agents of ``values`` (this agent's), by flooding."""
+        began = time.perf_counter()
+        try:
+            return self._max(values)
+        finally:
+            self.seconds += time.perf_counter() - began
+
+    def _max(self, values) -> list[float]:
         mine = np.asarray(values, dtype=float).reshape(-1)
         n, D = mine.size, self.rounds
         tag = self._tag()
@@ -210,6 +218,13 @@ class AgentShared:
     # -- messages ----------------------------------------------------------
     def _exchange(self, mine: np.ndarray) -> np.ndarray:
         """Send ``mine`` to the out-neighbours; the in-neighbours' ``(q, n)``, in ascending order."""
+        began = time.perf_counter()
+        try:
+            return self._exchange_now(mine)
+        finally:
+            self.seconds += time.perf_counter() - began
+
+    def _exchange_now(self, mine: np.ndarray) -> np.ndarray:
         tag = f"{self._tag()}.x"
         self.exchanges += 1
         q, n = len(self.senders), mine.size
