@@ -20,6 +20,23 @@ from scipy.linalg import expm
 from masilc import ILCProblem, LTVAgent, MultiAgentSystem, Topology
 
 # --------------------------------------------------------------------------
+# pyproject's addopts ask pytest-xdist for two workers (-n 2 --dist loadfile)
+
+
+def pytest_addoption(parser):
+    """Where pytest-xdist is missing (an environment without the test extra's latest additions),
+    accept its two options from pyproject's addopts and run the tests in this one process."""
+    try:
+        import xdist  # noqa: F401
+    except ImportError:
+        group = parser.getgroup("xdist", "pytest-xdist is not installed: one process")
+        # pytest keeps lower-case short options for plugins; _addoption is how pytest-xdist adds -n too
+        group._addoption("-n", "--numprocesses", dest="numprocesses", default=None,
+                         help="ignored: pytest-xdist is not installed")
+        group._addoption("--dist", dest="dist", default="no", help="ignored: pytest-xdist is not installed")
+
+
+# --------------------------------------------------------------------------
 # Example 1 (eqs. 5.1-5.4), written out from the paper
 
 
