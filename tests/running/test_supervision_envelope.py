@@ -49,6 +49,10 @@ def test_agent_trust_is_the_largest_step_within_the_bound():
     assert agent_trust(e, g, 0.0, 0.8) == 0.5
     # nothing fits: the agent holds its input
     assert agent_trust(e, g, 0.0, 0.1) == 0.0
+    # a model error c = 0.5 measured at an amplitude 4 times smaller than the step's:
+    # U(s) = max(|1 − s|, 0.5 + 0.5 s) + 0.5 max(s, 4 s²) <= 1 up to the root of 0.5 + 0.5 s + 2 s² = 1 (s > 1/3)
+    s = agent_trust(e, g, 0.0, 1.0, model_error=0.5, ratio=4.0)
+    assert s == pytest.approx((-0.5 + np.sqrt(0.25 + 4.0)) / 4.0, abs=1e-9)
 
 
 def test_prediction_spread_bounds_the_n_step_models_error():

@@ -33,14 +33,20 @@ trial's measured e_{a,j}, the step s_j Δu_j of agent j gives (eq. 3.1)
     ê_j(s_j) = e_{a,j} − s_j Ĝ_j Δu_j,
 
 and the true e_j differs from it by (G_j − Ĝ_j) s_j Δu_j.  Its margin is
-s_j m_j(t), m_j(t) = ε_j max_t |Ĝ_jΔu_j| + σ_j(t) with σ_j(t)
+s_j σ_j(t) + ε_j max_t |Ĝ_jΔu_j| max(s_j, r_j s_j²), with σ_j(t)
 (:func:`prediction_spread`) the spread the identification's standard
 error √(2/Q)·χ̂_j/δ (Theorem 3) leaves in Ĝ_jΔu_j(t), and ε_j the
 relative model error beyond it: ``model_error`` (ε_0) until a trial has
 measured it, then from each kept trial's residual Δy_j − Ĝ_jΔu_j beyond
-the noise of two trials (:func:`agent_model_error`), ε_j ←
-max(1.5 ε_obs, 0.7 ε_j).  Each agent's step is scaled by the largest
-s_j in [0, 1] with max_t(|ê_j(s_j)(t)| + s_j m_j(t)) <= the aim
+the noise of two trials (:func:`agent_model_error`): 2 ε_obs at the
+first, then ε_j ← max(2 ε_obs, 0.7 ε_j).  ε_j holds up to the amplitude
+A_j it was measured at (the largest max_t |Δu_j| of the trials that
+measured it; δ_j for ε_0) and grows in proportion beyond it,
+r_j = max_t |Δu_j| / A_j: a nonlinear
+plant departs from its linearisation at second order in the step, so a
+model confirmed on small steps is not trusted on a large one.  Each
+agent's step is scaled by the largest s_j in [0, 1] with
+max_t(|ê_j(s_j)(t)| + margin) <= the aim
 (:func:`agent_trust`): E less the typical largest noise of a measured
 e_j (q χ̂_j, q = sqrt(2 ln 2MN)), or the agent's measured max|e_{a,j}|
 where that is higher, never above E.  A transient the model predicts
@@ -192,9 +198,10 @@ __all__ = ["Supervision", "Supervisor", "SharedNumbers", "Decision", "TrialPoint
 #: Each trial that shows no larger model error keeps this fraction of the model error measured before it.
 MODEL_ERROR_MEMORY = 0.7
 #: The measured model error is taken this many times over in the trust region's margin.
-MODEL_ERROR_SAFETY = 1.5
+MODEL_ERROR_SAFETY = 2.0
 #: Standard deviations of the identification's error (Ĝ_j − G_j)Δu_j in the trust region's margin.
 SPREAD = 1.0
+
 
 #: Missed predictions in a row (on kept trials) after which the model is identified again.
 MISSES_TO_REIDENTIFY = 3
@@ -407,16 +414,21 @@ def agent_model_error(predicted_dy_j, dy_j, allowance_j) -> float | None:
     return float(np.max(excess, initial=0.0)) / size
 
 
-def agent_trust(e_j, predicted_dy_j, margin_j, bound: float) -> float:
+def agent_trust(e_j, predicted_dy_j, margin_j, bound: float, model_error: float = 0.0, ratio: float = 0.0,
+                beyond: float | None = None) -> float:
     """Agent j's step factor s_j in [0, 1]: the largest s with U_j(s) <= ``bound``, where
 
-        U_j(s) = max_t ( |e_{a,j}(t) − s (Ĝ_jΔu_j)(t)| + s m_j(t) )
+        U_j(s) = max_t ( |e_{a,j}(t) − s (Ĝ_jΔu_j)(t)| + s m_j(t) ) + c s + c' max(0, r s² − s)
 
     is the predicted max|e_j| after the step s Δu_j from the anchor trial's
     measured error e_{a,j} ``(N,)`` (eq. 3.1: e_{k+1} = e_a − G Δu) plus
-    its margin s m_j (``margin_j``, a number or ``(N,)``: the model error
-    measured so far times max|Ĝ_jΔu_j|, plus the standard error's spread
-    :func:`prediction_spread`).  U_j is convex
+    its margin: s m_j (``margin_j``, a number or ``(N,)``: the spread the
+    identification's standard error leaves, :func:`prediction_spread`) and
+    the model error's part, c = ``model_error`` = ε_j max_t |Ĝ_jΔu_j|: the
+    relative error ε_j holds up to the amplitude A_j it was measured at
+    and grows in proportion beyond it (a nonlinear plant's departure from
+    its linearisation, of second order in the step), r = ``ratio`` =
+    max_t |Δu_j| / A_j, at the rate c' = ``beyond`` (c by default).  U_j is convex
     in s, so {s : U_j(s) <= bound} is an interval: 1 when the whole step
     fits, else its upper end by bisection when the anchor itself is within
     the bound, else the largest of 1/2, 1/4, ..., 1/64 that fits, else 0
@@ -424,11 +436,12 @@ def agent_trust(e_j, predicted_dy_j, margin_j, bound: float) -> float:
     """
     e = np.asarray(e_j, dtype=float)
     g = np.asarray(predicted_dy_j, dtype=float)
-
     m = np.asarray(margin_j, dtype=float)
+    c2 = model_error if beyond is None else beyond
 
     def U(x):
-        return float(np.max(np.abs(e - x * g) + x * m, initial=0.0))
+        return (float(np.max(np.abs(e - x * g) + x * m, initial=0.0)) + model_error * x
+                + c2 * max(0.0, ratio * x * x - x))
 
     if U(1.0) <= bound:
         return 1.0
@@ -689,6 +702,11 @@ class Supervisor:
         self.aim_margin = math.sqrt(2.0 * math.log(2.0 * whole * N)) * self.noise_std
         self.standard_error = standard_error_of(identification, self.noise_std, N)
         self.model_error = np.full(M, settings.model_error)   # ε_j: the trust region's relative model error
+        # A_j, the largest max_t |Δu_j| the model error was measured at (the prior ε_0: the identification's δ_j)
+        self._measured = np.zeros(M, dtype=bool)
+        delta = identification.delta
+        self.measured_at = (np.full(M, np.inf) if delta is None else
+                          np.abs(np.broadcast_to(np.asarray(delta, dtype=float), (M, N))).max(axis=1))
         self.initial_error: float | None = None   # max|e_0|, measured
         self.envelope: float | None = None        # E = (1 + envelope) max|e_0|
         self.shortened = 0                        # steps shortened by the trust region before they were sent
@@ -767,16 +785,25 @@ class Supervisor:
             value = agent_model_error(dy_hat[j], dy[j], allowance)
             if value is not None and math.isfinite(value):
                 observed[j] = value
-        self._observed = observed
+        self._observed = (observed, np.abs(du).max(axis=1))
 
     def _learn_model_error(self) -> None:
-        """ε_j ← max(MODEL_ERROR_SAFETY · ε_obs,j, MODEL_ERROR_MEMORY · ε_j) for the agents the kept trial measured."""
+        """ε_j ← max(MODEL_ERROR_SAFETY · ε_obs,j, MODEL_ERROR_MEMORY · ε_j) for the agents the kept trial measured,
+        and A_j ← max(A_j, the step's max_t |Δu_j|)."""
         observed, self._observed = self._observed, None
         if observed is None:
             return
+        observed, size = observed
         known = np.isfinite(observed)
-        self.model_error[known] = np.maximum(MODEL_ERROR_SAFETY * observed[known],
-                                             MODEL_ERROR_MEMORY * self.model_error[known])
+        first = known & ~self._measured    # the first measurement replaces the prior ε_0
+        self.model_error[first] = MODEL_ERROR_SAFETY * observed[first]
+        again = known & self._measured
+        self.model_error[again] = np.maximum(MODEL_ERROR_SAFETY * observed[again],
+                                             MODEL_ERROR_MEMORY * self.model_error[again])
+        # the first measurement replaces the identification's δ_j (which set the prior's amplitude only)
+        self.measured_at[known] = np.where(self._measured[known], np.maximum(self.measured_at[known], size[known]),
+                                           size[known])
+        self._measured |= known
 
     # -- after each trial --------------------------------------------------
     def after_trial(self, k: int, u, y, xi):
@@ -956,10 +983,12 @@ class Supervisor:
                 continue
             dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
             for j in np.flatnonzero(np.any(du != 0, axis=1)):
-                margin = (self.model_error[j] * float(np.max(np.abs(dy_hat[j]), initial=0.0))
-                          + SPREAD * prediction_spread(self.standard_error[j], du[j]))
+                size = float(np.max(np.abs(dy_hat[j]), initial=0.0))
+                ratio = float(np.max(np.abs(du[j]), initial=0.0)) / self.measured_at[j]
+                margin = SPREAD * prediction_spread(self.standard_error[j], du[j])
                 now = float(np.max(np.abs(e[j]), initial=0.0))
-                factor = min(factor, agent_trust(e[j], dy_hat[j], margin, self._aim(now, j)))
+                factor = min(factor, agent_trust(e[j], dy_hat[j], margin, self._aim(now, j), self.model_error[j] * size,
+                                                 ratio))
         factor = -self.shared.max([-factor])[0]   # the min-consensus of the agents' factors
         if factor >= 1.0:
             return design
@@ -1098,10 +1127,13 @@ class Supervisor:
         factors, full = np.ones(M), np.zeros(M)
         for j in range(M):
             size = float(np.max(np.abs(dy_hat[j]), initial=0.0))
-            margin = self.model_error[j] * size + SPREAD * prediction_spread(self.standard_error[j], du[j])
-            full[j] = float(np.max(np.abs(e[j] - dy_hat[j]) + margin, initial=0.0))
+            margin = SPREAD * prediction_spread(self.standard_error[j], du[j])
+            # ε_j holds up to the amplitude A_j it was measured at, and grows in proportion beyond it
+            ratio = float(np.max(np.abs(du[j]), initial=0.0)) / self.measured_at[j]
+            error = self.model_error[j] * size
+            full[j] = float(np.max(np.abs(e[j] - dy_hat[j]) + margin, initial=0.0)) + error * max(1.0, ratio)
             now = float(np.max(np.abs(e[j]), initial=0.0))
-            factors[j] = agent_trust(e[j], dy_hat[j], margin, self._aim(now, j))
+            factors[j] = agent_trust(e[j], dy_hat[j], margin, self._aim(now, j), error, ratio)
         moving = np.any(du != 0, axis=1)
         cuts, any_moves = self.shared.max([float(np.any(factors != 1.0)), float(np.any(factors[moving] > 0))])
         if not cuts:
