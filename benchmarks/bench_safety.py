@@ -60,9 +60,11 @@ def bench_case(case, seed, supervised):
     safeguards = bench_robust.Safeguards(input_limit=case.input_limit) if case.input_limit else None
     t0 = time.perf_counter()
     try:
-        h = bench_robust.masilc.run(plant, case.problem, law=law, delta=case.delta, repeats=case.repeats,
-                                    iterations=max(K, 1), safeguards=safeguards, analysis=False, identification=None,
-                                    supervision=None if supervised else False)
+        masilc = bench_robust.masilc
+        h = masilc.run(plant, case.problem, law=law,
+                       identification=masilc.IdentificationSpec(delta=case.delta, repeats=case.repeats),
+                       options=masilc.RunOptions(iterations=max(K, 1), analysis=False), safeguards=safeguards,
+                       supervision=None if supervised else False)
     except Exception as exc:   # a plant that overflowed, a refused input: the run failed
         print(f"  {case.name} seed {seed}: FAILED {type(exc).__name__}: {str(exc)[:120]}")
         return False
