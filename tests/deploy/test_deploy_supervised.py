@@ -116,7 +116,7 @@ def assert_equal_runs(central, history, check, facts):
 
 LAWS = [("paper", {"gain": 1.9}), ("p-type", {}), ("pd-type", {}), ("gradient", {}), ("norm-optimal", {}),
         ("constrained", {"limit": 3.0}), ("momentum", {}), ("averaged", {}), ("polynomial", {}),
-        ("adaptive", {"refine": "rls"}), ("adaptive", {"refine": "broyden"})]
+        ("adaptive", {"refine": "rls"}), ("adaptive", {"refine": "broyden"}), ("gated", {})]
 
 
 @pytest.mark.parametrize("kind, params", LAWS, ids=[k + "".join(f"-{v}" for v in p.values()) for k, p in LAWS])
@@ -197,3 +197,15 @@ def test_flooding_rounds_are_the_diameter_and_a_graph_whose_parts_never_meet_is_
     assert flood_rounds(1, (np.zeros(0, int), np.zeros(0, int))) == 0
     with pytest.raises(MasilcError, match="share no link"):
         flood_rounds(4, (np.array([1, 3]), np.array([0, 2])))   # {1, 2} and {3, 4}
+
+
+def test_gated_thresholds_are_commissioned_from_the_pooled_noise_without_a_supervisor(tmp_path):
+    """law 'gated' pools χ̂ over every agent's IOCP variances: each agent sends its N numbers once (one
+    max-consensus), every agent forms the same χ̂ and its own threshold; the run equals masilc run."""
+    exp = experiment(scenario(tmp_path, K=8, extra="[supervision]\nenabled = false\n"), law=make_law("gated"))
+    central = exp.run()
+    history, check, facts = deployed(exp, tmp_path / "dep")
+    for name in ("inputs", "outputs", "consensus"):
+        assert np.array_equal(getattr(central, name), getattr(history, name)), name
+    assert all(f["shared"]["max_consensus_calls"] == 1 for f in facts)     # the commissioning, nothing per trial
+    assert check["input_mismatch"] == 0.0

@@ -155,8 +155,7 @@ def test_simulated_agent_draws_its_row_of_the_centralised_noise():
         assert np.array_equal(np.array(rows), Y[1:, j])
 
 
-@pytest.mark.parametrize("kind, reason", [("auto", "needs every agent's identified G_j in one place"),
-                                          ("gated", "noise pooled over every agent's identification")])
+@pytest.mark.parametrize("kind, reason", [("auto", "needs every agent's identified G_j in one place")])
 def test_laws_that_cannot_run_distributed_are_refused_with_the_reason(kind, reason, tmp_path, capsys):
     with pytest.raises(MasilcError, match=reason):
         check_distributed(make_law(kind))
@@ -168,7 +167,7 @@ def test_laws_that_cannot_run_distributed_are_refused_with_the_reason(kind, reas
 
 
 def test_a_wrapper_around_a_central_law_is_refused():
-    for inner, reason in (("polynomial", "inside another law"), ("gated", "noise pooled over every agent")):
+    for inner, reason in (("polynomial", "inside another law"), ("gated", "commissioned for it alone")):
         law = dataclasses.replace(make_law("averaged"), base=make_law(inner))
         with pytest.raises(MasilcError, match=reason):
             check_distributed(law)

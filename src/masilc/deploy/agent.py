@@ -197,10 +197,12 @@ class DeployedAgent:
                 session.record(y[None, None])
             ident = session.result()
             with blas_threads():
-                agent_state = agent_law_state(view.law, view.problem, view.whole, ident, view.safeguards)
-                if view.supervision.enabled:   # on agent j's row, with the numbers it shares (deploy.shared)
+                if self.shared is not None:
                     self.shared.begin(0)
-                    init = agent_init(view.whole)
+                agent_state = agent_law_state(view.law, view.problem, view.whole, ident, view.safeguards,
+                                              self.shared, j)
+                if view.supervision.enabled:   # on agent j's row, with the numbers it shares (deploy.shared)
+                    init = agent_init(view.whole, self.shared, j)
                     self.supervisor = Supervisor(view.supervision, view.problem, ident, view.law,
                                                  init(view.law, view.problem, ident, view.safeguards),
                                                  view.safeguards, design=design, iterations=self.K,
@@ -326,7 +328,10 @@ class DeployedAgent:
                         bad = not np.all(np.isfinite(u_next))
                         detail = None if bad else view.safeguards.input_violation(_row_as(u_next, j, view.n_agents))
                         any_bad, any_over = bad, detail is not None
-                        if self.shared is not None and self.supervisor is None:
+                        guard = view.safeguards
+                        if self.shared is not None and self.supervisor is None and (
+                                view.tolerance is not None or guard.error_limit is not None
+                                or guard.input_limit is not None):
                             # every agent stops at the trial where any input would not be sent, as masilc run does
                             # (a supervisor's inputs are checked by its own shared flags)
                             any_bad, any_over = self.shared.max([float(bad), float(detail is not None)])

@@ -39,6 +39,7 @@ from masilc.deploy.shared import flood_rounds
 from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign, NStepDesign
 from masilc.laws.base import Law
+from masilc.laws.gated import GatedState, wake_thresholds
 from masilc.laws.polynomial import PolynomialState
 from masilc.problem import ILCProblem
 from masilc.running.supervision import Supervision
@@ -53,14 +54,12 @@ __all__ = ["AgentView", "agent_view", "agent_init", "agent_law_state", "check_di
 #: Laws whose per-agent state is built from agent j's own identified data alone (and, for
 #: ``polynomial``, from P, which every agent has: see :func:`agent_law_state`).
 DISTRIBUTED = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "averaged",
-               "polynomial", "adaptive")
+               "polynomial", "adaptive", "gated")
 #: Laws that cannot run distributed yet, and why.
 NOT_DISTRIBUTED = {
     "auto": "its choice scores every law family on the error map of all agents together (I - G K P: P couples "
             "them), so it needs every agent's identified G_j in one place, and its validation trials choose again "
             "from every agent's error; the commissioning step that would gather them is not built",
-    "gated": "its wake-up thresholds use the noise pooled over every agent's identification (a mean over all "
-             "M x N IOCP variances); the commissioning exchange that would pool it is not built",
 }
 
 
@@ -70,6 +69,9 @@ def check_distributed(law, *, top: bool = True) -> None:
     if name == "polynomial" and not top:
         raise MasilcError("law 'polynomial' cannot run distributed inside another law: its schedule from P "
                           "is set up for it alone")
+    if name == "gated" and not top:
+        raise MasilcError("law 'gated' cannot run distributed inside another law: its thresholds from the "
+                          "noise pooled over every agent are commissioned for it alone")
     if name in NOT_DISTRIBUTED:
         raise MasilcError(f"law {name!r} cannot run distributed: {NOT_DISTRIBUTED[name]}")
     if name not in DISTRIBUTED:
@@ -81,30 +83,75 @@ def check_distributed(law, *, top: bool = True) -> None:
             check_distributed(inner, top=False)
 
 
-def agent_init(problem: ILCProblem):
+def agent_init(problem: ILCProblem, shared=None, index: int = 0):
     """``init(law, alone, model, safeguards) -> state``: a law's state on agent j's one-agent problem
     ``alone`` from its own identification ``model``, where the run's ``problem`` gives what needs the graph.
 
-    The commissioning of the design-time choices that need the graph: the
-    ``polynomial`` law's step sizes 1/λ_i(P) come from P = L + S alone, which
-    every agent reads from the scenario, so each agent computes the same
-    schedule from ``problem`` (the whole run's) and no message is needed; its
-    base law is built from agent j's own Ĝ_j.  (The supervisor builds its
-    laws with it too: after a re-identification, and for a hand-over.)
+    The commissioning of the design-time choices that need more than agent
+    j's own data:
+
+    * ``polynomial``: its step sizes 1/λ_i(P) come from P = L + S alone,
+      which every agent reads from the scenario, so each agent computes the
+      same schedule from ``problem`` (the whole run's) and no message is
+      needed; its base law is built from agent j's own Ĝ_j;
+    * ``gated``: its wake-up thresholds χ²_{N,1−α} χ̂² Σ_i P_ji² use χ̂ pooled
+      over every agent (:func:`pooled_noise`): each agent sends the N numbers
+      of its own IOCP variances (var_j δ²/2, not Ĝ_j) once, by max-consensus
+      (``shared``, agent ``index``), and computes the same χ̂.
+
+    (The supervisor builds its laws with it too: after a re-identification,
+    and for a hand-over.)
     """
     def init(law, alone, model, safeguards=None):
         if law.name == "polynomial":
             return PolynomialState(base=law.base.init(alone, model, safeguards=safeguards),
                                    schedule=law.schedule_for(problem), previous=None)
+        if law.name == "gated":
+            chi = law.noise_std
+            if chi is None:
+                chi = pooled_noise(model, shared, index) or 0.0
+            threshold = wake_thresholds(problem.topology.P, problem.horizon, chi, law.level)[[index]]
+            return GatedState(base=law.base.init(alone, model, safeguards=safeguards), threshold=threshold)
         return law.init(alone, model, safeguards=safeguards)
 
     return init
 
 
-def agent_law_state(law, alone: ILCProblem, problem: ILCProblem, model, safeguards=None):
+def pooled_noise(model, shared, index: int) -> float | None:
+    """χ̂ pooled over every agent as :func:`~masilc.identification.diagnostics.estimated_noise` pools it from
+    the M-agent identification, from agent ``index``'s own one-agent ``model`` and what ``shared`` gathers.
+
+    The rows of the others come by one max-consensus of an (M, N) array in
+    which each agent fills its own row and leaves −1 elsewhere (the numbers
+    are variances, >= 0): every agent then holds the whole array, and its
+    mean is the centralised one bit for bit.
+    """
+    var, delta = model.variance, model.delta
+    if var is not None and delta is not None:
+        row = (np.asarray(var) * np.asarray(delta) ** 2 / 2.0).reshape(-1)
+        whole = _gathered(row, shared, index)
+        return float(np.sqrt(np.mean(whole)))
+    per_agent = (model.diagnostics or {}).get("noise_std")
+    if per_agent is not None:
+        chi = _gathered(np.asarray(per_agent, dtype=float).reshape(-1), shared, index).reshape(-1)
+        if chi.size and np.all(np.isfinite(chi)):
+            return float(np.sqrt(np.mean(chi ** 2)))
+    return None
+
+
+def _gathered(row: np.ndarray, shared, index: int) -> np.ndarray:
+    """Every agent's ``row`` (n >= 0 numbers), stacked in agent order ``(M, n)``."""
+    M, n = shared.n_agents, row.size
+    mine = np.full((M, n), -1.0)
+    mine[index] = row
+    return np.array(shared.max(mine.reshape(-1))).reshape(M, n)
+
+
+def agent_law_state(law, alone: ILCProblem, problem: ILCProblem, model, safeguards=None, shared=None,
+                    index: int = 0):
     """Agent j's per-agent law state (``law.agent_state``), from its own identification ``model``
     (one agent) on the one-agent problem ``alone`` (:func:`agent_init`)."""
-    return law.agent_state(agent_init(problem)(law, alone, model, safeguards), 0)
+    return law.agent_state(agent_init(problem, shared, index)(law, alone, model, safeguards), 0)
 
 
 # --------------------------------------------------------------------------- plants
@@ -301,7 +348,8 @@ def agent_view(exp, index) -> AgentView:
     supervision = exp.supervision if (exp.supervision.enabled and not lossy) else Supervision.off()
     guard = exp.safeguards
     rounds = None
-    if supervision.enabled or scenario.tolerance is not None or guard.error_limit is not None:
+    if (supervision.enabled or scenario.tolerance is not None or guard.error_limit is not None
+            or (law.name == "gated" and law.noise_std is None)):
         rounds = flood_rounds(M, (rows, cols))      # refuses a graph whose parts never meet
     elif guard.input_limit is not None:
         try:
