@@ -94,6 +94,33 @@ def test_nonminimum_phase_growth_is_held_within_the_envelope(nmp_problem):
     assert np.all(np.isfinite(hist.inputs))
 
 
+def stiffening_agents():
+    """y(t+1) = a y(t) + u + 2 u|u| (an actuator whose gain 1 + 4|u| grows with the input), a = 0.5..0.8."""
+    from masilc.system.nonlinear import NonlinearAgent
+
+    def f(t, x, u, p):
+        return [p["a"] * x[0] + u + 2.0 * u * np.abs(u)]
+
+    return [NonlinearAgent(f, lambda t, x, p: x[0], [0.0], params={"a": 0.5 + 0.1 * j}) for j in range(M)]
+
+
+@pytest.mark.parametrize("law", ["paper", "norm-optimal"])
+def test_an_actuator_that_stiffens_is_held_within_the_envelope(nmp_problem, law):
+    """Identified with δ = 0.05 at u0 = 0 the actuator's gain is 1; the input the task needs (|u| ~ 0.5) meets a
+    gain of 3.  Unwatched, the law overflows the plant; supervised, no trial passes the envelope and it learns."""
+    from masilc import IdentificationSpec
+
+    ident = IdentificationSpec(delta=0.05)
+    with pytest.raises(MasilcError, match="non-finite|inf"), np.errstate(over="ignore", invalid="ignore"):
+        run(MultiAgentSystem(stiffening_agents(), N), nmp_problem, law=make_law(law), identification=ident,
+            supervision=False, options=RunOptions(iterations=30, analysis=False))
+    hist = run(MultiAgentSystem(stiffening_agents(), N), nmp_problem, law=make_law(law), identification=ident,
+               options=RunOptions(iterations=30, analysis=False))
+    e = hist.true_error_max.max(axis=1)
+    assert np.all(e <= (1 + Supervision().envelope) * e[0] * (1 + 1e-9))
+    assert e[-1] < 0.3 * e[0] and np.all(np.isfinite(hist.inputs))
+
+
 def test_a_tighter_envelope_is_kept_too(nmp_problem):
     hist = run(MultiAgentSystem(nmp_agents(), N), nmp_problem, law=make_law("paper"),
                supervision={"envelope": 0.0}, options=RunOptions(iterations=20, analysis=False))
