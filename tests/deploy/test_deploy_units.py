@@ -226,7 +226,8 @@ def test_a_checkpoint_of_another_run_is_refused(tmp_path, capsys):
                  "--listen", "tcp/127.0.0.1:0"]) == 0
     import json
     facts = json.loads((out / "agent.json").read_text())
-    assert facts["resumed_from_record"] == 5 + 2 * 4 and facts["plant_trials"] == 5 + 3
+    # 5 identification trials and 4 measurements (lossless, no deadline: what arrived is not recorded)
+    assert facts["resumed_from_record"] == 5 + 4 and facts["plant_trials"] == 5 + 3
 
 
 def test_a_zenoh_configuration_file_is_read_and_a_bad_one_refused(tmp_path, capsys):

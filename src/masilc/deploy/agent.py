@@ -33,8 +33,10 @@ Nothing central takes part: agent j starts trial k + 1 once it has its
 in-neighbours' trial k.
 
 Checkpoint: after every identification trial its output, and for every
-learning iteration first the measurement, then what was received, each a
-sealed file (:class:`~masilc.running.checkpoint.CheckpointFolder`),
+learning iteration first the measurement, then what was received (only
+over a lossy network or with a deadline, where it depends on when messages
+came; otherwise a restarted agent asks its in-neighbours again, who serve
+every output they published), each a sealed file (:class:`~masilc.running.checkpoint.CheckpointFolder`),
 forced to the disk before the agent goes on (``sync=False``: written
 atomically but not forced; a killed process still loses nothing, a power
 cut may).  A
@@ -251,14 +253,17 @@ class DeployedAgent:
                     pattern_lost = ev["link_fail"] | ev["dropped"][cols] | ev["dropped"][j]
                     wanted = [int(cols[l]) for l in mine if active[l] and not pattern_lost[l]]
                     lost_by_pattern = [int(cols[l]) for l in mine if active[l] and pattern_lost[l]]
-                if led.replaying:
+                if led.replaying and not direct:
                     rec = led.read((len(view.senders) + 1, self._width))
                     link.keep(k, y)
                     got = {i: rec[self._slot[i], :N] for i in view.senders if rec[-1, self._slot[i]] == 1.0}
                     neighbour_stopped = rec[-1, len(view.senders)] == 1.0
                     waited = 0.0
                 else:
-                    link.publish(k, y)
+                    if led.replaying:    # direct: what arrived is asked of the neighbours again (they serve it)
+                        link.keep(k, y)
+                    else:
+                        link.publish(k, y)
                     link.drop_at_reception(k, lost_by_pattern)
                     start = time.monotonic()
                     limit = self.timeout if self.deadline is None else self.deadline
@@ -270,14 +275,15 @@ class DeployedAgent:
                                           + ", ".join(str(i + 1) for i in absent)
                                           + f" for iteration {k} within {self.timeout:g} s")
                     neighbour_stopped = bool(stops)
-                    rec = np.zeros((len(view.senders) + 1, self._width))
-                    for i, values in got.items():
-                        rec[self._slot[i], :N] = values
-                        rec[-1, self._slot[i]] = 1.0
-                    rec[-1, len(view.senders)] = float(neighbour_stopped)
-                    t1 = time.perf_counter()
-                    led.write(rec)
-                    save_s += time.perf_counter() - t1
+                    if not direct:   # losses and deadlines depend on when messages came: what arrived is kept
+                        rec = np.zeros((len(view.senders) + 1, self._width))
+                        for i, values in got.items():
+                            rec[self._slot[i], :N] = values
+                            rec[-1, self._slot[i]] = 1.0
+                        rec[-1, len(view.senders)] = float(neighbour_stopped)
+                        t1 = time.perf_counter()
+                        led.write(rec)
+                        save_s += time.perf_counter() - t1
                 self.waits.append(waited)
                 # 4. ξ_j from what arrived
                 t0 = time.perf_counter()
