@@ -84,8 +84,6 @@ class IdentificationSpec:
 
     Attributes
     ----------
-    method : str
-        The design's method ("n-step", "comb", "random", "none", "auto" for masilc's own).
     delta : float or ndarray, or None
         The design's δ (None for ``none``).
     repeats : int
@@ -146,7 +144,7 @@ class IdentificationSpec:
 
     @property
     def method(self) -> str:
-        """The design's method (``design.method``)."""
+        """The design's method (``design.method``): "n-step", "comb", "random", "none", "auto" for masilc's own."""
         return self.design.method
 
 
