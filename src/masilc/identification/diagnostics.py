@@ -50,6 +50,8 @@ Z_WARN = 4.0
 #: (both are 2χ² for a plant that stays; the base trial's own noise, shared by all its differences, moves the
 #: ratio by about sqrt(2/N) per agent).
 DRIFT_RATIO = 2.0
+#: Differences below ROUNDING times the largest base output are rounding, not noise or drift.
+ROUNDING = 1e-9
 
 
 class NoiseProbe:
@@ -65,6 +67,7 @@ class NoiseProbe:
         self.consecutive_squares = np.zeros(n_agents)
         self.consecutive_count = 0
         self._previous: tuple | None = None   # (s, outputs) of the last trial added
+        self.scale = 0.0                      # the largest |y| of the base trials seen
 
     def add(self, s: int, outputs: np.ndarray, base: np.ndarray) -> None:
         """Outputs y(1..s) (indices 0..s-1) of the trial perturbed at t = s equal the base trial's but for noise."""
@@ -72,6 +75,7 @@ class NoiseProbe:
             d = outputs[:, :s] - base[:, :s]
             self.sum_squares += np.einsum("ij,ij->i", d, d)
             self.count += s
+        self.scale = max(self.scale, float(np.max(np.abs(base))) if base.size else 0.0)
         if self._previous is not None and self._previous[0] == s - 1 and s > 1:
             d = outputs[:, :s - 1] - self._previous[1][:, :s - 1]   # both unperturbed there: noise (and drift)
             self.consecutive_squares += np.einsum("ij,ij->i", d, d)
@@ -84,6 +88,8 @@ class NoiseProbe:
             return None
         base = self.sum_squares / self.count
         consecutive = self.consecutive_squares / self.consecutive_count
+        rounding = (ROUNDING * self.scale) ** 2   # differences at the rounding level of the outputs: no test
+        base, consecutive = np.where(base > rounding, base, 0.0), np.where(base > rounding, consecutive, 0.0)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(consecutive > 0, base / consecutive, np.where(base > 0, np.inf, 1.0))
 
