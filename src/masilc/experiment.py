@@ -205,7 +205,7 @@ def experiment(scenario, law=None, *, iterations: int | None = None, seed: int |
         raise MasilcError(f"identification: expected an IdentificationSpec, got {type(spec).__name__}")
     design = design_for(law, spec)
     # laws.adaptive (and the online refinement it imports) is loaded where a run is assembled, not by
-    # check or scenario loading (start-up time, tests/test_scale_startup.py)
+    # check or scenario loading (start-up time, tests/package/test_startup.py)
     from masilc.laws.adaptive import refined_law
 
     law = refined_law(law, spec)

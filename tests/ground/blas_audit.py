@@ -18,6 +18,7 @@ own OpenBLAS, and a cap opened before that import does not cover it.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import sys
 import warnings
@@ -72,8 +73,8 @@ def _profile(frame, event, arg):
         callee = frame.f_code.co_filename.replace("\\", "/")
         if callee.endswith(BATCHED) and np.ndim(frame.f_locals.get("A")) != 3:
             return   # a diagonal operand: an elementwise product, no BLAS
-        if frame.f_code.co_name in ("__new__", "__init__"):
-            return   # making an object (a LinearOperator), no arithmetic
+        if frame.f_code.co_name in ("__new__", "__init__", "__getattr__"):
+            return   # making an object (a LinearOperator) or a module's lazy attribute (an import): no arithmetic
         if frame.f_back is not None and (any(s in callee for s in LIBS) or callee.endswith(BATCHED)):
             site = _site(frame.f_back)
             if site is not None:
@@ -113,8 +114,11 @@ def drive(quick: bool) -> None:
     # the input limit as a box-constrained QP (numerics/boxqp.py), for all agents and for one
     boxed = ConstrainedLaw(base=NormOptimalLaw(), limit=0.5)
     hb = run(ex1.plant(), problem, law=boxed, options=RunOptions(iterations=2))
-    boxed.agent_step(boxed.agent_state(boxed.init(problem, hb.identification), 0), 0, hb.inputs[0][0],
-                     hb.outputs[0][0], np.ones(ex1.horizon))
+    one = boxed.agent_state(boxed.init(problem, hb.identification), 0)
+    for agent_state in (one,                                          # H_j and H_j⁻¹ kept: one product
+                        dataclasses.replace(one, inverse=None),       # H_j alone: box_qp's own solves
+                        dataclasses.replace(one, hessian=None, inverse=None)):   # lsq_linear
+        boxed.agent_step(agent_state, 0, hb.inputs[0][0], hb.outputs[0][0], np.ones(ex1.horizon))
     # supervision's re-identification around the best input, its perturbations kept within the
     # envelope: a plant whose response turns over once the first identification is done
     sim, N = ex1.plant(), ex1.horizon
