@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import errno
 import hashlib
 import json
 import os
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 from pathlib import Path
 from typing import Callable
 
@@ -53,6 +56,47 @@ def _umask() -> int:
 
 
 # -- result sets ---------------------------------------------------------------------------------
+
+def _unlink_lock(folder: Path) -> None:
+    """Remove the staging folder's lock file from the folder it became."""
+    try:
+        os.unlink(folder / ".lock")
+    except FileNotFoundError:
+        pass
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM back during the block; one that came is raised again after it.
+
+    Python runs signal handlers in the main thread between two bytecodes, so
+    a handler that raises (``masilc``'s own, or Python's KeyboardInterrupt)
+    could break a publication between its renames and its clean-up.  Inside
+    the block a handler that only records takes their place; after it the
+    previous handlers are back and a recorded signal is sent again, to them.
+    Outside the main thread, where handlers cannot be set, the block runs as
+    it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is None:   # a handler set outside Python: it could not be put back
+            continue
+        try:
+            previous[sig] = signal.signal(sig, lambda signum, frame: got.append(signum))
+        except (ValueError, OSError):       # none can be set here
+            pass
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if got:
+            signal.raise_signal(got[0])
+
 
 MANIFEST = ".masilc-results.json"
 _RENAME_EXCHANGE = 2     # Linux renameat2 flag
@@ -282,28 +326,33 @@ class ResultSet:
         atomic_write(self.staging / MANIFEST, lambda fh: fh.write(text + "\n"), binary=False)
 
     def publish(self) -> Path:
-        """Make the staged files the target folder, all at once."""
-        try:
-            self._manifest()
-            if self.target.exists():
-                if _exchange(self.staging, self.target):
-                    _remove_tree(self.staging)       # now the old set
-                else:
-                    old = self.target.parent / f".{self.target.name}.masilc-old"
-                    _remove_tree(old)
-                    os.rename(self.target, old)
-                    os.rename(self.staging, self.target)
-                    _remove_tree(old)
-            else:
-                os.rename(self.staging, self.target)
+        """Make the staged files the target folder, all at once.
+
+        Ctrl-C or SIGTERM during it is held back until it is done (see
+        :func:`_signals_held`): the folder is then the old set or the new one,
+        with no lock file in it and no staging folder beside it.
+        """
+        with _signals_held():
             try:
-                os.unlink(self.target / ".lock")
-            except FileNotFoundError:
-                pass
-        except OSError as exc:
-            raise self.translate(exc) from None
-        finally:
-            self.release()
+                self._manifest()
+                if self.target.exists():
+                    if _exchange(self.staging, self.target):
+                        _unlink_lock(self.target)
+                        _remove_tree(self.staging)       # now the old set
+                    else:
+                        old = self.target.parent / f".{self.target.name}.masilc-old"
+                        _remove_tree(old)
+                        os.rename(self.target, old)
+                        os.rename(self.staging, self.target)
+                        _unlink_lock(self.target)
+                        _remove_tree(old)
+                else:
+                    os.rename(self.staging, self.target)
+                    _unlink_lock(self.target)
+            except OSError as exc:
+                raise self.translate(exc) from None
+            finally:
+                self.release()
         return self.target
 
     def release(self) -> None:

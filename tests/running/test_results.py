@@ -363,3 +363,35 @@ def test_history_swapped_and_inconsistent(saved, tmp_path):
         outcomes.append((name, judge_history(p, original)))
     record("7 persistence", len(outcomes), sum(o == "refused" for _, o in outcomes))
     assert all(o == "refused" for _, o in outcomes), outcomes
+
+
+@pytest.mark.parametrize("exchange", [True, False])
+def test_a_signal_during_publication_waits_until_the_set_is_published(tmp_path, monkeypatch, exchange):
+    """Ctrl-C that arrives while the old set is being removed (after the rename) is raised after it."""
+    from masilc import _io
+
+    if not exchange:   # the two-rename path of file systems without an atomic exchange
+        monkeypatch.setattr(_io, "_exchange", lambda a, b: False)
+    target = tmp_path / "out"
+    for text in ("old", "new"):
+        rs = ResultSet(target).claim()
+        for name in ("summary.json", "history.npz"):
+            rs.path(name).write_text(text)
+        if text == "new":
+            removing = _io._remove_tree
+
+            def interrupted(path):     # the signal comes while the old set is being removed
+                signal.raise_signal(signal.SIGINT)
+                removing(path)
+
+            monkeypatch.setattr(_io, "_remove_tree", interrupted)
+            previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+            try:
+                with pytest.raises(KeyboardInterrupt):
+                    rs.publish()
+            finally:
+                signal.signal(signal.SIGINT, previous)
+        else:
+            rs.publish()
+    assert complete(target) and no_strays(tmp_path), sorted(p.name for p in target.iterdir())
+    assert (target / "summary.json").read_text() == "new"
