@@ -310,6 +310,8 @@ def test_scenario_table_reaches_the_run(tmp_path):
     ("rise = \"big\"", "supervision.rise"),
     ("stop_ratio = 0.5", "supervision.stop_ratio"),
     ("speed = 2", "supervision.speed"),
+    ("envelope = -0.1", "supervision.envelope"),
+    ("model_error = \"big\"", "supervision.model_error"),
 ])
 def test_bad_supervision_tables_exit_2_with_one_line(tmp_path, capsys, table, field):
     path = write_scenario(tmp_path, SMALL_SCENARIO + "[supervision]\n" + table + "\n")

@@ -10,12 +10,10 @@ import numpy as np
 import pytest
 
 from masilc import ILCProblem, LTVAgent, MasilcError, MultiAgentSystem, RunOptions, Topology, run
-from masilc.cli import main
 from masilc.laws.base import make_law
 from masilc.running.campaign import Campaign
 from masilc.running.supervision import Supervision, agent_trust, prediction_spread
 
-from conftest import SMALL_SCENARIO, write_scenario
 
 M, N = 4, 30
 PATH_L = np.array([[0.5, -0.5, 0, 0], [-0.5, 1, -0.5, 0], [0, -0.5, 1, -0.5], [0, 0, -0.5, 0.5]])
@@ -171,15 +169,6 @@ def test_packet_loss_learns_as_fast_as_unwatched():
 
 # ------------------------------------------------------------------ settings
 
-@pytest.mark.parametrize("table, field", [("envelope = -0.1", "supervision.envelope"),
-                                          ("model_error = \"big\"", "supervision.model_error")])
-def test_bad_envelope_settings_exit_2_with_one_line(tmp_path, capsys, table, field):
-    path = write_scenario(tmp_path, SMALL_SCENARIO + "[supervision]\n" + table + "\n")
-    assert main(["run", path, "--out", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and field in lines[0] and "Traceback" not in err
-    assert not (tmp_path / "out" / "summary.json").exists()
 
 
 def test_envelope_settings_round_trip():
