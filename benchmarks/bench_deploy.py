@@ -3,7 +3,8 @@
     python benchmarks/bench_deploy.py laws            # Example 1 as 4 processes, every distributed law
     python benchmarks/bench_deploy.py ring [--agents 50 --horizon 200 --iterations 20]
     python benchmarks/bench_deploy.py kill [--runs 20]  # Example 2, one agent killed -9 and restarted per run
-    python benchmarks/bench_deploy.py loss            # 20 % of messages dropped at reception = [faults]
+    python benchmarks/bench_deploy.py loss            # 20 % of messages dropped at reception = [faults],
+                                                      # supervised and unwatched
 
 Every deployed run is ``python -m masilc deploy`` in a child process; the
 centralised runs are :meth:`masilc.experiment.Experiment.run` on the same
@@ -197,16 +198,24 @@ def case_loss(work: Path, iterations: int) -> None:
     print(f"Example 1, 20 % packet loss (seed 5) injected at reception, K = {iterations} ({load()})")
     base = builtin_scenario_path("example1_packet_loss").read_text()
     for policy in ("hold", "drop"):
-        path = work / f"loss_{policy}.toml"
-        path.write_text(base.replace('policy = "hold"', f'policy = "{policy}"'))
-        s = load_scenario(path)
-        central = experiment(s, iterations=iterations, supervision=False).run()
-        dep, summary, wall = deploy(path, work / f"loss_{policy}", "--iterations", str(iterations))
-        lost = sum(len(r["lost"]) for r in central.metadata["network_faults"])
-        ignored = summary["metadata"]["deploy"]["ignored"]
-        print(f"  {policy}: {lost} links lost over the run; deployed = [faults] packet_loss (unwatched): "
-              f"{same(central, dep)} (largest difference {gap(central, dep):.3g}); "
-              f"dropped at reception {ignored['pattern']}; {wall:.1f} s")
+        for watched in (True, False):
+            path = work / f"loss_{policy}_{watched}.toml"
+            text = base.replace('policy = "hold"', f'policy = "{policy}"')
+            path.write_text(text if watched else text + "\n[supervision]\nenabled = false\n")
+            s = load_scenario(path)
+            central = experiment(s, iterations=iterations).run()
+            dep, summary, wall = deploy(path, work / f"loss_{policy}_{watched}", "--iterations", str(iterations))
+            lost = sum(len(r["lost"]) for r in central.metadata["network_faults"])
+            d = summary["metadata"]["deploy"]
+            what = "unwatched"
+            if watched:
+                decisions = len(central.metadata["supervision"]["decisions"])
+                fetched = sum(a["messages"].get("fetched", 0) for a in d["agents"])
+                what = (f"supervised, {decisions} decisions ({d['decision_mismatch']} agents differ), "
+                        f"{fetched} lost outputs fetched again")
+            print(f"  {policy}, {what}: {lost} links lost over the run; deployed = [faults] packet_loss: "
+                  f"{same(central, dep)} (largest difference {gap(central, dep):.3g}); "
+                  f"dropped at reception {d['ignored']['pattern']}; {wall:.1f} s")
     print(load())
 
 

@@ -17,11 +17,12 @@ pytest.importorskip("zenoh")
 from masilc.deploy.agent import DeployedAgent  # noqa: E402
 from masilc.deploy.endpoints import session_config  # noqa: E402
 from masilc.deploy.launch import free_ports  # noqa: E402
-from masilc.deploy.local import SimulatedAgentPlant, agent_view  # noqa: E402
+from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view  # noqa: E402
 from masilc.deploy.merge import merge_history, read_agent  # noqa: E402
 from masilc.experiment import experiment  # noqa: E402
 from masilc.laws.base import make_law  # noqa: E402
 from masilc.scenario import load_scenario  # noqa: E402
+from masilc.system.simulator import MultiAgentSystem  # noqa: E402
 
 #: Example 1's graph and agents (shortened to N = 24), with noise: the supervisor has bands and decisions to take.
 SCENARIO = """
@@ -71,8 +72,9 @@ def scenario(tmp_path, K=10, extra="", top=""):
     return load_scenario(path)
 
 
-def deployed(exp, folder):
-    """Every agent of ``exp`` as a thread with its own Zenoh session; (history, check, facts) as merged."""
+def deployed(exp, folder, plants=None):
+    """Every agent of ``exp`` as a thread with its own Zenoh session (its simulator, or ``plants[j]``);
+    (history, check, facts) as merged."""
     sc = exp.scenario
     M, N = sc.n_agents, sc.horizon
     ends = [f"tcp/127.0.0.1:{p}" for p in free_ports(M)]
@@ -80,7 +82,7 @@ def deployed(exp, folder):
     for j in range(M):
         view = agent_view(exp, j)
         cfg = session_config([ends[j]], [ends[i] for i in sorted(set(view.senders) | set(view.receivers))])
-        plant = SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed)
+        plant = SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed) if plants is None else plants[j]
         runners.append(DeployedAgent(view, plant, iterations=exp.iterations, run_id="supervised", fingerprint="t",
                                      out=folder / f"agent_{j + 1}", link_config=cfg, timeout=60.0, sync=False))
     errors = []
@@ -102,8 +104,8 @@ def deployed(exp, folder):
     return history, check, [f for f, _ in agents]
 
 
-def assert_equal_runs(central, history, check, facts):
-    for name in ("inputs", "outputs", "consensus", "true_outputs"):
+def assert_equal_runs(central, history, check, facts, signals=("inputs", "outputs", "consensus", "true_outputs")):
+    for name in signals:
         a, b = getattr(central, name), getattr(history, name)
         assert a.shape == b.shape and np.array_equal(a, b), name
     assert check["input_mismatch"] == 0.0 and check["consensus_mismatch"] == 0.0
@@ -112,6 +114,13 @@ def assert_equal_runs(central, history, check, facts):
         assert [(d["k"], d["action"]) for d in f["supervision"]["decisions"]] == decisions
     assert check["decision_mismatch"] == 0
     return decisions
+
+
+def shared_part(decisions):
+    """What every agent decides alike from the shared numbers: all of a decision but the trust region's own
+    prediction and text (the trust region is local: each agent records its own predicted max|e_j|)."""
+    return [{k: v for k, v in d.items() if not (k == "text" or (k == "predicted" and d["action"] == "trust"))}
+            for d in decisions]
 
 
 LAWS = [("paper", {"gain": 1.9}), ("p-type", {}), ("pd-type", {}), ("gradient", {}), ("norm-optimal", {}),
@@ -130,6 +139,113 @@ def test_deployed_supervised_run_equals_the_centralised_one(kind, params, tmp_pa
         assert decisions
     shared = facts[0]["shared"]
     assert shared["rounds"] == 3 and shared["max_consensus_calls"] >= 2 * exp.iterations
+
+
+@pytest.mark.parametrize("policy", ["hold", "drop"])
+def test_supervision_over_a_lossy_network_decides_as_the_centralised_supervisor(policy, tmp_path):
+    """30 % of the outputs and of y_d lost by the [faults] pattern, injected at reception: the law learns from
+    what arrived (held or dropped), the supervisor measures the nominal ξ_j, for which each agent asks the senders
+    of the outputs it lost again.  Every number of every decision is the centralised supervisor's under the same
+    [faults] table (a supervisor measuring what arrived instead takes other decisions under both policies)."""
+    extra = f'[faults]\npacket_loss = 0.3\nleader_loss = 0.3\npolicy = "{policy}"\nseed = 3\n'
+    exp = experiment(scenario(tmp_path, K=12, extra=extra), law=make_law("paper", gain=1.9))
+    central = exp.run()
+    faults = central.metadata["network_faults"]
+    assert sum(len(r["lost"]) for r in faults) >= 10 and sum(len(r["leader_lost"]) for r in faults) >= 2
+    history, check, facts = deployed(exp, tmp_path / "dep")
+    assert assert_equal_runs(central, history, check, facts)
+    for f in facts:       # the measured and best numbers, the bands and the scales, too
+        assert shared_part(f["supervision"]["decisions"]) == shared_part(central.metadata["supervision"]["decisions"])
+    # each lost in-neighbour output of a trial the supervisor judged was fetched once
+    lost = {j: sum(1 for r in faults[:-1] for l in r["lost"] if l[0] == j) for j in range(4)}
+    assert [f["shared"]["outputs_fetched"] for f in facts] == [lost[j] for j in range(4)]
+    assert all(f["messages"]["fetched"] == f["shared"]["outputs_fetched"] for f in facts)
+    if policy == "drop":    # restarted on its finished checkpoint, agent 2 replays the fetched outputs from it
+        sc, j = exp.scenario, 1
+        first = read_agent(tmp_path / "dep" / "agent_2")
+        view = agent_view(exp, j)
+        cfg = session_config([f"tcp/127.0.0.1:{free_ports(1)[0]}"], [])
+        again = DeployedAgent(view, SimulatedAgentPlant(sc.agents[j], j, 4, sc.horizon, sc.noise, exp.seed),
+                              iterations=exp.iterations, run_id="supervised", fingerprint="t",
+                              out=tmp_path / "dep" / "agent_2", link_config=cfg, timeout=2.0, sync=False).run()
+        assert again["resumed_from_record"] > 0 and again["shared"]["outputs_fetched"] == lost[j]
+        assert again["messages"]["fetched"] == 0 and again["supervision"] == first[0]["supervision"]
+        second = read_agent(tmp_path / "dep" / "agent_2")[1]
+        assert all(np.array_equal(first[1][name], second[name]) for name in first[1])
+
+
+JUMP = """
+name = "jump"
+horizon = 10
+iterations = 40
+[reference]
+expr = "sin(pi*t/5)"
+[topology]
+laplacian = [[0.4, -0.4, 0, 0], [-0.2, 0.7, -0.5, 0], [0, -0.2, 0.7, -0.5], [0, 0, -0.2, 0.2]]
+pinning = [0.2, 0, 0, 0.2]
+[identification]
+delta = 1.0
+repeats = 1
+[[agents]]
+A = [[0.5]]
+b = [1.0]
+c = [1.0]
+u0 = 0.0
+count = 4
+"""
+
+
+class GainJump:
+    """The scenario's agents, agent ``who``'s output gain times ``gain`` from its plant trial ``at`` on."""
+
+    def __init__(self, system, who: int, at: int, gain: float):
+        self.system, self.who, self.at, self.gain = system, who, at, gain
+        self.n_agents, self.horizon = system.n_agents, system.horizon
+        self.trials = 0
+
+    def run_trials(self, inputs):
+        out = []
+        for u in np.asarray(inputs, dtype=float):
+            y = self.system.noise_free_outputs(u[None])[0]
+            if self.trials >= self.at:
+                y[self.who] = self.gain * y[self.who]
+            self.trials += 1
+            out.append(y)
+        return np.array(out)
+
+    def agent(self, j: int):
+        """Agent j alone, as a deployed agent's plant function ``u_j (N,) -> y_j (N,)``."""
+        alone = GainJump(MultiAgentSystem([self.system.agents[j]], self.horizon), 0, self.at,
+                         self.gain if j == self.who else 1.0)
+        return lambda u: alone.run_trials(np.asarray(u, dtype=float)[None, None])[0, 0]
+
+
+def test_a_plant_whose_gain_jumps_is_identified_again_by_every_agent_as_by_masilc_run(tmp_path):
+    """Agent 2's gain drops to 0.3 three learning trials in: the model's predictions miss, the line search is
+    exhausted, the best input is measured again, and every agent runs the N-step design again around it on
+    its own plant (11 trials) and rebuilds its law on its new Ĝ_j, from the shared numbers alone, at the trials
+    and with the numbers of the centralised supervisor."""
+    path = tmp_path / "jump.toml"
+    path.write_text(JUMP)
+    sc = load_scenario(path)
+    exp = experiment(sc)
+    at = sc.horizon + 1 + 3          # the identification's N + 1 trials, then 3 learning trials
+    central = exp.run(plant=GainJump(sc.plant(exp.seed), 1, at, 0.3))
+    jump = GainJump(sc.plant(exp.seed), 1, at, 0.3)
+    plants = [FunctionAgentPlant(jump.agent(j), j, sc.horizon, name=f"jump{j + 1}") for j in range(sc.n_agents)]
+    history, check, facts = deployed(exp, tmp_path / "dep", plants)
+    # (plant functions report no noise-free outputs)
+    actions = [a for _, a in assert_equal_runs(central, history, check, facts, ("inputs", "outputs", "consensus"))]
+    assert "reidentify" in actions and "reidentified" in actions
+    steady = exp.run()               # the same agents without the jump: nothing to identify again
+    assert "reidentify" not in [d["action"] for d in steady.metadata["supervision"]["decisions"]]
+    record = central.metadata["supervision"]
+    assert record["reidentifications"] == 1 and record["reidentification_trials"] == sc.horizon + 1
+    for f in facts:
+        assert shared_part(f["supervision"]["decisions"]) == shared_part(record["decisions"])
+        assert f["supervision"]["reidentification_trials"] == sc.horizon + 1
+        assert f["plant_trials"] == sc.horizon + 1 + exp.iterations    # the base trial is the identification's
+    assert central.metadata["stop_reason"] == history.metadata["stop_reason"] == "completed"
 
 
 def test_rejected_trials_a_remeasure_and_a_hand_over_are_decided_alike_on_every_agent(tmp_path):

@@ -174,7 +174,7 @@ class DeployedAgent:
             link = AgentLink(self.run_id, j, view.senders, self.link_config, N, receivers=view.receivers)
             if view.rounds is not None:
                 self.shared = AgentShared(link, j, view.n_agents, N, view.whole.topology, view.rounds, led,
-                                          self.timeout)
+                                          self.timeout, reference=view.reference)
             # -- identification on its own plant --------------------------
             design = view.design
             if isinstance(design, NStepDesign):
@@ -307,6 +307,8 @@ class DeployedAgent:
                     xi_all, record = net.consensus(k, Y, own_ref, missed=missed, rows=[j])
                     xi = xi_all[j].copy()
                     self.records.append(_own_record(record, j, k, missed, rows, cols))
+                if self.supervisor is not None:   # its measure is on the nominal ξ_j (deploy.shared)
+                    self.shared.received(y, got, nominal=direct)
                 inputs.append(u.copy())
                 outputs.append(y)
                 true.append(y_true)
@@ -427,7 +429,8 @@ class DeployedAgent:
                 "supervision": None if self.supervisor is None else self.supervisor.record(),
                 "shared": None if self.shared is None else {
                     "rounds": self.shared.rounds, "max_consensus_calls": self.shared.calls,
-                    "exchanges": self.shared.exchanges, "wait_seconds_total": float(sum(self.shared.waits))}}
+                    "exchanges": self.shared.exchanges, "outputs_fetched": self.shared.fetched,
+                    "wait_seconds_total": float(sum(self.shared.waits))}}
 
     def _write_results(self, facts, ident_outputs, inputs, outputs, true, xis) -> None:
         arrays = {"identification_outputs": ident_outputs, "inputs": np.array(inputs), "outputs": np.array(outputs),

@@ -283,7 +283,8 @@ class AgentView:
         The scenario's network faults (their loss pattern), or a lossless
         one; it computes ξ_j from what agent j received.
     supervision : Supervision
-        The run's supervisor (off over a lossy network: see :func:`agent_view`).
+        The run's supervisor (over a lossy network too: its shared numbers are
+        delivered whatever the loss pattern, :mod:`masilc.deploy.shared`).
     tolerance : float or None
         The run's stop on max_j max_t |e_j| (every agent stops together).
     lossy : bool
@@ -343,9 +344,9 @@ def agent_view(exp, index) -> AgentView:
     if net is None:
         net = FaultyNetwork(scenario.topology, packet_loss=0.0, policy="hold", seed=0)
     rows, cols = net.links
-    # the supervisor's measure is the nominal ξ of the whole trial; over a lossy network an agent has only
-    # what arrived, so there the agents learn unsupervised (merge.py says what masilc run's supervisor did)
-    supervision = exp.supervision if (exp.supervision.enabled and not lossy) else Supervision.off()
+    # over a lossy network too: the supervisor's measure is the nominal ξ of the whole trial, for which an agent
+    # asks the senders of the outputs it lost again (deploy.shared: the control plane is not the loss pattern's)
+    supervision = exp.supervision
     guard = exp.safeguards
     rounds = None
     if (supervision.enabled or scenario.tolerance is not None or guard.error_limit is not None

@@ -15,10 +15,10 @@ Agents run the scenario's supervisor on their own rows, with the numbers
 they share (:mod:`masilc.deploy.shared`); the replay runs the same
 supervisor centrally, so its decisions are the agents' (each agent's list
 of (k, action) is compared with it: ``decision_mismatch`` counts the agents
-whose list differs).  Over a lossy network the agents learn unsupervised:
-when the replay's supervisor takes no action on these trials the result set
-is ``masilc run``'s; when it would have acted, the replay is redone
-unwatched and the summary says so (``metadata["deploy"]["supervision"]``).
+whose list differs, or that kept none).  Over a lossy network too: the
+supervisor's measure is on the nominal ξ of the trial, for which the agents
+ask again for the outputs the loss pattern took (:mod:`masilc.deploy.shared`),
+as the centralised supervisor under ``[faults]`` measures it.
 """
 
 from __future__ import annotations
@@ -91,20 +91,12 @@ def merge_history(exp, agents: list[tuple[dict, dict]]):
     history, check = _replay(exp, replay, ident, U, Y, XI, true, count)
     watched = exp.supervision
     supervised = [f.get("supervision") for f, _ in agents]
-    if watched.enabled and all(supervised):
+    if watched.enabled:
         central = [(d["k"], d["action"]) for d in (history.metadata.get("supervision") or {}).get("decisions", [])]
         check["decision_mismatch"] = sum(1 for rec in supervised
-                                         if [(d["k"], d["action"]) for d in rec["decisions"]] != central)
+                                         if not rec or [(d["k"], d["action"]) for d in rec["decisions"]] != central)
         check["supervision"] = ("deployed: every agent's supervisor decided on its own row with the numbers "
                                 "shared by max-consensus")
-    elif watched.enabled:
-        if check["input_mismatch"] or check["consensus_mismatch"] or not check["replay_done"]:
-            # the centralised supervisor would have acted; the agents ran their laws unwatched
-            history, check = _replay(dataclasses.replace(exp, supervision=watched.off()), replay, ident, U, Y,
-                                     XI, true, count)
-            check["supervision"] = "not deployed: masilc run's supervisor would have acted on these trials"
-        else:
-            check["supervision"] = "not deployed: masilc run's supervisor takes no action on these trials"
     return history, check
 
 

@@ -16,7 +16,21 @@ other agents (the protocol of
 * :meth:`AgentShared.change` and :meth:`AgentShared.noise_bands`: row j of
   P x (for a predicted output change x = Ĝ Δu, N numbers) and agent j's
   noise band β_j (from χ̂_i, one number), from what its in-neighbours send:
-  one message per link, computed as the centralised run computes row j.
+  one message per link, computed as the centralised run computes row j;
+* :meth:`AgentShared.nominal`: the nominal ξ_j of the trial (eq. 3.12)
+  that the supervisor's measure is on.  Without a loss it is the ξ_j the
+  agent computed; over a lossy network (or past a deadline) the outputs
+  the data plane lost are asked of their senders again
+  (:meth:`~masilc.deploy.transport.AgentLink.fetch`, N numbers per lost
+  link, retried until answered): the supervisor's numbers are the control
+  plane, delivered whatever the loss pattern, so that its decisions are
+  those of the centralised supervisor, whose measure is ξ = P e of the
+  whole trial too.
+
+Every message of the control plane is waited for up to the agent's
+``timeout``; a neighbour that does not answer by then is gone, and the
+agent stops with an error that names it (a supervisor cannot decide
+alone: its decisions are the same on every agent or wrong).
 
 Every call that received something is written to the agent's checkpoint
 (with what it sent, so that after a restart it serves its neighbours again
@@ -128,10 +142,12 @@ class AgentShared:
     ledger : Ledger
     timeout : float
         The longest wait for a neighbour's message, in seconds.
+    reference : ndarray, shape (N,), optional
+        y_d, for the leader term of the nominal ξ_j of a pinned agent.
     """
 
     def __init__(self, link, index: int, n_agents: int, horizon: int, topology, rounds: int, ledger: Ledger,
-                 timeout: float):
+                 timeout: float, reference=None):
         self.link = link
         self.index, self.n_agents, self.horizon = int(index), int(n_agents), int(horizon)
         self.rows = (self.index,)
@@ -142,8 +158,11 @@ class AgentShared:
         self.senders, self.weights = topology.neighbours(self.index)   # ascending: eq. 3.12's order
         self.pinning = float(topology.pinning[self.index])
         self.neighbours = tuple(sorted(set(link.senders) | set(link.receivers)))
+        self.reference = None if reference is None else np.asarray(reference, dtype=float)
         self.k = -1
         self._call = 0
+        self._trial = None       # (own output, what the data plane delivered, whether ξ_j is nominal)
+        self.fetched = 0         # outputs asked of their senders again for the nominal ξ_j
         self.calls = 0           # max-consensus calls made
         self.exchanges = 0       # neighbour exchanges made
         self.waits: list[float] = []
@@ -159,10 +178,52 @@ class AgentShared:
         self._call += 1
         return self._call
 
+    def received(self, y, delivered: dict, nominal: bool) -> None:
+        """Iteration k's own output ``y`` ``(N,)``, the in-neighbours' outputs the data plane ``delivered``
+        (sender -> ``(N,)``), and whether the ξ_j computed from them is the nominal one (no loss, no deadline)."""
+        self._trial = (np.asarray(y, dtype=float), dict(delivered), bool(nominal))
+
     # -- the supervisor's protocol --------------------------------------
     def nominal(self, y, xi):
-        """ξ_j of the trial (lossless: the consensus error the agent computed from its neighbours' outputs)."""
-        return np.asarray(xi, dtype=float)
+        """ξ_j ``(1, N)`` of the trial, eq. 3.12 from every in-neighbour's output of this trial.
+
+        Lossless, the consensus error the agent computed; otherwise the outputs
+        that did not arrive are fetched from their senders (the control plane)
+        and ξ_j is summed as the centralised run sums row j.
+        """
+        trial = self._trial
+        if trial is None or trial[2]:
+            return np.asarray(xi, dtype=float)
+        began = time.perf_counter()
+        try:
+            return self._nominal(trial)
+        finally:
+            self.seconds += time.perf_counter() - began
+
+    def _nominal(self, trial) -> np.ndarray:
+        own, delivered, _ = trial
+        N = own.shape[0]
+        missing = [int(i) for i in self.senders if int(i) not in delivered]
+        fetched = {}
+        if missing:
+            self.fetched += len(missing)
+            if self.ledger.replaying:
+                fetched = dict(zip(missing, self.ledger.read((len(missing), N))))
+            else:
+                start = time.monotonic()
+                fetched = self.link.fetch(self.k, missing, start + self.timeout)
+                self.waits.append(time.monotonic() - start)
+                absent = [i for i in missing if i not in fetched]
+                if absent:
+                    raise MasilcError(f"agent {self.index + 1}: agent(s) " + ", ".join(str(i + 1) for i in absent)
+                                      + f" did not answer for their output of iteration {self.k} within "
+                                      f"{self.timeout:g} s (the supervisor's measure needs it whatever the loss "
+                                      "pattern: a neighbour is gone)")
+                self.ledger.write(np.array([fetched[i] for i in missing]).reshape(len(missing), N))
+        q = len(self.senders)
+        rows = np.array([delivered[int(i)] if int(i) in delivered else fetched[int(i)] for i in self.senders])
+        return consensus_sum(own[None], np.zeros(q, dtype=np.intp), np.arange(q), self.weights,
+                             rows.reshape(q, N), np.array([self.pinning]), self.reference)
 
     def change(self, x):
         """Row j of P x ``(1, N)`` for agent j's x ``(1, N)``: Σ_i a_{j,i} (x_j − x_i) + s_j x_j (as

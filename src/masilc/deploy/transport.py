@@ -20,6 +20,14 @@ A supervisor's shared numbers (:mod:`masilc.deploy.shared`) travel as
 (:meth:`publish_shared`, :meth:`collect_shared`): a max-consensus floods
 along the links both ways, so these (and only these) are also accepted from
 the out-neighbours.
+
+The outputs travel as the data plane: the ``[faults]`` loss pattern drops
+them at reception and a missed deadline is handled by its policy.  A
+supervisor needs the neighbours' outputs of the trial itself (its measure
+is the nominal ξ_j, eq. 3.12), so :meth:`fetch` is the control plane's way
+to them: it asks the senders' queryables for the outputs of iteration k
+that did not arrive, again until each has answered or its deadline passes,
+whatever the loss pattern did to the published message.
 """
 
 from __future__ import annotations
@@ -82,12 +90,15 @@ class AgentLink:
         self._shared_inbox: dict[tuple[int, str, int], np.ndarray] = {}   # (k, tag, sender) -> numbers
         self._shared_seen: set[tuple[int, str, int]] = set()
         self._published_shared: dict[tuple[int, str], bytes] = {}
+        self._fetched: dict[tuple[int, int], np.ndarray] = {}   # (k, sender) -> an output asked for again
+        self._fetch_consumed: dict[int, int] = {}   # sender -> last iteration fetched from it
         self.ignored = dict.fromkeys(IGNORED, 0)
         self.received = 0
         self.sent = 0
         self.asked = 0
         self.shared_sent = 0
         self.shared_received = 0
+        self.fetched = 0
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
@@ -244,6 +255,60 @@ class AgentLink:
                 self._cond.wait(min(deadline, next_ask) - now)
             return {i: self._shared_inbox.pop((k, tag, i)) for i in wanted if (k, tag, i) in self._shared_inbox}
 
+    def fetch(self, k: int, senders, deadline: float) -> dict[int, np.ndarray]:
+        """The outputs y_{i,k} of ``senders``, asked of their queryables (the control plane, which the loss
+        pattern does not touch), again every ``ASK_EVERY`` seconds until each has come or ``deadline``
+        passes; what came, by sender."""
+        k = int(k)
+        wanted = {int(i) for i in senders}
+        next_ask = time.monotonic()
+        with self._cond:
+            while True:
+                missing = [i for i in sorted(wanted) if (k, i) not in self._fetched]
+                now = time.monotonic()
+                if not missing or now >= deadline:
+                    break
+                if now >= next_ask:
+                    self._cond.release()
+                    try:
+                        for i in missing:
+                            self.asked += 1
+                            try:
+                                self._session.get(wire.output_key(self.run_id, k, i), self._on_fetched,
+                                                  timeout=ASK_EVERY)
+                            except Exception:   # a failed query is an answer that has not come yet
+                                pass
+                    finally:
+                        self._cond.acquire()
+                    next_ask = now + ASK_EVERY
+                    continue
+                self._cond.wait(min(deadline, next_ask) - now)
+            got = {i: self._fetched.pop((k, i)) for i in wanted if (k, i) in self._fetched}
+            for i in wanted:   # a second answer to the same question comes too late to be kept
+                self._fetch_consumed[i] = max(self._fetch_consumed.get(i, -1), k)
+            return got
+
+    def _on_fetched(self, reply) -> None:
+        """A reply to :meth:`fetch`: kept when it is the output of an in-neighbour of this run."""
+        try:
+            if reply.ok is None:
+                return
+            key = str(reply.ok.key_expr)
+            msg = wire.decode(reply.ok.payload.to_bytes(), key)
+            with self._cond:
+                if (msg.run != self.run_id or msg.kind != "output" or msg.agent not in self.senders
+                        or msg.values.size != self.horizon):
+                    self.ignored["foreign"] += 1
+                    return
+                slot = (msg.k, msg.agent)
+                if slot not in self._fetched and msg.k > self._fetch_consumed.get(msg.agent, -1):
+                    self._fetched[slot] = msg.values
+                    self.fetched += 1
+                    self._cond.notify_all()
+        except Exception:
+            with self._cond:
+                self.ignored["unparseable"] += 1
+
     def _ask(self, k: int, senders) -> None:
         """Ask the senders' queryables for their messages of iteration k (and their stop)."""
         for i in senders:
@@ -354,7 +419,7 @@ class AgentLink:
         """Messages sent, received and ignored (by class), and queries made."""
         with self._cond:
             return {"sent": self.sent, "received": self.received, "asked": self.asked, "ignored": dict(self.ignored),
-                    "shared_sent": self.shared_sent, "shared_received": self.shared_received}
+                    "shared_sent": self.shared_sent, "shared_received": self.shared_received, "fetched": self.fetched}
 
     def close(self) -> None:
         try:
