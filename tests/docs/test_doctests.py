@@ -6,7 +6,8 @@ import warnings
 
 import pytest
 
-MODULES = ["system.agents", "analysis.convergence", "running.campaign", "problem", "running.supervision", "formula", "identification.nstep",
+MODULES = ["system.agents", "analysis.convergence", "running.campaign", "problem", "running.supervision.settings",
+           "running.supervision.records", "running.supervision.line_search", "formula", "identification.nstep",
            "laws.reciprocal", "report_html", "reports", "_html", "reports.figures", "system.plant", "running.runner", "system.simulator", "system.topology"]
 MODULES += ["system.nonlinear", "system.nonlinear_formula"]
 

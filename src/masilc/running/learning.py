@@ -140,7 +140,7 @@ class LearningLoop:
         else:
             if self.supervisor is None:
                 u_next, self.state = self.law.step(self.state, k, u, y, xi)
-            else:   # the supervisor takes the law's step, or takes the trial back (running/supervision.py)
+            else:   # the supervisor takes the law's step, or takes the trial back (running/supervision/)
                 u_next, stop = self.supervisor.after_trial(k, u, y, xi)
                 self.state = self.supervisor.user_state
                 if stop is not None:

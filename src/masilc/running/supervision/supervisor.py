@@ -1,0 +1,506 @@
+"""The supervisor: after every learning trial, the decision on the next input (the package doc says which).
+
+:class:`Supervisor` wraps the ``step`` of any law.  It measures each trial
+(:mod:`.measures`, the shared numbers of :mod:`.shared`), judges it
+against the best trial, the model's prediction and the safety envelope
+with their noise bands (:mod:`.bands`), and takes the next action of
+``actions``: the line search (:mod:`.line_search`), a local
+re-identification (:mod:`.reidentification`), a more conservative law
+(:mod:`.escalation`) or a stop.  Before a step is sent it keeps the input
+limit (:mod:`.input_guard`) and the envelope's trust region
+(:mod:`.envelope`).  Every decision is a :class:`~.records.Decision`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from masilc._batched import matvec
+from masilc.errors import MasilcError
+from masilc.problem import ILCProblem
+from masilc.running.supervision.bands import noise_std_of, prediction_band, standard_error_of
+from masilc.running.supervision.envelope import TrustRegion
+from masilc.running.supervision.escalation import ActiveLaw, default_init, hand_over
+from masilc.running.supervision.input_guard import input_violation
+from masilc.running.supervision.line_search import LineSearch
+from masilc.running.supervision.measures import agent_error, agent_miss
+from masilc.running.supervision.records import Decision, TrialPoint
+from masilc.running.supervision.reidentification import MISSES_TO_REIDENTIFY, design_within_envelope, new_session
+from masilc.running.supervision.settings import Supervision
+from masilc.running.supervision.shared import SharedNumbers
+
+__all__ = ["Supervisor"]
+
+
+class Supervisor:
+    """Watches every learning step of a law (see the package doc, :mod:`masilc.running.supervision`).
+
+    Parameters
+    ----------
+    settings : Supervision
+    problem : ILCProblem
+    identification : IdentificationResult or None
+    law : Law
+        The user's law.
+    state : object
+        Its state from ``law.init``.
+    safeguards : Safeguards
+    design : object, optional
+        The run's identification design (:mod:`masilc.identification.design`),
+        run again around the best input by the ``"reidentify"`` action.
+    iterations : int, optional
+        K, the run's learning trials: a re-identification is run only when it
+        leaves at least as many learning trials as it costs.
+    shared : SharedNumbers, optional
+        What needs the agents not held (by default: all are held).
+    init : callable, optional
+        ``init(law, problem, model, safeguards) -> state``: how a law is built
+        on the rows held after a re-identification or for a hand-over (by
+        default ``law.init``; a deployed agent builds a schedule from the
+        run's P, not from its one-agent problem's).
+
+    Attributes
+    ----------
+    decisions : list of Decision
+    rejected, missed : int
+        Trials taken back; trials kept whose prediction missed.
+    band : float
+        β, the noise band of the shared measure m_k.
+    trust : TrustRegion
+        The held agents' model errors ε_j and margins (the envelope's trust region).
+    search : LineSearch
+        The factor on the law's step and the halvings in a row.
+    """
+
+    def __init__(self, settings: Supervision, problem, identification, law, state, safeguards, design=None,
+                 iterations: int | None = None, shared: SharedNumbers | None = None, init=None):
+        self.settings = settings
+        self.problem = problem
+        self.identification = identification
+        self.law = law
+        self.guard = safeguards
+        self.shared = SharedNumbers(problem) if shared is None else shared
+        self._init = default_init if init is None else init
+        M, N = problem.n_agents, problem.horizon   # the rows held (all M, or one agent's)
+        whole = self.shared.n_agents                # the run's M, in the bands' union bounds
+        self.noise_std, self.noise_source = noise_std_of(identification, M)
+        bands = self.shared.noise_bands(self.noise_std, N, settings.false_alarm)
+        # the envelope: z χ̂_j bounds the noise of max_t |e_j| (error_band with P = I), and σ_id the model's entries
+        self.trust = TrustRegion(settings.model_error, identification, self.noise_std, whole, N, settings.false_alarm)
+        self.band, self.tracking_band = self.shared.max([float(np.max(bands, initial=0.0)),
+                                                         float(np.max(self.trust.error_bands, initial=0.0))])
+        self.initial_error: float | None = None   # max|e_0|, measured
+        self.envelope: float | None = None        # E = (1 + envelope) max|e_0|
+        self.shortened = 0                        # steps shortened by the trust region before they were sent
+        self.prediction_bands = prediction_band(self.noise_std, N, settings.false_alarm, n_agents=whole)
+        self.decisions: list[Decision] = []
+        self.search = LineSearch(settings.max_halvings)
+        self.rejected = 0
+        self.missed = 0
+        self.initial: float | None = None
+        self.best: TrialPoint | None = None
+        self.anchor: TrialPoint | None = None   # the point the step now on the plant was taken from
+        self._action = 0                     # index into settings.actions of the next failure action
+        self._base_label = f"law {getattr(law, 'name', type(law).__name__)!r}"
+        self.active = ActiveLaw(law, state, 1.0, self._base_label)
+        self.user_state = state              # the user's law's latest state (what Campaign.law_state shows)
+        self._design = design
+        self._iterations = iterations
+        self._session = None                 # a local re-identification in progress
+        self._session_start = 0
+        self.reidentified = 0                # local re-identifications completed
+        self.reidentification_trials = 0
+        self._remeasuring = False            # the next trial is the best input again
+        self._best_fresh = False             # the best input was measured again since the last progress
+        self._missed_since_progress = False
+        self._misses_in_row = 0
+
+    @property
+    def model_error(self) -> np.ndarray:
+        """ε_j ``(R,)``: the trust region's relative model error of each held agent."""
+        return self.trust.model_error
+
+    # -- the model's prediction ---------------------------------------------
+    def _model_at(self, point: TrialPoint):
+        """The lifted Ĝ the step from ``point`` was computed on: a refined one (adaptive law) or the identified one."""
+        refiner = getattr(point.state, "refiner", None)   # the state of an adaptive law carries its refined model
+        lifted = None if refiner is None else refiner.model.lifted
+        return lifted if lifted is not None else self.identification.lifted
+
+    def _prediction(self, point: TrialPoint):
+        """(predicted max|ξ̂|, shared miss μ_k) of the step that produced ``point``; (None, None) without a model."""
+        a = self.anchor
+        G = None if a is None else self._model_at(a)
+        if G is None:
+            return None, None
+        du = point.u - a.u
+        dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+        dy = point.y - a.y
+        misses = [agent_miss(dy_hat[j], dy[j], self.prediction_bands[j]) for j in range(dy.shape[0])]
+        xi_hat = a.nominal - self.shared.change(dy_hat)   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
+        predicted, miss = self.shared.max([float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))])
+        return predicted, miss
+
+    def _predictor(self, point: TrialPoint):
+        """The lifted Ĝ that predicts the step from ``point`` of the law now in charge."""
+        return self._model_at(point) if self.active.law is self.law else self.identification.lifted
+
+    def _validate(self, point: TrialPoint) -> None:
+        """Measure each agent's relative model error on the step anchor → ``point`` (the trust region's ε_j).
+
+        It enters ε_j (:meth:`TrustRegion.learn`) once the trial is kept: a trial taken back is the line
+        search's (a single faulty trial must not shrink every later step).
+        """
+        self.trust.forget()
+        a = self.anchor
+        G = None if a is None else self._predictor(a)
+        if G is None:
+            return
+        du = point.u - a.u
+        if not np.any(du):
+            return
+        with np.errstate(invalid="ignore", over="ignore"):
+            dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+            dy = point.y - a.y
+        self.trust.observe(dy_hat, dy, du)
+
+    # -- after each trial --------------------------------------------------
+    def after_trial(self, k: int, u, y, xi):
+        """Decide after learning trial k (inputs u, outputs y, consensus error ξ, all ``(M, N)``).
+
+        Returns ``(u_next, stop)``: the next input ``(M, N)``, or None with
+        ``stop = (reason, detail)``.
+        """
+        y = np.array(y, dtype=float)
+        e = self.problem.reference[None, :] - y
+        nominal = self.shared.nominal(y, xi)   # ξ of the whole trial (eq. 3.12)
+        measure, error = self.shared.max([max(agent_error(row) for row in nominal),   # max-consensus of the measures
+                                          max(agent_error(row) for row in e)])       # and of the agents' max|e_j|
+        point = TrialPoint(k, np.array(u, dtype=float), y, np.array(xi, dtype=float), measure, nominal, error=error)
+        if self.best is None:    # the first learning trial (u0)
+            self.initial = point.measure
+            self.initial_error = point.error
+            self.envelope = (1.0 + self.settings.envelope) * point.error
+            return self._step_from(point, kept=True)
+        if self._session is not None:   # a perturbation trial of the local re-identification
+            return self._reidentifying(point)
+        self._validate(point)
+        if self._remeasuring:           # the best input sent again
+            return self._remeasured(point)
+        return self.decide(point, *self._prediction(point))
+
+    def decide(self, point: TrialPoint, predicted, miss):
+        """The decision after trial ``point`` from the shared numbers: m_k (``point.measure``), μ_k (``miss``)
+        and the predicted max|ξ̂| (``predicted``; both None without a lifted model).
+
+        Returns ``(u_next, stop)`` as :meth:`after_trial`, which computes the three numbers centrally and calls it;
+        a distributed runtime computes them by max-consensus (module doc) and calls it on every agent alike.
+        """
+        s, best, m, k = self.settings, self.best, point.measure, point.k
+        missed = miss is not None and miss > s.miss
+        slack = 2 * self.band + s.floor * self.initial
+        beyond = self.envelope is not None and not point.error <= self.envelope + 2 * self.tracking_band
+        if (not math.isfinite(m) or m > (1.0 + s.rise) * best.measure + slack
+                or (missed and m > best.measure + slack) or beyond):
+            self.rejected += 1
+            what = f"k = {k}: max|ξ| {m:.3g} against best {best.measure:.3g} (k = {best.k}) + band {2 * self.band:.3g}"
+            if predicted is not None:
+                what += f", {predicted:.3g} predicted" + (f" (miss {miss:.3g})" if missed else "")
+            if beyond:
+                what += (f"; max|e| {point.error:.3g} beyond the envelope {self.envelope:.3g} "
+                         f"({1 + s.envelope:g} × the initial {self.initial_error:.3g}) + band {2 * self.tracking_band:.3g}")
+            limit = s.stop_ratio * self.initial + 2 * self.band
+            searching = "halve" in s.actions and not self.search.exhausted
+            if not math.isfinite(m) or (m > limit and not searching):
+                text = (f"{what}: past {s.stop_ratio:g} × the initial {self.initial:.3g} plus twice the noise band "
+                        f"after the line search; stopped, the best input is k = {best.k}'s")
+                self._note(k, "stop", m, predicted, miss, text)
+                return None, ("diverging", text)
+            return self._fail(k, m, what, predicted, miss)
+        self.trust.learn()   # the trial is kept
+        progress = m <= best.measure
+        if progress:   # the line search and the escalation start afresh
+            self.search.progress()
+            self._action = 0
+            self._missed_since_progress = False
+            self._best_fresh = False
+        # the model over-promised: the prediction missed and less than half the predicted decrease came
+        anchor = self.anchor.measure
+        promised = missed and (anchor - m) < 0.5 * (anchor - predicted)
+        if missed:
+            self.missed += 1
+        if promised:
+            self._missed_since_progress = True
+            self._misses_in_row += 1
+            before = self.search.scale
+            if "halve" in s.actions and not progress:   # a trust region: smaller steps while nothing improves
+                self.search.narrow()
+            what = f"k = {k}: max|ξ| {m:.3g} against {predicted:.3g} predicted (miss {miss:.3g} > {s.miss:g})"
+            if (self._misses_in_row >= MISSES_TO_REIDENTIFY and "reidentify" in s.actions
+                    and self._can_reidentify(k)):
+                self._step_from(point, kept=True, precheck=False)   # the trial is kept: it may be the best
+                return self._start_reidentification(k, m, what + f", {self._misses_in_row} in a row; trial kept",
+                                                    predicted, miss)
+            if self.search.scale != before or self._misses_in_row == 1:
+                self._note(k, "miss", m, predicted, miss, f"{what}; trial kept, step scale {self.search.scale:.3g}")
+        else:
+            self._misses_in_row = 0
+            self.search.grow()
+        return self._step_from(point, kept=True)
+
+    def _fail(self, k: int, measured: float, what: str, predicted, miss, *, sent: bool = True):
+        """A failed step (a worse trial, or one the model predicts worse): the next action, from the best point."""
+        s = self.settings
+        action_name = "reject" if sent else "predicted"
+        if miss is not None and miss > s.miss:
+            self._missed_since_progress = True
+        while self._action < len(s.actions):
+            action = s.actions[self._action]
+            if action == "halve" and not self.search.exhausted:
+                self.search.halve()
+                self._note(k, action_name, measured, predicted, miss,
+                           f"{what}; back to k = {self.best.k}'s input, step halved to {self.search.scale:.3g}")
+                return self._step_from(self.best, kept=False)
+            if action == "halve" and sent and not self._best_fresh:
+                # before anything costlier: is the best trial still what it was (drift, or a lucky noisy trial)?
+                self._remeasuring = True
+                self._note(k, "remeasure", measured, predicted, miss,
+                           f"{what}; line search exhausted: k = {self.best.k}'s input sent again, to measure it anew")
+                return self.best.u.copy(), None
+            if action == "reidentify" and self._can_reidentify(k):
+                self._action += 1
+                return self._start_reidentification(k, measured, what, predicted, miss)
+            if action == "conservative" and self.active.escalations < s.max_escalations:
+                self.active, recompute = hand_over(
+                    self.active, s.conservative_gain, self.identification, self.best,
+                    lambda law: self._init(law, self.problem, self.identification, self.guard),
+                    lambda failed: self.shared.max([float(failed)])[0], self._base_label)
+                self.search.restart()
+                self._note(k, "escalate", measured, predicted, miss,
+                           f"{what}; back to k = {self.best.k}'s input, {self.active.label} takes over")
+                if "halve" in s.actions:
+                    self._action = s.actions.index("halve")
+                return self._step_from(self.best, kept=False, recompute=recompute)
+            if action == "stop":
+                text = f"{what}; line search and escalations exhausted: stopped, the best input is k = {self.best.k}'s"
+                self._note(k, "stop", measured, predicted, miss, text)
+                return None, ("supervision", text)
+            self._action += 1
+        # no "stop" in the order: keep stepping from the best input at the smallest step, the trial decides
+        self._note(k, action_name, measured, predicted, miss,
+                   f"{what}; back to k = {self.best.k}'s input at step {self.search.scale:.3g}")
+        return self._step_from(self.best, kept=False, precheck=False)
+
+    def _remeasured(self, point: TrialPoint):
+        """The best input measured again: that trial is the new best, and the search starts afresh if it aged."""
+        s = self.settings
+        self._remeasuring = False
+        self._best_fresh = True
+        self.trust.learn()
+        old = self.best
+        aged = point.measure > (1.0 + s.rise) * old.measure + 2 * self.band + s.floor * self.initial
+        self.best = point
+        if aged:   # the plant moved (or the old measurement was lucky): the rejections judged against a stale best
+            self._action = 0
+            self.search.restart()
+            self._best_fresh = False
+        self._note(point.k, "remeasured", point.measure, None, None,
+                   f"k = {point.k}: k = {old.k}'s input measured again: max|ξ| {point.measure:.3g} (was {old.measure:.3g})"
+                   + ("; it aged: the line search starts again from here" if aged else "; confirmed"))
+        return self._step_from(point, kept=True)
+
+    # -- local re-identification ------------------------------------------
+    def _can_reidentify(self, k: int) -> bool:
+        design = self._design
+        if (design is None or getattr(design, "method", "none") == "none" or not self._missed_since_progress
+                or self.reidentified >= self.settings.max_reidentifications):
+            return False
+        if self._iterations is not None and 2 * design.n_trials(self.problem.horizon) > self._iterations - k:
+            return False   # it would leave fewer learning trials than it costs
+        return input_violation(self.guard, self.shared, self._new_session().envelope()) is None
+
+    def _new_session(self):
+        design = design_within_envelope(self._design, self.identification.lifted, self.best, self.problem.reference,
+                                        self.envelope, self.trust, self.shared)
+        return new_session(design, self.best.u)
+
+    def _start_reidentification(self, k, measured, what, predicted, miss):
+        """Run the design again around the best input; its trials come one by one."""
+        self._session = self._new_session()
+        self._session_start = k + 1
+        n = self._design.n_trials(self.problem.horizon)
+        self._note(k, "reidentify", measured, predicted, miss,
+                   f"{what}; the model stopped predicting: identification ({self._design.method}, up to {n} trials) "
+                   f"around k = {self.best.k}'s input, from k = {k + 1}")
+        return self._session.pending()[0].copy(), None
+
+    def _reidentifying(self, point: TrialPoint):
+        """Record one perturbation trial; at the end rebuild the law on the new model around the best input."""
+        self.reidentification_trials += 1
+        self._session.record(point.y[None])
+        if not self._session.done:
+            return self._session.pending()[0].copy(), None
+        session, self._session = self._session, None
+        first = self._session_start
+        failure = None
+        try:
+            model = session.result()
+            problem = ILCProblem(self.problem.reference, self.problem.topology, self.best.u)
+            state = self._init(self.law, problem, model, self.guard)
+        except MasilcError as exc:
+            failure = str(exc)
+        if self.shared.max([float(failure is not None)])[0]:   # one agent's failure is everyone's
+            what = (f"k = {first}..{point.k}: the identification around k = {self.best.k}'s input failed "
+                    f"({failure or 'at another agent'})")
+            self._missed_since_progress = False       # next time, not again
+            return self._fail(point.k, point.measure, what, None, None)
+        self.reidentified += 1
+        self.identification = model
+        self.trust.standard_error = standard_error_of(model, self.noise_std, self.problem.horizon)
+        # the new model is not validated yet: at least ε_0, and what the plant showed of its departure from a
+        # linear model so far (a nonlinear plant's new linearisation is no better known until a trial says so)
+        self.trust.unvalidated(self.settings.model_error)
+        self.active = ActiveLaw(self.law, state, 1.0, self._base_label + f" on the model identified at k = {first}")
+        self.search.restart()
+        self._missed_since_progress = False
+        self._misses_in_row = 0
+        self._note(point.k, "reidentified", point.measure, None, None,
+                   f"k = {first}..{point.k}: identified around k = {self.best.k}'s input "
+                   f"({point.k - first + 1} trials); the law steps from there on the new model")
+        return self._step_from(self.best, kept=False, recompute=True)
+
+    # -- before each trial -------------------------------------------------
+    def _step_from(self, point: TrialPoint, *, kept: bool, recompute: bool = False, precheck: bool = True):
+        """The next input from ``point``: the law's step from it (computed once per point and law) times the
+        scale; checked before it is sent."""
+        act = self.active
+        if kept or recompute:
+            u_next, state = act.law.step(act.state, point.k, point.u, point.y, point.xi)
+            with np.errstate(invalid="ignore", over="ignore"):
+                point.du = act.factor * (np.asarray(u_next, dtype=float) - point.u)
+            point.state = state
+            if act.law is self.law:
+                self.user_state = state
+        if kept and (self.best is None or point.measure <= self.best.measure):
+            self.best = point
+        self.anchor = point
+        act.state = point.state
+        bad = ~np.isfinite(point.du)
+        if self.shared.max([float(bad.any())])[0]:
+            where = np.argwhere(bad)
+            at = (f"at agent {self.shared.rows[where[0][0]] + 1}, t = {where[0][1]}" if where.size
+                  else "at another agent")
+            text = f"k = {point.k}: the update gave a non-finite input {at}; not sent"
+            self._note(point.k, "stop", point.measure, None, None, text)
+            return None, ("non_finite_input", text)
+        search = self.search
+        candidate = point.u + search.scale * point.du
+        halved = 0
+        while (detail := input_violation(self.guard, self.shared, candidate)) and halved < self.settings.max_halvings:
+            halved += 1
+            search.scale /= 2.0
+            candidate = point.u + search.scale * point.du
+        if detail:
+            text = f"k = {point.k}: {detail} after {halved} step halvings; not sent"
+            self._note(point.k, "stop", point.measure, None, None, text)
+            return None, ("input_limit", detail)
+        if halved:
+            self._note(point.k, "input", point.measure, None, None,
+                       f"k = {point.k}: the step would pass input_limit {self.guard.input_limit:g}; "
+                       f"step halved {halved} time(s) to {search.scale:.3g}")
+        if precheck and self.settings.precheck and "halve" in self.settings.actions:
+            return self._precheck(point, candidate)
+        return self._trust(point, candidate, may_fail=precheck)
+
+    def _trust(self, point: TrialPoint, candidate: np.ndarray, *, may_fail: bool = True):
+        """The trust region on the predicted tracking error: shorten each agent's step before it is sent.
+
+        Agent j's step is scaled by s_j (:meth:`TrustRegion.agent_step`) so that its predicted
+        max|e_j| (e_{point,j} − s Ĝ_jΔu_j, eq. 3.1) plus the margin s (ε_j max|Ĝ_jΔu_j| +
+        z · spread) stays within the envelope E.  When every agent that moves would have to
+        hold, the step fails before it is sent (the next action of ``actions``), unless
+        ``may_fail`` is False (the last resort of :meth:`_fail`: the held input is sent).
+        """
+        G = self._predictor(point)
+        du = candidate - point.u
+        if G is None or self.envelope is None or not self.shared.max([float(np.any(du))])[0]:   # any agent moves?
+            return candidate, None
+        dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+        e = self.problem.reference[None, :] - point.y
+        M = du.shape[0]
+        factors, full = np.ones(M), np.zeros(M)
+        for j in range(M):
+            factors[j], full[j] = self.trust.agent_step(j, e[j], dy_hat[j], du[j], self.envelope)
+        moving = np.any(du != 0, axis=1)
+        cuts, any_moves = self.shared.max([float(np.any(factors != 1.0)), float(np.any(factors[moving] > 0))])
+        if not cuts:
+            return candidate, None
+        j = int(np.argmax(full))
+        what = (f"k = {point.k}: the model predicts max|e| up to {full[j]:.3g} for the step (agent {self.shared.rows[j] + 1}, "
+                f"model error {self.model_error[j]:.2g} of the predicted change included) against the envelope "
+                f"{self.envelope:.3g}")
+        if may_fail and not any_moves:
+            return self._fail(point.k, point.measure, what + ": every agent would hold its input", full[j], None,
+                              sent=False)
+        self.shortened += 1
+        cut = np.flatnonzero(factors < 1.0)
+        self._note(point.k, "trust", point.measure, float(full[j]), None,
+                   f"{what}; step of agent(s) {', '.join(str(self.shared.rows[i] + 1) for i in cut[:8])}{' ...' if cut.size > 8 else ''} "
+                   f"scaled to {', '.join(f'{factors[i]:.2g}' for i in cut[:8])} before it was sent")
+        return point.u + factors[:, None] * du, None
+
+    def _precheck(self, point: TrialPoint, candidate: np.ndarray):
+        """Halve the step before it is sent while the model predicts it worse than the best trial.
+
+        ξ̂ = ξ_point − P Ĝ (u − u_point) (eq. 3.1, 3.18): no trial is spent.  When
+        the line search's halvings are used up and the model still predicts a
+        worse trial, the next action is taken without sending it.
+        """
+        G = self._predictor(point)
+        if G is None:
+            return self._trust(point, candidate)
+        s = self.settings
+        bound = (1.0 + s.rise) * self.best.measure + 2 * self.band + s.floor * self.initial
+
+        def predicted(u):
+            du = u - point.u
+            dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+            return self.shared.max([float(np.max(np.abs(point.nominal - self.shared.change(dy_hat)), initial=0.0))])[0]
+
+        first = predicted(candidate)
+        candidate, m_hat, halved = self.search.halve_while(lambda m: m > bound, candidate, first,
+                                                           lambda scale: point.u + scale * point.du, predicted)
+        what = (f"k = {point.k}: the model predicts max|ξ| {first:.3g} for the step against best "
+                f"{self.best.measure:.3g} (k = {self.best.k})")
+        if m_hat > bound:
+            return self._fail(point.k, point.measure, what + f", still {m_hat:.3g} at step {self.search.scale:.3g}",
+                              first, None, sent=False)
+        if halved:
+            self._note(point.k, "predicted", point.measure, first, None,
+                       f"{what}; step halved {halved} time(s) to {self.search.scale:.3g} before it was sent "
+                       f"({m_hat:.3g} predicted)")
+        return self._trust(point, candidate)
+
+    def _note(self, k, action, measured, predicted, miss, text) -> None:
+        best = self.best
+        self.decisions.append(Decision(k=int(k), action=action, measured=float(measured),
+                                       best=float(best.measure) if best else float(measured),
+                                       best_k=int(best.k) if best else int(k), band=self.band, scale=self.search.scale,
+                                       predicted=predicted, miss=miss, text=text))
+
+    # -- what the history keeps -------------------------------------------
+    def record(self) -> dict:
+        """JSON-able: settings, bands, counts, best trial and the decisions."""
+        return {"enabled": True, "settings": self.settings.to_dict(), "band": self.band,
+                "noise_std": self.noise_std.tolist(), "noise_source": self.noise_source,
+                "model_prediction": self.identification.lifted is not None, "rejected_trials": self.rejected,
+                "missed_predictions": self.missed,
+                "best_iteration": None if self.best is None else self.best.k,
+                "best_error": None if self.best is None else self.best.measure,
+                "law_now": None if self.active is None else self.active.label,
+                "reidentifications": self.reidentified, "reidentification_trials": self.reidentification_trials,
+                "initial_error": self.initial_error, "envelope": self.envelope, "shortened_steps": self.shortened,
+                "model_error": [float(x) for x in self.model_error],
+                "decisions": [d.to_dict() for d in self.decisions]}
