@@ -271,6 +271,12 @@ def test_the_tolerance_stop_is_taken_by_every_agent_at_the_trial_of_masilc_run(s
     for name in ("inputs", "outputs", "consensus"):
         assert np.array_equal(getattr(central, name), getattr(history, name)), name
     assert all(f["stop_reason"] == "tolerance" for f in facts)
+    if not supervised:     # y_d at agents 1 and 4 of the chain 1-2-3-4: the second max-consensus in 1 round, not 3
+        assert all(f["shared"]["rounds"] == 3 for f in facts)
+        # per trial 3 + 1 rounds for max |e|, then 3 for the flags "an input is not finite / too large" (not
+        # after the last, which stopped)
+        n = history.inputs.shape[0]
+        assert [f["messages"]["shared_sent"] for f in facts] == [(n - 1) * (3 + 1 + 3) + 3 + 1] * 4
     # the supervisor's envelope is on each agent's own e_j: supervised, every agent holds y_d; else the pinned only
     assert [f["reference_held"] for f in facts] == ([True] * 4 if supervised else [True, False, False, True])
 
@@ -311,6 +317,9 @@ def test_flooding_rounds_are_the_diameter_and_a_graph_whose_parts_never_meet_is_
     directed_ring = (np.r_[np.arange(1, 10), 0], np.r_[np.arange(9), 9])
     assert flood_rounds(10, directed_ring) == 5               # taken both ways: a cycle of 10
     assert flood_rounds(1, (np.zeros(0, int), np.zeros(0, int))) == 0
+    # from a set of sources: the largest distance to the nearest one
+    assert flood_rounds(10, chain, sources=[0]) == 9 and flood_rounds(10, chain, sources=[0, 9]) == 4
+    assert flood_rounds(10, directed_ring, sources=[3]) == 5 and flood_rounds(10, chain, sources=range(10)) == 0
     with pytest.raises(MasilcError, match="share no link"):
         flood_rounds(4, (np.array([1, 3]), np.array([0, 2])))   # {1, 2} and {3, 4}
 

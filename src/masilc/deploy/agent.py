@@ -396,15 +396,20 @@ class DeployedAgent:
     def _error_max(self, y: np.ndarray) -> float:
         """max_j max_t |y_d(t) − y_j(t)| over all agents, exactly as the centralised run computes it.
 
-        y_d is only at the pinned agents.  A max-consensus of the per-sample
-        extremes of the outputs, max_j y_j(t) and max_j (−y_j(t)) (2N
-        numbers), gives each pinned agent max_j max_t |y_d(t) − y_j(t)| =
-        max_t max(y_d(t) − min_j y_j(t), max_j y_j(t) − y_d(t)): rounding is
-        monotonic, so this is the largest of the rounded |y_d − y_j|.  A second
-        max-consensus (of the pinned agents' number; the others give −1)
-        gives it to everyone.
+        With the supervisor every agent holds y_d: one max-consensus of its
+        max_t |y_d(t) − y_j(t)|.  Otherwise y_d is only at the pinned agents.
+        A max-consensus of the per-sample extremes of the outputs, max_j
+        y_j(t) and max_j (−y_j(t)) (2N numbers), gives each pinned agent
+        max_j max_t |y_d(t) − y_j(t)| = max_t max(y_d(t) − min_j y_j(t),
+        max_j y_j(t) − y_d(t)): rounding is monotonic, so this is the largest
+        of the rounded |y_d − y_j|.  Every pinned agent forms the same number,
+        so a second max-consensus (of the pinned agents' number; the others
+        give −1) gives it to everyone once each has heard from its nearest
+        pinned agent (``leader_rounds``, at most D).
         """
         view = self.view
+        if view.supervision.enabled:
+            return self.shared.max([float(np.max(np.abs(view.reference - y), initial=0.0))])[0]
         ext = self.shared.max(np.concatenate([y, -y]))
         N = y.shape[0]
         top, bottom = np.array(ext[:N]), -np.array(ext[N:])
@@ -412,7 +417,7 @@ class DeployedAgent:
         if view.reference is not None:
             ref = view.reference
             mine = float(np.max(np.maximum(ref - bottom, top - ref)))
-        return self.shared.max([mine])[0]
+        return self.shared.max([mine], rounds=view.leader_rounds)[0]
 
     def _facts(self, link, ident, ident_trials: int, iterations: int) -> dict:
         base_from_ident = isinstance(self.view.design, NStepDesign)

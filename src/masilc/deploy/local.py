@@ -292,6 +292,10 @@ class AgentView:
     rounds : int or None
         D, the flooding rounds of a max-consensus (:func:`~masilc.deploy.shared.flood_rounds`),
         when the agents share numbers (supervision, tolerance, error or input limit); else None.
+    leader_rounds : int or None
+        With ``rounds``: the rounds after which every agent has heard from a
+        pinned agent (the largest distance to the nearest one), for a number
+        every pinned agent forms alike.
     """
 
     index: int
@@ -312,6 +316,7 @@ class AgentView:
     tolerance: float | None = None
     lossy: bool = False
     rounds: int | None = None
+    leader_rounds: int | None = None
 
 
 def agent_view(exp, index) -> AgentView:
@@ -357,6 +362,9 @@ def agent_view(exp, index) -> AgentView:
             rounds = flood_rounds(M, (rows, cols))   # every agent stops at the same trial ...
         except MasilcError:
             rounds = None                            # ... or, parts that never meet, downstream one trial later
+    leader_rounds = None
+    if rounds is not None:
+        leader_rounds = flood_rounds(M, (rows, cols), sources=np.flatnonzero(scenario.topology.pinning))
     senders = tuple(sorted(set(int(i) for i in cols[rows == j])))
     receivers = tuple(sorted(set(int(r) for r in rows[cols == j])))
     u0 = np.asarray(exp.problem.u0[j], dtype=float)
@@ -370,4 +378,4 @@ def agent_view(exp, index) -> AgentView:
     return AgentView(index=j, n_agents=M, horizon=N, reference=reference,
                      u0=u0, pinning=s, senders=senders, receivers=receivers, problem=local, whole=exp.problem, law=law, design=design,
                      safeguards=exp.safeguards, network=net, supervision=supervision, tolerance=scenario.tolerance,
-                     lossy=lossy, rounds=rounds)
+                     lossy=lossy, rounds=rounds, leader_rounds=leader_rounds)

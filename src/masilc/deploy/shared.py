@@ -50,12 +50,16 @@ from masilc.system.consensus import consensus_sum
 __all__ = ["AgentShared", "flood_rounds", "Ledger"]
 
 
-def flood_rounds(n_agents: int, links: tuple[np.ndarray, np.ndarray]) -> int:
+def flood_rounds(n_agents: int, links: tuple[np.ndarray, np.ndarray], sources=None) -> int:
     """D: rounds after which flooding along ``links`` (taken both ways) has reached every agent.
 
     The diameter of the undirected graph for up to 2000 agents (breadth-first
     search from every agent), beyond that twice the eccentricity of agent 0
     (an upper bound: more rounds than needed leave the maxima as they are).
+    With ``sources`` (agent indices): the rounds after which every agent has
+    heard from one of them, the largest distance to the nearest source (one
+    breadth-first search from all of them): enough for a number that every
+    source holds alike.
 
     Raises
     ------
@@ -74,10 +78,13 @@ def flood_rounds(n_agents: int, links: tuple[np.ndarray, np.ndarray]) -> int:
     np.cumsum(np.bincount(a, minlength=M), out=indptr[1:])
     nbrs = b[order]
 
-    def eccentricity(source: int) -> int:
+    def frontier_name(source) -> str:
+        return ", ".join(str(int(i) + 1) for i in np.asarray(source).reshape(-1)[:5])
+
+    def eccentricity(source) -> int:
         seen = np.zeros(M, bool)
-        seen[source] = True
-        frontier, depth = np.array([source]), 0
+        frontier, depth = np.unique(np.asarray(source, dtype=np.intp).reshape(-1)), 0
+        seen[frontier] = True
         while True:
             nxt = np.concatenate([nbrs[indptr[f]:indptr[f + 1]] for f in frontier]) if frontier.size else frontier
             nxt = np.unique(nxt[~seen[nxt]])
@@ -89,10 +96,14 @@ def flood_rounds(n_agents: int, links: tuple[np.ndarray, np.ndarray]) -> int:
             missing = np.flatnonzero(~seen)
             raise MasilcError("supervision cannot run deployed on this graph: agents "
                               + ", ".join(str(i + 1) for i in missing[:5]) + (" ..." if missing.size > 5 else "")
-                              + f" share no link, in either direction, with agent {source + 1}'s part, so their "
+                              + f" share no link, in either direction, with agent {frontier_name(source)}'s part, so their "
                               "max-consensus never meets (set [supervision] enabled = false)")
         return depth
 
+    if sources is not None:
+        if not np.size(sources):
+            raise MasilcError("flood_rounds: no source agent")
+        return eccentricity(sources)
     if M <= 2000:
         return max(eccentricity(s) for s in range(M))
     return 2 * eccentricity(0)
@@ -244,20 +255,22 @@ class AgentShared:
         row = self.topology.P_sparse[[self.index]]
         return error_band(row, sigma, horizon, false_alarm, n_agents=self.n_agents)
 
-    def max(self, values) -> list[float]:
-        """The element-wise maxima over all agents of ``values`` (this agent's), by flooding."""
+    def max(self, values, rounds: int | None = None) -> list[float]:
+        """The element-wise maxima over all agents of ``values`` (this agent's), by flooding
+        (over ``rounds`` rounds instead of D when fewer reach every agent with the maxima: see
+        :func:`flood_rounds` with sources)."""
         began = time.perf_counter()
         try:
-            return self._max(values)
+            return self._max(values, self.rounds if rounds is None else int(rounds))
         finally:
             self.seconds += time.perf_counter() - began
 
-    def _max(self, values) -> list[float]:
+    def _max(self, values, D: int) -> list[float]:
         mine = np.asarray(values, dtype=float).reshape(-1)
-        n, D = mine.size, self.rounds
+        n = mine.size
         tag = self._tag()
         self.calls += 1
-        if D == 0:             # one agent: its own numbers are the maxima (nothing sent, nothing to record)
+        if D == 0:             # its own numbers are the maxima (one agent; nothing sent, nothing to record)
             return [float(v) for v in mine]
         if self.ledger.replaying:
             rec = self.ledger.read((D + 1, n))
