@@ -17,6 +17,15 @@ same numbers.
 y_d enters only the leader term: a row with s_j = 0 never reads the
 reference, so an agent that does not see the leader never needs it.
 
+Two paths sum the links, with the same operations in the same order and so
+the same bits: numpy's (a pass per link slot over the rows, see
+:func:`_by_slot`) and, with numba (``masilc[fast]``), a compiled one
+(:mod:`masilc.system._consensus_numba`: each receiver's links in one pass,
+the time loop innermost).  ``backend="auto"`` takes the compiled one for
+sums of at least :data:`COMPILED_MIN_WORK` link-samples (a dense graph of
+200 agents at N = 200 is 8·10⁶), where numpy's several passes per link
+cost the most.
+
 Algebraically ξ = P e with e = y_d − y (eq. 3.18).  The difference form
 is as sound numerically: it vanishes exactly when every y_j equals y_d
 (each difference is exactly 0), whatever the rounding of L's diagonal.
@@ -27,15 +36,23 @@ from __future__ import annotations
 import numpy as np
 
 from masilc.errors import MasilcError
+from masilc.system import _kernel
 
 #: Up to this many runs of consecutive links per slot, slices instead of a gather and a scatter.
 _MAX_RUNS = 16
 #: Elements of a chunk of rows (floats): its terms stay in the cache while every slot is added.
 _CHUNK = 1 << 16
+#: Fewest link-samples (links x N) of a sum that ``backend="auto"`` gives to the compiled path.
+COMPILED_MIN_WORK = 1 << 16
+#: Fewest link-samples of a compiled sum shared among threads (below, one pass on one thread is
+#: faster: a dense graph of 200 agents at N = 200 takes about 1.4 ms).
+PARALLEL_MIN_WORK = 1 << 24
+BACKENDS = ("auto", "numba", "numpy")
 
-__all__ = ["consensus_sum", "topology_consensus", "apply_P"]
+__all__ = ["consensus_sum", "topology_consensus", "apply_P", "COMPILED_MIN_WORK", "BACKENDS"]
 
-def consensus_sum(own, receivers, senders, weights, sources, pinning, reference) -> np.ndarray:
+def consensus_sum(own, receivers, senders, weights, sources, pinning, reference, *,
+                  backend: str = "auto") -> np.ndarray:
     """ξ of R receivers from the trajectories on their links, eq. 3.12 term by term.
 
     ξ_r = Σ_{l: receivers[l] = r} weights[l] (sources[senders[l]] − own[r]) + pinning[r] (ref_r − own[r]),
@@ -58,10 +75,21 @@ def consensus_sum(own, receivers, senders, weights, sources, pinning, reference)
         s_j of each receiver (0: no leader term, the reference is not read for that row).
     reference : ndarray, shape (N,) or (R, N), or None
         y_d (one for all, or per receiver: what each one holds); None when no receiver is pinned.
+    backend : {"auto", "numba", "numpy"}
+        Which path sums the links (the same bits on both): "auto" takes the
+        compiled one when numba can be imported and the sum has at least
+        :data:`COMPILED_MIN_WORK` link-samples.
 
     Returns
     -------
     ndarray, shape (R, N)
+
+    Raises
+    ------
+    MasilcError
+        Mismatched sizes, links not grouped by receiver, a receiver or
+        sender out of range, a pinned receiver without the reference, or an
+        unknown backend (or "numba" without numba).
     """
     own = np.asarray(own, dtype=float)
     R, N = own.shape
@@ -75,7 +103,21 @@ def consensus_sum(own, receivers, senders, weights, sources, pinning, reference)
                           f"and {pinning.size} pinnings for {R} rows")
     if L and np.any(receivers[1:] < receivers[:-1]):
         raise MasilcError("consensus: the links must be grouped by receiver (receivers non-decreasing)")
-    xi = _by_slot(own, receivers, senders, weights, sources)
+    sources = np.asarray(sources, dtype=float)
+    if sources.ndim != 2 or sources.shape[1] != N:
+        raise MasilcError(f"consensus: the links' trajectories have shape {sources.shape}, expected (S, {N})")
+    if L and (receivers[0] < 0 or receivers[-1] >= R):
+        raise MasilcError(f"consensus: a link's receiver is out of range 0..{R - 1}")
+    if L and (senders.min() < 0 or senders.max() >= sources.shape[0]):
+        raise MasilcError(f"consensus: a link's sender is out of range 0..{sources.shape[0] - 1}")
+    if backend not in BACKENDS:
+        raise MasilcError(f"consensus: backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "numba" and not _kernel.available():
+        raise MasilcError("consensus: backend 'numba' needs numba (pip install 'masilc[fast]')")
+    if backend == "numba" or (backend == "auto" and L * N >= COMPILED_MIN_WORK and _kernel.available()):
+        xi = _compiled(own, receivers, senders, weights, sources)
+    else:
+        xi = _by_slot(own, receivers, senders, weights, sources)
     pinned = np.flatnonzero(pinning)
     if pinned.size:
         if reference is None:
@@ -83,6 +125,28 @@ def consensus_sum(own, receivers, senders, weights, sources, pinning, reference)
         ref = np.asarray(reference, dtype=float)
         ref = ref[pinned] if ref.ndim == 2 else ref[None, :]
         xi[pinned] += pinning[pinned, None] * (ref - own[pinned])
+    return xi
+
+
+def _compiled(own, receivers, senders, weights, sources) -> np.ndarray:
+    """The link sums of :func:`_by_slot`, by the compiled kernel (the same operations per element)."""
+    from masilc.system import _consensus_numba   # start-up: numba is imported only for a sum that uses it
+
+    R, N = own.shape
+    xi = np.empty((R, N))
+    if R == 0 or N == 0:
+        return np.zeros((R, N))
+    starts = np.searchsorted(receivers, np.arange(R + 1), side="left").astype(np.intp)
+    args = (np.ascontiguousarray(own), starts, np.ascontiguousarray(senders), np.ascontiguousarray(weights),
+            np.ascontiguousarray(sources), xi)
+    threads = _kernel.usable_threads()
+    if threads > 1 and R > 1 and receivers.size * N >= PARALLEL_MIN_WORK:
+        import numba   # optional: the fast extra (already imported by the kernel module)
+
+        numba.set_num_threads(threads)
+        _consensus_numba.parallel(*args)
+    else:
+        _consensus_numba.serial(*args)
     return xi
 
 
@@ -157,7 +221,7 @@ def _by_slot(own, receivers, senders, weights, sources) -> np.ndarray:
     return xi
 
 
-def topology_consensus(outputs, reference, topology) -> np.ndarray:
+def topology_consensus(outputs, reference, topology, *, backend: str = "auto") -> np.ndarray:
     """ξ of every agent, eq. 3.12, ``(M, N)``: :func:`consensus_sum` over every link of ``topology``.
 
     Parameters
@@ -166,13 +230,15 @@ def topology_consensus(outputs, reference, topology) -> np.ndarray:
     reference : ndarray, shape (N,)
         y_d(t), t = 1..N (read for the pinned agents only).
     topology : Topology
+    backend : {"auto", "numba", "numpy"}
+        As :func:`consensus_sum` (the same bits on both).
     """
     y = np.asarray(outputs, dtype=float)
     receivers, senders, weights = topology.links()
-    return consensus_sum(y, receivers, senders, weights, y, topology.pinning, reference)
+    return consensus_sum(y, receivers, senders, weights, y, topology.pinning, reference, backend=backend)
 
 
-def apply_P(x, topology) -> np.ndarray:
+def apply_P(x, topology, *, backend: str = "auto") -> np.ndarray:
     """P x ``(M, N)`` for x ``(M, N)``, in the order of eq. 3.12: Σ_i a_{j,i} (x_j − x_i) + s_j x_j.
 
     (P x)_j = −ξ_j(outputs x, reference 0), so a prediction P Ĝ Δu (eq. 3.18)
@@ -180,4 +246,5 @@ def apply_P(x, topology) -> np.ndarray:
     """
     x = np.asarray(x, dtype=float)
     receivers, senders, weights = topology.links()
-    return -consensus_sum(x, receivers, senders, weights, x, topology.pinning, np.zeros(x.shape[1]))
+    return -consensus_sum(x, receivers, senders, weights, x, topology.pinning, np.zeros(x.shape[1]),
+                          backend=backend)
