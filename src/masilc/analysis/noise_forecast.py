@@ -98,7 +98,7 @@ def model_standard_error(model, noise_std: float) -> np.ndarray:
 
 @blas_threads()
 def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
-                   safeguards=None, model_error=None, gain_factors=None) -> NoisyForecast:
+                   safeguards=None, model_error=None, gain_factors=None, plant=None) -> NoisyForecast:
     """Run ``law`` on the identified model with simulated measurement noise (see the module doc).
 
     Parameters
@@ -117,12 +117,15 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
         Seed of the numpy Generator that draws them (the same seed, the same sequences).
     safeguards : Safeguards, optional
         Handed to ``law.init``.
-    model_error : array_like, shape (M, N), optional
-        σ_G of the entries of column s of Ĝ_j (:func:`model_standard_error`);
-        None: the plant is the model itself.
+    model_error : array_like, shape (M, N) or (M, N, N), optional
+        σ_G of the entries of column s of Ĝ_j (:func:`model_standard_error`),
+        or of each entry; None: the plant is the model itself.
     gain_factors : array_like, shape (S, M), optional
         f_{i,j} > 0: sequence i runs on the plant f_{i,j}·Ĝ_j (+ the drawn
         E_j); None: factor 1.
+    plant : array_like, shape (M, N, N), optional
+        The lifted matrices the plants are drawn around (Ĝ by default); the
+        law still uses the model's Ĝ.
 
     Returns
     -------
@@ -132,6 +135,12 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
     S = positive_int(sequences, "sequences", minimum=1)
     chi = finite_real(noise_std, "noise_std", nonnegative=True)
     G, y0, u0, ref = model_operands(problem, model, "noisy forecast")
+    if plant is not None:
+        plant = np.asarray(plant, dtype=float)
+        if plant.shape != G.shape or not np.all(np.isfinite(plant)):
+            raise MasilcError(f"noisy forecast: plant of shape {plant.shape} (finite values needed), "
+                              f"the model's lifted matrices have {G.shape}")
+        G = plant
     P = problem.topology.P_sparse
     rng = np.random.default_rng(seed)
     emax, umax = np.full((S, K + 1), np.inf), np.full((S, K + 1), np.inf)
@@ -147,7 +156,8 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
             state, u = first, u0.copy()
             plant = G if gain_factors is None else G * gain_factors[i][:, None, None]
             if causal is not None:
-                sd = np.broadcast_to(np.asarray(model_error, dtype=float), G.shape[:2])[:, None, :]
+                sd = np.asarray(model_error, dtype=float)
+                sd = sd if sd.ndim == 3 else np.broadcast_to(sd, G.shape[:2])[:, None, :]
                 plant = plant + np.where(causal, sd * rng.standard_normal(G.shape), 0.0)
             for k in range(K + 1):
                 y = y0 + matvec(plant, u - u0)

@@ -39,6 +39,31 @@ f̂_j = ⟨Δy_j, Ĝ_jΔu_j⟩/‖Ĝ_jΔu_j‖² (:attr:`ModelError.gain`), and 
 left beyond it (:attr:`ModelError.gain_spread`): the forecast band of
 ``check --predict`` is centred there.  A validation trial can be a learning
 trial (the law ``auto`` uses its first one): it then costs no extra trial.
+
+**The plant the forecasts run on.**  Under noise Ĝ_j = G_j + η_j, with η_j
+of the standard error σ_id on every causal entry: where the plant's Markov
+parameters have died out, Ĝ_j holds only noise, and with a long horizon
+that noise dominates the product Ĝ_jK_j a law is scored on (the error of a
+lower-triangular N x N matrix of independent entries grows as √N·σ_id).  A
+law that suits the plant (e.g. the paper's diagonal K_j = 1/ĝ_j) then looks
+unsafe on Ĝ_j itself.  :func:`plausible_plant` gives the empirical-Bayes
+estimate of G_j given Ĝ_j: per agent and lag l = t − s, the entries
+ĝ_l(t) = Ĝ_j(t, t−l) over t share a prior of mean m_l and variance τ_l²,
+both estimated from them (m_l their mean, itself shrunk towards 0 where it
+is within the noise of a mean of n_l = N − l entries; τ_l² = their
+variance beyond the noise, at least 0), and each entry is replaced by its
+posterior mean m̃_l + w_l (ĝ_l(t) − m̃_l), w_l = τ_l² / (τ_l² + σ²), with
+posterior standard deviation σ·√(w_l + (1 − w_l)/n_l).  A lag of pure
+noise (τ_l = 0, m_l within the noise) is so set to nearly 0 with a small
+spread; a lag the trials measured well (τ_l or m_l far above the noise) is
+kept as identified.  The long lags hold few entries each, too few for a
+lag alone to tell; they are judged together: from the first lag L_j from
+which every tail of lags (all entries of lag >= l, for each l >= L_j) has
+Σ ĝ² within :data:`Z_TAIL` standard deviations √(2 Σ σ⁴) of its noise
+Σ σ², the entries are set to 0, with the spread per entry that such a tail
+can still hide (at most σ).  The law still uses Ĝ_j: only the plant its forecast
+runs on is the plausible one.  Without noise, or when Ĝ is not a dense
+array, the plant is Ĝ itself.
 """
 
 from __future__ import annotations
@@ -50,7 +75,8 @@ import numpy as np
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import estimated_noise
 
-__all__ = ["ModelError", "identification_error", "validation_error", "chi_square_factor", "LARGE", "FALSE_ALARM"]
+__all__ = ["ModelError", "PlausiblePlant", "identification_error", "validation_error", "plausible_plant",
+           "chi_square_factor", "LARGE", "FALSE_ALARM", "Z_TAIL"]
 
 #: Probability that a validation of a model without error (pure noise) counts as an error, per agent and trial.
 FALSE_ALARM = 1e-4
@@ -245,3 +271,133 @@ def _excess(G, base, reference_input, reference_output, inputs, outputs):
     expected = 2.0 * chi * chi + np.mean(np.cumsum((base.standard_error * du) ** 2, axis=1), axis=1)
     excess = np.maximum(np.mean(r * r, axis=1) - expected * chi_square_factor(N), 0.0)
     return excess, predicted, du
+
+
+@dataclass(frozen=True)
+class PlausiblePlant:
+    """The empirical-Bayes estimate of the plant's lifted matrices given Ĝ (see the module doc).
+
+    Attributes
+    ----------
+    lifted : ndarray, shape (M, N, N)
+        G̃_j, the posterior mean (lower triangular, as Ĝ_j).
+    spread : ndarray, shape (M, N, N)
+        The posterior standard deviation of each entry (0 above the diagonal and without noise).
+    kept : ndarray, shape (M, N)
+        w_l per agent and lag: the share of Ĝ_j's deviation from the lag's mean kept (1: as identified).
+    """
+
+    lifted: np.ndarray
+    spread: np.ndarray
+    kept: np.ndarray
+
+    def distance(self, model) -> float:
+        """max_j ‖Ĝ_j − G̃_j‖₂ / ‖Ĝ_j‖₂: how much of the identified model was taken for noise."""
+        G = _lifted(model)
+        num = np.linalg.norm(G - self.lifted, 2, axis=(1, 2))
+        den = np.linalg.norm(G, 2, axis=(1, 2))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return float(np.max(np.where(den > 0, num / den, 0.0)))
+
+
+def plausible_plant(model, error: ModelError) -> PlausiblePlant:
+    """The plant the forecasts run on: Ĝ shrunk towards what its standard error cannot explain (module doc).
+
+    Parameters
+    ----------
+    model : IdentificationResult or DesignResult
+        Needs a dense ``lifted`` ``(M, N, N)``.
+    error : ModelError
+        Its ``standard_error`` σ_id ``(M, N)`` (per column s) is the noise of the entries.
+
+    Returns
+    -------
+    PlausiblePlant or None
+        None when the plant is Ĝ itself: σ_id is 0 everywhere (no noise measured) or ``model.lifted`` is
+        not a dense array (a banded estimate, whose lags beyond its band are already 0).
+
+    Examples
+    --------
+    A lag of pure noise is set to nearly 0, a well-measured one is kept:
+
+    >>> import numpy as np
+    >>> from types import SimpleNamespace
+    >>> rng = np.random.default_rng(0)
+    >>> N = 50
+    >>> G = np.eye(N)[None] + np.tril(0.01 * rng.standard_normal((1, N, N)), -1)
+    >>> p = plausible_plant(SimpleNamespace(lifted=G), ModelError(noise_std=0.01, standard_error=np.full((1, N), 0.01)))
+    >>> bool(np.allclose(np.diagonal(p.lifted[0]), 1.0, atol=0.01)), bool(np.abs(np.tril(p.lifted[0], -1)).max() < 0.01)
+    (True, True)
+    """
+    raw = None if model is None else model.lifted
+    if raw is None:
+        raise MasilcError("model error: needs the identified lifted matrices G_j")
+    se = np.asarray(error.standard_error, dtype=float)
+    if not isinstance(raw, np.ndarray) or not np.any(se > 0):
+        return None
+    G = np.asarray(raw, dtype=float)
+    M, N, _ = G.shape
+    if se.shape != (M, N):
+        raise MasilcError(f"model error: standard error of shape {se.shape}, the model needs {(M, N)}")
+    post, spread, kept = np.zeros_like(G), np.zeros_like(G), np.ones((M, N))
+    dead = _dead_tail(G, se)
+    for lag in range(N):
+        n = N - lag
+        t = np.arange(lag, N)
+        g = G[:, t, t - lag]                   # (M, n): ĝ_l(t)
+        s2 = se[:, t - lag] ** 2               # their noise variance (column s = t − l)
+        noise = np.mean(s2, axis=1)            # (M,)
+        m = np.mean(g, axis=1)
+        # the lag's mean: kept where far above the noise of a mean of n entries, shrunk towards 0 within it
+        with np.errstate(divide="ignore", invalid="ignore"):
+            keep_mean = np.where(m * m > 0, np.maximum(0.0, 1.0 - noise / (n * m * m)), 0.0)
+        m = m * keep_mean
+        tau2 = np.maximum(np.mean((g - np.mean(g, axis=1, keepdims=True)) ** 2, axis=1) * n / max(n - 1, 1)
+                          - noise, 0.0) if n > 1 else np.zeros(M)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            w = np.where(tau2[:, None] + s2 > 0, tau2[:, None] / (tau2[:, None] + s2), 1.0)   # (M, n)
+        value = m[:, None] + w * (g - m[:, None])
+        sd = np.sqrt(s2 * (w + (1.0 - w) / n))
+        off = lag >= dead[0]                   # agents whose lags from here on hold noise alone
+        post[:, t, t - lag] = np.where(off[:, None], 0.0, value)
+        spread[:, t, t - lag] = np.where(off[:, None], dead[1][:, None], sd)
+        kept[:, lag] = np.where(off, 0.0, np.mean(w, axis=1))
+    return PlausiblePlant(lifted=post, spread=spread, kept=kept)
+
+
+#: A tail of lags whose summed squares exceed their noise by less than Z_TAIL of its standard deviations is noise.
+Z_TAIL = 3.0
+
+
+def _dead_tail(G, se):
+    """Per agent, the first lag L from which every entry of Ĝ_j is indistinguishable from its noise, and the spread
+    per entry of what such a tail can still hide: ``((M,) int, (M,) float)``.
+
+    The tail of lags >= l holds n_l entries with Σ ĝ² against Σ σ² and, for noise alone, a standard deviation
+    √(2 Σ σ⁴) of that sum; it is noise when Σ ĝ² <= Σ σ² + Z_TAIL √(2 Σ σ⁴), and L is the first l from which every
+    tail is.  What it can hide: sqrt((max(Σ ĝ² − Σ σ², 0) + Z_TAIL √(2 Σ σ⁴)) / n_L) per entry.
+    """
+    M, N, _ = G.shape
+    sq = np.zeros((M, N))
+    var = np.zeros((M, N))
+    var2 = np.zeros((M, N))
+    count = np.zeros(N)
+    s2 = np.broadcast_to((se ** 2)[:, None, :], G.shape)
+    for lag in range(N):   # per-lag sums of ĝ², σ², σ⁴
+        t = np.arange(lag, N)
+        sq[:, lag] = np.sum(G[:, t, t - lag] ** 2, axis=1)
+        v = s2[:, t, t - lag]
+        var[:, lag], var2[:, lag] = np.sum(v, axis=1), np.sum(v * v, axis=1)
+        count[lag] = N - lag
+    tail = lambda a: np.cumsum(a[..., ::-1], axis=-1)[..., ::-1]   # noqa: E731  sums over lags >= l
+    S, V, V2, n = tail(sq), tail(var), tail(var2), tail(count)
+    allowed = Z_TAIL * np.sqrt(2.0 * V2)
+    noise = S <= V + allowed                                          # (M, N)
+    # the first l with every tail from l on noise (N where the last lag alone is not)
+    ok_from = np.cumprod(noise[:, ::-1], axis=1)[:, ::-1].astype(bool)
+    first = np.where(ok_from.any(axis=1), np.argmax(ok_from, axis=1), N)
+    idx = np.minimum(first, N - 1)
+    rows = np.arange(M)
+    hide = np.sqrt((np.maximum(S[rows, idx] - V[rows, idx], 0.0) + allowed[rows, idx]) / n[idx])
+    hide = np.minimum(hide, np.sqrt(V[rows, idx] / n[idx]))   # never wider than the noise of Ĝ itself
+    return first, np.where(first < N, hide, 0.0)

@@ -189,7 +189,7 @@ def _constrained(law: Law, input_limit) -> Law:
 
 def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, alternatives=(),
                 input_limit: float | None = None, safeguards=None, sequences: int = SEQUENCES,
-                seed: int = 0, model_error=None) -> NoiseChoice:
+                seed: int = 0, model_error=None, plant=None) -> NoiseChoice:
     """Score the noise-aware variants of ``law`` under simulated noise and choose one (see the module doc).
 
     Two stages: each of ``law`` and ``alternatives`` (e.g. the fastest safe law of
@@ -214,9 +214,14 @@ def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, 
     safeguards : Safeguards, optional
     sequences, seed : int
         Noise sequences per variant and the seed of their generator.
-    model_error : array_like, shape (M, N), optional
-        σ of the entries of the plants drawn (:attr:`ModelError.sigma`); by
-        default the identification's standard error √(2/Q)·χ̂/δ (Theorem 3).
+    model_error : array_like, shape (M, N) or (M, N, N), optional
+        σ of the entries of the plants drawn (:attr:`ModelError.sigma`, or
+        the spread of a plausible plant); by default the identification's
+        standard error √(2/Q)·χ̂/δ (Theorem 3).
+    plant : PlausiblePlant, optional
+        The plant the variants are scored on
+        (:func:`~masilc.identification.model_error.plausible_plant`): its
+        lifted matrices, with its spread as ``model_error``; by default Ĝ.
 
     Returns
     -------
@@ -239,10 +244,14 @@ def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, 
     scored, notes, first = [], [], []
 
     sigma_g = model_standard_error(model, chi) if model_error is None else np.asarray(model_error, dtype=float)
+    lifted = None
+    if plant is not None:
+        lifted, sigma_g = plant.lifted, plant.spread
+    on = model if lifted is None else dataclasses.replace(model, lifted=lifted)   # the plant a forecast runs on
 
     def score(label, candidate):
         f = noisy_forecast(candidate, problem, model, K, chi, sequences=sequences, seed=seed, safeguards=safeguards,
-                           model_error=sigma_g)
+                           model_error=sigma_g, plant=lifted)
         scored.append((label, candidate, f))
         notes.append(f"noise std {chi:.3g}, {label}: predicted true max|e| {f.final:.4g} +- {f.final_spread:.2g} "
                      f"at k = {K} over {sequences} simulated noise sequences, peak {f.peak_ratio:.4g} x the initial")
@@ -251,7 +260,8 @@ def noise_aware(law: Law, problem, model, iterations: int, noise_std: float, *, 
     for i, b in enumerate(bases):   # stage 1: every base law, gated and averaged
         plain = _constrained(b, input_limit)
         gated = GatedLaw(base=plain, noise_std=chi)
-        d = forecast(gated, problem, model, K, safeguards=safeguards).error_max
+        d = forecast(gated, problem, on, K, safeguards=safeguards,
+                     state=gated.init(problem, model, safeguards=safeguards)).error_max
         name = "as chosen" if i == 0 else b.name
         if K >= 2 and np.all(np.isfinite(d)):
             s = averaging_start(d, chi, problem.n_agents * problem.horizon)

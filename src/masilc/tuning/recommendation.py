@@ -55,7 +55,7 @@ from masilc.analysis.convergence import (DENSE_EIG_LIMIT, lifted_error_map, mome
 from masilc.analysis.forecast import Forecast, forecast, model_base_output
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import drifting, estimated_noise
-from masilc.identification.model_error import LARGE, identification_error
+from masilc.identification.model_error import LARGE, identification_error, plausible_plant
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.laws.base import Schedule
 from masilc.laws.linear import LinearLaw
@@ -177,8 +177,10 @@ def _monotone(G, K, P) -> bool:
 
 
 class _Scorer:
-    def __init__(self, problem, model, iterations, tolerance, input_limit, safeguards):
+    def __init__(self, problem, model, iterations, tolerance, input_limit, safeguards, plant=None):
         self.problem, self.model = problem, model
+        # the forecasts run on the plausible plant where there is one; the laws are initialised on the model
+        self.on = model if plant is None else dataclasses.replace(model, lifted=plant.lifted)
         self.K, self.tol, self.limit = iterations, tolerance, input_limit
         self.safeguards = safeguards
         self.G = np.asarray(model.lifted, dtype=float)
@@ -218,7 +220,7 @@ class _Scorer:
             state = self.init(law)
         except MasilcError:
             return None
-        f = forecast(law, self.problem, self.model, self.K, safeguards=self.safeguards, state=state)
+        f = forecast(law, self.problem, self.on, self.K, safeguards=self.safeguards, state=state)
         trials = None if self.tol is None else f.trials_to(self.tol)
         safe = f.never_above_initial and np.all(np.isfinite(f.error_max))
         if self.limit is not None:
@@ -369,11 +371,21 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     if tuple(model.lifted.shape) != want:
         raise MasilcError(f"recommend: the identified lifted matrices have shape {tuple(model.lifted.shape)}, "
                           f"the problem needs {want}")
+    notes = []
     if input_limit is None and safeguards is not None:
         input_limit = safeguards.input_limit
     if safeguards is None and input_limit is not None:
         safeguards = Safeguards(input_limit=input_limit)
-    sc = _Scorer(problem, model, iterations, tolerance, input_limit, safeguards)
+    noise = estimated_noise(model)
+    error = model_error if model_error is not None else identification_error(model, noise)
+    measured = is_measurement_noise(noise, problem, model)
+    plant = plausible_plant(model, error) if measured else None
+    if plant is not None:
+        notes.append(f"forecasts run on the plausible plant given the identification's standard error (up to "
+                     f"{float(np.max(error.standard_error)):.3g} per entry of G): Ĝ with the lags its noise explains "
+                     f"shrunk, {plant.distance(model):.3g} of ‖Ĝ_j‖₂ taken for noise (largest agent); the laws "
+                     "use Ĝ")
+    sc = _Scorer(problem, model, iterations, tolerance, input_limit, safeguards, plant)
     G = sc.G
     N = G.shape[1]
     diag = np.abs(G[:, np.arange(N), np.arange(N)])
@@ -386,7 +398,7 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         "gradient": ("gain", lambda v: GradientLaw(gain=v), _GAINS, True),
         "norm-optimal": ("weight", lambda v: NormOptimalLaw(weight=v), tuple(w * sigma2 for w in _WEIGHTS), False),
     }
-    out, notes = [], []
+    out = []
     best_weight = None
     for fam in [f for f in FAMILIES if f in families and f in makers]:
         parameter, make, values, increasing = makers[fam]
@@ -488,8 +500,6 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
                   f"has the smallest predicted peak ({chosen.forecast.peak_ratio:.3g} x the initial max|e|)")
         notes.append(reason)
     choice = chosen.law
-    noise = estimated_noise(model)
-    error = model_error if model_error is not None else identification_error(model, noise)
     alternatives = [f.fastest.law for f in out if f.fastest]
     robust = None
     if error.large:   # scored on plants drawn within the model error: masilc.tuning.robust
@@ -500,15 +510,15 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
                  for c in fastest[:ROBUST_FAMILIES] for label, law in conservative_variants(c.law)]
         if not pool:
             pool = [(f"{chosen.family} (no candidate predicted safe)", chosen.law)]
-        chi = noise if is_measurement_noise(noise, problem, model) else 0.0
+        chi = noise if measured else 0.0
         robust = robust_choice(pool, problem, model, iterations, error.sigma, relative=error.validation,
-                               noise_std=chi, tolerance=tolerance_used, safeguards=safeguards)
+                               noise_std=chi, tolerance=tolerance_used, safeguards=safeguards, plant=plant)
         notes.append(f"on the model alone: {reason}")
         reason = f"model error ({error.describe()}): the choice is made on plants drawn within it: {robust.reason}"
         choice = robust.law
         ranked = [law for _, law, _, ok in robust.scored if ok]
         alternatives = ranked[:3] if ranked else [choice]
-    if robust is None and is_measurement_noise(noise, problem, model):
+    if robust is None and measured:
         spread = float(np.max(error.expected_relative(model, _first_step(choice, problem, model, safeguards))))
         if spread > LARGE:   # a noisy Ĝ against the step: score smaller steps of every family under noise too
             notes.append(f"the identification's standard error alone makes the first step's prediction uncertain "
@@ -516,7 +526,8 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
             alternatives = alternatives + [law for fast in alternatives for _, law in conservative_variants(fast)]
     if noise is not None and noise > 0:   # scored under simulated noise: masilc.tuning.noise_choice
         under_noise = noise_aware(choice, problem, model, iterations, noise, input_limit=input_limit,
-                                  safeguards=safeguards, alternatives=alternatives, model_error=error.sigma)
+                                  safeguards=safeguards, alternatives=alternatives, model_error=error.sigma,
+                                  plant=plant)
         choice = under_noise.law
         notes.extend(under_noise.notes)
     else:

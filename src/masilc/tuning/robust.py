@@ -127,7 +127,7 @@ def conservative_variants(law: Law) -> list[tuple[str, Law]]:
 
 
 def robust_choice(candidates, problem, model, iterations: int, sigma, *, relative=None, noise_std: float = 0.0,
-                  tolerance: float | None = None, safeguards=None, seed: int = 0) -> RobustChoice:
+                  tolerance: float | None = None, safeguards=None, seed: int = 0, plant=None) -> RobustChoice:
     """Score ``candidates`` on plants drawn within the model error and choose one (see the module doc).
 
     Parameters
@@ -151,6 +151,9 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
     safeguards : Safeguards, optional
     seed : int
         The seed of the drawn plants, their noise and gain signs (:data:`SEQUENCES` plants per candidate).
+    plant : PlausiblePlant, optional
+        Draw the plants around its lifted matrices, with its spread instead of ``sigma``
+        (:func:`~masilc.identification.model_error.plausible_plant`); by default around Ĝ.
 
     Returns
     -------
@@ -167,7 +170,8 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
             continue
         seen.add(key)
         f = noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
-                           safeguards=safeguards, model_error=sigma, gain_factors=factors)
+                           safeguards=safeguards, model_error=sigma if plant is None else plant.spread,
+                           gain_factors=factors, plant=None if plant is None else plant.lifted)
         scored.append((label, law, f, _robust(f, band)))
     if not scored:
         raise ValueError("robust_choice: no candidate")
