@@ -39,8 +39,10 @@ The nonlinear plants are written here from textbook models (``Agents``:
 x(t+1) = f(t, x, u), y = h(x), vectorised over trials and agents):
 robot arms with gravity and viscous and Coulomb friction, a saturating
 actuator and a bilinear input term on the paper's Example 1 agents,
-kinematic (unicycle) vehicles steered by their turn rate, and tanks
-drained through an orifice (Torricelli).  The model-error cases are the
+kinematic (unicycle) vehicles steered by their turn rate, tanks
+drained through an orifice (Torricelli), and forced Van der Pol
+oscillators under noise (a case added after auto's choice was last
+changed, not tuned on).  The model-error cases are the
 paper's N-step identification with Q = 1 under noise, strong noise on a
 tight budget, a lightly damped long horizon with an input limit, and
 non-minimum-phase agents; one plant drifts (its output gains grow by 1 %
@@ -192,6 +194,19 @@ def tanks(noise_std=0.0, seed=0, N=60, dt=0.5):
     return Agents(f, lambda x: x[..., 0], np.full((4, 1), 0.2), N, noise_std, seed)
 
 
+def van_der_pol(noise_std=0.0, seed=0, N=60, dt=0.05):
+    """Four forced Van der Pol oscillators x'' = μ (1 − x²) x' − x + u, μ = 0.5..1 (negative damping inside |x| < 1,
+    the textbook self-excited oscillator), from rest, semi-implicit Euler at dt; y = x."""
+    mu = np.array([0.5, 0.7, 1.0, 0.8])
+
+    def f(t, x, u, k):
+        p, v = x[..., 0], x[..., 1]
+        v_next = v + dt * (mu * (1.0 - p * p) * v - p + u)
+        return np.stack([p + dt * v_next, v_next], axis=-1)
+
+    return Agents(f, lambda x: x[..., 0], np.zeros((4, 2)), N, noise_std, seed)
+
+
 def resonant(noise_std=0.0, seed=0, N=200):
     """Four lightly damped second-order agents, poles r e^{±iω} with r = 0.99..0.997, y = x1."""
     r = np.array([0.99, 0.993, 0.995, 0.997])
@@ -312,6 +327,11 @@ def cases() -> dict:
     out["tanks"] = Case(
         "tanks", lambda s: tanks(seed=s), ILCProblem(tank_ref, ex1_topology(), 0.9), budget=200, delta=0.2,
         tolerance=1e-3, note="4 tanks drained through an orifice (sqrt), pump input, Example 1's graph")
+    vdp_ref = 0.9 * np.sin(np.pi * np.arange(1, 61) / 30.0)
+    out["van-der-pol"] = Case(
+        "van-der-pol", lambda s: van_der_pol(noise_std=0.005, seed=s), ILCProblem(vdp_ref, ex1_topology(), 0.0),
+        budget=200, noise_std=0.005, delta=0.5, tolerance=1e-2,
+        note="4 forced Van der Pol oscillators (mu 0.5-1), noise 0.005, N-step Q = 1, Example 1's graph")
     ex2 = load_scenario(builtin_scenario_path("example2"))
     out["ex2-q1"] = Case(
         "ex2-q1", lambda s: ex2.plant(s), ex2.problem(), budget=200, noise_std=0.01, delta=10.0, repeats=1,
@@ -449,7 +469,13 @@ def evaluate(case: Case, seeds, verbose=True):
         if reaching:
             best_k, best_t = min(reaching.items(), key=lambda kv: kv[1])
             ok = "failed" not in auto and auto.get("trials") is not None and auto["trials"] <= 1.5 * best_t
-            verdict[prefix + "tol"] = (ok, f"best fixed {best_k}: {best_t} trials; {label} {auto.get('trials')}")
+            spent = min((r["ident"] for r in rows[label] if "error" not in r), default=0)
+            # a model-free law that reaches the tolerance within about the identification's own trials leaves the
+            # law auto, which learns only after that identification, nothing to meet the target with
+            unreachable = (f"; unreachable after this identification: it alone takes {spent} of the "
+                           f"{1.5 * best_t:.0f} trials allowed" if spent + 1 > 1.5 * best_t else "")
+            verdict[prefix + "tol"] = (ok, f"best fixed {best_k}: {best_t} trials; {label} {auto.get('trials')}"
+                                           + unreachable)
         elif fixed:
             best_k = min(fixed, key=lambda k: fixed[k]["final"])
             ok = "failed" not in auto and auto["final"] <= 1.1 * fixed[best_k]["final"]
@@ -485,6 +511,11 @@ def linear_results(seeds):
                    options=masilc.RunOptions(iterations=40, tolerance=1e-3, analysis=False))
     print(f"  Example 1, method auto, auto, tolerance 1e-3: {h.identification_trials} + {h.learning_trials} = "
           f"{h.identification_trials + h.learning_trials} trials (target <= 11)")
+    vdp_ref = 0.9 * np.sin(np.pi * np.arange(1, 61) / 30.0)
+    out["van-der-pol"] = Case(
+        "van-der-pol", lambda s: van_der_pol(noise_std=0.005, seed=s), ILCProblem(vdp_ref, ex1_topology(), 0.0),
+        budget=200, noise_std=0.005, delta=0.5, tolerance=1e-2,
+        note="4 forced Van der Pol oscillators (mu 0.5-1), noise 0.005, N-step Q = 1, Example 1's graph")
     ex2 = load_scenario(builtin_scenario_path("example2"))
     finals = []
     for s in seeds:

@@ -65,9 +65,12 @@ def test_shrinks_the_lags_of_pure_noise_and_keeps_the_measured_ones(truth, noisy
     assert np.all(p.spread <= sigma * (1 + 1e-9)) and np.all(p.spread[:, lags < 0] == 0.0)   # never wider than Ĝ's
 
 
-def test_no_noise_no_plausible_plant(truth):
+def test_no_noise_or_a_banded_design_no_plausible_plant(truth, noisy):
     error = ModelError(noise_std=0.0, standard_error=np.zeros((3, N)))
     assert plausible_plant(truth, error) is None
+    # a design that estimated 5 lags only: its band is its own prior, its entries' errors are its least squares'
+    assert plausible_plant(dataclasses.replace(noisy, bandwidth=5), identification_error(noisy)) is None
+    assert plausible_plant(dataclasses.replace(noisy, bandwidth=N), identification_error(noisy)) is not None
 
 
 def _final_on(lifted, base, law, problem, model, K):

@@ -63,7 +63,7 @@ which every tail of lags (all entries of lag >= l, for each l >= L_j) has
 Σ σ², the entries are set to 0, with the spread per entry that such a tail
 can still hide (at most σ).  The law still uses Ĝ_j: only the plant its forecast
 runs on is the plausible one.  Without noise, or when Ĝ is not a dense
-array, the plant is Ĝ itself.
+array of every lag (a banded design), the plant is Ĝ itself.
 """
 
 from __future__ import annotations
@@ -313,8 +313,10 @@ def plausible_plant(model, error: ModelError) -> PlausiblePlant:
     Returns
     -------
     PlausiblePlant or None
-        None when the plant is Ĝ itself: σ_id is 0 everywhere (no noise measured) or ``model.lifted`` is
-        not a dense array (a banded estimate, whose lags beyond its band are already 0).
+        None when the plant is Ĝ itself: σ_id is 0 everywhere (no noise measured), or ``model.lifted`` is
+        not a dense array or the design estimated fewer lags than N (``model.bandwidth``): a banded
+        estimate, whose lags beyond its band are 0 already, and whose entries' standard error is its least
+        squares', not Theorem 3's.
 
     Examples
     --------
@@ -333,7 +335,8 @@ def plausible_plant(model, error: ModelError) -> PlausiblePlant:
     if raw is None:
         raise MasilcError("model error: needs the identified lifted matrices G_j")
     se = np.asarray(error.standard_error, dtype=float)
-    if not isinstance(raw, np.ndarray) or not np.any(se > 0):
+    band = getattr(model, "bandwidth", None)
+    if not isinstance(raw, np.ndarray) or not np.any(se > 0) or (band is not None and band < raw.shape[1]):
         return None
     G = np.asarray(raw, dtype=float)
     M, N, _ = G.shape

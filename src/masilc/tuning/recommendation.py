@@ -67,7 +67,7 @@ from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.problem import Safeguards
 from masilc.tuning.noise_choice import is_measurement_noise, noise_aware, tracking
-from masilc.tuning.robust import conservative_variants, robust_choice
+from masilc.tuning.robust import conservative_variants, gain_factors, robust_choice
 
 __all__ = ["FAMILIES", "DEFAULT_FAMILIES", "Candidate", "FamilyRecommendation", "Recommendation", "recommend"]
 
@@ -506,8 +506,9 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         fastest = sorted((f.fastest for f in out if f.fastest), key=lambda c: (*c.score(), order[c.family]))
         pool = [(f"{c.family}, fastest on the model", c.law) for c in fastest]
         # smaller steps of the ROBUST_FAMILIES best families (each variant is S forecasts on drawn plants)
+        reach = 1.0 if error.validation is None else float(np.max(gain_factors(error.validation)))
         pool += [(f"{label} ({'constrained' if respects_limit(c.law) else c.law.name})", law)
-                 for c in fastest[:ROBUST_FAMILIES] for label, law in conservative_variants(c.law)]
+                 for c in fastest[:ROBUST_FAMILIES] for label, law in conservative_variants(c.law, reach)]
         if not pool:
             pool = [(f"{chosen.family} (no candidate predicted safe)", chosen.law)]
         chi = noise if measured else 0.0

@@ -27,8 +27,12 @@ error they leave:
 * if none is robust, the one with the lowest worst peak.
 
 :func:`conservative_variants` adds, for each law, the same law with a
-smaller gain (γ/2, γ/4) or a larger weight (10 r, 100 r), so that a
-robust law is among the candidates when the fastest ones are not.
+smaller gain (γ/2, γ/4, and γ/F, γ/(2F) when the drawn plants' gain
+reaches F > 2 times the model's) or a larger weight (10 r, 100 r), so
+that a robust law is among the candidates when the fastest ones are not.
+If none is robust, the one that stays within the bound longest on its
+worst drawn plant is chosen (then the one that leaves it by the least):
+where every candidate blows up somewhere, the latest and slowest to do so.
 No plant trial is spent.
 """
 
@@ -43,7 +47,8 @@ from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast
 from masilc.laws.base import Law
 from masilc.laws.optimal import NormOptimalLaw
 
-__all__ = ["RobustChoice", "robust_choice", "conservative_variants", "gain_factors", "SEQUENCES", "RISE", "CLOSE"]
+__all__ = ["RobustChoice", "robust_choice", "conservative_variants", "step_factors", "gain_factors", "SEQUENCES", "RISE",
+           "CLOSE"]
 
 #: Plants drawn per candidate.
 SEQUENCES = 3
@@ -107,8 +112,20 @@ def _robust(f: NoisyForecast, band: float) -> bool:
     return bool(np.all(np.isfinite(e)) and e.max() <= RISE * f.initial + band)
 
 
-def conservative_variants(law: Law) -> list[tuple[str, Law]]:
-    """``law`` with smaller steps: γ/2 and γ/4 for a law with a gain, 10 r and 100 r for norm-optimal ILC.
+def step_factors(reach: float = 1.0) -> tuple[float, ...]:
+    """The factors of a law's gain in :func:`conservative_variants`: 1/2, 1/4 and, for a plant whose gain may be
+    ``reach`` > 2 times the model's, 1/reach and 1/(2 reach) as well (a step that suits the model, on a plant of
+    ``reach`` times its gain, overshoots by that factor)."""
+    reach = float(reach) if np.isfinite(reach) and reach > 0 else 1.0
+    out = [0.5, 0.25]
+    if reach > 2.0:
+        out += [1.0 / reach, 0.5 / reach]
+    return tuple(out)
+
+
+def conservative_variants(law: Law, reach: float = 1.0) -> list[tuple[str, Law]]:
+    """``law`` with smaller steps: its gain γ times each of :func:`step_factors` (``reach``: how many times the
+    model's gain the plant's may be, e.g. the largest of :func:`gain_factors`), 10 r and 100 r for norm-optimal ILC.
 
     A wrapper (constrained, gated, ...) is varied through its ``base``; a law
     with neither a gain nor a base gives none.
@@ -118,12 +135,28 @@ def conservative_variants(law: Law) -> list[tuple[str, Law]]:
         out += [(f"weight x {m:g}", dataclasses.replace(law, weight=max(law.weight, 1e-12) * m)) for m in (10.0, 100.0)]
     gain = getattr(law, "gain", None)
     if isinstance(gain, float) and "gain" in {f.name for f in dataclasses.fields(law)}:
-        out += [(f"gain x {m:g}", dataclasses.replace(law, gain=gain * m)) for m in (0.5, 0.25)]
+        out += [(f"gain x {m:.3g}", dataclasses.replace(law, gain=gain * m)) for m in step_factors(reach)]
     elif not out:
         base = getattr(law, "base", None)
         if isinstance(base, Law) and "base" in {f.name for f in dataclasses.fields(law)}:
-            out += [(label, dataclasses.replace(law, base=b)) for label, b in conservative_variants(base)]
+            out += [(label, dataclasses.replace(law, base=b)) for label, b in conservative_variants(base, reach)]
     return out
+
+
+def _survival(f: NoisyForecast, band: float) -> tuple[int, float]:
+    """How long and how far the worst drawn plant stays within RISE x the initial max|e| plus ``band``.
+
+    (iterations within it on every plant, K + 1 for throughout; the largest max|e| at that first iteration out,
+    relative to the initial, 0 if none left): the first smaller is worse, then the second larger is worse.
+    """
+    e = f.error_max
+    within = np.isfinite(e) & (e <= RISE * f.initial + band)
+    first = np.where(within.all(axis=1), e.shape[1], np.argmin(within, axis=1))
+    k = int(first.min())
+    if k >= e.shape[1]:
+        return k, 0.0
+    over = e[first == k, k]
+    return k, float(np.max(np.where(np.isfinite(over), over, np.inf)) / max(f.initial, 1e-300))
 
 
 def robust_choice(candidates, problem, model, iterations: int, sigma, *, relative=None, noise_std: float = 0.0,
@@ -195,8 +228,15 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
         reason = (f"{best[0]}: {how}, worst peak {f.peak_ratio:.3g} x the initial, robust on all {sequences} plants "
                   f"drawn within the model error ({len(robust)} of {len(scored)} candidates robust)")
     else:
-        best = min(scored, key=lambda item: (item[2].peak_ratio if np.isfinite(item[2].peak_ratio) else np.inf,
-                                             item[2].final))
-        reason = (f"no candidate is robust on all {sequences} drawn plants; {best[0]} has the lowest worst peak "
-                  f"({best[2].peak_ratio:.3g} x the initial)")
+        # the one that stays within the bound longest on its worst drawn plant, then the lowest worst peak: where
+        # every candidate blows up on some plant, the latest to do so (the smallest step) and not the first scored
+        def lasting(item):
+            k, over = _survival(item[2], band)
+            return (-k, over, item[2].peak_ratio if np.isfinite(item[2].peak_ratio) else np.inf, item[2].final)
+
+        best = min(scored, key=lasting)
+        kept, over = _survival(best[2], band)
+        reason = (f"no candidate is robust on all {sequences} drawn plants; {best[0]} stays within the bound longest "
+                  f"({kept} of {iterations + 1} iterations on its worst plant, then {over:.3g} x the initial; worst "
+                  f"peak {best[2].peak_ratio:.3g} x the initial)")
     return RobustChoice(law=best[1], label=best[0], scored=tuple(scored), reason=reason)
