@@ -28,7 +28,10 @@ design unless the case says otherwise), as the fixed laws that read a
 model do; ``auto, method auto`` runs after the identification
 ``method = "auto"`` chooses (:class:`~masilc.identification.auto.AutoDesign`:
 a probe, then a comb of a few trials where the Markov parameters die out,
-else the N-step design), within the same budget of trials in all: the
+else the N-step design), within the same budget of trials in all (run
+once to learn how many trials the design takes, then again, same seed,
+with the iterations that fit the budget, so that a law planning its
+averaging for K iterations gets the K it plans for): the
 whole automatic pipeline a user gets with ``method = "auto"`` and
 ``law = "auto"``.  Its targets are printed beside auto's
 (``method auto: ...``).  A model-free fixed law spends no trial on an
@@ -55,6 +58,7 @@ Figures are measured, never tuned.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -407,6 +411,15 @@ def run_one(case: Case, law, seed: int, design=None):
                 else masilc.IdentificationSpec(design=design))
         h = masilc.run(plant, case.problem, law=law, identification=spec,
                        options=masilc.RunOptions(iterations=max(K, 1), analysis=False), safeguards=safeguards)
+        extra = case.budget - (h.identification_trials + h.learning_trials)
+        if ident_trials is None and not model_free and extra < 0:
+            # an adaptive design's trials are known after the run: the same seed again with the iterations that fit
+            # the budget (a law that plans its averaging or gain schedule for K must be told the K it gets)
+            K = max(K + extra, 1)
+            if isinstance(law, AutoLaw):
+                law = dataclasses.replace(law, iterations=K)
+            h = masilc.run(case.plant(seed), case.problem, law=law, identification=spec,
+                           options=masilc.RunOptions(iterations=K, analysis=False), safeguards=safeguards)
     except Exception as exc:   # a plant that overflowed, a refused input: the run failed
         return {"error": f"{type(exc).__name__}: {str(exc)[:120]}"}
     te = np.asarray(h.true_error_max, dtype=float).max(axis=1)
