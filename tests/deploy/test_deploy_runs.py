@@ -270,24 +270,28 @@ input_limit = 0.9
 """
 
 
-def test_an_input_limit_stops_every_agent_at_the_trial_of_masilc_run(tmp_path, capsys):
-    """Agent 1's updates head past the limit: each agent's supervisor halves the step before it is sent
-    while any agent's input would pass it (a shared flag), and when the halvings run out every agent stops
-    at the same trial.  The merged run is the centralised one, supervised as masilc run supervises it."""
+def test_an_input_limit_is_kept_by_every_agent_as_masilc_run_keeps_it(tmp_path):
+    """Agent 1's updates head past the limit (y(1) = 1 needs u(0) = 1 > 0.9): its supervisor scales its own
+    step to the limit and holds the sample that sits there, agent 2's goes on; every agent takes the same
+    decisions from one shared flag per step, and the merged run is the centralised one, supervised as
+    masilc run supervises it, without an input beyond the limit."""
     path = write_scenario(tmp_path, STOPPING)
     assert main(["deploy", path, "--out", str(tmp_path / "dep"), "--timeout", "60"]) == 0
-    err = capsys.readouterr().err
-    assert "exceeds input_limit 0.9" in err
     from masilc.experiment import experiment
     from masilc.scenario import load_scenario
 
     central = experiment(load_scenario(path)).run()
     deployed = History.load(tmp_path / "dep" / "history.npz")
-    assert central.metadata["stop_reason"] == deployed.metadata["stop_reason"] == "input_limit"
+    assert central.metadata["stop_reason"] == deployed.metadata["stop_reason"] == "completed"
     for name in SIGNALS:
         assert np.array_equal(getattr(central, name), getattr(deployed, name)), name
+    assert np.abs(deployed.inputs).max() <= 0.9 and np.abs(deployed.inputs[:, 0, 0]).max() == 0.9
+    decisions = [(d["k"], d["action"]) for d in central.metadata["supervision"]["decisions"]]
+    assert ("input" in {a for _, a in decisions})
     one, two = (json.loads((tmp_path / "dep" / "agents" / f"agent_{j}" / "agent.json").read_text()) for j in (1, 2))
-    assert one["stop_reason"] == two["stop_reason"] == "input_limit"
+    assert one["stop_reason"] == two["stop_reason"] == "completed"
+    for facts in (one, two):
+        assert [(d["k"], d["action"]) for d in facts["supervision"]["decisions"]] == decisions
     assert one["plant_trials"] == two["plant_trials"] == 7 + deployed.inputs.shape[0] - 1
 
 

@@ -294,6 +294,17 @@ def test_an_input_limit_stops_every_agent_at_the_same_trial(tmp_path):
     assert len({f["iterations"] for f in facts}) == 1
 
 
+def test_steps_scaled_to_the_input_limit_are_decided_alike_on_every_agent(tmp_path):
+    """Supervised under input_limit 1.15: each agent scales its own step to the limit (its own row), every
+    agent takes the same decisions from the shared flags, and the deployed run is the centralised one."""
+    exp = experiment(scenario(tmp_path, K=12, extra="[safety]\ninput_limit = 1.15\n"))
+    central = exp.run()
+    assert central.metadata["stop_reason"] == "completed" and np.abs(central.inputs).max() <= 1.15
+    history, check, facts = deployed(exp, tmp_path / "dep")
+    actions = {a for _, a in assert_equal_runs(central, history, check, facts)}
+    assert "input" in actions
+
+
 def test_shared_messages_round_trip_and_refusals():
     from masilc.deploy import wire
 

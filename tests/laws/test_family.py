@@ -174,10 +174,15 @@ def test_constrained_law_never_sends_an_input_beyond_the_limit(uav):
                 identification=IdentificationSpec(delta=0.4, repeats=3), options=RunOptions(iterations=30))
         assert h.metadata["stop_reason"] == "completed"
         assert np.abs(h.inputs).max() <= 0.5
-    # the unconstrained law hits the limit and the campaign has to stop it
-    h = run(plant, problem, law=NormOptimalLaw(weight=1e-5), safeguards=guard,
+    # the unconstrained law hits the limit: unwatched, the campaign has to stop it; supervised, each agent's
+    # step is scaled to the limit and the run goes on
+    h = run(plant, problem, law=NormOptimalLaw(weight=1e-5), safeguards=guard, supervision=False,
             identification=IdentificationSpec(delta=0.4, repeats=3), options=RunOptions(iterations=30))
     assert h.metadata["stop_reason"] == "input_limit"
+    h = run(plant, problem, law=NormOptimalLaw(weight=1e-5), safeguards=guard,
+            identification=IdentificationSpec(delta=0.4, repeats=3), options=RunOptions(iterations=30))
+    assert h.metadata["stop_reason"] == "completed" and np.abs(h.inputs).max() <= 0.5
+    assert "input" in {d["action"] for d in h.metadata["supervision"]["decisions"]}
 
 
 def test_decreasing_gain_lowers_the_noise_floor_on_example2(ex1):

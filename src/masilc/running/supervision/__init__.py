@@ -80,9 +80,11 @@ Decisions, in the order of ``actions`` (:class:`Supervision`):
 Whatever the actions, a trial whose m_k passes ``stop_ratio · m_0 + 2β``
 stops the run at once (reason ``"diverging"``), limit or no limit; an
 input that is not finite is never sent (reason ``"non_finite_input"``),
-and one beyond ``input_limit`` is pulled back toward the best input by
-halving the step before it is sent (no trial spent; reason
-``"input_limit"`` if ``max_halvings`` halvings do not suffice).
+and a step that would pass ``input_limit`` is cut to it, per agent, before
+it is sent (no trial spent, :mod:`.input_guard`): the samples at the limit
+where the step pushes further are held there, the rest of the step is
+scaled to the largest that keeps |u| <= input_limit; the run stops (reason
+``"input_limit"``) only when no agent that the law would move can.
 
 Every trial is a learning trial of the campaign (counted in
 ``learning_trials``), the taken-back ones included; the record
@@ -108,7 +110,7 @@ Modules
 :mod:`.escalation`, :mod:`.reidentification`
     a more conservative law; the design run again around the best input.
 :mod:`.input_guard`
-    no input beyond ``input_limit``.
+    no input beyond ``input_limit``: a step cut to the box |u| <= input_limit.
 :mod:`.records`
     :class:`Decision`, :class:`TrialPoint` and the reports' lines.
 :mod:`.shared`

@@ -23,7 +23,7 @@ class Decision:
     shortened to the envelope before it was sent), "miss" (a trial kept whose
     prediction missed), "remeasure"/"remeasured" (the best input sent again),
     "reidentify"/"reidentified" (a local identification started, done),
-    "escalate", "input" (a step halved for the input limit) or "stop";
+    "escalate", "input" (agents' steps scaled to the input limit) or "stop";
     ``text`` is the line shown to the user.
     """
 
@@ -93,6 +93,8 @@ def summary_text(record) -> str:
         parts.append(f"{counts['predicted']} step(s) halved before sending")
     if counts.get("trust"):
         parts.append(f"{counts['trust']} step(s) shortened to the envelope")
+    if counts.get("input"):
+        parts.append(f"{counts['input']} step(s) scaled to the input limit")
     if counts.get("escalate"):
         parts.append(f"{counts['escalate']} hand-over(s), now {record.get('law_now')}")
     if record.get("best_iteration") is not None:

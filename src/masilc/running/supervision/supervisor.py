@@ -23,7 +23,7 @@ from masilc.problem import ILCProblem
 from masilc.running.supervision.bands import noise_std_of, prediction_band, standard_error_of
 from masilc.running.supervision.envelope import TrustRegion
 from masilc.running.supervision.escalation import ActiveLaw, default_init, hand_over
-from masilc.running.supervision.input_guard import input_violation
+from masilc.running.supervision.input_guard import input_violation, limited_step
 from masilc.running.supervision.line_search import LineSearch
 from masilc.running.supervision.measures import agent_error, agent_miss
 from masilc.running.supervision.records import Decision, TrialPoint
@@ -388,43 +388,54 @@ class Supervisor:
         self.anchor = point
         act.state = point.state
         bad = ~np.isfinite(point.du)
-        if self.shared.max([float(bad.any())])[0]:
+        limited = limited_step(point.u, np.where(bad, 0.0, point.du), self.search.scale, self.guard.input_limit)
+        non_finite, cut, moves = self.shared.max(limited.flags(bool(bad.any())))   # one max-consensus per step
+        if non_finite:
             where = np.argwhere(bad)
             at = (f"at agent {self.shared.rows[where[0][0]] + 1}, t = {where[0][1]}" if where.size
                   else "at another agent")
             text = f"k = {point.k}: the update gave a non-finite input {at}; not sent"
             self._note(point.k, "stop", point.measure, None, None, text)
             return None, ("non_finite_input", text)
-        search = self.search
-        candidate = point.u + search.scale * point.du
-        halved = 0
-        while (detail := input_violation(self.guard, self.shared, candidate)) and halved < self.settings.max_halvings:
-            halved += 1
-            search.scale /= 2.0
-            candidate = point.u + search.scale * point.du
-        if detail:
-            text = f"k = {point.k}: {detail} after {halved} step halvings; not sent"
-            self._note(point.k, "stop", point.measure, None, None, text)
+        if cut and not moves:
+            limit = self.guard.input_limit
+            detail = (f"every agent's input sits at input_limit {limit:g} where its law pushes it: "
+                      f"no positive step keeps |u| <= {limit:g}")
+            self._note(point.k, "stop", point.measure, None, None, f"k = {point.k}: {detail}; not sent")
             return None, ("input_limit", detail)
-        if halved:
-            self._note(point.k, "input", point.measure, None, None,
-                       f"k = {point.k}: the step would pass input_limit {self.guard.input_limit:g}; "
-                       f"step halved {halved} time(s) to {search.scale:.3g}")
+        if cut:
+            self._note_limited(point, limited)
         if precheck and self.settings.precheck and "halve" in self.settings.actions:
-            return self._precheck(point, candidate)
-        return self._trust(point, candidate, may_fail=precheck)
+            return self._precheck(point, limited)
+        return self._trust(point, limited.step(self.search.scale), may_fail=precheck)
 
-    def _trust(self, point: TrialPoint, candidate: np.ndarray, *, may_fail: bool = True):
-        """The trust region on the predicted tracking error: shorten each agent's step before it is sent.
+    def _note_limited(self, point: TrialPoint, limited) -> None:
+        """The decision "input": the rows held whose step was cut to the limit (:mod:`.input_guard`)."""
+        limit = self.guard.input_limit
+        rows = np.flatnonzero(limited.held.any(axis=1) | ((limited.factors < 1.0) & np.any(limited.direction, axis=1)))
+        parts = []
+        for i in rows[:8]:
+            n = int(limited.held[i].sum())
+            parts.append(f"agent {self.shared.rows[i] + 1} × {limited.factors[i]:.2g}"
+                         + (f" with {n} sample(s) held at ±{limit:g}" if n else ""))
+        self._note(point.k, "input", point.measure, None, None,
+                   f"k = {point.k}: step scaled to keep |u| <= {limit:g}"
+                   + (f": {', '.join(parts)}{' ...' if rows.size > 8 else ''}" if parts else " (at another agent)"))
+
+    def _trust(self, point: TrialPoint, du: np.ndarray, *, may_fail: bool = True):
+        """The trust region on the predicted tracking error: shorten each agent's step ``du`` ``(R, N)`` from
+        ``point`` before it is sent; returns ``(u_next, stop)``.
 
         Agent j's step is scaled by s_j (:meth:`TrustRegion.agent_step`) so that its predicted
         max|e_j| (e_{point,j} − s Ĝ_jΔu_j, eq. 3.1) plus the margin s (ε_j max|Ĝ_jΔu_j| +
         z · spread) stays within the envelope E.  When every agent that moves would have to
         hold, the step fails before it is sent (the next action of ``actions``), unless
         ``may_fail`` is False (the last resort of :meth:`_fail`: the held input is sent).
+        The input sent is u + s_j du_j with s_j in [0, 1]: within the input limit when u + du is
+        (:mod:`.input_guard`).
         """
         G = self._predictor(point)
-        du = candidate - point.u
+        candidate = point.u + du
         if G is None or self.envelope is None or not self.shared.max([float(np.any(du))])[0]:   # any agent moves?
             return candidate, None
         dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
@@ -451,16 +462,17 @@ class Supervisor:
                    f"scaled to {', '.join(f'{factors[i]:.2g}' for i in cut[:8])} before it was sent")
         return point.u + factors[:, None] * du, None
 
-    def _precheck(self, point: TrialPoint, candidate: np.ndarray):
+    def _precheck(self, point: TrialPoint, limited):
         """Halve the step before it is sent while the model predicts it worse than the best trial.
 
         ξ̂ = ξ_point − P Ĝ (u − u_point) (eq. 3.1, 3.18): no trial is spent.  When
         the line search's halvings are used up and the model still predicts a
-        worse trial, the next action is taken without sending it.
+        worse trial, the next action is taken without sending it.  Every shorter step is
+        ``limited``'s (:class:`~.input_guard.LimitedStep`) at the smaller scale: within the input limit.
         """
         G = self._predictor(point)
         if G is None:
-            return self._trust(point, candidate)
+            return self._trust(point, limited.step(self.search.scale))
         s = self.settings
         bound = (1.0 + s.rise) * self.best.measure + 2 * self.band + s.floor * self.initial
 
@@ -469,9 +481,10 @@ class Supervisor:
             dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
             return self.shared.max([float(np.max(np.abs(point.nominal - self.shared.change(dy_hat)), initial=0.0))])[0]
 
+        candidate = point.u + limited.step(self.search.scale)
         first = predicted(candidate)
-        candidate, m_hat, halved = self.search.halve_while(lambda m: m > bound, candidate, first,
-                                                           lambda scale: point.u + scale * point.du, predicted)
+        _, m_hat, halved = self.search.halve_while(lambda m: m > bound, candidate, first,
+                                                   lambda scale: point.u + limited.step(scale), predicted)
         what = (f"k = {point.k}: the model predicts max|ξ| {first:.3g} for the step against best "
                 f"{self.best.measure:.3g} (k = {self.best.k})")
         if m_hat > bound:
@@ -481,7 +494,7 @@ class Supervisor:
             self._note(point.k, "predicted", point.measure, first, None,
                        f"{what}; step halved {halved} time(s) to {self.search.scale:.3g} before it was sent "
                        f"({m_hat:.3g} predicted)")
-        return self._trust(point, candidate)
+        return self._trust(point, limited.step(self.search.scale))
 
     def _note(self, k, action, measured, predicted, miss, text) -> None:
         best = self.best
