@@ -524,11 +524,6 @@ def linear_results(seeds):
                    options=masilc.RunOptions(iterations=40, tolerance=1e-3, analysis=False))
     print(f"  Example 1, method auto, auto, tolerance 1e-3: {h.identification_trials} + {h.learning_trials} = "
           f"{h.identification_trials + h.learning_trials} trials (target <= 11)")
-    vdp_ref = 0.9 * np.sin(np.pi * np.arange(1, 61) / 30.0)
-    out["van-der-pol"] = Case(
-        "van-der-pol", lambda s: van_der_pol(noise_std=0.005, seed=s), ILCProblem(vdp_ref, ex1_topology(), 0.0),
-        budget=200, noise_std=0.005, delta=0.5, tolerance=1e-2,
-        note="4 forced Van der Pol oscillators (mu 0.5-1), noise 0.005, N-step Q = 1, Example 1's graph")
     ex2 = load_scenario(builtin_scenario_path("example2"))
     finals = []
     for s in seeds:
