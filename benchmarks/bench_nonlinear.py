@@ -18,7 +18,9 @@ N = 200), timed as the median of ``--repeat`` calls after two warm-up calls:
 * Python functions: the same dynamics as a :class:`masilc.NonlinearAgent`
   with numpy functions ``f`` and ``h`` (one call per time step for all agents);
 * continuous: the robot arm of ``robot_arms`` (n = 2, RK4 with 4 substeps)
-  as formulas on the numba kernel, and the same arm as one python-control
+  as formulas on the numba kernel (and its kernel alone, on the blocked
+  layout that continuous kinds run and on the interleaved one of discrete
+  kinds), and the same arm as one python-control
   ``nlsys`` (extra ``masilc[control]``) with the payload mass per agent
   (``NonlinearAgent.from_nlsys``: one numpy call of its ``updfcn`` per
   Runge-Kutta stage for all agents).
@@ -153,6 +155,14 @@ def main() -> int:
         plant.run_trials(u)
         print(f"robot arm kernel: first call {time.perf_counter() - t0:.2f} s")
         rows.append(("robot arm (n = 2, RK4 x 4), numba", timed(lambda: plant.run_trials(u), args.repeat)))
+        x0 = np.zeros((M, 2))
+        params = {p: np.array([a.params[p] for a in arms]) for p in arm.param_names}
+        y = np.empty(u.shape)
+        for layout in ("blocked", "interleaved"):   # the kernel alone, each layout
+            arm.compiled(x0, params, u, y, force=True, layout=layout)
+            rows.append((f"  its kernel alone, {layout}",
+                         timed(lambda layout=layout: arm.compiled(x0, params, u, y, force=True, layout=layout),
+                               args.repeat)))
     try:
         import control
     except ImportError:
