@@ -101,7 +101,7 @@ FIELDS: dict[str, tuple] = {
                               "it measures)."),
     "identification.refine": ('"none" | "rls" | "broyden"', '"none" (auto: decided)',
                               "Refine the identified model from the learning trials."),
-    "identification.forgetting": ("number in (0, 1]", "1.0", "Forgetting factor of the rls refinement (broyden: 1 only, it fits the last trial)."),
+    "identification.forgetting": ("number in (0, 1]", "1.0", "Forgetting factor of the refinement (rls or broyden): below 1, trial k - i weighs forgetting^i (a plant that drifts)."),
     "identification.spacing": ("integer, 1 <= L <= N", REQUIRED, "Comb spacing L (L + 1 trials per experiment).",
                                {"method": "comb"}),
     "identification.trials": ("integer >= 1", REQUIRED, "R, perturbed trials of the random design.",

@@ -177,14 +177,100 @@ def test_carry_memory_keeps_what_init_leaves_empty():
     np.testing.assert_array_equal(out.previous, np.full(2, 3.0))
 
 
-def test_forgetting_with_broyden_is_refused_not_ignored():
-    """The Broyden update fits the last trial only: a forgetting factor below 1 would change nothing, so it is refused."""
+class DriftingGain:
+    """small_plant whose lifted G (and free response) grow by ``rate`` per trial: y_k = (1 + rate k) y(u_k) + noise."""
+
+    def __init__(self, rate, noise=0.0, seed=0):
+        self.inner, self.rate, self.trials = small_plant(), rate, 0
+        self.noise, self.rng = noise, np.random.default_rng(seed)
+
+    n_agents, horizon = 2, 8
+
+    def gain(self, k):
+        return 1.0 + self.rate * k
+
+    def run_trials(self, U):
+        k = self.trials + np.arange(len(U))
+        self.trials += len(U)
+        Y = self.gain(k)[:, None, None] * self.inner.run_trials(U)
+        return Y + self.noise * self.rng.standard_normal(Y.shape)
+
+
+@pytest.mark.parametrize("mode", ["rls", "broyden"])
+def test_forgetting_tracks_a_drifting_gain_where_all_trials_lag(mode):
+    """G_k = (1 + 0.01 k) G: with forgetting the refined Ĝ follows G_k; the fit of all trials stays near their mean."""
+    u0 = np.zeros((2, 8))
+    G = small_plant().lifted()
+    rng = np.random.default_rng(3)
+    errors = {}
+    for lam in (1.0, 0.7):
+        plant = DriftingGain(0.01, noise=0.005, seed=4)
+        ref = OnlineRefiner.start(identify(plant, u0, delta=1.0), u0, "rls" if lam == 1 else mode, forgetting=lam)
+        U = rng.normal(size=(80, 2, 8))
+        for u in U:
+            ref = ref.update(u, plant.run_trials(u[None])[0])
+        now = plant.gain(plant.trials - 1) * G            # the plant of the last trial: G grew by 0.8 x 1.09
+        errors[lam] = np.abs(ref.model.lifted - now).max() / np.abs(now).max()
+    # weights λ^i average the plants of about λ/(1 − λ) trials back: a lag of that many trials' drift (the secant
+    # pairs also carry the drift of the output at the previous input, (G_k − G_{k−1}) u_{k−1}, as noise)
+    lag = 0.01 * 0.7 / 0.3 / plant.gain(plant.trials - 1)
+    assert errors[0.7] < 5 * lag and errors[1.0] > 15 * lag and errors[0.7] < 0.25 * errors[1.0]
+
+
+@pytest.mark.parametrize("mode", ["rls", "broyden"])
+def test_forgetting_without_excitation_does_not_wind_up(mode):
+    """500 trials of the same input (nothing excites Ĝ) on a noisy plant: with stabilised forgetting the information
+    never falls below its floor and Ĝ stays at the identified one; plain exponential forgetting loses it."""
+    plant = small_plant(GaussianNoise(0.05), seed=11)
+    u0 = np.zeros((2, 8))
+    ident = identify(plant, u0, delta=1.0)
+    ref = OnlineRefiner.start(ident, u0, mode, forgetting=0.9)
+    u = np.full((2, 8), 0.3)
+    plain = estimator_for(ident, u0)
+    for _ in range(500):
+        y = plant.run_trials(u[None])[0]
+        ref = ref.update(u, y)
+        plain.forget(0.9)
+        plain.add(u, y)
+    A = ref.estimator.A
+    valid = ref.estimator.valid
+    for j in range(2):
+        for t in range(8):
+            idx = np.flatnonzero(valid[t])
+            sub = A[j, t][np.ix_(idx, idx)] - np.diag(ref.floor[j, t, idx])
+            assert np.linalg.eigvalsh(sub).min() > -1e-9 * np.abs(A[j, t]).max()   # A ⪰ F: covariance <= F⁻¹
+    drift = np.abs(ref.model.lifted - ident.lifted).max()
+    assert np.all(np.isfinite(ref.model.lifted)) and drift < 0.1 * np.abs(ident.lifted).max()
+    from masilc.errors import IdentificationError
+
+    with pytest.raises(IdentificationError, match="do not determine"):   # the information of Ĝ decayed to nothing
+        plain.solve()
+
+
+def test_forgetting_factor_is_validated_where_it_is_made():
     from masilc.errors import MasilcError
-    from masilc.laws import AdaptiveLaw
 
     ident = identify(small_plant(), np.zeros((2, 8)), delta=1.0)
-    with pytest.raises(MasilcError, match="applies to refine = 'rls'"):
-        OnlineRefiner.start(ident, np.zeros((2, 8)), "broyden", forgetting=0.9)
-    with pytest.raises(MasilcError, match="applies to refine = 'rls'"):
-        AdaptiveLaw(refine="broyden", forgetting=0.9)
-    assert OnlineRefiner.start(ident, np.zeros((2, 8)), "broyden").forgetting == 1.0
+    for bad in (0.0, -0.5, 1.5, float("nan"), "fast"):
+        with pytest.raises(MasilcError, match="forgetting"):
+            OnlineRefiner.start(ident, np.zeros((2, 8)), "broyden", forgetting=bad)
+        with pytest.raises(MasilcError, match="law 'adaptive': forgetting"):
+            AdaptiveLaw(refine="rls", forgetting=bad)
+        with pytest.raises(MasilcError, match="identification.forgetting"):
+            IdentificationSpec(refine="rls", forgetting=bad)
+    assert OnlineRefiner.start(ident, np.zeros((2, 8)), "broyden", forgetting=0.8).forgetting == 0.8
+
+
+def test_broyden_without_forgetting_is_the_rank_one_update():
+    """forgetting = 1 keeps the rank-one update: Ĝ reproduces the last measured Δy exactly (noise-free, μ = 0)."""
+    plant = small_plant()
+    u0 = np.zeros((2, 8))
+    ref = OnlineRefiner.start(identify(small_plant(GaussianNoise(0.1), seed=2), u0, delta=1.0), u0, "broyden")
+    rng = np.random.default_rng(5)
+    u_prev, y_prev = ref.last
+    for _ in range(3):
+        u = rng.normal(size=(2, 8))
+        y = plant.run_trials(u[None])[0]
+        ref = ref.update(u, y)
+        np.testing.assert_allclose(np.einsum("jts,js->jt", ref.model.lifted, u - u_prev), y - y_prev, atol=1e-10)
+        u_prev, y_prev = u, y

@@ -110,7 +110,10 @@ c = [1.0]
     ('method = "none"\ndelta = 2.0', "identification.delta: method 'none'"),
     ('refine = "newton"', "identification.refine: expected one of"),
     ('forgetting = 1.5', "identification.forgetting: must be in"),
-    ('refine = "broyden"\nforgetting = 0.9', "identification.forgetting: applies to refine = 'rls'"),
+    ('refine = "rls"\nforgetting = 0', "identification.forgetting: must be > 0"),
+    ('refine = "broyden"\nforgetting = nan', "identification.forgetting: "),
+    ('refine = "broyden"\nforgetting = "slow"', "identification.forgetting: "),
+    ('forgetting = 0.9', "identification.forgetting: applies to a refinement"),
     ('method = "auto"\nrepeats = 3', "identification.repeats: not a parameter of method 'auto'"),
     ('delta = -1', "identification.delta: must be > 0"),
 ])

@@ -265,7 +265,8 @@ def test_resume_mid_supervision_gives_the_same_decisions_and_numbers(tmp_path, e
 
 def test_drift_refinement_with_forgetting_and_supervision_keep_the_error_down(ex1):
     """The agents' input gain drifts by 1 % per 10 trials (y = y_free + (1 + 0.001 i)(y(u) − y_free)): RLS
-    refinement with forgetting alone runs away once its model lags; supervised, it stays near its floor."""
+    refinement with (stabilised) forgetting follows it, unwatched (its covariance cannot wind up, as plain
+    exponential forgetting's did, which ran away here) and supervised; both stay near their floor."""
     from masilc.laws.adaptive import AdaptiveLaw
     from masilc.laws.base import make_law
     from conftest import ex1_reference
@@ -281,7 +282,7 @@ def test_drift_refinement_with_forgetting_and_supervision_keep_the_error_down(ex
     law = AdaptiveLaw(base=make_law("paper"), refine="rls", forgetting=0.9)
     alone = run(plant(), problem, law=law, supervision=False, options=RunOptions(iterations=K, analysis=False))
     e = alone.error_max.max(axis=1)
-    assert e.max() > 10 * e[0]
+    assert e.max() <= e[0] * (1 + 1e-9) and e[-1] < 0.05 * e[0]
     p = plant()
     hist = run(p, problem, law=law, options=RunOptions(iterations=K, analysis=False))
     e = hist.error_max.max(axis=1)     # the plant has no noise: measured = true

@@ -87,6 +87,11 @@ class BandedLeastSquares:
             self.add_prior(lifted, base, weight)
 
     @property
+    def valid(self) -> np.ndarray:
+        """``(N, w+1)``: which of [a, G[t, t], ..., G[t, t−w+1]] row t has (lags before t = 0 it has not)."""
+        return self._valid
+
+    @property
     def shape(self) -> tuple[int, int]:
         return self.u0.shape
 
@@ -128,6 +133,51 @@ class BandedLeastSquares:
         self.A *= factor
         self.b *= factor
         self.yy *= factor
+
+    def forget_toward(self, factor: float, floor: np.ndarray, theta: np.ndarray) -> None:
+        """Stabilised exponential forgetting: A ← λA + (1 − λ)F, b ← λb + (1 − λ)Fθ (F diagonal).
+
+        The information that λ forgets is replaced by a floor F centred on the
+        current estimate θ (stabilised forgetting, Kulhavý & Zarrop 1993, with
+        the current estimate as the alternative): after k trials the
+        information is at least λ^k A_0 + (1 − λ^k) F, so with A_0 ⪰ F it never
+        falls below F and the covariance A⁻¹ stays below F⁻¹ in every direction,
+        excited or not (no wind-up), while the estimate of a direction that no
+        trial excites stays where it is.  Plain exponential forgetting, A ← λA
+        (:meth:`forget`), lets that information decay to zero.
+
+        Parameters
+        ----------
+        factor : float
+            λ in (0, 1].
+        floor : ndarray, shape (M, N, w+1)
+            The diagonal of F per agent and row (>= 0).
+        theta : ndarray, shape (M, N, w+1)
+            The current estimate θ.
+        """
+        lam = float(factor)
+        self.forget(lam)
+        idx = np.arange(self.bandwidth + 1)
+        self.A[..., idx, idx] += (1.0 - lam) * floor
+        self.b += (1.0 - lam) * floor * theta
+        self.yy += (1.0 - lam) * np.einsum("jtp,jtp,jtp->jt", theta, floor, theta)
+
+    def information_floor(self) -> np.ndarray:
+        """diag(A)/count ``(M, N, w+1)``: the information of one average trial so far, per parameter."""
+        return np.einsum("jtpp->jtp", self.A) / max(self.count, 1)
+
+    @blas_threads()
+    def solve_regular(self) -> np.ndarray:
+        """θ ``(M, N, w+1)`` for normal equations known to be positive definite (e.g. kept above a floor):
+        one Cholesky solve per row, without :meth:`solve`'s rank test."""
+        A = self.A.copy()
+        b = self.b.copy()
+        idx = np.nonzero(~self._valid)
+        A[:, idx[0], idx[1], :] = 0.0
+        A[:, idx[0], :, idx[1]] = 0.0
+        A[:, idx[0], idx[1], idx[1]] = 1.0
+        b[:, idx[0], idx[1]] = 0.0
+        return np.linalg.solve(A, b[..., None])[..., 0]
 
     def add_prior(self, lifted, base, weight: float) -> None:
         """Information ``weight`` per parameter centred on a previous estimate."""

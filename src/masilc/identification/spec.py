@@ -10,7 +10,7 @@ The spec is the one identification argument of :func:`masilc.run` and
     spacing = 8            # comb: L, 1 <= L <= N (L + 1 trials per experiment)
     trials = 12            # random: R perturbed trials;  bandwidth = w <= R;  seed = 0
     refine = "none"        # "none" | "rls" | "broyden": refine the model from the learning trials
-    forgetting = 1.0       # rls: forgetting factor in (0, 1]
+    forgetting = 1.0       # in (0, 1]: below 1, trial k - i weighs forgetting^i (a plant that drifts)
 
 ``auto`` takes only ``delta`` (the allowed deviation; it decides the
 rest from what it measures) and ``refine`` (default: auto decides).
@@ -72,7 +72,8 @@ class IdentificationSpec:
         :class:`~masilc.laws.adaptive.AdaptiveLaw` by the run); None lets
         the design ``auto`` decide.
     forgetting : float
-        Forgetting factor of the rls refinement, in (0, 1].
+        Forgetting factor λ of the refinement, in (0, 1]: below 1 the refinement weighs trial k − i by
+        λ^i with a bounded covariance (stabilised forgetting, :mod:`masilc.identification.online`).
     lifted : "auto", "full", "none" or int
         How much of the identified Ĝ_j (eq. 3.1) to keep when the law or the
         analysis uses it ("auto": all of it if it fits ``memory``/2, else a band
@@ -197,8 +198,9 @@ def parse_identification(table: dict, horizon: int, error: Callable[[str, str], 
     forgetting = number(table.get("forgetting", 1.0), "identification.forgetting", positive=True)
     if forgetting > 1:
         raise error("identification.forgetting", f"must be in (0, 1], got {forgetting}")
-    if forgetting < 1 and refine == "broyden":
-        raise error("identification.forgetting", "applies to refine = 'rls' (a weighted least-squares fit of all trials); the Broyden update fits the last trial only, with no weighted past to forget")
+    if forgetting < 1 and refine == "none":
+        raise error("identification.forgetting", "applies to a refinement from the learning trials (refine = "
+                    "\"rls\" or \"broyden\"); with refine = \"none\" there is nothing to forget")
     if method == "n-step":
         design = NStepDesign(delta=delta, repeats=repeats)
     elif method == "comb":

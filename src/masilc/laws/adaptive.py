@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from masilc._validation import finite_real
 from masilc.errors import MasilcError
 from masilc.identification.online import REFINE_MODES, OnlineRefiner
 from masilc.laws.base import Law, register_law
@@ -92,7 +93,9 @@ class AdaptiveLaw(Law):
         what the identification chose (``model.details["refine"]`` of
         ``method = "auto"``; no refinement if it chose none).
     forgetting : float
-        λ in (0, 1] for "rls" (1 with "broyden", which fits the last trial only: refused otherwise).
+        λ in (0, 1]: below 1 the refinement weighs trial k − i by λ^i, with an information floor that keeps
+        the covariance bounded (stabilised forgetting, :mod:`masilc.identification.online`), for a plant
+        that drifts; 1 (the default) fits all trials alike (rls) or the last one (broyden).
     """
 
     base: Law = field(default_factory=ReciprocalIOCPLaw)
@@ -111,10 +114,13 @@ class AdaptiveLaw(Law):
         if self.refine not in REFINE_MODES + ("auto",):
             raise MasilcError(f"law 'adaptive': refine must be one of {', '.join(REFINE_MODES + ('auto',))}, "
                               f"got {self.refine!r}")
-        if not 0 < float(self.forgetting) <= 1:
-            raise MasilcError(f"law 'adaptive': forgetting must be in (0, 1], got {self.forgetting}")
-        if float(self.forgetting) < 1 and self.refine == "broyden":
-            raise MasilcError("law 'adaptive': forgetting applies to refine = 'rls' (a weighted least-squares fit of all trials); the Broyden update fits the last trial only, with no weighted past to forget")
+        try:
+            forgetting = finite_real(self.forgetting, "forgetting", positive=True)
+        except MasilcError as exc:
+            raise MasilcError(f"law 'adaptive': {exc}") from None
+        if not forgetting <= 1:
+            raise MasilcError(f"law 'adaptive': forgetting must be in (0, 1], got {forgetting:g}")
+        object.__setattr__(self, "forgetting", forgetting)
 
     def init(self, problem, model, *, safeguards=None) -> AdaptiveState:
         if model is None or isinstance(model, np.ndarray) or model.lifted is None:
