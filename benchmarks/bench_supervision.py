@@ -11,12 +11,21 @@ the stop reason.  The scenarios' own [safety] limits apply.
 
 Run it by hand: ``python benchmarks/bench_supervision.py [--cases a,b] [--laws paper,auto] [--iterations K]``
 (a few minutes with the defaults; the robot arms dominate).
+
+``--overhead M,N[,K]`` measures instead what the supervisor costs per
+learning iteration: on a directed ring of M random LTV agents at horizon N
+(bench_scale's plant) with an input limit that binds, the time of
+:meth:`Supervisor.after_trial` per iteration less the law's own step inside
+it (median and mean over K iterations), beside a whole unwatched iteration
+(plant trial included) of the same law.  The machine is shared: run it on an
+idle one for figures to quote.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -60,12 +69,77 @@ def one(sc, lawname: str, K: int, watched: bool) -> dict:
             "reid": sup.get("reidentifications"), "stop": h.metadata["stop_reason"], "seconds": time.perf_counter() - t0}
 
 
+def overhead(M: int, N: int, K: int, lawname: str) -> None:
+    """The supervisor's time per learning iteration beyond the law's step (module doc, ``--overhead``)."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_scale import random_plant, ring_problem
+
+    import masilc
+    from masilc.running.supervision import Supervisor
+
+    problem = ring_problem(M, N)
+    plant = random_plant(M, N)[0]
+    law = make_law(lawname)
+    spent, law_spent = [], [0.0]
+    after_trial, law_step = Supervisor.after_trial, type(law).step
+
+    def timed_law(self, *a, **kw):
+        t0 = time.perf_counter()
+        try:
+            return law_step(self, *a, **kw)
+        finally:
+            law_spent[-1] += time.perf_counter() - t0
+
+    def timed(self, *a, **kw):
+        law_spent.append(0.0)
+        t0 = time.perf_counter()
+        try:
+            return after_trial(self, *a, **kw)
+        finally:
+            spent.append(time.perf_counter() - t0 - law_spent[-1])
+
+    Supervisor.after_trial, type(law).step = timed, timed_law
+    try:
+        options = masilc.RunOptions(iterations=K, analysis=False)
+        limit = None
+        for _ in range(2):   # supervised without a limit, then with one that binds (0.8 of its largest input)
+            spent.clear()
+            law_spent[:] = [0.0]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                h = masilc.run(plant, problem, law=law, safeguards=masilc.Safeguards(input_limit=limit),
+                               identification=masilc.IdentificationSpec(delta=0.1), options=options)
+            trial = []
+            for _ in range(5):
+                t0 = time.perf_counter()
+                plant.run_trials(h.inputs[-1][None])
+                trial.append(time.perf_counter() - t0)
+            sup = h.metadata["supervision"]
+            actions = [d["action"] for d in sup["decisions"]]
+            print(f"M = {M}, N = {N}, law {lawname}, K = {K}, input_limit {'none' if limit is None else f'{limit:.3g}'}: "
+                  f"supervisor {1e3 * np.median(spent):.2f} ms per iteration (median; mean {1e3 * np.mean(spent):.2f}) "
+                  f"beyond the law's step ({1e3 * np.median(law_spent[1:]):.3f} ms) and a plant trial "
+                  f"({1e3 * np.median(trial):.2f} ms); {actions.count('input')} steps cut to the limit, "
+                  f"{sup['rejected_trials']} trials taken back, max|u| {np.abs(h.inputs).max():.4g}, "
+                  f"stop {h.metadata['stop_reason']}")
+            limit = 0.8 * float(np.abs(h.inputs).max())
+    finally:
+        Supervisor.after_trial, type(law).step = after_trial, law_step
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(DEFAULT))
     ap.add_argument("--laws", default="paper,auto")
     ap.add_argument("--iterations", type=int, default=None, help="K for every case (default: per case)")
+    ap.add_argument("--overhead", default=None, metavar="M,N[,K]",
+                    help="the supervisor's time per iteration on a ring of M agents at horizon N (K = 30)")
     args = ap.parse_args()
+    if args.overhead:
+        M, N, *rest = (int(x) for x in args.overhead.split(","))
+        for lawname in args.laws.split(","):
+            overhead(M, N, rest[0] if rest else 30, lawname)
+        return
     print(f"{'case':22s} {'law':6s} {'supervised':10s} {'trials':>8s} {'final':>10s} {'lowest':>10s} {'peak/init':>10s} "
           f"{'back':>5s} {'reid':>4s} {'stop':12s} {'s':>5s}")
     for name in args.cases.split(","):
