@@ -25,9 +25,10 @@ reason ``"input_limit"`` only when no agent that the law would move can.
 Distributed: the held samples and s_j need only agent j's own u_j and
 Δu_j.  What every agent must know alike is two bits per step: whether
 any agent's step was cut (the decision recorded) and whether any agent
-that would move still can (the stop).  They travel in the one
-max-consensus the step is checked with anyway (with the bit that says
-whether any agent's step is not finite, :meth:`LimitedStep.flags`).
+still moves (the stop when a step was cut and none does; the trust
+region's "any agent moves" otherwise).  They travel in the one
+max-consensus the step is checked with anyway, with the bit that says
+whether any agent's step is not finite (:meth:`LimitedStep.flags`).
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ class LimitedStep:
     cut : bool
         Whether any row's step is not the line search's own (a sample held, or s_j < 1).
     moves : bool
-        Whether any row the law would move still moves.
+        Whether any row's step is not zero.
     """
 
     direction: np.ndarray
@@ -88,13 +89,13 @@ def limited_step(u, du, scale: float, limit: float | None) -> LimitedStep:
     """
     u = np.asarray(u, dtype=float)
     du = np.asarray(du, dtype=float)
-    wants = np.any(du != 0, axis=1)
     if limit is None:
-        return LimitedStep(du, np.ones(u.shape[0]), np.zeros(u.shape, dtype=bool), False, bool(wants.any()))
+        return LimitedStep(du, np.ones(u.shape[0]), np.zeros(u.shape, dtype=bool), False, bool(np.any(scale * du)))
     held = pushing_at_limit(u, du, limit)
     direction = np.where(held, 0.0, du)
-    factors = largest_steps(u, scale * direction, limit)
-    free = np.any(direction != 0, axis=1)
+    step = scale * direction
+    factors = largest_steps(u, step, limit)
+    free = np.any(step != 0, axis=1)
     cut = bool(held.any() or np.any(factors[free] < 1.0))
     return LimitedStep(direction, factors, held, cut, bool(np.any(free & (factors > 0))))
 

@@ -44,14 +44,15 @@ re-identification).
 
 The trust region is local: agent j's ê_j, margin and s_j need only its
 own e_{a,j}, Ĝ_j, Δu_j, χ̂_j and ε_j (agents' outputs do not couple,
-eq. 2.1), and E.  One bit per trial is shared before sending: whether any
-agent moves (an OR by max-consensus); when none does, every agent takes
-the same failure action.  Before that, each step is checked by one
-max-consensus of three bits: whether any agent's step is not finite and,
-with an ``input_limit`` (each agent holds the samples at an active bound
-and scales the rest of its own step to the limit, :mod:`.input_guard`),
-whether any agent's step was cut and whether any that the law would move
-still can.
+eq. 2.1), and E.  Before it is sent, each step is checked by one
+max-consensus of three bits: whether any agent's step is not finite,
+whether any agent's step was cut to the ``input_limit`` (each agent holds
+the samples at an active bound and scales the rest of its own step to the
+limit, :mod:`.input_guard`), and whether any agent's step moves it at all
+(with a limit: whether any that the law would move still can).  The trust
+region then shares two more bits: whether any agent's step was shortened,
+and whether any still moves; when none does, every agent takes the same
+failure action.
 
 A deployed agent answers the same questions as :class:`SharedNumbers` over
 the network (:class:`masilc.deploy.shared.AgentShared`).

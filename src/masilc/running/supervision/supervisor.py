@@ -116,6 +116,7 @@ class Supervisor:
         self._best_fresh = False             # the best input was measured again since the last progress
         self._missed_since_progress = False
         self._misses_in_row = 0
+        self._applied = None                 # the last (Ĝ, x, Ĝ x) of _apply
 
     @property
     def model_error(self) -> np.ndarray:
@@ -136,12 +137,24 @@ class Supervisor:
         if G is None:
             return None, None
         du = point.u - a.u
-        dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+        dy_hat = self._apply(G, du)
         dy = point.y - a.y
         misses = [agent_miss(dy_hat[j], dy[j], self.prediction_bands[j]) for j in range(dy.shape[0])]
         xi_hat = a.nominal - self.shared.change(dy_hat)   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
         predicted, miss = self.shared.max([float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))])
         return predicted, miss
+
+    def _apply(self, G, x):
+        """Ĝ x ``(R, N)`` (eq. 3.1), keeping the last product: the trial's predicted change serves both the
+        prediction's test (:meth:`_prediction`) and the model error (:meth:`_validate`), the step's direction
+        both the precheck and the trust region.  A law's step may refine its model in place, so
+        :meth:`_step_from` forgets the product after it."""
+        last = self._applied
+        if last is not None and last[0] is G and np.array_equal(last[1], x):
+            return last[2]
+        out = matvec(G, x) if isinstance(G, np.ndarray) else G.matvec(x)
+        self._applied = (G, np.array(x, dtype=float), out)
+        return out
 
     def _predictor(self, point: TrialPoint):
         """The lifted Ĝ that predicts the step from ``point`` of the law now in charge."""
@@ -162,7 +175,7 @@ class Supervisor:
         if not np.any(du):
             return
         with np.errstate(invalid="ignore", over="ignore"):
-            dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+            dy_hat = self._apply(G, du)
             dy = point.y - a.y
         self.trust.observe(dy_hat, dy, du)
 
@@ -378,6 +391,7 @@ class Supervisor:
         act = self.active
         if kept or recompute:
             u_next, state = act.law.step(act.state, point.k, point.u, point.y, point.xi)
+            self._applied = None
             with np.errstate(invalid="ignore", over="ignore"):
                 point.du = act.factor * (np.asarray(u_next, dtype=float) - point.u)
             point.state = state
@@ -406,8 +420,8 @@ class Supervisor:
         if cut:
             self._note_limited(point, limited)
         if precheck and self.settings.precheck and "halve" in self.settings.actions:
-            return self._precheck(point, limited)
-        return self._trust(point, limited.step(self.search.scale), may_fail=precheck)
+            return self._precheck(point, limited, moves)
+        return self._trust(point, limited, moves, may_fail=precheck)
 
     def _note_limited(self, point: TrialPoint, limited) -> None:
         """The decision "input": the rows held whose step was cut to the limit (:mod:`.input_guard`)."""
@@ -422,23 +436,26 @@ class Supervisor:
                    f"k = {point.k}: step scaled to keep |u| <= {limit:g}"
                    + (f": {', '.join(parts)}{' ...' if rows.size > 8 else ''}" if parts else " (at another agent)"))
 
-    def _trust(self, point: TrialPoint, du: np.ndarray, *, may_fail: bool = True):
-        """The trust region on the predicted tracking error: shorten each agent's step ``du`` ``(R, N)`` from
-        ``point`` before it is sent; returns ``(u_next, stop)``.
+    def _trust(self, point: TrialPoint, limited, moves: bool, *, may_fail: bool = True):
+        """The trust region on the predicted tracking error: shorten each agent's step Δu (``limited``'s at the
+        line search's scale, :class:`~.input_guard.LimitedStep`) before it is sent; returns ``(u_next, stop)``.
+        ``moves`` is the step's shared bit: whether any agent moves.
 
         Agent j's step is scaled by s_j (:meth:`TrustRegion.agent_step`) so that its predicted
         max|e_j| (e_{point,j} − s Ĝ_jΔu_j, eq. 3.1) plus the margin s (ε_j max|Ĝ_jΔu_j| +
         z · spread) stays within the envelope E.  When every agent that moves would have to
         hold, the step fails before it is sent (the next action of ``actions``), unless
         ``may_fail`` is False (the last resort of :meth:`_fail`: the held input is sent).
-        The input sent is u + s_j du_j with s_j in [0, 1]: within the input limit when u + du is
+        The input sent is u + s_j Δu_j with s_j in [0, 1]: within the input limit, as u + Δu is
         (:mod:`.input_guard`).
         """
         G = self._predictor(point)
+        scale = self.search.scale
+        du = limited.step(scale)
         candidate = point.u + du
-        if G is None or self.envelope is None or not self.shared.max([float(np.any(du))])[0]:   # any agent moves?
+        if G is None or self.envelope is None or not moves:
             return candidate, None
-        dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+        dy_hat = (limited.factors * scale)[:, None] * self._apply(G, limited.direction)   # Ĝ_j Δu_j
         e = self.problem.reference[None, :] - point.y
         M = du.shape[0]
         factors, full = np.ones(M), np.zeros(M)
@@ -462,29 +479,30 @@ class Supervisor:
                    f"scaled to {', '.join(f'{factors[i]:.2g}' for i in cut[:8])} before it was sent")
         return point.u + factors[:, None] * du, None
 
-    def _precheck(self, point: TrialPoint, limited):
+    def _precheck(self, point: TrialPoint, limited, moves: bool):
         """Halve the step before it is sent while the model predicts it worse than the best trial.
 
         ξ̂ = ξ_point − P Ĝ (u − u_point) (eq. 3.1, 3.18): no trial is spent.  When
         the line search's halvings are used up and the model still predicts a
         worse trial, the next action is taken without sending it.  Every shorter step is
         ``limited``'s (:class:`~.input_guard.LimitedStep`) at the smaller scale: within the input limit.
+        Ĝ is applied once, to the step's direction d: the step s_j · scale · d_j changes agent j's output
+        by s_j · scale · Ĝ_j d_j (agents' outputs do not couple, eq. 2.1).
         """
         G = self._predictor(point)
         if G is None:
-            return self._trust(point, limited.step(self.search.scale))
+            return self._trust(point, limited, moves)
         s = self.settings
         bound = (1.0 + s.rise) * self.best.measure + 2 * self.band + s.floor * self.initial
+        change = self._apply(G, limited.direction)
 
-        def predicted(u):
-            du = u - point.u
-            dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
+        def predicted(scale):
+            dy_hat = (limited.factors * scale)[:, None] * change
             return self.shared.max([float(np.max(np.abs(point.nominal - self.shared.change(dy_hat)), initial=0.0))])[0]
 
-        candidate = point.u + limited.step(self.search.scale)
-        first = predicted(candidate)
-        _, m_hat, halved = self.search.halve_while(lambda m: m > bound, candidate, first,
-                                                   lambda scale: point.u + limited.step(scale), predicted)
+        first = predicted(self.search.scale)
+        _, m_hat, halved = self.search.halve_while(lambda m: m > bound, self.search.scale, first,
+                                                   lambda scale: scale, predicted)
         what = (f"k = {point.k}: the model predicts max|ξ| {first:.3g} for the step against best "
                 f"{self.best.measure:.3g} (k = {self.best.k})")
         if m_hat > bound:
@@ -494,7 +512,7 @@ class Supervisor:
             self._note(point.k, "predicted", point.measure, first, None,
                        f"{what}; step halved {halved} time(s) to {self.search.scale:.3g} before it was sent "
                        f"({m_hat:.3g} predicted)")
-        return self._trust(point, limited.step(self.search.scale))
+        return self._trust(point, limited, moves)
 
     def _note(self, k, action, measured, predicted, miss, text) -> None:
         best = self.best
