@@ -9,6 +9,7 @@ Every message is one line of printable characters on stderr.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import signal
 import sys
@@ -167,6 +168,21 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--seed", type=int, metavar="S", help="seed of every random draw: noise and [faults] (overrides the file)")
     ag.add_argument("--no-sync", action="store_true", help="do not force checkpoint files to the disk (a killed "
                     "agent still resumes; a power cut may lose them)")
+    co = sub.add_parser("coordinate", help="serve law auto's commissioning to agents started with masilc agent "
+                        "(masilc[deploy])", description="Gather what the agents' choice needs (law auto), make "
+                        "it as masilc run makes it and reply to every agent; it never computes an agent's update.")
+    co.add_argument("scenario", metavar="SCENARIO")
+    co.add_argument("--out", required=True, metavar="DIR", help="its folder (coordinator.json)")
+    co.add_argument("--listen", action="append", metavar="ENDPOINT",
+                    help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7446, loopback only); each agent "
+                    "gives it as one of its --connect")
+    co.add_argument("--connect", action="append", metavar="ENDPOINT", help="endpoint of an agent or router")
+    co.add_argument("--run-id", metavar="ID", help="the agents' run id (default: from the scenario, seed and K)")
+    co.add_argument("--config", metavar="ZENOH_CONFIG", help="Zenoh JSON5 configuration (as for masilc agent)")
+    co.add_argument("--timeout", type=float, default=600.0, metavar="SECONDS",
+                    help="give up when the agents have not all finished after this long (default 600)")
+    co.add_argument("--iterations", type=int, metavar="K", help="learning iterations (overrides the file)")
+    co.add_argument("--seed", type=int, metavar="S", help="as the agents' --seed")
     dp = sub.add_parser("deploy", help="run every agent as its own process on this machine, over Zenoh, "
                         "and merge their results", description="Launch the M agents of a scenario as "
                         "processes (Zenoh peers on loopback) and write the usual result set.")
@@ -625,11 +641,27 @@ def _cmd_agent(args) -> int:
     return 0
 
 
+def _cmd_coordinate(args) -> int:
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
+    from masilc.deploy.launch import run_coordinator
+
+    facts = run_coordinator(_scenario_path(args.scenario), args.out, listen=args.listen, connect=args.connect,
+                            run_id=args.run_id, config=args.config, timeout=args.timeout,
+                            iterations=args.iterations, seed=args.seed)
+    sent = sum(d["bytes_sent"] for d in facts["by_kind"].values())
+    got = sum(d["bytes_received"] for d in facts["by_kind"].values())
+    final = facts["final"] or {}
+    print(f"coordinator of {facts['run_id']}: {facts['rounds']} commissioning rounds, {got} bytes received, "
+          f"{sent} bytes sent; law in charge at the end: {(final.get('law') or {}).get('kind')}; "
+          f"record in {args.out}")
+    return 0
+
+
 def _cmd_deploy(args) -> int:
     # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc._io import ResultSet   # start-up: a command imports only what it runs (tests/package/test_startup.py)
-    from masilc.deploy.launch import deploy, gather
-    from masilc.deploy.merge import deploy_facts, merge_history, read_agent
+    from masilc.deploy.launch import COORDINATOR, deploy, gather
+    from masilc.deploy.merge import commissioning_facts, deploy_facts, merge_history, read_agent
     from masilc.reports import write_run_report
     from masilc.results import write_run_outputs
 
@@ -652,6 +684,10 @@ def _cmd_deploy(args) -> int:
             warnings.simplefilter("always", ConvergenceWarning)
             history, check = merge_history(exp, agents)
         history.metadata["deploy"] = {**deploy_facts(agents, check), "restarts": restarts}
+        commissioned = rs.path("agents") / COORDINATOR
+        if not args.gather and commissioned.exists():   # law auto's choice, commissioned by the coordinator
+            history.metadata["deploy"]["commissioning"] = commissioning_facts(
+                json.loads(commissioned.read_text()), agents, history)
         html = _html_available()
 
         def also(folder, summary):
@@ -723,12 +759,12 @@ def main(argv: list[str] | None = None) -> int:
             return exc.code if isinstance(exc.code, int) else 2
         if args.command is None:
             _say("error", "a command is required: run, check, compare, robustness, sweep, reproduce, scenarios, "
-                          "agent or deploy (see masilc --help)")
+                          "agent, coordinate or deploy (see masilc --help)")
             return 2
         handler = {"run": _cmd_run, "check": _cmd_check, "reproduce": _cmd_reproduce,
                    "compare": _cmd_compare, "sweep": _cmd_sweep,
                    "robustness": _cmd_robustness, "scenarios": _cmd_scenarios,
-                   "agent": _cmd_agent, "deploy": _cmd_deploy}[args.command]
+                   "agent": _cmd_agent, "coordinate": _cmd_coordinate, "deploy": _cmd_deploy}[args.command]
         return handler(args)
     except BaseException as exc:
         if _signalled:   # a library may turn the interrupt into an error of its own: the cause is the signal

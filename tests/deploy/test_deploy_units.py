@@ -155,7 +155,7 @@ def test_simulated_agent_draws_its_row_of_the_centralised_noise():
         assert np.array_equal(np.array(rows), Y[1:, j])
 
 
-@pytest.mark.parametrize("kind, reason", [("auto", "needs every agent's identified G_j in one place")])
+@pytest.mark.parametrize("kind, reason", [("max-norm", "not one of masilc's distributed laws")])
 def test_laws_that_cannot_run_distributed_are_refused_with_the_reason(kind, reason, tmp_path, capsys):
     with pytest.raises(MasilcError, match=reason):
         check_distributed(make_law(kind))

@@ -55,7 +55,9 @@ import numpy as np
 
 from masilc._io import atomic_write
 from masilc._threads import blas_threads
-from masilc.deploy.local import agent_init, agent_law_state
+from masilc.deploy.auto import COMMISSIONED, CommissionedAuto, ProbedNStepDesign, SessionKeeper
+from masilc.deploy.commission import CommissionClient
+from masilc.deploy.local import DISTRIBUTED, agent_init, agent_law_state
 from masilc.deploy.shared import AgentShared, Ledger
 from masilc.deploy.transport import AgentLink
 from masilc.errors import MasilcError
@@ -134,6 +136,7 @@ class DeployedAgent:
         self.resumed_from = 0
         self.shared = None
         self.supervisor = None
+        self.commission = None                  # law auto's commissioning requests (deploy.commission)
 
     # -- checkpoint --------------------------------------------------------
     def _open_checkpoint(self) -> CheckpointFolder:
@@ -175,8 +178,13 @@ class DeployedAgent:
             if view.rounds is not None:
                 self.shared = AgentShared(link, j, view.n_agents, N, view.whole.topology, view.rounds, led,
                                           self.timeout, reference=view.reference)
+            law, design = view.law, view.design
+            if law.name in COMMISSIONED:   # its choice is asked of the coordinator (deploy.auto)
+                keeper = SessionKeeper()
+                design = ProbedNStepDesign(delta=design.delta, repeats=design.repeats, keeper=keeper)
+                self.commission = CommissionClient(link.session, self.run_id, j, led, self.timeout)
+                law = CommissionedAuto(view.law, self.commission, view.whole, j, keeper, DISTRIBUTED)
             # -- identification on its own plant --------------------------
-            design = view.design
             if isinstance(design, NStepDesign):
                 kept = "full" if view.law.needs == "lifted" else "none"
                 if kept == "none" and view.supervision.enabled:   # the supervisor predicts with Ĝ_j: kept as
@@ -201,12 +209,16 @@ class DeployedAgent:
             with blas_threads():
                 if self.shared is not None:
                     self.shared.begin(0)
-                agent_state = agent_law_state(view.law, view.problem, view.whole, ident, view.safeguards,
-                                              self.shared, j)
+                init = agent_init(view.whole, self.shared, j)
+                if self.commission is None:
+                    agent_state = agent_law_state(law, view.problem, view.whole, ident, view.safeguards,
+                                                  self.shared, j)
+                    first = init(law, view.problem, ident, view.safeguards) if view.supervision.enabled else None
+                else:   # one choice, as masilc run makes one: the supervisor gets the same state
+                    first = init(law, view.problem, ident, view.safeguards)
+                    agent_state = law.agent_state(first, 0)
                 if view.supervision.enabled:   # on agent j's row, with the numbers it shares (deploy.shared)
-                    init = agent_init(view.whole, self.shared, j)
-                    self.supervisor = Supervisor(view.supervision, view.problem, ident, view.law,
-                                                 init(view.law, view.problem, ident, view.safeguards),
+                    self.supervisor = Supervisor(view.supervision, view.problem, ident, law, first,
                                                  view.safeguards, design=design, iterations=self.K,
                                                  shared=self.shared, init=init)
             net = view.network
@@ -323,7 +335,7 @@ class DeployedAgent:
                 else:
                     with blas_threads():
                         if self.supervisor is None:
-                            u_next, agent_state = view.law.agent_step(agent_state, k, u, y, xi)
+                            u_next, agent_state = law.agent_step(agent_state, k, u, y, xi)
                             stop = None
                         else:   # the supervisor takes the law's step, or takes the trial back
                             u_next, stop = self.supervisor.after_trial(k, u[None], y[None], xi[None])
@@ -368,6 +380,9 @@ class DeployedAgent:
                     break
             ckpt.close()
             facts = self._facts(link, ident, len(ident_outputs), len(inputs))
+            if self.commission is not None:
+                self.commission.finish()
+                facts["commissioning"] = self.commission.counts()
             self._write_results(facts, np.array(ident_outputs).reshape(-1, N), inputs, outputs, true, xis)
             # an agent restarted after its last iteration may have missed its out-neighbours' "done"
             # for good (they left): it serves its messages for a while, not for the whole timeout
@@ -378,6 +393,8 @@ class DeployedAgent:
             return facts
         finally:
             ckpt.close()
+            if self.commission is not None:
+                self.commission.close()
             if link is not None:
                 link.close()
 

@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 
 from masilc.deploy.agent import DeployedAgent
+from masilc.deploy.auto import COMMISSIONED, AutoChoice
+from masilc.deploy.commission import Coordinator
 from masilc.deploy.endpoints import default_endpoint, parse_endpoint, session_config
 from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view, load_entry_point
 from masilc.deploy.wire import check_run_id
@@ -32,10 +34,14 @@ from masilc.errors import MasilcError
 from masilc.experiment import experiment
 from masilc.scenario import load_scenario
 
-__all__ = ["run_agent", "deploy", "gather", "fingerprint", "default_run_id", "free_ports", "PIDS"]
+__all__ = ["run_agent", "run_coordinator", "deploy", "gather", "fingerprint", "default_run_id", "free_ports", "PIDS", "COORDINATOR"]
 
 #: The coordinator's list of agent processes, in its working folder (for tests and operators).
 PIDS = "agents.json"
+#: What the coordinator's commissioning sent and decided (law auto), in the same folder.
+COORDINATOR = "coordinator.json"
+#: ``masilc coordinate``'s default endpoint (loopback, below the agents' default ports).
+COORDINATOR_ENDPOINT = "tcp/127.0.0.1:7446"
 
 
 def fingerprint(path: Path, *, seed, iterations: int) -> str:
@@ -93,6 +99,41 @@ def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plan
     return runner.run()
 
 
+def run_coordinator(scenario_path, out, *, listen=None, connect=None, run_id=None, config=None,
+                    timeout: float = 600.0, iterations=None, seed=None) -> dict:
+    """Serve the commissioning of the scenario's law (``auto``) to its agents started elsewhere
+    (``masilc agent ... --connect`` this endpoint) until each has said it is done; the facts it wrote to
+    ``out/coordinator.json``."""
+    exp = _settings(scenario_path, iterations=iterations, seed=seed)
+    scenario, K, seed = exp.scenario, exp.iterations, exp.seed
+    if exp.law.name not in COMMISSIONED:
+        raise MasilcError(f"coordinate: law {exp.law.name!r} has no design-time choice to commission; its agents "
+                          "run without a coordinator")
+    for j in range(scenario.n_agents):
+        agent_view(exp, j)                        # what the agents would refuse, refused here first
+    if not (timeout > 0 and timeout < 1e7):
+        raise MasilcError(f"--timeout: expected seconds > 0, got {timeout}")
+    listen = [parse_endpoint(e, "--listen") for e in (listen or ([] if config else [COORDINATOR_ENDPOINT]))]
+    connect = [parse_endpoint(e, "--connect") for e in (connect or [])]
+    fp = fingerprint(scenario_path, seed=seed, iterations=K)
+    run_id = default_run_id(scenario, fp) if run_id is None else check_run_id(run_id)
+    out = Path(out)
+    _check_out(out)
+    coordinator = Coordinator.open(session_config(listen, connect, config), run_id, scenario.n_agents,
+                                   AutoChoice(exp.law, exp.problem, exp.safeguards))
+    try:
+        finished = coordinator.wait_done(timeout)
+    finally:
+        coordinator.close()
+    facts = {"run_id": run_id, "fingerprint": fp, **coordinator.facts(), "choices": coordinator.handler.choices,
+             "final": coordinator.handler.final(), "all_done": finished}
+    _write_json(out / COORDINATOR, facts)
+    if not finished:
+        raise MasilcError(f"coordinate: not every agent finished within {timeout:g} s (the record so far is in "
+                          f"{out / COORDINATOR})")
+    return facts
+
+
 def _check_out(out: Path) -> None:
     if out.exists() and not out.is_dir():
         raise MasilcError(f"--out: {out} exists and is not a folder")
@@ -133,10 +174,16 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
     views = [agent_view(exp, j) for j in range(M)]     # refuse before starting anything
     fp = fingerprint(scenario_path, seed=seed, iterations=K)
     run_id = default_run_id(scenario, fp) if run_id is None else check_run_id(run_id)
-    ports = free_ports(M)
-    endpoints = [f"tcp/127.0.0.1:{p}" for p in ports]
+    commissioned = exp.law.name in COMMISSIONED
+    ports = free_ports(M + commissioned)
+    endpoints = [f"tcp/127.0.0.1:{p}" for p in ports[:M]]
     work = Path(work)
     work.mkdir(parents=True, exist_ok=True)
+    coordinator = None
+    if commissioned:   # law auto's choice: the coordinator answers the agents' commissioning requests
+        hub = f"tcp/127.0.0.1:{ports[M]}"
+        coordinator = Coordinator.open(session_config([hub], [], None), run_id, M,
+                                       AutoChoice(exp.law, exp.problem, exp.safeguards))
     commands = []
     for j, view in enumerate(views):
         cmd = [sys.executable, "-m", "masilc", "agent", str(scenario_path), "--agent", str(j + 1),
@@ -150,6 +197,8 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
             cmd += ["--deadline", repr(float(deadline))]
         if not sync:
             cmd += ["--no-sync"]
+        if coordinator is not None:
+            cmd += ["--connect", hub]
         commands.append(cmd)
     procs: list[subprocess.Popen | None] = [None] * M
     logs = []
@@ -193,6 +242,11 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
                     raise MasilcError(f"agent {j + 1}: " + _last_line(work / f"agent_{j + 1}" / "stderr.txt", code))
             time.sleep(0.02)
     finally:
+        if coordinator is not None:
+            coordinator.close()
+            _write_json(work / COORDINATOR, {"run_id": run_id, **coordinator.facts(),
+                                             "choices": coordinator.handler.choices,
+                                             "final": coordinator.handler.final()})
         for p in procs:
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -206,6 +260,12 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
         for fh in logs:
             fh.close()
     return exp, [work / f"agent_{j + 1}" for j in range(M)], made
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False))
+    tmp.replace(path)
 
 
 def gather(scenario_path, folders, *, iterations=None, seed=None):

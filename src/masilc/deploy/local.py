@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from masilc._validation import refuse_lossy_outputs
+from masilc.deploy.auto import COMMISSIONED, check_commissioned
 from masilc.deploy.shared import flood_rounds
 from masilc.errors import MasilcError
 from masilc.identification.design import NoDesign, NStepDesign
@@ -55,12 +56,9 @@ __all__ = ["AgentView", "agent_view", "agent_init", "agent_law_state", "check_di
 #: ``polynomial``, from P, which every agent has: see :func:`agent_law_state`).
 DISTRIBUTED = ("paper", "p-type", "pd-type", "gradient", "norm-optimal", "constrained", "momentum", "averaged",
                "polynomial", "adaptive", "gated")
-#: Laws that cannot run distributed yet, and why.
-NOT_DISTRIBUTED = {
-    "auto": "its choice scores every law family on the error map of all agents together (I - G K P: P couples "
-            "them), so it needs every agent's identified G_j in one place, and its validation trials choose again "
-            "from every agent's error; the commissioning step that would gather them is not built",
-}
+#: Laws that cannot run distributed yet, and why (law ``auto`` runs with its choice commissioned by a
+#: coordinator: :mod:`masilc.deploy.auto`).
+NOT_DISTRIBUTED: dict[str, str] = {}
 
 
 def check_distributed(law, *, top: bool = True) -> None:
@@ -72,6 +70,11 @@ def check_distributed(law, *, top: bool = True) -> None:
     if name == "gated" and not top:
         raise MasilcError("law 'gated' cannot run distributed inside another law: its thresholds from the "
                           "noise pooled over every agent are commissioned for it alone")
+    if name in COMMISSIONED:
+        if not top:
+            raise MasilcError(f"law {name!r} cannot run distributed inside another law: its choice is commissioned "
+                              "for it alone")
+        return
     if name in NOT_DISTRIBUTED:
         raise MasilcError(f"law {name!r} cannot run distributed: {NOT_DISTRIBUTED[name]}")
     if name not in DISTRIBUTED:
@@ -330,6 +333,8 @@ def agent_view(exp, index) -> AgentView:
     law = exp.law
     check_distributed(law)
     design = exp.design if exp.design is not None else NStepDesign(delta=scenario.delta, repeats=scenario.repeats)
+    if law.name in COMMISSIONED:
+        check_commissioned(law, design)
     if not isinstance(design, (NStepDesign, NoDesign)):
         method = getattr(design, "method", "?")
         why = ("its choice of design reads the first trials of every agent" if method == "auto" else

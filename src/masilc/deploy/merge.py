@@ -32,7 +32,7 @@ import numpy as np
 from masilc.deploy.agent import RESULT_JSON, RESULT_NPZ
 from masilc.errors import MasilcError
 
-__all__ = ["read_agent", "merge_history", "deploy_facts"]
+__all__ = ["read_agent", "merge_history", "deploy_facts", "commissioning_facts"]
 
 
 def read_agent(folder) -> tuple[dict, dict]:
@@ -169,3 +169,16 @@ def deploy_facts(agents: list[tuple[dict, dict]], check: dict) -> dict:
             "messages_sent": sum(p["messages"]["sent"] for p in per),
             "messages_received": sum(p["messages"]["received"] for p in per),
             "shared_messages_sent": sum(p["messages"].get("shared_sent", 0) for p in per), **check}
+
+
+def commissioning_facts(coordinator: dict, agents: list[tuple[dict, dict]], history) -> dict:
+    """The commissioning of law auto's choice (:mod:`masilc.deploy.auto`) for ``metadata["deploy"]``: the
+    coordinator's rounds by kind (requests, messages and bytes each way), the rounds that decided something
+    (what each carried and decided), the agents' own counts, and ``choice_mismatch``: 1 when the law in
+    charge at the end or its decisions differ from those of masilc run's choice on the same trials."""
+    final = coordinator.get("final") or {}
+    central = history.metadata.get("law_choice") or {}
+    same = final.get("law") == central.get("law") and final.get("decisions", []) == central.get("decisions", [])
+    return {"coordinator": {k: coordinator.get(k) for k in ("rounds", "by_kind", "ignored", "failure")},
+            "messages": coordinator.get("messages", []), "choices": coordinator.get("choices", []),
+            "agents": [f.get("commissioning") for f, _ in agents], "choice_mismatch": 0 if same else 1}

@@ -116,6 +116,11 @@ class AgentLink:
         self._shared_queryable = self._session.declare_queryable(f"masilc/{self.run_id}/shared/*/{self.agent}",
                                                                  self._on_query)
 
+    @property
+    def session(self):
+        """The agent's Zenoh session (its commissioning requests travel on it: :mod:`masilc.deploy.commission`)."""
+        return self._session
+
     # -- receiving -------------------------------------------------------
     def _on_sample(self, sample) -> None:
         try:

@@ -40,7 +40,7 @@ import numpy as np
 from masilc._threads import blas_threads
 from masilc.errors import ConvergenceWarning, IdentificationError
 
-__all__ = ["NoiseProbe", "diagnose", "estimated_noise", "drifting", "Z_REFUSE", "Z_WARN", "DRIFT_RATIO"]
+__all__ = ["NoiseProbe", "diagnose", "probe_diagnostics", "estimated_noise", "drifting", "Z_REFUSE", "Z_WARN", "DRIFT_RATIO"]
 
 #: |ĝ| / se below this: the sign of the estimate is not supported (refused).
 Z_REFUSE = 2.0
@@ -105,6 +105,24 @@ class NoiseProbe:
             return np.sqrt(self.consecutive_squares / (2.0 * self.consecutive_count))
         return np.sqrt(self.sum_squares / (2.0 * self.count))
 
+    @classmethod
+    def stacked(cls, probes) -> "NoiseProbe":
+        """One probe of all agents from probes of some agents each, fed the same trials (in agent order).
+
+        Its sums are theirs side by side and its scale the largest: what one
+        probe fed the stacked outputs would hold, bit for bit.
+        """
+        probes = list(probes)
+        counts = {(p.count, p.consecutive_count) for p in probes}
+        if not probes or len(counts) != 1:
+            raise ValueError("NoiseProbe.stacked: the probes were not fed the same trials")
+        out = cls(0)
+        out.sum_squares = np.concatenate([np.asarray(p.sum_squares, dtype=float) for p in probes])
+        out.consecutive_squares = np.concatenate([np.asarray(p.consecutive_squares, dtype=float) for p in probes])
+        out.count, out.consecutive_count = probes[0].count, probes[0].consecutive_count
+        out.scale = max(float(p.scale) for p in probes)
+        return out
+
     def drift(self) -> dict | None:
         """The drift test's numbers (JSON-able) when the trials drift, else None."""
         ratio = self.drift_ratio()
@@ -116,6 +134,19 @@ class NoiseProbe:
                 "note": (f"the pre-perturbation outputs differ from the base trial's {float(ratio[j]):.3g} x as much "
                          f"(in mean square) as between consecutive trials (agent {j + 1}; > {DRIFT_RATIO:g}): the "
                          "plant drifts from trial to trial; the noise std is estimated from consecutive trials")}
+
+
+def probe_diagnostics(iocp: np.ndarray, delta: np.ndarray, repeats: int, probe: NoiseProbe) -> dict:
+    """:func:`diagnose` on the noise ``probe`` estimates, with its drift test (``"drift"``) when the trials drift.
+
+    What the N-step estimate records as ``diagnostics``.
+    """
+    diagnostics = diagnose(iocp, delta, repeats, probe.noise_std(), probe.count)
+    drift = probe.drift()
+    if drift is not None:
+        diagnostics["drift"] = drift
+        diagnostics["notes"].append(drift["note"])
+    return diagnostics
 
 
 def drifting(model) -> dict | None:

@@ -24,7 +24,7 @@ import numpy as np
 
 from masilc._validation import as_float_array, check_shape, per_agent_time, positive_int
 from masilc.errors import IdentificationError, MasilcError
-from masilc.identification.diagnostics import NoiseProbe, diagnose
+from masilc.identification.diagnostics import NoiseProbe, probe_diagnostics
 from masilc.identification.model import (DEFAULT_BATCH_MEMORY, DEFAULT_MEMORY, IdentificationResult, LiftedBand,
                                          band_length, batch_size, lifted_kept)
 from masilc.system.plant import Plant, run_trials
@@ -251,6 +251,11 @@ class IdentificationAccumulator:
         self._probe = NoiseProbe(M)                         # pre-perturbation differences: pure noise
         self._result = None
 
+    @property
+    def probe(self) -> NoiseProbe:
+        """The pre-perturbation differences seen so far (:class:`~masilc.identification.diagnostics.NoiseProbe`)."""
+        return self._probe
+
     # -- the session protocol ----------------------------------------------
     @property
     def trials(self) -> int:
@@ -404,11 +409,7 @@ class IdentificationAccumulator:
             raise MasilcError(f"identification: the output differences overflow (outputs up to |y| = {peak:.3g}); "
                               "the plant's outputs are too large for the estimate")
         _check_assumption2(iocp, scale, lo, hi, Q, self.zero_tolerance)
-        diagnostics = diagnose(iocp, plan.delta, Q, self._probe.noise_std(), self._probe.count)
-        drift = self._probe.drift()
-        if drift is not None:
-            diagnostics["drift"] = drift
-            diagnostics["notes"].append(drift["note"])
+        diagnostics = probe_diagnostics(iocp, plan.delta, Q, self._probe)
         self._result = IdentificationResult(iocp=iocp, variance=variance, experiments=experiments, lifted=lifted,
                                             base_outputs=bases, delta=plan.delta, repeats=Q, trials=plan.n_trials,
                                             diagnostics=diagnostics)

@@ -180,15 +180,26 @@ class AutoLaw(Law):
                          context=context)
 
     def step(self, state: AutoState, k: int, u, y, xi):
+        state = self.observe(state, k, u, y)
+        u_next, inner = state.law.step(state.state, k - state.offset, u, y, xi)
+        return u_next, dataclasses.replace(state, state=inner)
+
+    def observe(self, state: AutoState, k: int, u, y) -> AutoState:
+        """The state after learning trial k ``(M, N)`` was measured, before the chosen law's step from it.
+
+        Trial k >= 1 is a validation of the model (a re-choice when its error
+        is large, see the module doc); the trial is kept as the reference of
+        the next validation.  :meth:`step` is ``observe`` then the chosen law's
+        step at ``k - offset``; a deployed run calls ``observe`` alone where
+        every agent's trial is gathered (:mod:`masilc.deploy.auto`).
+        """
         ctx = state.context
         if ctx is not None and k >= 1 and "y_prev" in ctx and k < self.iterations:   # trial k: a validation
             state = self._validated(state, ctx, k, u, y)
             ctx = state.context
         if ctx is not None:
             ctx = {**ctx, "u_prev": np.array(u, dtype=float), "y_prev": np.array(y, dtype=float)}
-        u_next, inner = state.law.step(state.state, k - state.offset, u, y, xi)
-        return u_next, AutoState(law=state.law, state=inner, recommendation=state.recommendation, context=ctx,
-                                 offset=state.offset, decisions=state.decisions, planned=state.planned)
+        return dataclasses.replace(state, context=ctx)
 
     def _validated(self, state: AutoState, ctx: dict, k: int, u, y) -> AutoState:
         """Trial k against the prediction from trial k − 1; a new choice on the re-centred model when the error
