@@ -112,20 +112,32 @@ def centralised_model(exp):
     return camp.identification
 
 
-def test_the_agents_estimates_stack_into_the_centralised_model_bit_for_bit(tmp_path):
+def test_the_agents_requests_stack_into_what_the_choice_reads_of_the_centralised_model(tmp_path):
+    """Every part of the centralised N-step model the choice reads is the stacked requests' bit for bit (the base
+    trials by their mean, which the forecasts start from); the single-experiment estimates are not sent, and the
+    choice made on the stacked model is the one made on the centralised model."""
     exp = experiment(scenario(tmp_path))
     central = centralised_model(exp)
     metas, arrays, _ = agent_models(exp)
     stacked = assembled_model(metas, arrays)
+    assert central.experiments is not None and stacked.experiments is None
+    assert np.array_equal(stacked.base_outputs.mean(axis=0), central.base_outputs.mean(axis=0))
     for f in dataclasses.fields(central):
+        if f.name in ("experiments", "base_outputs"):
+            continue
         a, b = getattr(stacked, f.name), getattr(central, f.name)
         if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
             assert a is not None and b is not None and a.shape == b.shape and np.array_equal(a, b), f.name
         else:
             assert a == b, f.name
     assert central.variance is not None and central.diagnostics["noise_std"] is not None
-    # a request carries G_j's lower triangle, not the N x N block
-    assert arrays[0]["markov"].size == 16 * 17 // 2
+    # a request carries G_j's lower triangle, not the N x N block, and N numbers of its base trials
+    assert arrays[0]["markov"].size == 16 * 17 // 2 and arrays[0]["base_output"].shape == (16,)
+    assert "experiments" not in arrays[0]
+    U0 = np.stack([a["u0"] for a in arrays])
+    assert np.array_equal(U0, exp.problem.u0)
+    a, b = (exp.law.init(exp.problem, m, safeguards=exp.safeguards) for m in (central, stacked))
+    assert a.law.to_dict() == b.law.to_dict() and a.recommendation.reason == b.recommendation.reason
 
 
 def test_stacked_noise_probes_equal_one_probe_of_all_agents():

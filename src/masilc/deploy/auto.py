@@ -8,11 +8,15 @@ messages (:mod:`masilc.deploy.commission`), and what each carries:
 
 * **choice** (after the identification, and again after a supervisor's
   re-identification): each agent sends its N-step estimate (Theorems 1, 3;
-  Remark 4), its row j of the arrays of the model masilc run builds: ĝ_j ``(N,)``, the N(N+1)/2 Markov parameters of Ĝ_j (its lower
-  triangle), δ_j ``(N,)``, the variance of its single-experiment estimates
-  ``(N,)`` (Q > 1), its base outputs ``(Q', N)`` and single-experiment
-  estimates ``(Q, N)`` when kept, the noise probe's sums (3 numbers, from
-  which the noise and drift diagnostics of all agents are made), and its
+  Remark 4), its row j of the arrays of the model masilc run builds, as
+  far as the choice reads them: ĝ_j ``(N,)``, the N(N+1)/2 Markov
+  parameters of Ĝ_j (its lower triangle: the forecasts of I − Ĝ K P),
+  δ_j ``(N,)`` and the variance of its single-experiment estimates
+  ``(N,)`` (Q > 1; with δ_j, the standard error of Ĝ_j's entries the
+  choice scores plausible plants with), the mean output of its base trials
+  ``(N,)`` (the initial error the forecasts start from), the noise probe's
+  sums (3 numbers, from which the noise and drift diagnostics of all
+  agents are made), and its
   base input u_j ``(N,)``.  The coordinator stacks them into the
   centralised model (:func:`assembled_model`, bit for bit), calls
   :meth:`AutoLaw.init <masilc.tuning.auto_law.AutoLaw.init>` (the very
@@ -119,13 +123,14 @@ def model_request(model, probe: NoiseProbe, u0: np.ndarray) -> tuple[dict, dict]
         raise MasilcError("law 'auto' deployed: needs the agent's N-step identification with its whole G_j")
     G = np.asarray(model.lifted, dtype=float)[0]
     N = G.shape[0]
+    # the choice forecasts from the base trial's mean output (analysis.forecast): its mean over the base
+    # trials, not each of them; the single-experiment estimates are not read by the choice
     arrays = {"iocp": model.iocp[0], "markov": G[np.tril_indices(N)], "delta": model.delta[0],
-              "base_outputs": model.base_outputs[:, 0], "u0": np.asarray(u0, dtype=float).reshape(N),
+              "base_output": np.asarray(model.base_outputs, dtype=float)[:, 0].mean(axis=0),
+              "u0": np.asarray(u0, dtype=float).reshape(N),
               "probe": np.array([probe.sum_squares[0], probe.consecutive_squares[0], probe.scale])}
     if model.variance is not None:
         arrays["variance"] = model.variance[0]
-    if model.experiments is not None:
-        arrays["experiments"] = model.experiments[:, 0]
     meta = {"repeats": int(model.repeats), "trials": int(model.trials), "probe_count": int(probe.count),
             "probe_consecutive": int(probe.consecutive_count)}
     return meta, arrays
@@ -162,13 +167,11 @@ def assembled_model(metas: list[dict], arrays: list[dict]) -> IdentificationResu
         warnings.simplefilter("ignore")
         diagnostics = probe_diagnostics(iocp, delta, Q, NoiseProbe.stacked(probes))
     has = [("variance" in a) for a in arrays]
-    kept = [("experiments" in a) for a in arrays]
-    if len(set(has)) != 1 or len(set(kept)) != 1:
+    if len(set(has)) != 1:
         raise MasilcError("commissioning: the agents' identifications keep different parts")
     return IdentificationResult(
-        iocp=iocp, variance=np.stack([a["variance"] for a in arrays]) if has[0] else None,
-        experiments=np.stack([a["experiments"] for a in arrays], axis=1) if kept[0] else None,
-        lifted=lifted, base_outputs=np.stack([a["base_outputs"] for a in arrays], axis=1), delta=delta,
+        iocp=iocp, variance=np.stack([a["variance"] for a in arrays]) if has[0] else None, experiments=None,
+        lifted=lifted, base_outputs=np.stack([a["base_output"] for a in arrays])[None], delta=delta,
         repeats=Q, trials=metas[0]["trials"], diagnostics=diagnostics)
 
 
@@ -223,7 +226,7 @@ class AutoChoice:
         self.choices.append({"kind": "choice", "ref": ref, "law": spec, "reason": rec.reason})
         meta = {"ref": ref, "law": spec, "live": state.context is not None, "reason": rec.reason}
         line = {"carried": "per agent: its N-step model (IOCPs, the Markov parameters of G_j, delta, variances, "
-                           "base outputs, noise-probe sums) and u0", "law": spec, "reason": rec.reason}
+                           "the base trials' mean output, noise-probe sums) and u0", "law": spec, "reason": rec.reason}
         return meta, line
 
     def _observe(self, metas, arrays):
