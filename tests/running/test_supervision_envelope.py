@@ -176,3 +176,35 @@ def test_envelope_settings_round_trip():
     assert Supervision.from_dict(s.to_dict()) == s
     with pytest.raises(MasilcError, match="supervision envelope"):
         Supervision(envelope=float("nan"))
+
+
+def test_trust_factors_of_many_rows_are_each_rows_largest_step():
+    """Every row at once: each s_j is what the definition of agent_trust asks, checked on U_j written out here."""
+    from masilc.running.supervision.envelope import trust_factors
+
+    rng = np.random.default_rng(5)
+    R, N = 300, 20
+    e = rng.normal(0.0, 1.0, (R, N))
+    g = rng.normal(0.0, 1.0, (R, N)) * 10.0 ** rng.uniform(-1, 1, (R, 1))
+    m = np.abs(rng.normal(0.0, 0.1, (R, N)))
+    c, r = np.abs(rng.normal(0.0, 0.3, R)), rng.uniform(0.0, 4.0, R)
+    now = np.abs(e).max(axis=1)
+    bound = now * rng.uniform(0.7, 1.5, R)       # some anchors within the bound, some beyond
+    s = trust_factors(e, g, m, bound, c, r)
+
+    def U(j, x):
+        return np.max(np.abs(e[j] - x * g[j]) + x * m[j]) + c[j] * x + c[j] * max(0.0, r[j] * x * x - x)
+
+    kinds = set()
+    for j in range(R):
+        if U(j, 1.0) <= bound[j]:
+            assert s[j] == 1.0
+            kinds.add("whole")
+        elif U(j, 0.0) <= bound[j]:
+            assert U(j, s[j]) <= bound[j] and U(j, s[j] + 1e-9) > bound[j]
+            kinds.add("bisected")
+        else:
+            fitting = [2.0 ** -i for i in range(1, 7) if U(j, 2.0 ** -i) <= bound[j]]
+            assert s[j] == (fitting[0] if fitting else 0.0)
+            kinds.add("halved" if fitting else "held")
+    assert {"whole", "bisected"} <= kinds

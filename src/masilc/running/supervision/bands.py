@@ -92,7 +92,7 @@ def standard_error_of(identification, noise_std, horizon: int) -> np.ndarray:
 
 
 def prediction_spread(standard_error_j, du_j) -> np.ndarray:
-    """``(N,)``: a bound on the standard deviation at each t of the error (Ĝ_j − G_j)Δu_j that the
+    """``(N,)`` (``(R, N)`` for rows of both): a bound on the standard deviation at each t of the error (Ĝ_j − G_j)Δu_j that the
     identification's standard error σ_id ``(N,)`` (Theorem 3) leaves in a predicted output change, for the
     input change Δu_j ``(N,)`` (causal entries s <= t of eq. 3.1):
 
@@ -105,5 +105,5 @@ def prediction_spread(standard_error_j, du_j) -> np.ndarray:
     parts has half the variance σ_id²).  The sum bounds both designs.
     """
     w = np.asarray(standard_error_j, dtype=float) * np.asarray(du_j, dtype=float)
-    return np.sqrt(np.cumsum(w ** 2) + 0.5 * np.cumsum(w) ** 2)
+    return np.sqrt(np.cumsum(w ** 2, axis=-1) + 0.5 * np.cumsum(w, axis=-1) ** 2)
 

@@ -40,9 +40,9 @@ import math
 import numpy as np
 
 from masilc.running.supervision.bands import prediction_spread, standard_error_of
-from masilc.running.supervision.measures import agent_model_error
+from masilc.running.supervision.measures import model_errors
 
-__all__ = ["MODEL_ERROR_MEMORY", "MODEL_ERROR_SAFETY", "SPREAD", "agent_trust", "TrustRegion"]
+__all__ = ["MODEL_ERROR_MEMORY", "MODEL_ERROR_SAFETY", "SPREAD", "agent_trust", "trust_factors", "TrustRegion"]
 
 #: Each trial that shows no larger model error keeps this fraction of the model error measured before it.
 MODEL_ERROR_MEMORY = 0.7
@@ -72,27 +72,51 @@ def agent_trust(e_j, predicted_dy_j, margin_j, bound: float, model_error: float 
     the bound, else the largest of 1/2, 1/4, ..., 1/64 that fits, else 0
     (the agent holds its input).
     """
-    e = np.asarray(e_j, dtype=float)
-    g = np.asarray(predicted_dy_j, dtype=float)
-    m = np.asarray(margin_j, dtype=float)
-    c2 = model_error if beyond is None else beyond
+    e = np.asarray(e_j, dtype=float)[None, :]
+    return float(trust_factors(e, np.asarray(predicted_dy_j, dtype=float)[None, :],
+                               np.broadcast_to(np.asarray(margin_j, dtype=float), e.shape), bound, model_error, ratio,
+                               beyond)[0])
 
-    def U(x):
-        return (float(np.max(np.abs(e - x * g) + x * m, initial=0.0)) + model_error * x
-                + c2 * max(0.0, ratio * x * x - x))
 
-    if U(1.0) <= bound:
-        return 1.0
-    if U(0.0) <= bound:
-        lo, hi = 0.0, 1.0
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if U(mid) <= bound else (lo, mid)
-        return lo
-    for i in range(1, 7):
-        if U(2.0 ** -i) <= bound:
-            return 2.0 ** -i
-    return 0.0
+def trust_factors(e, predicted_dy, margin, bound, model_error=0.0, ratio=0.0, beyond=None) -> np.ndarray:
+    """:func:`agent_trust` of every row at once: ``e``, ``predicted_dy``, ``margin`` ``(R, N)``; ``bound``,
+    ``model_error``, ``ratio`` and ``beyond`` numbers or ``(R,)``.  Returns s ``(R,)``; a row's s does not depend
+    on the other rows (agent j's trust region is its own, module doc)."""
+    e = np.asarray(e, dtype=float)
+    g = np.asarray(predicted_dy, dtype=float)
+    m = np.asarray(margin, dtype=float)
+    R = e.shape[0]
+    bound, c, r = (np.broadcast_to(np.asarray(x, dtype=float), (R,)) for x in (bound, model_error, ratio))
+    c2 = c if beyond is None else np.broadcast_to(np.asarray(beyond, dtype=float), (R,))
+
+    def U(x, rows):   # U_j(x_j) of agent_trust for the rows ``rows`` (an index array), x (len(rows),)
+        xs = x[:, None]
+        return (np.max(np.abs(e[rows] - xs * g[rows]) + xs * m[rows], axis=1, initial=0.0) + c[rows] * x
+                + c2[rows] * np.maximum(0.0, r[rows] * x * x - x))
+
+    every = np.arange(R)
+    s = np.zeros(R)
+    fits = U(np.ones(R), every) <= bound
+    s[fits] = 1.0
+    rows = np.flatnonzero(~fits)
+    if rows.size:
+        inside = U(np.zeros(rows.size), rows) <= bound[rows]
+        inner = rows[inside]
+        if inner.size:   # the anchor is within the bound: the upper end of the interval, by bisection
+            lo, hi = np.zeros(inner.size), np.ones(inner.size)
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                ok = U(mid, inner) <= bound[inner]
+                lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+            s[inner] = lo
+        rest = rows[~inside]
+        for i in range(1, 7):   # else the largest of 1/2, 1/4, ..., 1/64 that fits
+            if not rest.size:
+                break
+            ok = U(np.full(rest.size, 2.0 ** -i), rest) <= bound[rest]
+            s[rest[ok]] = 2.0 ** -i
+            rest = rest[~ok]
+    return s
 
 
 class TrustRegion:
@@ -142,24 +166,27 @@ class TrustRegion:
                             np.abs(np.broadcast_to(np.asarray(delta, dtype=float), (M, N))).max(axis=1))
         self._observed = None     # ε_obs of the last trial, learnt once the trial is kept
 
-    def aim(self, envelope: float, now: float, j: int) -> float:
-        """The bound agent j's predicted max|e_j| is held to: E less the typical noise of a measured e_j, or
-        the agent's measured max|e_j| at the anchor (``now``) where that is higher, but never above E."""
-        return max(envelope - self.aim_margin[j], min(envelope, now))
+    def aim(self, envelope: float, now, rows=None) -> np.ndarray:
+        """The bound each held row's (or ``rows``') predicted max|e_j| is held to: E less the typical noise of a
+        measured e_j, or the agent's measured max|e_j| at the anchor (``now``) where that is higher, but never
+        above E."""
+        return np.maximum(envelope - self.aim_margin[slice(None) if rows is None else rows], np.minimum(envelope, now))
 
-    def agent_step(self, j: int, e_j, dy_hat_j, du_j, envelope: float) -> tuple[float, float]:
-        """Agent j's step factor s_j (:func:`agent_trust`) and its predicted max|e_j| plus margin at the full step.
+    def steps(self, e, dy_hat, du, envelope: float, rows=None) -> tuple[np.ndarray, np.ndarray]:
+        """Each held agent's (or the held rows ``rows``') step factor s_j (:func:`agent_trust`) and its predicted
+        max|e_j| plus margin at the full step, both ``(R,)``.
 
-        ``e_j`` is the anchor's measured e_{a,j}, ``dy_hat_j`` Ĝ_jΔu_j, ``du_j`` Δu_j, all ``(N,)``.
+        ``e`` is the anchor's measured e_a, ``dy_hat`` Ĝ Δu, ``du`` Δu, all ``(R, N)`` (the rows ``rows``).
         """
-        size = float(np.max(np.abs(dy_hat_j), initial=0.0))
-        margin = SPREAD * prediction_spread(self.standard_error[j], du_j)
+        rows = slice(None) if rows is None else rows
+        size = np.max(np.abs(dy_hat), axis=1, initial=0.0)
+        margin = SPREAD * prediction_spread(self.standard_error[rows], du)
         # ε_j holds up to the amplitude A_j it was measured at, and grows in proportion beyond it
-        ratio = float(np.max(np.abs(du_j), initial=0.0)) / self.measured_at[j]
-        error = self.model_error[j] * size
-        full = float(np.max(np.abs(e_j - dy_hat_j) + margin, initial=0.0)) + error * max(1.0, ratio)
-        now = float(np.max(np.abs(e_j), initial=0.0))
-        return agent_trust(e_j, dy_hat_j, margin, self.aim(envelope, now, j), error, ratio), full
+        ratio = np.max(np.abs(du), axis=1, initial=0.0) / self.measured_at[rows]
+        error = self.model_error[rows] * size
+        full = np.max(np.abs(e - dy_hat) + margin, axis=1, initial=0.0) + error * np.maximum(1.0, ratio)
+        now = np.max(np.abs(e), axis=1, initial=0.0)
+        return trust_factors(e, dy_hat, margin, self.aim(envelope, now, rows), error, ratio), full
 
     def forget(self) -> None:
         """Drop the last trial's measured model error (a trial that measured none)."""
@@ -170,12 +197,9 @@ class TrustRegion:
         all ``(R, N)``): ε_obs,j of :func:`~.measures.agent_model_error`, beyond what the noise of the two
         trials (√2 z χ̂_j) and the identification's standard error (z · :func:`~.bands.prediction_spread`)
         explain; it enters ε_j (:meth:`learn`) once the trial is kept."""
-        observed = np.full(du.shape[0], np.nan)
-        for j in range(du.shape[0]):
-            allowance = math.sqrt(2.0) * self.error_bands[j] + SPREAD * prediction_spread(self.standard_error[j], du[j])
-            value = agent_model_error(dy_hat[j], dy[j], allowance)
-            if value is not None and math.isfinite(value):
-                observed[j] = value
+        allowance = math.sqrt(2.0) * self.error_bands[:, None] + SPREAD * prediction_spread(self.standard_error, du)
+        observed = model_errors(dy_hat, dy, allowance)
+        observed[~np.isfinite(observed)] = np.nan
         self._observed = (observed, np.abs(du).max(axis=1))
 
     def learn(self) -> None:

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-__all__ = ["agent_error", "agent_miss", "agent_model_error"]
+__all__ = ["agent_error", "agent_miss", "agent_model_error", "model_errors"]
 
 
 def agent_error(xi_j) -> float:
@@ -50,10 +50,16 @@ def agent_model_error(predicted_dy_j, dy_j, allowance_j) -> float | None:
     :func:`prediction_spread`).  None when the step predicted no change
     (nothing to compare with).
     """
-    predicted = np.asarray(predicted_dy_j, dtype=float)
-    size = float(np.max(np.abs(predicted), initial=0.0))
-    if not size > 0:
-        return None
-    excess = np.abs(np.asarray(dy_j, dtype=float) - predicted) - allowance_j
-    return float(np.max(excess, initial=0.0)) / size
+    predicted = np.asarray(predicted_dy_j, dtype=float)[None, :]
+    value = model_errors(predicted, np.asarray(dy_j, dtype=float)[None, :],
+                         np.broadcast_to(np.asarray(allowance_j, dtype=float), predicted.shape))[0]
+    return None if math.isnan(value) else float(value)
 
+
+def model_errors(predicted_dy, dy, allowance) -> np.ndarray:
+    """:func:`agent_model_error` of every row at once (all ``(R, N)``): ``(R,)``, NaN where a row's step predicted
+    no change."""
+    size = np.max(np.abs(predicted_dy), axis=1, initial=0.0)
+    excess = np.max(np.abs(dy - predicted_dy) - allowance, axis=1, initial=0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(size > 0, excess / np.where(size > 0, size, 1.0), np.nan)

@@ -55,7 +55,7 @@ def design_within_envelope(design, G, best, reference, envelope, trust, shared):
     envelope : float or None
         E (None: the design as it is).
     trust : TrustRegion
-        The held agents' trust regions (:meth:`~.envelope.TrustRegion.agent_step`).
+        The held agents' trust regions (:meth:`~.envelope.TrustRegion.steps`).
     shared : SharedNumbers
         The min-consensus of the agents' factors.
     """
@@ -72,8 +72,8 @@ def design_within_envelope(design, G, best, reference, envelope, trust, shared):
         if not np.any(du):
             continue
         dy_hat = matvec(G, du) if isinstance(G, np.ndarray) else G.matvec(du)
-        for j in np.flatnonzero(np.any(du != 0, axis=1)):
-            factor = min(factor, trust.agent_step(j, e[j], dy_hat[j], du[j], envelope)[0])
+        rows = np.flatnonzero(np.any(du != 0, axis=1))
+        factor = min(factor, float(np.min(trust.steps(e[rows], dy_hat[rows], du[rows], envelope, rows)[0])))
     factor = -shared.max([-factor])[0]   # the min-consensus of the agents' factors
     if factor >= 1.0:
         return design

@@ -441,7 +441,7 @@ class Supervisor:
         line search's scale, :class:`~.input_guard.LimitedStep`) before it is sent; returns ``(u_next, stop)``.
         ``moves`` is the step's shared bit: whether any agent moves.
 
-        Agent j's step is scaled by s_j (:meth:`TrustRegion.agent_step`) so that its predicted
+        Agent j's step is scaled by s_j (:meth:`TrustRegion.steps`) so that its predicted
         max|e_j| (e_{point,j} − s Ĝ_jΔu_j, eq. 3.1) plus the margin s (ε_j max|Ĝ_jΔu_j| +
         z · spread) stays within the envelope E.  When every agent that moves would have to
         hold, the step fails before it is sent (the next action of ``actions``), unless
@@ -457,10 +457,7 @@ class Supervisor:
             return candidate, None
         dy_hat = (limited.factors * scale)[:, None] * self._apply(G, limited.direction)   # Ĝ_j Δu_j
         e = self.problem.reference[None, :] - point.y
-        M = du.shape[0]
-        factors, full = np.ones(M), np.zeros(M)
-        for j in range(M):
-            factors[j], full[j] = self.trust.agent_step(j, e[j], dy_hat[j], du[j], self.envelope)
+        factors, full = self.trust.steps(e, dy_hat, du, self.envelope)
         moving = np.any(du != 0, axis=1)
         cuts, any_moves = self.shared.max([float(np.any(factors != 1.0)), float(np.any(factors[moving] > 0))])
         if not cuts:
