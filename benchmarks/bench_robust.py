@@ -557,8 +557,17 @@ def linear_results(seeds):
     print("  targets: Example 3 at k = 60 <= 0.31 (auto); max-norm <= 0.23 (minimax limit 0.2146)")
 
 
-def predict_results(seeds):
-    """check --predict's band against the run's final true max|e|: Example 2 and the saturating Example 1."""
+PREDICT_FILES = ("example2", "example2_q1", "example1_saturating", "robot_arms", "duffing", "uav_saturating",
+                 "vehicles_drag", "example1_bilinear")
+
+
+def predict_results(seeds, names=PREDICT_FILES):
+    """check --predict's band against the run's final true max|e|: Example 2 and every nonlinear scenario file.
+
+    The forecast is the one ``masilc check --predict`` prints (the identification, a validation trial and the
+    probe trials on the scenario's simulated agents, then the runs on stand-in plants with the run's law and
+    supervision); the run is ``masilc run``'s for all K iterations.  CPU seconds of each beside the other.
+    """
     import re
 
     from masilc.experiment import experiment
@@ -566,33 +575,47 @@ def predict_results(seeds):
     from masilc.tuning.prediction import prediction_lines
 
     print("\n== check --predict against the run (target: median within a factor 1.5 of the run's final true max|e|)")
-    for name in ("example2", "example1_saturating", "robot_arms"):
-        sc = load_scenario(builtin_scenario_path(name))
-        for law_name, law in (("scenario's law", sc.law), ("auto", AutoLaw(iterations=sc.iterations, tolerance=sc.tolerance))):
-            t0 = time.perf_counter()
+    here = Path(__file__).parent / "cases"
+    files = [here / f"{n}.toml" if (here / f"{n}.toml").exists() else builtin_scenario_path(n) for n in names]
+    for path in files:
+        sc = load_scenario(path)
+        for law_name, given in (("scenario's law", None),
+                                ("auto", AutoLaw(iterations=sc.iterations, tolerance=sc.tolerance))):
+            ex = experiment(sc, given)
+            c0 = time.process_time()
             plant = sc.plant()
             design = sc.identification.design if sc.identification is not None else NStepDesign(sc.delta, sc.repeats)
             ident = run_design(design, plant, sc.u0)
-            text = "\n".join(prediction_lines(law, sc.problem(), ident, sc.iterations, safeguards=sc.safeguards,
-                                              tolerance=sc.tolerance, plant=plant))
-            took = time.perf_counter() - t0
-            m = re.search(r"median (\S+), 10-90 % band \[(\S+), (\S+)\]", text)
-            h = experiment(sc, law if law_name == "auto" else None).run(stop_at_tolerance=False, analysis=False)
+
+            def runner(stand_in, law, ex=ex, ident=ident):
+                return ex.run(plant=stand_in, model=ident, law=law, stop_at_tolerance=False, analysis=False)
+
+            text = "\n".join(prediction_lines(ex.law, sc.problem(), ident, sc.iterations, safeguards=sc.safeguards,
+                                              tolerance=sc.tolerance, plant=plant, runner=runner))
+            took = time.process_time() - c0
+            c0 = time.process_time()
+            h = ex.run(stop_at_tolerance=False, analysis=False)
+            ran = time.process_time() - c0
             final = float(np.asarray(h.true_error_max).max(axis=1)[-1])
+            m = re.search(r"median (\S+), 10-90 % band \[(\S+), (\S+)\]", text)
+            name = sc.name
             if m is None:
                 print(f"  {name}, {law_name}: no band ({text.splitlines()[-1][:100]}); run {final:.4g}")
                 continue
             med, lo, hi = (float(x) for x in m.groups())
             ratio = med / final if final > 0 else float("inf")
-            print(f"  {name}, {law_name}: band median {med:.4g} [{lo:.4g}, {hi:.4g}] ({took:.1f} s); run's final true "
-                  f"max|e| {final:.4g} ({h.metadata.get('stop_reason')}); ratio {ratio:.3g} "
-                  + ("within 1.5" if 1 / 1.5 <= ratio <= 1.5 else "OUTSIDE 1.5"))
+            inside = "inside" if lo <= final <= hi else "outside"
+            print(f"  {name}, {law_name}: band median {med:.4g} [{lo:.4g}, {hi:.4g}] (CPU {took:.1f} s); run's final "
+                  f"true max|e| {final:.4g} ({h.metadata.get('stop_reason')}, CPU {ran:.1f} s), {inside} the band; "
+                  f"ratio {ratio:.3g} " + ("within 1.5" if 1 / 1.5 <= ratio <= 1.5 else "OUTSIDE 1.5"))
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--only", default="", help="comma-separated case names (or 'linear', 'predict')")
     parser.add_argument("--seeds", default="0,1,2", help="comma-separated noise seeds")
+    parser.add_argument("--predict-files", default=",".join(PREDICT_FILES),
+                        help="comma-separated scenarios of 'predict' (shipped ones or benchmarks/cases/*.toml)")
     parser.add_argument("--list", action="store_true")
     sys.stdout.reconfigure(line_buffering=True)
     args = parser.parse_args(argv)
@@ -601,7 +624,7 @@ def main(argv=None):
         for c in all_cases.values():
             print(f"{c.name:18s} {c.note}")
         print(f"{'linear':18s} Example 1/2/3 results that must stay")
-        print(f"{'predict':18s} check --predict's band against the run (Example 2, saturating Example 1, robot arms)")
+        print(f"{'predict':18s} check --predict's band against the run (Example 2 and the nonlinear scenario files)")
         return 0
     seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
     names = [n for n in args.only.split(",") if n] or [*all_cases, "linear", "predict"]
@@ -614,7 +637,7 @@ def main(argv=None):
         if n == "linear":
             linear_results(seeds)
         elif n == "predict":
-            predict_results(seeds)
+            predict_results(seeds, [n for n in args.predict_files.split(",") if n])
         else:
             verdicts[n] = evaluate(all_cases[n], seeds)[1]
     if verdicts:

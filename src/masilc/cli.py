@@ -103,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also identify the scenario's simulated agents as the run will, run the law's first "
                         "step on them as a validation trial, and predict the learning: asymptotic rate, ||T||_2 "
                         "and the true error after K iterations as a band over plants within the model error")
+    c.add_argument("--probes", type=int, metavar="N",
+                   help="with --predict: plant trials at most that the forecast spends along the path the run "
+                        "takes, to fit its stand-in plants (default 4; 0: none, the band is then on linear plants "
+                        "drawn within the model error)")
     c.add_argument("--allow-large", action="store_true",
                    help="go on even if the estimated memory exceeds what this machine has")
 
@@ -362,6 +366,9 @@ def _cmd_check(args) -> int:
     # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.scenario import load_scenario
 
+    if args.probes is not None and (not args.predict or args.probes < 0):
+        raise MasilcError(f"--probes: expected an integer >= 0 with --predict, got {args.probes}"
+                          + ("" if args.predict else " without --predict"))
     scenario = load_scenario(_scenario_path(args.scenario), check_reachable=False, allow_large=args.allow_large)
     if args.predict:   # sized before anything is printed or allocated
         # start-up: a command imports only what it runs (tests/package/test_startup.py)
@@ -415,7 +422,7 @@ def _cmd_check(args) -> int:
         for line in identification_report(scenario, trials):
             print(line)
     if args.predict:
-        _print_prediction(scenario)
+        _print_prediction(scenario, args.probes)
         if scenario.identification.design.method == "auto":
             _print_auto_identification(scenario)
     return 0
@@ -461,10 +468,11 @@ def _noise_text(scenario) -> str:
     return f"{kind}, {figures}, {seed}" if figures else f"{kind}, {seed}"
 
 
-def _print_prediction(scenario) -> None:
+def _print_prediction(scenario, probes: int | None = None) -> None:
     """The scenario's identification on its simulated agents (its noise and seed), then the law's analysis and
     forecast band, with the law's first step run on them as the validation trial."""
     # start-up: a command imports only what it runs (tests/package/test_startup.py)
+    from masilc.experiment import experiment
     from masilc.identification.design import NStepDesign, run_design
     from masilc.tuning.prediction import prediction_lines
 
@@ -479,8 +487,14 @@ def _print_prediction(scenario) -> None:
     linearised = "; nonlinear agents: their linearisation around u0" if not getattr(plant, "linear", True) else ""
     print(f"prediction (the scenario's identification on its simulated agents, noise seed {scenario.seed}: "
           f"{ident.trials} trials, and one validation trial{linearised}):")
-    for line in prediction_lines(scenario.law, scenario.problem(), ident, scenario.iterations,
-                                 safeguards=scenario.safeguards, tolerance=scenario.tolerance, plant=plant):
+    run = experiment(scenario)      # the law, limits and supervision of `masilc run`
+
+    def runner(stand_in, law):
+        return run.run(plant=stand_in, model=ident, law=law, stop_at_tolerance=False, analysis=False)
+
+    for line in prediction_lines(run.law, scenario.problem(), ident, scenario.iterations,
+                                 safeguards=scenario.safeguards, tolerance=scenario.tolerance, plant=plant,
+                                 runner=runner, **({} if probes is None else {"probes": probes})):
         print(line)
 
 

@@ -117,7 +117,7 @@ class Experiment:
         return self.scenario.network()
 
     def run(self, *, stop_at_tolerance: bool = True, analysis: bool = True, callback=None, keep="all",
-            allow_large: bool = False, stream=None, retries: int = 0, plant=None):
+            allow_large: bool = False, stream=None, retries: int = 0, plant=None, model=None, law=None):
         """Run it on a fresh plant (or ``plant``) and return the :class:`~masilc.running.history.History`.
 
         Parameters
@@ -130,11 +130,16 @@ class Experiment:
             As for :func:`masilc.running.runner.run`.
         plant : Plant, optional
             Instead of :meth:`plant` (e.g. the noise-free agents).
+        model : IdentificationResult, optional
+            An identification to reuse instead of running the design (``check --predict``'s
+            forecast runs on stand-in plants from the model identified once).
+        law : Law, optional
+            Instead of :attr:`law` (the same law with its ``init`` done once, for such forecasts).
         """
         from masilc.running.runner import run   # start-up: check reads design_for (0.11 s saved)
 
-        return run(self.plant() if plant is None else plant, self.problem, law=self.law,
-                   identification=self.identification(), options=self.options(
+        return run(self.plant() if plant is None else plant, self.problem, law=self.law if law is None else law,
+                   identification=self.identification() if model is None else model, options=self.options(
                        stop_at_tolerance=stop_at_tolerance, analysis=analysis, keep=keep, stream=stream,
                        allow_large=allow_large, retries=retries),
                    safeguards=self.safeguards, network=self.network(), supervision=self.supervision,

@@ -253,7 +253,7 @@ def test_check_predict_matches_the_run(tmp_path, capsys):
 
 def test_check_predict_names_a_blow_up_instead_of_printing_inf(capsys):
     """Example 3's paper law passes 1e6 x the initial error within a few iterations of the model:
-    check says where the forecast stopped, with the finite value there, and prints no inf."""
+    check says where the forecast on the model alone stopped, with the finite value there, and prints no inf."""
     import re
 
     from masilc.analysis.forecast import BLOW_UP
@@ -264,5 +264,6 @@ def test_check_predict_names_a_blow_up_instead_of_printing_inf(capsys):
     assert "inf" not in line and "the forecast stops there" in line
     first, at, k = re.search(r"max \|e\| (\S+) at k = 0, (\S+) at k = (\d+):", line).groups()
     band = next(s for s in out.splitlines() if s.strip().startswith("forecast of the true max |e|"))
-    assert "inf" not in band and "blow up" in band
+    # the band runs the law as the run does, supervised: it does not blow up, and says so in finite numbers
+    assert "inf" not in band and float(re.search(r"median (\S+),", band).group(1)) < float(first)
     assert float(at) > BLOW_UP * float(first) and 0 < int(k) < 60

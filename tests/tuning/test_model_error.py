@@ -1,5 +1,6 @@
 """Model error in the choice and the forecast: its estimate, robust scoring, auto's validation, the band of check."""
 
+import dataclasses
 import re
 
 import numpy as np
@@ -8,8 +9,10 @@ import pytest
 from conftest import EX1_B, SMALL_SCENARIO, ex1_A, ex1_c, write_scenario
 from masilc import ILCProblem, LTVAgent, MultiAgentSystem, RunOptions, identify, run
 from masilc.cli import main
+from masilc.experiment import experiment
 from masilc.identification.diagnostics import estimated_noise
 from masilc.identification.model_error import LARGE, ModelError, identification_error, validation_error
+from masilc.scenario import load_scenario
 from masilc.system.noise import GaussianNoise
 from masilc.tuning import AutoLaw, recommend
 
@@ -121,4 +124,8 @@ def test_check_predict_shows_a_band_that_is_the_point_without_noise_or_model_err
     (median, low, high), alone, out = predicted(capsys, write_scenario(tmp_path, noisy))
     assert low < high and low <= median <= high
     assert "noise std 0.0" in out and "validated at trial 1" in out
-    assert median > alone    # the noise leaves a floor the noise-free forecast does not see
+    # the runs the band stands for: the scenario run under fresh noise (its identification included)
+    sc = load_scenario(write_scenario(tmp_path, noisy))
+    finals = [float(np.asarray(experiment(dataclasses.replace(sc, seed=seed)).run(
+        stop_at_tolerance=False, analysis=False).true_error_max).max(axis=1)[-1]) for seed in range(8)]
+    assert low <= float(np.median(finals)) <= high
