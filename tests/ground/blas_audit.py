@@ -94,6 +94,7 @@ def drive(quick: bool) -> None:
     from masilc.laws import ConstrainedLaw, NormOptimalLaw
     from masilc.system.plant import TrialFunctionPlant
     from masilc.tuning import AutoLaw
+    from masilc.tuning.recommendation import recommend
     from masilc.laws.adaptive import AdaptiveLaw
     from masilc.scenario import builtin_scenario_path, load_scenario
     from masilc.system.faults import free_response
@@ -106,6 +107,8 @@ def drive(quick: bool) -> None:
     for kind in ("gradient", "polynomial", "pd-type", "max-norm"):
         run(ex1.plant(), problem, law=make_law(kind), options=RunOptions(iterations=2))
     run(ex1.plant(), problem, law=AutoLaw(iterations=6, limit=20.0), options=RunOptions(iterations=2))
+    # the figures a recommendation computes when they are read (monotone limits, ‖T‖₂ of each family's fastest)
+    recommend(problem, h.identification, iterations=6, input_limit=20.0).to_dict()
     run(ex1.plant(), problem, law=AdaptiveLaw(base=NormOptimalLaw()),
         identification=IdentificationSpec(design=CombDesign(8, delta=1.0)), options=RunOptions(iterations=2))
     ex2 = load_scenario(builtin_scenario_path("example2"))

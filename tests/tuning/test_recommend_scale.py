@@ -56,6 +56,7 @@ def test_a_gain_family_builds_its_operators_once(ex1, monkeypatch):
 
     monkeypatch.setattr(PTypeLaw, "build", counted)
     cached = recommend(problem, ident, iterations=12, tolerance=1e-3, families=("p-type",))
+    assert cached.families[0].monotone_limit is not None     # computed when read
     assert len(calls) == 1                                   # grid, refinement and monotone limit
     n_candidates = len(cached.families[0].candidates)
     assert n_candidates > 10
@@ -65,6 +66,7 @@ def test_a_gain_family_builds_its_operators_once(ex1, monkeypatch):
                         lambda self, law: law.init(self.problem, self.model, safeguards=self.safeguards))
     calls.clear()
     fresh = recommend(problem, ident, iterations=12, tolerance=1e-3, families=("p-type",))
+    assert fresh.families[0].monotone_limit is not None
     assert len(calls) > n_candidates
     a, b = cached.families[0], fresh.families[0]
     assert a.monotone_limit == b.monotone_limit

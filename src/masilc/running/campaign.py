@@ -35,10 +35,12 @@ Examples
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
 
+from masilc._cputime import counting, spent
 from masilc._validation import check_shape, positive_int, refuse_lossy_outputs
 from masilc.errors import MasilcError
 from masilc.identification.model import IdentificationResult
@@ -115,6 +117,7 @@ class Campaign:
                  supervision=None, checkpoint=None):
         if not isinstance(problem, ILCProblem):
             raise MasilcError(f"problem: expected an ILCProblem, got {type(problem).__name__}")
+        self._clock = (time.process_time(), spent("design"), spent("trials"))   # for timings()
         check_law(law)
         spec = identification_spec(identification)
         self.options = run_options(options)
@@ -405,7 +408,8 @@ class Campaign:
             own = isinstance(plant, TrialFunctionPlant)   # keeps its own failed attempts
             seen, base = (len(plant.failures), plant.trials_run) if own else (0, 0)
             try:
-                Y = plant.run_trials(U)
+                with counting("trials"):
+                    Y = plant.run_trials(U)
             except TrialFailedError as exc:   # a plant that retried by itself, up to its own limit
                 if len(exc.completed):
                     self.record(exc.completed, applied=applied_inputs(plant, U[:len(exc.completed)]))
@@ -462,7 +466,23 @@ class Campaign:
         if self.identification is None:
             raise MasilcError("history: the identification is not complete yet")
         return self.loop.history(self.identification, learning_trials=self.learning_trials, failures=self.failures,
-                                 metadata=self.metadata, true_outputs=true_outputs)
+                                 metadata={**self.metadata, "timings": self.timings()}, true_outputs=true_outputs)
+
+    def timings(self) -> dict:
+        """CPU seconds of this campaign in this process (:mod:`masilc._cputime`), as ``metadata["timings"]``.
+
+        ``design_seconds``: law ``auto``'s choice and every re-choice (the supervisor's
+        re-initialisations included); ``trials_seconds``: the plant's trials (identification,
+        learning and supervision), as the plant computed them; ``rest_seconds``: everything
+        else (learning updates, supervision, analysis, and a simulator's noise-free outputs
+        recorded beside the measured ones); ``cpu_seconds``: all of it, from the
+        campaign's creation.  A resumed campaign counts what ran after its resumption.
+        """
+        started, design, trials = self._clock
+        total = time.process_time() - started
+        design, trials = spent("design") - design, spent("trials") - trials
+        return {"cpu_seconds": total, "design_seconds": design, "trials_seconds": trials,
+                "rest_seconds": total - design - trials}
 
     def inputs_so_far(self) -> np.ndarray:
         """Learning inputs u_0..u_k applied so far, ``(k+1, M, N)`` (keep policy "all" only)."""

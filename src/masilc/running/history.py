@@ -364,7 +364,8 @@ class History:
                                    true_outputs=sig["true_outputs"], kept=None)
 
     def equals(self, other: "History") -> bool:
-        """True if every array and every field of ``other`` is identical."""
+        """True if every array and every field of ``other`` is identical (the CPU seconds of
+        ``metadata["timings"]``, a clock reading, aside)."""
         def same(a, b):
             if isinstance(a, dict) and isinstance(b, dict):
                 return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
@@ -375,6 +376,9 @@ class History:
             a, b = getattr(self, f.name), getattr(other, f.name)
             if f.name == "identification":
                 if not all(same(getattr(a, g.name), getattr(b, g.name)) for g in fields(a)):
+                    return False
+            elif f.name == "metadata":
+                if not same({k: v for k, v in a.items() if k != "timings"}, {k: v for k, v in b.items() if k != "timings"}):
                     return False
             elif not same(a, b):
                 return False

@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from masilc._cputime import counting
 from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import estimated_noise
@@ -167,6 +168,10 @@ class AutoLaw(Law):
             raise MasilcError(f"law 'auto' validate: expected true or false, got {self.validate!r}")
 
     def init(self, problem, model, *, safeguards=None) -> AutoState:
+        with counting("design"):   # the choice: the run's timings count its CPU seconds (masilc._cputime)
+            return self._init(problem, model, safeguards)
+
+    def _init(self, problem, model, safeguards) -> AutoState:
         limit = self.limit if self.limit is not None else (None if safeguards is None else safeguards.input_limit)
         rec = recommend(problem, model, iterations=self.iterations, tolerance=self.tolerance, input_limit=limit,
                         families=self.families)
@@ -195,7 +200,8 @@ class AutoLaw(Law):
         """
         ctx = state.context
         if ctx is not None and k >= 1 and "y_prev" in ctx and k < self.iterations:   # trial k: a validation
-            state = self._validated(state, ctx, k, u, y)
+            with counting("design"):
+                state = self._validated(state, ctx, k, u, y)
             ctx = state.context
         if ctx is not None:
             ctx = {**ctx, "u_prev": np.array(u, dtype=float), "y_prev": np.array(y, dtype=float)}

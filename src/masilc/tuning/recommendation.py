@@ -49,10 +49,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from numpy.linalg import LinAlgError   # the class scipy.linalg raises
+from masilc._cputime import counting
 from masilc._threads import blas_threads
 from masilc.analysis.convergence import (DENSE_EIG_LIMIT, lifted_error_map, momentum_rate, monotonic_norm,
                                          monotonic_norm_bounds, periodic_rate)
-from masilc.analysis.forecast import Forecast, forecast, model_base_output
+from masilc.analysis.forecast import Forecast, model_base_output
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import drifting, estimated_noise
 from masilc.identification.model_error import LARGE, identification_error, plausible_plant
@@ -66,6 +67,8 @@ from masilc.laws.polynomial import PolynomialLaw
 from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.problem import Safeguards
+from masilc.tuning.batch_forecast import BATCH_BYTES, forecast_many
+from masilc._deferred import Deferred, deferred, stored
 from masilc.tuning.noise_choice import is_measurement_noise, noise_aware, tracking
 from masilc.tuning.robust import conservative_variants, gain_factors, robust_choice
 
@@ -88,13 +91,17 @@ _WEIGHTS = tuple(np.geomspace(1e-8, 1.0, 9))
 
 @dataclass(frozen=True)
 class Candidate:
-    """One law with one parameter value, scored on the model."""
+    """One law with one parameter value, scored on the model.
+
+    ``norm`` (‖T‖₂, reported for each family's fastest law; it decides nothing) is
+    computed when first read.
+    """
 
     family: str
     parameter: str
     value: float
     law: object
-    norm: float | None
+    norm: float | None = deferred()
     forecast: Forecast
     trials: int | None
     safe: bool
@@ -114,11 +121,14 @@ class Candidate:
 
 @dataclass(frozen=True)
 class FamilyRecommendation:
-    """Per family: the most aggressive monotone value and the fastest safe one."""
+    """Per family: the most aggressive monotone value and the fastest safe one.
+
+    ``monotone_limit`` (reported; it decides nothing) is computed when first read.
+    """
 
     family: str
     parameter: str
-    monotone_limit: float | None
+    monotone_limit: float | None = deferred()
     fastest: Candidate | None
     candidates: tuple
 
@@ -186,6 +196,7 @@ class _Scorer:
         self.G = np.asarray(model.lifted, dtype=float)
         self.P = problem.topology.P
         self._states: dict = {}     # operator key -> LinearState, oldest first
+        self._norms: dict = {}      # law -> ‖T‖₂ (reported norms)
 
     def init(self, law):
         """``law.init`` on the model, shared by the laws that differ only in gain and schedule.
@@ -207,29 +218,81 @@ class _Scorer:
         return state
 
     def with_norm(self, c: Candidate | None) -> Candidate | None:
-        """The candidate with ‖T‖₂ filled in (one SVD), for the ones that are reported."""
-        if c is None or c.norm is not None:
+        """The candidate with ‖T‖₂ (one SVD) computed when first read, for the ones that are reported."""
+        if c is None:
             return c
-        op = c.law.operator(self.init(c.law), 0)
-        if op is None:
-            return c
-        return dataclasses.replace(c, norm=float(monotonic_norm(self.G, op, self.P)))
+        return dataclasses.replace(c, norm=Deferred(lambda law=c.law: _capped(self.norm, law)))
 
-    def candidate(self, family, parameter, value, law) -> Candidate | None:
-        try:
-            state = self.init(law)
-        except MasilcError:
-            return None
-        f = forecast(law, self.problem, self.on, self.K, safeguards=self.safeguards, state=state)
+    def norm(self, law) -> float | None:
+        """‖T‖₂ of ``law`` on the model (None for a law without a linear operator), once per law."""
+        key = repr(law.to_dict())
+        if key not in self._norms:
+            op = law.operator(self.init(law), 0)
+            self._norms[key] = None if op is None else float(monotonic_norm(self.G, op, self.P))
+        return self._norms[key]
+
+    def scored(self, family, parameter, value, law, f) -> Candidate:
+        """The candidate of ``law`` from its forecast ``f``: trials to the tolerance, safe or not."""
         trials = None if self.tol is None else f.trials_to(self.tol)
         safe = f.never_above_initial and np.all(np.isfinite(f.error_max))
         if self.limit is not None:
             safe = safe and float(f.input_max.max()) <= self.limit * (1 + 1e-12)
         return Candidate(family, parameter, float(value), law, None, f, trials, bool(safe))
 
+    def candidate(self, family, parameter, value, law) -> Candidate | None:
+        """``law`` scored on the model; None when its ``init`` refuses the model."""
+        return self.candidates([(family, parameter, value, law)])[0]
 
-def _refine(sc, family, parameter, make, cands) -> list:
-    """Golden-section search (in log scale) between the grid neighbours of the best safe value."""
+    def candidates(self, items) -> list:
+        """:meth:`candidate` of every ``(family, parameter, value, law)``, the forecasts run in batches.
+
+        The forecasts are those of :func:`~masilc.analysis.forecast.forecast`, bit for bit
+        (:func:`~masilc.tuning.batch_forecast.forecast_many`); the states of one batch are held
+        together, at most about :data:`~masilc.tuning.batch_forecast.BATCH_BYTES` of operators.
+        """
+        out: list = [None] * len(items)
+        batch: list = []
+        held, seen = 0, set()
+
+        def flush():
+            nonlocal held
+            if batch:
+                entries = [(items[i][3], state) for i, state in batch]
+                for (i, _), f in zip(batch, forecast_many(entries, self.problem, self.on, self.K,
+                                                          safeguards=self.safeguards)):
+                    out[i] = self.scored(*items[i], f)
+            batch.clear()
+            seen.clear()
+            held = 0
+
+        for i, (_, _, _, law) in enumerate(items):
+            try:
+                state = self.init(law)
+            except MasilcError:
+                continue
+            ops = getattr(state, "operators", getattr(getattr(state, "base", None), "operators", None))
+            if ops is not None and id(ops) not in seen:
+                seen.add(id(ops))
+                held += ops.nbytes
+            batch.append((i, state))
+            if held > BATCH_BYTES:
+                flush()
+        flush()
+        return out
+
+
+def _capped(function, *args):
+    """``function(*args)`` under the BLAS thread cap (a deferred figure is computed after :func:`recommend`)."""
+    with blas_threads():
+        return function(*args)
+
+
+def _golden(family, parameter, make, cands):
+    """Golden-section search (in log scale) between the grid neighbours of the best safe value.
+
+    A generator: it yields the list of values it needs scored and is sent their candidates
+    (None where ``init`` refused the model); it returns the candidates it scored.
+    """
     safe = sorted((c for c in cands if c.safe), key=Candidate.score)
     if not safe:
         return []
@@ -239,8 +302,7 @@ def _refine(sc, family, parameter, make, cands) -> list:
     hi = np.log(values[i + 1] if i + 1 < len(values) else values[i] * 2)
     found = []
 
-    def score(x):
-        c = sc.candidate(family, parameter, float(np.exp(x)), make(float(np.exp(x))))
+    def score(c):
         if c is None:
             return (2, np.inf, 0)
         found.append(c)
@@ -249,17 +311,53 @@ def _refine(sc, family, parameter, make, cands) -> list:
     g = (np.sqrt(5) - 1) / 2
     a, b = lo, hi
     x1, x2 = b - g * (b - a), a + g * (b - a)
-    f1, f2 = score(x1), score(x2)
+    c1, c2 = yield [x1, x2]
+    f1, f2 = score(c1), score(c2)
     for _ in range(REFINE_STEPS - 2):
         if f1 <= f2:
             b, x2, f2 = x2, x1, f1
             x1 = b - g * (b - a)
-            f1 = score(x1)
+            f1 = score((yield [x1])[0])
         else:
             a, x1, f1 = x1, x2, f2
             x2 = a + g * (b - a)
-            f2 = score(x2)
+            f2 = score((yield [x2])[0])
     return found
+
+
+def _refine_all(sc, jobs) -> list:
+    """The golden-section refinement of every family at once: one batch of forecasts per step.
+
+    ``jobs``: ``(family, parameter, make, candidates)`` per family; returns the refined candidates of
+    each, as each family's own search would find them.
+    """
+    gens = [_golden(*job) for job in jobs]
+    found: list = [[] for _ in jobs]
+    asks: dict = {}
+
+    def advance(i, sent):
+        try:
+            asks[i] = gens[i].send(sent)
+        except StopIteration as stop:
+            found[i] = stop.value
+            asks.pop(i, None)
+
+    for i in range(len(gens)):
+        advance(i, None)
+    while asks:
+        order = sorted(asks)
+        items = [(jobs[i][0], jobs[i][1], float(np.exp(x)), jobs[i][2](float(np.exp(x)))) for i in order
+                 for x in asks[i]]
+        got = iter(sc.candidates(items))
+        replies = {i: [next(got) for _ in asks[i]] for i in order}
+        for i in order:
+            advance(i, replies[i])
+    return found
+
+
+def _refine(sc, family, parameter, make, cands) -> list:
+    """Golden-section search (in log scale) between the grid neighbours of the best safe value."""
+    return _refine_all(sc, [(family, parameter, make, cands)])[0]
 
 
 def _gain_monotone(scorer, make):
@@ -355,7 +453,7 @@ def recommend(problem, model, *, iterations: int, tolerance: float | None = None
     -------
     Recommendation
     """
-    with blas_threads():
+    with counting("design"), blas_threads():   # the run's timings count its CPU seconds (masilc._cputime)
         return _recommend(problem, model, iterations=iterations, tolerance=tolerance, input_limit=input_limit,
                           families=families, safeguards=safeguards, model_error=model_error)
 
@@ -400,13 +498,22 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
     }
     out = []
     best_weight = None
-    for fam in [f for f in FAMILIES if f in families and f in makers]:
+    fams = [f for f in FAMILIES if f in families and f in makers]
+    # every family's grid in one batch of forecasts, then the refinements side by side (_refine_all)
+    grid = iter(sc.candidates([(fam, makers[fam][0], v, makers[fam][1](v)) for fam in fams for v in makers[fam][2]]))
+    grids = [[c for c in [next(grid) for _ in makers[fam][2]] if c is not None] for fam in fams]
+    refined = _refine_all(sc, [(fam, makers[fam][0], makers[fam][1], cands) for fam, cands in zip(fams, grids)])
+    limits = []
+    for fam, cands, more in zip(fams, grids, refined):
         parameter, make, values, increasing = makers[fam]
-        cands = [c for v in values if (c := sc.candidate(fam, parameter, v, make(v))) is not None]
-        cands += _refine(sc, fam, parameter, make, cands)
+        cands = cands + more
         # a re-choice (on a validated model error) reports its choice, not the monotone limits and norms that the
-        # first choice reported: they decide nothing, and cost a factorisation or a Lanczos run each
-        limit = _monotone_limit(sc, make, values, increasing) if cands and model_error is None else None
+        # first choice reported: they decide nothing, and cost a factorisation or a Lanczos run each; the first
+        # choice computes them when they are read (masilc check --predict prints them, a run does not)
+        limit = (Deferred(lambda make=make, values=values, increasing=increasing:
+                          _capped(_monotone_limit, sc, make, values, increasing))
+                 if cands and model_error is None else None)
+        limits.append(limit)
         safe = [c for c in cands if c.safe]
         fastest = min(safe, key=Candidate.score) if safe else None
         fastest = sc.with_norm(fastest) if model_error is None else fastest
@@ -419,10 +526,8 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         # a re-choice on a validated model error scores one weight: each forecast solves M box-constrained least
         # squares per iteration (the robust scoring tries larger weights)
         weights = {weight} if model_error is not None else {weight, weight * 100.0, weight * 1e-2}
-        for w in sorted(weights):
-            c = sc.candidate("constrained", "weight", w, ConstrainedLaw(base=NormOptimalLaw(weight=w)))
-            if c is not None:
-                cands.append(c)
+        cands = [c for c in sc.candidates([("constrained", "weight", w, ConstrainedLaw(base=NormOptimalLaw(weight=w)))
+                                           for w in sorted(weights)]) if c is not None]
         safe = [c for c in cands if c.safe]
         out.append(FamilyRecommendation("constrained", "weight", None,
                                         min(safe, key=Candidate.score) if safe else None, tuple(cands)))
@@ -434,9 +539,9 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
             notes.append("momentum: the spectrum of P is not real and positive; heavy ball not tried")
         else:
             cands = []
-            for base in (NormOptimalLaw(weight=weight, gain=gamma), ReciprocalIOCPLaw(gain=gamma)):
-                law = MomentumLaw(base=base, momentum=mu)
-                c = sc.candidate("momentum", "momentum", mu, law)
+            bases = (NormOptimalLaw(weight=weight, gain=gamma), ReciprocalIOCPLaw(gain=gamma))
+            scored = sc.candidates([("momentum", "momentum", mu, MomentumLaw(base=base, momentum=mu)) for base in bases])
+            for base, c in zip(bases, scored):
                 if c is None:
                     continue
                 if not c.safe:   # already refused by the forecast: the recursion's rate cannot save it
@@ -481,7 +586,8 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
                 ok = [c for c in cands if c.safe]
                 fastest = min(ok, key=Candidate.score) if ok else None
                 fastest = sc.with_norm(fastest) if model_error is None else fastest
-                fams.append(dataclasses.replace(fam, candidates=cands, fastest=fastest))
+                fams.append(dataclasses.replace(fam, candidates=cands, fastest=fastest,   # the limit left deferred
+                                                monotone_limit=stored(fam, "monotone_limit")))
             out = fams
             everything = [c for f in out for c in f.candidates]
             safe = [c for c in everything if c.safe]
@@ -566,11 +672,9 @@ def _polynomial_family(sc, weight, sigma2, notes) -> FamilyRecommendation:
     except MasilcError as exc:
         notes.append(f"polynomial: {exc}")
         return FamilyRecommendation("polynomial", "weight", None, None, ())
-    cands = []
-    for w in sorted({weight, *(x * sigma2 for x in _WEIGHTS)}):
-        c = sc.candidate("polynomial", "weight", w, PolynomialLaw(base=NormOptimalLaw(weight=w)))
-        if c is not None:
-            cands.append(c)
+    weights = sorted({weight, *(x * sigma2 for x in _WEIGHTS)})
+    cands = [c for c in sc.candidates([("polynomial", "weight", w, PolynomialLaw(base=NormOptimalLaw(weight=w)))
+                                       for w in weights]) if c is not None]
     safe = [c for c in cands if c.safe]
     fastest = min(safe, key=Candidate.score) if safe else None
     if fastest is not None:
