@@ -18,7 +18,7 @@ SRC = Path(masilc.__file__).parent
 
 #: The layers from the ground up; a module may import its own layer or one below.
 LAYERS = [
-    ("ground", ("errors", "_validation", "_io", "_locks", "_threads", "_text", "_lazy", "_version", "_batched",
+    ("ground", ("errors", "_validation", "_io", "_locks", "_threads", "_text", "_lazy", "_version", "_batched", "_csr",
                 "_deferred", "_cputime", "_html", "formula", "numerics", "plotting")),
     ("system", ("system",)),
     ("problem", ("problem",)),

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from masilc._batched import matvec
+from masilc._csr import RowProduct
+from masilc._deferred import deferred
 from masilc._threads import blas_threads
 from masilc._validation import finite_real, positive_int
 from masilc.analysis.forecast import BLOW_UP, model_operands
@@ -51,12 +53,19 @@ class NoisyForecast:
         max_{j,t} |ê_k| per noise sequence and iteration (inf after a blow-up).
     input_max : ndarray, shape (S, K+1)
         max_{j,t} |u_k|.
+    stopped : bool
+        The forecast stopped at its ``stop_above`` bound (:func:`noisy_forecast`): the entries
+        after it, and the sequences after its own, were not run (inf).
+
+    ``error_max`` and ``input_max`` may be given as one :class:`masilc._deferred.Deferred`
+    each (the forecast run when they are first read).
     """
 
     law: dict
     noise_std: float
-    error_max: np.ndarray
-    input_max: np.ndarray
+    error_max: np.ndarray = deferred()
+    input_max: np.ndarray = deferred()
+    stopped: bool = False
 
     @property
     def initial(self) -> float:
@@ -98,7 +107,8 @@ def model_standard_error(model, noise_std: float) -> np.ndarray:
 
 @blas_threads()
 def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
-                   safeguards=None, model_error=None, gain_factors=None, plant=None) -> NoisyForecast:
+                   safeguards=None, model_error=None, gain_factors=None, plant=None,
+                   stop_above=None) -> NoisyForecast:
     """Run ``law`` on the identified model with simulated measurement noise (see the module doc).
 
     Parameters
@@ -126,6 +136,11 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
     plant : array_like, shape (M, N, N), optional
         The lifted matrices the plants are drawn around (Ĝ by default); the
         law still uses the model's Ĝ.
+    stop_above : (float, float), optional
+        ``(a, b)``: stop as soon as a true max|e| of any sequence is above
+        a × the initial one + b, or not finite (``stopped``), for a caller
+        that only needs to know whether it ever is.  What was run equals
+        the full forecast's entries.
 
     Returns
     -------
@@ -141,7 +156,7 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
             raise MasilcError(f"noisy forecast: plant of shape {plant.shape} (finite values needed), "
                               f"the model's lifted matrices have {G.shape}")
         G = plant
-    P = problem.topology.P_sparse
+    P = RowProduct(problem.topology.P_sparse)   # scipy's numbers without its per-product overhead
     rng = np.random.default_rng(seed)
     emax, umax = np.full((S, K + 1), np.inf), np.full((S, K + 1), np.inf)
     first = law.init(problem, model, safeguards=safeguards)
@@ -151,8 +166,11 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
         if gain_factors.shape != (S, G.shape[0]) or not np.all(np.isfinite(gain_factors)):
             raise MasilcError(f"gain_factors: expected finite values of shape ({S}, {G.shape[0]}), "
                               f"got {gain_factors.shape}")
+    stopped = False
     with np.errstate(over="ignore", invalid="ignore"):
         for i in range(S):
+            if stopped:
+                break
             state, u = first, u0.copy()
             plant = G if gain_factors is None else G * gain_factors[i][:, None, None]
             if causal is not None:
@@ -163,8 +181,11 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
                 y = y0 + matvec(plant, u - u0)
                 e = ref - y
                 emax[i, k], umax[i, k] = np.abs(e).max(), np.abs(u).max()
+                if stop_above is not None and not emax[i, k] <= stop_above[0] * emax[0, 0] + stop_above[1]:
+                    stopped = True
+                    break
                 if k == K or not np.isfinite(emax[i, k]) or emax[i, k] > BLOW_UP * max(emax[i, 0], 1e-300):
                     break
                 y_meas = y + chi * rng.standard_normal(y.shape)
                 u, state = law.step(state, k, u, y_meas, P @ (ref - y_meas))
-    return NoisyForecast(law=law.to_dict(), noise_std=chi, error_max=emax, input_max=umax)
+    return NoisyForecast(law=law.to_dict(), noise_std=chi, error_max=emax, input_max=umax, stopped=stopped)

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._deferred import Deferred
 from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast
 from masilc.laws.base import Law
 from masilc.laws.optimal import NormOptimalLaw
@@ -110,6 +111,26 @@ def gain_factors(relative, seed: int = 0) -> np.ndarray:
 def _robust(f: NoisyForecast, band: float) -> bool:
     e = f.error_max
     return bool(np.all(np.isfinite(e)) and e.max() <= RISE * f.initial + band)
+
+
+def _scored(law, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band):
+    """``law``'s forecast on the drawn plants and whether it is robust.
+
+    The forecast stops at the first true max|e| beyond RISE × the initial one + ``band``: the
+    law is then not robust, whatever the rest shows, and its full forecast (the same numbers: the
+    same seed) is run only when it is read (the choice reads it only when no candidate is robust).
+    """
+    def run(stop=None):
+        return noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
+                              safeguards=safeguards, model_error=sigma if plant is None else plant.spread,
+                              gain_factors=factors, plant=None if plant is None else plant.lifted, stop_above=stop)
+
+    f = run((RISE, band))
+    if not f.stopped:
+        return f, _robust(f, band)
+    full = Deferred(run)
+    return NoisyForecast(law=f.law, noise_std=f.noise_std, error_max=Deferred(lambda: full.value().error_max),
+                         input_max=Deferred(lambda: full.value().input_max)), False
 
 
 def step_factors(reach: float = 1.0) -> tuple[float, ...]:
@@ -202,10 +223,9 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
         if key in seen:
             continue
         seen.add(key)
-        f = noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
-                           safeguards=safeguards, model_error=sigma if plant is None else plant.spread,
-                           gain_factors=factors, plant=None if plant is None else plant.lifted)
-        scored.append((label, law, f, _robust(f, band)))
+        f, robust = _scored(law, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant,
+                            band)
+        scored.append((label, law, f, robust))
     if not scored:
         raise ValueError("robust_choice: no candidate")
 
