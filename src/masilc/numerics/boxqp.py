@@ -122,6 +122,7 @@ def _primal_dual(H, b, lo, hi, x, tol):
     n = b.shape[0]
     lam = np.zeros(n)
     seen = set()
+    gslack = tol * max(float(np.abs(b).max()) if n else 0.0, 1e-300)
     for _ in range(n + 2):
         trial = x + lam
         at_lo, at_hi = trial < lo, trial > hi
@@ -132,13 +133,14 @@ def _primal_dual(H, b, lo, hi, x, tol):
         fixed = at_lo | at_hi
         x = np.where(at_lo, lo, np.where(at_hi, hi, x))
         free = ~fixed
-        if np.any(free):
-            x[free] = np.linalg.solve(H[free][:, free], b[free] - H[free][:, fixed] @ x[fixed])
+        if free.any():
+            rows = H[free]     # one copy of the free rows for both (the product keeps its layout, and so its BLAS path)
+            x[free] = np.linalg.solve(rows[:, free], b[free] - rows[:, fixed] @ x[fixed])
         lam = np.where(fixed, b - H @ x, 0.0)
         # the KKT point: free variables in the box, multipliers of the right sign
-        slack = tol * max(float(np.max(np.abs(x))), 1e-300)
-        gslack = tol * max(float(np.max(np.abs(b))), 1e-300)
-        if (np.all(x[free] >= lo[free] - slack) and np.all(x[free] <= hi[free] + slack)
-                and np.all(lam[at_lo] <= gslack) and np.all(lam[at_hi] >= -gslack)):
+        slack = tol * max(float(np.abs(x).max()), 1e-300)
+        xf = x[free]
+        if ((xf >= lo[free] - slack).all() and (xf <= hi[free] + slack).all()
+                and (lam[at_lo] <= gslack).all() and (lam[at_hi] >= -gslack).all()):
             return True, np.clip(x, lo, hi)
     return False, x
