@@ -330,7 +330,7 @@ class DeployedAgent:
                     self.stop_reason = "completed"
                 elif neighbour_stopped:
                     self.stop_reason, self.stop_detail = "neighbour_stopped", f"an in-neighbour stopped before iteration {k}"
-                elif (stop := self._shared_stop(y)) is not None:
+                elif (stop := self._shared_stop(k, u, y, xi)) is not None:
                     self.stop_reason, self.stop_detail = stop
                 else:
                     with blas_threads():
@@ -398,12 +398,19 @@ class DeployedAgent:
             if link is not None:
                 link.close()
 
-    def _shared_stop(self, y: np.ndarray):
-        """``(reason, detail)`` when ``tolerance`` or ``error_limit`` stops every agent after this trial, else None."""
+    def _shared_stop(self, k: int, u: np.ndarray, y: np.ndarray, xi: np.ndarray):
+        """``(reason, detail)`` when ``tolerance`` or ``error_limit`` stops every agent after this trial, else None.
+
+        With the supervisor, max|e| is the one it shares with the trial's other numbers
+        (:meth:`~masilc.running.supervision.Supervisor.measure`: no max-consensus of its own)."""
         view = self.view
         if view.tolerance is None and view.safeguards.error_limit is None:
             return None
-        emax = self._error_max(y)
+        if self.supervisor is not None:
+            with blas_threads():
+                emax = self.supervisor.measure(k, u[None], y[None], xi[None]).error
+        else:
+            emax = self._error_max(y)
         if view.tolerance is not None and emax <= view.tolerance:
             return "tolerance", ""
         if detail := view.safeguards.error_violation(emax):
@@ -413,8 +420,8 @@ class DeployedAgent:
     def _error_max(self, y: np.ndarray) -> float:
         """max_j max_t |y_d(t) − y_j(t)| over all agents, exactly as the centralised run computes it.
 
-        With the supervisor every agent holds y_d: one max-consensus of its
-        max_t |y_d(t) − y_j(t)|.  Otherwise y_d is only at the pinned agents.
+        Without the supervisor (which shares max|e| itself, every agent holding
+        y_d) y_d is only at the pinned agents.
         A max-consensus of the per-sample extremes of the outputs, max_j
         y_j(t) and max_j (−y_j(t)) (2N numbers), gives each pinned agent
         max_j max_t |y_d(t) − y_j(t)| = max_t max(y_d(t) − min_j y_j(t),
@@ -425,8 +432,6 @@ class DeployedAgent:
         pinned agent (``leader_rounds``, at most D).
         """
         view = self.view
-        if view.supervision.enabled:
-            return self.shared.max([float(np.max(np.abs(view.reference - y), initial=0.0))])[0]
         ext = self.shared.max(np.concatenate([y, -y]))
         N = y.shape[0]
         top, bottom = np.array(ext[:N]), -np.array(ext[N:])

@@ -117,6 +117,7 @@ class Supervisor:
         self._missed_since_progress = False
         self._misses_in_row = 0
         self._applied = None                 # the last (Ĝ, x, Ĝ x) of _apply
+        self._measured = None                # (trial, its shared prediction) from measure(), for after_trial()
 
     @property
     def model_error(self) -> np.ndarray:
@@ -130,19 +131,46 @@ class Supervisor:
         lifted = None if refiner is None else refiner.model.lifted
         return lifted if lifted is not None else self.identification.lifted
 
-    def _prediction(self, point: TrialPoint):
-        """(predicted max|ξ̂|, shared miss μ_k) of the step that produced ``point``; (None, None) without a model."""
+    def _prediction(self, u, y):
+        """This agent's (or these rows') predicted max|ξ̂| and prediction miss for the step that produced the
+        trial ``u``, ``y`` ``(R, N)``, before they are shared; None without a model.
+
+        ξ̂ = P(e_a − Ĝ Δu) needs the neighbours' Ĝ_iΔu_i (:meth:`SharedNumbers.change`, the exchange).
+        """
         a = self.anchor
         G = None if a is None else self._model_at(a)
         if G is None:
-            return None, None
-        du = point.u - a.u
-        dy_hat = self._apply(G, du)
-        dy = point.y - a.y
+            return None
+        du = u - a.u
+        with np.errstate(invalid="ignore", over="ignore"):   # as in _validate, which reuses the product
+            dy_hat = self._apply(G, du)
+            dy = y - a.y
         misses = [agent_miss(dy_hat[j], dy[j], self.prediction_bands[j]) for j in range(dy.shape[0])]
         xi_hat = a.nominal - self.shared.change(dy_hat)   # ξ̂ = P(e_a − Ĝ Δu) (the third shared number, module doc)
-        predicted, miss = self.shared.max([float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))])
-        return predicted, miss
+        return [float(np.max(np.abs(xi_hat), initial=0.0)), float(max(misses, default=0.0))]
+
+    def measure(self, k: int, u, y, xi) -> TrialPoint:
+        """Trial k as the supervisor judges it (inputs u, outputs y, consensus error ξ, ``(R, N)``): m_k and
+        max_j max_t |e_j| shared, and with them, when the decision after it uses them, the predicted max|ξ̂| and
+        the miss μ_k: the numbers of the trial that do not depend on each other, in one max-consensus.
+
+        :meth:`after_trial` calls it; a deployed agent calls it first for the stops every agent takes together
+        (``tolerance`` and ``error_limit`` on max|e|, :attr:`TrialPoint.error`), and :meth:`after_trial` of the
+        same trial then reuses it.
+        """
+        if self._measured is not None and self._measured[0].k == int(k):
+            return self._measured[0]
+        u, y = np.array(u, dtype=float), np.array(y, dtype=float)
+        e = self.problem.reference[None, :] - y
+        nominal = self.shared.nominal(y, xi)   # ξ of the whole trial (eq. 3.12)
+        judged = self.best is not None and self._session is None and not self._remeasuring   # decide() follows
+        predicted = self._prediction(u, y) if judged else None
+        numbers = self.shared.max([max(agent_error(row) for row in nominal),   # max-consensus of the measures,
+                                   max(agent_error(row) for row in e)]         # of the agents' max|e_j|
+                                  + (predicted or []))                         # and of the prediction's numbers
+        point = TrialPoint(int(k), u, y, np.array(xi, dtype=float), numbers[0], nominal, error=numbers[1])
+        self._measured = (point, (numbers[2], numbers[3]) if predicted else (None, None))
+        return point
 
     def _apply(self, G, x):
         """Ĝ x ``(R, N)`` (eq. 3.1), keeping the last product: the trial's predicted change serves both the
@@ -186,12 +214,9 @@ class Supervisor:
         Returns ``(u_next, stop)``: the next input ``(M, N)``, or None with
         ``stop = (reason, detail)``.
         """
-        y = np.array(y, dtype=float)
-        e = self.problem.reference[None, :] - y
-        nominal = self.shared.nominal(y, xi)   # ξ of the whole trial (eq. 3.12)
-        measure, error = self.shared.max([max(agent_error(row) for row in nominal),   # max-consensus of the measures
-                                          max(agent_error(row) for row in e)])       # and of the agents' max|e_j|
-        point = TrialPoint(k, np.array(u, dtype=float), y, np.array(xi, dtype=float), measure, nominal, error=error)
+        point = self.measure(k, u, y, xi)
+        prediction = self._measured[1]
+        self._measured = None
         if self.best is None:    # the first learning trial (u0)
             self.initial = point.measure
             self.initial_error = point.error
@@ -202,7 +227,7 @@ class Supervisor:
         self._validate(point)
         if self._remeasuring:           # the best input sent again
             return self._remeasured(point)
-        return self.decide(point, *self._prediction(point))
+        return self.decide(point, *prediction)
 
     def decide(self, point: TrialPoint, predicted, miss):
         """The decision after trial ``point`` from the shared numbers: m_k (``point.measure``), μ_k (``miss``)
