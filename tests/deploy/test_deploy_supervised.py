@@ -248,6 +248,24 @@ def test_a_plant_whose_gain_jumps_is_identified_again_by_every_agent_as_by_masil
     assert central.metadata["stop_reason"] == history.metadata["stop_reason"] == "completed"
 
 
+def test_a_supervised_trial_shares_two_max_consensus_floods(tmp_path):
+    """With nothing to decide, a supervised trial costs two max-consensus calls of D = 3 rounds each: after the
+    trial (m_k, max|e|, the predicted max|ξ̂| and the miss, together) and before the next is sent (the flags
+    "a step is not finite", the precheck's predicted max|ξ̂| and the trust region's three flags, together),
+    plus two exchanges of Ĝ_jΔu_j (the step measured, the step proposed; none before the first trial's
+    measure); once before learning, the χ̂_j exchange and one max-consensus of the bands."""
+    exp = experiment(scenario(tmp_path, K=10), law=make_law("paper"))
+    central = exp.run()
+    history, check, facts = deployed(exp, tmp_path / "dep")
+    assert assert_equal_runs(central, history, check, facts) == []     # no decision taken
+    K = exp.iterations
+    for f in facts:
+        assert f["shared"]["max_consensus_calls"] == 1 + 2 * K
+        assert f["shared"]["exchanges"] == 1 + (K - 1) + K
+        # each round of a max-consensus and each exchange is one message published by each agent
+        assert f["messages"]["shared_sent"] == 3 * (1 + 2 * K) + (1 + (K - 1) + K)
+
+
 def test_rejected_trials_a_remeasure_and_a_hand_over_are_decided_alike_on_every_agent(tmp_path):
     """γ = 3 without the precheck: worse trials are taken back, the best input is measured again, and the
     gradient law takes over; every agent decides each of these from the shared numbers, as masilc run does."""

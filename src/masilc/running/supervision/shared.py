@@ -15,9 +15,10 @@ lost or held output would make the measure lie (a missing leader link
 makes ξ_j look small), so the neighbours' outputs are resent before the
 decision, which is taken between trials.
 
-Shared along the graph, per trial: **three numbers** (four with a lifted model), the max-consensus of
-the error measures (m_k), of the agents' measured max_t |e_j(t)| (the
-envelope's post-trial check) and of the misses (μ_k), which reach every
+Shared along the graph, per trial: **one max-consensus** of two numbers (four with a lifted model),
+the error measures (m_k), the agents' measured max_t |e_j(t)| (the
+envelope's post-trial check) and, with a lifted model, the predicted
+max|ξ̂| and the misses (μ_k) (:meth:`~.supervisor.Supervisor.measure`), which reach every
 agent within the graph's diameter of message rounds; once after
 identification, the max-consensus of the ξ bands (β) and of the noise
 levels χ̂_j (the envelope's band); once after the first learning trial,
@@ -30,13 +31,13 @@ post-trial check and the trust region can act on the pinned agents' e_j only
 and the guarantee elsewhere is the one on ξ.  With the same numbers every
 agent takes the same decision (:meth:`~.supervisor.Supervisor.decide`), and applies it
 to its own row: the best input u_{best,j}, the step Δu_j and the scale
-are per agent.  Three numbers with a lifted model: the test of a kept
-trial that improved less than half of what the model promised, and the
+are per agent.  With a lifted model, the test of a kept trial that
+improved less than half of what the model promised, and the
 ``precheck``, use the predicted max|ξ̂|, ξ̂_j = ξ_{a,j} − Σ_i P_ji Ĝ_i Δu_i:
 for it each agent sends its predicted output change Ĝ_j Δu_j to the
 neighbours that receive its output (N numbers, the size of the output it
-sends anyway), and a third max-consensus gives max_j max_t |ξ̂_j|; a
-model-free law needs neither.  A local re-identification needs no extra
+sends anyway), and max_j max_t |ξ̂_j| travels in the trial's (or the
+step's) max-consensus; a model-free law needs neither.  A local re-identification needs no extra
 message: every agent starts it on the same shared numbers and runs the
 design's perturbations on its own input; the scale of its δ is the
 min-consensus of the agents' factors (one number, once per
@@ -44,15 +45,18 @@ re-identification).
 
 The trust region is local: agent j's ê_j, margin and s_j need only its
 own e_{a,j}, Ĝ_j, Δu_j, χ̂_j and ε_j (agents' outputs do not couple,
-eq. 2.1), and E.  Before it is sent, each step is checked by one
-max-consensus of three bits: whether any agent's step is not finite,
+eq. 2.1), and E.  Before it is sent, each step is checked by **one
+max-consensus**: of three bits, whether any agent's step is not finite,
 whether any agent's step was cut to the ``input_limit`` (each agent holds
 the samples at an active bound and scales the rest of its own step to the
 limit, :mod:`.input_guard`), and whether any agent's step moves it at all
-(with a limit: whether any that the law would move still can).  The trust
-region then shares two more bits: whether any agent's step was shortened,
-and whether any still moves; when none does, every agent takes the same
-failure action.
+(with a limit: whether any that the law would move still can); with a
+lifted model, of the precheck's predicted max|ξ̂| for the step; and, with
+the envelope, of the trust region's two bits, whether any agent's step
+was shortened and whether any still moves (when none does, every agent
+takes the same failure action).  None of them depends on another, so
+they are computed before one flood; a step the precheck halves is a new
+step, whose numbers are shared anew.
 
 A deployed agent answers the same questions as :class:`SharedNumbers` over
 the network (:class:`masilc.deploy.shared.AgentShared`).

@@ -412,7 +412,14 @@ class Supervisor:
     # -- before each trial -------------------------------------------------
     def _step_from(self, point: TrialPoint, *, kept: bool, recompute: bool = False, precheck: bool = True):
         """The next input from ``point``: the law's step from it (computed once per point and law) times the
-        scale; checked before it is sent."""
+        scale; checked before it is sent.
+
+        The checks' shared numbers about the step do not depend on each other, so they travel in one
+        max-consensus: the step's bits ("not finite", "cut to the input limit", "moves",
+        :meth:`LimitedStep.flags <.input_guard.LimitedStep.flags>`) and the model's view of the step at the
+        line search's scale (:meth:`_step_numbers`: the precheck's predicted max|ξ̂| and the trust region's two
+        bits).  A step the precheck halves is a new one, whose numbers are shared anew.
+        """
         act = self.active
         if kept or recompute:
             u_next, state = act.law.step(act.state, point.k, point.u, point.y, point.xi)
@@ -428,7 +435,11 @@ class Supervisor:
         act.state = point.state
         bad = ~np.isfinite(point.du)
         limited = limited_step(point.u, np.where(bad, 0.0, point.du), self.search.scale, self.guard.input_limit)
-        non_finite, cut, moves = self.shared.max(limited.flags(bool(bad.any())))   # one max-consensus per step
+        checking = precheck and self.settings.precheck and "halve" in self.settings.actions
+        values, trust = self._step_numbers(point, limited, self.search.scale, prechecking=checking)
+        shared = self.shared.max(limited.flags(bool(bad.any())) + values)   # one max-consensus per step
+        non_finite, cut, moves = shared[:3]
+        known = (shared[3:], trust)
         if non_finite:
             where = np.argwhere(bad)
             at = (f"at agent {self.shared.rows[where[0][0]] + 1}, t = {where[0][1]}" if where.size
@@ -444,9 +455,34 @@ class Supervisor:
             return None, ("input_limit", detail)
         if cut:
             self._note_limited(point, limited)
-        if precheck and self.settings.precheck and "halve" in self.settings.actions:
-            return self._precheck(point, limited, moves)
-        return self._trust(point, limited, moves, may_fail=precheck)
+        if checking:
+            return self._precheck(point, limited, moves, known)
+        return self._trust(point, limited, moves, may_fail=precheck, known=known)
+
+    def _step_numbers(self, point: TrialPoint, limited, scale: float, *, prechecking: bool):
+        """The held rows' numbers about ``limited``'s step at ``scale`` before they are shared: ``(values, trust)``.
+
+        ``values`` (with a lifted Ĝ): the precheck's predicted max|ξ̂| (when ``prechecking``; it needs the
+        in-neighbours' Ĝ_iΔu_i, :meth:`SharedNumbers.change`), then, with the envelope, the trust region's bits
+        "a step is shortened" and "a row that moves still may" (:meth:`_trust`); ``trust`` the rows' factors and
+        predicted max|e| ``(R,)`` each, or None.  The step changes agent j's output by s_j · scale · Ĝ_j d_j
+        (d the step's direction; agents' outputs do not couple, eq. 2.1): Ĝ is applied once per step.
+        """
+        G = self._predictor(point)
+        if G is None:
+            return [], None
+        dy_hat = (limited.factors * scale)[:, None] * self._apply(G, limited.direction)   # Ĝ_j Δu_j
+        values = []
+        if prechecking:   # ξ̂ = ξ_point − P Ĝ Δu (eq. 3.1, 3.18)
+            values.append(float(np.max(np.abs(point.nominal - self.shared.change(dy_hat)), initial=0.0)))
+        if self.envelope is None:
+            return values, None
+        du = limited.step(scale)
+        e = self.problem.reference[None, :] - point.y
+        factors, full = self.trust.steps(e, dy_hat, du, self.envelope)
+        moving = np.any(du != 0, axis=1)
+        values += [float(np.any(factors != 1.0)), float(np.any(factors[moving] > 0))]
+        return values, (factors, full)
 
     def _note_limited(self, point: TrialPoint, limited) -> None:
         """The decision "input": the rows held whose step was cut to the limit (:mod:`.input_guard`)."""
@@ -461,10 +497,11 @@ class Supervisor:
                    f"k = {point.k}: step scaled to keep |u| <= {limit:g}"
                    + (f": {', '.join(parts)}{' ...' if rows.size > 8 else ''}" if parts else " (at another agent)"))
 
-    def _trust(self, point: TrialPoint, limited, moves: bool, *, may_fail: bool = True):
+    def _trust(self, point: TrialPoint, limited, moves: bool, *, may_fail: bool = True, known=None):
         """The trust region on the predicted tracking error: shorten each agent's step Δu (``limited``'s at the
         line search's scale, :class:`~.input_guard.LimitedStep`) before it is sent; returns ``(u_next, stop)``.
-        ``moves`` is the step's shared bit: whether any agent moves.
+        ``moves`` is the step's shared bit: whether any agent moves; ``known`` the step's shared numbers and the
+        rows' trust (:meth:`_step_numbers`) when they were shared with it already.
 
         Agent j's step is scaled by s_j (:meth:`TrustRegion.steps`) so that its predicted
         max|e_j| (e_{point,j} − s Ĝ_jΔu_j, eq. 3.1) plus the margin s (ε_j max|Ĝ_jΔu_j| +
@@ -475,18 +512,18 @@ class Supervisor:
         (:mod:`.input_guard`).
         """
         G = self._predictor(point)
-        scale = self.search.scale
-        du = limited.step(scale)
+        du = limited.step(self.search.scale)
         candidate = point.u + du
         if G is None or self.envelope is None or not moves:
             return candidate, None
-        dy_hat = (limited.factors * scale)[:, None] * self._apply(G, limited.direction)   # Ĝ_j Δu_j
-        e = self.problem.reference[None, :] - point.y
-        factors, full = self.trust.steps(e, dy_hat, du, self.envelope)
-        moving = np.any(du != 0, axis=1)
-        cuts, any_moves = self.shared.max([float(np.any(factors != 1.0)), float(np.any(factors[moving] > 0))])
+        if known is None:
+            values, trust = self._step_numbers(point, limited, self.search.scale, prechecking=False)
+            cuts, any_moves = self.shared.max(values)
+        else:
+            (cuts, any_moves), trust = known[0][-2:], known[1]
         if not cuts:
             return candidate, None
+        factors, full = trust
         j = int(np.argmax(full))
         what = (f"k = {point.k}: the model predicts max|e| up to {full[j]:.3g} for the step (agent {self.shared.rows[j] + 1}, "
                 f"model error {self.model_error[j]:.2g} of the predicted change included) against the envelope "
@@ -501,28 +538,29 @@ class Supervisor:
                    f"scaled to {', '.join(f'{factors[i]:.2g}' for i in cut[:8])} before it was sent")
         return point.u + factors[:, None] * du, None
 
-    def _precheck(self, point: TrialPoint, limited, moves: bool):
+    def _precheck(self, point: TrialPoint, limited, moves: bool, known=None):
         """Halve the step before it is sent while the model predicts it worse than the best trial.
 
         ξ̂ = ξ_point − P Ĝ (u − u_point) (eq. 3.1, 3.18): no trial is spent.  When
         the line search's halvings are used up and the model still predicts a
         worse trial, the next action is taken without sending it.  Every shorter step is
         ``limited``'s (:class:`~.input_guard.LimitedStep`) at the smaller scale: within the input limit.
-        Ĝ is applied once, to the step's direction d: the step s_j · scale · d_j changes agent j's output
-        by s_j · scale · Ĝ_j d_j (agents' outputs do not couple, eq. 2.1).
+        Each step's predicted max|ξ̂| is shared with its trust region's bits (:meth:`_step_numbers`);
+        ``known``: those of the step at the line search's scale, when shared already.
         """
         G = self._predictor(point)
         if G is None:
             return self._trust(point, limited, moves)
         s = self.settings
         bound = (1.0 + s.rise) * self.best.measure + 2 * self.band + s.floor * self.initial
-        change = self._apply(G, limited.direction)
+        shared = {"known": known}
 
         def predicted(scale):
-            dy_hat = (limited.factors * scale)[:, None] * change
-            return self.shared.max([float(np.max(np.abs(point.nominal - self.shared.change(dy_hat)), initial=0.0))])[0]
+            values, trust = self._step_numbers(point, limited, scale, prechecking=True)
+            shared["known"] = (self.shared.max(values), trust)
+            return shared["known"][0][0]
 
-        first = predicted(self.search.scale)
+        first = predicted(self.search.scale) if known is None else known[0][0]
         _, m_hat, halved = self.search.halve_while(lambda m: m > bound, self.search.scale, first,
                                                    lambda scale: scale, predicted)
         what = (f"k = {point.k}: the model predicts max|ξ| {first:.3g} for the step against best "
@@ -534,7 +572,7 @@ class Supervisor:
             self._note(point.k, "predicted", point.measure, first, None,
                        f"{what}; step halved {halved} time(s) to {self.search.scale:.3g} before it was sent "
                        f"({m_hat:.3g} predicted)")
-        return self._trust(point, limited, moves)
+        return self._trust(point, limited, moves, known=shared["known"])
 
     def _note(self, k, action, measured, predicted, miss, text) -> None:
         best = self.best
