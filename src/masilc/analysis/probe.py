@@ -28,15 +28,14 @@ from masilc.analysis.surrogate import PerAgentPlant, SurrogatePlant
 from masilc.identification.model_error import chi_square_factor
 from masilc.system.plant import run_trials
 
-__all__ = ["PathProbe", "StandIn", "probe_path", "extend_probe", "make_stand_in", "PROBE_KNOTS", "EXTEND_BEYOND",
-           "EXTEND_MARGIN"]
+__all__ = ["PathProbe", "StandIn", "probe_path", "extend_probe", "make_stand_in", "PROBE_KNOTS",
+           "PROBE_MARGIN"]
 
 #: Knots s of the first probe trials along the path, as fractions of the step to where the model-alone run ends.
 PROBE_KNOTS = (0.5, 1.0)
-#: A forecast whose input ends beyond this multiple of the path's last knot probes further.
-EXTEND_BEYOND = 1.2
-#: A further probe reaches this factor past where the forecast's input ends.
-EXTEND_MARGIN = 1.1
+#: The probes reach this factor beyond the inputs of the runs on the stand-in fitted on them: a run that
+#: goes further gets one more probe trial, this factor past where it went (:meth:`StandIn.covers`).
+PROBE_MARGIN = 1.25
 
 
 @dataclass(frozen=True)
@@ -208,23 +207,22 @@ class StandIn:
         return PerAgentPlant([path, mapped], self.uses_map.astype(int), noise_std=noise_std, seed=seed)
 
     def covers(self, inputs) -> float:
-        """How far ``inputs`` ``(M, N)`` (e.g. where a forecast run ends) reach beyond what was probed, as the
-        factor by which the last knot must grow to cover them (<= 1: covered).
+        """How far ``inputs`` ``(..., M, N)`` (e.g. every input of a forecast run) reach beyond what was
+        probed, as the factor by which the last knot must grow to cover them (<= 1: covered).
 
-        For an agent on the path, its coordinate s_j over the last knot; on the input map, the input
-        values' reach from u_0 over the probed inputs' reach (up and down).
+        For an agent on the path, its largest coordinate s_j over the last knot; on the input map, the
+        input values' reach from u_0 over the probed inputs' reach (up and down).
         """
         p = self.probe
-        s = p.coordinate(inputs) / p.knots[-1]
-        u = np.asarray(inputs, dtype=float)
+        u = np.asarray(inputs, dtype=float).reshape(-1, *p.base_input.shape)
+        s = np.max(np.stack([p.coordinate(x) for x in u]), axis=0) / p.knots[-1]
         centre = p.base_input.mean(axis=1)
         U = p.inputs
         with np.errstate(divide="ignore", invalid="ignore"):
-            up = (u.max(axis=1) - centre) / (U.max(axis=(0, 2)) - centre)
-            down = (centre - u.min(axis=1)) / (centre - U.min(axis=(0, 2)))
+            up = (u.max(axis=(0, 2)) - centre) / (U.max(axis=(0, 2)) - centre)
+            down = (centre - u.min(axis=(0, 2))) / (centre - U.min(axis=(0, 2)))
         mapped = np.nan_to_num(np.maximum(up, down), nan=0.0, posinf=np.inf, neginf=0.0)
-        need = np.where(self.uses_map, mapped, s / EXTEND_BEYOND)
-        return float(np.max(need))
+        return float(np.max(np.where(self.uses_map, mapped, s)))
 
 
 def make_stand_in(model, probe: PathProbe, trial=None, noise_std: float = 0.0) -> StandIn:

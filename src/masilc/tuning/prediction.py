@@ -43,7 +43,7 @@ import numpy as np
 from masilc.analysis.convergence import analyze, periodic_rate
 from masilc.analysis.forecast import BLOW_UP, forecast, model_base_output
 from masilc.analysis.noise_forecast import noisy_forecast
-from masilc.analysis.probe import EXTEND_MARGIN, PROBE_KNOTS, StandIn, extend_probe, make_stand_in, probe_path
+from masilc.analysis.probe import PROBE_KNOTS, PROBE_MARGIN, StandIn, extend_probe, make_stand_in, probe_path
 from masilc.analysis.surrogate import SurrogatePlant
 from masilc.identification.model_error import identification_error, validation_error
 from masilc.system.plant import run_trials
@@ -277,9 +277,10 @@ def _path_forecast(law, problem, model, K: int, error, plant, runner, safeguards
 
     1. The run on the model alone (noise-free, the stand-in without knots) gives where it ends, u_K.
     2. Trials at u_0 + s D, D = u_K − u_0, at s = :data:`~masilc.analysis.probe.PROBE_KNOTS` (within the input limit).
-    3. The stand-ins fitted on them (:func:`~masilc.analysis.probe.make_stand_in`, judged by the validation ``trial``) and the run on
-       them; where it ends beyond what was probed (:meth:`~masilc.analysis.probe.StandIn.covers`), one more trial
-       :data:`~masilc.analysis.probe.EXTEND_MARGIN` past it, while ``probes`` trials in all allow.
+    3. The stand-ins fitted on them (:func:`~masilc.analysis.probe.make_stand_in`, judged by the validation
+       ``trial``) and the run on them; where its inputs go beyond 1 / :data:`~masilc.analysis.probe.PROBE_MARGIN`
+       of what was probed (:meth:`~masilc.analysis.probe.StandIn.covers`), one more trial that factor past
+       them, while ``probes`` trials in all allow.
     4. The band (:func:`~masilc.tuning.path_band.path_band`) on stand-ins drawn within what the trials measured.
 
     The band is declared not to be trusted (:func:`_band_lines`) when the runs on the stand-in still end
@@ -320,11 +321,11 @@ def _path_forecast(law, problem, model, K: int, error, plant, runner, safeguards
             doubt = []
         return lines + _band_lines(band, K, error, made, doubt), 0
     stand_in = make_stand_in(model, probe, trial, chi)
-    need = stand_in.covers(run_on(stand_in.plant(model)).inputs[-1])
-    while need > 1.0 and probe.trials < probes and probe.knots[-1] < probe.reach:
-        probe = extend_probe(probe, plant, probe.knots[-1] * need * EXTEND_MARGIN)
+    need = stand_in.covers(run_on(stand_in.plant(model)).inputs)
+    while need * PROBE_MARGIN > 1.0 and probe.trials < probes and probe.knots[-1] < probe.reach:
+        probe = extend_probe(probe, plant, probe.knots[-1] * need * PROBE_MARGIN)
         stand_in = make_stand_in(model, probe, trial, chi)
-        need = stand_in.covers(run_on(stand_in.plant(model)).inputs[-1])
+        need = stand_in.covers(run_on(stand_in.plant(model)).inputs)
     band = path_band(law, problem, model, K, error, stand_in, runner=runner, safeguards=safeguards, prepared=prepared)
     doubt = []
     bend = float(np.max(np.abs(probe.gains(model) - 1.0)))
