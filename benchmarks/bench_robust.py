@@ -597,7 +597,10 @@ def predict_results(seeds, names=PREDICT_FILES):
             h = ex.run(stop_at_tolerance=False, analysis=False)
             ran = time.process_time() - c0
             final = float(np.asarray(h.true_error_max).max(axis=1)[-1])
-            m = re.search(r"median (\S+), 10-90 % band \[(\S+), (\S+)\]", text)
+            m = re.search(r"median (\S+), 10-90 % (?:band )?\[(\S+), (\S+)\]", text)
+            spent = re.search(r"spent beyond the identification: (\d+) \(1 validation, (\d+) along", text)
+            trials = f"{spent.group(1)} trials ({spent.group(2)} probes)" if spent else "? trials"
+            verdict = "NOT TO BE TRUSTED, " if "not to be trusted" in text else ""
             name = sc.name
             if m is None:
                 print(f"  {name}, {law_name}: no band ({text.splitlines()[-1][:100]}); run {final:.4g}")
@@ -605,9 +608,9 @@ def predict_results(seeds, names=PREDICT_FILES):
             med, lo, hi = (float(x) for x in m.groups())
             ratio = med / final if final > 0 else float("inf")
             inside = "inside" if lo <= final <= hi else "outside"
-            print(f"  {name}, {law_name}: band median {med:.4g} [{lo:.4g}, {hi:.4g}] (CPU {took:.1f} s); run's final "
-                  f"true max|e| {final:.4g} ({h.metadata.get('stop_reason')}, CPU {ran:.1f} s), {inside} the band; "
-                  f"ratio {ratio:.3g} " + ("within 1.5" if 1 / 1.5 <= ratio <= 1.5 else "OUTSIDE 1.5"))
+            print(f"  {name}, {law_name}: {verdict}band median {med:.4g} [{lo:.4g}, {hi:.4g}] (CPU {took:.1f} s, "
+                  f"{trials}); run's final true max|e| {final:.4g} ({h.metadata.get('stop_reason')}, CPU {ran:.1f} s), "
+                  f"{inside} the band; ratio {ratio:.3g} " + ("within 1.5" if 1 / 1.5 <= ratio <= 1.5 else "OUTSIDE 1.5"))
 
 
 def main(argv=None):
