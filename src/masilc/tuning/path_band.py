@@ -117,14 +117,15 @@ class PreparedLaw:
     A forecast runs the same law on many stand-in plants from the same
     identified model, and the law's state after ``init`` depends on the
     model alone (the choice of ``auto`` is the costly case); a law's step
-    is pure (:mod:`masilc.laws.base`), so the state can be shared.  Any
+    is pure (:mod:`masilc.laws.base`), so the state can be shared, and one
+    made already (``state``) can be given.  Any
     other ``init`` (a supervisor's re-identified model) is the law's own.
     Everything else is the wrapped law's.
     """
 
-    def __init__(self, law, problem, model, safeguards=None):
+    def __init__(self, law, problem, model, safeguards=None, *, state=None):
         self._law, self._key = law, (problem, model, safeguards)
-        self._state = law.init(problem, model, safeguards=safeguards)
+        self._state = law.init(problem, model, safeguards=safeguards) if state is None else state
 
     def init(self, problem, model, *, safeguards=None):
         p, m, g = self._key

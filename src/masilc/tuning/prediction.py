@@ -167,7 +167,7 @@ def prediction_lines(law, problem, model, iterations: int, *, safeguards=None, t
     lines = []
     K = iterations
     run_law, run_problem, run_model = law, problem, model
-    state = law.init(problem, model, safeguards=safeguards)
+    state = initial = law.init(problem, model, safeguards=safeguards)
     lifted = None if model is None else model.lifted
     error = identification_error(model) if lifted is not None else None
     spent, trial = 0, None
@@ -216,8 +216,9 @@ def prediction_lines(law, problem, model, iterations: int, *, safeguards=None, t
         lines.append("  (nonlinear law: no single T; forecast by running the law on the identified model)")
     if lifted is not None:
         if plant is not None:
-            band_lines, probed = _path_forecast(run_law, run_problem, run_model, K, error, plant, runner, safeguards,
-                                                trial, probes)
+            band_lines, probed = _path_forecast(PreparedLaw(run_law, run_problem, run_model, safeguards,
+                                                            state=initial), run_problem, run_model, K, error,
+                                                plant, runner, safeguards, trial, probes)
             spent += probed
             lines.extend(band_lines)
         else:
@@ -289,7 +290,7 @@ def _path_forecast(law, problem, model, K: int, error, plant, runner, safeguards
     the model, and says so), when the stand-in's own error at trials it did not fit exceeds
     :data:`TRUST_SPREAD`, or, with ``probes = 0``, when the plant is nonlinear.
     """
-    prepared = PreparedLaw(law, problem, model, safeguards)
+    prepared = law if isinstance(law, PreparedLaw) else PreparedLaw(law, problem, model, safeguards)
     G = np.asarray(model.lifted, dtype=float)
     u0 = np.broadcast_to(np.asarray(problem.u0, dtype=float), G.shape[:2])
     chi = error.noise_std if is_measurement_noise(error.noise_std, problem, model) else 0.0
@@ -368,8 +369,11 @@ def _stand_in_lines(stand_in: StandIn, model, band: Band) -> list[str]:
             continue
         seen = js[judged[js]]
         mine, other = (1, 0) if chosen else (0, 1)
-        why = (f"error at the validation trial up to {float(stand_in.misfit[mine][seen].max()):.3g}, the other "
-               f"class's {float(stand_in.misfit[other][seen].min()):.3g} and up" if seen.size else "")
+        pairs = ", ".join(f"{stand_in.misfit[mine][j]:.3g} against {stand_in.misfit[other][j]:.3g}" for j in seen)
+        why = (f"error at the validation trial over its change {pairs} for the other class"
+               if 0 < seen.size <= 4 else
+               f"error at the validation trial over its change up to {float(stand_in.misfit[mine][seen].max()):.3g}, "
+               f"each below the other class's" if seen.size else "")
         if seen.size < js.size:
             rest = "not moved by the validation trial" if np.isfinite(stand_in.misfit).any() else "no validation trial"
             why += ("; " if why else "") + f"{agents(js[~judged[js]])}: {rest}, the better class over the others"
