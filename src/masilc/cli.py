@@ -474,19 +474,20 @@ def _print_prediction(scenario, probes: int | None = None) -> None:
     # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.experiment import experiment
     from masilc.identification.design import NStepDesign, run_design
-    from masilc.tuning.prediction import prediction_lines
+    from masilc.tuning.prediction import PROBE_TRIALS, prediction_lines
 
     design = scenario.identification.design if scenario.identification is not None else None
     if design is None or getattr(scenario.law, "needs", "iocp") == "none":
         design = NStepDesign(delta=scenario.delta, repeats=scenario.repeats)
     bound = "up to " if design.method == "auto" else ""
     _status(f"predicting: the identification on the simulated agents ({bound}{design.n_trials(scenario.horizon):,} "
-            "trials) and one validation trial, then the forecast")
+            "trials), one validation trial and the probe trials, then the forecast")
     plant = scenario.plant()
     ident = run_design(design, plant, scenario.u0)
     linearised = "; nonlinear agents: their linearisation around u0" if not getattr(plant, "linear", True) else ""
     print(f"prediction (the scenario's identification on its simulated agents, noise seed {scenario.seed}: "
-          f"{ident.trials} trials, and one validation trial{linearised}):")
+          f"{ident.trials} trials, one validation trial and at most {PROBE_TRIALS if probes is None else probes} "
+          f"probe trials along the run's path{linearised}):")
     run = experiment(scenario)      # the law, limits and supervision of `masilc run`
 
     def runner(stand_in, law):
