@@ -175,14 +175,22 @@ class Supervisor:
     def _apply(self, G, x):
         """Ĝ x ``(R, N)`` (eq. 3.1), keeping the last product: the trial's predicted change serves both the
         prediction's test (:meth:`_prediction`) and the model error (:meth:`_validate`), the step's direction
-        both the precheck and the trust region.  A law's step may refine its model in place, so
-        :meth:`_step_from` forgets the product after it."""
+        both the precheck and the trust region, and the input sent is kept with Ĝ applied to its step
+        (:meth:`_sending`: x = u_next − u_point up to rounding), so that the next trial, when it was
+        sent as it was computed, needs no product of its own.  A law's step may refine its model in place,
+        so :meth:`_step_from` forgets the product after it."""
         last = self._applied
         if last is not None and last[0] is G and np.array_equal(last[1], x):
             return last[2]
         out = matvec(G, x) if isinstance(G, np.ndarray) else G.matvec(x)
         self._applied = (G, np.array(x, dtype=float), out)
         return out
+
+    def _sending(self, G, point: TrialPoint, u_next, dy_hat):
+        """``(u_next, None)``: the input sent from ``point``, whose predicted change Ĝ (u_next − u_point) is
+        ``dy_hat`` (computed on the step, :meth:`_apply`)."""
+        self._applied = (G, u_next - point.u, dy_hat)
+        return u_next, None
 
     def _predictor(self, point: TrialPoint):
         """The lifted Ĝ that predicts the step from ``point`` of the law now in charge."""
@@ -465,7 +473,7 @@ class Supervisor:
         ``values`` (with a lifted Ĝ): the precheck's predicted max|ξ̂| (when ``prechecking``; it needs the
         in-neighbours' Ĝ_iΔu_i, :meth:`SharedNumbers.change`), then, with the envelope, the trust region's bits
         "a step is shortened" and "a row that moves still may" (:meth:`_trust`); ``trust`` the rows' factors and
-        predicted max|e| ``(R,)`` each, or None.  The step changes agent j's output by s_j · scale · Ĝ_j d_j
+        predicted max|e| ``(R,)`` each and the step's Ĝ Δu ``(R, N)``, or None.  The step changes agent j's output by s_j · scale · Ĝ_j d_j
         (d the step's direction; agents' outputs do not couple, eq. 2.1): Ĝ is applied once per step.
         """
         G = self._predictor(point)
@@ -482,7 +490,7 @@ class Supervisor:
         factors, full = self.trust.steps(e, dy_hat, du, self.envelope)
         moving = np.any(du != 0, axis=1)
         values += [float(np.any(factors != 1.0)), float(np.any(factors[moving] > 0))]
-        return values, (factors, full)
+        return values, (factors, full, dy_hat)
 
     def _note_limited(self, point: TrialPoint, limited) -> None:
         """The decision "input": the rows held whose step was cut to the limit (:mod:`.input_guard`)."""
@@ -521,9 +529,9 @@ class Supervisor:
             cuts, any_moves = self.shared.max(values)
         else:
             (cuts, any_moves), trust = known[0][-2:], known[1]
+        factors, full, dy_hat = trust
         if not cuts:
-            return candidate, None
-        factors, full = trust
+            return self._sending(G, point, candidate, dy_hat)
         j = int(np.argmax(full))
         what = (f"k = {point.k}: the model predicts max|e| up to {full[j]:.3g} for the step (agent {self.shared.rows[j] + 1}, "
                 f"model error {self.model_error[j]:.2g} of the predicted change included) against the envelope "
@@ -536,7 +544,7 @@ class Supervisor:
         self._note(point.k, "trust", point.measure, float(full[j]), None,
                    f"{what}; step of agent(s) {', '.join(str(self.shared.rows[i] + 1) for i in cut[:8])}{' ...' if cut.size > 8 else ''} "
                    f"scaled to {', '.join(f'{factors[i]:.2g}' for i in cut[:8])} before it was sent")
-        return point.u + factors[:, None] * du, None
+        return self._sending(G, point, point.u + factors[:, None] * du, factors[:, None] * dy_hat)
 
     def _precheck(self, point: TrialPoint, limited, moves: bool, known=None):
         """Halve the step before it is sent while the model predicts it worse than the best trial.
