@@ -59,6 +59,9 @@ def test_identification_tells_drift_from_noise(rate):
         d = drifting(model)
         assert d is not None and max(d["ratio"]) > DRIFT_RATIO
         assert max(d["noise_std_from_base"]) > 2 * NOISE          # what the base differences alone would say
+        # the plant's gain grows by rate/10 per trial (in steps of rate every 10 trials): the fitted trend finds it
+        np.testing.assert_allclose(d["rate"], rate / 10, rtol=0.2)
+        assert max(d["rate_se"]) < 0.05 * rate / 10
 
 
 def test_tracking_removes_averaging_and_decreasing_gains():
@@ -91,3 +94,35 @@ def test_recommend_does_not_average_on_a_drifting_identification():
     assert averages(rec_still.choice), "the stationary noisy plant is the case averaging is for"
     assert not averages(rec_moving.choice)
     assert any("drifts from trial to trial" in n for n in rec_moving.notes)
+    # scored on the drifting model: every candidate's tracking floor is in the notes, the chosen one the lowest
+    floors = [float(n.split("predicted tracking floor ")[1].split()[0]) for n in rec_moving.notes
+              if n.startswith("drift: ") and "predicted tracking floor" in n and "not safe" not in n]
+    chosen = [n for n in rec_moving.notes if n.startswith("drift of the output gain")]
+    assert floors and len(chosen) == 1
+    assert float(chosen[0].split("predicted tracking floor ")[1].rstrip(")")) == pytest.approx(min(floors), rel=1e-3)
+
+
+def test_the_first_validation_takes_out_the_drift_since_the_identification(ex1):
+    """Iteration 0 reuses the identification's base trial, k0 trials before learning trial 1: on a plant whose output
+    gain grew by r per trial meanwhile, y_1 − y_0 = r k0 y_0 + (1 + r k0) G Δu; the validation compares
+    y_1 − (1 + r k0) y_0 with the prediction: the model's gain is off by r k0, its level is not off by the drift."""
+    import dataclasses
+
+    from masilc import MultiAgentSystem, identify
+    from masilc.identification.model_error import validation_error
+    from masilc.tuning.auto_law import _drift_corrected
+
+    exact = identify(MultiAgentSystem(ex1.agents, ex1.N), ex1.u0)
+    r, k0 = 0.001, exact.trials
+    model = dataclasses.replace(exact, diagnostics={**(exact.diagnostics or {}), "drift": {"rate": [r] * 4}})
+    G, y0 = np.asarray(exact.lifted), np.asarray(exact.base_outputs)[0]
+    u0 = np.full((4, ex1.N), ex1.u0)
+    du = 0.02 * np.random.default_rng(4).normal(size=u0.shape)   # a late learning step: small against y_0
+    y1 = (1 + r * k0) * (y0 + np.einsum("jts,js->jt", G, du))
+    ctx = {"y_prev": y0}
+    plain = validation_error(exact, u0, y0, u0 + du, y1).validation
+    corrected = validation_error(model, u0, _drift_corrected(model, ctx, 1), u0 + du, y1).validation
+    assert np.min(plain) > 5 * r * k0                 # the drift of k0 trials' level, taken for a model error
+    np.testing.assert_allclose(corrected, r * k0, rtol=1e-6)   # what is left: the gain 1 + r k0 on the change
+    assert _drift_corrected(exact, ctx, 1) is y0      # no drift measured: as it is
+    np.testing.assert_array_equal(_drift_corrected(model, {"y_prev": y1}, 2), y1 * (1 + r))   # consecutive trials

@@ -15,8 +15,8 @@ messages (:mod:`masilc.deploy.commission`), and what each carries:
   ``(N,)`` (Q > 1; with δ_j, the standard error of Ĝ_j's entries the
   choice scores plausible plants with), the mean output of its base trials
   ``(N,)`` (the initial error the forecasts start from), the noise probe's
-  sums (3 numbers, from which the noise and drift diagnostics of all
-  agents are made), and its
+  sums (5 numbers, from which the noise and drift diagnostics of all
+  agents are made, the drift's rate among them), and its
   base input u_j ``(N,)``.  The coordinator stacks them into the
   centralised model (:func:`assembled_model`, bit for bit), calls
   :meth:`AutoLaw.init <masilc.tuning.auto_law.AutoLaw.init>` (the very
@@ -128,7 +128,8 @@ def model_request(model, probe: NoiseProbe, u0: np.ndarray) -> tuple[dict, dict]
     arrays = {"iocp": model.iocp[0], "markov": G[np.tril_indices(N)], "delta": model.delta[0],
               "base_output": np.asarray(model.base_outputs, dtype=float)[:, 0].mean(axis=0),
               "u0": np.asarray(u0, dtype=float).reshape(N),
-              "probe": np.array([probe.sum_squares[0], probe.consecutive_squares[0], probe.scale])}
+              "probe": np.array([probe.sum_squares[0], probe.consecutive_squares[0], probe.scale,
+                                 probe.gain_num[0], probe.gain_den[0]])}
     if model.variance is not None:
         arrays["variance"] = model.variance[0]
     meta = {"repeats": int(model.repeats), "trials": int(model.trials), "probe_count": int(probe.count),
@@ -160,6 +161,7 @@ def assembled_model(metas: list[dict], arrays: list[dict]) -> IdentificationResu
         p = NoiseProbe(1)
         p.sum_squares, p.consecutive_squares = a["probe"][0:1].copy(), a["probe"][1:2].copy()
         p.scale, p.count, p.consecutive_count = float(a["probe"][2]), m["probe_count"], m["probe_consecutive"]
+        p.gain_num, p.gain_den = a["probe"][3:4].copy(), a["probe"][4:5].copy()   # the drift rate's sums
         probes.append(p)
     iocp = np.stack([a["iocp"] for a in arrays])
     delta = np.stack([a["delta"] for a in arrays])

@@ -68,6 +68,8 @@ class NoiseProbe:
         self.consecutive_count = 0
         self._previous: tuple | None = None   # (s, outputs) of the last trial added
         self.scale = 0.0                      # the largest |y| of the base trials seen
+        self.gain_num = np.zeros(n_agents)    # Σ n·y_0·(y_n − y_0) and Σ n²·y_0² (the drift rate, :meth:`drift_rate`)
+        self.gain_den = np.zeros(n_agents)
 
     def add(self, s: int, outputs: np.ndarray, base: np.ndarray) -> None:
         """Outputs y(1..s) (indices 0..s-1) of the trial perturbed at t = s equal the base trial's but for noise."""
@@ -75,6 +77,9 @@ class NoiseProbe:
             d = outputs[:, :s] - base[:, :s]
             self.sum_squares += np.einsum("ij,ij->i", d, d)
             self.count += s
+            n = s + 1   # trials since the base trial of the experiment
+            self.gain_num += n * np.einsum("ij,ij->i", base[:, :s], d)
+            self.gain_den += n * n * np.einsum("ij,ij->i", base[:, :s], base[:, :s])
         self.scale = max(self.scale, float(np.max(np.abs(base))) if base.size else 0.0)
         if self._previous is not None and self._previous[0] == s - 1 and s > 1:
             d = outputs[:, :s - 1] - self._previous[1][:, :s - 1]   # both unperturbed there: noise (and drift)
@@ -92,6 +97,26 @@ class NoiseProbe:
         base, consecutive = np.where(base > rounding, base, 0.0), np.where(base > rounding, consecutive, 0.0)
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(consecutive > 0, base / consecutive, np.where(base > 0, np.inf, 1.0))
+
+    def drift_rate(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The relative drift per trial r_j and its standard error, each ``(M,)``, or None without samples.
+
+        The drift seen as a common gain on the output: y_n(i) ≈ (1 + r_j n) y_0(i) at the unperturbed samples
+        i < s of the trial n = s + 1 trials after the base trial, so that least squares over all of them gives
+
+            r̂_j = Σ n y_0(i) (y_n(i) − y_0(i)) / Σ n² y_0(i)²,   se(r̂_j) = √2 χ̂_j / √(Σ n² y_0(i)²),
+
+        with χ̂_j from consecutive trials (a difference of two trials has variance 2χ̂_j²).  An agent whose base
+        output is zero there shows no gain drift (rate 0, infinite standard error).
+        """
+        if self.count == 0:
+            return None
+        chi = np.sqrt(self.consecutive_squares / (2.0 * max(self.consecutive_count, 1)))
+        ok = self.gain_den > 0
+        rate = np.divide(self.gain_num, self.gain_den, out=np.zeros_like(self.gain_num), where=ok)
+        se = np.full_like(rate, np.inf)
+        se[ok] = np.sqrt(2.0) * chi[ok] / np.sqrt(self.gain_den[ok])
+        return rate, se
 
     def noise_std(self) -> np.ndarray | None:
         """χ̂_j per agent ``(M,)``, or None without any pre-perturbation sample (N = 1).
@@ -119,6 +144,8 @@ class NoiseProbe:
         out = cls(0)
         out.sum_squares = np.concatenate([np.asarray(p.sum_squares, dtype=float) for p in probes])
         out.consecutive_squares = np.concatenate([np.asarray(p.consecutive_squares, dtype=float) for p in probes])
+        out.gain_num = np.concatenate([np.asarray(p.gain_num, dtype=float) for p in probes])
+        out.gain_den = np.concatenate([np.asarray(p.gain_den, dtype=float) for p in probes])
         out.count, out.consecutive_count = probes[0].count, probes[0].consecutive_count
         out.scale = max(float(p.scale) for p in probes)
         return out
@@ -129,7 +156,9 @@ class NoiseProbe:
         if ratio is None or not float(np.max(ratio)) > DRIFT_RATIO:
             return None
         j = int(np.argmax(ratio))
+        rate, se = self.drift_rate()
         return {"ratio": [float(r) for r in ratio], "threshold": DRIFT_RATIO,
+                "rate": [float(r) for r in rate], "rate_se": [float(x) if np.isfinite(x) else None for x in se],
                 "noise_std_from_base": np.sqrt(self.sum_squares / (2.0 * self.count)).tolist(),
                 "note": (f"the pre-perturbation outputs differ from the base trial's {float(ratio[j]):.3g} x as much "
                          f"(in mean square) as between consecutive trials (agent {j + 1}; > {DRIFT_RATIO:g}): the "

@@ -37,14 +37,15 @@ first choice.  Replaying the same trials (resume) makes the same
 decisions.
 
 **Drift.**  A drift the identification trials showed
-(``diagnostics["drift"]``, :func:`~masilc.identification.diagnostics.drifting`)
-makes the first choice, and every re-choice (the re-centred model keeps
-the identification's diagnostics), run without iterate averaging or a
-decreasing gain (:func:`~masilc.tuning.recommendation.recommend`).  A
-change between learning trials at an unchanged input is not told apart
-here from an iteration-varying disturbance (e.g. a random initial state),
-for which averaging is right: a drift that begins after the
-identification is left to the supervisor.
+(``diagnostics["drift"]``, :func:`~masilc.identification.diagnostics.drifting`,
+with its rate per trial) makes the first choice, and every re-choice (the
+re-centred model keeps the identification's diagnostics), one for a
+drifting plant (:mod:`masilc.tuning.drift_choice`: no iterate averaging or
+decreasing gain, scored on the model whose gain drifts at that rate), and
+the validations take the drift between the two trials out of the measured
+change (the first one compares with the identification's base trial, as
+many trials back as the identification took).  A drift that begins after
+the identification is left to the supervisor.
 """
 
 from __future__ import annotations
@@ -57,12 +58,13 @@ import numpy as np
 from masilc._cputime import counting
 from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
-from masilc.identification.diagnostics import estimated_noise
+from masilc.identification.diagnostics import drifting, estimated_noise
 from masilc.identification.model import IdentifiedModel
 from masilc.identification.model_error import identification_error, validation_error
 from masilc.laws.base import Law, register_law
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.problem import ILCProblem
+from masilc.tuning.drift_choice import drift_rate
 from masilc.tuning.recommendation import DEFAULT_FAMILIES, FAMILIES, recommend
 
 __all__ = ["AutoLaw", "AutoState", "RecentredModel", "MAX_RECHOICES", "SNR", "ROUNDING"]
@@ -119,6 +121,24 @@ class RecentredModel(IdentifiedModel):
     bandwidth: int | None = None
     details: None = None
     estimator: None = None
+
+
+def _drift_corrected(model, ctx: dict, k: int) -> np.ndarray:
+    """The reference trial of a validation, moved by the drift the identification measured (none: as it is).
+
+    With the output gain drifting by r_j per trial (:func:`~masilc.tuning.drift_choice.drift_rate`), the
+    output of trial k − 1 that the prediction Ĝ (u_k − u_{k−1}) is added to is y_{k−1} (1 + r_j n), n the
+    trials between the two: 1 between learning trials, the identification's trials when iteration 0
+    reused its base trial.
+    """
+    y_prev = ctx["y_prev"]
+    rate = drift_rate(drifting(model), y_prev.shape[0])
+    if rate is None:
+        return y_prev
+    base = np.asarray(model.base_outputs, dtype=float)[0] if model.base_outputs is not None else None
+    reused = k == 1 and base is not None and np.array_equal(y_prev, base)
+    gap = max(int(model.trials or 0), 1) if reused else 1
+    return y_prev * (1.0 + rate * gap)[:, None]
 
 
 @register_law
@@ -214,7 +234,7 @@ class AutoLaw(Law):
         base = ctx.get("base")
         if base is None:
             base = ctx["base"] = identification_error(model)
-        error = validation_error(model, ctx["u_prev"], ctx["y_prev"], u, y, base=base, trial=k)
+        error = validation_error(model, ctx["u_prev"], _drift_corrected(model, ctx, k), u, y, base=base, trial=k)
         G = np.asarray(model.lifted, dtype=float)
         predicted = np.einsum("jts,js->jt", G, np.asarray(u, dtype=float) - ctx["u_prev"])
         floor = max(SNR * np.sqrt(2.0) * (base.noise_std or 0.0), ROUNDING * float(np.abs(ctx["y_prev"]).max()))

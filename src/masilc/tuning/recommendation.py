@@ -69,6 +69,7 @@ from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.problem import Safeguards
 from masilc.tuning.batch_forecast import BATCH_BYTES, forecast_many
 from masilc._deferred import Deferred, deferred, stored
+from masilc.tuning.drift_choice import drift_choice, drift_rate
 from masilc.tuning.noise_choice import is_measurement_noise, noise_aware, tracking
 from masilc.tuning.robust import conservative_variants, gain_factors, robust_choice
 
@@ -631,7 +632,9 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
             notes.append(f"the identification's standard error alone makes the first step's prediction uncertain "
                          f"by {spread:.3g} of it (> {LARGE:g}): smaller gains and larger weights are scored too")
             alternatives = alternatives + [law for fast in alternatives for _, law in conservative_variants(fast)]
-    if noise is not None and noise > 0:   # scored under simulated noise: masilc.tuning.noise_choice
+    drift = drifting(model)
+    rate = drift_rate(drift, problem.n_agents)
+    if noise is not None and noise > 0 and rate is None:   # scored under simulated noise: masilc.tuning.noise_choice
         under_noise = noise_aware(choice, problem, model, iterations, noise, input_limit=input_limit,
                                   safeguards=safeguards, alternatives=alternatives, model_error=error.sigma,
                                   plant=plant)
@@ -639,8 +642,14 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         notes.extend(under_noise.notes)
     else:
         under_noise = None
-    drift = drifting(model)
-    if drift is not None and tracking(choice) is not choice:
+    if rate is not None:   # scored on the drifting model instead: masilc.tuning.drift_choice
+        notes.append(f"drift: {drift['note']}")
+        tracked = drift_choice([choice, *alternatives], problem, model, iterations, noise or 0.0, rate,
+                               offset=int(model.trials or 0), input_limit=input_limit, safeguards=safeguards,
+                               plant=plant)
+        choice = tracked.law
+        notes.extend(tracked.notes)
+    elif drift is not None and tracking(choice) is not choice:
         choice = tracking(choice)
         notes.append(f"identification: {drift['note']}: iterate averaging and decreasing gains, which assume a "
                      f"plant that stays, are not used: {choice.describe()}")
