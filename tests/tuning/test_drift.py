@@ -102,6 +102,32 @@ def test_recommend_does_not_average_on_a_drifting_identification():
     assert float(chosen[0].split("predicted tracking floor ")[1].rstrip(")")) == pytest.approx(min(floors), rel=1e-3)
 
 
+def test_auto_watches_the_learning_trials_and_chooses_again_once_for_a_drift_that_begins_later():
+    """The plant stays through the identification and the first learning trials, then its output gain drifts by
+    1 % per 10 trials: auto's drift watch sees it, chooses again for the drifting plant once, records why, and
+    stops watching; on the same plant without drift it never does."""
+    from masilc.tuning.auto_law import AutoLaw
+
+    problem = _problem()
+    N, K = problem.horizon, 60
+
+    def decisions(rate):
+        plant = DriftingPlant(rate, start=N + 1 + 10, seed=2)       # N-step, Q = 1: N + 1 identification trials
+        h = masilc.run(plant, problem, law=AutoLaw(iterations=K), identification=masilc.IdentificationSpec(delta=1.0),
+                       supervision=False, options=masilc.RunOptions(iterations=K, analysis=False))
+        choice = h.metadata["law_choice"] or {}
+        return [d for d in choice.get("decisions", []) if "drift" in d], choice
+
+    still, _ = decisions(0.0)
+    assert still == []
+    found, choice = decisions(0.01)
+    assert len(found) == 1, found
+    assert "drifts from trial to trial" in found[0] and "law chosen again" in found[0]
+    k = int(found[0].split("k = ")[1].split(":")[0])
+    assert 10 < k < K                                  # after the drift began, within the run
+    assert any("predicted tracking floor" in n for n in choice["notes"])
+
+
 def test_the_first_validation_takes_out_the_drift_since_the_identification(ex1):
     """Iteration 0 reuses the identification's base trial, k0 trials before learning trial 1: on a plant whose output
     gain grew by r per trial meanwhile, y_1 − y_0 = r k0 y_0 + (1 + r k0) G Δu; the validation compares

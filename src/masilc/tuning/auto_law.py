@@ -45,7 +45,12 @@ decreasing gain, scored on the model whose gain drifts at that rate), and
 the validations take the drift between the two trials out of the measured
 change (the first one compares with the identification's base trial, as
 many trials back as the identification took).  A drift that begins after
-the identification is left to the supervisor.
+the identification is watched for in the learning trials
+(:mod:`masilc.tuning.drift_rechoice`): once they show it, the law is
+chosen again for a drifting plant, once in a run; the decision and why are
+in ``decisions`` with the validation's.  The watch needs, per trial and
+agent, the product Ĝ_j u_j and the last m outputs, and one bit along the
+graph (an OR over agents: a max-consensus).
 """
 
 from __future__ import annotations
@@ -65,6 +70,7 @@ from masilc.laws.base import Law, register_law
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.problem import ILCProblem
 from masilc.tuning.drift_choice import drift_rate
+from masilc.tuning.drift_rechoice import drift_decision, watch_step
 from masilc.tuning.recommendation import DEFAULT_FAMILIES, FAMILIES, recommend
 
 __all__ = ["AutoLaw", "AutoState", "RecentredModel", "MAX_RECHOICES", "SNR", "ROUNDING"]
@@ -219,9 +225,14 @@ class AutoLaw(Law):
         every agent's trial is gathered (:mod:`masilc.deploy.auto`).
         """
         ctx = state.context
-        if ctx is not None and k >= 1 and "y_prev" in ctx and k < self.iterations:   # trial k: a validation
+        # trial k: a validation (until MAX_RECHOICES re-choices are made)
+        if ctx is not None and k >= 1 and "y_prev" in ctx and k < self.iterations and not ctx.get("validated"):
             with counting("design"):
                 state = self._validated(state, ctx, k, u, y)
+            ctx = state.context
+        if ctx is not None and k >= 1 and k < self.iterations and ctx.get("watch", True) is not None:
+            with counting("design"):   # drift the learning trials show: masilc.tuning.drift_rechoice
+                state = self._watched(state, ctx, k, u, y)
             ctx = state.context
         if ctx is not None:
             ctx = {**ctx, "u_prev": np.array(u, dtype=float), "y_prev": np.array(y, dtype=float)}
@@ -230,7 +241,7 @@ class AutoLaw(Law):
     def _validated(self, state: AutoState, ctx: dict, k: int, u, y) -> AutoState:
         """Trial k against the prediction from trial k − 1; a new choice on the re-centred model when the error
         is large (see the module doc)."""
-        model, problem = ctx["model"], ctx["problem"]
+        model = ctx["model"]
         base = ctx.get("base")
         if base is None:
             base = ctx["base"] = identification_error(model)
@@ -250,32 +261,50 @@ class AutoLaw(Law):
                 return state
             kept = note + ("; choice kept" if not error.large else
                            f"; large, but {MAX_RECHOICES} re-choices are made: choice kept, no further validation")
-            if error.large:
-                ctx = None
+            if error.large:   # no further validation; the drift watch goes on
+                ctx = {**ctx, "validated": True}
             rec = state.recommendation
             return AutoState(law=state.law, state=state.state,
                              recommendation=dataclasses.replace(rec, notes=(*rec.notes, kept),
                                                                 model_error=error if k == 1 else rec.model_error),
                              context=ctx, offset=state.offset, decisions=(*state.decisions, kept),
                              planned=state.planned)
-        here = RecentredModel(iocp=np.asarray(model.iocp, dtype=float), lifted=np.asarray(model.lifted, dtype=float),
-                              base_outputs=np.array(y, dtype=float)[None], base_estimate=np.array(y, dtype=float),
-                              delta=np.asarray(model.delta, dtype=float),
-                              repeats=int(model.repeats or 1), noise_std=estimated_noise(model),
-                              diagnostics=model.diagnostics)
-        moved = ILCProblem(problem.reference, problem.topology, np.array(u, dtype=float))
-        limit = ctx["limit"]
-        rec = recommend(moved, here, iterations=self.iterations - k, tolerance=self.tolerance, input_limit=limit,
-                        families=self.families, model_error=error)
-        law = rec.choice
-        if limit is not None and not respects_limit(law):
-            law = ConstrainedLaw(base=law, limit=limit)
+        moved, here, rec, law = self._chosen_again(ctx, k, u, y, model.diagnostics, model_error=error)
         decision = (f"{note}: large; law chosen again from k = {k} on the model re-centred at trial {k}: "
                     f"{law.describe()} instead of {state.law.describe()}")
         rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
         ctx = {**ctx, "rechoices": rechoices + 1}
         return AutoState(law=law, state=law.init(moved, here, safeguards=ctx["safeguards"]), recommendation=rec,
                          context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here))
+
+    def _watched(self, state: AutoState, ctx: dict, k: int, u, y) -> AutoState:
+        """Trial k in the drift watch; a new choice for a drifting plant when it shows drift (module doc)."""
+        ctx, found = watch_step(ctx, state.recommendation, u, y)
+        if found is None:
+            return dataclasses.replace(state, context=ctx)
+        model = ctx["model"]
+        diagnostics = {**(model.diagnostics or {}), "drift": found}
+        ctx = {**ctx, "model": dataclasses.replace(model, diagnostics=diagnostics)}   # later validations, re-choices
+        moved, here, rec, law = self._chosen_again(ctx, k, u, y, diagnostics)
+        decision = drift_decision(k, found, law, state.law)
+        rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
+        return AutoState(law=law, state=law.init(moved, here, safeguards=ctx["safeguards"]), recommendation=rec,
+                         context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here))
+
+    def _chosen_again(self, ctx: dict, k: int, u, y, diagnostics, model_error=None):
+        """The law chosen for iterations k..K on the model re-centred at trial k: (problem, model, recommendation, law)."""
+        model, problem, limit = ctx["model"], ctx["problem"], ctx["limit"]
+        here = RecentredModel(iocp=np.asarray(model.iocp, dtype=float), lifted=np.asarray(model.lifted, dtype=float),
+                              base_outputs=np.array(y, dtype=float)[None], base_estimate=np.array(y, dtype=float),
+                              delta=np.asarray(model.delta, dtype=float), repeats=int(model.repeats or 1),
+                              noise_std=estimated_noise(model), diagnostics=diagnostics)
+        moved = ILCProblem(problem.reference, problem.topology, np.array(u, dtype=float))
+        rec = recommend(moved, here, iterations=max(self.iterations - k, 1), tolerance=self.tolerance,
+                        input_limit=limit, families=self.families, model_error=model_error)
+        law = rec.choice
+        if limit is not None and not respects_limit(law):
+            law = ConstrainedLaw(base=law, limit=limit)
+        return moved, here, rec, law
 
     def agent_state(self, state: AutoState, j: int):
         return (state.law, state.law.agent_state(state.state, j))
