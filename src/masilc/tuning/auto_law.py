@@ -36,6 +36,25 @@ as the supervisor's), and the identified data of all agents at a re-choice
 first choice.  Replaying the same trials (resume) makes the same
 decisions.
 
+**After a re-identification.**  When the supervisor identifies the plant
+again around its best input (:mod:`masilc.running.supervision.reidentification`),
+:meth:`AutoLaw.renewed` makes the choice again on the new model, for the
+iterations left, and keeps the record: every earlier decision stays in
+``state.decisions`` (and so in the run's ``law_choice``), in order, and
+the re-identification's choice is one more.  The model error a validation
+trial measured (the largest in the run) is carried into that choice,
+although the new model is local and fresher: what a validation measures
+beyond the noise is the plant's departure from a linear model along a
+learning step (a nonlinear plant, a gain the identification had wrong),
+and a model identified anew around one input with small perturbations
+does not remove it along the steps learning then takes; the supervisor
+re-identifies precisely because the model stopped predicting.  So a
+re-started choice on a plant that already showed a large error is made
+on plants drawn within it (:func:`~masilc.tuning.robust.robust_choice`),
+as a re-choice is, not on the new model alone.  The new model is then
+validated at the next learning trial, as the first one was (with its own
+:data:`MAX_RECHOICES`).
+
 **Drift.**  A drift the identification trials showed
 (``diagnostics["drift"]``, :func:`~masilc.identification.diagnostics.drifting`,
 with its rate per trial) makes the first choice, and every re-choice (the
@@ -90,8 +109,11 @@ class AutoState:
     ``context`` holds what a pending validation needs (problem, model,
     safeguards, limit, and after trial 0 its input and output); ``offset`` is
     the iteration the current choice started from (1 after a re-choice);
-    ``decisions`` the validation's record; ``planned`` the re-centred problem
-    and model a re-choice was made on.
+    ``decisions`` the record of every validation and re-choice in the run
+    (re-identifications included); ``planned`` the re-centred problem and
+    model a re-choice was made on; ``measured`` the largest model error
+    (:class:`~masilc.identification.model_error.ModelError`) a validation
+    trial measured in the run (carried into a choice after a re-identification).
     """
 
     law: Law
@@ -101,6 +123,7 @@ class AutoState:
     offset: int = 0
     decisions: tuple = ()
     planned: tuple | None = field(default=None, repr=False)   # (problem, model) of a re-choice
+    measured: object = field(default=None, repr=False)        # the largest model error a validation measured
 
 
 @dataclass(frozen=True)
@@ -255,27 +278,66 @@ class AutoLaw(Law):
                                     gain=np.where(judged, error.gain, 1.0),
                                     gain_spread=np.where(judged, error.gain_spread, 0.0))
         note = f"k = {k}: validation: {error.describe()}"
+        if state.measured is None or error.relative > state.measured.relative:
+            state = dataclasses.replace(state, measured=error)
         rechoices = ctx.get("rechoices", 0)
+        first = not ctx.get("on_record", False)   # the model's first validation (k = 1, or after a re-identification)
         if not error.large or rechoices >= MAX_RECHOICES:
-            if k > 1 and not error.large:
+            if not first and not error.large:
                 return state
             kept = note + ("; choice kept" if not error.large else
                            f"; large, but {MAX_RECHOICES} re-choices are made: choice kept, no further validation")
+            ctx = {**ctx, "on_record": True}   # the model's first validation is on record
             if error.large:   # no further validation; the drift watch goes on
-                ctx = {**ctx, "validated": True}
+                ctx["validated"] = True
             rec = state.recommendation
             return AutoState(law=state.law, state=state.state,
                              recommendation=dataclasses.replace(rec, notes=(*rec.notes, kept),
-                                                                model_error=error if k == 1 else rec.model_error),
+                                                                model_error=error if first else rec.model_error),
                              context=ctx, offset=state.offset, decisions=(*state.decisions, kept),
-                             planned=state.planned)
+                             planned=state.planned, measured=state.measured)
         moved, here, rec, law = self._chosen_again(ctx, k, u, y, model.diagnostics, model_error=error)
         decision = (f"{note}: large; law chosen again from k = {k} on the model re-centred at trial {k}: "
                     f"{law.describe()} instead of {state.law.describe()}")
         rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
-        ctx = {**ctx, "rechoices": rechoices + 1}
+        ctx = {**ctx, "rechoices": rechoices + 1, "on_record": True}
         return AutoState(law=law, state=law.init(moved, here, safeguards=ctx["safeguards"]), recommendation=rec,
-                         context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here))
+                         context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here),
+                         measured=state.measured)
+
+    def renewed(self, previous: AutoState, problem, model, *, safeguards=None, start: int, k: int) -> AutoState:
+        """The choice made again on ``model``, identified anew around the input ``problem.u0`` after learning
+        trial ``k``; the law steps first from trial ``start`` (the best one, whose input ``problem.u0`` is).
+
+        Chosen for the K − k iterations left, on plants drawn within the largest model error a validation
+        measured (``previous.measured``) when that is large, on the new model alone otherwise (see the module
+        doc: why the measured error is carried); ``previous.decisions`` stay, the new choice is one more.  The
+        new model is validated at the next learning trial.
+        """
+        with counting("design"):
+            limit = self.limit if self.limit is not None else (None if safeguards is None else safeguards.input_limit)
+            measured = previous.measured
+            carried = None
+            if measured is not None and measured.large:
+                own = identification_error(model)   # the new model's noise and standard error, the run's ε_j
+                carried = dataclasses.replace(measured, noise_std=own.noise_std, standard_error=own.standard_error)
+            rec = recommend(problem, model, iterations=max(self.iterations - k, 1), tolerance=self.tolerance,
+                            input_limit=limit, families=self.families, model_error=carried)
+            law = rec.choice
+            if limit is not None and not respects_limit(law):
+                law = ConstrainedLaw(base=law, limit=limit)
+            why = ("on plants drawn within the model error measured at trial "
+                   f"{measured.validated_at} ({measured.relative:.3g} of the predicted change), carried to the "
+                   "new model" if carried is not None else "on the new model")
+            decision = (f"k = {k}: identified again around k = {start}'s input: law chosen again {why}: "
+                        f"{law.describe()} instead of {previous.law.describe()}")
+            rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
+            context = None
+            if self.validate and self.iterations - k >= 2 and model is not None and model.lifted is not None:
+                context = {"problem": problem, "model": model, "safeguards": safeguards, "limit": limit}
+            return AutoState(law=law, state=law.init(problem, model, safeguards=safeguards), recommendation=rec,
+                             context=context, offset=start, decisions=(*previous.decisions, decision),
+                             measured=measured)
 
     def _watched(self, state: AutoState, ctx: dict, k: int, u, y) -> AutoState:
         """Trial k in the drift watch; a new choice for a drifting plant when it shows drift (module doc)."""
@@ -289,7 +351,8 @@ class AutoLaw(Law):
         decision = drift_decision(k, found, law, state.law)
         rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
         return AutoState(law=law, state=law.init(moved, here, safeguards=ctx["safeguards"]), recommendation=rec,
-                         context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here))
+                         context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here),
+                         measured=state.measured)
 
     def _chosen_again(self, ctx: dict, k: int, u, y, diagnostics, model_error=None):
         """The law chosen for iterations k..K on the model re-centred at trial k: (problem, model, recommendation, law)."""

@@ -394,7 +394,7 @@ class Supervisor:
         try:
             model = session.result()
             problem = ILCProblem(self.problem.reference, self.problem.topology, self.best.u)
-            state = self._init(self.law, problem, model, self.guard)
+            state = self._rebuilt(problem, model, point.k)
         except MasilcError as exc:
             failure = str(exc)
         if self.shared.max([float(failure is not None)])[0]:   # one agent's failure is everyone's
@@ -416,6 +416,16 @@ class Supervisor:
                    f"k = {first}..{point.k}: identified around k = {self.best.k}'s input "
                    f"({point.k - first + 1} trials); the law steps from there on the new model")
         return self._step_from(self.best, kept=False, recompute=True)
+
+    def _rebuilt(self, problem, model, k: int):
+        """The user's law on the model identified around the best input after trial ``k``.
+
+        A law that chooses itself (``renewed``, the law auto) chooses again and keeps its record and the model
+        error it measured; any other is built anew (``init``)."""
+        renew = getattr(self.law, "renewed", None)
+        if renew is not None and self._init is default_init:
+            return renew(self.user_state, problem, model, safeguards=self.guard, start=self.best.k, k=k)
+        return self._init(self.law, problem, model, self.guard)
 
     # -- before each trial -------------------------------------------------
     def _step_from(self, point: TrialPoint, *, kept: bool, recompute: bool = False, precheck: bool = True):
