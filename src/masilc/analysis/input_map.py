@@ -162,9 +162,9 @@ class InputMapPlant(StandInPlant):
         if not isinstance(input_map, InputMap) or input_map.grids.shape[0] != M:
             raise MasilcError(f"input_map: expected an InputMap for {M} agents")
         self.map = input_map
-        self._noise(noise_std, seed)
+        self.start_noise(noise_std, seed)
         self._psi0 = input_map(self.u0)
 
     def noise_free_outputs(self, inputs) -> np.ndarray:
-        v = self.map(self._inputs(inputs)) - self._psi0
+        v = self.map(self.checked_inputs(inputs)) - self._psi0
         return self.y0 + np.matmul(self.G[None], v[..., None])[..., 0]

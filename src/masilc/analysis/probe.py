@@ -202,7 +202,7 @@ class StandIn:
         imap = self.input_map
         if outputs is not None:
             imap, _ = fit_input_map(G, y0, self.probe.base_input, self.probe.inputs, outputs,
-                                    delta=getattr(model, "delta", None))
+                                    delta=model.delta)
         mapped = InputMapPlant(lifted, y0, self.probe.base_input, imap)
         return PerAgentPlant([path, mapped], self.uses_map.astype(int), noise_std=noise_std, seed=seed)
 
@@ -237,7 +237,7 @@ def make_stand_in(model, probe: PathProbe, trial=None, noise_std: float = 0.0) -
     """
     G = np.asarray(model.lifted, dtype=float)
     y0 = model_base_output(model)
-    delta = getattr(model, "delta", None)
+    delta = model.delta
     imap, _ = fit_input_map(G, y0, probe.base_input, probe.inputs, probe.outputs, delta=delta)
     M, N = G.shape[:2]
     floor = 2.0 * noise_std ** 2 * chi_square_factor(N)      # E|r|^2 per sample of two noisy measurements, bound
@@ -279,7 +279,7 @@ def _left_out_error(model, probe: PathProbe, uses_map, floor: float) -> np.ndarr
         pred = rest.surrogate(model).noise_free_outputs(u)[0]
         if np.any(uses_map):
             imap, _ = fit_input_map(G, y0, rest.base_input, rest.inputs, rest.outputs,
-                                    delta=getattr(model, "delta", None))
+                                    delta=model.delta)
             pred = np.where(uses_map[:, None], InputMapPlant(G, y0, rest.base_input, imap).noise_free_outputs(u)[0],
                             pred)
         r = pred - probe.outputs[i]

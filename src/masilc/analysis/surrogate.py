@@ -56,7 +56,8 @@ class StandInPlant:
     shape: tuple = (0, 0)
     noise_std: float = 0.0
 
-    def _noise(self, noise_std, seed) -> None:
+    def start_noise(self, noise_std, seed) -> None:
+        """Measurement noise of std ``noise_std`` from a generator seeded with ``seed``."""
         self.noise_std = finite_real(noise_std, "stand-in noise_std", nonnegative=True)
         self._rng = np.random.default_rng(seed)
 
@@ -68,7 +69,8 @@ class StandInPlant:
     def horizon(self) -> int:
         return self.shape[1]
 
-    def _inputs(self, inputs) -> np.ndarray:
+    def checked_inputs(self, inputs) -> np.ndarray:
+        """``inputs`` as a float array of shape ``(B, M, N)``; a MasilcError naming the shape otherwise."""
         U = np.asarray(inputs, dtype=float)
         if U.ndim != 3 or U.shape[1:] != tuple(self.shape):
             raise MasilcError(f"stand-in inputs: expected shape (B, {self.n_agents}, {self.horizon}), got {U.shape}")
@@ -123,7 +125,7 @@ class SurrogatePlant(StandInPlant):
         self.y0 = check_shape(as_float_array(base_output, "surrogate base_output"), (M, N), "surrogate base_output")
         self.u0 = check_shape(np.broadcast_to(as_float_array(base_input, "surrogate base_input"), (M, N)).copy(),
                               (M, N), "surrogate base_input")
-        self._noise(noise_std, seed)
+        self.start_noise(noise_std, seed)
         self.curvature = finite_real(curvature, "surrogate curvature", nonnegative=True)
         T = G if tangent is None else check_shape(as_float_array(tangent, "surrogate tangent", ndim=3), G.shape,
                                                   "surrogate tangent")
@@ -147,7 +149,7 @@ class SurrogatePlant(StandInPlant):
 
     def noise_free_outputs(self, inputs) -> np.ndarray:
         """``(B, M, N)`` outputs without noise for inputs ``(B, M, N)``."""
-        du = self._inputs(inputs) - self.u0
+        du = self.checked_inputs(inputs) - self.u0
         if self.D is None:
             return self.y0 + _apply(self.G, du)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -193,10 +195,10 @@ class PerAgentPlant(StandInPlant):
         if self.which.shape != (M,) or self.which.min() < 0 or self.which.max() >= len(self.plants):
             raise MasilcError(f"per-agent stand-in: expected {M} indices into {len(self.plants)} plants")
         self.shape = (M, self.plants[0].horizon)
-        self._noise(noise_std, seed)
+        self.start_noise(noise_std, seed)
 
     def noise_free_outputs(self, inputs) -> np.ndarray:
-        U = self._inputs(inputs)
+        U = self.checked_inputs(inputs)
         outs = [p.noise_free_outputs(U) if np.any(self.which == i) else None for i, p in enumerate(self.plants)]
         y = np.empty(U.shape, dtype=float)
         for j, i in enumerate(self.which):

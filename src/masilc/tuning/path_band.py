@@ -179,7 +179,7 @@ def path_band(law, problem, model, iterations: int, error, stand_in: "StandIn | 
     y0 = model_base_output(model)
     chi = error.noise_std if is_measurement_noise(error.noise_std, problem, model) else 0.0
     chi = float(chi or 0.0)
-    repeats = int(getattr(model, "repeats", None) or 1)
+    repeats = int(model.repeats or 1)
     law = PreparedLaw(law, problem, model, safeguards) if prepared is None else prepared
     causal = np.tril(np.ones(G.shape[1:], dtype=bool))[None] & (G != 0)
     sd = np.broadcast_to(np.asarray(error.sigma, dtype=float), G.shape[:2])[:, None, :]
