@@ -17,12 +17,12 @@ NOISE = 0.002
 
 
 class DriftingPlant:
-    """Example 1's agents, outputs scaled by 1 + rate·⌊(trial − start)/10⌋ after trial ``start``; noise std NOISE."""
+    """Example 1's agents, outputs scaled by 1 + rate·⌊(trial − start)/10⌋ after trial ``start``; noise std ``noise``."""
 
-    def __init__(self, rate, start=0, seed=0):
+    def __init__(self, rate, start=0, seed=0, noise=NOISE):
         sc = load_scenario(builtin_scenario_path("example1"))
         self.inner = sc.plant()
-        self.rate, self.start = rate, start
+        self.rate, self.start, self.noise = rate, start, noise
         self.rng = np.random.default_rng(seed)
         self.trials = 0
 
@@ -39,7 +39,7 @@ class DriftingPlant:
         k = self.trials + np.arange(Y.shape[0]) - self.start
         Y = Y * (1.0 + self.rate * (np.maximum(k, 0) // 10))[:, None, None]
         self.trials += Y.shape[0]
-        return Y + NOISE * self.rng.standard_normal(Y.shape)
+        return Y + self.noise * self.rng.standard_normal(Y.shape)
 
 
 def _problem():
@@ -111,15 +111,19 @@ def test_auto_watches_the_learning_trials_and_chooses_again_once_for_a_drift_tha
     problem = _problem()
     N, K = problem.horizon, 60
 
-    def decisions(rate):
-        plant = DriftingPlant(rate, start=N + 1 + 10, seed=2)       # N-step, Q = 1: N + 1 identification trials
+    def decisions(rate, noise=NOISE, seed=2, supervision=False):
+        plant = DriftingPlant(rate, start=N + 1 + 10, seed=seed, noise=noise)   # N-step, Q = 1: N + 1 trials
         h = masilc.run(plant, problem, law=AutoLaw(iterations=K), identification=masilc.IdentificationSpec(delta=1.0),
-                       supervision=False, options=masilc.RunOptions(iterations=K, analysis=False))
+                       supervision=supervision, options=masilc.RunOptions(iterations=K, analysis=False))
         choice = h.metadata["law_choice"] or {}
         return [d for d in choice.get("decisions", []) if "drift" in d], choice
 
     still, _ = decisions(0.0)
     assert still == []
+    # a noisy identification (noise 0.05, Q = 1), supervised steps: while the input converges in short steps,
+    # (G − Ĝ) u moves steadily too, by more than the first validation's error says
+    noisy, _ = decisions(0.0, noise=0.05, seed=0, supervision=True)
+    assert noisy == []
     found, choice = decisions(0.01)
     assert len(found) == 1, found
     assert "drifts from trial to trial" in found[0] and "law chosen again" in found[0]

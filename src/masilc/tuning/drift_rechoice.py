@@ -24,8 +24,9 @@ from masilc.identification.drift_watch import DriftWatch
 
 __all__ = ["watch_step", "drift_decision", "MODEL_ERROR_FLOOR", "MODEL_ERROR_SAFETY"]
 
-#: The model error the watch allows for is at least this (relative), ...
-MODEL_ERROR_FLOOR = 0.05
+#: The model error the watch allows for is at least this (relative: a noisy Ĝ predicts the small steps of
+#: late learning worse than the validation of the first, large step measured), ...
+MODEL_ERROR_FLOOR = 0.3
 #: ... and this many times the largest the validations measured.
 MODEL_ERROR_SAFETY = 3.0
 
