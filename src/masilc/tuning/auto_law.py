@@ -66,8 +66,10 @@ change (the first one compares with the identification's base trial, as
 many trials back as the identification took).  A drift that begins after
 the identification is watched for in the learning trials
 (:mod:`masilc.tuning.drift_rechoice`): once they show it, the law is
-chosen again for a drifting plant, once in a run; the decision and why are
-in ``decisions`` with the validation's.  The watch needs, per trial and
+chosen again for a drifting plant, and the watch ends: once for each model
+(a model the supervisor identifies anew, :meth:`AutoLaw.renewed`, is
+watched again from its first learning trial); the decision and why are in
+``decisions`` with the validation's.  The watch needs, per trial and
 agent, the product Ĝ_j u_j and the last m outputs, and one bit along the
 graph (an OR over agents: a max-consensus).
 """

@@ -6,13 +6,14 @@ trials could not show) is seen by the learning trials:
 last m trials to what of each agent's output the model does not explain.
 A trial-to-trial disturbance (a random initial state, an iteration-varying
 load) has none and is not taken for drift; an output that keeps moving is.
-When it does, the law is chosen again once, for the remaining iterations,
+When it does, the law is chosen again, for the remaining iterations,
 on the model re-centred at the trial (ŷ(u) = y_k + Ĝ(u − u_k)) with the
 measured drift, by :func:`~masilc.tuning.drift_choice.drift_choice` (through
 :func:`~masilc.tuning.recommendation.recommend`, called by
-:class:`~masilc.tuning.auto_law.AutoLaw`).  A plant whose
-identification already reported drift was chosen for it from the start
-and is not watched.
+:class:`~masilc.tuning.auto_law.AutoLaw`).  The watch then
+ends: one such re-choice for each model (a model identified anew during
+the run is watched again).  A plant whose identification already reported
+drift was chosen for it from the start and is not watched.
 """
 
 from __future__ import annotations
