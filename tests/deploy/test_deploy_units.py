@@ -259,3 +259,14 @@ def test_an_endpoint_already_in_use_is_one_line_before_any_trial(tmp_path, capsy
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "agent 1: cannot open the Zenoh session" in err, err
     assert not list((tmp_path / "a" / "checkpoint").glob("trial_*"))     # no trial was run
+
+
+def test_a_shared_message_carries_an_infinite_number_and_no_other_refuses_one():
+    """A max-consensus of a prediction miss may carry inf (an agent that predicted no change measured one)."""
+    shared = wire.Message("run-1", 3, 1, "shared", np.array([0.5, np.inf, -np.inf]), "2.0")
+    back = wire.decode(wire.encode(shared))
+    assert np.array_equal(back.values, shared.values)
+    for bad in (wire.Message("run-1", 3, 1, "shared", np.array([np.nan]), "2.0"),
+                wire.Message("run-1", 3, 1, "output", np.array([1.0, np.inf]))):
+        with pytest.raises(wire.WireError, match="non-finite"):
+            wire.decode(wire.encode(bad))

@@ -32,6 +32,10 @@ Every message of the control plane is waited for up to the agent's
 agent stops with an error that names it (a supervisor cannot decide
 alone: its decisions are the same on every agent or wrong).
 
+A shared number may be infinite (a prediction miss μ_j is inf when an
+agent's step predicted no change and one was measured): the maximum of
+an inf is exact, so shared messages carry ±inf (never NaN).
+
 Every call that received something is written to the agent's checkpoint
 (with what it sent, so that after a restart it serves its neighbours again
 what they may have missed); a restarted agent replays them from there.
@@ -128,8 +132,9 @@ class Ledger:
     def replaying(self) -> bool:
         return self.index < self.saved
 
-    def read(self, shape) -> np.ndarray:
-        out = self.checkpoint.read_trial(self.index, shape)
+    def read(self, shape, *, infinite: bool = False) -> np.ndarray:
+        """The next record ``shape`` (``infinite``: ±inf allowed, as shared numbers may be)."""
+        out = self.checkpoint.read_trial(self.index, shape, infinite=infinite)
         self.index += 1
         return out
 
@@ -273,7 +278,7 @@ class AgentShared:
         if D == 0:             # its own numbers are the maxima (one agent; nothing sent, nothing to record)
             return [float(v) for v in mine]
         if self.ledger.replaying:
-            rec = self.ledger.read((D + 1, n))
+            rec = self.ledger.read((D + 1, n), infinite=True)
             for r in range(D):
                 self.link.keep_shared(self.k, f"{tag}.{r}", rec[r])
             return [float(v) for v in rec[D]]
@@ -306,7 +311,7 @@ class AgentShared:
             (self.link.keep_shared if self.ledger.replaying else self.link.publish_shared)(self.k, tag, mine)
             return np.zeros((0, n))
         if self.ledger.replaying:
-            rec = self.ledger.read((q + 1, n))
+            rec = self.ledger.read((q + 1, n), infinite=True)
             self.link.keep_shared(self.k, tag, rec[q])
             return rec[:q]
         self.link.publish_shared(self.k, tag, mine)

@@ -125,7 +125,8 @@ def decode(data: bytes, key: str | None = None) -> Message:
     Raises
     ------
     WireError
-        Bad magic, header or payload, non-finite values, or a key that does not match.
+        Bad magic, header or payload, non-finite values (NaN in a shared message, whose numbers may be
+        ±inf), or a key that does not match.
     """
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError(f"message: expected bytes, got {type(data).__name__}")
@@ -153,7 +154,7 @@ def decode(data: bytes, key: str | None = None) -> Message:
     if len(payload) != 8 * n or (kind in ("stop", "done") and n):
         raise WireError(f"message: {len(payload)} payload bytes for n = {n}")
     values = np.frombuffer(payload, dtype="<f8").astype(float)
-    if not np.all(np.isfinite(values)):
+    if not np.all(~np.isnan(values) if kind == "shared" else np.isfinite(values)):   # a shared max may be inf
         raise WireError("message: non-finite values")
     msg = Message(run, k, agent, kind, values, tag)
     if key is not None and key != message_key(msg):

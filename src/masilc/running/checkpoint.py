@@ -232,8 +232,9 @@ class CheckpointFolder:
                 raise CheckpointError(f"{self.folder}: trial {i} is missing from the checkpoint (found {name})")
         return len(names)
 
-    def read_trial(self, index: int, shape: tuple[int, int]) -> np.ndarray:
-        """The outputs ``shape`` (M, N) of trial ``index``, checked."""
+    def read_trial(self, index: int, shape: tuple[int, int], *, infinite: bool = False) -> np.ndarray:
+        """The outputs ``shape`` (M, N) of trial ``index``, checked (finite; ±inf allowed with ``infinite``, never
+        NaN: a deployed agent's record of shared numbers, :mod:`masilc.deploy.shared`)."""
         path = self.folder / trial_name(index)
         _, payload = _unseal(path, self._trial_context(index), self.run_id)
         try:
@@ -241,8 +242,9 @@ class CheckpointFolder:
         except Exception as exc:
             raise CheckpointError(f"{path}: not a trial record ({type(exc).__name__})") from None
         if not isinstance(y, np.ndarray) or y.dtype != np.float64 or y.shape != tuple(shape) \
-                or not np.all(np.isfinite(y)):
-            raise CheckpointError(f"{path}: expected finite float64 outputs of shape {tuple(shape)}")
+                or not np.all(~np.isnan(y) if infinite else np.isfinite(y)):
+            raise CheckpointError(f"{path}: expected {'' if infinite else 'finite '}float64 outputs of shape "
+                                  f"{tuple(shape)}")
         return y
 
     def write_trial(self, index: int, outputs: np.ndarray, *, sync: bool = True) -> None:
