@@ -253,17 +253,18 @@ def test_a_supervised_trial_shares_two_max_consensus_floods(tmp_path):
     trial (m_k, max|e|, the predicted max|ξ̂| and the miss, together) and before the next is sent (the flags
     "a step is not finite", the precheck's predicted max|ξ̂| and the trust region's three flags, together),
     plus two exchanges of Ĝ_jΔu_j (the step measured, the step proposed; none before the first trial's
-    measure); once before learning, the χ̂_j exchange and one max-consensus of the bands."""
+    measure); once before learning, the max-consensus of the agents' noise probes (deploy.noise), the χ̂_j
+    exchange and one max-consensus of the bands."""
     exp = experiment(scenario(tmp_path, K=10), law=make_law("paper"))
     central = exp.run()
     history, check, facts = deployed(exp, tmp_path / "dep")
     assert assert_equal_runs(central, history, check, facts) == []     # no decision taken
     K = exp.iterations
     for f in facts:
-        assert f["shared"]["max_consensus_calls"] == 1 + 2 * K
+        assert f["shared"]["max_consensus_calls"] == 2 + 2 * K
         assert f["shared"]["exchanges"] == 1 + (K - 1) + K
         # each round of a max-consensus and each exchange is one message published by each agent
-        assert f["messages"]["shared_sent"] == 3 * (1 + 2 * K) + (1 + (K - 1) + K)
+        assert f["messages"]["shared_sent"] == 3 * (2 + 2 * K) + (1 + (K - 1) + K)
 
 
 def test_rejected_trials_a_remeasure_and_a_hand_over_are_decided_alike_on_every_agent(tmp_path):

@@ -58,6 +58,7 @@ from masilc._threads import blas_threads
 from masilc.deploy.auto import COMMISSIONED, CommissionedAuto, ProbedNStepDesign, SessionKeeper
 from masilc.deploy.commission import CommissionClient
 from masilc.deploy.local import DISTRIBUTED, agent_init, agent_law_state
+from masilc.deploy.noise import pooled_noise
 from masilc.deploy.shared import AgentShared, Ledger
 from masilc.deploy.transport import AgentLink
 from masilc.errors import MasilcError
@@ -178,7 +179,7 @@ class DeployedAgent:
             if view.rounds is not None:
                 self.shared = AgentShared(link, j, view.n_agents, N, view.whole.topology, view.rounds, led,
                                           self.timeout, reference=view.reference)
-            law, design = view.law, view.design
+            law, design, keeper = view.law, view.design, None
             if law.name in COMMISSIONED:   # its choice is asked of the coordinator (deploy.auto)
                 keeper = SessionKeeper()
                 design = ProbedNStepDesign(delta=design.delta, repeats=design.repeats, keeper=keeper)
@@ -209,6 +210,12 @@ class DeployedAgent:
             with blas_threads():
                 if self.shared is not None:
                     self.shared.begin(0)
+                    # the supervisor's bands: χ̂_j and the drift test pooled over the agents (deploy.noise)
+                    if view.supervision.enabled and isinstance(design, NStepDesign) and ident.diagnostics is not None:
+                        own = ident
+                        ident = pooled_noise(own, session.probe, self.shared, j, view.n_agents)
+                        if keeper is not None:
+                            keeper.alias(ident, own)
                 init = agent_init(view.whole, self.shared, j)
                 if self.commission is None:
                     agent_state = agent_law_state(law, view.problem, view.whole, ident, view.safeguards,

@@ -91,11 +91,21 @@ class SessionKeeper:
 
     def __init__(self):
         self._sessions: list = []
+        self._aliases: list = []
 
     def add(self, session) -> None:
         self._sessions = [*self._sessions[-(self.KEEP - 1):], session]
 
+    def alias(self, model, result) -> None:
+        """``model`` stands for the session result ``result`` (the same estimate with its noise pooled over the
+        agents: :func:`masilc.deploy.noise.pooled_noise`)."""
+        self._aliases = [*self._aliases[-(self.KEEP - 1):], (model, result)]
+
     def probe(self, model) -> NoiseProbe:
+        for alias, result in reversed(self._aliases):
+            if alias is model:
+                model = result
+                break
         for s in reversed(self._sessions):
             if s.done and s.result() is model:
                 return s.probe
