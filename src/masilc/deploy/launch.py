@@ -28,7 +28,8 @@ from masilc.deploy.agent import DeployedAgent
 from masilc.deploy.auto import COMMISSIONED, AutoChoice
 from masilc.deploy.commission import Coordinator
 from masilc.deploy.endpoints import default_endpoint, parse_endpoint, session_config
-from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view, load_entry_point
+from masilc.deploy.faulted import simulated_agent_plant
+from masilc.deploy.local import FunctionAgentPlant, agent_view, load_entry_point
 from masilc.deploy.wire import check_run_id
 from masilc.errors import MasilcError
 from masilc.experiment import experiment
@@ -90,7 +91,7 @@ def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plan
     if plant is not None:
         the_plant = FunctionAgentPlant(load_entry_point(plant), j, scenario.horizon, name=plant)
     else:
-        the_plant = SimulatedAgentPlant(scenario.agents[j], j, M, scenario.horizon, scenario.noise, seed)
+        the_plant = simulated_agent_plant(exp, j)
     cfg = session_config(listen, connect, config)
     out = Path(out)
     _check_out(out)
@@ -169,7 +170,7 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
     that fails stops the run with its own one-line error.
     """
     exp = _settings(scenario_path, iterations=iterations, seed=seed)
-    scenario, K, seed = exp.scenario, exp.iterations, exp.seed
+    given, (scenario, K, seed) = seed, (exp.scenario, exp.iterations, exp.seed)
     M = scenario.n_agents
     views = [agent_view(exp, j) for j in range(M)]     # refuse before starting anything
     fp = fingerprint(scenario_path, seed=seed, iterations=K)
@@ -191,8 +192,8 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
                "--iterations", str(K), "--timeout", repr(float(timeout))]
         for i in sorted(set(view.senders) | set(view.receivers)):
             cmd += ["--connect", endpoints[i]]
-        if seed is not None:
-            cmd += ["--seed", str(seed)]
+        if given is not None:   # --seed, as given: it also sets the [faults] seed, which is not the noise seed
+            cmd += ["--seed", str(given)]
         if deadline is not None:
             cmd += ["--deadline", repr(float(deadline))]
         if not sync:

@@ -341,9 +341,12 @@ def agent_view(exp, index) -> AgentView:
                "its per-agent session has not been shown to give each agent its row of the centralised model")
         raise MasilcError(f"identification method {method!r} cannot run distributed yet: {why} (use n-step or none)")
     faults = scenario.faults
-    if faults is not None and faults.plant:
-        raise MasilcError("[faults] plant faults (" + ", ".join(sorted(faults.plant)) + ") are simulated "
-                          "inside one plant; a deployed agent's plant is its own")
+    if faults is not None and "saturation" in faults.plant:
+        raise MasilcError("[faults] saturation cannot run deployed: the law learns from the inputs the actuators "
+                          "applied (clipped), which an agent's checkpoint does not replay")
+    if faults is not None and faults.plant and faults.seed is None:
+        raise MasilcError("[faults] needs a seed in a deployed run: every agent draws the same plant faults "
+                          "from it")
     net = exp.network()
     if net is not None and faults.seed is None:
         raise MasilcError("[faults] needs a seed in a deployed run: every agent draws the same loss pattern "
