@@ -2,7 +2,9 @@
 
 import numpy as np
 
-from masilc import IdentificationSpec, ILCProblem, MultiAgentSystem, RunOptions
+import pytest
+
+from masilc import IdentificationSpec, ILCProblem, MultiAgentSystem, RunOptions, TrialFunctionPlant
 from masilc.running.campaign import Campaign
 from masilc.tuning.auto_law import AutoLaw
 
@@ -52,3 +54,47 @@ def test_reidentification_keeps_every_choice_record_and_resume_repeats_them(tmp_
     assert again_hist.metadata["law_choice"] == choice
     assert again_hist.metadata["supervision"] == sup
     assert again_hist.inputs.tobytes() == hist.inputs.tobytes()
+
+
+# ------------------------------------------------------------------ method auto: a model with a zero IOCP
+
+def test_method_auto_refuses_a_zero_first_markov_parameter_and_a_reidentification_that_finds_one_is_recorded(ex1, ex1_plant):
+    """The refusal stays for a plant whose u(0) of agent 1 never reaches its output; a local re-identification
+    (method auto) around an input where it stops reaching it is a failed re-identification, not a crash."""
+    from masilc import run
+    from masilc.errors import IdentificationError
+    from masilc.identification.auto import AutoDesign
+
+    problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
+    spec = IdentificationSpec(design=AutoDesign(delta=1.0))
+
+    def deaf(u):   # agent 1's input at t = 0 held at u0: its first Markov parameter there is zero
+        u = np.array(u, dtype=float)
+        u[0, 0] = ex1.u0
+        return u
+
+    with pytest.raises(IdentificationError, match=r"agent 1, t = 0: identified IOCP .* is zero or near zero"):
+        run(TrialFunctionPlant(lambda u: ex1_plant.run_trials(deaf(u)[None])[0], 4, ex1.N), problem,
+            identification=spec, options=RunOptions(iterations=5, analysis=False))
+
+    base = ex1_plant.run_trials(np.full((1, 4, ex1.N), ex1.u0))[0]
+    ident = []
+
+    def respond(i, u):   # after its identification the plant answers the wrong way and agent 1's u(0) is lost
+        if not ident or i < ident[0]:
+            return ex1_plant.run_trials(u[None])[0]
+        return 2 * base - ex1_plant.run_trials(deaf(u)[None])[0]
+
+    camp = Campaign(problem, identification=spec, options=RunOptions(iterations=200, analysis=False))
+    sent = 0
+    while not camp.done:
+        if camp.phase != "identification" and not ident:
+            ident.append(camp.trials)
+        camp.record(respond(sent, camp.next_input()))
+        sent += 1
+    hist = camp.history()
+    sup = hist.metadata["supervision"]
+    failed = [d for d in sup["decisions"] if "failed" in d["text"] and "is zero or near zero" in d["text"]]
+    assert failed and sup["reidentifications"] == 0
+    assert any(d["action"] == "reidentify" for d in sup["decisions"])
+    assert sent == hist.identification_trials + hist.learning_trials

@@ -385,13 +385,18 @@ class Supervisor:
     def _reidentifying(self, point: TrialPoint):
         """Record one perturbation trial; at the end rebuild the law on the new model around the best input."""
         self.reidentification_trials += 1
-        self._session.record(point.y[None])
-        if not self._session.done:
+        failure = None
+        try:   # a design that estimates as its trials come (method auto) refuses its model at the trial that ends it
+            self._session.record(point.y[None])
+        except MasilcError as exc:
+            failure = str(exc)
+        if failure is None and not self._session.done:
             return self._session.pending()[0].copy(), None
         session, self._session = self._session, None
         first = self._session_start
-        failure = None
         try:
+            if failure is not None:
+                raise MasilcError(failure)
             model = session.result()
             problem = ILCProblem(self.problem.reference, self.problem.topology, self.best.u)
             state = self._rebuilt(problem, model, point.k)
