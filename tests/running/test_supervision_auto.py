@@ -22,15 +22,25 @@ def campaign(uav, path, K):
                     checkpoint=path, options=RunOptions(iterations=K, analysis=False))
 
 
-def drive(camp, respond, until=None):
+def drive(camp, respond, until=None, watch=None):
     while not camp.done and (until is None or camp.trials < until):
         camp.record(respond(camp.next_input()))
+        if watch is not None:
+            watch(camp)
 
 
 def test_reidentification_keeps_every_choice_record_and_resume_repeats_them(tmp_path, uav):
     respond, K = saturating(uav), 120
     whole = campaign(uav, tmp_path / "a", K)
-    drive(whole, respond)
+    trusted = {}   # after each re-identification: the trust region's ε_j and the miss that triggered it
+
+    def watch(camp):
+        sup = None if camp.loop is None else camp.loop.supervisor
+        if sup is not None and sup.reidentified and sup.reidentified not in trusted:
+            trigger = [d for d in sup.decisions if d.action == "reidentify"][-1]
+            trusted[sup.reidentified] = (sup.trust.model_error.copy(), trigger.miss)
+
+    drive(whole, respond, watch=watch)
     hist = whole.history()
     sup, choice = hist.metadata["supervision"], hist.metadata["law_choice"]
     done = [d["k"] for d in sup["decisions"] if d["action"] == "reidentified"]
@@ -41,9 +51,11 @@ def test_reidentification_keeps_every_choice_record_and_resume_repeats_them(tmp_
     # the validations of the first model come before the first re-identification, and stay
     assert any("validation" in d for d in decisions[:ks.index(done[0])])
     assert len(again) == len(done) and ks == sorted(ks)
-    # the first validation measured a large error: the choice after each re-identification is made within it
-    assert all("model error measured at trial" in d for d in again)
+    # the run measured a large error: the choice after each re-identification is made on plants within it
+    assert all("drawn within the model error the run measured" in d for d in again)
     assert choice["first"]["law"] != choice["law"]
+    # the trust region holds the new model to at least the miss of the old one's predictions that triggered it
+    assert trusted and all(np.all(eps >= miss) for eps, miss in trusted.values())
     # resumed from a checkpoint cut after the first re-identification: the same record
     part = campaign(uav, tmp_path / "b", K)
     drive(part, respond, until=hist.identification_trials + done[0] + 3)
@@ -98,3 +110,23 @@ def test_method_auto_refuses_a_zero_first_markov_parameter_and_a_reidentificatio
     assert failed and sup["reidentifications"] == 0
     assert any(d["action"] == "reidentify" for d in sup["decisions"])
     assert sent == hist.identification_trials + hist.learning_trials
+
+
+def test_a_choice_after_a_reidentification_is_made_within_the_misses_that_triggered_it(uav):
+    """With no validation error on record, the supervisor's miss decides: large, the choice is made on plants
+    drawn within it; none, the choice is the one a fresh auto makes on the new model."""
+    from masilc.identification import identify
+
+    sim = MultiAgentSystem([uav.agent] * 4, uav.N)
+    problem = ILCProblem(uav.reference, uav.topology, 0.0)
+    model = identify(sim, problem.u0, 1.0)
+    law = AutoLaw(iterations=40)
+    previous = law.init(problem, model)
+    fresh = law.renewed(previous, problem, model, start=0, k=0)
+    assert fresh.law == previous.law and fresh.recommendation.robust is None
+    assert fresh.decisions[-1].startswith("k = 0: identified again") and "on the new model" in fresh.decisions[-1]
+    missed = law.renewed(previous, problem, model, start=3, k=5, missed=(4, 0.75))
+    rec = missed.recommendation
+    assert rec.model_error.relative == 0.75 and rec.model_error.validated_at == 4 and rec.robust is not None
+    assert "missed by 0.75 of the predicted change at trial 4" in missed.decisions[-1]
+    assert missed.offset == 3 and missed.context is not None and "y_prev" not in missed.context

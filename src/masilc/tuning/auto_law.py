@@ -41,14 +41,19 @@ again around its best input (:mod:`masilc.running.supervision.reidentification`)
 :meth:`AutoLaw.renewed` makes the choice again on the new model, for the
 iterations left, and keeps the record: every earlier decision stays in
 ``state.decisions`` (and so in the run's ``law_choice``), in order, and
-the re-identification's choice is one more.  The model error a validation
-trial measured (the largest in the run) is carried into that choice,
+the re-identification's choice is one more.  The model error the run
+measured is carried into that choice: per agent the larger of the largest
+validation error and the supervisor's largest prediction miss since its
+last progress (the misses that made it identify again; one number, the
+max over the agents, shared as the supervisor's μ_k is).  It is carried
 although the new model is local and fresher: what a validation measures
 beyond the noise is the plant's departure from a linear model along a
 learning step (a nonlinear plant, a gain the identification had wrong),
 and a model identified anew around one input with small perturbations
 does not remove it along the steps learning then takes; the supervisor
-re-identifies precisely because the model stopped predicting.  So a
+re-identifies precisely because the model stopped predicting, and a model
+identified with perturbations scaled down to stay in the safety envelope
+carries a larger standard error than the one it replaces.  So a
 re-started choice on a plant that already showed a large error is made
 on plants drawn within it (:func:`~masilc.tuning.robust.robust_choice`),
 as a re-choice is, not on the new model alone.  The new model is then
@@ -86,7 +91,7 @@ from masilc._validation import finite_real, positive_int
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import drifting, estimated_noise
 from masilc.identification.model import IdentifiedModel
-from masilc.identification.model_error import identification_error, validation_error
+from masilc.identification.model_error import LARGE, ModelError, identification_error, validation_error
 from masilc.laws.base import Law, register_law
 from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.problem import ILCProblem
@@ -307,30 +312,48 @@ class AutoLaw(Law):
                          context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here),
                          measured=state.measured)
 
-    def renewed(self, previous: AutoState, problem, model, *, safeguards=None, start: int, k: int) -> AutoState:
+    def renewed(self, previous: AutoState, problem, model, *, safeguards=None, start: int, k: int,
+                missed=None) -> AutoState:
         """The choice made again on ``model``, identified anew around the input ``problem.u0`` after learning
         trial ``k``; the law steps first from trial ``start`` (the best one, whose input ``problem.u0`` is).
 
-        Chosen for the K − k iterations left, on plants drawn within the largest model error a validation
-        measured (``previous.measured``) when that is large, on the new model alone otherwise (see the module
-        doc: why the measured error is carried); ``previous.decisions`` stay, the new choice is one more.  The
-        new model is validated at the next learning trial.
+        Chosen for the K − k iterations left, on plants drawn within the model error the run measured when
+        that is large (:data:`~masilc.identification.model_error.LARGE`), on the new model alone otherwise
+        (see the module doc: why it is carried).  That error is, per agent, the larger of the largest
+        validation error (``previous.measured``, ε_j) and the supervisor's prediction miss ``missed``
+        ``(trial, μ)``: the largest relative miss of the old model's predictions beyond the noise band
+        (:func:`~masilc.running.supervision.measures.agent_miss`, shared as a max over the agents) since the
+        last progress, the misses that made the supervisor identify again.  ``previous.decisions`` stay, the
+        new choice is one more.  The new model is validated at the next learning trial.
         """
         with counting("design"):
             limit = self.limit if self.limit is not None else (None if safeguards is None else safeguards.input_limit)
             measured = previous.measured
+            own = identification_error(model)   # the new model's noise and standard error
+            M = own.standard_error.shape[0]
+            eps = np.zeros(M) if measured is None or measured.validation is None else np.asarray(measured.validation)
+            miss = 0.0 if missed is None or not np.isfinite(missed[1]) else float(missed[1])
             carried = None
-            if measured is not None and measured.large:
-                own = identification_error(model)   # the new model's noise and standard error, the run's ε_j
-                carried = dataclasses.replace(measured, noise_std=own.noise_std, standard_error=own.standard_error)
+            if max(float(np.max(eps, initial=0.0)), miss) > LARGE:
+                by_miss = miss > float(np.max(eps, initial=0.0))
+                carried = ModelError(noise_std=own.noise_std, standard_error=own.standard_error,
+                                     validation=np.maximum(eps, miss),
+                                     validation_sigma=None if measured is None else measured.validation_sigma,
+                                     validated_at=missed[0] if by_miss else measured.validated_at,
+                                     gain=None if by_miss or measured is None else measured.gain,
+                                     gain_spread=None if by_miss or measured is None else measured.gain_spread)
+                why = ("on plants drawn within the model error the run measured: "
+                       + (f"the old model's prediction missed by {miss:.3g} of the predicted change at trial "
+                          f"{missed[0]}" if by_miss else
+                          f"{measured.relative:.3g} of the predicted change at the validation trial "
+                          f"{measured.validated_at}") + ", carried to the new model")
+            else:
+                why = "on the new model"
             rec = recommend(problem, model, iterations=max(self.iterations - k, 1), tolerance=self.tolerance,
                             input_limit=limit, families=self.families, model_error=carried)
             law = rec.choice
             if limit is not None and not respects_limit(law):
                 law = ConstrainedLaw(base=law, limit=limit)
-            why = ("on plants drawn within the model error measured at trial "
-                   f"{measured.validated_at} ({measured.relative:.3g} of the predicted change), carried to the "
-                   "new model" if carried is not None else "on the new model")
             decision = (f"k = {k}: identified again around k = {start}'s input: law chosen again {why}: "
                         f"{law.describe()} instead of {previous.law.describe()}")
             rec = dataclasses.replace(rec, notes=(*rec.notes, decision))

@@ -221,5 +221,6 @@ class TrustRegion:
         self._measured |= known
 
     def unvalidated(self, model_error: float) -> None:
-        """A new model, not validated yet: ε_j at least ``model_error`` (ε_0), and what the plant showed so far."""
+        """A new model, not validated yet: ε_j at least ``model_error`` (ε_0, or the miss of the old model's
+        predictions that made the supervisor identify again, where larger), and what the plant showed so far."""
         self.model_error = np.maximum(self.model_error, model_error)

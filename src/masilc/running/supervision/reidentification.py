@@ -10,7 +10,14 @@ rebuilt on the new model with the best input as its base: a Newton-type
 ILC for nonlinear plants.  Its perturbations are scaled down (δ by powers
 of 2, at most 1/64) until the model predicts each of them within the
 safety envelope (:func:`design_within_envelope`), as the trust region
-does a step.  Distributed, every agent starts it on the same shared
+does a step.  Until a trial measures the new model, the trust region
+holds it to at least the largest prediction miss of the old one since
+the last progress (the misses that made the supervisor identify again);
+a law that chooses itself (``auto``) chooses again within that miss and
+keeps its record (:meth:`~masilc.tuning.auto_law.AutoLaw.renewed`).  A
+design that refuses its model (a zero IOCP, e.g. at an input where an
+actuator saturates) is a failed re-identification: recorded, and the run
+goes on from the best input.  Distributed, every agent starts it on the same shared
 numbers and runs the design's perturbations on its own input; the scale
 of its δ is the min-consensus of the agents' factors (one number, once
 per re-identification).

@@ -116,6 +116,7 @@ class Supervisor:
         self._best_fresh = False             # the best input was measured again since the last progress
         self._missed_since_progress = False
         self._misses_in_row = 0
+        self._largest_miss = None            # (k, μ_k): the largest prediction miss since the last progress
         self._applied = None                 # the last (Ĝ, x, Ĝ x) of _apply
         self._measured = None                # (trial, its shared prediction) from measure(), for after_trial()
 
@@ -271,12 +272,14 @@ class Supervisor:
             self.search.progress()
             self._action = 0
             self._missed_since_progress = False
+            self._largest_miss = None
             self._best_fresh = False
         # the model over-promised: the prediction missed and less than half the predicted decrease came
         anchor = self.anchor.measure
         promised = missed and (anchor - m) < 0.5 * (anchor - predicted)
         if missed:
             self.missed += 1
+            self._miss_seen(k, miss)
         if promised:
             self._missed_since_progress = True
             self._misses_in_row += 1
@@ -302,6 +305,7 @@ class Supervisor:
         action_name = "reject" if sent else "predicted"
         if miss is not None and miss > s.miss:
             self._missed_since_progress = True
+            self._miss_seen(k, miss)
         while self._action < len(s.actions):
             action = s.actions[self._action]
             if action == "halve" and not self.search.exhausted:
@@ -410,13 +414,16 @@ class Supervisor:
         self.reidentified += 1
         self.identification = model
         self.trust.standard_error = standard_error_of(model, self.noise_std, self.problem.horizon)
-        # the new model is not validated yet: at least ε_0, and what the plant showed of its departure from a
-        # linear model so far (a nonlinear plant's new linearisation is no better known until a trial says so)
-        self.trust.unvalidated(self.settings.model_error)
+        # the new model is not validated yet: at least ε_0, the largest miss of the old model's predictions that
+        # made it identify again, and what the plant showed of its departure from a linear model so far (a
+        # nonlinear plant's new linearisation is no better known until a trial says so)
+        missed = 0.0 if self._largest_miss is None or not math.isfinite(self._largest_miss[1]) else self._largest_miss[1]
+        self.trust.unvalidated(max(self.settings.model_error, missed))
         self.active = ActiveLaw(self.law, state, 1.0, self._base_label + f" on the model identified at k = {first}")
         self.search.restart()
         self._missed_since_progress = False
         self._misses_in_row = 0
+        self._largest_miss = None
         self._note(point.k, "reidentified", point.measure, None, None,
                    f"k = {first}..{point.k}: identified around k = {self.best.k}'s input "
                    f"({point.k - first + 1} trials); the law steps from there on the new model")
@@ -429,8 +436,14 @@ class Supervisor:
         error it measured; any other is built anew (``init``)."""
         renew = getattr(self.law, "renewed", None)
         if renew is not None and self._init is default_init:
-            return renew(self.user_state, problem, model, safeguards=self.guard, start=self.best.k, k=k)
+            return renew(self.user_state, problem, model, safeguards=self.guard, start=self.best.k, k=k,
+                         missed=self._largest_miss)
         return self._init(self.law, problem, model, self.guard)
+
+    def _miss_seen(self, k: int, miss: float) -> None:
+        """Keep the largest prediction miss μ_k since the last progress (what a re-identification is made on)."""
+        if self._largest_miss is None or miss > self._largest_miss[1]:
+            self._largest_miss = (int(k), float(miss))
 
     # -- before each trial -------------------------------------------------
     def _step_from(self, point: TrialPoint, *, kept: bool, recompute: bool = False, precheck: bool = True):
