@@ -485,9 +485,10 @@ def _print_prediction(scenario, probes: int | None = None) -> None:
     plant = scenario.plant()
     ident = run_design(design, plant, scenario.u0)
     linearised = "; nonlinear agents: their linearisation around u0" if not getattr(plant, "linear", True) else ""
+    n_probes = PROBE_TRIALS if probes is None else probes
     print(f"prediction (the scenario's identification on its simulated agents, noise seed {scenario.seed}: "
-          f"{ident.trials} trials, one validation trial and at most {PROBE_TRIALS if probes is None else probes} "
-          f"probe trials along the run's path{linearised}):")
+          f"{ident.trials} trials, one validation trial and at most {n_probes} probe trial"
+          f"{'' if n_probes == 1 else 's'} along the run's path{linearised}):")
     run = experiment(scenario)      # the law, limits and supervision of `masilc run`
 
     def runner(stand_in, law):

@@ -354,7 +354,7 @@ def _stand_in_lines(stand_in: StandIn, model, band: Band) -> list[str]:
     segs = ", ".join(f"{lo:.3g}-{hi:.3g}" if abs(hi - lo) > 5e-4 * max(abs(hi), 1e-300) else f"{lo:.3g}"
                      for lo, hi in zip(gains.min(axis=1), gains.max(axis=1)))
     knots = ", ".join(f"{k:.3g}" for k in probe.knots)
-    out = [f"    made of: {probe.trials} probe trials at s = {knots} of the step from u0 to where the run on the "
+    out = [f"    made of: {probe.trials} probe trial{'' if probe.trials == 1 else 's'} at s = {knots} of the step from u0 to where the run on the "
            f"model ends (the measured change over the model's, segment by segment, over the agents: {segs})"]
 
     def agents(js):
