@@ -155,6 +155,11 @@ def drive(quick: bool) -> None:
     convergence.periodic_rate(G, [(K, None), (0.5 * K, None)], P)
     T = spectral.error_map_operator(G, K, P)   # T applied by a caller, outside masilc's own blocks
     T.rmatvec(T.matvec(np.ones(T.shape[0])))
+    # check --predict's stand-ins: probe trials along a path, both classes fitted, chosen by a validation trial
+    from masilc.analysis.probe import make_stand_in, probe_path
+    probe = probe_path(ex1.plant(), problem, np.full(G.shape[:2], 0.5), knots=(0.5, 1.0, 1.5))
+    u1 = np.full(G.shape[:2], 0.3)
+    make_stand_in(h.identification, probe, (u1, ex1.plant().run_trials(u1[None])[0]))
 
 
 def main() -> None:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc._validation import as_float_array, check_shape, finite_real
 from masilc.analysis.surrogate import StandInPlant
 from masilc.errors import MasilcError
@@ -76,6 +77,7 @@ class InputMap:
         return self.grids[:, 0], self.grids[:, -1]
 
 
+@blas_threads()
 def fit_input_map(lifted, base_output, base_input, inputs, outputs, *, delta=None, knots: int = KNOTS,
                   smoothing: float = SMOOTHING) -> tuple[InputMap, np.ndarray]:
     """Fit ψ_j on trials (see the module doc).

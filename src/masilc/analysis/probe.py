@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from masilc._threads import blas_threads
 from masilc.analysis.forecast import model_base_output
 from masilc.analysis.input_map import InputMap, InputMapPlant, fit_input_map
 from masilc.analysis.surrogate import PerAgentPlant, SurrogatePlant
@@ -225,6 +226,7 @@ class StandIn:
         return float(np.max(np.where(self.uses_map, mapped, s)))
 
 
+@blas_threads()
 def make_stand_in(model, probe: PathProbe, trial=None, noise_std: float = 0.0) -> StandIn:
     """Fit both stand-in classes on ``probe`` and choose per agent by the validation ``trial`` (u_1, y_1).
 
