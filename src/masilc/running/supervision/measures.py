@@ -61,5 +61,5 @@ def model_errors(predicted_dy, dy, allowance) -> np.ndarray:
     no change."""
     size = np.max(np.abs(predicted_dy), axis=1, initial=0.0)
     excess = np.max(np.abs(dy - predicted_dy) - allowance, axis=1, initial=0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         return np.where(size > 0, excess / np.where(size > 0, size, 1.0), np.nan)
