@@ -327,7 +327,7 @@ def plausible_plant(model, error: ModelError) -> PlausiblePlant:
     >>> rng = np.random.default_rng(0)
     >>> N = 50
     >>> G = np.eye(N)[None] + np.tril(0.01 * rng.standard_normal((1, N, N)), -1)
-    >>> p = plausible_plant(SimpleNamespace(lifted=G), ModelError(noise_std=0.01, standard_error=np.full((1, N), 0.01)))
+    >>> p = plausible_plant(SimpleNamespace(lifted=G, bandwidth=None), ModelError(noise_std=0.01, standard_error=np.full((1, N), 0.01)))
     >>> bool(np.allclose(np.diagonal(p.lifted[0]), 1.0, atol=0.01)), bool(np.abs(np.tril(p.lifted[0], -1)).max() < 0.01)
     (True, True)
     """
@@ -335,7 +335,7 @@ def plausible_plant(model, error: ModelError) -> PlausiblePlant:
     if raw is None:
         raise MasilcError("model error: needs the identified lifted matrices G_j")
     se = np.asarray(error.standard_error, dtype=float)
-    band = getattr(model, "bandwidth", None)
+    band = model.bandwidth
     if not isinstance(raw, np.ndarray) or not np.any(se > 0) or (band is not None and band < raw.shape[1]):
         return None
     G = np.asarray(raw, dtype=float)
