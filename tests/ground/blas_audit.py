@@ -111,6 +111,13 @@ def drive(quick: bool) -> None:
     recommend(problem, h.identification, iterations=6, input_limit=20.0).to_dict()
     run(ex1.plant(), problem, law=AdaptiveLaw(base=NormOptimalLaw()),
         identification=IdentificationSpec(design=CombDesign(8, delta=1.0)), options=RunOptions(iterations=2))
+    # refinement with forgetting (stabilised: identification/banded.py's regular solves), rls and broyden
+    for refine in ("rls", "broyden"):
+        run(ex1.plant(), problem, law=AdaptiveLaw(base=NormOptimalLaw(), refine=refine, forgetting=0.9),
+            options=RunOptions(iterations=2))
+    # the forecast on a model whose output gain drifts (auto's choice for a drifting plant)
+    from masilc.analysis.drift_forecast import drifting_forecast
+    drifting_forecast(NormOptimalLaw(), problem, h.identification, 3, 0.01, 0.001, offset=5, sequences=2)
     ex2 = load_scenario(builtin_scenario_path("example2"))
     run(ex2.plant(), ex2.problem(), law=AutoLaw(iterations=4),
         identification=IdentificationSpec(delta=10.0, repeats=3), options=RunOptions(iterations=1))   # noise-aware

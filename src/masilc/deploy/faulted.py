@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from masilc.deploy.local import SimulatedAgentPlant
 from masilc.errors import MasilcError
 from masilc.system.agents import LTVAgent
 from masilc.system.faults import free_response
@@ -119,8 +120,6 @@ class FaultedAgentPlant:
 def simulated_agent_plant(exp, index: int):
     """Agent ``index``'s simulated plant of the run ``exp`` (:class:`~masilc.experiment.Experiment`): its
     simulator and noise, with the ``[faults]`` plant faults when the scenario has any."""
-    from masilc.deploy.local import SimulatedAgentPlant   # local.py refuses what this cannot simulate
-
     sc = exp.scenario
     M, j = sc.n_agents, int(index)
     plant = SimulatedAgentPlant(sc.agents[j], j, M, sc.horizon, sc.noise, exp.seed)
