@@ -642,9 +642,19 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _deploy_launch():
+    """masilc.deploy.launch, or a clear error when eclipse-zenoh (the deploy extra) is not installed."""
+    try:
+        import zenoh  # noqa: F401   optional: eclipse-zenoh, the deploy extra
+    except ImportError:
+        raise MasilcError("this command runs agents over Zenoh and needs eclipse-zenoh "
+                          "(pip install 'masilc[deploy]')") from None
+    import masilc.deploy.launch as launch   # start-up: a command imports only what it runs (tests/package/test_startup.py)
+    return launch
+
+
 def _cmd_agent(args) -> int:
-    # start-up: a command imports only what it runs (tests/package/test_startup.py)
-    from masilc.deploy.launch import run_agent
+    run_agent = _deploy_launch().run_agent
 
     facts = run_agent(_scenario_path(args.scenario), args.agent, args.out, listen=args.listen,
                       connect=args.connect, plant=args.plant, run_id=args.run_id, config=args.config,
@@ -658,8 +668,7 @@ def _cmd_agent(args) -> int:
 
 
 def _cmd_coordinate(args) -> int:
-    # start-up: a command imports only what it runs (tests/package/test_startup.py)
-    from masilc.deploy.launch import run_coordinator
+    run_coordinator = _deploy_launch().run_coordinator
 
     facts = run_coordinator(_scenario_path(args.scenario), args.out, listen=args.listen, connect=args.connect,
                             run_id=args.run_id, config=args.config, timeout=args.timeout,
@@ -676,10 +685,13 @@ def _cmd_coordinate(args) -> int:
 def _cmd_deploy(args) -> int:
     # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc._io import ResultSet   # start-up: a command imports only what it runs (tests/package/test_startup.py)
-    from masilc.deploy.launch import COORDINATOR, deploy, gather
+    launch = _deploy_launch()
+    # start-up: a command imports only what it runs (tests/package/test_startup.py)
     from masilc.deploy.merge import commissioning_facts, deploy_facts, merge_history, read_agent
     from masilc.reports import write_run_report
     from masilc.results import write_run_outputs
+
+    COORDINATOR, deploy, gather = launch.COORDINATOR, launch.deploy, launch.gather
 
     if args.restarts < 0:
         raise MasilcError(f"--restarts: must be >= 0, got {args.restarts}")
