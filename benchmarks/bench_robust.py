@@ -420,6 +420,8 @@ def run_one(case: Case, law, seed: int, design=None):
                 law = dataclasses.replace(law, iterations=K)
             h = masilc.run(case.plant(seed), case.problem, law=law, identification=spec,
                            options=masilc.RunOptions(iterations=K, analysis=False), safeguards=safeguards)
+    except masilc.IdentificationError as exc:   # the identification refused the plant: no learning trial was run
+        return {"refused": str(exc)}
     except Exception as exc:   # a plant that overflowed, a refused input: the run failed
         return {"error": f"{type(exc).__name__}: {str(exc)[:120]}"}
     te = np.asarray(h.true_error_max, dtype=float).max(axis=1)
@@ -453,6 +455,9 @@ def evaluate(case: Case, seeds, verbose=True):
             if isinstance(spec, str):
                 try:
                     ident = masilc.identify(case.plant(seed), case.problem.u0, case.delta, case.repeats)
+                except masilc.IdentificationError as exc:
+                    per_seed.append({"refused": str(exc)})
+                    continue
                 except masilc.MasilcError as exc:
                     per_seed.append({"error": f"{type(exc).__name__}: {str(exc)[:120]}"})
                     continue
@@ -462,6 +467,8 @@ def evaluate(case: Case, seeds, verbose=True):
     elapsed = time.perf_counter() - t0
 
     def summary(runs):
+        if any("refused" in r for r in runs):
+            return {"refused": next(r["refused"] for r in runs if "refused" in r)}
         if any("error" in r for r in runs):
             return {"failed": next(r["error"] for r in runs if "error" in r)}
         finals = [float(r["true"][-1]) for r in runs]
@@ -473,16 +480,21 @@ def evaluate(case: Case, seeds, verbose=True):
                 "rise_ok": all(float(r["true"].max()) <= 1.05 * float(r["true"][0]) + band for r in runs)}
 
     table = {label: summary(runs) for label, runs in rows.items()}
-    fixed = {k: v for k, v in table.items() if not k.startswith("auto") and "failed" not in v}
+    fixed = {k: v for k, v in table.items() if not k.startswith("auto") and "failed" not in v and "refused" not in v}
     verdict = {}
     for label, prefix in (("auto", ""), (AUTO_DESIGN, "method auto: ")):
         auto = table[label]
+        if "refused" in auto:   # the identification refused the plant: no learning input was sent
+            verdict[prefix + "safe"] = (True, "refused by the identification, no learning trial")
+            verdict[prefix + "final"] = ((not fixed), "not applicable: every law's identification refuses the plant"
+                                         if not fixed else f"refused where {', '.join(fixed)} ran")
+            continue
         verdict[prefix + "safe"] = "failed" not in auto and auto["rise_ok"] and not auto["nonfinite"]
         reaching = {k: v["trials"] for k, v in fixed.items() if v.get("trials") is not None}
         if reaching:
             best_k, best_t = min(reaching.items(), key=lambda kv: kv[1])
             ok = "failed" not in auto and auto.get("trials") is not None and auto["trials"] <= 1.5 * best_t
-            spent = min((r["ident"] for r in rows[label] if "error" not in r), default=0)
+            spent = min((r["ident"] for r in rows[label] if "true" in r), default=0)
             # a model-free law that reaches the tolerance within about the identification's own trials leaves the
             # law auto, which learns only after that identification, nothing to meet the target with
             unreachable = (f"; unreachable after this identification: it alone takes {spent} of the "
@@ -497,16 +509,22 @@ def evaluate(case: Case, seeds, verbose=True):
     if verbose:
         print(f"\n== {case.name}: {case.note}; budget {case.budget} trials; seeds {list(seeds)}; "
               f"{elapsed:.0f} s")
+        shown = set()
         for label, v in table.items():
             if "failed" in v:
                 print(f"  {label:22s} FAILED: {v['failed']}")
+                continue
+            if "refused" in v:
+                print(f"  {label:22s} REFUSED by the identification: "
+                      + ("the same refusal as above" if v["refused"] in shown else v["refused"]))
+                shown.add(v["refused"])
                 continue
             print(f"  {label:22s} final true max|e| {v['final']:.4g}  peak/initial {v['peak']:.3g}  "
                   f"trials to tol {v['trials'] if v['trials'] is not None else '-':>4}  max|u| {v['umax']:.3g}"
                   + ("  NON-FINITE" if v["nonfinite"] else "") + ("" if v["rise_ok"] else "  ROSE"))
         for label in ("auto", AUTO_DESIGN):
             choices = {str(r.get("choice", {}).get("kind") if isinstance(r.get("choice"), dict) else r.get("choice"))
-                       for r in rows[label] if "error" not in r}
+                       for r in rows[label] if "true" in r}
             print(f"  {label} chose: {', '.join(sorted(choices))}")
         print("  targets: " + "; ".join(f"{k} " + ("met" if (v if isinstance(v, bool) else v[0]) else "MISSED")
                                         + ("" if isinstance(v, bool) else f" ({v[1]})") for k, v in verdict.items()))

@@ -65,6 +65,9 @@ def bench_case(case, seed, supervised):
                        identification=masilc.IdentificationSpec(delta=case.delta, repeats=case.repeats),
                        options=masilc.RunOptions(iterations=max(K, 1), analysis=False), safeguards=safeguards,
                        supervision=None if supervised else False)
+    except bench_robust.masilc.IdentificationError as exc:   # refused before any learning trial: nothing was sent
+        print(f"  {case.name} seed {seed}: REFUSED by the identification (no learning trial): {exc}")
+        return True
     except Exception as exc:   # a plant that overflowed, a refused input: the run failed
         print(f"  {case.name} seed {seed}: FAILED {type(exc).__name__}: {str(exc)[:120]}")
         return False

@@ -136,3 +136,38 @@ def test_huge_outputs_say_overflow_not_zero_iocp():
         ok = "overflow" in msg and "zero or near zero" not in msg
     record("9 messages", 1, ok)
     assert ok, msg
+
+
+def _figure(text, name):
+    import re
+    return float(re.search(rf"{name} >= ([0-9.eE+-]+)", text).group(1))
+
+
+def test_a_refusal_names_the_delta_and_repeats_that_would_identify_the_plant():
+    """The δ and Q the refusal names give |IOCP|/se >= Z_WARN on the IOCP the mean over t estimates (Theorem 3)."""
+    g, chi, delta, N = 0.05, np.array([0.02, 0.01]), 0.5, 40
+    iocp = np.full((2, N), g)
+    iocp[0, 7] = 1e-4                                   # one estimate the noise pushed to zero
+    with pytest.raises(IdentificationError, match="too noisy to identify it at every t") as info:
+        diagnose(iocp, np.full((2, N), delta), 1, chi, 6)
+    text = str(info.value)
+    d, q = _figure(text, "delta"), _figure(text, "repeats Q")
+    # the mean over t of agent 1's estimates is its IOCP up to that one sample; with δ or Q as named, a plant of IOCP
+    # g everywhere is identified at about the warning threshold (the figures are printed to 3 digits)
+    m = float(np.mean(iocp[0]))
+    z_delta = diagnose(np.full((2, N), m), np.full((2, N), d), 1, chi, 6, warn=False)["min_z"]
+    z_q = diagnose(np.full((2, N), m), np.full((2, N), delta), int(q), chi, 6, warn=False)["min_z"]
+    assert abs(z_delta / 4.0 - 1) < 5e-3 and 4.0 <= z_q < 4.0 * np.sqrt(q / (q - 1)), (z_delta, z_q, text)
+
+
+def test_a_refusal_within_the_noise_says_the_iocp_is_not_identifiable():
+    """Estimates of pure noise: the mean over t is within the noise too, and the named δ is a lower bound."""
+    rng = np.random.default_rng(3)
+    chi, delta, N = np.array([0.05, 0.05]), 0.5, 60
+    se = chi[0] * np.sqrt(2.0) / delta
+    iocp = se * rng.standard_normal((2, N))
+    with pytest.raises(IdentificationError, match="not identifiable at this signal-to-noise ratio") as info:
+        diagnose(iocp, np.full((2, N), delta), 1, chi, 6)
+    j = int(str(info.value).split("agent ")[1].split(",")[0]) - 1
+    bound = abs(float(np.mean(iocp[j]))) + 2 * se / np.sqrt(N)
+    assert abs(_figure(str(info.value), "delta") / (delta * 4.0 * se / bound) - 1) < 5e-3

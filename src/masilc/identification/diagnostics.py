@@ -220,6 +220,37 @@ def _rate(ratio_rows: np.ndarray, P: np.ndarray) -> float:
     return float(max(np.max(np.abs(np.linalg.eigvals(eye - r[:, None] * P))) for r in ratio_rows))
 
 
+def remedy(iocp_row: np.ndarray, se_row: np.ndarray, delta: float, repeats: int, j: int, t: int) -> str:
+    """What would make agent j's IOCP identifiable: the δ or Q that puts |IOCP|/se at :data:`Z_WARN`.
+
+    Theorem 3 and Remark 4 give se = χ̂·√(2/Q)/δ.  The size of the IOCP is
+    estimated by the mean m of the agent's estimates over t (standard error
+    s = √(Σ_t se_t²)/N), which averages N samples of the noise: where
+    |m| >= 2s the IOCP is about |m|, and δ·Z_WARN·se_t/|m| (or Q·(Z_WARN·se_t/|m|)²)
+    would identify it at the warning threshold; where |m| < 2s even the mean
+    is within the noise, and |m| + 2s bounds the IOCP from above, so the
+    same figures at |m| + 2s are the least that could do.
+    """
+    n = iocp_row.size
+    m = float(np.mean(iocp_row))
+    s = float(np.sqrt(np.sum(se_row ** 2))) / n
+    se = float(se_row[t])
+    clear = abs(m) >= 2.0 * s
+    size = abs(m) if clear else abs(m) + 2.0 * s
+    factor = Z_WARN * se / size
+    need_delta, need_q = delta * factor, int(math.ceil(repeats * factor * factor))
+    if clear:
+        return (f"the IOCP of agent {j + 1} is about {abs(m):.3g} (the mean of its {n} estimates over t, standard "
+                f"error {s:.3g}), so the data are too noisy to identify it at every t: with se = "
+                f"chi*sqrt(2/Q)/delta (Theorem 3, Remark 4), delta >= {need_delta:.3g} (at Q = {repeats}) or "
+                f"repeats Q >= {need_q} (at delta = {delta:.3g}) would give |IOCP|/se >= {Z_WARN:g}")
+    return (f"the IOCP is not identifiable at this signal-to-noise ratio: even the mean of agent {j + 1}'s {n} "
+            f"estimates over t, {m:.3g}, is within two standard errors ({s:.3g}) of zero, so its IOCP is at most "
+            f"about {size:.3g}; with se = chi*sqrt(2/Q)/delta (Theorem 3, Remark 4) that needs at least "
+            f"delta >= {need_delta:.3g} (at Q = {repeats}) or repeats Q >= {need_q} (at delta = {delta:.3g}) for "
+            f"|IOCP|/se >= {Z_WARN:g}, more for a smaller IOCP")
+
+
 def diagnose(iocp: np.ndarray, delta: np.ndarray, repeats: int, noise_std, samples: int, *,
              P: np.ndarray | None = None, warn: bool = True, refuse: bool = True) -> dict:
     """Judge an IOCP estimate against the noise the trials showed.
@@ -282,7 +313,8 @@ def diagnose(iocp: np.ndarray, delta: np.ndarray, repeats: int, noise_std, sampl
     if zmin < Z_REFUSE:
         sign_note = f"; its sign changes {changes[j]} time(s) along t" if changes[j] else ""
         message = (f"{where}: |IOCP|/se = {zmin:.2g} < {Z_REFUSE:g}, so the data cannot support the sign of the "
-                   f"estimate that Assumption 2 and the gain 1/IOCP need{sign_note}; increase delta or repeats")
+                   f"estimate that Assumption 2 and the gain 1/IOCP need{sign_note}; "
+                   + remedy(iocp[j], se[j], float(delta[j, t]), repeats, j, t))
         if refuse:
             raise IdentificationError(message)
         out["notes"].append(message)
