@@ -68,10 +68,13 @@ def test_robust_choice_with_stops_is_the_choice_of_full_forecasts(setting, monke
         kw = dict(relative=relative, noise_std=1e-3, tolerance=1e-3)
         fast = robust_choice(pool, problem, model, K, sigma, **kw)
 
-        def plain(law, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band):
-            f = noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
-                               safeguards=safeguards, model_error=sigma, gain_factors=factors)
-            return f, robust._robust(f, band)
+        def plain(laws, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band):
+            out = []
+            for law in laws:     # one full forecast per law
+                f = noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
+                                   safeguards=safeguards, model_error=sigma, gain_factors=factors)
+                out.append((f, robust._robust(f, band)))
+            return out
         with monkeypatch.context() as m:
             m.setattr(robust, "_scored", plain)
             slow = robust_choice(pool, problem, model, K, sigma, **kw)

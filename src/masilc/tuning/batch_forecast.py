@@ -74,13 +74,22 @@ def batchable(law, state) -> bool:
     return False
 
 
-def _apply(ops: np.ndarray, diagonal: bool, gains: np.ndarray, xi: np.ndarray) -> np.ndarray:
+def _apply(ops: np.ndarray, diagonal: bool, gains: np.ndarray, xi: np.ndarray, repeat: int = 1) -> np.ndarray:
     """γ_c K ξ_c for each candidate c as :meth:`LinearLaw.update` forms it: ``(C, M, N)``.
 
     ``ops`` K_j, diagonal ``(M, N)`` or dense ``(M, N, N)`` shared by the C candidates, or one
-    stack per candidate ``(C, M, N)`` / ``(C, M, N, N)``; ``gains`` ``(C,)``.
+    stack per candidate ``(C, M, N)`` / ``(C, M, N, N)``; ``gains`` ``(C,)``.  With ``repeat`` > 1
+    each stack serves ``repeat`` consecutive rows of ``xi`` and ``gains``.
     """
     g = gains[:, None, None]
+    if repeat > 1 and ops.ndim == (3 if diagonal else 4):
+        rows = xi.shape
+        xi = xi.reshape(-1, repeat, *rows[1:])
+        g = g.reshape(-1, repeat, 1, 1)
+        ops = ops[:, None]
+        if diagonal:
+            return ((g * ops) * xi).reshape(rows)
+        return (g * np.matmul(ops, xi[..., None])[..., 0]).reshape(rows)
     if diagonal:
         return (g * ops) * xi                                   # (g * operators) * xi
     return g * np.matmul(ops, xi[..., None])[..., 0]            # g * matvec(operators, xi)
@@ -94,33 +103,36 @@ class _Group:
     own stacks side by side ``(C_g, M, N)``/``(C_g, M, N, N)``.
     """
 
-    def __init__(self, kind: str, laws: list, ops: np.ndarray, shared: bool, schedule, iterations: int):
-        self.kind, self.size, self.ops, self.schedule = kind, len(laws), ops, schedule
+    def __init__(self, kind: str, laws: list, ops: np.ndarray, shared: bool, schedule, iterations: int,
+                 repeat: int = 1):
+        self.kind, self.size, self.ops, self.schedule = kind, len(laws) * repeat, ops, schedule
         self.diagonal = ops.ndim == (2 if shared else 3)
+        self.repeat = 1 if shared else repeat        # rows per candidate that share its stack
         K = max(iterations, 1)
         linear = [law if kind == "linear" else law.base for law in laws]
-        self.gains = np.array([[b.gain_at(k) for k in range(K)] for b in linear], dtype=float).reshape(-1, K)
+        gains = np.array([[b.gain_at(k) for k in range(K)] for b in linear], dtype=float).reshape(-1, K)
+        self.gains = np.repeat(gains, repeat, axis=0)
         if kind == "momentum":
-            self.momentum = np.array([law.momentum for law in laws], dtype=float)[:, None, None]
+            self.momentum = np.repeat(np.array([law.momentum for law in laws], dtype=float), repeat)[:, None, None]
         self.previous = None
 
     def step(self, k: int, u: np.ndarray, xi: np.ndarray) -> np.ndarray:
         """u_{k+1} of the group's candidates from their u_k and ξ_k ``(C_g, M, N)``."""
         g = self.gains[:, k]
         if self.kind == "linear":
-            return u + _apply(self.ops, self.diagonal, g, xi)
+            return u + _apply(self.ops, self.diagonal, g, xi, self.repeat)
         if self.kind == "momentum":
-            u_base = u + _apply(self.ops, self.diagonal, g, xi)
+            u_base = u + _apply(self.ops, self.diagonal, g, xi, self.repeat)
             prev = u if self.previous is None else self.previous
             self.previous = u.copy()
             return u_base + self.momentum * (u - prev)
         gamma, eta = self.schedule.step(k)
         zero = np.zeros_like(u)
-        d_cur = zero + _apply(self.ops, self.diagonal, g, xi)                  # base.step(state, k, zero, y, xi)[0]
+        d_cur = zero + _apply(self.ops, self.diagonal, g, xi, self.repeat)    # base.step(state, k, zero, y, xi)[0]
         if eta == 0:
             step = gamma * d_cur
         else:
-            step = gamma * d_cur + eta * (zero + _apply(self.ops, self.diagonal, g, self.previous))
+            step = gamma * d_cur + eta * (zero + _apply(self.ops, self.diagonal, g, self.previous, self.repeat))
         self.previous = np.array(xi, dtype=float)
         return u + step
 
@@ -139,12 +151,14 @@ def _norms(e: np.ndarray) -> np.ndarray:
     return np.sqrt(np.matmul(flat[:, None, :], flat[:, :, None])[:, 0, 0])
 
 
-def _groups(entries: list, K: int) -> tuple[list, list]:
+def _groups(entries: list, K: int, repeat: int = 1) -> tuple[list, list]:
     """The batch's groups and the entry index of each of its rows.
 
     Candidates of one kind (and, for the polynomial law, one period of steps)
     that share their operator object form a group; those of a kind with
     operators of their own are stacked into one group per kind and shape.
+    With ``repeat`` > 1 every entry has that many consecutive rows, and row r
+    holds entry ``index[r] // repeat``.
     """
     kinds: dict = {}
     for i, (law, state) in enumerate(entries):
@@ -162,8 +176,8 @@ def _groups(entries: list, K: int) -> tuple[list, list]:
             shared = members is not single
             ops = _operators(law0, state0) if shared else np.stack([_operators(*entries[i]) for i in members])
             groups.append(_Group(kind, [entries[i][0] for i in members], ops, shared,
-                                 getattr(state0, "schedule", None), K))
-            index.extend(members)
+                                 getattr(state0, "schedule", None), K, repeat))
+            index.extend(i * repeat + r for i in members for r in range(repeat))
     return groups, index
 
 

@@ -47,6 +47,7 @@ from masilc._deferred import Deferred
 from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast
 from masilc.laws.base import Law
 from masilc.laws.optimal import NormOptimalLaw
+from masilc.tuning.batch_noisy import noisy_forecast_many
 
 __all__ = ["RobustChoice", "robust_choice", "conservative_variants", "step_factors", "gain_factors", "SEQUENCES", "RISE",
            "CLOSE"]
@@ -113,24 +114,27 @@ def _robust(f: NoisyForecast, band: float) -> bool:
     return bool(np.all(np.isfinite(e)) and e.max() <= RISE * f.initial + band)
 
 
-def _scored(law, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band):
-    """``law``'s forecast on the drawn plants and whether it is robust.
+def _scored(laws, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band):
+    """Each law's forecast on the drawn plants and whether it is robust: ``[(NoisyForecast, bool)]``.
 
-    The forecast stops at the first true max|e| beyond RISE × the initial one + ``band``: the
-    law is then not robust, whatever the rest shows, and its full forecast (the same numbers: the
-    same seed) is run only when it is read (the choice reads it only when no candidate is robust).
+    The forecasts run side by side (:func:`~masilc.tuning.batch_noisy.noisy_forecast_many`, the numbers of
+    one forecast per law) and stop at the first true max|e| beyond RISE × the initial one + ``band``: the
+    law is then not robust, whatever the rest shows, and its full forecast (the same numbers: the same seed)
+    is run only when it is read (the choice reads it only when no candidate is robust).
     """
-    def run(stop=None):
-        return noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
-                              safeguards=safeguards, model_error=sigma if plant is None else plant.spread,
-                              gain_factors=factors, plant=None if plant is None else plant.lifted, stop_above=stop)
-
-    f = run((RISE, band))
-    if not f.stopped:
-        return f, _robust(f, band)
-    full = Deferred(run)
-    return NoisyForecast(law=f.law, noise_std=f.noise_std, error_max=Deferred(lambda: full.value().error_max),
-                         input_max=Deferred(lambda: full.value().input_max)), False
+    kw = dict(sequences=sequences, seed=seed, safeguards=safeguards,
+              model_error=sigma if plant is None else plant.spread, gain_factors=factors,
+              plant=None if plant is None else plant.lifted)
+    out = []
+    for law, f in zip(laws, noisy_forecast_many(laws, problem, model, iterations, chi, stop_above=(RISE, band), **kw)):
+        if not f.stopped:
+            out.append((f, _robust(f, band)))
+            continue
+        full = Deferred(lambda law=law: noisy_forecast(law, problem, model, iterations, chi, **kw))
+        out.append((NoisyForecast(law=f.law, noise_std=f.noise_std,
+                                  error_max=Deferred(lambda full=full: full.value().error_max),
+                                  input_max=Deferred(lambda full=full: full.value().input_max)), False))
+    return out
 
 
 def step_factors(reach: float = 1.0) -> tuple[float, ...]:
@@ -217,15 +221,16 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
     sequences = SEQUENCES
     factors = None if relative is None else gain_factors(relative, seed)
     band = np.sqrt(2.0 * np.log(2.0 * problem.n_agents * problem.horizon)) * chi
-    scored, seen = [], set()
+    unique, seen = [], set()
     for label, law in candidates:
         key = repr(law.to_dict())
         if key in seen:
             continue
         seen.add(key)
-        f, robust = _scored(law, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant,
-                            band)
-        scored.append((label, law, f, robust))
+        unique.append((label, law))
+    forecasts = _scored([law for _, law in unique], problem, model, iterations, chi, sequences, seed, safeguards,
+                        sigma, factors, plant, band)
+    scored = [(label, law, f, robust) for (label, law), (f, robust) in zip(unique, forecasts)]
     if not scored:
         raise ValueError("robust_choice: no candidate")
 
