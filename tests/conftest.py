@@ -280,6 +280,54 @@ def assert_per_agent_equals_vectorised(law, state, plant, reference, topology, u
         np.testing.assert_allclose(u_ag, u, rtol=rtol, atol=atol)
 
 
+def model_free_law(name, update):
+    """A test law that needs no model (``needs = "none"``, not linear): u_{k+1} = ``update(k, u, ξ)``."""
+    from masilc.laws.base import Law
+
+    def step(self, state, k, u, y, xi):
+        return update(k, u, xi), state
+
+    return type(name, (Law,), {"name": name, "needs": "none", "linear": False, "step": step,
+                               "init": lambda self, problem, model, *, safeguards=None: None})()
+
+
+def run_model_free(plant, problem, law, iterations, **kwargs):
+    """``masilc.run`` of a model-free ``law`` with no identification trials, no analysis."""
+    from masilc import IdentificationSpec, RunOptions, run
+    from masilc.identification.design import NoDesign
+
+    return run(plant, problem, law=law, identification=IdentificationSpec(design=NoDesign()),
+               options=RunOptions(iterations=iterations, analysis=False), **kwargs)
+
+
+def drive(camp, respond, until=None):
+    """Answer each input ``camp`` asks for with ``respond(trial, u)`` (trial: the campaign's trials so far)
+    until it is done or has run ``until`` trials."""
+    while not camp.done and (until is None or camp.trials < until):
+        camp.record(respond(camp.trials, camp.next_input()))
+
+
+def assert_resume_is_exact(make, respond, folder, cut, at_cut=None):
+    """A campaign ``make(checkpoint)`` driven whole, and again cut after ``cut`` trials (a number, or a function
+    of the whole run's history), closed and resumed from its checkpoint: the same inputs, outputs and supervision
+    record to the bit.  ``at_cut(campaign)`` checks the cut campaign before it is closed.  (whole, resumed)."""
+    from masilc.running.campaign import Campaign
+
+    whole = make(folder / "a")
+    drive(whole, respond)
+    part = make(folder / "b")
+    drive(part, respond, until=cut(whole.history()) if callable(cut) else cut)
+    if at_cut is not None:
+        at_cut(part)
+    part.close()
+    resumed = Campaign.resume(folder / "b")
+    drive(resumed, respond)
+    a, b = whole.history(), resumed.history()
+    assert a.inputs.tobytes() == b.inputs.tobytes() and a.outputs.tobytes() == b.outputs.tobytes()
+    assert a.metadata["supervision"] == b.metadata["supervision"]
+    return a, b
+
+
 @pytest.fixture(scope="session")
 def helpers():
     """The independent reference implementations, as a namespace."""

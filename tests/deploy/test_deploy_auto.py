@@ -9,24 +9,22 @@ equals masilc run's, with and without the supervisor.  Agents run as threads wit
 from __future__ import annotations
 
 import dataclasses
-import json
-import threading
 
 import numpy as np
 import pytest
 
 pytest.importorskip("zenoh")
 
+import agent_threads  # noqa: E402
+from agent_threads import EXAMPLE1_AGENTS, EXAMPLE1_TOPOLOGY, assert_same_signals, run_and_deploy  # noqa: E402
 from conftest import SMALL_SCENARIO, write_scenario  # noqa: E402
 from masilc.cli import main  # noqa: E402
-from masilc.deploy.agent import DeployedAgent  # noqa: E402
 from masilc.deploy.auto import (AutoChoice, ProbedNStepDesign, SessionKeeper, assembled_model,  # noqa: E402
                                 model_request)
 from masilc.deploy.commission import CommissionError, Coordinator, decode, encode  # noqa: E402
 from masilc.deploy.endpoints import session_config  # noqa: E402
 from masilc.deploy.launch import free_ports  # noqa: E402
 from masilc.deploy.local import SimulatedAgentPlant, agent_view, check_distributed  # noqa: E402
-from masilc.deploy.merge import merge_history, read_agent  # noqa: E402
 from masilc.errors import MasilcError  # noqa: E402
 from masilc.experiment import experiment  # noqa: E402
 from masilc.identification.diagnostics import NoiseProbe  # noqa: E402
@@ -42,37 +40,14 @@ horizon = 16
 iterations = {K}
 [reference]
 expr = "1.1*sin(pi*t/8) + 0.25*cos(pi*t/8)"
-[topology]
-laplacian = [[0.4, -0.4, 0, 0], [-0.2, 0.7, -0.5, 0], [0, -0.2, 0.7, -0.5], [0, 0, -0.2, 0.2]]
-pinning = [0.2, 0, 0, 0.2]
-{noise}
+""" + EXAMPLE1_TOPOLOGY + """{noise}
 [identification]
 delta = 1.0
 repeats = 2
 [law]
 kind = "auto"
 {extra}
-[[agents]]
-A = [[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711, "0.237 - 0.27*exp(-2*t)"]]
-b = [0, 0, 0.009]
-c = [6, 30, "84 + 30*exp(-2*t)"]
-u0 = 0.1
-[[agents]]
-A = [[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711, "0.237 - 0.27*exp(-2*t)"]]
-b = [0, 0, 0.009]
-c = [6, 30, "55 + 30*exp(-2*t)"]
-u0 = 0.1
-[[agents]]
-A = [[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711, "0.237 - 0.27*exp(-2*t)"]]
-b = [0, 0, 0.009]
-c = [6, 30, "75 + 20*exp(-2*t)"]
-u0 = 0.1
-[[agents]]
-A = [[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711, "0.237 - 0.27*exp(-2*t)"]]
-b = [0, 0, 0.009]
-c = [6, 25, "60 + 30*exp(-2*t)"]
-u0 = 0.1
-"""
+""" + EXAMPLE1_AGENTS
 NOISE = '[noise]\nkind = "gaussian"\nstd = 0.002\nseed = 5'
 
 
@@ -220,47 +195,14 @@ class Stiffened:
 
 def deployed(exp, folder, plants=None):
     """The agents as threads with their own Zenoh sessions, the coordinator as one more; merged results."""
-    sc = exp.scenario
-    M, N = sc.n_agents, sc.horizon
-    ports = free_ports(M + 1)
-    ends = [f"tcp/127.0.0.1:{p}" for p in ports[:M]]
-    hub = f"tcp/127.0.0.1:{ports[M]}"
-    coordinator = Coordinator.open(session_config([hub], []), "auto", M,
+    hub = f"tcp/127.0.0.1:{free_ports(1)[0]}"
+    coordinator = Coordinator.open(session_config([hub], []), "auto", exp.scenario.n_agents,
                                    AutoChoice(exp.law, exp.problem, exp.safeguards))
-    runners = []
-    for j in range(M):
-        view = agent_view(exp, j)
-        cfg = session_config([ends[j]], [ends[i] for i in sorted(set(view.senders) | set(view.receivers))] + [hub])
-        plant = plants(j) if plants else SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed)
-        runners.append(DeployedAgent(view, plant, iterations=exp.iterations, run_id="auto", fingerprint="t",
-                                     out=folder / f"agent_{j + 1}", link_config=cfg, timeout=60.0, sync=False))
-    errors = []
-
-    def run(agent):
-        try:
-            agent.run()
-        except BaseException as exc:   # reported below
-            errors.append(exc)
-
-    threads = [threading.Thread(target=run, args=(a,)) for a in runners]
     try:
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(120)
+        history, check, facts = agent_threads.deployed(exp, folder, "auto", plants, also_connect=[hub])
     finally:
         coordinator.close()
-    assert not errors, errors
-    agents = [read_agent(folder / f"agent_{j + 1}") for j in range(M)]
-    history, check = merge_history(exp, agents)
-    return history, check, [f for f, _ in agents], coordinator
-
-
-def assert_same(central, history, check, names=("inputs", "outputs", "consensus")):
-    for name in names:
-        a, b = getattr(central, name), getattr(history, name)
-        assert a.shape == b.shape and np.array_equal(a, b), name
-    assert check["input_mismatch"] == 0.0 and check["consensus_mismatch"] == 0.0
+    return history, check, facts, coordinator
 
 
 @pytest.mark.parametrize("supervised", [True, False], ids=["supervised", "unsupervised"])
@@ -270,7 +212,7 @@ def test_deployed_auto_equals_masilc_run_choice_and_decisions_included(supervise
     assert exp.supervision.enabled == supervised
     central = exp.run()
     history, check, facts, coordinator = deployed(exp, tmp_path / "dep")
-    assert_same(central, history, check, ("inputs", "outputs", "consensus", "true_outputs"))
+    assert_same_signals(central, history, check)
     choice = central.metadata["law_choice"]
     assert history.metadata["law_choice"] == choice
     final = coordinator.handler.final()
@@ -295,21 +237,16 @@ def test_a_plant_unlike_its_model_is_chosen_for_again_as_masilc_run_chooses(tmp_
     decisions = central.metadata["law_choice"]["decisions"]
     assert sum("law chosen again" in d for d in decisions) == 2
     plants = Stiffened(exp.scenario, trials, 1.3)
-    history, check, facts, coordinator = deployed(exp, tmp_path / "dep", plants=plants.of)
-    assert_same(central, history, check)
+    history, check, facts, coordinator = deployed(exp, tmp_path / "dep",
+                                                  plants=[plants.of(j) for j in range(exp.scenario.n_agents)])
+    assert_same_signals(central, history, check, ("inputs", "outputs", "consensus"))
     assert history.metadata["law_choice"] == central.metadata["law_choice"]
     rechosen = [m for m in coordinator.facts()["messages"] if "offset" in m]
     assert [m["offset"] for m in rechosen] == [1, 2]
 
 
 def test_masilc_deploy_with_law_auto_equals_masilc_run_and_lists_the_commissioning(tmp_path, capsys):
-    path = write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "auto"\n')
-    assert main(["run", path, "--out", str(tmp_path / "run")]) == 0
-    assert main(["deploy", path, "--out", str(tmp_path / "dep"), "--timeout", "120"]) == 0
-    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("run", "dep"))
-    for key in a:
-        if key != "metadata":
-            assert a[key] == b[key], key
+    a, b = run_and_deploy(tmp_path, write_scenario(tmp_path, SMALL_SCENARIO + '[law]\nkind = "auto"\n'))
     assert a["metadata"]["law_choice"] == b["metadata"]["law_choice"]
     com = b["metadata"]["deploy"]["commissioning"]
     assert com["choice_mismatch"] == 0

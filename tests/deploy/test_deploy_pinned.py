@@ -6,8 +6,6 @@ The agents run as threads of this process, each with its own Zenoh session (as i
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 
@@ -15,6 +13,7 @@ from conftest import SMALL_SCENARIO
 
 pytest.importorskip("zenoh")
 
+from agent_threads import run_threads  # noqa: E402
 from masilc.deploy.agent import DeployedAgent  # noqa: E402
 from masilc.deploy.endpoints import session_config  # noqa: E402
 from masilc.deploy.launch import free_ports  # noqa: E402
@@ -41,27 +40,16 @@ def test_an_unpinned_agent_that_reads_another_y_d_computes_the_same_inputs(tmp_p
     exps = [experiment(load_scenario(path)), experiment(load_scenario(wrong))]
     assert agent_view(exps[0], 0).reference is not None and agent_view(exps[0], 1).reference is None
     ends = [f"tcp/127.0.0.1:{q}" for q in free_ports(2)]
-    errors, threads = [], []
+    agents = []
     for j in (0, 1):
         exp = exps[j]                       # agent 1 reads the true file, agent 2 the wrong one
         sc = exp.scenario
-        agent = DeployedAgent(agent_view(exp, j), SimulatedAgentPlant(sc.agents[j], j, 2, sc.horizon, sc.noise, exp.seed),
-                              iterations=exp.iterations, run_id="pinned-only", fingerprint=str(j),
-                              out=tmp_path / f"a{j + 1}", link_config=session_config([ends[j]], [ends[1 - j]]),
-                              timeout=60.0, sync=False)
-
-        def run(a=agent):
-            try:
-                a.run()
-            except BaseException as exc:   # reported below
-                errors.append(exc)
-
-        threads.append(threading.Thread(target=run))
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(120)
-    assert not errors, errors
+        agents.append(DeployedAgent(agent_view(exp, j),
+                                    SimulatedAgentPlant(sc.agents[j], j, 2, sc.horizon, sc.noise, exp.seed),
+                                    iterations=exp.iterations, run_id="pinned-only", fingerprint=str(j),
+                                    out=tmp_path / f"a{j + 1}", link_config=session_config([ends[j]], [ends[1 - j]]),
+                                    timeout=60.0, sync=False))
+    run_threads(agents)
     central = exps[0].run()
     for j in (0, 1):
         with np.load(tmp_path / f"a{j + 1}" / "agent.npz") as got:

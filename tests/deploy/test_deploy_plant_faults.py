@@ -4,13 +4,12 @@ deployed run equals masilc run's; saturation is refused in one line."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
 pytest.importorskip("zenoh")
 
+from agent_threads import assert_same_signals, run_and_deploy  # noqa: E402
 from conftest import SMALL_SCENARIO, write_scenario  # noqa: E402
 from test_deploy_supervised import assert_equal_runs, deployed, scenario  # noqa: E402
 from masilc.cli import main  # noqa: E402
@@ -69,8 +68,7 @@ def test_a_deployed_run_with_plant_faults_equals_masilc_run(supervised, tmp_path
         assert_equal_runs(central, history, check, facts)
     else:
         history, check, _ = deployed(exp, tmp_path / "dep", plants=plants)
-        for name in ("inputs", "outputs", "consensus", "true_outputs"):
-            assert np.array_equal(getattr(central, name), getattr(history, name)), name
+        assert_same_signals(central, history, check)
 
 
 def test_saturation_and_plant_faults_without_a_seed_are_refused_in_one_line(tmp_path, capsys):
@@ -88,13 +86,7 @@ def test_saturation_and_plant_faults_without_a_seed_are_refused_in_one_line(tmp_
 def test_masilc_deploy_draws_the_faults_of_the_faults_seed_not_the_noise_seed(tmp_path):
     text = (SMALL_SCENARIO + '[noise]\nkind = "gaussian"\nstd = 0.01\nseed = 3\n'
             '[faults]\nseed = 11\ninitial_shift = { std = 0.05 }\ndisturbance = { std = 0.02 }\n')
-    path = write_scenario(tmp_path, text)
-    assert main(["run", path, "--out", str(tmp_path / "run")]) == 0
-    assert main(["deploy", path, "--out", str(tmp_path / "dep"), "--timeout", "120"]) == 0
-    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("run", "dep"))
-    for key in a:
-        if key != "metadata":
-            assert a[key] == b[key], key
+    run_and_deploy(tmp_path, write_scenario(tmp_path, text))
 
 
 def test_the_agents_pooled_noise_probes_give_the_centralised_noise_and_drift_test(tmp_path):

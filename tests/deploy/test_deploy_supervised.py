@@ -1,24 +1,24 @@
 """Deployed runs with supervision on: every agent's supervisor decides on its own row with the numbers the agents
 share (max-consensus along the graph), and the run equals the centralised one bit for bit, decisions included.
 
-The agents run as threads of this process, each with its own Zenoh session on loopback (the same runtime as
-``masilc agent``, without a process start per agent); ``tests/deploy/test_deploy_runs.py`` runs processes.
+The agents run as threads of this process, each with its own Zenoh session on loopback (``tests/agent_threads.py``:
+the runtime of ``masilc agent`` without a process start per agent); ``tests/deploy/test_deploy_runs.py`` runs processes.
 """
 
 from __future__ import annotations
-
-import threading
 
 import numpy as np
 import pytest
 
 pytest.importorskip("zenoh")
 
+import agent_threads  # noqa: E402
+from agent_threads import EXAMPLE1_AGENTS, EXAMPLE1_TOPOLOGY, assert_same_signals  # noqa: E402
 from masilc.deploy.agent import DeployedAgent  # noqa: E402
 from masilc.deploy.endpoints import session_config  # noqa: E402
 from masilc.deploy.launch import free_ports  # noqa: E402
 from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view  # noqa: E402
-from masilc.deploy.merge import merge_history, read_agent  # noqa: E402
+from masilc.deploy.merge import read_agent  # noqa: E402
 from masilc.experiment import experiment  # noqa: E402
 from masilc.laws.base import make_law  # noqa: E402
 from masilc.scenario import load_scenario  # noqa: E402
@@ -32,9 +32,7 @@ iterations = {K}
 {top}
 [reference]
 expr = "1.1*sin(pi*t/8) + 0.25*cos(pi*t/8)"
-[topology]
-laplacian = [[0.4, -0.4, 0, 0], [-0.2, 0.7, -0.5, 0], [0, -0.2, 0.7, -0.5], [0, 0, -0.2, 0.2]]
-pinning = [0.2, 0, 0, 0.2]
+""" + EXAMPLE1_TOPOLOGY + """
 [noise]
 kind = "gaussian"
 std = 0.002
@@ -42,26 +40,7 @@ seed = 5
 [identification]
 delta = 1.0
 repeats = 2
-[[agents]]
-A = [[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711, "0.237 - 0.27*exp(-2*t)"]]
-b = [0, 0, 0.009]
-c = [6, 30, "84 + 30*exp(-2*t)"]
-u0 = 0.1
-[[agents]]
-A = [[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711, "0.237 - 0.27*exp(-2*t)"]]
-b = [0, 0, 0.009]
-c = [6, 30, "55 + 30*exp(-2*t)"]
-u0 = 0.1
-[[agents]]
-A = [[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711, "0.237 - 0.27*exp(-2*t)"]]
-b = [0, 0, 0.009]
-c = [6, 30, "75 + 20*exp(-2*t)"]
-u0 = 0.1
-[[agents]]
-A = [[1, 0.009, 0], [0, 1, 0.009], [-0.0540, -0.2711, "0.237 - 0.27*exp(-2*t)"]]
-b = [0, 0, 0.009]
-c = [6, 25, "60 + 30*exp(-2*t)"]
-u0 = 0.1
+""" + EXAMPLE1_AGENTS + """
 {extra}
 """
 
@@ -75,40 +54,11 @@ def scenario(tmp_path, K=10, extra="", top=""):
 def deployed(exp, folder, plants=None):
     """Every agent of ``exp`` as a thread with its own Zenoh session (its simulator, or ``plants[j]``);
     (history, check, facts) as merged."""
-    sc = exp.scenario
-    M, N = sc.n_agents, sc.horizon
-    ends = [f"tcp/127.0.0.1:{p}" for p in free_ports(M)]
-    runners = []
-    for j in range(M):
-        view = agent_view(exp, j)
-        cfg = session_config([ends[j]], [ends[i] for i in sorted(set(view.senders) | set(view.receivers))])
-        plant = SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed) if plants is None else plants[j]
-        runners.append(DeployedAgent(view, plant, iterations=exp.iterations, run_id="supervised", fingerprint="t",
-                                     out=folder / f"agent_{j + 1}", link_config=cfg, timeout=60.0, sync=False))
-    errors = []
-
-    def run(agent):
-        try:
-            agent.run()
-        except BaseException as exc:   # reported below
-            errors.append(exc)
-
-    threads = [threading.Thread(target=run, args=(a,)) for a in runners]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(120)
-    assert not errors, errors
-    agents = [read_agent(folder / f"agent_{j + 1}") for j in range(M)]
-    history, check = merge_history(exp, agents)
-    return history, check, [f for f, _ in agents]
+    return agent_threads.deployed(exp, folder, "supervised", plants)
 
 
 def assert_equal_runs(central, history, check, facts, signals=("inputs", "outputs", "consensus", "true_outputs")):
-    for name in signals:
-        a, b = getattr(central, name), getattr(history, name)
-        assert a.shape == b.shape and np.array_equal(a, b), name
-    assert check["input_mismatch"] == 0.0 and check["consensus_mismatch"] == 0.0
+    assert_same_signals(central, history, check, signals)
     decisions = [(d["k"], d["action"]) for d in central.metadata["supervision"]["decisions"]]
     for f in facts:        # each agent took every decision itself
         assert [(d["k"], d["action"]) for d in f["supervision"]["decisions"]] == decisions

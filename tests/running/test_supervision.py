@@ -7,14 +7,12 @@ import numpy as np
 import pytest
 
 from masilc import ILCProblem, MasilcError, MultiAgentSystem, Safeguards, TrialFunctionPlant, run
-from masilc import IdentificationSpec, RunOptions
+from masilc import RunOptions
 from masilc.cli import main
-from masilc.identification.design import NoDesign
-from masilc.laws.base import Law
 from masilc.running.campaign import Campaign
 from masilc.running.supervision import (Supervision, agent_miss, error_band, noise_std_of, prediction_band)
 
-from conftest import SMALL_SCENARIO, write_scenario
+from conftest import SMALL_SCENARIO, assert_resume_is_exact, model_free_law, run_model_free, write_scenario
 
 
 class TrialPlant(TrialFunctionPlant):
@@ -187,26 +185,11 @@ def test_a_plant_that_answers_the_wrong_way_is_stopped_or_identified_again(ex1, 
     assert len(plant.sent) == hist.identification_trials + hist.learning_trials
 
 
-class _BlowUp(Law):
-    """A model-free test law: Δu = ξ, and a non-finite update at k = 3."""
-
-    name = "blow-up-test"
-    needs = "none"
-    linear = False
-
-    def init(self, problem, model, *, safeguards=None):
-        return None
-
-    def step(self, state, k, u, y, xi):
-        return (u + 0.2 * xi) * (np.inf if k == 3 else 1.0), state
-
-
 def test_a_non_finite_update_is_never_sent(ex1, ex1_plant):
     problem = ILCProblem(ex1.reference, ex1.topology, ex1.u0)
     plant = TrialPlant(lambda i, u: ex1_plant.run_trials(u[None])[0], 4, ex1.N)
-    hist = run(plant, problem, law=_BlowUp(),
-               identification=IdentificationSpec(design=NoDesign()),
-               options=RunOptions(iterations=10, analysis=False))
+    blow_up = model_free_law("blow-up-test", lambda k, u, xi: (u + 0.2 * xi) * (np.inf if k == 3 else 1.0))
+    hist = run_model_free(plant, problem, blow_up, 10)
     assert hist.metadata["stop_reason"] == "non_finite_input"
     assert all(np.all(np.isfinite(u)) for u in plant.sent) and len(plant.sent) == 4
 
@@ -238,26 +221,21 @@ def test_resume_mid_supervision_gives_the_same_decisions_and_numbers(tmp_path, e
             return y if i <= ex1.N else 2 * base - y
         return 3.0 * y if i in faults else y
 
-    def drive(camp, until=None):
-        while not camp.done and (until is None or camp.trials < until):
-            camp.record(respond(camp.trials, camp.next_input()))
-
     K = 14 if case == "faults" else 200   # re-identification needs twice its N + 1 trials left
-    whole = Campaign(problem, checkpoint=tmp_path / "a", options=RunOptions(iterations=K))
-    drive(whole)
-    started = [d["k"] for d in whole.history().metadata["supervision"]["decisions"] if d["action"] == "reidentify"]
-    assert (case == "flipped") == bool(started)
-    cut = ex1.N + 1 + (5 if case == "faults" else started[0] + 10)
-    part = Campaign(problem, checkpoint=tmp_path / "b", options=RunOptions(iterations=K))
-    drive(part, until=cut)
-    if case == "flipped":
-        assert part.loop.supervisor._session is not None       # cut in the middle of the re-identification
-    part.close()
-    resumed = Campaign.resume(tmp_path / "b")
-    drive(resumed)
-    a, b = whole.history(), resumed.history()
-    assert a.inputs.tobytes() == b.inputs.tobytes() and a.outputs.tobytes() == b.outputs.tobytes()
-    assert a.metadata["supervision"] == b.metadata["supervision"]
+
+    def started(hist):
+        return [d["k"] for d in hist.metadata["supervision"]["decisions"] if d["action"] == "reidentify"]
+
+    def mid_reidentification(part):
+        if case == "flipped":
+            assert part.loop.supervisor._session is not None       # cut in the middle of the re-identification
+
+    def cut(whole):
+        return ex1.N + 1 + (5 if case == "faults" else started(whole)[0] + 10)
+
+    a, _ = assert_resume_is_exact(lambda folder: Campaign(problem, checkpoint=folder, options=RunOptions(iterations=K)),
+                                  respond, tmp_path, cut, at_cut=mid_reidentification)
+    assert (case == "flipped") == bool(started(a))
     assert a.metadata["supervision"]["rejected_trials"] >= 2
 
 

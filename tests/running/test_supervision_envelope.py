@@ -14,6 +14,8 @@ from masilc.laws.base import make_law
 from masilc.running.campaign import Campaign
 from masilc.running.supervision import Supervision, agent_trust, prediction_spread
 
+from conftest import assert_resume_is_exact
+
 
 M, N = 4, 30
 PATH_L = np.array([[0.5, -0.5, 0, 0], [-0.5, 1, -0.5, 0], [0, -0.5, 1, -0.5], [0, 0, -0.5, 0.5]])
@@ -131,24 +133,10 @@ def test_a_tighter_envelope_is_kept_too(nmp_problem):
 
 def test_resume_mid_trust_region_is_exact(tmp_path, nmp_problem):
     sim = MultiAgentSystem(nmp_agents(), N)
-
-    def drive(camp, until=None):
-        while not camp.done and (until is None or camp.trials < until):
-            camp.record(sim.run_trials(camp.next_input()[None])[0])
-
     law = make_law("paper")
-    whole = Campaign(nmp_problem, law=law, checkpoint=tmp_path / "a",
-                     options=RunOptions(iterations=20, analysis=False))
-    drive(whole)
-    part = Campaign(nmp_problem, law=law, checkpoint=tmp_path / "b",
-                    options=RunOptions(iterations=20, analysis=False))
-    drive(part, until=N + 1 + 7)
-    part.close()
-    resumed = Campaign.resume(tmp_path / "b")
-    drive(resumed)
-    a, b = whole.history(), resumed.history()
-    assert a.inputs.tobytes() == b.inputs.tobytes()
-    assert a.metadata["supervision"] == b.metadata["supervision"]
+    a, _ = assert_resume_is_exact(lambda folder: Campaign(nmp_problem, law=law, checkpoint=folder,
+                                                          options=RunOptions(iterations=20, analysis=False)),
+                                  lambda i, u: sim.run_trials(u[None])[0], tmp_path, N + 1 + 7)
     assert a.metadata["supervision"]["shortened_steps"] > 0
 
 

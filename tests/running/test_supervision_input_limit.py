@@ -9,15 +9,13 @@ from fractions import Fraction
 
 import numpy as np
 
-from masilc import IdentificationSpec, ILCProblem, MultiAgentSystem, RunOptions, Safeguards, Topology, TrialFunctionPlant, run
+from masilc import ILCProblem, MultiAgentSystem, RunOptions, Safeguards, Topology, TrialFunctionPlant, run
 from masilc.experiment import experiment
-from masilc.identification.design import NoDesign
-from masilc.laws.base import Law
 from masilc.running.campaign import Campaign
 from masilc.running.supervision.input_guard import largest_steps, limited_step, pushing_at_limit
 from masilc.scenario import load_scenario
 
-from conftest import SMALL_SCENARIO, write_scenario
+from conftest import SMALL_SCENARIO, assert_resume_is_exact, model_free_law, run_model_free, write_scenario
 
 
 def bisected_step(u, du, limit, rounds=200):
@@ -142,36 +140,10 @@ def test_the_scaled_step_on_a_plant_counts_every_trial_and_resumes_exactly(tmp_p
     e = hist.error_max.max(axis=1)        # noise-free: measured = true
     assert e[-1] < 0.5 * e[0] and e.max() <= (1 + 0.05) * e[0]
 
-    def drive(camp, until=None):
-        while not camp.done and (until is None or camp.trials < until):
-            camp.record(sim.run_trials(camp.next_input()[None])[0])
-
     opts = RunOptions(iterations=25, analysis=False)
-    whole = Campaign(problem, safeguards=guard, checkpoint=tmp_path / "a", options=opts)
-    drive(whole)
-    part = Campaign(problem, safeguards=guard, checkpoint=tmp_path / "b", options=opts)
-    drive(part, until=hist.identification_trials + 6)
-    part.close()
-    resumed = Campaign.resume(tmp_path / "b")
-    drive(resumed)
-    a, b = whole.history(), resumed.history()
-    assert a.inputs.tobytes() == b.inputs.tobytes() and a.outputs.tobytes() == b.outputs.tobytes()
-    assert a.metadata["supervision"] == b.metadata["supervision"]
+    a, _ = assert_resume_is_exact(lambda folder: Campaign(problem, safeguards=guard, checkpoint=folder, options=opts),
+                                  lambda i, u: sim.run_trials(u[None])[0], tmp_path, hist.identification_trials + 6)
     assert a.inputs.tobytes() == hist.inputs.tobytes()
-
-
-class _Push(Law):
-    """A model-free test law that only pushes every input up: Δu = 1."""
-
-    name = "push-test"
-    needs = "none"
-    linear = False
-
-    def init(self, problem, model, *, safeguards=None):
-        return None
-
-    def step(self, state, k, u, y, xi):
-        return u + 1.0, state
 
 
 def test_a_law_that_pushes_every_input_past_the_limit_stops_when_no_step_helps():
@@ -179,8 +151,8 @@ def test_a_law_that_pushes_every_input_past_the_limit_stops_when_no_step_helps()
     stops there with the reason, having sent the inputs at the limit (not beyond)."""
     problem = ILCProblem(np.ones(4), Topology(np.zeros((1, 1)), [1.0]), 0.0)
     plant = TrialFunctionPlant(lambda u: 0.1 * u, 1, 4)
-    h = run(plant, problem, law=_Push(), safeguards=Safeguards(input_limit=0.5), identification=IdentificationSpec(design=NoDesign()),
-            options=RunOptions(iterations=10, analysis=False))
+    push = model_free_law("push-test", lambda k, u, xi: u + 1.0)     # pushes every input up: Δu = 1
+    h = run_model_free(plant, problem, push, 10, safeguards=Safeguards(input_limit=0.5))
     assert h.metadata["stop_reason"] == "input_limit"
     assert "no positive step keeps |u| <= 0.5" in h.metadata["stop_detail"]
     assert h.inputs.shape[0] == 2 and np.array_equal(h.inputs[1], np.full((1, 4), 0.5))
