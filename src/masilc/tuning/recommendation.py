@@ -68,6 +68,7 @@ from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.problem import Safeguards
 from masilc.tuning.batch_forecast import BATCH_BYTES, forecast_many
+from masilc.tuning.design_memo import digest, remembered
 from masilc._deferred import Deferred, deferred, stored
 from masilc.tuning.drift_choice import drift_choice, drift_rate
 from masilc.tuning.noise_choice import is_measurement_noise, noise_aware, tracking
@@ -198,6 +199,16 @@ class _Scorer:
         self.P = problem.topology.P
         self._states: dict = {}     # operator key -> LinearState, oldest first
         self._norms: dict = {}      # law -> ‖T‖₂ (reported norms)
+        self._digests: dict = {}    # what a law needs of the model -> its digest (tuning/design_memo)
+
+    def digest(self, needs: str = "lifted") -> bytes:
+        """A digest of the graph, the sizes and what a law that ``needs`` it reads of the model (once per scorer)."""
+        if needs not in self._digests:
+            part = {"iocp": self.model.iocp, "lifted": self.model.lifted}.get(needs)
+            part = None if part is None else np.asarray(part, dtype=float)
+            self._digests[needs] = digest(needs, self.problem.n_agents, self.problem.horizon,
+                                          np.asarray(self.P, dtype=float), part)
+        return self._digests[needs]
 
     def init(self, law):
         """``law.init`` on the model, shared by the laws that differ only in gain and schedule.
@@ -211,8 +222,9 @@ class _Scorer:
             return law.init(self.problem, self.model, safeguards=self.safeguards)
         key = dataclasses.replace(law, gain=1.0, schedule=Schedule())
         state = self._states.pop(key, None)
-        if state is None:
-            state = law.init(self.problem, self.model, safeguards=self.safeguards)
+        if state is None:   # the same K_j as an earlier choice on this model built (a re-choice's: tuning/design_memo)
+            state = remembered(("linear", type(key).__name__, repr(key.to_dict()), self.digest(key.needs)),
+                               lambda: law.init(self.problem, self.model, safeguards=self.safeguards))
         self._states[key] = state
         while len(self._states) > 1 and sum(s.operators.nbytes for s in self._states.values()) > self.G.nbytes:
             del self._states[next(iter(self._states))]
@@ -553,7 +565,9 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
                                  "the recursion's rate needs a dense eigenvalue computation; not safe")
                     cands.append(dataclasses.replace(c, safe=False))
                     continue
-                rate = momentum_rate(G, base.operator(sc.init(base), 0), sc.P, mu)
+                op = base.operator(sc.init(base), 0)
+                rate = remembered(("momentum", sc.digest(), digest(op, mu)),
+                                  lambda op=op: momentum_rate(G, op, sc.P, mu))
                 if rate >= 1:
                     notes.append(f"momentum on {base.name}: recursion rate {rate:.4g} >= 1, not safe")
                     c = dataclasses.replace(c, safe=False)
@@ -689,7 +703,9 @@ def _polynomial_family(sc, weight, sigma2, notes) -> FamilyRecommendation:
     if fastest is not None:
         law = fastest.law
         state = law.init(sc.problem, sc.model, safeguards=sc.safeguards)
-        rate = periodic_rate(sc.G, law.period_steps(state), sc.P)
+        steps = law.period_steps(state)
+        rate = remembered(("periodic", sc.digest(), digest(*[a for step in steps for a in step])),
+                          lambda: periodic_rate(sc.G, steps, sc.P))
         notes.append(f"polynomial: {schedule.kind} schedule of period {schedule.period} from the spectrum of P "
                      f"(gains {', '.join(f'{g:.4g}' for g in schedule.current)}; exact-model transient bound "
                      f"{schedule.transient:.3g} x the initial max|e|); with r = {fastest.value:.3g} the period's "
