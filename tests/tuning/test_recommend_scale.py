@@ -8,6 +8,7 @@ import scipy.sparse as sp
 from masilc import ILCProblem, MultiAgentSystem, identify
 from masilc.analysis.normest import norm_bounds
 from masilc.laws import PTypeLaw
+from masilc.tuning.design_memo import forget
 from masilc.tuning.recommendation import recommend
 
 recommend_module = importlib.import_module("masilc.tuning.recommendation")
@@ -55,6 +56,7 @@ def test_a_gain_family_builds_its_operators_once(ex1, monkeypatch):
         return build(self, problem, part)
 
     monkeypatch.setattr(PTypeLaw, "build", counted)
+    forget()                                                 # no K_j built by an earlier choice on this model
     cached = recommend(problem, ident, iterations=12, tolerance=1e-3, families=("p-type",))
     assert cached.families[0].monotone_limit is not None     # computed when read
     assert len(calls) == 1                                   # grid, refinement and monotone limit

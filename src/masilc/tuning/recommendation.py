@@ -61,9 +61,9 @@ from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.laws.base import Schedule
 from masilc.laws.linear import LinearLaw
 from masilc.laws.maxnorm import MaxNormLaw
-from masilc.laws.momentum import MomentumLaw, heavy_ball_parameters
+from masilc.laws.momentum import MomentumLaw, MomentumState, heavy_ball_parameters
 from masilc.laws.optimal import GradientLaw, NormOptimalLaw
-from masilc.laws.polynomial import PolynomialLaw
+from masilc.laws.polynomial import PolynomialLaw, PolynomialState
 from masilc.laws.pd import PDTypeLaw, PTypeLaw
 from masilc.laws.reciprocal import ReciprocalIOCPLaw
 from masilc.problem import Safeguards
@@ -216,8 +216,19 @@ class _Scorer:
         A :class:`~masilc.laws.linear.LinearLaw` precomputes K_j at γ = 1, which
         neither field changes, so a family's grid, its refinement and its
         monotone limit build K_j once.  The states kept hold at most as many
-        bytes as Ĝ (and at least the newest one).
+        bytes as Ĝ (and at least the newest one); a choice made before on the
+        same model built them already (:mod:`masilc.tuning.design_memo`).  The
+        polynomial law and heavy-ball momentum around a linear law take their
+        base's state from here (what their ``init`` makes, with the norm-optimal
+        grid's K_j), and the polynomial schedule of the graph is made once.
         """
+        if type(law) is PolynomialLaw and isinstance(law.base, LinearLaw):
+            # PolynomialLaw.init: the base's state (the norm-optimal grid's own K_j) and the graph's schedule
+            schedule = remembered(("schedule", self.digest("none"), law.max_period, law.cluster),
+                                  lambda: law.schedule_for(self.problem))
+            return PolynomialState(base=self.init(law.base), schedule=schedule, previous=None)
+        if type(law) is MomentumLaw and isinstance(law.base, LinearLaw):   # MomentumLaw.init, the base's state shared
+            return MomentumState(base=self.init(law.base), previous=None)
         if not isinstance(law, LinearLaw):
             return law.init(self.problem, self.model, safeguards=self.safeguards)
         key = dataclasses.replace(law, gain=1.0, schedule=Schedule())
@@ -702,8 +713,7 @@ def _polynomial_family(sc, weight, sigma2, notes) -> FamilyRecommendation:
     fastest = min(safe, key=Candidate.score) if safe else None
     if fastest is not None:
         law = fastest.law
-        state = law.init(sc.problem, sc.model, safeguards=sc.safeguards)
-        steps = law.period_steps(state)
+        steps = law.period_steps(sc.init(law))
         rate = remembered(("periodic", sc.digest(), digest(*[a for step in steps for a in step])),
                           lambda: periodic_rate(sc.G, steps, sc.P))
         notes.append(f"polynomial: {schedule.kind} schedule of period {schedule.period} from the spectrum of P "
