@@ -109,6 +109,9 @@ def test_method_auto_refuses_a_zero_first_markov_parameter_and_a_reidentificatio
     failed = [d for d in sup["decisions"] if "failed" in d["text"] and "is zero or near zero" in d["text"]]
     assert failed and sup["reidentifications"] == 0
     assert any(d["action"] == "reidentify" for d in sup["decisions"])
+    # a design that failed around an input is not run there again (it would spend its trials for the same refusal)
+    around = [hist.inputs[d["best_k"]] for d in sup["decisions"] if d["action"] == "reidentify"]
+    assert all(not np.array_equal(a, b) for i, a in enumerate(around) for b in around[:i])
     assert sent == hist.identification_trials + hist.learning_trials
 
 

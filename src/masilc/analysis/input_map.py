@@ -79,7 +79,8 @@ class InputMap:
 
 @blas_threads()
 def fit_input_map(lifted, base_output, base_input, inputs, outputs, *, delta=None, knots: int = KNOTS,
-                  smoothing: float = SMOOTHING) -> tuple[InputMap, np.ndarray]:
+                  smoothing: float = SMOOTHING, spacing: str = "uniform",
+                  monotone: bool = False) -> tuple[InputMap, np.ndarray]:
     """Fit ψ_j on trials (see the module doc).
 
     Parameters
@@ -95,6 +96,15 @@ def fit_input_map(lifted, base_output, base_input, inputs, outputs, *, delta=Non
     knots : int
         L >= 3.
     smoothing : float
+    spacing : str
+        ``"uniform"``: the knots evenly spaced over the inputs' range; ``"data"``: at
+        quantiles of the input values the rows hold (trials, u_0 and u_0 + δ), dense
+        where the data are (a saturating actuator's range is a small part of a
+        trial's inputs that went far beyond it).
+    monotone : bool
+        ψ_j non-decreasing (an actuator whose output does not fall as its
+        command rises; the model's own secant, Ĝ_j, has slope 1): the fit
+        is then a bounded least-squares problem in the increments of ψ_j.
 
     Returns
     -------
@@ -120,7 +130,8 @@ def fit_input_map(lifted, base_output, base_input, inputs, outputs, *, delta=Non
         lo, hi = float(min(p.min() for p in pts)), float(max(p.max() for p in pts))
         if not hi > lo:
             hi = lo + 1.0
-        grid = np.linspace(lo, hi, L)
+        grid = (np.linspace(lo, hi, L) if spacing == "uniform" else
+                data_grid(np.concatenate(pts), L, lo, hi, 0.0 if d is None else float(np.min(np.abs(d[j])))))
         B0 = hat_basis(u0[j], grid)                                        # (N, L)
         A = np.einsum("ts,msl->mtl", G[j], hat_basis(U[:, j], grid) - B0[None]).reshape(-1, L)
         b = (Y[:, j] - y0[j]).reshape(-1)
@@ -130,16 +141,52 @@ def fit_input_map(lifted, base_output, base_input, inputs, outputs, *, delta=Non
             rows.append(col[:, None] * (hat_basis(u0[j] + d[j], grid) - B0))
             rhs.append(col * d[j])
         scale = max(float(np.linalg.norm(A)), 1e-300) / np.sqrt(L)
-        rows.append(np.sqrt(lam) * scale * np.diff(np.eye(L), 2, axis=0))
+        if spacing == "uniform":
+            rows.append(np.sqrt(lam) * scale * np.diff(np.eye(L), 2, axis=0))
+        else:   # on uneven knots: the change of the slope, times the mean knot spacing (the same on even ones)
+            h = np.diff(grid)
+            rows.append(np.sqrt(lam) * scale * float(np.mean(h)) * np.diff(np.diff(np.eye(L), axis=0) / h[:, None],
+                                                                              axis=0))
         rhs.append(np.zeros(L - 2))
         pin = np.zeros((1, L))
         pin[0, 0] = scale
         rows.append(pin)
         rhs.append(np.array([scale * grid[0]]))
-        psi, *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)
+        if monotone:   # ψ = grid[0] + C d with increments d >= 0 (C: cumulative sums), the pin row then exact
+            from scipy.optimize import lsq_linear   # start-up: only a fit of a monotone map needs it
+
+            Amat, bvec = np.vstack(rows[:-1]), np.concatenate(rhs[:-1])
+            C = np.tril(np.ones((L, L - 1)), -1)
+            d_inc = lsq_linear(Amat @ C, bvec - Amat.sum(axis=1) * grid[0], bounds=(0.0, np.inf)).x
+            psi = grid[0] + C @ d_inc
+        else:
+            psi, *_ = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)
         grids[j], values[j] = grid, psi
         misfit[j] = np.linalg.norm(A @ psi - b) / max(float(np.linalg.norm(b)), 1e-300)
     return InputMap(grids, values), misfit
+
+
+def data_grid(points, knots: int, lo: float, hi: float, gap: float = 0.0) -> np.ndarray:
+    """``knots`` increasing points from ``lo`` on, at the distinct values of ``points`` (a quantile of them each,
+    when there are more) at least ``gap`` apart; when fewer are left, one more lies below ``lo`` and the rest
+    continue beyond ``hi`` at that gap (where no trial measured ψ).  Knots closer than the input steps the model
+    itself was identified with (δ) would make the slopes between them a deconvolution of the trials' noise and
+    rounding."""
+    values = np.unique(np.concatenate([np.asarray(points, dtype=float).ravel(), [lo, hi]]))
+    if values.size > knots:
+        values = np.unique(np.quantile(values, np.linspace(0.0, 1.0, knots)))
+    gap = max(float(gap), (hi - lo) / (4.0 * knots), 1e-12 * max(abs(lo), abs(hi), 1.0))
+    kept = [values[0]]
+    for v in values[1:]:
+        if v - kept[-1] >= gap:
+            kept.append(v)
+    if kept[-1] < hi:
+        kept[-1] = max(hi, kept[-2] + gap) if len(kept) > 1 else hi
+    kept = np.asarray(kept, dtype=float)
+    extra = knots - kept.size
+    if extra <= 0:
+        return kept
+    return np.concatenate([[kept[0] - gap], kept, kept[-1] + gap * np.arange(1, extra)])
 
 
 class InputMapPlant(StandInPlant):

@@ -18,7 +18,10 @@ sequence i's plant is also scaled per agent, G_j = f_{i,j}·Ĝ_j (+ E_j): a
 gain the model has wrong by a common factor (what a validation trial
 measures, and what an actuator's saturation does), which moves every
 eigenvalue of G_j K_j together and finds the laws whose steps only suit
-the exact gain.  No plant trial is spent; the cost is a few runs of the
+the exact gain.  With ``input_map`` the plants are Hammerstein: a static map
+ψ_j of the inputs before G_j (a gain that depends on the amplitude, as a
+saturating actuator's; fitted on trials by
+:func:`~masilc.analysis.input_map.fit_input_map`).  No plant trial is spent; the cost is a few runs of the
 law on the model.
 """
 
@@ -108,7 +111,7 @@ def model_standard_error(model, noise_std: float) -> np.ndarray:
 @blas_threads()
 def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
                    safeguards=None, model_error=None, gain_factors=None, plant=None,
-                   stop_above=None) -> NoisyForecast:
+                   stop_above=None, input_map=None) -> NoisyForecast:
     """Run ``law`` on the identified model with simulated measurement noise (see the module doc).
 
     Parameters
@@ -141,6 +144,12 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
         a × the initial one + b, or not finite (``stopped``), for a caller
         that only needs to know whether it ever is.  What was run equals
         the full forecast's entries.
+    input_map : callable, optional
+        ψ, a static map of the inputs ``(M, N) -> (M, N)`` sample by sample
+        (:class:`~masilc.analysis.input_map.InputMap`): the plants run on are
+        Hammerstein, ŷ(u) = ŷ_0 + G (ψ(u) − ψ(u_0)), an actuator's gain that
+        varies with the amplitude (saturation) as a validation trial measured it;
+        None: ψ is the identity.
 
     Returns
     -------
@@ -167,6 +176,7 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
             raise MasilcError(f"gain_factors: expected finite values of shape ({S}, {G.shape[0]}), "
                               f"got {gain_factors.shape}")
     stopped = False
+    psi0 = None if input_map is None else input_map(u0)
     with np.errstate(over="ignore", invalid="ignore"):
         for i in range(S):
             if stopped:
@@ -178,7 +188,7 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
                 sd = sd if sd.ndim == 3 else np.broadcast_to(sd, G.shape[:2])[:, None, :]
                 plant = plant + np.where(causal, sd * rng.standard_normal(G.shape), 0.0)
             for k in range(K + 1):
-                y = y0 + matvec(plant, u - u0)
+                y = y0 + matvec(plant, u - u0 if input_map is None else input_map(u) - psi0)
                 e = ref - y
                 emax[i, k], umax[i, k] = np.abs(e).max(), np.abs(u).max()
                 if stop_above is not None and not emax[i, k] <= stop_above[0] * emax[0, 0] + stop_above[1]:

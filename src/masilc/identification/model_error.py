@@ -108,6 +108,12 @@ class ModelError:
     gain_spread : ndarray, shape (M,), or None
         The relative prediction error beyond the noise that remains once the
         prediction is scaled by f̂_j (as ε_j, of the predicted change).
+    input_map : object, or None
+        ψ, a static map of the inputs (:class:`~masilc.analysis.input_map.InputMap`)
+        that explains the validation trials: the plant as Ĝ behind ψ (a gain that
+        depends on the input's amplitude, e.g. a saturating actuator).
+    map_misfit : ndarray, shape (M,), or None
+        The relative error of the prediction through ψ on those trials (of the change).
     """
 
     noise_std: float | None
@@ -117,6 +123,8 @@ class ModelError:
     validated_at: int | None = None
     gain: np.ndarray | None = None
     gain_spread: np.ndarray | None = None
+    input_map: object = None
+    map_misfit: np.ndarray | None = None
 
     @property
     def sigma(self) -> np.ndarray:
@@ -162,7 +170,24 @@ class ModelError:
             gain = "" if self.gain is None else f", its measured change {float(self.gain[j]):.3g} x the predicted one"
             parts.append(f"validation at trial {self.validated_at}: prediction error {self.relative:.3g} of the "
                          f"predicted change beyond the noise (agent {j + 1}{gain})")
+        if self.input_map is not None:
+            parts.append(self.describe_map())
         return "; ".join(parts)
+
+    def _mapped(self) -> np.ndarray:
+        """The agents whose input map is not the identity."""
+        return np.flatnonzero(np.any(self.input_map.values != self.input_map.grids, axis=1))
+
+    def describe_map(self) -> str:
+        """What the static input map explains (empty without one)."""
+        if self.input_map is None:
+            return ""
+        used = self._mapped()
+        misfit = np.asarray(self.map_misfit, dtype=float)[used]
+        return (f"a static input map (Hammerstein: the model behind psi(u)) explains the trials of agent(s) "
+                f"{', '.join(str(j + 1) for j in used[:8])}{' ...' if used.size > 8 else ''} to within "
+                f"{float(np.max(misfit, initial=0.0)):.3g} of the change; the choice's plants take their inputs "
+                f"through it")
 
     def to_dict(self) -> dict:
         return {"noise_std": self.noise_std, "standard_error_max": float(np.max(self.standard_error)),
@@ -170,7 +195,9 @@ class ModelError:
                 "validation_sigma": None if self.validation_sigma is None else [float(v) for v in self.validation_sigma],
                 "validated_at": self.validated_at, "relative": self.relative, "large": self.large,
                 "gain": None if self.gain is None else [float(v) for v in self.gain],
-                "gain_spread": None if self.gain_spread is None else [float(v) for v in self.gain_spread]}
+                "gain_spread": None if self.gain_spread is None else [float(v) for v in self.gain_spread],
+                "input_map": None if self.input_map is None else {
+                    "agents": [int(j) + 1 for j in self._mapped()], "misfit": [float(v) for v in self.map_misfit]}}
 
 
 def chi_square_factor(samples: int, false_alarm: float = FALSE_ALARM) -> float:

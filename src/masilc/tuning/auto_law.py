@@ -36,6 +36,16 @@ as the supervisor's), and the identified data of all agents at a re-choice
 first choice.  Replaying the same trials (resume) makes the same
 decisions.
 
+**An input map.**  The validation trials are data on the plant's static
+input map ψ_j as well (:mod:`masilc.tuning.input_map_error`: a Hammerstein
+plant, e.g. a saturating actuator).  Where a map fitted on them explains
+an agent's trials much better than the linear model, a re-choice scores
+its laws on plants that take their inputs through it, held at the edges of
+the inputs the trials reached; the next validation then judges the
+prediction through ψ, Ĝ (ψ(u_k) − ψ(u_{k−1})), and keeps the choice when
+that prediction holds.  After a re-identification the map is fitted again
+on the new model with the trials seen so far.
+
 **After a re-identification.**  When the supervisor identifies the plant
 again around its best input (:mod:`masilc.running.supervision.reidentification`),
 :meth:`AutoLaw.renewed` makes the choice again on the new model, for the
@@ -97,6 +107,7 @@ from masilc.laws.constrained import ConstrainedLaw, respects_limit
 from masilc.problem import ILCProblem
 from masilc.tuning.drift_choice import drift_rate
 from masilc.tuning.drift_rechoice import drift_decision, watch_step
+from masilc.tuning.input_map_error import with_input_map
 from masilc.tuning.recommendation import DEFAULT_FAMILIES, FAMILIES, recommend
 
 __all__ = ["AutoLaw", "AutoState", "RecentredModel", "MAX_RECHOICES", "SNR", "ROUNDING"]
@@ -175,6 +186,13 @@ def _drift_corrected(model, ctx: dict, k: int) -> np.ndarray:
     reused = k == 1 and base is not None and np.array_equal(y_prev, base)
     gap = max(int(model.trials or 0), 1) if reused else 1
     return y_prev * (1.0 + rate * gap)[:, None]
+
+
+def _mapped(error, model, ctx: dict):
+    """``error`` with the static input map that the trials seen so far fit on ``model``
+    (:mod:`masilc.tuning.input_map_error`)."""
+    seen = ctx.get("seen", ())
+    return with_input_map(error, model, ctx["problem"].u0, [u for u, _ in seen], [y for _, y in seen])
 
 
 @register_law
@@ -284,7 +302,22 @@ class AutoLaw(Law):
                                     validation_sigma=np.where(judged, error.validation_sigma, 0.0),
                                     gain=np.where(judged, error.gain, 1.0),
                                     gain_spread=np.where(judged, error.gain_spread, 0.0))
+        # every validation trial is data on the plant's input map (masilc.tuning.input_map_error)
+        ctx = {**ctx, "seen": (*ctx.get("seen", ()), (np.array(u, dtype=float), np.array(y, dtype=float)))}
+        psi = ctx.get("map")
+        if error.large and psi is not None:
+            # the choice was made on the model behind the input map ψ: the trial validates that prediction,
+            # Ĝ (ψ(u_k) − ψ(u_{k−1})), on a trial the map was not fitted on
+            through = validation_error(model, psi(ctx["u_prev"]), _drift_corrected(model, ctx, k), psi(u), y,
+                                       base=base, trial=k)
+            through = dataclasses.replace(through, validation=np.where(judged, through.validation, 0.0),
+                                          input_map=psi, map_misfit=np.where(judged, through.validation, 0.0))
+            if not through.large:
+                error = through
+        if error.large and drifting(model) is None:
+            error = _mapped(error, model, ctx)
         note = f"k = {k}: validation: {error.describe()}"
+        state = dataclasses.replace(state, context=ctx)
         if state.measured is None or error.relative > state.measured.relative:
             state = dataclasses.replace(state, measured=error)
         rechoices = ctx.get("rechoices", 0)
@@ -307,7 +340,7 @@ class AutoLaw(Law):
         decision = (f"{note}: large; law chosen again from k = {k} on the model re-centred at trial {k}: "
                     f"{law.describe()} instead of {state.law.describe()}")
         rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
-        ctx = {**ctx, "rechoices": rechoices + 1, "on_record": True}
+        ctx = {**ctx, "rechoices": rechoices + 1, "on_record": True, "map": error.input_map}
         return AutoState(law=law, state=law.init(moved, here, safeguards=ctx["safeguards"]), recommendation=rec,
                          context=ctx, offset=k, decisions=(*state.decisions, decision), planned=(moved, here),
                          measured=state.measured)
@@ -342,11 +375,16 @@ class AutoLaw(Law):
                                      validated_at=missed[0] if by_miss else measured.validated_at,
                                      gain=None if by_miss or measured is None else measured.gain,
                                      gain_spread=None if by_miss or measured is None else measured.gain_spread)
+                seen = () if previous.context is None else previous.context.get("seen", ())
+                if seen and drifting(model) is None:   # the trials so far, as data on the input map
+                    carried = _mapped(carried, model, {"problem": problem, "seen": seen})
                 why = ("on plants drawn within the model error the run measured: "
                        + (f"the old model's prediction missed by {miss:.3g} of the predicted change at trial "
                           f"{missed[0]}" if by_miss else
                           f"{measured.relative:.3g} of the predicted change at the validation trial "
-                          f"{measured.validated_at}") + ", carried to the new model")
+                          f"{measured.validated_at}") + ", carried to the new model"
+                       + ("" if carried.input_map is None else
+                          f"; {carried.describe_map()}, fitted again on the new model"))
             else:
                 why = "on the new model"
             rec = recommend(problem, model, iterations=max(self.iterations - k, 1), tolerance=self.tolerance,
@@ -359,7 +397,8 @@ class AutoLaw(Law):
             rec = dataclasses.replace(rec, notes=(*rec.notes, decision))
             context = None
             if self.validate and self.iterations - k >= 2 and model is not None and model.lifted is not None:
-                context = {"problem": problem, "model": model, "safeguards": safeguards, "limit": limit}
+                context = {"problem": problem, "model": model, "safeguards": safeguards, "limit": limit,
+                           "seen": () if previous.context is None else previous.context.get("seen", ())}
             return AutoState(law=law, state=law.init(problem, model, safeguards=safeguards), recommendation=rec,
                              context=context, offset=start, decisions=(*previous.decisions, decision),
                              measured=measured)

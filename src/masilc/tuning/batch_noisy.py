@@ -73,25 +73,27 @@ def _draws(seed, S, K, shape, plant_draw: bool):
 @blas_threads()
 def noisy_forecast_many(laws, problem, model, iterations: int, noise_std: float, *, stop_above, sequences: int = 3,
                         seed: int = 0, safeguards=None, model_error=None, gain_factors=None, plant=None,
-                        max_bytes: int = BATCH_BYTES) -> list[NoisyForecast]:
+                        max_bytes: int = BATCH_BYTES, input_map=None) -> list[NoisyForecast]:
     """``noisy_forecast(law, ..., stop_above=stop_above)`` of every law in ``laws`` (see the module doc).
 
     The parameters are :func:`~masilc.analysis.noise_forecast.noisy_forecast`'s; ``stop_above`` is needed
     (it is what makes the sequences of a candidate independent of each other's length).  ``max_bytes``
-    bounds the batch's signals, drawn numbers and plants; beyond it the laws run one at a time.
+    bounds the batch's signals, drawn numbers and plants; beyond it the laws run one at a time, as they do
+    behind an ``input_map`` (a Hammerstein plant).
     """
     laws = list(laws)
 
     def alone(law):
         return noisy_forecast(law, problem, model, iterations, noise_std, sequences=sequences, seed=seed,
                               safeguards=safeguards, model_error=model_error, gain_factors=gain_factors,
-                              plant=plant, stop_above=stop_above)
+                              plant=plant, stop_above=stop_above, input_map=input_map)
 
     K, S = int(iterations), int(sequences)
     G, y0, u0, ref = model_operands(problem, model, "noisy forecast")
     M, N = G.shape[:2]
     fixed = S * (K + 1) * M * N * 8 + S * G.nbytes * (2 if model_error is not None else 1)
-    if stop_above is None or K < 1 or S < 1 or fixed > max_bytes or (plant is not None and np.shape(plant) != G.shape):
+    if (stop_above is None or K < 1 or S < 1 or fixed > max_bytes or input_map is not None
+            or (plant is not None and np.shape(plant) != G.shape)):
         return [alone(law) for law in laws]
     entries, out, states = [], [None] * len(laws), {}
     for c, law in enumerate(laws):

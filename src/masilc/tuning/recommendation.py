@@ -644,8 +644,11 @@ def _recommend(problem, model, *, iterations, tolerance, input_limit, families, 
         if not pool:
             pool = [(f"{chosen.family} (no candidate predicted safe)", chosen.law)]
         chi = noise if measured else 0.0
-        robust = robust_choice(pool, problem, model, iterations, error.sigma, relative=error.validation,
-                               noise_std=chi, tolerance=tolerance_used, safeguards=safeguards, plant=plant)
+        # behind a fitted input map ψ (Hammerstein plants) the gains are drawn within what ψ leaves unexplained
+        relative = error.validation if error.input_map is None else error.map_misfit
+        robust = robust_choice(pool, problem, model, iterations, error.sigma, relative=relative,
+                               noise_std=chi, tolerance=tolerance_used, safeguards=safeguards, plant=plant,
+                               input_map=error.input_map)
         notes.append(f"on the model alone: {reason}")
         reason = f"model error ({error.describe()}): the choice is made on plants drawn within it: {robust.reason}"
         choice = robust.law

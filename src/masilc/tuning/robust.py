@@ -114,7 +114,8 @@ def _robust(f: NoisyForecast, band: float) -> bool:
     return bool(np.all(np.isfinite(e)) and e.max() <= RISE * f.initial + band)
 
 
-def _scored(laws, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band):
+def _scored(laws, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band,
+            input_map=None):
     """Each law's forecast on the drawn plants and whether it is robust: ``[(NoisyForecast, bool)]``.
 
     The forecasts run side by side (:func:`~masilc.tuning.batch_noisy.noisy_forecast_many`, the numbers of
@@ -124,7 +125,7 @@ def _scored(laws, problem, model, iterations, chi, sequences, seed, safeguards, 
     """
     kw = dict(sequences=sequences, seed=seed, safeguards=safeguards,
               model_error=sigma if plant is None else plant.spread, gain_factors=factors,
-              plant=None if plant is None else plant.lifted)
+              plant=None if plant is None else plant.lifted, input_map=input_map)
     out = []
     for law, f in zip(laws, noisy_forecast_many(laws, problem, model, iterations, chi, stop_above=(RISE, band), **kw)):
         if not f.stopped:
@@ -185,7 +186,8 @@ def _survival(f: NoisyForecast, band: float) -> tuple[int, float]:
 
 
 def robust_choice(candidates, problem, model, iterations: int, sigma, *, relative=None, noise_std: float = 0.0,
-                  tolerance: float | None = None, safeguards=None, seed: int = 0, plant=None) -> RobustChoice:
+                  tolerance: float | None = None, safeguards=None, seed: int = 0, plant=None,
+                  input_map=None) -> RobustChoice:
     """Score ``candidates`` on plants drawn within the model error and choose one (see the module doc).
 
     Parameters
@@ -212,6 +214,10 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
     plant : PlausiblePlant, optional
         Draw the plants around its lifted matrices, with its spread instead of ``sigma``
         (:func:`~masilc.identification.model_error.plausible_plant`); by default around Ĝ.
+    input_map : InputMap, optional
+        ψ_j: the drawn plants take the inputs through it (Hammerstein plants,
+        :func:`~masilc.analysis.noise_forecast.noisy_forecast`); the law still
+        uses Ĝ.
 
     Returns
     -------
@@ -229,7 +235,7 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
         seen.add(key)
         unique.append((label, law))
     forecasts = _scored([law for _, law in unique], problem, model, iterations, chi, sequences, seed, safeguards,
-                        sigma, factors, plant, band)
+                        sigma, factors, plant, band, input_map)
     scored = [(label, law, f, robust) for (label, law), (f, robust) in zip(unique, forecasts)]
     if not scored:
         raise ValueError("robust_choice: no candidate")

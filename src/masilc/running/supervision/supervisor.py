@@ -110,6 +110,7 @@ class Supervisor:
         self._iterations = iterations
         self._session = None                 # a local re-identification in progress
         self._session_start = 0
+        self._failed_around = None           # the best input a re-identification failed around
         self.reidentified = 0                # local re-identifications completed
         self.reidentification_trials = 0
         self._remeasuring = False            # the next trial is the best input again
@@ -367,6 +368,8 @@ class Supervisor:
         if (design is None or getattr(design, "method", "none") == "none" or not self._missed_since_progress
                 or self.reidentified >= self.settings.max_reidentifications):
             return False
+        if self._failed_around is not None and np.array_equal(self._failed_around, self.best.u):
+            return False   # the design failed around this very input: run again there, it spends its trials again
         if self._iterations is not None and 2 * design.n_trials(self.problem.horizon) > self._iterations - k:
             return False   # it would leave fewer learning trials than it costs
         return input_violation(self.guard, self.shared, self._new_session().envelope()) is None
@@ -410,6 +413,7 @@ class Supervisor:
             what = (f"k = {first}..{point.k}: the identification around k = {self.best.k}'s input failed "
                     f"({failure or 'at another agent'})")
             self._missed_since_progress = False       # next time, not again
+            self._failed_around = self.best.u.copy()  # nor around this input (the best remeasured keeps it)
             return self._fail(point.k, point.measure, what, None, None)
         self.reidentified += 1
         self.identification = model
