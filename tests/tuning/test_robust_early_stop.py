@@ -68,11 +68,12 @@ def test_robust_choice_with_stops_is_the_choice_of_full_forecasts(setting, monke
         kw = dict(relative=relative, noise_std=1e-3, tolerance=1e-3)
         fast = robust_choice(pool, problem, model, K, sigma, **kw)
 
-        def plain(laws, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band):
+        def plain(laws, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band,
+                  input_map=None):
             out = []
             for law in laws:     # one full forecast per law
                 f = noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
-                                   safeguards=safeguards, model_error=sigma, gain_factors=factors)
+                                   safeguards=safeguards, model_error=sigma, gain_factors=factors, input_map=input_map)
                 out.append((f, robust._robust(f, band)))
             return out
         with monkeypatch.context() as m:
