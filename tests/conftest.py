@@ -18,6 +18,7 @@ import pytest
 from scipy.linalg import expm
 
 from masilc import ILCProblem, LTVAgent, MultiAgentSystem, Topology
+from masilc.system.nonlinear_formula import FormulaDynamics
 
 # --------------------------------------------------------------------------
 # pyproject's addopts ask pytest-xdist for two workers (-n 2 --dist loadfile)
@@ -174,6 +175,20 @@ count = 2
 x0 = [0.0, 0.0]
 nonlinear = { x = ["0.9*x1 + 0.1*x2", "0.8*x2 + 2*tanh(u/2)"], y = "x1 + k*x2", params = { k = 0.5 } }
 """
+
+
+#: Two continuous formula kinds that the compiled-kernel tests share (numba compiles a kernel per formula text, once
+#: per process, and keeps it on disk for the other test processes).  ARM: a robot-arm joint, Coulomb friction
+#: smoothed by tanh and gravity by sin.  MIXED: nested libm calls, functions of t, powers; v drifts x1 past sin's
+#: reduction range, w makes x3 overflow.
+ARM = FormulaDynamics("x1", dx=["x2", "(u - b*x2 - fc*tanh(x2/0.01) - m*9.81*l*sin(x1))/(m*l**2 + Jm)"],
+                      param_names=["m", "l", "Jm", "b", "fc"], dt=0.01, substeps=4)
+MIXED = FormulaDynamics(     # v: a drift that takes x1 past sin's reduction range; w: x3 overflows
+    "x1 + exp(-t/7)*x2 - 0.1*sin(x2)",
+    dx=["x2 + 0.2*tan(0.1*x1) + v",
+        "k*tanh(u) - c*x2*abs(x2) - exp(-t/50)*tanh(3*sin(x1) + cos(x2)) + log(1 + x1**2) - sqrt(abs(x3)) + u",
+        "-x3 + x2**3 / (1 + x2**2) + w*x3*x3"],
+    param_names=["k", "c", "v", "w"], dt=0.05, substeps=3)
 
 
 #: Three agents on a chain pinned at agent 1, with a noise seed: the base of the [faults] tests.

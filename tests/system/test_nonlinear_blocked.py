@@ -11,18 +11,11 @@ from masilc import MultiAgentSystem
 from masilc.errors import MasilcError
 from masilc.system import _kernel
 from masilc.system.nonlinear import NonlinearAgent
-from masilc.system.nonlinear_formula import BLOCK, FormulaDynamics
+from masilc.system.nonlinear_formula import BLOCK
+
+from conftest import ARM, MIXED
 
 pytestmark = pytest.mark.skipif(not _kernel.available(), reason="numba is not installed")  # the test extra has it
-
-ARM = FormulaDynamics("x1", dx=["x2", "(u - b*x2 - fc*tanh(x2/0.01) - m*9.81*l*sin(x1))/(m*l**2 + Jm)"],
-                      param_names=["m", "l", "Jm", "b", "fc"], dt=0.01, substeps=4)
-MIXED = FormulaDynamics(     # v: a drift that takes x1 past sin's reduction range; w: x3 overflows
-    "x1 + exp(-t/7)*x2 - 0.1*sin(x2)",
-    dx=["x2 + 0.2*tan(0.1*x1) + v",
-        "k*tanh(u) - c*x2*abs(x2) - exp(-t/50)*tanh(3*sin(x1) + cos(x2)) + log(1 + x1**2) - sqrt(abs(x3)) + u",
-        "-x3 + x2**3 / (1 + x2**2) + w*x3*x3"],
-    param_names=["k", "c", "v", "w"], dt=0.05, substeps=3)
 
 
 def _both(kind, x0, params, u):

@@ -11,6 +11,8 @@ from masilc.system import _kernel
 from masilc.system.nonlinear import NonlinearAgent
 from masilc.system.nonlinear_formula import FormulaDynamics
 
+from conftest import MIXED
+
 
 @pytest.mark.parametrize("name, ref", [("sin", np.sin), ("cos", np.cos)])
 def test_compiled_sin_and_cos_are_within_two_ulp_of_libm(name, ref):
@@ -36,18 +38,16 @@ def test_compiled_sin_and_cos_are_within_two_ulp_of_libm(name, ref):
     assert np.array_equal(np.signbit(got[z == 0]), np.signbit(want[z == 0]))   # sin(-0.0) = -0.0
 
 
-@pytest.mark.parametrize("kind", [
-    FormulaDynamics("x1", dx=["x2", "(2*tanh(u/2) - b*x2 - m*9.81*0.3*sin(x1))/(m*0.09 + 0.01)*exp(-t/50)"],
-                    param_names=["m", "b"], dt=0.02, substeps=1),
-], ids=["continuous"])
-def test_interleaved_pairs_give_the_bits_of_each_pair_alone(kind):
-    """The compiled kernel runs (trial, agent) pairs LANES at a time; an odd count repeats the last pair."""
+def test_interleaved_pairs_give_the_bits_of_each_pair_alone():
+    """The compiled kernel runs (trial, agent) pairs LANES at a time; an odd count repeats the last pair.
+    (The kind of tests/conftest.py, without its drift and overflow: its kernel is compiled once for both files.)"""
     if not _kernel.available():
         pytest.skip("numba is not installed")   # the test extra installs it: CI runs this
+    kind = MIXED
     rng = np.random.default_rng(8)
-    names = kind.param_names
     agents = [NonlinearAgent.from_dynamics(kind, rng.uniform(-0.2, 0.2, kind.n),
-                                           {p: float(rng.uniform(0.5, 1.5)) for p in names}) for _ in range(5)]
+                                           {"k": float(rng.uniform(0.5, 1.5)), "c": float(rng.uniform(0.5, 1.5)),
+                                            "v": 0.0, "w": 0.0}) for _ in range(5)]
     N, B = 30, 3                                   # 15 pairs: an odd number
     u = rng.normal(size=(B, 5, N))
     y = MultiAgentSystem(agents, N, backend="numba").run_trials(u)
