@@ -21,7 +21,7 @@ from masilc import ILCProblem, LTVAgent, MultiAgentSystem, Topology
 from masilc.system.nonlinear_formula import FormulaDynamics
 
 # --------------------------------------------------------------------------
-# pyproject's addopts ask pytest-xdist for two workers (-n 2 --dist loadfile)
+# pyproject's addopts ask pytest-xdist for two workers (-n 2 --dist loadfile --no-loadscope-reorder)
 
 
 def pytest_addoption(parser):
@@ -35,6 +35,20 @@ def pytest_addoption(parser):
         group._addoption("-n", "--numprocesses", dest="numprocesses", default=None,
                          help="ignored: pytest-xdist is not installed")
         group._addoption("--dist", dest="dist", default="no", help="ignored: pytest-xdist is not installed")
+        group._addoption("--no-loadscope-reorder", dest="loadscopereorder", action="store_false", default=True,
+                         help="ignored: pytest-xdist is not installed")
+
+
+def pytest_collection_modifyitems(config, items):
+    """The files that hold a ``slow`` case first, the others after them in their folders' order.
+
+    pyproject's addopts hand out whole files (``--dist loadfile``) in collection order
+    (``--no-loadscope-reorder``; pytest-xdist would otherwise start the files with the most tests first,
+    which leaves the long files of few tests, a wheel build or a Sphinx build, for the end, one worker
+    running them while the other waits).  A long file started first runs beside the many short ones.
+    """
+    slow = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow)     # stable: each file's own order is kept
 
 
 # --------------------------------------------------------------------------

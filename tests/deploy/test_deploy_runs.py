@@ -120,6 +120,7 @@ def staging(out: Path) -> Path:
     return out.parent / f".{out.name}.masilc-partial" / "agents"
 
 
+@pytest.mark.slow
 def test_an_agent_killed_and_restarted_resumes_with_the_same_numbers(tmp_path, processes):
     path = write_scenario(tmp_path, NOISY)
     out = tmp_path / "dep"

@@ -35,6 +35,7 @@ def built(tmp_path_factory):
     return proc, out
 
 
+@pytest.mark.slow
 def test_docs_build_without_warnings(built):
     proc, out = built
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -88,6 +88,7 @@ def audit(tmp_path_factory):
     return _run_audit(tmp_path_factory.mktemp("audit"))
 
 
+@pytest.mark.slow
 def test_every_audited_blas_call_runs_on_one_thread(audit):
     escaped = {site: counts for site, counts in audit.items() if set(counts) != {1}}
     assert not escaped, f"BLAS calls outside the cap (threads: calls): {escaped}"

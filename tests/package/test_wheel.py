@@ -59,6 +59,7 @@ def test_sdist_and_wheel_contents(dist):
         assert f"{top}/{member}" in members, member
 
 
+@pytest.mark.slow
 def test_wheel_installs_in_a_fresh_venv_and_reproduces(dist, tmp_path, request):
     (wheel,) = dist.glob("masilc-*.whl")
     venv = tmp_path / "venv"

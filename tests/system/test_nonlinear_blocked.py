@@ -46,6 +46,7 @@ def test_robot_arm_on_every_branch_of_tanh_and_sin():
     assert np.any(v < 0.3) and np.any((v > 1) & (v < 19)) and np.any(v > 19)
 
 
+@pytest.mark.slow
 def test_nested_calls_functions_of_t_powers_and_input_functions():
     rng = np.random.default_rng(12)
     m = 9
