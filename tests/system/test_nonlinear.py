@@ -519,28 +519,38 @@ def test_bad_parameter_names_and_values(tmp_path, capsys, params, match):
     assert len(err.splitlines()) == 1 and match in err, err
 
 
+def _compiled_tanh(z):
+    kind = FormulaDynamics("x1", x=["tanh(u)"])
+    return MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0])], z.size, backend="numba").run_trials(
+        z[None, None])[0, 0]
+
+
 def test_compiled_tanh_is_within_a_few_ulp():
-    """The compiled kernel computes tanh from exp/expm1 (faster than libm's); check it over its branches."""
+    """The compiled kernel computes tanh itself (expm1's reduction and rational, no libm call) against numpy's
+    (glibc's): over its branches (|z| <= 0.3 and above, each reduction k), tiny and signed-zero arguments."""
     if not _kernel.available():
         pytest.skip("numba is not installed")   # the test extra installs it: CI runs this
-    z = np.r_[np.linspace(-25, 25, 2001), np.geomspace(1e-300, 1, 300), -np.geomspace(1e-300, 1, 300),
-              0.3, np.nextafter(0.3, 1), np.nextafter(0.3, 0), 19.1, 400.0, -400.0]
-    kind = FormulaDynamics("x1", x=["tanh(u)"])
-    y = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0])], z.size, backend="numba").run_trials(z[None, None])
-    np.testing.assert_allclose(y[0, 0], np.tanh(z), rtol=5e-16, atol=0)
+    k = np.arange(0, 56) * np.log(2) / 2                          # where the reduction's k changes
+    z = np.r_[np.linspace(-25, 25, 4001), np.random.default_rng(3).uniform(-2, 2, 4000), k, np.nextafter(k, 0),
+              np.nextafter(k, 99), np.geomspace(1e-300, 1, 300), -np.geomspace(1e-300, 1, 300), 5e-324,
+              0.3, np.nextafter(0.3, 1), np.nextafter(0.3, 0), 19.1, 400.0, -400.0, np.inf, -np.inf]
+    got, want = _compiled_tanh(z), np.tanh(z)
+    assert np.max(np.abs(got - want) / np.spacing(np.abs(want))) <= 3.0
+    np.testing.assert_allclose(got, want, rtol=5e-16, atol=0)
+    zeros = _compiled_tanh(np.array([0.0, -0.0]))
+    assert zeros.tolist() == [0.0, 0.0] and np.signbit(zeros).tolist() == [False, True]
 
 
-def test_compiled_tanh_saturates_to_exactly_one_where_its_formula_does():
-    """Exactly +-1 where (1 - w)/(1 + w) rounds to 1 (|z| >= 19), returned without calling exp."""
+def test_compiled_tanh_saturates_to_exactly_one():
+    """Exactly +-1 for |z| >= 19 (2 exp(-2|z|) < 2**-54 rounds away), within an ulp of libm's just below;
+    NaN stays NaN."""
     if not _kernel.available():
         pytest.skip("numba is not installed")   # the test extra installs it: CI runs this
     z = np.r_[np.linspace(18.5, 19.5, 4001), np.nextafter(19.0, 0), 19.0, 25.0, 1e300, np.inf]
     z = np.r_[z, -z, np.nan]
-    kind = FormulaDynamics("x1", x=["tanh(u)"])
-    y = MultiAgentSystem([NonlinearAgent.from_dynamics(kind, [0.0])], z.size, backend="numba").run_trials(z[None, None])
+    y = _compiled_tanh(z)
     a = np.abs(z)
-    w = np.exp(-2.0 * a)
-    formula = np.copysign((1.0 - w) / (1.0 + w), z)   # the kernel's branch for |z| > 0.3, in numpy
-    np.testing.assert_array_equal(y[0, 0], formula)
-    assert np.all(np.abs(y[0, 0][a >= 19.0]) == 1.0)
-    assert np.isnan(y[0, 0][-1])
+    assert np.all(y[a >= 19.0] == np.sign(z[a >= 19.0]))
+    below = a < 19.0
+    assert np.all(np.abs(y[below] - np.tanh(z[below])) <= np.spacing(1.0))
+    assert np.isnan(y[-1])

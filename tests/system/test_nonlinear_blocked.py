@@ -63,13 +63,14 @@ def test_nested_calls_functions_of_t_powers_and_input_functions():
 
 def test_sin_beyond_its_reduction_range_and_a_diverging_agent():
     """sin of states past 1e5 (libm's, by the scalar pass), and an agent whose state overflows to inf and
-    NaN: the same bits, NaN included."""
+    NaN: the same bits, every NaN numpy's."""
     m = 6
     params = {"k": np.ones(m), "c": np.full(m, 0.1), "v": np.array([3e7, -2e7, 0.0, 5e6, 0.0, 0.0]),
               "w": np.array([0.0, 0.0, 0.0, 0.0, 50.0, 0.0])}
     u = np.random.default_rng(14).normal(size=(2, m, 60))
     a, b = _both(MIXED, np.full((m, 3), 0.5), params, u)
     assert a.tobytes() == b.tobytes()
+    assert set(a[np.isnan(a)].view(np.uint64).tolist()) == {np.array(np.nan).view(np.uint64).item()}  # numpy's NaN
     assert np.isnan(a[:, 4]).any() and np.isfinite(a[:, 2]).all() and np.isfinite(a[:, 0]).all()
 
 

@@ -32,9 +32,10 @@ the same statements:
   recursion waits on its own last step; independent ones overlap).  The
   kernel of discrete kinds;
 * numba, blocked (continuous kinds): :data:`BLOCK` pairs at a time, the
-  loops over them innermost and vectorised, the calls that go to libm in
-  scalar loops of their own (:meth:`FormulaDynamics._source_blocked`); the
-  same operations per pair as the interleaved kernel, so the same bits.
+  loops over them innermost and vectorised, the kernel's own tanh, sin and
+  cos in vectorised loops of their own and the calls that go to libm in
+  scalar ones (:meth:`FormulaDynamics._source_blocked`); the same
+  operations per pair as the interleaved kernel, so the same bits.
 
 A numba kernel is compiled on first use (a few seconds) and kept for the
 process and, as a generated module file in :func:`cache_dir` that numba
@@ -44,7 +45,9 @@ caches, for later processes; it is used for batches of at least
 
 Both evaluate the same expressions in the same order; their outputs agree
 to rounding (the compiled kernel computes tanh, sin and cos itself, within
-2 ulp of libm's, where the numpy version calls numpy's).  Floating-point exceptions are not raised: a state that
+3 ulp of libm's, where the numpy version calls numpy's).  Every NaN the
+compiled kernels write is numpy's ``nan`` (the sign and payload of a NaN
+depend on the order the compiler gives commutative operations).  Floating-point exceptions are not raised: a state that
 overflows or a formula that fails (a log of a negative number) gives
 inf/nan, which the trial boundary reports with the trial and the agent.
 """
@@ -101,25 +104,47 @@ def cache_dir() -> Path:
     return Path(root) / "nonlinear"
 
 
-#: tanh of the compiled kernel, from exp: glibc's tanh costs several times an exp, and a saturating
-#: actuator calls it at every step.  (1 - w)/(1 + w) with w = exp(-2|z|) for |z| > 0.3 (no
-#: cancellation: w < 0.55), -w/(2 + w) with w = expm1(-2|z|) below; both within a few ulp of tanh.
-#: For |z| >= 19, w <= exp(-38) < 2**-54, so 1 - w and 1 + w both round to 1 and the quotient is
-#: exactly 1: the kernel returns it without calling exp (a smoothed sign, tanh(v/0.01) of a
-#: friction model, sits there most of the time).
+#: tanh of the compiled kernels, without a call: glibc's tanh costs several exps, llvmlite has no vector
+#: version of it, and a saturating actuator or a Coulomb friction tanh(v/0.01) calls it at every step.
+#: One reduction of x = -2|z| (clamped at -40, where tanh is 1 to the last bit) as in fdlibm's expm1:
+#: x = k·ln 2 + r + c (rint, ln 2 in a 33-bit and a 53-bit part, |r| <= ln 2 / 2, c the rounding of r),
+#: expm1(r + c) = r - E with fdlibm's rational E in r² (error below 2**-61), and 2**k from k's bits.  It
+#: gives w = expm1(x) for |z| <= 0.3 (k = 0 or -1) and w = exp(x) = 2**k·(1 + expm1(r + c)) above, then
+#: tanh|z| = -w/(2 + w) there (no cancellation) and (1 - w)/(1 + w) above (w < 0.55), with the sign of z:
+#: within 3 ulp of libm's tanh (relative error below 4.5e-16), exactly ±1 for |z| >= 19 (w < 2**-54
+#: rounds away in 1 - w and 1 + w), NaN gives the same NaN, ±0 gives ±0.  No branch: the blocked
+#: kernel's vectorised loops run the same operations as the scalar code, so the same bits; the scalar
+#: ``_f_tanh`` returns ±1 for |z| >= 19 at once (the value the operations give).
 _TANH = """
 @njit(inline="always", cache=CACHE, error_model="numpy")
-def _f_tanh(z):
+def _tanh_all(z):
     a = abs(z)
-    if a >= 19.0:
-        r = 1.0
-    elif a > 0.3:
-        w = np.exp(-2.0 * a)
-        r = (1.0 - w) / (1.0 + w)
-    else:
-        w = np.expm1(-2.0 * a)
-        r = -w / (2.0 + w)
-    return r if z >= 0.0 else -r
+    x = -2.0 * a
+    x = -40.0 if x < -40.0 else x
+    k = np.rint(x * 1.44269504088896338700e+00)
+    hi = x - k * 6.93147180369123816490e-01
+    lo = k * 1.90821492927058770002e-10
+    r = hi - lo
+    c = (hi - r) - lo
+    hfx = 0.5 * r
+    hxs = r * hfx
+    r1 = 1.0 + hxs * (-3.33333333333331316428e-02 + hxs * (1.58730158725481460165e-03 + hxs * (
+        -7.93650757867487942473e-05 + hxs * (4.00821782732936239552e-06 + hxs * -2.01099218183624371326e-07))))
+    t = 3.0 - r1 * hfx
+    e = hxs * ((r1 - t) / (6.0 - r * t))
+    e = (r * (e - c) - c) - hxs
+    small = a <= 0.3
+    w = (r - e if k == 0.0 else 0.5 * (r - e) - 0.5) if small else (1.0 - (e - r)) * np.int64(
+        ((np.float64(k + 6755399441055744.0).view(np.int64) + 1023) & 2047) << 52).view(np.float64)
+    v = (-w if small else 1.0 - w) / ((2.0 if small else 1.0) + w)
+    return z if z != z else np.copysign(abs(v), z)
+
+
+@njit(inline="always", cache=CACHE, error_model="numpy")
+def _f_tanh(z):
+    if abs(z) >= 19.0:
+        return 1.0 if z >= 0.0 else -1.0
+    return _tanh_all(z)
 """
 
 
@@ -175,8 +200,7 @@ _OWN = ("_f_tanh", "_f_sin", "_f_cos")
 _VECTOR = """
 @njit(inline="always", cache=CACHE, error_model="numpy")
 def _v_tanh(z):
-    r = 1.0 if z >= 0.0 else -1.0
-    return r if abs(z) >= 19.0 else np.nan
+    return _tanh_all(z)
 
 
 @njit(inline="always", cache=CACHE, error_model="numpy")
@@ -200,8 +224,11 @@ def _v_pow(a, b):
     return np.power(a, b) if (a == a and b == b) else np.nan
 """
 _OWN_VECTOR = ("_v_tanh", "_v_sin", "_v_cos", "_v_pow")
-#: A call of the blocked kernel's statements that goes to libm (computed in a scalar loop of its own).
-_LIBM_CALL = re.compile(r"\b_f_(tanh|exp|log|tan)\(")
+#: A call the blocked kernel computes in a loop of its own, out of the loop of its formula: the kernel's
+#: own functions (:data:`_OWN_LOOP`, vectorised: a loop with a long chain of operations per pair of its
+#: own runs faster than one in a formula's loop) and those that go to libm (scalar loops).
+_LIBM_CALL = re.compile(r"\b_f_(exp|log|tan|tanh|sin|cos)\(")
+_OWN_LOOP = ("tanh", "sin", "cos")
 #: (trial, agent) pairs of one block of the blocked kernel: its loops over them are the innermost.
 BLOCK = 64
 #: The compiled kernels' layouts (:meth:`FormulaDynamics.compiled`).
@@ -211,7 +238,7 @@ LAYOUTS = ("blocked", "interleaved")
 def _module_text(source: str) -> str:
     """The generated kernel as a module of its own (numba caches a file's functions on disk)."""
     head = ["# Generated by masilc.system.nonlinear_formula from validated formulas; safe to delete.",
-            "import numpy as np", "from numba import njit, prange", "_INF = np.inf", "_CACHE = True"]
+            "import numpy as np", "from numba import njit, prange", "_INF = np.inf", "_NAN = np.nan", "_CACHE = True"]
     head += [f"{name} = np.{fn.__name__}" for name, fn in _FUNCS.items() if name not in _OWN]
     head += [f"_v_{name[3:]} = np.{fn.__name__}" for name, fn in _FUNCS.items()
              if f"_v_{name[3:]}" not in _OWN_VECTOR]
@@ -255,7 +282,7 @@ def _compile(source: str):
 
 def _namespace() -> dict:
     vector = {f"_v_{name[3:]}": fn for name, fn in _FUNCS.items() if f"_v_{name[3:]}" not in _OWN_VECTOR}
-    return {"__builtins__": {}, "range": range, "min": min, "np": np, "_INF": np.inf, **_FUNCS, **vector}
+    return {"__builtins__": {}, "range": range, "min": min, "np": np, "_INF": np.inf, "_NAN": np.nan, **_FUNCS, **vector}
 
 
 class FormulaDynamics(Dynamics):
@@ -454,11 +481,17 @@ class FormulaDynamics(Dynamics):
         array ``W`` (``W[r·BLOCK + l]``: constant distances, no aliasing
         checks).
 
-        * The calls that go to libm (tanh's exp and expm1, exp, log, tan:
-          llvmlite has no vector versions) are taken out of the vectorised
-          loops: one loop computes their arguments, a scalar loop the calls
-          (independent of each other), the next loop goes on with their
-          values; nested calls take one such round per level.
+        * The calls of tanh, sin and cos (the kernel's own, see
+          :data:`_TANH` and :data:`_SINCOS`) and those that go to libm (exp,
+          log, tan: llvmlite has no vector versions) are taken out of the
+          loops of the formulas: one loop computes their arguments, a loop
+          per call the values (vectorised for the kernel's own functions,
+          scalar for libm's), the next loop goes on with their values;
+          nested calls take one such round per level.  A long chain of
+          dependent operations per pair (a polynomial) in a loop of its own
+          overlaps across pairs where, inside a formula's loop, it would
+          fill the core's queues.  tanh packs the pairs below saturation
+          (|z| < 19) and gives the others ±1, its value there.
         * The vectorised loops use the functions of :data:`_VECTOR`: a pair
           whose stage comes out NaN (a sin or cos beyond 1e5, or a NaN of
           its own) is computed again by the scalar statements of the
@@ -541,15 +574,16 @@ class FormulaDynamics(Dynamics):
                 out += ["for l in range(nl):"]
                 out += ["    " + b for b in loads(body, {f"z_{g[2:]}" for g, _, _ in calls})]
                 out += ["    " + b for b in body] + [f"    W[{off['z_' + g[2:]]} + l] = z_{g[2:]}" for g, _, _ in calls]
-                # tanh: its saturated value (+-1, no call) for every pair, then libm's branch for the others
-                out += [f"    W[{off[g]} + l] = 1.0 if z_{g[2:]} >= 0.0 else -1.0" for g, fn, _ in calls if fn == "tanh"]
                 for g, fn, _ in calls:
                     z = f"W[{off['z_' + g[2:]]} + l]"
-                    if fn == "tanh":
-                        out += ["c = 0", "for l in range(nl):", "    IDX[c] = l", f"    c += not abs({z}) >= 19.0",
-                                "for i in range(c):", "    l = IDX[i]", f"    W[{off[g]} + l] = _f_tanh({z})"]
+                    if fn == "tanh":    # +-1 where saturated; the others packed, computed, put back
+                        out += ["for l in range(nl):", f"    W[{off[g]} + l] = 1.0 if {z} >= 0.0 else -1.0",
+                                "c = 0", "for l in range(nl):", "    IDX[c] = l", f"    TZ[c] = {z}",
+                                f"    c += not abs({z}) >= 19.0",
+                                "for i in range(c):", "    TZ[i] = _v_tanh(TZ[i])",
+                                "for i in range(c):", f"    W[{off[g]} + IDX[i]] = TZ[i]"]
                     else:
-                        out += ["for l in range(nl):", f"    W[{off[g]} + l] = _f_{fn}({z})"]
+                        out += ["for l in range(nl):", f"    W[{off[g]} + l] = {'_v_' if fn in _OWN_LOOP else '_f_'}{fn}({z})"]
             body = [vector(st) for st in prelude] + [f"{r} = {vector(e)}" for r, e in zip(results, exprs)]
             out += ["nbad = 0", "for l in range(nl):"] + ["    " + b for b in loads(body, set(results))]
             out += ["    " + b for b in body] + [f"    {dest} = {r}" for r, dest in store.items()]
@@ -589,10 +623,11 @@ class FormulaDynamics(Dynamics):
         outs = ["v_t = it + 1.0"] + [f"tb_{h} = tab[{h}, it + 1]"
                                      for h in sorted({int(g) for g in re.findall(r"\btb_(\d+)\b", y_expr)})]
         outs += lane_loops([f"v_x{i + 1} = s_{i + 1}" for i in range(n)], {"o_y": y_expr}, {"o_y": "YT[l]"})
-        outs += ["for l in range(cnt):", "    y[KK[l], JJ[l], it] = YT[l]"]
+        outs += ["for l in range(cnt):", "    o_y = YT[l]", "    y[KK[l], JJ[l], it] = o_y if o_y == o_y else _NAN"]
         block = ["lo = blk * " + str(L), f"cnt = min({L}, B * m - lo)", "nl = min(" + str(L) + ", (cnt + 3) // 4 * 4)",
                  "W = np.empty(WSIZE)", f"YT = np.empty({L})",
-                 f"JJ = np.empty({L}, np.intp)", f"KK = np.empty({L}, np.intp)", f"IDX = np.empty({L}, np.intp)",
+                 f"JJ = np.empty({L}, np.intp)", f"KK = np.empty({L}, np.intp)",
+                 f"IDX = np.empty({L}, np.intp)", f"TZ = np.empty({L})",
                  "for l in range(nl):", "    pair = min(lo + l, B * m - 1)", "    j = pair // B",
                  "    JJ[l] = j", "    KK[l] = pair - j * B"]
         block += [f"    W[{off[f's_{i + 1}']} + l] = x0[j, {i}]" for i in range(n)]
@@ -648,7 +683,7 @@ class FormulaDynamics(Dynamics):
         npy += ["    for it in range(N):", "        v_u = u[:, :, it]"]
         npy += ["        " + b.replace("OUT = ", "y[:, :, it] = ").replace("[IT]", "[:, :, it]") for b in body]
         # numba: groups of LANES (trial, agent) pairs outermost, their recursions interleaved, scalars
-        local = ["v_t", "v_u", r"v_x\d+", r"s_\d+", r"n_\d+", r"[abcd]_\d+", r"cst_\d+", r"w_\d+", "j", "k", "pair"]
+        local = ["v_t", "v_u", "o_y", r"v_x\d+", r"s_\d+", r"n_\d+", r"[abcd]_\d+", r"cst_\d+", r"w_\d+", "j", "k", "pair"]
         local += [re.escape(f"p_{p}") for p in self.param_names]
         pattern = re.compile(r"\b(" + "|".join(local) + r")\b")
 
@@ -661,7 +696,8 @@ class FormulaDynamics(Dynamics):
         if inputs:
             start += [f"w_{h} = np.empty(N)" for h in inputs.values()]
         pre = ["v_u = u[k, j, it]", "v_t = it * 1.0"] + [f"w_{h}[it] = {src}" for src, h in inputs.items()]
-        step = ["v_u = u[k, j, it]"] + [b.replace("OUT = ", "y[k, j, it] = ").replace("[IT]", "[it]") for b in body]
+        step = ["v_u = u[k, j, it]"] + [b.replace("OUT = ", "o_y = ").replace("[IT]", "[it]") for b in body]
+        step.append("y[k, j, it] = o_y if o_y == o_y else _NAN")   # one NaN, whichever a formula's operations made
         nb = ["def simulate(x0, pv, tab, cst, u, y):",
               "    B = u.shape[0]", "    m = u.shape[1]", "    N = u.shape[2]",
               f"    v_dt = {dt}",
