@@ -96,12 +96,14 @@ def ring_scenario(M: int, N: int, K: int, supervised: bool = False) -> str:
             f"count = {M}\n" + ("" if supervised else "[supervision]\nenabled = false\n"))
 
 
-def case_ring(work: Path, M: int, N: int, K: int, sync: bool, supervised: bool = False) -> None:
+def case_ring(work: Path, M: int, N: int, K: int, sync: bool, supervised: bool = False, share=None) -> None:
     path = work / f"ring{M}.toml"
     path.write_text(ring_scenario(M, N, K, supervised))
     print(f"directed ring of {M} agents, N = {N}, K = {K}, {M} processes on {os.cpu_count()} cores, checkpoint "
-          f"files {'synced' if sync else 'not synced'}, supervision {'on' if supervised else 'off'} ({load()})")
-    dep, summary, wall = deploy(path, work / f"dep_ring{M}", *([] if sync else ["--no-sync"]))
+          f"files {'synced' if sync else 'not synced'}, supervision {'on' if supervised else 'off'}"
+          f"{'' if not supervised else ', max-consensus ' + (share or 'by default')} ({load()})")
+    dep, summary, wall = deploy(path, work / f"dep_ring{M}", *([] if sync else ["--no-sync"]),
+                                *([] if share is None else ["--share", share]))
     s = load_scenario(path)
     ref = experiment(s).run()
     d = summary["metadata"]["deploy"]
@@ -136,8 +138,10 @@ def case_ring(work: Path, M: int, N: int, K: int, sync: bool, supervised: bool =
     shared = d.get("shared_messages_sent", 0) / (K + 1)
     if shared:
         calls = agents[0]["shared"]
-        print(f"  supervision: {shared:.1f} shared messages per iteration ({calls['max_consensus_calls']} "
-              f"max-consensus calls of {calls['rounds']} rounds, {calls['exchanges']} exchanges per agent)")
+        got = d.get("shared_messages_received", 0) / (K + 1)
+        print(f"  supervision ({calls.get('sharing', 'flood')}): {shared:.1f} shared messages published per iteration, "
+              f"{got:.1f} delivered ({calls['max_consensus_calls']} max-consensus calls of {calls['rounds']} "
+              f"round(s), {calls['exchanges']} exchanges per agent in the run)")
     print(load())
 
 
@@ -231,6 +235,8 @@ def main() -> None:
     p.add_argument("--out", help="keep the result folders here")
     p.add_argument("--no-sync", action="store_true", help="ring: checkpoint files not forced to the disk")
     p.add_argument("--supervised", action="store_true", help="ring: with the supervisor (shared numbers per trial)")
+    p.add_argument("--share", choices=("broadcast", "flood"), help="ring: how the supervisor's max-consensus "
+                   "travels (masilc deploy --share; default: deploy's)")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.out) if args.out else Path(tmp)
@@ -239,7 +245,8 @@ def main() -> None:
             if case == "laws":
                 case_laws(work, min(args.iterations, 10))
             elif case == "ring":
-                case_ring(work, args.agents, args.horizon, args.iterations, not args.no_sync, args.supervised)
+                case_ring(work, args.agents, args.horizon, args.iterations, not args.no_sync, args.supervised,
+                          args.share)
             elif case == "kill":
                 case_kill(work, args.runs, args.repeats, 40, args.seed)
             elif case == "loss":

@@ -12,9 +12,9 @@ import threading
 import numpy as np
 
 from masilc.cli import main
-from masilc.deploy.agent import DeployedAgent
+from masilc.deploy.agent import DEFAULT_SHARING, DeployedAgent
 from masilc.deploy.endpoints import session_config
-from masilc.deploy.launch import free_ports
+from masilc.deploy.launch import agent_peers, free_ports
 from masilc.deploy.local import SimulatedAgentPlant, agent_view
 from masilc.deploy.merge import merge_history, read_agent
 
@@ -69,20 +69,21 @@ def run_threads(agents, join: float = 120.0) -> None:
     assert not errors, errors
 
 
-def deployed(exp, folder, run_id: str, plants=None, also_connect=()):
+def deployed(exp, folder, run_id: str, plants=None, also_connect=(), sharing=DEFAULT_SHARING):
     """Every agent of ``exp`` as a thread with its own Zenoh session (its simulator, or ``plants[j]``), each
-    connected to its in- and out-neighbours (and to ``also_connect``); (history, check, facts) as merged."""
+    connected to its in- and out-neighbours, and to every agent when the max-consensus is shared run-wide
+    (``sharing``), and to ``also_connect``; (history, check, facts) as merged."""
     sc = exp.scenario
     M, N = sc.n_agents, sc.horizon
     ends = [f"tcp/127.0.0.1:{p}" for p in free_ports(M)]
     runners = []
     for j in range(M):
         view = agent_view(exp, j)
-        peers = [ends[i] for i in sorted(set(view.senders) | set(view.receivers))] + list(also_connect)
+        peers = [ends[i] for i in agent_peers(view, j, sharing)] + list(also_connect)
         plant = SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed) if plants is None else plants[j]
         runners.append(DeployedAgent(view, plant, iterations=exp.iterations, run_id=run_id, fingerprint="t",
                                      out=folder / f"agent_{j + 1}", link_config=session_config([ends[j]], peers),
-                                     timeout=60.0, sync=False))
+                                     timeout=60.0, sync=False, sharing=sharing))
     run_threads(runners)
     agents = [read_agent(folder / f"agent_{j + 1}") for j in range(M)]
     history, check = merge_history(exp, agents)

@@ -172,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--seed", type=int, metavar="S", help="seed of every random draw: noise and [faults] (overrides the file)")
     ag.add_argument("--no-sync", action="store_true", help="do not force checkpoint files to the disk (a killed "
                     "agent still resumes; a power cut may lose them)")
+    ag.add_argument("--share", metavar="HOW", help="how the supervisor's max-consensus travels, the same for every "
+                    "agent: broadcast (one round on the run-wide key space; every agent must reach every other) or "
+                    "flood (along the graph, diameter rounds, neighbours only); default broadcast")
     co = sub.add_parser("coordinate", help="serve law auto's commissioning to agents started with masilc agent "
                         "(masilc[deploy])", description="Gather what the agents' choice needs (law auto), make "
                         "it as masilc run makes it and reply to every agent; it never computes an agent's update.")
@@ -201,6 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
     dp.add_argument("--restarts", type=int, default=3, metavar="R",
                     help="agents killed by a signal are restarted from their checkpoint, R times in all")
     dp.add_argument("--no-sync", action="store_true", help="the agents do not force checkpoint files to the disk")
+    dp.add_argument("--share", metavar="HOW", help="how the supervisor's max-consensus travels: broadcast "
+                    "(one round; every agent connects to every other) or flood (along the graph); default broadcast")
     dp.add_argument("--gather", nargs="+", metavar="AGENT_DIR",
                     help="start nothing: merge the folders of agents that ran elsewhere (masilc agent --out)")
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",
@@ -659,7 +664,7 @@ def _cmd_agent(args) -> int:
     facts = run_agent(_scenario_path(args.scenario), args.agent, args.out, listen=args.listen,
                       connect=args.connect, plant=args.plant, run_id=args.run_id, config=args.config,
                       deadline=args.deadline, timeout=args.timeout, iterations=args.iterations, seed=args.seed,
-                      sync=not args.no_sync)
+                      sync=not args.no_sync, **({} if args.share is None else {"share": args.share}))
     m = facts["messages"]
     print(f"agent {args.agent}: {facts['iterations']} iterations ({facts['stop_reason']}), "
           f"{facts['plant_trials']} plant trials; messages sent {m['sent']}, received {m['received']}, "
@@ -705,7 +710,7 @@ def _cmd_deploy(args) -> int:
         else:
             exp, folders, restarts = deploy(path, rs.path("agents"), iterations=args.iterations, seed=args.seed,
                                             deadline=args.deadline, timeout=args.timeout, restarts=args.restarts,
-                                            sync=not args.no_sync)
+                                            sync=not args.no_sync, **({} if args.share is None else {"share": args.share}))
         scenario = exp.scenario
         agents = [read_agent(f) for f in folders]
         with warnings.catch_warnings(record=True) as caught:

@@ -14,7 +14,7 @@ pytest.importorskip("zenoh")
 
 import agent_threads  # noqa: E402
 from agent_threads import EXAMPLE1_AGENTS, EXAMPLE1_TOPOLOGY, assert_same_signals  # noqa: E402
-from masilc.deploy.agent import DeployedAgent  # noqa: E402
+from masilc.deploy.agent import DEFAULT_SHARING, DeployedAgent  # noqa: E402
 from masilc.deploy.endpoints import session_config  # noqa: E402
 from masilc.deploy.launch import free_ports  # noqa: E402
 from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view  # noqa: E402
@@ -51,10 +51,10 @@ def scenario(tmp_path, K=10, extra="", top=""):
     return load_scenario(path)
 
 
-def deployed(exp, folder, plants=None):
-    """Every agent of ``exp`` as a thread with its own Zenoh session (its simulator, or ``plants[j]``);
-    (history, check, facts) as merged."""
-    return agent_threads.deployed(exp, folder, "supervised", plants)
+def deployed(exp, folder, plants=None, sharing=DEFAULT_SHARING):
+    """Every agent of ``exp`` as a thread with its own Zenoh session (its simulator, or ``plants[j]``), its
+    max-consensus shared as ``sharing`` says; (history, check, facts) as merged."""
+    return agent_threads.deployed(exp, folder, "supervised", plants, sharing=sharing)
 
 
 def assert_equal_runs(central, history, check, facts, signals=("inputs", "outputs", "consensus", "true_outputs")):
@@ -88,7 +88,8 @@ def test_deployed_supervised_run_equals_the_centralised_one(kind, params, tmp_pa
     if kind == "paper":     # γ = 1.9: the supervisor really acts (steps halved before they are sent)
         assert decisions
     shared = facts[0]["shared"]
-    assert shared["rounds"] == 3 and shared["max_consensus_calls"] >= 2 * exp.iterations
+    assert shared["sharing"] == DEFAULT_SHARING and shared["max_consensus_calls"] >= 2 * exp.iterations
+    assert shared["rounds"] == {"broadcast": 1, "flood": 3}[DEFAULT_SHARING]
 
 
 @pytest.mark.parametrize("policy", ["hold", "drop"])
@@ -198,23 +199,32 @@ def test_a_plant_whose_gain_jumps_is_identified_again_by_every_agent_as_by_masil
     assert central.metadata["stop_reason"] == history.metadata["stop_reason"] == "completed"
 
 
-def test_a_supervised_trial_shares_two_max_consensus_floods(tmp_path):
-    """With nothing to decide, a supervised trial costs two max-consensus calls of D = 3 rounds each: after the
-    trial (m_k, max|e|, the predicted max|ξ̂| and the miss, together) and before the next is sent (the flags
-    "a step is not finite", the precheck's predicted max|ξ̂| and the trust region's three flags, together),
-    plus two exchanges of Ĝ_jΔu_j (the step measured, the step proposed; none before the first trial's
-    measure); once before learning, the max-consensus of the agents' noise probes (deploy.noise), the χ̂_j
-    exchange and one max-consensus of the bands."""
+@pytest.mark.parametrize("sharing", ["broadcast", "flood"])
+def test_a_supervised_trial_shares_two_max_consensus_calls(sharing, tmp_path):
+    """With nothing to decide, a supervised trial costs two max-consensus calls: after the trial (m_k, max|e|,
+    the predicted max|ξ̂| and the miss, together) and before the next is sent (the flags "a step is not finite",
+    the precheck's predicted max|ξ̂| and the trust region's three flags, together), plus two exchanges of
+    Ĝ_jΔu_j (the step measured, the step proposed; none before the first trial's measure); once before
+    learning, the max-consensus of the agents' noise probes (deploy.noise), the χ̂_j exchange and one
+    max-consensus of the bands.  A call is one round run-wide (each agent publishes once and hears from the
+    M − 1 others) or D = 3 rounds flooded (each agent publishes once a round and hears from its neighbours);
+    the numbers, and so the runs, are the same either way."""
     exp = experiment(scenario(tmp_path, K=10), law=make_law("paper"))
     central = exp.run()
-    history, check, facts = deployed(exp, tmp_path / "dep")
+    history, check, facts = deployed(exp, tmp_path / "dep", sharing=sharing)
     assert assert_equal_runs(central, history, check, facts) == []     # no decision taken
-    K = exp.iterations
-    for f in facts:
-        assert f["shared"]["max_consensus_calls"] == 2 + 2 * K
-        assert f["shared"]["exchanges"] == 1 + (K - 1) + K
+    K, M = exp.iterations, 4
+    calls, exchanges = 2 + 2 * K, 1 + (K - 1) + K
+    rounds = {"broadcast": 1, "flood": 3}[sharing]
+    for j, f in enumerate(facts):
+        assert f["shared"]["sharing"] == sharing and f["shared"]["rounds"] == rounds
+        assert f["shared"]["max_consensus_calls"] == calls and f["shared"]["exchanges"] == exchanges
         # each round of a max-consensus and each exchange is one message published by each agent
-        assert f["messages"]["shared_sent"] == 3 * (2 + 2 * K) + (1 + (K - 1) + K)
+        assert f["messages"]["shared_sent"] == rounds * calls + exchanges
+        # an exchange is heard by the neighbours both ways (chain 1-2-3-4); a round by them, or by every agent
+        neighbours = 1 if j in (0, M - 1) else 2
+        heard = (M - 1) if sharing == "broadcast" else rounds * neighbours
+        assert f["messages"]["shared_received"] == heard * calls + neighbours * exchanges
 
 
 def test_rejected_trials_a_remeasure_and_a_hand_over_are_decided_alike_on_every_agent(tmp_path):
@@ -236,7 +246,7 @@ def test_the_tolerance_stop_is_taken_by_every_agent_at_the_trial_of_masilc_run(s
     exp = experiment(scenario(tmp_path, K=20, extra=extra, top="tolerance = 0.5"))
     central = exp.run()
     assert central.metadata["stop_reason"] == "tolerance" and central.inputs.shape[0] < 21
-    history, check, facts = deployed(exp, tmp_path / "dep")
+    history, check, facts = deployed(exp, tmp_path / "dep", sharing="flood")
     for name in ("inputs", "outputs", "consensus"):
         assert np.array_equal(getattr(central, name), getattr(history, name)), name
     assert all(f["stop_reason"] == "tolerance" for f in facts)

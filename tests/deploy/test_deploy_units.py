@@ -270,3 +270,48 @@ def test_a_shared_message_carries_an_infinite_number_and_no_other_refuses_one():
                 wire.Message("run-1", 3, 1, "output", np.array([1.0, np.inf]))):
         with pytest.raises(wire.WireError, match="non-finite"):
             wire.decode(wire.encode(bad))
+
+
+@pytest.mark.parametrize("n", [3, 40], ids=["few", "many"])
+def test_a_non_finite_number_is_refused_at_any_message_length(n):
+    """A payload of a few numbers is checked one by one, a longer one with numpy: the same refusals."""
+    for kind, tag, bad, ok in (("output", "", np.inf, None), ("output", "", np.nan, None),
+                               ("shared", "2.all", np.nan, -np.inf)):
+        values = np.linspace(-1.0, 1.0, n)
+        if ok is not None:
+            values[0] = ok
+            assert np.array_equal(wire.decode(wire.encode(wire.Message("r", 1, 0, kind, values, tag))).values, values)
+        values[n // 2] = bad
+        with pytest.raises(wire.WireError, match="non-finite"):
+            wire.decode(wire.encode(wire.Message("r", 1, 0, kind, values, tag)))
+
+
+def test_run_wide_numbers_come_from_any_member_of_the_run_and_nothing_else_does():
+    """The run-wide key space is the one exception to "in-neighbours only": there a link accepts the numbers
+    of every member of the run (not its own, not an index beyond M), under the sender's own key; a flooded
+    round is still accepted from neighbours only, and a link that shares by flooding accepts no run-wide one."""
+    from masilc.deploy.endpoints import session_config
+    from masilc.deploy.launch import free_ports
+    from masilc.deploy.transport import AgentLink
+
+    def offer(link, agent, tag):
+        msg = wire.Message("run-1", 2, agent, "shared", np.array([1.0, 2.0]), tag)
+        link._accept(wire.encode(msg), wire.message_key(msg))
+
+    run_wide, flooding = (AgentLink("run-1", 0, [1], session_config([f"tcp/127.0.0.1:{free_ports(1)[0]}"], []), 5,
+                                    receivers=[4], members=members) for members in (5, None))
+    try:
+        assert wire.message_key(wire.Message("run-1", 2, 3, "shared", np.zeros(1), "7.all")) == "masilc/run-1/all/2.7/3"
+        for link in (run_wide, flooding):
+            for agent, tag in ((3, "1.all"), (4, "2.all"), (7, "3.all"), (0, "4.all"), (1, "5.0"), (3, "6.0")):
+                offer(link, agent, tag)
+        # members 3 and 4 (4 an out-neighbour, 3 no neighbour at all); 7 is no member, 0 is the link's own agent
+        assert run_wide.collect_shared(2, "1.all", [3], 0.0) and run_wide.collect_shared(2, "2.all", [4], 0.0)
+        assert run_wide.shared_received == 3 and run_wide.ignored["foreign"] == 3
+        assert flooding.shared_received == 1 and flooding.ignored["foreign"] == 5
+        msg = wire.Message("run-1", 2, 3, "shared", np.array([1.0]), "8.all")   # a run-wide tag under a flood key
+        run_wide._accept(wire.encode(msg), "masilc/run-1/shared/2.8.all/3")
+        assert run_wide.ignored["foreign"] == 4
+    finally:
+        run_wide.close()
+        flooding.close()

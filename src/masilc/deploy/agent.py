@@ -68,7 +68,7 @@ from masilc.running.checkpoint import CheckpointError, CheckpointFolder
 from masilc.running.supervision import Supervisor
 from masilc.system.consensus import consensus_sum
 
-__all__ = ["DeployedAgent", "CHECKPOINT", "RESULT_JSON", "RESULT_NPZ"]
+__all__ = ["DeployedAgent", "CHECKPOINT", "RESULT_JSON", "RESULT_NPZ", "DEFAULT_SHARING"]
 
 CHECKPOINT = "checkpoint"
 RESULT_JSON = "agent.json"
@@ -76,6 +76,8 @@ RESULT_NPZ = "agent.npz"
 KIND = "masilc-deployed-agent"
 #: Seconds an agent restarted after its last iteration keeps answering its out-neighbours' queries.
 AFTER_THE_END = 30.0
+#: How a max-consensus travels unless told otherwise (:data:`masilc.deploy.shared.SHARING`).
+DEFAULT_SHARING = "broadcast"
 
 
 class DeployedAgent:
@@ -104,11 +106,14 @@ class DeployedAgent:
         As the centralised identification decides it for M agents (by default).
     sync : bool
         Force every checkpoint file to the disk before going on.
+    sharing : {"broadcast", "flood"}
+        How the supervisor's and the stops' max-consensus travels (:mod:`masilc.deploy.shared`);
+        the same on every agent of a run.
     """
 
     def __init__(self, view, plant, *, iterations: int, run_id: str, fingerprint: str, out, link_config,
                  deadline: float | None = None, timeout: float = 600.0, keep_experiments: bool | None = None,
-                 sync: bool = True):
+                 sync: bool = True, sharing: str = DEFAULT_SHARING):
         self.view = view
         self.plant = plant
         self.K = int(iterations)
@@ -120,6 +125,7 @@ class DeployedAgent:
         self.timeout = float(timeout)
         self.keep_experiments = keep_experiments
         self.sync = bool(sync)
+        self.sharing = sharing
         N = view.horizon
         q = len(view.senders)
         self._width = max(N, q + 2)
@@ -143,7 +149,8 @@ class DeployedAgent:
     def _open_checkpoint(self) -> CheckpointFolder:
         folder = self.out / CHECKPOINT
         meta = {"kind": KIND, "deploy_run": self.run_id, "agent": self.view.index, "fingerprint": self.fingerprint,
-                "iterations": self.K, "senders": list(self.view.senders), "simulated": bool(self.plant.simulated)}
+                "iterations": self.K, "senders": list(self.view.senders), "simulated": bool(self.plant.simulated),
+                "sharing": self.sharing}
         if (folder / "setup.masilc").exists():
             ckpt = CheckpointFolder.open(folder)
             got = ckpt.meta
@@ -154,8 +161,8 @@ class DeployedAgent:
                 ckpt.close()
                 raise CheckpointError(f"{folder}: holds run {got.get('deploy_run')!r}, not run {self.run_id!r} "
                                       "(give its --run-id, or a new --out)")
-            for key in ("agent", "fingerprint", "iterations", "senders", "simulated"):
-                if got.get(key) != meta[key]:
+            for key in ("agent", "fingerprint", "iterations", "senders", "simulated", "sharing"):
+                if got.get(key, "flood" if key == "sharing" else None) != meta[key]:   # (flood: before --share)
                     ckpt.close()
                     raise CheckpointError(f"{folder}: was written for another {key} "
                                           f"({got.get(key)!r}, now {meta[key]!r}); use a new --out")
@@ -175,10 +182,12 @@ class DeployedAgent:
             led = Ledger(ckpt, ckpt.count(), self.sync)
             self.resumed_from = led.saved
             # the session first: a bad endpoint or configuration is found before any trial is run
-            link = AgentLink(self.run_id, j, view.senders, self.link_config, N, receivers=view.receivers)
+            run_wide = view.rounds is not None and self.sharing == "broadcast"
+            link = AgentLink(self.run_id, j, view.senders, self.link_config, N, receivers=view.receivers,
+                             members=view.n_agents if run_wide else None)
             if view.rounds is not None:
                 self.shared = AgentShared(link, j, view.n_agents, N, view.whole.topology, view.rounds, led,
-                                          self.timeout, reference=view.reference)
+                                          self.timeout, reference=view.reference, sharing=self.sharing)
             law, design, keeper = view.law, view.design, None
             if law.name in COMMISSIONED:   # its choice is asked of the coordinator (deploy.auto)
                 keeper = SessionKeeper()
@@ -462,7 +471,8 @@ class DeployedAgent:
                 "network_records": self.records, "simulated": bool(self.plant.simulated), "reference_held": self.view.reference is not None,
                 "supervision": None if self.supervisor is None else self.supervisor.record(),
                 "shared": None if self.shared is None else {
-                    "rounds": self.shared.rounds, "max_consensus_calls": self.shared.calls,
+                    "sharing": self.shared.sharing, "rounds": self.shared.rounds,
+                    "max_consensus_calls": self.shared.calls,
                     "exchanges": self.shared.exchanges, "outputs_fetched": self.shared.fetched,
                     "wait_seconds_total": float(sum(self.shared.waits))}}
 

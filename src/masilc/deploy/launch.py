@@ -24,18 +24,20 @@ import sys
 import time
 from pathlib import Path
 
-from masilc.deploy.agent import DeployedAgent
+from masilc.deploy.agent import DEFAULT_SHARING, DeployedAgent
 from masilc.deploy.auto import COMMISSIONED, AutoChoice
 from masilc.deploy.commission import Coordinator
 from masilc.deploy.endpoints import default_endpoint, parse_endpoint, session_config
 from masilc.deploy.faulted import simulated_agent_plant
 from masilc.deploy.local import FunctionAgentPlant, agent_view, load_entry_point
+from masilc.deploy.shared import SHARING
 from masilc.deploy.wire import check_run_id
 from masilc.errors import MasilcError
 from masilc.experiment import experiment
 from masilc.scenario import load_scenario
 
-__all__ = ["run_agent", "run_coordinator", "deploy", "gather", "fingerprint", "default_run_id", "free_ports", "PIDS", "COORDINATOR"]
+__all__ = ["run_agent", "run_coordinator", "deploy", "gather", "fingerprint", "default_run_id", "free_ports", "agent_peers",
+           "PIDS", "COORDINATOR"]
 
 #: The coordinator's list of agent processes, in its working folder (for tests and operators).
 PIDS = "agents.json"
@@ -69,8 +71,12 @@ def _settings(scenario_path, *, iterations, seed):
 
 def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plant=None, run_id=None,
               config=None, deadline=None, timeout: float = 600.0, iterations=None, seed=None,
-              sync: bool = True) -> dict:
-    """Run agent ``agent`` (1-based) of the scenario; the facts it wrote to ``out/agent.json``."""
+              sync: bool = True, share: str = DEFAULT_SHARING) -> dict:
+    """Run agent ``agent`` (1-based) of the scenario; the facts it wrote to ``out/agent.json``.
+
+    Without ``connect`` (and without a configuration file) it connects to its neighbours'
+    default endpoints, and, when a supervisor's max-consensus is shared run-wide
+    (``share="broadcast"``), to every agent's: each must reach every other."""
     exp = _settings(scenario_path, iterations=iterations, seed=seed)
     scenario, K, seed = exp.scenario, exp.iterations, exp.seed
     M = scenario.n_agents
@@ -82,9 +88,11 @@ def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plan
         raise MasilcError(f"--deadline: expected seconds > 0, got {deadline}")
     if not (timeout > 0 and timeout < 1e7):
         raise MasilcError(f"--timeout: expected seconds > 0, got {timeout}")
+    if share not in SHARING:
+        raise MasilcError(f"--share: expected one of {', '.join(SHARING)}, got {share!r}")
     listen = [parse_endpoint(e, "--listen") for e in (listen or ([] if config else [default_endpoint(j)]))]
     if connect is None:
-        connect = [] if config else [default_endpoint(i) for i in sorted(set(view.senders) | set(view.receivers))]
+        connect = [] if config else [default_endpoint(i) for i in agent_peers(view, j, share)]
     connect = [parse_endpoint(e, "--connect") for e in connect]
     fp = fingerprint(scenario_path, seed=seed, iterations=K)
     run_id = default_run_id(scenario, fp) if run_id is None else check_run_id(run_id)
@@ -96,8 +104,16 @@ def run_agent(scenario_path, agent: int, out, *, listen=None, connect=None, plan
     out = Path(out)
     _check_out(out)
     runner = DeployedAgent(view, the_plant, iterations=K, run_id=run_id, fingerprint=fp, out=out,
-                           link_config=cfg, deadline=deadline, timeout=timeout, sync=sync)
+                           link_config=cfg, deadline=deadline, timeout=timeout, sync=sync, sharing=share)
     return runner.run()
+
+
+def agent_peers(view, j: int, share: str) -> list[int]:
+    """The agents agent j connects to: its neighbours, and every other agent when its supervisor's
+    max-consensus is shared run-wide."""
+    if share == "broadcast" and view.rounds is not None:
+        return [i for i in range(view.n_agents) if i != j]
+    return sorted(set(view.senders) | set(view.receivers))
 
 
 def run_coordinator(scenario_path, out, *, listen=None, connect=None, run_id=None, config=None,
@@ -159,7 +175,7 @@ def free_ports(count: int) -> list[int]:
 
 
 def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=None, timeout: float = 600.0,
-           restarts: int = 3, run_id=None, sync: bool = True):
+           restarts: int = 3, run_id=None, sync: bool = True, share: str = DEFAULT_SHARING):
     """Run every agent of the scenario as its own process on this machine; return
     ``(experiment, agent folders, restarts made)`` once all have finished.
 
@@ -173,6 +189,8 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
     given, (scenario, K, seed) = seed, (exp.scenario, exp.iterations, exp.seed)
     M = scenario.n_agents
     views = [agent_view(exp, j) for j in range(M)]     # refuse before starting anything
+    if share not in SHARING:
+        raise MasilcError(f"--share: expected one of {', '.join(SHARING)}, got {share!r}")
     fp = fingerprint(scenario_path, seed=seed, iterations=K)
     run_id = default_run_id(scenario, fp) if run_id is None else check_run_id(run_id)
     commissioned = exp.law.name in COMMISSIONED
@@ -189,8 +207,8 @@ def deploy(scenario_path, work: Path, *, iterations=None, seed=None, deadline=No
     for j, view in enumerate(views):
         cmd = [sys.executable, "-m", "masilc", "agent", str(scenario_path), "--agent", str(j + 1),
                "--out", str(work / f"agent_{j + 1}"), "--listen", endpoints[j], "--run-id", run_id,
-               "--iterations", str(K), "--timeout", repr(float(timeout))]
-        for i in sorted(set(view.senders) | set(view.receivers)):
+               "--iterations", str(K), "--timeout", repr(float(timeout)), "--share", share]
+        for i in agent_peers(view, j, share):
             cmd += ["--connect", endpoints[i]]
         if given is not None:   # --seed, as given: it also sets the [faults] seed, which is not the noise seed
             cmd += ["--seed", str(given)]

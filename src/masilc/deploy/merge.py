@@ -168,7 +168,8 @@ def deploy_facts(agents: list[tuple[dict, dict]], check: dict) -> dict:
     return {"run_id": agents[0][0]["run_id"], "agents": per, "ignored": ignored,
             "messages_sent": sum(p["messages"]["sent"] for p in per),
             "messages_received": sum(p["messages"]["received"] for p in per),
-            "shared_messages_sent": sum(p["messages"].get("shared_sent", 0) for p in per), **check}
+            "shared_messages_sent": sum(p["messages"].get("shared_sent", 0) for p in per),
+            "shared_messages_received": sum(p["messages"].get("shared_received", 0) for p in per), **check}
 
 
 def commissioning_facts(coordinator: dict, agents: list[tuple[dict, dict]], history) -> dict:

@@ -6,13 +6,23 @@ other agents (the protocol of
 :class:`~masilc.running.supervision.SharedNumbers`):
 
 * :meth:`AgentShared.max`: the maxima over all M agents of a few numbers,
-  by **flooding** along the communication graph taken both ways: in each of
-  D rounds (D the diameter of that undirected graph) every agent sends its
-  running maxima to its neighbours and keeps the element-wise maximum of
-  what it has and what it received.  After D rounds every agent holds the
-  maxima over all agents, exactly: a maximum is exact in floating point
-  and independent of the order it is taken in.  One call costs D rounds
-  of 2E messages (E the undirected links), each message the few numbers.
+  shared in one of two ways (``sharing``), with the same result bit for
+  bit (a maximum is exact in floating point):
+
+  - ``"broadcast"``: every agent publishes its numbers once, under its key
+    of the run-wide key space ``masilc/<run-id>/all/<k>.<call>/<j>`` to
+    which every agent of the run subscribes, and takes the element-wise
+    maximum of the M rows in agent order.  One round: M published
+    messages, M (M − 1) deliveries (Zenoh's fan-out), each the few
+    numbers; every agent learns every agent's numbers, and needs a Zenoh
+    path to every other (a session to each, or a router);
+  - ``"flood"``: along the communication graph taken both ways: in each of
+    D rounds (D the diameter of that undirected graph) every agent sends
+    its running maxima to its neighbours and keeps the element-wise
+    maximum of what it has and what it received.  After D rounds every
+    agent holds the maxima over all agents.  D rounds of M published
+    messages, D·2E deliveries (E the undirected links); an agent hears
+    only from its neighbours, and only their running maxima.
 * :meth:`AgentShared.change` and :meth:`AgentShared.noise_bands`: row j of
   P x (for a predicted output change x = Ĝ Δu, N numbers) and agent j's
   noise band β_j (from χ̂_i, one number), from what its in-neighbours send:
@@ -51,7 +61,10 @@ from masilc.errors import MasilcError
 from masilc.running.supervision import error_band
 from masilc.system.consensus import consensus_sum
 
-__all__ = ["AgentShared", "flood_rounds", "Ledger"]
+__all__ = ["AgentShared", "flood_rounds", "Ledger", "SHARING"]
+
+#: How a max-consensus travels: on the run-wide key space in one round, or flooded along the graph.
+SHARING = ("broadcast", "flood")
 
 
 def flood_rounds(n_agents: int, links: tuple[np.ndarray, np.ndarray], sources=None) -> int:
@@ -160,15 +173,21 @@ class AgentShared:
         The longest wait for a neighbour's message, in seconds.
     reference : ndarray, shape (N,), optional
         y_d, for the leader term of the nominal ξ_j of a pinned agent.
+    sharing : {"broadcast", "flood"}
+        How a max-consensus travels (see the module doc; the link must accept the run's
+        members for ``"broadcast"``).
     """
 
     def __init__(self, link, index: int, n_agents: int, horizon: int, topology, rounds: int, ledger: Ledger,
-                 timeout: float, reference=None):
+                 timeout: float, reference=None, sharing: str = "flood"):
         self.link = link
         self.index, self.n_agents, self.horizon = int(index), int(n_agents), int(horizon)
         self.rows = (self.index,)
         self.topology = topology
-        self.rounds = int(rounds)
+        if sharing not in SHARING:
+            raise MasilcError(f"sharing: expected one of {', '.join(SHARING)}, got {sharing!r}")
+        self.sharing = sharing
+        self.rounds = int(rounds) if sharing == "flood" or self.n_agents == 1 else 1
         self.ledger = ledger
         self.timeout = float(timeout)
         self.senders, self.weights = topology.neighbours(self.index)   # ascending: eq. 3.12's order
@@ -261,14 +280,35 @@ class AgentShared:
         return error_band(row, sigma, horizon, false_alarm, n_agents=self.n_agents)
 
     def max(self, values, rounds: int | None = None) -> list[float]:
-        """The element-wise maxima over all agents of ``values`` (this agent's), by flooding
+        """The element-wise maxima over all agents of ``values`` (this agent's): run-wide, or by flooding
         (over ``rounds`` rounds instead of D when fewer reach every agent with the maxima: see
         :func:`flood_rounds` with sources)."""
         began = time.perf_counter()
         try:
+            if self.sharing == "broadcast" and self.n_agents > 1:
+                return self._max_run_wide(values)
             return self._max(values, self.rounds if rounds is None else int(rounds))
         finally:
             self.seconds += time.perf_counter() - began
+
+    def _max_run_wide(self, values) -> list[float]:
+        """One round: publish on the run-wide key, take the maximum of the M rows in agent order."""
+        mine = np.asarray(values, dtype=float).reshape(-1)
+        tag = f"{self._tag()}.all"
+        self.calls += 1
+        if self.ledger.replaying:
+            rec = self.ledger.read((2, mine.size), infinite=True)
+            self.link.keep_shared(self.k, tag, rec[0])
+            return [float(v) for v in rec[1]]
+        self.link.publish_shared(self.k, tag, mine)
+        others = [i for i in range(self.n_agents) if i != self.index]
+        got = self._collect(tag, others)
+        got[self.index] = mine
+        now = got[0].copy()
+        for i in range(1, self.n_agents):
+            np.maximum(now, got[i], out=now)
+        self.ledger.write(np.stack([mine, now]))
+        return [float(v) for v in now]
 
     def _max(self, values, D: int) -> list[float]:
         mine = np.asarray(values, dtype=float).reshape(-1)

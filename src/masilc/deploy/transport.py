@@ -19,7 +19,11 @@ A supervisor's shared numbers (:mod:`masilc.deploy.shared`) travel as
 ``shared`` messages under ``masilc/<run-id>/shared/<k>.<tag>/<j>``
 (:meth:`publish_shared`, :meth:`collect_shared`): a max-consensus floods
 along the links both ways, so these (and only these) are also accepted from
-the out-neighbours.
+the out-neighbours.  With ``members`` (M, for a max-consensus shared
+run-wide) the link also subscribes to ``masilc/<run-id>/all/*/*``, the one
+stated exception to "in-neighbours only": it accepts there the
+``<call>.all`` messages of every member of the run (a sender 0..M − 1 other
+than itself, under its own key, of this run id) and nothing else.
 
 The outputs travel as the data plane: the ``[faults]`` loss pattern drops
 them at reception and a missed deadline is handled by its policy.  A
@@ -70,9 +74,11 @@ class AgentLink:
         N: the length of every output message.
     receivers : sequence of int
         Its out-neighbours, whose "done" it waits for before it leaves (:meth:`finish`).
+    members : int, optional
+        M: the run's agents, whose run-wide shared numbers it accepts (none without it).
     """
 
-    def __init__(self, run_id: str, agent: int, senders, config, horizon: int, receivers=()):
+    def __init__(self, run_id: str, agent: int, senders, config, horizon: int, receivers=(), members=None):
         self.run_id = wire.check_run_id(run_id)
         self.agent = int(agent)
         self.senders = frozenset(int(i) for i in senders)
@@ -99,6 +105,9 @@ class AgentLink:
         self.shared_sent = 0
         self.shared_received = 0
         self.fetched = 0
+        self._awaited: tuple[dict, set] | None = None   # the slots a waiting thread awaits (_wait)
+        self._usual: dict[str, float] = {}              # seconds a kind of message usually takes to come
+        self._patience: dict[str, float] = {}           # seconds before its senders are asked
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
@@ -115,6 +124,12 @@ class AgentLink:
                               for i in sorted(self.neighbours)]
         self._shared_queryable = self._session.declare_queryable(f"masilc/{self.run_id}/shared/*/{self.agent}",
                                                                  self._on_query)
+        self.members = None if members is None else int(members)
+        self._run_queryable = None
+        if self.members is not None:   # the run-wide numbers: every member's, on the run's own key space
+            self._subscribers.append(self._session.declare_subscriber(wire.run_wide_keys(self.run_id), self._on_sample))
+            self._run_queryable = self._session.declare_queryable(f"masilc/{self.run_id}/all/*/{self.agent}",
+                                                                  self._on_query)
 
     @property
     def session(self):
@@ -131,14 +146,17 @@ class AgentLink:
 
     def _accept(self, data: bytes, key: str) -> None:
         parts = key.split("/")
-        with self._cond:
-            if len(parts) >= 4 and parts[1] != self.run_id:
-                self.ignored["other_run"] += 1
-                return
-            try:
+        msg = None
+        if not (len(parts) >= 4 and parts[1] != self.run_id):
+            try:                 # parsed before the lock is taken: the waiting thread is not held up by it
                 msg = wire.decode(data)
             except wire.WireError:
-                self.ignored["unparseable"] += 1
+                with self._cond:
+                    self.ignored["unparseable"] += 1
+                return
+        with self._cond:
+            if msg is None:
+                self.ignored["other_run"] += 1
                 return
             if msg.run != self.run_id:
                 self.ignored["other_run"] += 1
@@ -149,7 +167,11 @@ class AgentLink:
                     self._cond.notify_all()
                 return
             if msg.kind == "shared":
-                if key != wire.message_key(msg) or msg.agent not in self.neighbours:
+                if msg.tag.endswith(".all"):   # run-wide: from any member of the run, under its own key
+                    sender_ok = self.members is not None and msg.agent < self.members and msg.agent != self.agent
+                else:
+                    sender_ok = msg.agent in self.neighbours
+                if key != wire.message_key(msg) or not sender_ok:
                     self.ignored["foreign"] += 1
                     return
                 slot = (msg.k, msg.tag, msg.agent)
@@ -159,7 +181,7 @@ class AgentLink:
                     self._shared_seen.add(slot)
                     self._shared_inbox[slot] = msg.values
                     self.shared_received += 1
-                    self._cond.notify_all()
+                    self._arrived(self._shared_inbox, slot)
                 return
             if key != wire.message_key(msg) or msg.agent not in self.senders:
                 self.ignored["foreign"] += 1
@@ -187,7 +209,7 @@ class AgentLink:
                 self._inbox[slot] = msg.values
                 self._seen.add(slot)
                 self.received += 1
-                self._cond.notify_all()
+                self._arrived(self._inbox, slot)
 
     def drop_at_reception(self, k: int, senders) -> None:
         """Messages of iteration k from ``senders`` are dropped when they come (the loss pattern)."""
@@ -210,23 +232,10 @@ class AgentLink:
         """
         k = int(k)
         wanted = {int(i) for i in senders}
-        start = time.monotonic()
-        next_ask = start + ASK_AFTER
         with self._cond:
-            while True:
-                missing = [i for i in wanted if (k, i) not in self._inbox and self._stops.get(i, k) >= k]
-                now = time.monotonic()
-                if not missing or now >= deadline:
-                    break
-                if now >= next_ask:    # the replies come through _on_reply while this waits on
-                    self._cond.release()
-                    try:
-                        self._ask(k, missing)
-                    finally:
-                        self._cond.acquire()
-                    next_ask = now + ASK_EVERY
-                    continue
-                self._cond.wait(min(deadline, next_ask) - now)
+            self._wait(self._inbox, lambda: [(k, i) for i in wanted
+                                             if (k, i) not in self._inbox and self._stops.get(i, k) >= k],
+                       lambda missing: self._ask(k, [i for _, i in missing]), deadline, "outputs")
             got = {i: self._inbox.pop((k, i)) for i in wanted if (k, i) in self._inbox}
             stops = {i: s for i, s in self._stops.items() if i in wanted and s < k}
             for i in wanted:
@@ -240,58 +249,83 @@ class AgentLink:
         """Wait until every sender's shared message (k, tag) has come, or until ``deadline``; what came."""
         k = int(k)
         wanted = {int(i) for i in senders}
-        next_ask = time.monotonic() + ASK_AFTER
+
+        def ask(missing):
+            for _, _, i in missing:
+                self.asked += 1
+                self._get(wire.shared_key(self.run_id, k, tag, i))
+
         with self._cond:
-            while True:
-                missing = [i for i in wanted if (k, tag, i) not in self._shared_inbox]
-                now = time.monotonic()
-                if not missing or now >= deadline:
-                    break
-                if now >= next_ask:
-                    self._cond.release()
-                    try:
-                        for i in missing:
-                            self.asked += 1
-                            self._get(wire.shared_key(self.run_id, k, tag, i))
-                    finally:
-                        self._cond.acquire()
-                    next_ask = now + ASK_EVERY
-                    continue
-                self._cond.wait(min(deadline, next_ask) - now)
+            self._wait(self._shared_inbox, lambda: [(k, tag, i) for i in wanted if (k, tag, i) not in self._shared_inbox],
+                       ask, deadline, "shared")
             return {i: self._shared_inbox.pop((k, tag, i)) for i in wanted if (k, tag, i) in self._shared_inbox}
 
     def fetch(self, k: int, senders, deadline: float) -> dict[int, np.ndarray]:
         """The outputs y_{i,k} of ``senders``, asked of their queryables (the control plane, which the loss
-        pattern does not touch), again every ``ASK_EVERY`` seconds until each has come or ``deadline``
-        passes; what came, by sender."""
+        pattern does not touch) at once, then again every ``ASK_EVERY`` seconds until each has come or
+        ``deadline`` passes; what came, by sender."""
         k = int(k)
         wanted = {int(i) for i in senders}
-        next_ask = time.monotonic()
+
+        def ask(missing):
+            for _, i in missing:
+                self.asked += 1
+                try:
+                    self._session.get(wire.output_key(self.run_id, k, i), self._on_fetched, timeout=ASK_EVERY)
+                except Exception:   # a failed query is an answer that has not come yet
+                    pass
+
         with self._cond:
-            while True:
-                missing = [i for i in sorted(wanted) if (k, i) not in self._fetched]
-                now = time.monotonic()
-                if not missing or now >= deadline:
-                    break
-                if now >= next_ask:
-                    self._cond.release()
-                    try:
-                        for i in missing:
-                            self.asked += 1
-                            try:
-                                self._session.get(wire.output_key(self.run_id, k, i), self._on_fetched,
-                                                  timeout=ASK_EVERY)
-                            except Exception:   # a failed query is an answer that has not come yet
-                                pass
-                    finally:
-                        self._cond.acquire()
-                    next_ask = now + ASK_EVERY
-                    continue
-                self._cond.wait(min(deadline, next_ask) - now)
+            self._wait(self._fetched, lambda: [(k, i) for i in sorted(wanted) if (k, i) not in self._fetched],
+                       ask, deadline, None)
             got = {i: self._fetched.pop((k, i)) for i in wanted if (k, i) in self._fetched}
             for i in wanted:   # a second answer to the same question comes too late to be kept
                 self._fetch_consumed[i] = max(self._fetch_consumed.get(i, -1), k)
             return got
+
+    def _wait(self, store: dict, missing, ask, deadline: float, kind: str | None) -> None:
+        """With the lock held: wait until ``missing()`` (the slots of ``store`` still awaited) is empty or
+        ``deadline`` passes, calling ``ask(missing)`` without the lock when the senders' queryables are to
+        be asked (at once when ``kind`` is None, else after this kind's patience), then every ``ASK_EVERY``.
+
+        The receiving thread wakes this one only when the last awaited slot comes (or a stop does), not
+        at every message; the patience is ``ASK_AFTER`` or twice the usual wait for this kind of message
+        when that is longer (at most ``ASK_EVERY``): a query is for a message that was missed, and on a
+        busy machine the published one is usually on its way.
+        """
+        start = time.monotonic()
+        next_ask = start if kind is None else start + self._patience.get(kind, ASK_AFTER)
+        try:
+            while True:
+                left = missing()
+                now = time.monotonic()
+                if not left or now >= deadline:
+                    break
+                if now >= next_ask:
+                    self._cond.release()
+                    try:
+                        ask(left)
+                    finally:
+                        self._cond.acquire()
+                    next_ask = now + ASK_EVERY
+                    continue
+                self._awaited = (store, set(left))
+                self._cond.wait(min(deadline, next_ask) - now)
+        finally:
+            self._awaited = None
+        if kind is not None and not left:    # what a message of this kind usually takes to come
+            took = time.monotonic() - start
+            usual = self._usual.get(kind, took)
+            self._usual[kind] = usual = usual + 0.25 * (took - usual)
+            self._patience[kind] = min(ASK_EVERY, max(ASK_AFTER, 2.0 * usual))
+
+    def _arrived(self, store: dict, slot) -> None:
+        """With the lock held: ``slot`` of ``store`` came; wake the waiting thread if it was the last it awaits."""
+        awaited = self._awaited
+        if awaited is not None and awaited[0] is store and slot in awaited[1]:
+            awaited[1].discard(slot)
+            if not awaited[1]:
+                self._cond.notify_all()
 
     def _on_fetched(self, reply) -> None:
         """A reply to :meth:`fetch`: kept when it is the output of an in-neighbour of this run."""
@@ -309,7 +343,7 @@ class AgentLink:
                 if slot not in self._fetched and msg.k > self._fetch_consumed.get(msg.agent, -1):
                     self._fetched[slot] = msg.values
                     self.fetched += 1
-                    self._cond.notify_all()
+                    self._arrived(self._fetched, slot)
         except Exception:
             with self._cond:
                 self.ignored["unparseable"] += 1
@@ -398,8 +432,10 @@ class AgentLink:
     def _on_query(self, query) -> None:
         try:
             parts = str(query.key_expr).split("/")
-            if len(parts) == 5 and parts[2] == "shared":
+            if len(parts) == 5 and parts[2] in ("shared", "all"):
                 k, _, tag = parts[3].partition(".")
+                if parts[2] == "all":
+                    tag += ".all"
                 with self._cond:
                     data = self._published_shared.get((int(k), tag)) if k.isdigit() else None
                 if data is not None:
@@ -430,6 +466,8 @@ class AgentLink:
         try:
             self._queryable.undeclare()
             self._shared_queryable.undeclare()
+            if self._run_queryable is not None:
+                self._run_queryable.undeclare()
             for s in self._subscribers:
                 s.undeclare()
             self._session.close()

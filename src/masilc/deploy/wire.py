@@ -11,8 +11,11 @@ with the header ``{"run": run id, "k": k, "agent": j, "kind": "output" | "stop" 
 "n": N}``.  ``kind = "shared"`` (header with a ``"tag"`` more, key
 ``masilc/<run-id>/shared/<k>.<tag>/<j>``) carries n numbers of a
 supervisor's shared computation at iteration k (:mod:`masilc.deploy.shared`:
-a round of a max-consensus, tag ``<call>.<round>``, or a neighbour exchange,
-tag ``<call>.x``).  ``kind = "stop"`` (payload empty, key ``masilc/<run-id>/stop/<j>``)
+a round of a max-consensus flooded along the graph, tag ``<call>.<round>``,
+or a neighbour exchange, tag ``<call>.x``); a max-consensus shared run-wide,
+tag ``<call>.all``, has the run's own key space,
+``masilc/<run-id>/all/<k>.<call>/<j>``, to which every agent of the run
+subscribes.  ``kind = "stop"`` (payload empty, key ``masilc/<run-id>/stop/<j>``)
 says that agent j stopped after iteration k (its safeguards, or a stop it
 received) and will send no output from iteration k + 1 on; ``kind = "done"``
 (key ``masilc/<run-id>/done/<j>``) that agent j has finished and needs
@@ -23,6 +26,7 @@ raising :class:`WireError`; a receiver counts and ignores what it refuses.
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass
 
@@ -30,16 +34,21 @@ import numpy as np
 
 from masilc.errors import MasilcError
 
-__all__ = ["Message", "WireError", "encode", "decode", "output_key", "stop_key", "shared_key", "message_key", "run_keys",
+__all__ = ["Message", "WireError", "encode", "decode", "output_key", "stop_key", "shared_key", "run_wide_keys",
+           "message_key", "run_keys",
            "check_run_id", "KINDS"]
 
 MAGIC = b"masilc-msg-1\n"
 KINDS = ("output", "stop", "done", "shared")
-#: A shared message's tag: the call within its iteration, then the round (or "x" for an exchange).
-_TAG = re.compile(r"[0-9]{1,6}\.(?:[0-9]{1,6}|x)\Z")
+#: A shared message's tag: the call within its iteration, then the round ("x" for an exchange, "all" run-wide).
+_TAG = re.compile(r"[0-9]{1,6}\.(?:[0-9]{1,6}|x|all)\Z")
 #: A run id: what may stand in one chunk of a key expression.
 _RUN_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}\Z")
 _MAX_HEADER = 512
+_FIELDS = frozenset(("run", "k", "agent", "kind", "n"))
+_TAGGED = frozenset(("tag",))
+#: Payloads of at most this many numbers are checked without numpy.
+_FEW = 16
 
 
 class WireError(MasilcError):
@@ -91,8 +100,17 @@ def stop_key(run_id: str, agent: int) -> str:
 
 
 def shared_key(run_id: str, k: int, tag: str, agent: int) -> str:
-    """``masilc/<run-id>/shared/<k>.<tag>/<agent>``."""
+    """``masilc/<run-id>/shared/<k>.<tag>/<agent>``; ``masilc/<run-id>/all/<k>.<call>/<agent>`` for a
+    run-wide tag ``<call>.all``."""
+    call, _, what = tag.partition(".")
+    if what == "all":
+        return f"masilc/{run_id}/all/{int(k)}.{call}/{int(agent)}"
     return f"masilc/{run_id}/shared/{int(k)}.{tag}/{int(agent)}"
+
+
+def run_wide_keys(run_id: str) -> str:
+    """The key expression of every run-wide shared message of a run (what each of its agents subscribes to)."""
+    return f"masilc/{run_id}/all/*/*"
 
 
 def message_key(message: "Message") -> str:
@@ -140,21 +158,25 @@ def decode(data: bytes, key: str | None = None) -> Message:
         header = json.loads(data[len(MAGIC):end].decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise WireError("message: the header is not JSON") from None
-    fields = {"run", "k", "agent", "kind", "n"}
-    if not isinstance(header, dict) or set(header) - {"tag"} != fields or (("tag" in header) != (header.get("kind") == "shared")):
+    if not isinstance(header, dict) or header.keys() - _TAGGED != _FIELDS or (("tag" in header) != (header.get("kind") == "shared")):
         raise WireError("message: the header lacks or adds fields")
-    run, k, agent, kind, n = (header[f] for f in ("run", "k", "agent", "kind", "n"))
+    run, k, agent, kind, n = header["run"], header["k"], header["agent"], header["kind"], header["n"]
     tag = header.get("tag", "")
     if kind == "shared" and not (isinstance(tag, str) and _TAG.match(tag)):
-        raise WireError("message: a shared message's tag is not <call>.<round>")
-    ints_ok = all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**31 for v in (k, agent, n))
+        raise WireError("message: a shared message's tag is not <call>.<round>, <call>.x or <call>.all")
+    ints_ok = all(type(v) is int and 0 <= v < 2**31 for v in (k, agent, n))
     if not (isinstance(run, str) and _RUN_ID.match(run) and ints_ok and kind in KINDS):
         raise WireError("message: a header field has the wrong type or range")
     payload = data[end + 1:]
     if len(payload) != 8 * n or (kind in ("stop", "done") and n):
         raise WireError(f"message: {len(payload)} payload bytes for n = {n}")
     values = np.frombuffer(payload, dtype="<f8").astype(float)
-    if not np.all(~np.isnan(values) if kind == "shared" else np.isfinite(values)):   # a shared max may be inf
+    if n <= _FEW:          # a few numbers: checked one by one (cheaper than numpy's calls on a tiny array)
+        few = values.tolist()
+        bad = any(v != v for v in few) if kind == "shared" else not all(-math.inf < v < math.inf for v in few)
+    else:
+        bad = not np.all(~np.isnan(values) if kind == "shared" else np.isfinite(values))
+    if bad:                # a shared max may be inf
         raise WireError("message: non-finite values")
     msg = Message(run, k, agent, kind, values, tag)
     if key is not None and key != message_key(msg):
