@@ -69,11 +69,12 @@ def test_robust_choice_with_stops_is_the_choice_of_full_forecasts(setting, monke
         fast = robust_choice(pool, problem, model, K, sigma, **kw)
 
         def plain(laws, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band,
-                  input_map=None):
+                  input_map=None, secant=None, scales=None):
             out = []
             for law in laws:     # one full forecast per law
                 f = noisy_forecast(law, problem, model, iterations, chi, sequences=sequences, seed=seed,
-                                   safeguards=safeguards, model_error=sigma, gain_factors=factors, input_map=input_map)
+                                   safeguards=safeguards, model_error=sigma, gain_factors=factors, input_map=input_map,
+                                   secant=secant, secant_scales=scales)
                 out.append((f, robust._robust(f, band)))
             return out
         with monkeypatch.context() as m:
@@ -84,3 +85,26 @@ def test_robust_choice_with_stops_is_the_choice_of_full_forecasts(setting, monke
         for (_, _, f, _), (_, _, g, _) in zip(fast.scored, slow.scored):
             assert f.error_max.tobytes() == g.error_max.tobytes() and f.input_max.tobytes() == g.input_max.tobytes()
     assert 0 in robust_counts and any(0 < c < len(pool) for c in robust_counts)
+
+
+def test_with_a_measured_secant_the_drawn_plants_are_the_model_plus_multiples_of_it(setting):
+    """The product form inside robust_choice against dense plants Ĝ + c E run one by one (a second path)."""
+    from masilc.identification.secant import CausalSecant
+    from masilc.tuning.robust import SECANT_SCALES
+
+    problem, model = setting
+    M, N = problem.n_agents, problem.horizon
+    rng = np.random.default_rng(8)
+    G = np.asarray(model.lifted)
+    du = rng.normal(size=(M, N))
+    secant = CausalSecant(residual=0.8 * np.einsum("jts,js->jt", G, du), step=du)   # 1.8 x the model along du
+    pool = [("paper", ReciprocalIOCPLaw(gain=1.0)), ("p-type", PTypeLaw(gain=0.3))]
+    sigma = np.zeros((M, N))
+    choice = robust_choice(pool, problem, model, K, sigma, relative=np.full(M, 0.8), tolerance=1e-3, secant=secant)
+    E = secant.matrices()
+    for (_, law, f, _) in choice.scored:
+        e = np.asarray(f.error_max)
+        for i, c in enumerate(SECANT_SCALES):
+            dense = noisy_forecast(law, problem, model, K, 0.0, sequences=1, plant=G + c * E).error_max[0]
+            ran = np.isfinite(e[i])
+            np.testing.assert_allclose(e[i][ran], dense[ran], rtol=1e-9)

@@ -21,7 +21,10 @@ eigenvalue of G_j K_j together and finds the laws whose steps only suit
 the exact gain.  With ``input_map`` the plants are Hammerstein: a static map
 ψ_j of the inputs before G_j (a gain that depends on the amplitude, as a
 saturating actuator's; fitted on trials by
-:func:`~masilc.analysis.input_map.fit_input_map`).  No plant trial is spent; the cost is a few runs of the
+:func:`~masilc.analysis.input_map.fit_input_map`).  With ``secant`` sequence
+i's plant adds c_i·E_j, a causal perturbation measured along one step (a
+validation's residual mapped back to the Markov matrices,
+:mod:`masilc.identification.secant`).  No plant trial is spent; the cost is a few runs of the
 law on the model.
 """
 
@@ -39,7 +42,7 @@ from masilc._validation import finite_real, positive_int
 from masilc.analysis.forecast import BLOW_UP, model_operands
 from masilc.errors import MasilcError
 
-__all__ = ["NoisyForecast", "noisy_forecast", "model_standard_error"]
+__all__ = ["NoisyForecast", "noisy_forecast", "model_standard_error", "secant_operands"]
 
 
 @dataclass(frozen=True)
@@ -109,9 +112,19 @@ def model_standard_error(model, noise_std: float) -> np.ndarray:
 
 
 @blas_threads()
+def secant_operands(secant, secant_scales, sequences: int):
+    """``(scales (S,), E (M, N, N) or None)``: each sequence's multiple of the secant perturbation and its matrices."""
+    if secant is None:
+        return np.zeros(sequences), None
+    scales = np.asarray(secant_scales, dtype=float) if secant_scales is not None else np.ones(sequences)
+    if scales.shape != (sequences,) or not np.all(np.isfinite(scales)):
+        raise MasilcError(f"secant_scales: expected {sequences} finite values, got shape {scales.shape}")
+    return scales, secant.matrices()
+
+
 def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
                    safeguards=None, model_error=None, gain_factors=None, plant=None,
-                   stop_above=None, input_map=None) -> NoisyForecast:
+                   stop_above=None, input_map=None, secant=None, secant_scales=None) -> NoisyForecast:
     """Run ``law`` on the identified model with simulated measurement noise (see the module doc).
 
     Parameters
@@ -139,6 +152,12 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
     plant : array_like, shape (M, N, N), optional
         The lifted matrices the plants are drawn around (Ĝ by default); the
         law still uses the model's Ĝ.
+    secant : CausalSecant, optional
+        A measured causal perturbation E of the plant's lifted matrices
+        (:mod:`masilc.identification.secant`); sequence i's plant adds
+        ``secant_scales[i]`` · E (after its gain factor, before the drawn entries).
+    secant_scales : array_like, shape (S,), optional
+        c_i >= 0 with ``secant`` (0: the sequence runs without it).
     stop_above : (float, float), optional
         ``(a, b)``: stop as soon as a true max|e| of any sequence is above
         a × the initial one + b, or not finite (``stopped``), for a caller
@@ -175,6 +194,7 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
         if gain_factors.shape != (S, G.shape[0]) or not np.all(np.isfinite(gain_factors)):
             raise MasilcError(f"gain_factors: expected finite values of shape ({S}, {G.shape[0]}), "
                               f"got {gain_factors.shape}")
+    scales, secant_lifted = secant_operands(secant, secant_scales, S)
     stopped = False
     psi0 = None if input_map is None else input_map(u0)
     with np.errstate(over="ignore", invalid="ignore"):
@@ -183,6 +203,8 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
                 break
             state, u = first, u0.copy()
             plant = G if gain_factors is None else G * gain_factors[i][:, None, None]
+            if scales[i]:
+                plant = plant + scales[i] * secant_lifted
             if causal is not None:
                 sd = np.asarray(model_error, dtype=float)
                 sd = sd if sd.ndim == 3 else np.broadcast_to(sd, G.shape[:2])[:, None, :]

@@ -34,7 +34,11 @@ and each is measured here from trials, never from A, b, c:
 it as G_j = f_j·Ĝ_j + E_j: independent entries E_j of the identification's
 standard error (:attr:`ModelError.sigma`) and a gain factor f_j around 1
 of the validated relative error ε_j (the structure of a gain the model has
-wrong); σ_val is reported, not drawn.  The validation also fits that gain,
+wrong); σ_val is reported, not drawn.  Where the residual is more model
+error than noise, its shape is kept as well (:attr:`ModelError.secant`,
+:mod:`masilc.identification.secant`): the causal perturbation E_j of Ĝ_j
+that reproduces the measured change, which a robust scoring can draw its
+plants from (:func:`masilc.tuning.robust.robust_choice`'s ``secant``).  The validation also fits that gain,
 f̂_j = ⟨Δy_j, Ĝ_jΔu_j⟩/‖Ĝ_jΔu_j‖² (:attr:`ModelError.gain`), and what is
 left beyond it (:attr:`ModelError.gain_spread`): the forecast band of
 ``check --predict`` is centred there.  A validation trial can be a learning
@@ -74,12 +78,16 @@ import numpy as np
 
 from masilc.errors import MasilcError
 from masilc.identification.diagnostics import estimated_noise
+from masilc.identification.secant import CausalSecant
 
 __all__ = ["ModelError", "PlausiblePlant", "identification_error", "validation_error", "plausible_plant",
-           "chi_square_factor", "LARGE", "FALSE_ALARM", "Z_TAIL"]
+           "chi_square_factor", "LARGE", "FALSE_ALARM", "Z_TAIL", "STRUCTURE"]
 
 #: Probability that a validation of a model without error (pure noise) counts as an error, per agent and trial.
 FALSE_ALARM = 1e-4
+#: The share of a validation residual's energy beyond the noise from which its shape is taken as the error's
+#: structure (:attr:`ModelError.secant`): below it the residual is mostly noise, and its shape would be the noise's.
+STRUCTURE = 0.5
 #: A relative prediction error beyond the noise above this is large: the choice is then made on plants
 #: drawn within it rather than on the model alone.
 LARGE = 0.05
@@ -114,6 +122,13 @@ class ModelError:
         depends on the input's amplitude, e.g. a saturating actuator).
     map_misfit : ndarray, shape (M,), or None
         The relative error of the prediction through ψ on those trials (of the change).
+    secant : CausalSecant or None
+        The validation's residual beyond the noise as a causal perturbation
+        E_j of Ĝ_j along the validated step (:mod:`masilc.identification.secant`):
+        the structure of the error, where :attr:`validation` is its size.  The
+        residual r_j is scaled to the part beyond the noise, sqrt(x_j / mean_t r_j²),
+        and kept only where that part holds at least :data:`STRUCTURE` of its
+        energy (0 elsewhere: a residual that is mostly noise has the noise's shape).
     """
 
     noise_std: float | None
@@ -125,6 +140,7 @@ class ModelError:
     gain_spread: np.ndarray | None = None
     input_map: object = None
     map_misfit: np.ndarray | None = None
+    secant: CausalSecant | None = None
 
     @property
     def sigma(self) -> np.ndarray:
@@ -266,6 +282,10 @@ def validation_error(model, reference_input, reference_output, inputs, outputs, 
     excess, predicted, du = _excess(G, base, reference_input, reference_output, inputs, outputs)
     scale = np.sqrt(np.mean(predicted * predicted, axis=1))
     dy = np.asarray(outputs, dtype=float) - np.asarray(reference_output, dtype=float)
+    r = dy - predicted
+    with np.errstate(divide="ignore", invalid="ignore"):   # the share of r beyond the noise: sqrt(x_j / mean_t r²)
+        beyond = np.where(excess > 0, np.sqrt(excess / np.mean(r * r, axis=1)), 0.0)
+    beyond = np.where(beyond * beyond >= STRUCTURE, beyond, 0.0)   # a residual mostly noise has no shape to take
     power = np.sum(predicted * predicted, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         eps = np.where(scale > 0, np.sqrt(excess) / scale, 0.0)
@@ -279,7 +299,8 @@ def validation_error(model, reference_input, reference_output, inputs, outputs, 
     with np.errstate(divide="ignore", invalid="ignore"):
         spread = np.where(scale > 0, np.sqrt(rest) / scale, 0.0)
     return ModelError(noise_std=base.noise_std, standard_error=base.standard_error, validation=eps,
-                      validation_sigma=sigma, validated_at=trial, gain=gain, gain_spread=spread)
+                      validation_sigma=sigma, validated_at=trial, gain=gain, gain_spread=spread,
+                      secant=CausalSecant(residual=r * beyond[:, None], step=du))
 
 
 def _excess(G, base, reference_input, reference_output, inputs, outputs):

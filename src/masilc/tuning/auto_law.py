@@ -301,7 +301,9 @@ class AutoLaw(Law):
         error = dataclasses.replace(error, validation=np.where(judged, error.validation, 0.0),
                                     validation_sigma=np.where(judged, error.validation_sigma, 0.0),
                                     gain=np.where(judged, error.gain, 1.0),
-                                    gain_spread=np.where(judged, error.gain_spread, 0.0))
+                                    gain_spread=np.where(judged, error.gain_spread, 0.0),
+                                    secant=dataclasses.replace(error.secant,
+                                                               residual=error.secant.residual * judged[:, None]))
         # every validation trial is data on the plant's input map (masilc.tuning.input_map_error)
         ctx = {**ctx, "seen": (*ctx.get("seen", ()), (np.array(u, dtype=float), np.array(y, dtype=float)))}
         psi = ctx.get("map")

@@ -38,7 +38,7 @@ import numpy as np
 from masilc._csr import RowProduct
 from masilc._threads import blas_threads
 from masilc.analysis.forecast import BLOW_UP, model_operands
-from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast
+from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast, secant_operands
 from masilc.laws.base import Schedule
 from masilc.laws.linear import LinearLaw
 from masilc.tuning.batch_forecast import BATCH_BYTES, _groups, batchable
@@ -46,12 +46,14 @@ from masilc.tuning.batch_forecast import BATCH_BYTES, _groups, batchable
 __all__ = ["noisy_forecast_many"]
 
 
-def _plants(G, S, rng_draws, model_error, gain_factors):
+def _plants(G, S, rng_draws, model_error, gain_factors, scales, secant_lifted):
     """The S drawn plants ``(S, M, N, N)`` as ``noisy_forecast`` forms them, from each sequence's drawn E."""
     causal = (np.tril(np.ones(G.shape[1:], dtype=bool))[None] & (G != 0)) if model_error is not None else None
     out = []
     for i in range(S):
         plant = G if gain_factors is None else G * gain_factors[i][:, None, None]
+        if scales[i]:
+            plant = plant + scales[i] * secant_lifted
         if causal is not None:
             sd = np.asarray(model_error, dtype=float)
             sd = sd if sd.ndim == 3 else np.broadcast_to(sd, G.shape[:2])[:, None, :]
@@ -73,7 +75,8 @@ def _draws(seed, S, K, shape, plant_draw: bool):
 @blas_threads()
 def noisy_forecast_many(laws, problem, model, iterations: int, noise_std: float, *, stop_above, sequences: int = 3,
                         seed: int = 0, safeguards=None, model_error=None, gain_factors=None, plant=None,
-                        max_bytes: int = BATCH_BYTES, input_map=None) -> list[NoisyForecast]:
+                        secant=None, secant_scales=None, max_bytes: int = BATCH_BYTES,
+                        input_map=None) -> list[NoisyForecast]:
     """``noisy_forecast(law, ..., stop_above=stop_above)`` of every law in ``laws`` (see the module doc).
 
     The parameters are :func:`~masilc.analysis.noise_forecast.noisy_forecast`'s; ``stop_above`` is needed
@@ -86,7 +89,8 @@ def noisy_forecast_many(laws, problem, model, iterations: int, noise_std: float,
     def alone(law):
         return noisy_forecast(law, problem, model, iterations, noise_std, sequences=sequences, seed=seed,
                               safeguards=safeguards, model_error=model_error, gain_factors=gain_factors,
-                              plant=plant, stop_above=stop_above, input_map=input_map)
+                              plant=plant, stop_above=stop_above, input_map=input_map, secant=secant,
+                              secant_scales=secant_scales)
 
     K, S = int(iterations), int(sequences)
     G, y0, u0, ref = model_operands(problem, model, "noisy forecast")
@@ -116,7 +120,8 @@ def noisy_forecast_many(laws, problem, model, iterations: int, noise_std: float,
     if factors is not None and (factors.shape != (S, M) or not np.all(np.isfinite(factors))):
         return [alone(law) for law in laws]
     E, V = _draws(seed, S, K, G.shape, model_error is not None)
-    plants = _plants(G, S, E, model_error, factors)
+    scales, secant_lifted = secant_operands(secant, secant_scales, S)
+    plants = _plants(G, S, E, model_error, factors, scales, secant_lifted)
     per = S * M * N * 8 * 10                                    # a candidate's rows in one iteration
     size = max(1, int((max_bytes - fixed) // per))
     for start in range(0, len(entries), size):

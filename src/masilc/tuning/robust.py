@@ -14,7 +14,23 @@ per agent by a gain factor f_{i,j} (:func:`gain_factors`: 1 − 2ε_j,
 relative error), and the measurement noise χ̂, with the law itself still
 using Ĝ_j (:func:`~masilc.analysis.noise_forecast.noisy_forecast`,
 seeded: the same data give the same choice), and ranks them by the true
-error they leave:
+error they leave.
+
+**The error's structure.**  A gain factor moves every direction of Ĝ_j
+alike; a nonlinear plant's error is not a gain (gravity sin q and Coulomb
+friction change the response with the state, so the plant departs from
+Ĝ_j in the directions learning steps in).  Given the validation's
+residual where it is more model error than noise (``secant``,
+:attr:`ModelError.secant`: r_j mapped back to the causal secant
+perturbation E_j with (Ĝ_j + E_j) Δu_j = Δy_j,
+:mod:`masilc.identification.secant`), the drawn plants are instead
+Ĝ_j + c E_j for c in :data:`SECANT_SCALES` (the model, the plant the
+validation measured, and twice its error: a larger step's error is larger
+too), each with the independent entries above: a law whose steps follow
+the validated one meets the measured error in full, a law that steps
+elsewhere only its projection.  :func:`~masilc.tuning.recommendation.recommend`
+(and so ``auto``) scores on the gain-scaled plants, and behind a fitted
+input map on the map's plants; it does not pass a secant.
 
 * a candidate is *robust* when, on every drawn plant, its true max|e|
   stays finite and never rises above :data:`RISE` × the initial max|e|
@@ -50,12 +66,15 @@ from masilc.laws.optimal import NormOptimalLaw
 from masilc.tuning.batch_noisy import noisy_forecast_many
 
 __all__ = ["RobustChoice", "robust_choice", "conservative_variants", "step_factors", "gain_factors", "SEQUENCES", "RISE",
-           "CLOSE"]
+           "CLOSE", "SECANT_SCALES"]
 
 #: Plants drawn per candidate.
 SEQUENCES = 3
 #: A true max|e| above RISE x the initial one (plus the noise band) on a drawn plant is not robust.
 RISE = 1.05
+#: With a validated causal perturbation E (:mod:`masilc.identification.secant`): the plants Ĝ + c E drawn, one per c
+#: (instead of the gain-scaled ones).
+SECANT_SCALES = (0.0, 1.0, 2.0)
 #: Robust candidates whose mean final error is within this factor of the best count as equal.
 CLOSE = 1.1
 
@@ -115,7 +134,7 @@ def _robust(f: NoisyForecast, band: float) -> bool:
 
 
 def _scored(laws, problem, model, iterations, chi, sequences, seed, safeguards, sigma, factors, plant, band,
-            input_map=None):
+            input_map=None, secant=None, scales=None):
     """Each law's forecast on the drawn plants and whether it is robust: ``[(NoisyForecast, bool)]``.
 
     The forecasts run side by side (:func:`~masilc.tuning.batch_noisy.noisy_forecast_many`, the numbers of
@@ -125,7 +144,8 @@ def _scored(laws, problem, model, iterations, chi, sequences, seed, safeguards, 
     """
     kw = dict(sequences=sequences, seed=seed, safeguards=safeguards,
               model_error=sigma if plant is None else plant.spread, gain_factors=factors,
-              plant=None if plant is None else plant.lifted, input_map=input_map)
+              plant=None if plant is None else plant.lifted, input_map=input_map, secant=secant,
+              secant_scales=scales)
     out = []
     for law, f in zip(laws, noisy_forecast_many(laws, problem, model, iterations, chi, stop_above=(RISE, band), **kw)):
         if not f.stopped:
@@ -187,7 +207,7 @@ def _survival(f: NoisyForecast, band: float) -> tuple[int, float]:
 
 def robust_choice(candidates, problem, model, iterations: int, sigma, *, relative=None, noise_std: float = 0.0,
                   tolerance: float | None = None, safeguards=None, seed: int = 0, plant=None,
-                  input_map=None) -> RobustChoice:
+                  input_map=None, secant=None) -> RobustChoice:
     """Score ``candidates`` on plants drawn within the model error and choose one (see the module doc).
 
     Parameters
@@ -218,6 +238,11 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
         ψ_j: the drawn plants take the inputs through it (Hammerstein plants,
         :func:`~masilc.analysis.noise_forecast.noisy_forecast`); the law still
         uses Ĝ.
+    secant : CausalSecant, optional
+        The validation's error as a causal perturbation E_j of Ĝ_j (:attr:`ModelError.secant`): where it
+        holds a residual, the plants are Ĝ_j + c E_j, c in :data:`SECANT_SCALES`, instead of the gain-scaled
+        ones (``relative`` is then not used); behind an ``input_map`` it must be the secant of what the map
+        leaves unexplained along the mapped step ψ(u_k) − ψ(u_{k−1}).
 
     Returns
     -------
@@ -226,6 +251,13 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
     chi = float(noise_std or 0.0)
     sequences = SEQUENCES
     factors = None if relative is None else gain_factors(relative, seed)
+    scales = None
+    if secant is not None and np.any(secant.residual):   # the measured structure instead of a gain of every direction
+        factors = None
+        scales = np.asarray(SECANT_SCALES, dtype=float)
+        sequences = len(SECANT_SCALES)
+    else:
+        secant = None
     band = np.sqrt(2.0 * np.log(2.0 * problem.n_agents * problem.horizon)) * chi
     unique, seen = [], set()
     for label, law in candidates:
@@ -235,7 +267,7 @@ def robust_choice(candidates, problem, model, iterations: int, sigma, *, relativ
         seen.add(key)
         unique.append((label, law))
     forecasts = _scored([law for _, law in unique], problem, model, iterations, chi, sequences, seed, safeguards,
-                        sigma, factors, plant, band, input_map)
+                        sigma, factors, plant, band, input_map, secant, scales)
     scored = [(label, law, f, robust) for (label, law), (f, robust) in zip(unique, forecasts)]
     if not scored:
         raise ValueError("robust_choice: no candidate")
