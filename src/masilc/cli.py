@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "agent still resumes; a power cut may lose them)")
     ag.add_argument("--share", metavar="HOW", help="how the supervisor's max-consensus travels, the same for every "
                     "agent: broadcast (one round on the run-wide key space; every agent must reach every other) or "
-                    "flood (along the graph, diameter rounds, neighbours only); default broadcast")
+                    "flood (along the graph, diameter rounds, neighbours only; the default)")
     co = sub.add_parser("coordinate", help="serve law auto's commissioning to agents started with masilc agent "
                         "(masilc[deploy])", description="Gather what the agents' choice needs (law auto), make "
                         "it as masilc run makes it and reply to every agent; it never computes an agent's update.")
@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="agents killed by a signal are restarted from their checkpoint, R times in all")
     dp.add_argument("--no-sync", action="store_true", help="the agents do not force checkpoint files to the disk")
     dp.add_argument("--share", metavar="HOW", help="how the supervisor's max-consensus travels: broadcast "
-                    "(one round; every agent connects to every other) or flood (along the graph); default broadcast")
+                    "(one round; every agent connects to every other) or flood (along the graph; the default)")
     dp.add_argument("--gather", nargs="+", metavar="AGENT_DIR",
                     help="start nothing: merge the folders of agents that ran elsewhere (masilc agent --out)")
     rp = sub.add_parser("reproduce", help="reproduce the paper's Examples 1-3 (figures and report)",

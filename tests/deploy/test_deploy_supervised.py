@@ -16,7 +16,7 @@ import agent_threads  # noqa: E402
 from agent_threads import EXAMPLE1_AGENTS, EXAMPLE1_TOPOLOGY, assert_same_signals  # noqa: E402
 from masilc.deploy.agent import DEFAULT_SHARING, DeployedAgent  # noqa: E402
 from masilc.deploy.endpoints import session_config  # noqa: E402
-from masilc.deploy.launch import free_ports  # noqa: E402
+from masilc.deploy.launch import agent_peers, free_ports  # noqa: E402
 from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view  # noqa: E402
 from masilc.deploy.merge import read_agent  # noqa: E402
 from masilc.experiment import experiment  # noqa: E402
@@ -324,3 +324,31 @@ def test_gated_thresholds_are_commissioned_from_the_pooled_noise_without_a_super
         assert np.array_equal(getattr(central, name), getattr(history, name)), name
     assert all(f["shared"]["max_consensus_calls"] == 1 for f in facts)     # the commissioning, nothing per trial
     assert check["input_mismatch"] == 0.0
+
+
+@pytest.mark.parametrize("sharing", ["broadcast", "flood"])
+def test_an_agent_whose_identification_fails_stops_every_agent_with_its_reason(sharing, tmp_path):
+    """Agent 3's actuator is dead (its output never moves): its N-step identification refuses Assumption 2.
+    It says so before it leaves, and every other agent, waiting for it (or for an agent waiting for it) in the
+    max-consensus of the noise probes, stops with agent 3's reason instead of waiting out its timeout; along
+    the chain 1-2-3-4 an agent that is not agent 3's neighbour hears it from one that is."""
+    exp = experiment(scenario(tmp_path, K=4))
+    sc = exp.scenario
+    M, N = sc.n_agents, sc.horizon
+    ends = [f"tcp/127.0.0.1:{p}" for p in free_ports(M)]
+    agents = []
+    for j in range(M):
+        view = agent_view(exp, j)
+        plant = (FunctionAgentPlant(lambda u: np.full(N, 0.3), j, N, name="dead") if j == 2 else
+                 SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed))
+        agents.append(DeployedAgent(view, plant, iterations=exp.iterations, run_id="failing", fingerprint="t",
+                                    out=tmp_path / f"a{j + 1}", timeout=600.0, sync=False, sharing=sharing,
+                                    link_config=session_config([ends[j]], [ends[i] for i in agent_peers(view, j, sharing)])))
+    with pytest.raises(AssertionError) as failed:
+        agent_threads.run_threads(agents)
+    errors = failed.value.args[0]
+    assert len(errors) == M, errors          # every agent stopped (none is still waiting)
+    own = [str(e) for e in errors if not str(e).startswith("the run stopped")]
+    assert len(own) == 1 and ("Assumption 2" in own[0] or "IOCP" in own[0]), errors
+    others = [str(e) for e in errors if str(e).startswith("the run stopped")]
+    assert len(others) == M - 1 and all(e == f"the run stopped: agent 3: {own[0]}" for e in others), errors

@@ -185,6 +185,7 @@ def test_a_wrapper_around_a_central_law_is_refused():
     (["--agent", "1", "--connect", "tcp/not a host:1"], "--connect: 'tcp/not a host:1'"),
     (["--agent", "1", "--run-id", "a/b"], "--run-id: expected"),
     (["--agent", "1", "--deadline", "-1"], "--deadline: expected seconds > 0"),
+    (["--agent", "1", "--share", "gossip"], "--share: expected one of broadcast, flood, got 'gossip'"),
 ])
 def test_bad_agent_input_is_one_line_and_exit_2(tmp_path, capsys, extra, message):
     path = write_scenario(tmp_path, SMALL_SCENARIO)
@@ -315,3 +316,15 @@ def test_run_wide_numbers_come_from_any_member_of_the_run_and_nothing_else_does(
     finally:
         run_wide.close()
         flooding.close()
+
+
+def test_a_fail_message_carries_one_line_of_reason_and_nothing_else():
+    msg = wire.Message("run-1", 0, 2, "fail", np.zeros(0), why="agent 3: Ĝ's IOCP is zero at t = 0")
+    back = wire.decode(wire.encode(msg), "masilc/run-1/fail/2")
+    assert (back.kind, back.agent, back.why) == ("fail", 2, msg.why)
+    two_lines = wire.encode(msg).replace(b"agent 3: ", b"agent 3:\\n")   # a JSON newline in the reason
+    with pytest.raises(wire.WireError, match="reason"):
+        wire.decode(two_lines)
+    stop = wire.encode(wire.Message("run-1", 0, 2, "stop", np.zeros(0)))
+    with pytest.raises(wire.WireError, match="lacks or adds"):
+        wire.decode(stop.replace(b'"n":0', b'"n":0,"why":"x"'))

@@ -30,7 +30,9 @@ experiment's base trial, as in :class:`~masilc.running.campaign.Campaign`):
    every agent stops at the same trial).
 
 Nothing central takes part: agent j starts trial k + 1 once it has its
-in-neighbours' trial k.
+in-neighbours' trial k.  An agent that stops with an error publishes it (a
+``fail`` message, :meth:`~masilc.deploy.transport.AgentLink.publish_failure`);
+an agent that hears one stops with that reason and passes it on.
 
 Checkpoint: after every identification trial its output, and for every
 learning iteration first the measurement, then what was received (only
@@ -60,7 +62,7 @@ from masilc.deploy.commission import CommissionClient
 from masilc.deploy.local import DISTRIBUTED, agent_init, agent_law_state
 from masilc.deploy.noise import pooled_noise
 from masilc.deploy.shared import AgentShared, Ledger
-from masilc.deploy.transport import AgentLink
+from masilc.deploy.transport import AgentLink, RunStopped
 from masilc.errors import MasilcError
 from masilc.identification.design import NStepDesign
 from masilc.identification.model import DEFAULT_MEMORY, lifted_kept
@@ -77,7 +79,7 @@ KIND = "masilc-deployed-agent"
 #: Seconds an agent restarted after its last iteration keeps answering its out-neighbours' queries.
 AFTER_THE_END = 30.0
 #: How a max-consensus travels unless told otherwise (:data:`masilc.deploy.shared.SHARING`).
-DEFAULT_SHARING = "broadcast"
+DEFAULT_SHARING = "flood"
 
 
 class DeployedAgent:
@@ -407,6 +409,10 @@ class DeployedAgent:
             if late:
                 facts["unfinished_receivers"] = late
             return facts
+        except MasilcError as exc:   # the others would wait for this agent until their timeout: tell them
+            if link is not None:
+                link.publish_failure(exc.why if isinstance(exc, RunStopped) else f"agent {j + 1}: {exc}")
+            raise
         finally:
             ckpt.close()
             if self.commission is not None:

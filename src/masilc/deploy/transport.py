@@ -45,7 +45,7 @@ import zenoh
 from masilc.deploy import wire
 from masilc.errors import MasilcError
 
-__all__ = ["AgentLink", "IGNORED"]
+__all__ = ["AgentLink", "IGNORED", "RunStopped"]
 
 #: Classes of messages counted and ignored: ``duplicate`` (a second message for the same
 #: sender and iteration), ``stale`` (an iteration already consumed), ``other_run`` (another
@@ -53,6 +53,14 @@ __all__ = ["AgentLink", "IGNORED"]
 #: in-neighbour), ``unparseable`` (not a masilc message), ``pattern`` (dropped at reception by
 #: the [faults] loss pattern).
 IGNORED = ("duplicate", "stale", "other_run", "foreign", "unparseable", "pattern")
+class RunStopped(MasilcError):
+    """Another agent said the run stopped with an error (a "fail" message); ``why`` is its one line."""
+
+    def __init__(self, why: str):
+        super().__init__(f"the run stopped: {why}")
+        self.why = why
+
+
 #: Seconds without a message before a sender's queryable is asked, and between two asks.
 ASK_AFTER = 0.05
 ASK_EVERY = 0.25
@@ -92,6 +100,8 @@ class AgentLink:
         self._published: dict[int, bytes] = {}   # k -> my message (served to queries)
         self._stop_message: bytes | None = None
         self._done_message: bytes | None = None
+        self._fail_message: bytes | None = None
+        self.failure: str | None = None          # the first "fail" heard: why the run stopped
         self._done: set[int] = set()              # out-neighbours that said they are done
         self._shared_inbox: dict[tuple[int, str, int], np.ndarray] = {}   # (k, tag, sender) -> numbers
         self._shared_seen: set[tuple[int, str, int]] = set()
@@ -130,6 +140,11 @@ class AgentLink:
             self._subscribers.append(self._session.declare_subscriber(wire.run_wide_keys(self.run_id), self._on_sample))
             self._run_queryable = self._session.declare_queryable(f"masilc/{self.run_id}/all/*/{self.agent}",
                                                                   self._on_query)
+        # a run that stops with an error: heard from every member (run-wide) or from the neighbours, who pass it on
+        failing = ["*"] if self.members is not None else sorted(self.receivers - self.senders)   # (in-neighbours:
+        # their keys are subscribed to already)
+        self._subscribers += [self._session.declare_subscriber(f"masilc/{self.run_id}/fail/{i}", self._on_sample)
+                              for i in failing]
 
     @property
     def session(self):
@@ -164,6 +179,16 @@ class AgentLink:
             if msg.kind == "done":
                 if key == wire.message_key(msg):
                     self._done.add(msg.agent)
+                    self._cond.notify_all()
+                return
+            if msg.kind == "fail":
+                member = self.members is not None and msg.agent < self.members and msg.agent != self.agent
+                if key != wire.message_key(msg) or not (member or msg.agent in self.neighbours):
+                    self.ignored["foreign"] += 1
+                elif self.failure is not None:
+                    self.ignored["duplicate"] += 1
+                else:
+                    self.failure = msg.why
                     self._cond.notify_all()
                 return
             if msg.kind == "shared":
@@ -297,6 +322,8 @@ class AgentLink:
         next_ask = start if kind is None else start + self._patience.get(kind, ASK_AFTER)
         try:
             while True:
+                if self.failure is not None:   # another agent stopped the run: nothing more will come
+                    raise RunStopped(self.failure)
                 left = missing()
                 now = time.monotonic()
                 if not left or now >= deadline:
@@ -400,6 +427,24 @@ class AgentLink:
         with self._cond:
             self._published[int(k)] = data
 
+    def publish_failure(self, why: str, linger: float = 0.5) -> None:
+        """Say that the run stopped with an error, ``why`` (one line), once; then keep the session open for
+        ``linger`` seconds, so that the message leaves before the agent does (and is served to queries)."""
+        with self._cond:
+            if self._fail_message is not None:
+                return
+            why = " ".join(str(why).split())
+            why = why if len(why) <= wire.MAX_WHY else why[:wire.MAX_WHY - 3] + "..."
+            why = "".join(c if c.isprintable() else "?" for c in why)
+            data = wire.encode(wire.Message(self.run_id, 0, self.agent, "fail", np.zeros(0), why=why))
+            self._fail_message = data
+        try:
+            self._session.put(f"masilc/{self.run_id}/fail/{self.agent}", data)
+            self.sent += 1
+        except Exception:   # a session that cannot send any more: the neighbours time out instead
+            return
+        time.sleep(linger)
+
     def publish_stop(self, k: int) -> None:
         """Say that this agent sends nothing after iteration k."""
         data = wire.encode(wire.Message(self.run_id, int(k), self.agent, "stop", np.zeros(0)))
@@ -444,8 +489,9 @@ class AgentLink:
             if len(parts) != 4:
                 return
             with self._cond:
-                if parts[2] in ("stop", "done"):
-                    data = self._stop_message if parts[2] == "stop" else self._done_message
+                if parts[2] in ("stop", "done", "fail"):
+                    data = {"stop": self._stop_message, "done": self._done_message,
+                            "fail": self._fail_message}[parts[2]]
                     key = f"masilc/{self.run_id}/{parts[2]}/{self.agent}"
                 elif parts[2].isdigit():
                     data, key = self._published.get(int(parts[2])), wire.output_key(self.run_id, int(parts[2]), self.agent)

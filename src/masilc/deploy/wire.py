@@ -19,7 +19,11 @@ subscribes.  ``kind = "stop"`` (payload empty, key ``masilc/<run-id>/stop/<j>``)
 says that agent j stopped after iteration k (its safeguards, or a stop it
 received) and will send no output from iteration k + 1 on; ``kind = "done"``
 (key ``masilc/<run-id>/done/<j>``) that agent j has finished and needs
-nothing more from its in-neighbours.  :func:`decode` refuses anything else by
+nothing more from its in-neighbours; ``kind = "fail"`` (key
+``masilc/<run-id>/fail/<j>``, payload empty, header with a ``"why"`` more:
+one line of at most 400 characters) that the run stopped with an error,
+the first agent's own (e.g. its identification refused Assumption 2),
+passed on by every agent that hears it.  :func:`decode` refuses anything else by
 raising :class:`WireError`; a receiver counts and ignores what it refuses.
 """
 
@@ -39,14 +43,16 @@ __all__ = ["Message", "WireError", "encode", "decode", "output_key", "stop_key",
            "check_run_id", "KINDS"]
 
 MAGIC = b"masilc-msg-1\n"
-KINDS = ("output", "stop", "done", "shared")
+KINDS = ("output", "stop", "done", "shared", "fail")
+#: The longest reason a "fail" message carries.
+MAX_WHY = 400
 #: A shared message's tag: the call within its iteration, then the round ("x" for an exchange, "all" run-wide).
 _TAG = re.compile(r"[0-9]{1,6}\.(?:[0-9]{1,6}|x|all)\Z")
 #: A run id: what may stand in one chunk of a key expression.
 _RUN_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}\Z")
-_MAX_HEADER = 512
+_MAX_HEADER = 2048
 _FIELDS = frozenset(("run", "k", "agent", "kind", "n"))
-_TAGGED = frozenset(("tag",))
+_EXTRA = frozenset(("tag", "why"))
 #: Payloads of at most this many numbers are checked without numpy.
 _FEW = 16
 
@@ -72,6 +78,8 @@ class Message:
         y_{agent,k} (N numbers; empty for a stop or done; a shared message's numbers).
     tag : str
         A shared message's tag ("" for the other kinds).
+    why : str
+        A "fail" message's reason ("" for the other kinds).
     """
 
     run: str
@@ -80,6 +88,7 @@ class Message:
     kind: str
     values: np.ndarray
     tag: str = ""
+    why: str = ""
 
 
 def check_run_id(run_id) -> str:
@@ -117,7 +126,7 @@ def message_key(message: "Message") -> str:
     """The key ``message`` is published under."""
     if message.kind == "shared":
         return shared_key(message.run, message.k, message.tag, message.agent)
-    if message.kind in ("stop", "done"):
+    if message.kind in ("stop", "done", "fail"):
         return f"masilc/{message.run}/{message.kind}/{int(message.agent)}"
     return output_key(message.run, message.k, message.agent)
 
@@ -134,7 +143,9 @@ def encode(message: Message) -> bytes:
               "n": int(values.size)}
     if message.kind == "shared":
         header["tag"] = message.tag
-    return MAGIC + json.dumps(header, separators=(",", ":")).encode() + b"\n" + values.tobytes()
+    if message.kind == "fail":
+        header["why"] = message.why
+    return MAGIC + json.dumps(header, separators=(",", ":"), ensure_ascii=False).encode() + b"\n" + values.tobytes()
 
 
 def decode(data: bytes, key: str | None = None) -> Message:
@@ -158,8 +169,12 @@ def decode(data: bytes, key: str | None = None) -> Message:
         header = json.loads(data[len(MAGIC):end].decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise WireError("message: the header is not JSON") from None
-    if not isinstance(header, dict) or header.keys() - _TAGGED != _FIELDS or (("tag" in header) != (header.get("kind") == "shared")):
+    if (not isinstance(header, dict) or header.keys() - _EXTRA != _FIELDS
+            or ("tag" in header) != (header.get("kind") == "shared") or ("why" in header) != (header.get("kind") == "fail")):
         raise WireError("message: the header lacks or adds fields")
+    why = header.get("why", "")
+    if not (isinstance(why, str) and len(why) <= MAX_WHY and why.isprintable()):
+        raise WireError(f"message: a fail message's reason is not one line of at most {MAX_WHY} characters")
     run, k, agent, kind, n = header["run"], header["k"], header["agent"], header["kind"], header["n"]
     tag = header.get("tag", "")
     if kind == "shared" and not (isinstance(tag, str) and _TAG.match(tag)):
@@ -168,7 +183,7 @@ def decode(data: bytes, key: str | None = None) -> Message:
     if not (isinstance(run, str) and _RUN_ID.match(run) and ints_ok and kind in KINDS):
         raise WireError("message: a header field has the wrong type or range")
     payload = data[end + 1:]
-    if len(payload) != 8 * n or (kind in ("stop", "done") and n):
+    if len(payload) != 8 * n or (kind in ("stop", "done", "fail") and n):
         raise WireError(f"message: {len(payload)} payload bytes for n = {n}")
     values = np.frombuffer(payload, dtype="<f8").astype(float)
     if n <= _FEW:          # a few numbers: checked one by one (cheaper than numpy's calls on a tiny array)
@@ -178,7 +193,7 @@ def decode(data: bytes, key: str | None = None) -> Message:
         bad = not np.all(~np.isnan(values) if kind == "shared" else np.isfinite(values))
     if bad:                # a shared max may be inf
         raise WireError("message: non-finite values")
-    msg = Message(run, k, agent, kind, values, tag)
+    msg = Message(run, k, agent, kind, values, tag, why)
     if key is not None and key != message_key(msg):
         raise WireError(f"message: sent under {key!r} but says {message_key(msg)!r}")
     return msg
