@@ -31,7 +31,7 @@ import numpy as np
 __all__ = ["digest", "remembered", "forget", "MEMO_BYTES"]
 
 #: The arrays one thread's memo holds at most (bytes).
-MEMO_BYTES = 64 * 2**20
+MEMO_BYTES = 32 * 2**20
 
 _local = threading.local()
 
