@@ -1,11 +1,12 @@
 """noisy_forecast_many gives every law the numbers noisy_forecast gives it with the same bound, bit for bit: drawn
-plants, gain factors and noise, a candidate stopped at its first, a middle or no sequence, a blow-up below the bound,
-and the laws it does not batch."""
+plants, gain factors and noise, Hammerstein plants behind an input map, a candidate stopped at its first, a middle or
+no sequence, a blow-up below the bound, and the laws it does not batch."""
 
 import numpy as np
 import pytest
 
 from masilc import ILCProblem, MultiAgentSystem, identify
+from masilc.analysis.input_map import InputMap
 from masilc.analysis.noise_forecast import noisy_forecast
 from masilc.laws import PTypeLaw, ReciprocalIOCPLaw
 from masilc.laws.constrained import ConstrainedLaw
@@ -33,14 +34,22 @@ def _laws():
     return laws
 
 
+def _saturating(M):
+    """ψ_j(u) = 2 tanh(u/2) on knots over ±6 (a saturating actuator's map)."""
+    grid = np.tile(np.linspace(-6.0, 6.0, 25), (M, 1))
+    return InputMap(grid, 2.0 * np.tanh(grid / 2.0))
+
+
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.parametrize("relative, band, sigma", [(0.05, 0.01, 1e-3), (0.2, 0.0, None), (1.5, 1e12, 1e-3)])
-def test_each_forecast_is_noisy_forecasts_bit_for_bit(setting, relative, band, sigma):
+@pytest.mark.parametrize("relative, band, sigma, behind",
+                         [(0.05, 0.01, 1e-3, False), (0.2, 0.0, None, True), (1.5, 1e12, 1e-3, False)])
+def test_each_forecast_is_noisy_forecasts_bit_for_bit(setting, relative, band, sigma, behind):
     problem, model = setting
     M, N = problem.n_agents, problem.horizon
     laws = _laws()
     kw = dict(sequences=3, seed=7, safeguards=None, gain_factors=gain_factors(np.full(M, relative), seed=2),
-              model_error=None if sigma is None else np.full((M, N), sigma), stop_above=(RISE, band))
+              model_error=None if sigma is None else np.full((M, N), sigma), stop_above=(RISE, band),
+              input_map=_saturating(M) if behind else None)
     one = [noisy_forecast(law, problem, model, K, 2e-3, **kw) for law in laws]
     many = noisy_forecast_many(laws, problem, model, K, 2e-3, **kw)
     for law, a, b in zip(laws, one, many, strict=True):

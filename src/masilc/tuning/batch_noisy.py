@@ -81,8 +81,8 @@ def noisy_forecast_many(laws, problem, model, iterations: int, noise_std: float,
 
     The parameters are :func:`~masilc.analysis.noise_forecast.noisy_forecast`'s; ``stop_above`` is needed
     (it is what makes the sequences of a candidate independent of each other's length).  ``max_bytes``
-    bounds the batch's signals, drawn numbers and plants; beyond it the laws run one at a time, as they do
-    behind an ``input_map`` (a Hammerstein plant).
+    bounds the batch's signals, drawn numbers and plants; beyond it the laws run one at a time.  With an
+    ``input_map`` (Hammerstein plants) every row's inputs go through it, in one call per iteration.
     """
     laws = list(laws)
 
@@ -96,8 +96,7 @@ def noisy_forecast_many(laws, problem, model, iterations: int, noise_std: float,
     G, y0, u0, ref = model_operands(problem, model, "noisy forecast")
     M, N = G.shape[:2]
     fixed = S * (K + 1) * M * N * 8 + S * G.nbytes * (2 if model_error is not None else 1)
-    if (stop_above is None or K < 1 or S < 1 or fixed > max_bytes or input_map is not None
-            or (plant is not None and np.shape(plant) != G.shape)):
+    if stop_above is None or K < 1 or S < 1 or fixed > max_bytes or (plant is not None and np.shape(plant) != G.shape):
         return [alone(law) for law in laws]
     entries, out, states = [], [None] * len(laws), {}
     for c, law in enumerate(laws):
@@ -127,12 +126,12 @@ def noisy_forecast_many(laws, problem, model, iterations: int, noise_std: float,
     for start in range(0, len(entries), size):
         chunk = entries[start:start + size]
         for (c, law, _), f in zip(chunk, _run(chunk, problem, y0, u0, ref, plants, V, K, S, float(noise_std),
-                                              stop_above)):
+                                              stop_above, input_map)):
             out[c] = f if f is not None else alone(law)
     return out
 
 
-def _run(chunk, problem, y0, u0, ref, plants, V, K, S, chi, stop_above):
+def _run(chunk, problem, y0, u0, ref, plants, V, K, S, chi, stop_above, input_map=None):
     """One batch of batchable candidates: a NoisyForecast each, or None for one to run alone."""
     C = len(chunk)
     groups, index = _groups([(law, state) for _, law, state in chunk], K, repeat=S)
@@ -147,11 +146,14 @@ def _run(chunk, problem, y0, u0, ref, plants, V, K, S, chi, stop_above):
     stopped_at = np.full(C, S)                                   # the first sequence that passed the bound
     alone = np.zeros(C, dtype=bool)
     a, b = stop_above
+    psi0 = None if input_map is None else input_map(u0)
     y = np.empty_like(u)
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(K + 1):
+            psi = None if input_map is None else input_map(u)             # ψ sample by sample: row by row
             for i, rows in enumerate(by_seq):
-                y[rows] = y0 + np.matmul(plants[i], (u[rows] - u0)[..., None])[..., 0]
+                v = u[rows] - u0 if psi is None else psi[rows] - psi0
+                y[rows] = y0 + np.matmul(plants[i], v[..., None])[..., 0]
             e = ref - y
             em = np.abs(e).max(axis=(1, 2))
             um = np.abs(u).max(axis=(1, 2))
