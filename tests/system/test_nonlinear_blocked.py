@@ -20,7 +20,9 @@ pytestmark = pytest.mark.skipif(not _kernel.available(), reason="numba is not in
 
 def _both(kind, x0, params, u):
     m = u.shape[1]
-    x0 = np.ascontiguousarray(np.broadcast_to(np.asarray(x0, dtype=float), (m, kind.n)))
+    # a writable copy, as the simulator passes x0: numba compiles a read-only array (a broadcast view) as a
+    # signature of its own, which would compile each kernel twice
+    x0 = np.array(np.broadcast_to(np.asarray(x0, dtype=float), (m, kind.n)))
     out = {}
     for layout in ("interleaved", "blocked"):
         y = np.full(u.shape, -1.0)
