@@ -386,10 +386,12 @@ def scenario_case(name, path, budget) -> Case:
 AUTO_DESIGN = "auto, method auto"
 
 
-def run_one(case: Case, law, seed: int, design=None):
+def run_one(case: Case, law, seed: int, design=None, charged: int = 0):
     """One run within the case's budget; (true max|e| per iteration, total trials, stop reason, max|u|) or an error.
 
-    ``design`` replaces the case's identification design (e.g. ``method = "auto"``).
+    ``design`` replaces the case's identification design (e.g. ``method = "auto"``).  ``charged`` plant trials were
+    spent before the run on what set the law's parameter (the identification behind a P-type gain over |ĝ|): they
+    count in the budget and in the trials to the tolerance, as the run's own identification does.
     """
     plant = case.plant(seed)
     M, N = case.problem.n_agents, case.problem.horizon
@@ -401,7 +403,7 @@ def run_one(case: Case, law, seed: int, design=None):
         ident_trials = None
     else:
         ident_trials = case.repeats * (N + 1)
-    K = case.budget - 1 - (ident_trials or 0) if ident_trials is not None else None
+    K = case.budget - 1 - charged - (ident_trials or 0) if ident_trials is not None else None
     safeguards = Safeguards(input_limit=case.input_limit) if case.input_limit else None
     if K is None:   # an adaptive design: plan for the budget, stop at it
         K = case.budget - 1
@@ -425,12 +427,13 @@ def run_one(case: Case, law, seed: int, design=None):
     except Exception as exc:   # a plant that overflowed, a refused input: the run failed
         return {"error": f"{type(exc).__name__}: {str(exc)[:120]}"}
     te = np.asarray(h.true_error_max, dtype=float).max(axis=1)
-    total = h.identification_trials + h.learning_trials
+    ident = h.identification_trials + charged
+    total = ident + h.learning_trials
     if total > case.budget:   # an adaptive design planned for the whole budget: the iterations within it count
-        keep = case.budget - h.identification_trials + (0 if h.identification_trials else -1)
+        keep = case.budget - ident + (0 if ident else -1)
         te = te[:max(keep, 0) + 1]
         total = case.budget
-    return {"true": te, "total": total, "ident": h.identification_trials, "stop": h.metadata.get("stop_reason"),
+    return {"true": te, "total": total, "ident": ident, "stop": h.metadata.get("stop_reason"),
             "umax": float(np.abs(h.inputs).max()), "choice": (h.metadata.get("law_choice") or {}).get("law")}
 
 
@@ -462,7 +465,10 @@ def evaluate(case: Case, seeds, verbose=True):
                     per_seed.append({"error": f"{type(exc).__name__}: {str(exc)[:120]}"})
                     continue
                 law = concrete(spec, ident, case.problem)
-            per_seed.append(run_one(case, law, seed, AutoDesign(delta=case.delta) if label == AUTO_DESIGN else None))
+            # a model-free law whose gain was set from ĝ pays for the identification that measured ĝ
+            charged = ident.trials if getattr(law, "needs", "iocp") == "none" and isinstance(spec, str) else 0
+            per_seed.append(run_one(case, law, seed, AutoDesign(delta=case.delta) if label == AUTO_DESIGN else None,
+                                    charged=charged))
         rows[label] = per_seed
     elapsed = time.perf_counter() - t0
 
