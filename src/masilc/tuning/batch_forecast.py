@@ -42,7 +42,7 @@ from masilc.laws.linear import LinearLaw, LinearState
 from masilc.laws.momentum import MomentumLaw, MomentumState
 from masilc.laws.polynomial import PolynomialLaw, PolynomialState
 
-__all__ = ["forecast_many", "batchable", "BATCH_BYTES"]
+__all__ = ["forecast_many", "batchable", "BATCH_BYTES", "candidate_groups"]
 
 #: The batch's signals and distinct operators hold at most about this many bytes; more candidates
 #: run in several batches.
@@ -151,7 +151,7 @@ def _norms(e: np.ndarray) -> np.ndarray:
     return np.sqrt(np.matmul(flat[:, None, :], flat[:, :, None])[:, 0, 0])
 
 
-def _groups(entries: list, K: int, repeat: int = 1) -> tuple[list, list]:
+def candidate_groups(entries: list, K: int, repeat: int = 1) -> tuple[list, list]:
     """The batch's groups and the entry index of each of its rows.
 
     Candidates of one kind (and, for the polynomial law, one period of steps)
@@ -187,7 +187,7 @@ def _run(entries: list, problem, model, K: int) -> list[Forecast]:
     M = problem.n_agents
     dense = M <= DENSE_P_LIMIT
     P = problem.topology.P if dense else problem.topology.P_sparse
-    groups, index = _groups(entries, K)
+    groups, index = candidate_groups(entries, K)
     C = len(index)
     emax, enorm, umax = (np.full((C, K + 1), np.inf) for _ in range(3))
     u = np.broadcast_to(u0, (C, *u0.shape)).copy()

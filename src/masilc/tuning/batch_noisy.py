@@ -41,7 +41,7 @@ from masilc.analysis.forecast import BLOW_UP, model_operands
 from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast, secant_operands
 from masilc.laws.base import Schedule
 from masilc.laws.linear import LinearLaw
-from masilc.tuning.batch_forecast import BATCH_BYTES, _groups, batchable
+from masilc.tuning.batch_forecast import BATCH_BYTES, batchable, candidate_groups
 
 __all__ = ["noisy_forecast_many"]
 
@@ -134,7 +134,7 @@ def noisy_forecast_many(laws, problem, model, iterations: int, noise_std: float,
 def _run(chunk, problem, y0, u0, ref, plants, V, K, S, chi, stop_above, input_map=None):
     """One batch of batchable candidates: a NoisyForecast each, or None for one to run alone."""
     C = len(chunk)
-    groups, index = _groups([(law, state) for _, law, state in chunk], K, repeat=S)
+    groups, index = candidate_groups([(law, state) for _, law, state in chunk], K, repeat=S)
     R = len(index)
     seq = np.array([i % S for i in index])                      # row -> its sequence
     cand = np.array([i // S for i in index])                    # row -> its candidate
