@@ -306,13 +306,15 @@ def test_run_wide_numbers_come_from_any_member_of_the_run_and_nothing_else_does(
         for link in (run_wide, flooding):
             for agent, tag in ((3, "1.all"), (4, "2.all"), (7, "3.all"), (0, "4.all"), (1, "5.0"), (3, "6.0")):
                 offer(link, agent, tag)
-        # members 3 and 4 (4 an out-neighbour, 3 no neighbour at all); 7 is no member, 0 is the link's own agent
+        # members 3 and 4 (4 an out-neighbour, 3 no neighbour at all); 7 is no member; 0 is the link's own agent,
+        # whose run-wide numbers Zenoh delivers back to it: neither accepted nor counted
         assert run_wide.collect_shared(2, "1.all", [3], 0.0) and run_wide.collect_shared(2, "2.all", [4], 0.0)
-        assert run_wide.shared_received == 3 and run_wide.ignored["foreign"] == 3
-        assert flooding.shared_received == 1 and flooding.ignored["foreign"] == 5
+        assert run_wide.shared_received == 3 and run_wide.ignored["foreign"] == 2
+        assert flooding.shared_received == 1 and flooding.ignored["foreign"] == 4
+        assert sum(run_wide.ignored.values()) == 2 and sum(flooding.ignored.values()) == 4
         msg = wire.Message("run-1", 2, 3, "shared", np.array([1.0]), "8.all")   # a run-wide tag under a flood key
         run_wide._accept(wire.encode(msg), "masilc/run-1/shared/2.8.all/3")
-        assert run_wide.ignored["foreign"] == 4
+        assert run_wide.ignored["foreign"] == 3
     finally:
         run_wide.close()
         flooding.close()

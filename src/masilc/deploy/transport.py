@@ -181,8 +181,10 @@ class AgentLink:
                     self._done.add(msg.agent)
                     self._cond.notify_all()
                 return
+            if msg.agent == self.agent and (msg.kind == "fail" or msg.tag.endswith(".all")):
+                return           # its own, delivered back by Zenoh to its run-wide subscription: not a message to it
             if msg.kind == "fail":
-                member = self.members is not None and msg.agent < self.members and msg.agent != self.agent
+                member = self.members is not None and msg.agent < self.members
                 if key != wire.message_key(msg) or not (member or msg.agent in self.neighbours):
                     self.ignored["foreign"] += 1
                 elif self.failure is not None:
@@ -193,7 +195,7 @@ class AgentLink:
                 return
             if msg.kind == "shared":
                 if msg.tag.endswith(".all"):   # run-wide: from any member of the run, under its own key
-                    sender_ok = self.members is not None and msg.agent < self.members and msg.agent != self.agent
+                    sender_ok = self.members is not None and msg.agent < self.members
                 else:
                     sender_ok = msg.agent in self.neighbours
                 if key != wire.message_key(msg) or not sender_ok:
