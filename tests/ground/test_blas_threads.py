@@ -33,6 +33,8 @@ SCIPY_MODULES = ("scipy.linalg", "scipy.sparse.linalg", "scipy.optimize")
 
 #: Call sites left uncapped on purpose: no BLAS call of any size is made there.
 TRIVIAL = {
+    "identification/secant.py::relative": "for inspection (no run calls it): norms and one matrix-vector product "
+                                          "per agent",
     "compare.py::law_row": "norms along an axis of a (K+1, M*N) history: a sum of squares, no BLAS",
     "reproduce.py::_reproduce_into": "norms along an axis of the Example 1 history: no BLAS",
     "reproduce.py::_explain_example3": "one 80 x 80 solve for the text of the report",

@@ -78,6 +78,8 @@ RESULT_NPZ = "agent.npz"
 KIND = "masilc-deployed-agent"
 #: Seconds an agent restarted after its last iteration keeps answering its out-neighbours' queries.
 AFTER_THE_END = 30.0
+#: Seconds an agent that stopped with an error keeps serving its "fail" message to the agents that ask again.
+FAIL_LINGER = 3.0
 #: How a max-consensus travels unless told otherwise (:data:`masilc.deploy.shared.SHARING`).
 DEFAULT_SHARING = "flood"
 
@@ -411,7 +413,9 @@ class DeployedAgent:
             return facts
         except MasilcError as exc:   # the others would wait for this agent until their timeout: tell them
             if link is not None:
-                link.publish_failure(exc.why if isinstance(exc, RunStopped) else f"agent {j + 1}: {exc}")
+                # it stays a while to answer those that ask again (one that was not listening yet when it spoke)
+                link.publish_failure(exc.why if isinstance(exc, RunStopped) else f"agent {j + 1}: {exc}",
+                                     linger=min(self.timeout, FAIL_LINGER))
             raise
         finally:
             ckpt.close()

@@ -334,6 +334,8 @@ class AgentLink:
                     self._cond.release()
                     try:
                         ask(left)
+                        # a "fail" sent before this link listened is served by the failing agent's queryable
+                        self._get(f"masilc/{self.run_id}/fail/*")
                     finally:
                         self._cond.acquire()
                     next_ask = now + ASK_EVERY
