@@ -69,10 +69,11 @@ def run_threads(agents, join: float = 120.0) -> None:
     assert not errors, errors
 
 
-def deployed(exp, folder, run_id: str, plants=None, also_connect=(), sharing=DEFAULT_SHARING):
-    """Every agent of ``exp`` as a thread with its own Zenoh session (its simulator, or ``plants[j]``), each
-    connected to its in- and out-neighbours, and to every agent when the max-consensus is shared run-wide
-    (``sharing``), and to ``also_connect``; (history, check, facts) as merged."""
+def deployed_agents(exp, folder, run_id: str, plants=None, also_connect=(), sharing=DEFAULT_SHARING,
+                    timeout: float = 60.0):
+    """Every agent of ``exp`` with its own Zenoh session (its simulator, or ``plants[j]``), each connected to its
+    in- and out-neighbours, and to every agent when the max-consensus is shared run-wide (``sharing``), and to
+    ``also_connect``; not started."""
     sc = exp.scenario
     M, N = sc.n_agents, sc.horizon
     ends = [f"tcp/127.0.0.1:{p}" for p in free_ports(M)]
@@ -83,8 +84,14 @@ def deployed(exp, folder, run_id: str, plants=None, also_connect=(), sharing=DEF
         plant = SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed) if plants is None else plants[j]
         runners.append(DeployedAgent(view, plant, iterations=exp.iterations, run_id=run_id, fingerprint="t",
                                      out=folder / f"agent_{j + 1}", link_config=session_config([ends[j]], peers),
-                                     timeout=60.0, sync=False, sharing=sharing))
-    run_threads(runners)
+                                     timeout=timeout, sync=False, sharing=sharing))
+    return runners
+
+
+def deployed(exp, folder, run_id: str, plants=None, also_connect=(), sharing=DEFAULT_SHARING):
+    """:func:`deployed_agents` run as threads; (history, check, facts) as merged."""
+    M = exp.scenario.n_agents
+    run_threads(deployed_agents(exp, folder, run_id, plants, also_connect, sharing))
     agents = [read_agent(folder / f"agent_{j + 1}") for j in range(M)]
     history, check = merge_history(exp, agents)
     return history, check, [f for f, _ in agents]

@@ -16,7 +16,7 @@ import agent_threads  # noqa: E402
 from agent_threads import EXAMPLE1_AGENTS, EXAMPLE1_TOPOLOGY, assert_same_signals  # noqa: E402
 from masilc.deploy.agent import DEFAULT_SHARING, DeployedAgent  # noqa: E402
 from masilc.deploy.endpoints import session_config  # noqa: E402
-from masilc.deploy.launch import agent_peers, free_ports  # noqa: E402
+from masilc.deploy.launch import free_ports  # noqa: E402
 from masilc.deploy.local import FunctionAgentPlant, SimulatedAgentPlant, agent_view  # noqa: E402
 from masilc.deploy.merge import read_agent  # noqa: E402
 from masilc.experiment import experiment  # noqa: E402
@@ -335,15 +335,9 @@ def test_an_agent_whose_identification_fails_stops_every_agent_with_its_reason(s
     exp = experiment(scenario(tmp_path, K=4))
     sc = exp.scenario
     M, N = sc.n_agents, sc.horizon
-    ends = [f"tcp/127.0.0.1:{p}" for p in free_ports(M)]
-    agents = []
-    for j in range(M):
-        view = agent_view(exp, j)
-        plant = (FunctionAgentPlant(lambda u: np.full(N, 0.3), j, N, name="dead") if j == 2 else
-                 SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed))
-        agents.append(DeployedAgent(view, plant, iterations=exp.iterations, run_id="failing", fingerprint="t",
-                                    out=tmp_path / f"a{j + 1}", timeout=600.0, sync=False, sharing=sharing,
-                                    link_config=session_config([ends[j]], [ends[i] for i in agent_peers(view, j, sharing)])))
+    plants = [FunctionAgentPlant(lambda u: np.full(N, 0.3), j, N, name="dead") if j == 2 else
+              SimulatedAgentPlant(sc.agents[j], j, M, N, sc.noise, exp.seed) for j in range(M)]
+    agents = agent_threads.deployed_agents(exp, tmp_path, "failing", plants, sharing=sharing, timeout=600.0)
     with pytest.raises(AssertionError) as failed:
         agent_threads.run_threads(agents)
     errors = failed.value.args[0]

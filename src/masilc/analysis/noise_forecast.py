@@ -42,7 +42,7 @@ from masilc._validation import finite_real, positive_int
 from masilc.analysis.forecast import BLOW_UP, model_operands
 from masilc.errors import MasilcError
 
-__all__ = ["NoisyForecast", "noisy_forecast", "model_standard_error", "secant_operands"]
+__all__ = ["NoisyForecast", "noisy_forecast", "drawn_plant", "model_standard_error", "secant_operands"]
 
 
 @dataclass(frozen=True)
@@ -120,6 +120,20 @@ def secant_operands(secant, secant_scales, sequences: int):
     if scales.shape != (sequences,) or not np.all(np.isfinite(scales)):
         raise MasilcError(f"secant_scales: expected {sequences} finite values, got shape {scales.shape}")
     return scales, secant.matrices()
+
+
+def drawn_plant(G, gain_factor, scale, secant_lifted, causal, model_error, draw):
+    """One drawn plant ``(M, N, N)``: Ĝ with its output gains times ``gain_factor`` ``(M,)`` (None: as they are),
+    plus ``scale`` times the secant perturbation, plus, where ``causal`` (None: no model error), the model
+    error's standard deviations times the standard normal ``draw`` ``(M, N, N)``."""
+    plant = G if gain_factor is None else G * gain_factor[:, None, None]
+    if scale:
+        plant = plant + scale * secant_lifted
+    if causal is not None:
+        sd = np.asarray(model_error, dtype=float)
+        sd = sd if sd.ndim == 3 else np.broadcast_to(sd, G.shape[:2])[:, None, :]
+        plant = plant + np.where(causal, sd * draw, 0.0)
+    return plant
 
 
 def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, sequences: int = 3, seed: int = 0,
@@ -202,13 +216,8 @@ def noisy_forecast(law, problem, model, iterations: int, noise_std: float, *, se
             if stopped:
                 break
             state, u = first, u0.copy()
-            plant = G if gain_factors is None else G * gain_factors[i][:, None, None]
-            if scales[i]:
-                plant = plant + scales[i] * secant_lifted
-            if causal is not None:
-                sd = np.asarray(model_error, dtype=float)
-                sd = sd if sd.ndim == 3 else np.broadcast_to(sd, G.shape[:2])[:, None, :]
-                plant = plant + np.where(causal, sd * rng.standard_normal(G.shape), 0.0)
+            plant = drawn_plant(G, None if gain_factors is None else gain_factors[i], scales[i], secant_lifted,
+                                causal, model_error, None if causal is None else rng.standard_normal(G.shape))
             for k in range(K + 1):
                 y = y0 + matvec(plant, u - u0 if input_map is None else input_map(u) - psi0)
                 e = ref - y

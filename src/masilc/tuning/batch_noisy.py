@@ -38,7 +38,7 @@ import numpy as np
 from masilc._csr import RowProduct
 from masilc._threads import blas_threads
 from masilc.analysis.forecast import BLOW_UP, model_operands
-from masilc.analysis.noise_forecast import NoisyForecast, noisy_forecast, secant_operands
+from masilc.analysis.noise_forecast import NoisyForecast, drawn_plant, noisy_forecast, secant_operands
 from masilc.laws.base import Schedule
 from masilc.laws.linear import LinearLaw
 from masilc.tuning.batch_forecast import BATCH_BYTES, batchable, candidate_groups
@@ -49,17 +49,8 @@ __all__ = ["noisy_forecast_many"]
 def _plants(G, S, rng_draws, model_error, gain_factors, scales, secant_lifted):
     """The S drawn plants ``(S, M, N, N)`` as ``noisy_forecast`` forms them, from each sequence's drawn E."""
     causal = (np.tril(np.ones(G.shape[1:], dtype=bool))[None] & (G != 0)) if model_error is not None else None
-    out = []
-    for i in range(S):
-        plant = G if gain_factors is None else G * gain_factors[i][:, None, None]
-        if scales[i]:
-            plant = plant + scales[i] * secant_lifted
-        if causal is not None:
-            sd = np.asarray(model_error, dtype=float)
-            sd = sd if sd.ndim == 3 else np.broadcast_to(sd, G.shape[:2])[:, None, :]
-            plant = plant + np.where(causal, sd * rng_draws[i], 0.0)
-        out.append(plant)
-    return out
+    return [drawn_plant(G, None if gain_factors is None else gain_factors[i], scales[i], secant_lifted, causal,
+                        model_error, None if causal is None else rng_draws[i]) for i in range(S)]
 
 
 def _draws(seed, S, K, shape, plant_draw: bool):
